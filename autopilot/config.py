@@ -1,0 +1,85 @@
+"""The autopilot's own parameters: its model of the vehicle and the controller gains.
+
+The model is separate from the plant's truth (Section V applies its parameter errors here). The
+gains are Section V's, read as in docs/model.md ("Gains", paper-notes E7): the printed diagonals
+are the total gains K_Q = k_R + c_2 k_Q and K_omega = k_omega + k_Omega, and c_x = 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tricopter_common.params import (ParameterError, VehicleParams, _arr, _num, _set, _Validated,
+                                     paper_model_errors, paper_vehicle)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerGains(_Validated):
+    """Gains of (9) (pose) and (16)-(18) (vectoring)."""
+
+    K_Q: tuple = (2.1938, 2.2607, 3.6840)  # k_R + c_2 k_Q, torque-level [N m]
+    K_omega: tuple = (0.4241, 0.4371, 0.7122)  # k_omega + k_Omega [N m s]
+    k_x: float = 100.0
+    k_v: float = 20.0
+    c_x: float = 1.0
+    gamma: float = 144.0
+    Lambda: float = 360000.0
+    eta: float = 1200.0
+    # Low-pass time constant of the backward-difference derivative of the spin command
+    # (docs/model.md, "Spin-rate feed-forward"): unfiltered it is unstable at high control rates.
+    spin_filter_tau_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        n = "ControllerGains"
+        for k in ("K_Q", "K_omega"):
+            a = _arr(f"{n}.{k}", getattr(self, k), (3,))
+            if np.any(a <= 0):
+                raise ParameterError(f"{n}.{k}: must be > 0, got {a.tolist()}")
+            _set(self, k, a)
+        for f in fields(self):
+            if f.name not in ("K_Q", "K_omega"):
+                lo_open = f.name != "spin_filter_tau_s"
+                _set(self, f.name, _num(f"{n}.{f.name}", getattr(self, f.name), lo=0.0, lo_open=lo_open))
+
+
+class ControllerKernel(NamedTuple):
+    """Model + gains packed for the JIT kernels (hats: the autopilot's estimates)."""
+
+    m_b: float
+    m_p: float
+    d: float
+    b_F: float
+    b_T: float
+    g: float
+    spin_sign: float
+    J: NDArray[np.float64]
+    J_p: NDArray[np.float64]
+    J_p_inv: NDArray[np.float64]
+    b_p: NDArray[np.float64]
+    K_Q: NDArray[np.float64]
+    K_w: NDArray[np.float64]
+    k_x: float
+    k_v: float
+    c_x: float
+    gamma: float
+    Lam: float
+    eta: float
+    tau_spin: float
+
+
+def pack_controller(model: VehicleParams, gains: ControllerGains) -> ControllerKernel:
+    return ControllerKernel(
+        model.m_b, model.m_p, model.d, model.b_F, model.b_T, model.g, float(model.spin_sign),
+        np.ascontiguousarray(model.J), np.ascontiguousarray(model.J_p), np.linalg.inv(model.J_p),
+        np.ascontiguousarray(model.b_p), np.array(gains.K_Q), np.array(gains.K_omega), gains.k_x,
+        gains.k_v, gains.c_x, gains.gamma, gains.Lambda, gains.eta, gains.spin_filter_tau_s,
+    )
+
+
+def paper_controller_model() -> VehicleParams:
+    """Section V: the autopilot's model is the truth with the printed parameter errors."""
+    return paper_vehicle().with_errors(paper_model_errors())

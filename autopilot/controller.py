@@ -1,0 +1,140 @@
+"""The full-pose controller of Section III: pose errors, allocation and three vectoring loops.
+
+One update, at the control rate, with zero-order hold on its output:
+  1. errors (6)-(7) and reference accelerations (9) from the state and the reference;
+  2. H (10) with each VA's desired acceleration from the previous update (one-sample delay: the
+     allocation output's own derivative would otherwise be an algebraic loop);
+  3. allocation (8) and the VA commands (11)-(12);
+  4. the spin command's rate through a backward difference and a first-order low-pass;
+  5. the vectoring torques (18a) per VA.
+
+:func:`control_step` is the pure JIT kernel; :class:`TricopterController` is the pure object
+around it (inputs in, commands out, no clock or transport).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from autopilot.allocation import allocate, va_command
+from autopilot.config import ControllerGains, ControllerKernel, pack_controller
+from autopilot.pose import attitude_errors, h_base, h_va, reference_accelerations
+from autopilot.vectoring import va_alpha, vectoring_torque
+from tricopter_common import vec3 as v3
+from tricopter_common.params import VehicleParams
+
+# Layout of the controller memory (between updates).
+MEM_INIT, MEM_BWD, MEM_BWD_DOT, MEM_WD, MEM_WD_DOT, MEM_QD = 0, 1, 10, 19, 22, 25
+MEM_SIZE = 34
+# Layout of the diagnostic output: desired thrusts F_i,d (I_b), spin commands, q_i,d, Psi, |e_x|.
+AUX_F, AUX_WD, AUX_QD, AUX_PSI, AUX_EX = 0, 9, 12, 21, 22
+AUX_SIZE = 23
+# Layout of one reference sample (autopilot/trajectories.py).
+from autopilot.trajectories import REF_SIZE  # noqa: E402,F401  (one definition)
+
+
+@njit(cache=True, nogil=True)
+def _r3(a, o):
+    return (a[o], a[o + 1], a[o + 2])
+
+
+@njit(cache=True, nogil=True)
+def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
+    """One controller update: state y (34), reference ref (19) -> VA torques u (9) in place."""
+    x = _r3(y, 0)
+    Q = v3.quat_to_rot((y[3], y[4], y[5], y[6]))
+    v = _r3(y, 7)
+    w = _r3(y, 10)
+    Qd = v3.quat_to_rot((ref[9], ref[10], ref[11], ref[12]))
+    wd = _r3(ref, 13)
+    eQ, ew, psi, E = attitude_errors(Q, Qd, w, wd)  # (6)-(7)
+    ex = v3.sub(x, _r3(ref, 0))
+    ev = v3.sub(v, _r3(ref, 3))
+    vr, wr = reference_accelerations(ex, ev, _r3(ref, 6), eQ, ew, C)  # (9)
+    J = v3.m3(C.J)
+    Jp = v3.m3(C.J_p)
+    p = (0.0, 0.0, C.d)
+    Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))  # Q^T g_p
+    H = h_base(w, E, wd, _r3(ref, 16), J)  # (10)
+    Qis = (v3.quat_to_rot((y[13], y[14], y[15], y[16])), v3.quat_to_rot((y[20], y[21], y[22], y[23])),
+           v3.quat_to_rot((y[27], y[28], y[29], y[30])))
+    wis = (_r3(y, 17), _r3(y, 24), _r3(y, 31))
+    A1 = v3.add(v3.mv(Qis[0], p), (C.b_p[0, 0], C.b_p[0, 1], C.b_p[0, 2]))
+    A2 = v3.add(v3.mv(Qis[1], p), (C.b_p[1, 0], C.b_p[1, 1], C.b_p[1, 2]))
+    A3 = v3.add(v3.mv(Qis[2], p), (C.b_p[2, 0], C.b_p[2, 1], C.b_p[2, 2]))
+    As = (A1, A2, A3)
+    for i in range(3):
+        alpha = va_alpha(Qis[i], wis[i], w, _r3(mem, MEM_BWD + 3 * i), _r3(mem, MEM_BWD_DOT + 3 * i))
+        H = v3.add(H, h_va(Qis[i], wis[i], alpha, As[i], Qt_gp, Jp))
+    # (8): w = [Q^T (m_b v_r' - g_S); w_r' - H], g_S = -(m_b + 3 m_p) g E3
+    m_tot = C.m_b + 3.0 * C.m_p
+    w_top = v3.mtv(Q, v3.add(v3.scale(C.m_b, vr), (0.0, 0.0, m_tot * C.g)))
+    w_bot = v3.sub(wr, H)
+    Fs = allocate(A1, A2, A3, C.b_T, w_top, w_bot)
+    first = mem[MEM_INIT] == 0.0
+    vr_b = v3.mtv(Q, vr)
+    for i in range(3):
+        F = Fs[i]
+        qfb = v3.col(Qis[i], 2) if first else _r3(mem, MEM_QD + 3 * i)
+        qd, wdi = va_command(F, C.b_F, C.spin_sign, qfb)  # (11)-(12)
+        # spin-command rate: backward difference through a first-order low-pass
+        if first:
+            wdot = 0.0
+        else:
+            raw = (wdi - mem[MEM_WD + i]) / dt
+            wdot = mem[MEM_WD_DOT + i] + dt / (C.tau_spin + dt) * (raw - mem[MEM_WD_DOT + i])
+        bwd = v3.scale(wdi, qd)  # b_w_i,d = Q_i,d m_w_i,d, literal (11): along q_i,d
+        bwd_dot = v3.scale(wdot, qd)
+        bp = (C.b_p[i, 0], C.b_p[i, 1], C.b_p[i, 2])
+        # estimated VA CM acceleration, I_b: commanded base acceleration + centripetal terms of (A2)
+        a_hat = v3.add(vr_b, v3.add(v3.cross(w, v3.cross(w, bp)),
+                                    v3.mv(Qis[i], v3.cross(wis[i], v3.cross(wis[i], p)))))
+        ui, _ = vectoring_torque(Qis[i], wis[i], w, qd, bwd, bwd_dot, a_hat, Qt_gp, C)
+        for a in range(3):
+            u[3 * i + a] = ui[a]
+            mem[MEM_BWD + 3 * i + a] = bwd[a]
+            mem[MEM_BWD_DOT + 3 * i + a] = bwd_dot[a]
+            mem[MEM_QD + 3 * i + a] = qd[a]
+            aux[AUX_F + 3 * i + a] = F[a]
+            aux[AUX_QD + 3 * i + a] = qd[a]
+        mem[MEM_WD + i] = wdi
+        mem[MEM_WD_DOT + i] = wdot
+        aux[AUX_WD + i] = wdi
+    mem[MEM_INIT] = 1.0
+    aux[AUX_PSI] = psi
+    aux[AUX_EX] = v3.norm(ex)
+
+
+class TricopterController:
+    """Pure controller object: ``update(y, ref) -> u`` at a fixed period with zero-order hold.
+
+    Holds the autopilot's model (separate from the plant's truth), the gains and the memory of the
+    previous update. No clock, no transport.
+    """
+
+    def __init__(self, model: VehicleParams, gains: ControllerGains | None = None,
+                 rate_hz: float = 1000.0) -> None:
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz: must be finite and > 0, got {rate_hz}")
+        self.model = model
+        self.gains = gains or ControllerGains()
+        self.rate_hz = float(rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        self.kernel = pack_controller(model, self.gains)
+        self.mem = np.zeros(MEM_SIZE)
+        self.aux = np.zeros(AUX_SIZE)
+        self.u = np.zeros(9)
+
+    def reset(self) -> None:
+        self.mem[:] = 0.0
+
+    def set_gains(self, gains: ControllerGains) -> None:
+        self.gains = gains
+        self.kernel = pack_controller(self.model, gains)
+
+    def update(self, y: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
+        """VA torques (9,) for state y (34,) and reference ref (19,). Returns an internal buffer."""
+        control_step(y, ref, self.kernel, self.mem, self.dt, self.u, self.aux)
+        return self.u

@@ -1,0 +1,90 @@
+"""Reference pose trajectories with analytic derivatives.
+
+A sample is the 19-float reference of :mod:`autopilot.controller`:
+x_d (3), v_d (3), a_d (3) in I_R; q_d (4, w x y z, Q_d base -> world); b_omega_d (3) and
+b_omega_d' (3) in the desired body frame (dQ_d/dt = Q_d S(b_omega_d)).
+(9) needs x_d to its second derivative and Q_d to its second; jerk is also provided where a
+trajectory has it, for smoothness checks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tricopter_common import so3
+
+REF_SIZE = 19
+
+
+def pack_reference(x_d, v_d, a_d, R_d, w_d, w_dot_d) -> NDArray[np.float64]:
+    """Stack samples into an (n, 19) reference array."""
+    x_d = np.atleast_2d(x_d)
+    n = x_d.shape[0]
+    out = np.empty((n, REF_SIZE))
+    out[:, 0:3] = x_d
+    out[:, 3:6] = np.broadcast_to(v_d, (n, 3))
+    out[:, 6:9] = np.broadcast_to(a_d, (n, 3))
+    out[:, 9:13] = so3.rot_to_quat(np.broadcast_to(R_d, (n, 3, 3)))
+    out[:, 13:16] = np.broadcast_to(w_d, (n, 3))
+    out[:, 16:19] = np.broadcast_to(w_dot_d, (n, 3))
+    return out
+
+
+@dataclass(frozen=True)
+class Figure8Roll:
+    """Section V: x_d = [sin(0.03 t); sin(0.06 t); 2], Q_d = Q_r(0, pi t / 105, 0).
+
+    Q_r of (A4) is passive, so Q_d(t) = R_y(-pi t / 105) and b_omega_d = (0, -pi/105, 0)
+    (paper-notes, Conventions).
+    """
+
+    a_x: float = 1.0
+    a_y: float = 1.0
+    w_x: float = 0.03
+    w_y: float = 0.06
+    z: float = 2.0
+    rot_period_s: float = 210.0
+
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        n = t.size
+        z = np.zeros(n)
+        x = np.column_stack([self.a_x * np.sin(self.w_x * t), self.a_y * np.sin(self.w_y * t), z + self.z])
+        v = np.column_stack([self.a_x * self.w_x * np.cos(self.w_x * t),
+                             self.a_y * self.w_y * np.cos(self.w_y * t), z])
+        a = np.column_stack([-self.a_x * self.w_x ** 2 * np.sin(self.w_x * t),
+                             -self.a_y * self.w_y ** 2 * np.sin(self.w_y * t), z])
+        rate = 2.0 * math.pi / self.rot_period_s
+        R = np.stack([so3.q_r(0.0, rate * tk, 0.0) for tk in t]) if n < 64 else \
+            _rot_y_stack(-rate * t)
+        w = np.tile([0.0, -rate, 0.0], (n, 1))
+        return pack_reference(x, v, a, R, w, np.zeros((n, 3)))
+
+
+@dataclass(frozen=True)
+class HoverPose:
+    """A constant pose: position x (I_R) and attitude R_wb."""
+
+    x: tuple = (0.0, 0.0, 2.0)
+    R_wb: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        n = t.size
+        return pack_reference(np.tile(self.x, (n, 1)), np.zeros(3), np.zeros(3), np.asarray(self.R_wb),
+                              np.zeros(3), np.zeros(3))
+
+
+def _rot_y_stack(ang: NDArray[np.float64]) -> NDArray[np.float64]:
+    c, s = np.cos(ang), np.sin(ang)
+    R = np.zeros((ang.size, 3, 3))
+    R[:, 0, 0] = c
+    R[:, 0, 2] = s
+    R[:, 1, 1] = 1.0
+    R[:, 2, 0] = -s
+    R[:, 2, 2] = c
+    return R

@@ -1,0 +1,1 @@
+"""The physics process: the multibody plant of the paper's Section II."""

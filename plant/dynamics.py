@@ -1,0 +1,288 @@
+"""The multibody equations of motion: base + three vectoring apparatuses (Section II).
+
+Newton-Euler (1a)-(4c) with the corrected VA kinematics (paper-notes E1,
+dQ_i/dt = Q_i S(m_omega_i) - S(b_omega) Q_i) and the constraint forces F_c,i eliminated. With the
+generalised speeds nu = [v; b_omega; m_omega_1; m_omega_2; m_omega_3] this gives
+
+    M(Q, Q_i) nu_dot = r(t, y, u)                           (our form of eq. (5), see docs/model.md)
+
+with a symmetric positive-definite mass matrix of arrow structure: the 6x6 base block couples to
+each VA's 3x3 block, and the VA blocks M_ii = J_p - m_p S(p)^2 are constant. The printed (A5) is
+not used (errata E2, E3). We solve by block elimination (Schur complement on the base block), so
+one derivative costs a 6x6 Cholesky and a few 3x3 products, with no allocation but two scratch
+arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from plant.wind import WindTable, build_wind_table, wind_velocity_w
+from tricopter_common import vec3 as v3
+from tricopter_common.params import PlantConfig
+
+
+class PlantKernel(NamedTuple):
+    """PlantConfig packed for the JIT kernels (all SI)."""
+
+    m_b: float
+    m_p: float
+    d: float
+    b_F: float
+    b_T: float
+    g: float
+    rho: float
+    J: NDArray[np.float64]
+    J_p: NDArray[np.float64]
+    Mii_inv: NDArray[np.float64]  # (J_p - m_p S(p)^2)^-1, constant
+    b_p: NDArray[np.float64]  # (3, 3)
+    lim_on: bool
+    tau_gimbal: float
+    tau_spin: float
+    w_max: float
+    contact_on: bool
+    k_c: float
+    c_c: float
+    mu: float
+    v_eps: float
+    z_ground: float
+    feet_b: NDArray[np.float64]  # (n, 3)
+    cda: NDArray[np.float64]  # (3,)
+    r_cp: NDArray[np.float64]  # (3,)
+    wind: WindTable
+
+
+def pack_plant(cfg: PlantConfig) -> PlantKernel:
+    vp = cfg.vehicle
+    s_p = np.array([[0.0, -vp.d, 0.0], [vp.d, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    m_ii = vp.J_p - vp.m_p * s_p @ s_p
+    lim, con = cfg.limits, cfg.contact
+    return PlantKernel(
+        vp.m_b, vp.m_p, vp.d, vp.b_F, vp.b_T, vp.g, vp.rho,
+        np.ascontiguousarray(vp.J), np.ascontiguousarray(vp.J_p), np.linalg.inv(m_ii),
+        np.ascontiguousarray(vp.b_p), lim.enabled, lim.gimbal_torque_max_nm, lim.spin_torque_max_nm,
+        lim.rotor_speed_max_rad_s, con.enabled, con.stiffness_n_m, con.damping_n_s_m, con.friction_mu,
+        con.v_eps_m_s, con.ground_z_m, np.ascontiguousarray(con.feet_b), np.array(cfg.wind.cda_m2),
+        np.array(cfg.wind.r_cp_b_m), build_wind_table(cfg.wind),
+    )
+
+
+@njit(cache=True, nogil=True)
+def r3(a, i):
+    """Row i of a 2-D array -> 3-tuple."""
+    return (a[i, 0], a[i, 1], a[i, 2])
+
+
+@njit(cache=True, nogil=True)
+def y3(y, o):
+    return (y[o], y[o + 1], y[o + 2])
+
+
+@njit(cache=True, nogil=True)
+def y4(y, o):
+    return (y[o], y[o + 1], y[o + 2], y[o + 3])
+
+
+@njit(cache=True, nogil=True)
+def saturate_input(u, y, P: PlantKernel, out):
+    """Actuator limits applied to the commanded VA torques (a no-op unless P.lim_on)."""
+    for i in range(3):
+        u0, u1, u2 = u[3 * i], u[3 * i + 1], u[3 * i + 2]
+        if P.lim_on:
+            u0 = min(max(u0, -P.tau_gimbal), P.tau_gimbal)
+            u1 = min(max(u1, -P.tau_gimbal), P.tau_gimbal)
+            u2 = min(max(u2, -P.tau_spin), P.tau_spin)
+            w3 = y[19 + 7 * i]
+            if abs(w3) >= P.w_max and u2 * w3 > 0.0:  # the motor cannot drive past its top speed
+                u2 = 0.0
+        out[3 * i] = u0
+        out[3 * i + 1] = u1
+        out[3 * i + 2] = u2
+
+
+@njit(cache=True, nogil=True)
+def wind_loads_b(t, Q, v, P: PlantKernel):
+    """Drag of the air-relative velocity in body axes: F_D, M_D of (4a)-(4b), docs/model.md "Wind"."""
+    w = wind_velocity_w(t, P.wind)
+    vr = v3.mtv(Q, v3.sub(w, v))
+    sp = math.sqrt(v3.dot(vr, vr))
+    k = 0.5 * P.rho * sp
+    F = (k * P.cda[0] * vr[0], k * P.cda[1] * vr[1], k * P.cda[2] * vr[2])
+    M = v3.cross((P.r_cp[0], P.r_cp[1], P.r_cp[2]), F)
+    return F, M
+
+
+@njit(cache=True, nogil=True)
+def contact_loads(x, Q, v, w_b, P: PlantKernel):
+    """Penalty ground contact: world force and body moment about the base CM from all feet."""
+    F = (0.0, 0.0, 0.0)
+    M = (0.0, 0.0, 0.0)
+    if not P.contact_on:
+        return F, M
+    for k in range(P.feet_b.shape[0]):
+        fb = r3(P.feet_b, k)
+        pw = v3.add(x, v3.mv(Q, fb))
+        depth = P.z_ground - pw[2]
+        if depth <= 0.0:
+            continue
+        vw = v3.add(v, v3.mv(Q, v3.cross(w_b, fb)))
+        fn = P.k_c * depth - P.c_c * vw[2]
+        if fn <= 0.0:
+            continue
+        vt = math.sqrt(vw[0] * vw[0] + vw[1] * vw[1])
+        ft = 0.0
+        if vt > 1e-12:
+            ft = -P.mu * fn * math.tanh(vt / P.v_eps) / vt
+        Fk = (ft * vw[0], ft * vw[1], fn)
+        F = v3.add(F, Fk)
+        M = v3.add(M, v3.cross(fb, v3.mtv(Q, Fk)))
+    return F, M
+
+
+@njit(cache=True, nogil=True)
+def derivative(t, y, u, P: PlantKernel, dy):
+    """dy/dt of the plant state (plant/state.py) for VA torques u (9,) held over the step.
+
+    Implements (1a)-(4c) through the generalised-speed form of docs/model.md: translational and
+    rotational Newton-Euler of the base and each VA with the pivot constraint F_c,i (3a)
+    eliminated, thrust f_i = b_F (m_omega_i . e3)^2 along e_i3 (Table I), propeller torque
+    b_T F_p,i (2), wind wrench on the base and optional ground contact.
+    """
+    x = y3(y, 0)
+    qb = y4(y, 3)
+    v = y3(y, 7)
+    w = y3(y, 10)
+    Q = v3.quat_to_rot(qb)
+    J = v3.m3(P.J)
+    Jp = v3.m3(P.J_p)
+    N = v3.m3(P.Mii_inv)
+    mp = P.m_p
+    p = (0.0, 0.0, P.d)
+    Sp = v3.hat(p)
+    m_tot = P.m_b + 3.0 * mp
+
+    FD, MD = wind_loads_b(t, Q, v, P)
+    Fc, Mc = contact_loads(x, Q, v, w, P)
+
+    # Right-hand side r = generalised forces - velocity-product terms.
+    g_p_b = v3.mtv(Q, (0.0, 0.0, -mp * P.g))  # Q^T g_p
+    rv = v3.add((0.0, 0.0, -P.m_b * P.g), v3.add(v3.mv(Q, FD), Fc))  # g_b + Q F_D + contact
+    rw = v3.add(v3.cross(v3.mv(J, w), w), v3.add(MD, Mc))  # -w x J w + M_D + contact
+    sum_bp = (0.0, 0.0, 0.0)
+    K = np.empty((6, 6))
+    rhs = np.empty(6)
+    Sigma_Sbp2 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    r_va = np.empty((3, 3))
+    # Schur complement accumulators: K_vv, K_vw, K_ww and rhs
+    Kvv = ((m_tot, 0.0, 0.0), (0.0, m_tot, 0.0), (0.0, 0.0, m_tot))
+    Kvw = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    Kww = J
+    Tst = np.empty((3, 3, 3))  # T_i = -m_p R_i S(p) per VA (world), for back-substitution
+    Wst = np.empty((3, 3, 3))  # W_i = -m_p S(b_p_i) Q_i S(p)
+    us = np.empty(9)
+    saturate_input(u, y, P, us)
+    for i in range(3):
+        o = 13 + 7 * i
+        Qi = v3.quat_to_rot(y4(y, o))
+        wi = y3(y, o + 4)
+        bp = r3(P.b_p, i)
+        ui = (us[3 * i], us[3 * i + 1], us[3 * i + 2])
+        sum_bp = v3.add(sum_bp, bp)
+        Sb = v3.hat(bp)
+        Sigma_Sbp2 = v3.madd(Sigma_Sbp2, v3.mm(Sb, Sb))
+        f_i = P.b_F * wi[2] * wi[2]
+        qi = v3.col(Qi, 2)
+        # velocity-product acceleration of the VA CM, base frame (from d/dt of v_i, eq. (A2))
+        c_b = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))
+        # forces on VA i except the constraint, base frame: Q^T g_p + F_p,i - m_p c_i
+        G = v3.add(g_p_b, v3.sub(v3.scale(f_i, qi), v3.scale(mp, c_b)))
+        rv = v3.add(rv, v3.mv(Q, G))
+        rw = v3.add(rw, v3.add(v3.cross(bp, G), v3.scale(-1.0, v3.mv(Qi, ui))))  # (4b): -Q_i u_i
+        # (1b): u_i + b_T f_i e3 - w_i x J_p w_i + p x Q_i^T G
+        ri = v3.add(v3.add(ui, (0.0, 0.0, P.b_T * f_i)),
+                    v3.sub(v3.cross(p, v3.mtv(Qi, G)), v3.cross(wi, v3.mv(Jp, wi))))
+        T = v3.mscale(-mp, v3.mm(v3.mm(Q, Qi), Sp))
+        Wm = v3.mscale(-mp, v3.mm(Sb, v3.mm(Qi, Sp)))
+        TN = v3.mm(T, N)
+        WN = v3.mm(Wm, N)
+        Kvv = v3.msub(Kvv, v3.mm(TN, v3.transpose(T)))
+        Kvw = v3.msub(Kvw, v3.mm(TN, v3.transpose(Wm)))
+        Kww = v3.msub(Kww, v3.mm(WN, v3.transpose(Wm)))
+        rv = v3.sub(rv, v3.mv(TN, ri))
+        rw = v3.sub(rw, v3.mv(WN, ri))
+        for a in range(3):
+            r_va[i, a] = ri[a]
+            for b in range(3):
+                Tst[i, a, b] = T[a][b]
+                Wst[i, a, b] = Wm[a][b]
+        # quaternion kinematics: (1c) corrected, E1: dQ_i = Q_i S(w_i) - S(b_w) Q_i
+        qd1 = v3.quat_rate_right(y4(y, o), wi)
+        qd2 = v3.quat_rate_left(y4(y, o), w)
+        for a in range(4):
+            dy[o + a] = qd1[a] - qd2[a]
+    # M_vw = -m_p Q S(sum b_p), M_ww = J - m_p sum S(b_p)^2 (added to the Schur accumulators)
+    Kvw = v3.madd(Kvw, v3.mscale(-mp, v3.mm(Q, v3.hat(sum_bp))))
+    Kww = v3.msub(Kww, v3.mscale(mp, Sigma_Sbp2))
+    for a in range(3):
+        rhs[a] = rv[a]
+        rhs[3 + a] = rw[a]
+        for b in range(3):
+            K[a, b] = Kvv[a][b]
+            K[a, 3 + b] = Kvw[a][b]
+            K[3 + a, b] = Kvw[b][a]
+            K[3 + a, 3 + b] = Kww[a][b]
+    v3.chol_solve6(K, rhs)
+    vdot = (rhs[0], rhs[1], rhs[2])
+    wdot = (rhs[3], rhs[4], rhs[5])
+    for i in range(3):
+        o = 13 + 7 * i
+        ri = (r_va[i, 0] - (Tst[i, 0, 0] * vdot[0] + Tst[i, 1, 0] * vdot[1] + Tst[i, 2, 0] * vdot[2])
+              - (Wst[i, 0, 0] * wdot[0] + Wst[i, 1, 0] * wdot[1] + Wst[i, 2, 0] * wdot[2]),
+              r_va[i, 1] - (Tst[i, 0, 1] * vdot[0] + Tst[i, 1, 1] * vdot[1] + Tst[i, 2, 1] * vdot[2])
+              - (Wst[i, 0, 1] * wdot[0] + Wst[i, 1, 1] * wdot[1] + Wst[i, 2, 1] * wdot[2]),
+              r_va[i, 2] - (Tst[i, 0, 2] * vdot[0] + Tst[i, 1, 2] * vdot[1] + Tst[i, 2, 2] * vdot[2])
+              - (Wst[i, 0, 2] * wdot[0] + Wst[i, 1, 2] * wdot[1] + Wst[i, 2, 2] * wdot[2]))
+        wid = v3.mv(N, ri)
+        dy[o + 4] = wid[0]
+        dy[o + 5] = wid[1]
+        dy[o + 6] = wid[2]
+    dy[0] = v[0]
+    dy[1] = v[1]
+    dy[2] = v[2]
+    qd = v3.quat_rate_right(qb, w)  # (4c)
+    for a in range(4):
+        dy[3 + a] = qd[a]
+    for a in range(3):
+        dy[7 + a] = vdot[a]
+        dy[10 + a] = wdot[a]
+
+
+def mass_matrix(y: NDArray[np.float64], cfg_or_kernel) -> NDArray[np.float64]:
+    """The full 15x15 mass matrix M(Q, Q_i) of docs/model.md (numpy; for tests and docs).
+
+    M = blkdiag(m_b I, J, J_p, J_p, J_p) + sum_i m_p A_i^T A_i, where A_i maps nu to the VA CM
+    velocity: v_i = v - Q S(b_p_i) b_omega - Q Q_i S(p) m_omega_i.
+    """
+    from plant.state import unpack
+    from tricopter_common.so3 import hat as shat
+
+    P = cfg_or_kernel if isinstance(cfg_or_kernel, PlantKernel) else pack_plant(cfg_or_kernel)
+    s = unpack(y)
+    Q = s["R_wb"]
+    Sp = shat([0.0, 0.0, P.d])
+    M = np.zeros((15, 15))
+    M[0:3, 0:3] = P.m_b * np.eye(3)
+    M[3:6, 3:6] = P.J
+    for i in range(3):
+        M[6 + 3 * i:9 + 3 * i, 6 + 3 * i:9 + 3 * i] = P.J_p
+        A = np.zeros((3, 15))
+        A[:, 0:3] = np.eye(3)
+        A[:, 3:6] = -Q @ shat(P.b_p[i])
+        A[:, 6 + 3 * i:9 + 3 * i] = -Q @ s["R_bi"][i] @ Sp
+        M += P.m_p * A.T @ A
+    return M

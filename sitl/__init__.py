@@ -1,0 +1,1 @@
+"""The launcher and one-process scenarios: wires plant and autopilot together."""

@@ -1,0 +1,192 @@
+"""Allocation-free 3-vector, 3x3-matrix and quaternion kernels for the JIT-compiled hot paths.
+
+Vectors are 3-tuples, matrices are 3-tuples of row 3-tuples, quaternions are (w, x, y, z)
+4-tuples. Numba keeps tuples in registers, so the plant derivative and the 1 kHz controllers
+allocate nothing per call. The numpy-level equivalents for everything outside the hot path live in
+:mod:`tricopter_common.so3`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+_JIT = dict(cache=True, nogil=True)
+
+
+@njit(**_JIT)
+def add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(**_JIT)
+def sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(**_JIT)
+def scale(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@njit(**_JIT)
+def dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(**_JIT)
+def cross(a, b):
+    """a x b, i.e. S(a) b with S of eq. (A3)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(**_JIT)
+def norm(a):
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+@njit(**_JIT)
+def mv(m, a):
+    """M a."""
+    return (dot(m[0], a), dot(m[1], a), dot(m[2], a))
+
+
+@njit(**_JIT)
+def mtv(m, a):
+    """M^T a."""
+    return (
+        m[0][0] * a[0] + m[1][0] * a[1] + m[2][0] * a[2],
+        m[0][1] * a[0] + m[1][1] * a[1] + m[2][1] * a[2],
+        m[0][2] * a[0] + m[1][2] * a[1] + m[2][2] * a[2],
+    )
+
+
+@njit(**_JIT)
+def col(m, j):
+    return (m[0][j], m[1][j], m[2][j])
+
+
+@njit(**_JIT)
+def transpose(m):
+    return (col(m, 0), col(m, 1), col(m, 2))
+
+
+@njit(**_JIT)
+def mm(a, b):
+    """A B."""
+    bt = transpose(b)
+    return (
+        (dot(a[0], bt[0]), dot(a[0], bt[1]), dot(a[0], bt[2])),
+        (dot(a[1], bt[0]), dot(a[1], bt[1]), dot(a[1], bt[2])),
+        (dot(a[2], bt[0]), dot(a[2], bt[1]), dot(a[2], bt[2])),
+    )
+
+
+@njit(**_JIT)
+def mtm(a, b):
+    """A^T B."""
+    return mm(transpose(a), b)
+
+
+@njit(**_JIT)
+def trace(m):
+    return m[0][0] + m[1][1] + m[2][2]
+
+
+@njit(**_JIT)
+def quat_to_rot(q):
+    """Rotation matrix of a unit quaternion (w, x, y, z): active, R v = q v q*."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return (
+        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
+        (2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)),
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)),
+    )
+
+
+@njit(**_JIT)
+def quat_mul(p, q):
+    """Hamilton product p (x) q; R(p (x) q) = R(p) R(q)."""
+    return (
+        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+    )
+
+
+@njit(**_JIT)
+def quat_rate_right(q, w):
+    """dq/dt for dR/dt = R S(w) (w in the moving frame): 0.5 q (x) (0, w)."""
+    return (
+        0.5 * (-q[1] * w[0] - q[2] * w[1] - q[3] * w[2]),
+        0.5 * (q[0] * w[0] + q[2] * w[2] - q[3] * w[1]),
+        0.5 * (q[0] * w[1] - q[1] * w[2] + q[3] * w[0]),
+        0.5 * (q[0] * w[2] + q[1] * w[1] - q[2] * w[0]),
+    )
+
+
+@njit(**_JIT)
+def quat_rate_left(q, w):
+    """dq/dt for dR/dt = S(w) R (w in the fixed frame): 0.5 (0, w) (x) q."""
+    return (
+        0.5 * (-w[0] * q[1] - w[1] * q[2] - w[2] * q[3]),
+        0.5 * (w[0] * q[0] + w[1] * q[3] - w[2] * q[2]),
+        0.5 * (-w[0] * q[3] + w[1] * q[0] + w[2] * q[1]),
+        0.5 * (w[0] * q[2] - w[1] * q[1] + w[2] * q[0]),
+    )
+
+
+@njit(**_JIT)
+def m3(a):
+    """3x3 array -> tuple matrix."""
+    return ((a[0, 0], a[0, 1], a[0, 2]), (a[1, 0], a[1, 1], a[1, 2]), (a[2, 0], a[2, 1], a[2, 2]))
+
+
+@njit(**_JIT)
+def hat(a):
+    """S(a) of eq. (A3) as a tuple matrix."""
+    return ((0.0, -a[2], a[1]), (a[2], 0.0, -a[0]), (-a[1], a[0], 0.0))
+
+
+@njit(**_JIT)
+def madd(a, b):
+    return (add(a[0], b[0]), add(a[1], b[1]), add(a[2], b[2]))
+
+
+@njit(**_JIT)
+def msub(a, b):
+    return (sub(a[0], b[0]), sub(a[1], b[1]), sub(a[2], b[2]))
+
+
+@njit(**_JIT)
+def mscale(s, a):
+    return (scale(s, a[0]), scale(s, a[1]), scale(s, a[2]))
+
+
+@njit(**_JIT)
+def chol_solve6(K, b):
+    """Solve K z = b in place (b <- z) for a 6x6 SPD K (K is overwritten by its Cholesky factor)."""
+    n = 6
+    for j in range(n):
+        s = K[j, j]
+        for k in range(j):
+            s -= K[j, k] * K[j, k]
+        ljj = math.sqrt(s)
+        K[j, j] = ljj
+        for i in range(j + 1, n):
+            s = K[i, j]
+            for k in range(j):
+                s -= K[i, k] * K[j, k]
+            K[i, j] = s / ljj
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= K[i, k] * b[k]
+        b[i] = s / K[i, i]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= K[k, i] * b[k]
+        b[i] = s / K[i, i]
