@@ -89,41 +89,49 @@ def y4(y, o):
 
 
 @njit(cache=True, nogil=True)
-def saturate_input(u, y, P: PlantKernel, out):
-    """Actuator limits applied to the commanded VA torques (a no-op unless P.lim_on)."""
-    for i in range(3):
-        u0, u1, u2 = u[3 * i], u[3 * i + 1], u[3 * i + 2]
-        if P.lim_on:
-            u0 = min(max(u0, -P.tau_gimbal), P.tau_gimbal)
-            u1 = min(max(u1, -P.tau_gimbal), P.tau_gimbal)
-            u2 = min(max(u2, -P.tau_spin), P.tau_spin)
-            w3 = y[19 + 7 * i]
-            if abs(w3) >= P.w_max and u2 * w3 > 0.0:  # the motor cannot drive past its top speed
-                u2 = 0.0
-        out[3 * i] = u0
-        out[3 * i + 1] = u1
-        out[3 * i + 2] = u2
+def saturate_va(i, u, y, lim_on, tau_gimbal, tau_spin, w_max):
+    """Actuator limits on VA i's commanded torque (returned unchanged unless lim_on).
+
+    Scalars, not the PlantKernel: passing the whole struct per call costs a copy.
+    """
+    u0, u1, u2 = u[3 * i], u[3 * i + 1], u[3 * i + 2]
+    if lim_on:
+        u0 = min(max(u0, -tau_gimbal), tau_gimbal)
+        u1 = min(max(u1, -tau_gimbal), tau_gimbal)
+        u2 = min(max(u2, -tau_spin), tau_spin)
+        w3 = y[19 + 7 * i]
+        if abs(w3) >= w_max and u2 * w3 > 0.0:  # the motor cannot drive past its top speed
+            u2 = 0.0
+    return (u0, u1, u2)
 
 
 @njit(cache=True, nogil=True)
-def wind_loads_b(t, Q, v, P: PlantKernel):
+def saturate_input(u, y, P: PlantKernel, out):
+    """Actuator limits applied to all nine commanded VA torques, into out."""
+    for i in range(3):
+        ui = saturate_va(i, u, y, P.lim_on, P.tau_gimbal, P.tau_spin, P.w_max)
+        out[3 * i] = ui[0]
+        out[3 * i + 1] = ui[1]
+        out[3 * i + 2] = ui[2]
+
+
+@njit(cache=True, nogil=True)
+def wind_loads_b(wind_w, Q, v, rho, cda, r_cp):
     """Drag of the air-relative velocity in body axes: F_D, M_D of (4a)-(4b), docs/model.md "Wind"."""
-    w = wind_velocity_w(t, P.wind)
-    vr = v3.mtv(Q, v3.sub(w, v))
-    sp = math.sqrt(v3.dot(vr, vr))
-    k = 0.5 * P.rho * sp
-    F = (k * P.cda[0] * vr[0], k * P.cda[1] * vr[1], k * P.cda[2] * vr[2])
-    M = v3.cross((P.r_cp[0], P.r_cp[1], P.r_cp[2]), F)
-    return F, M
+    vr = v3.mtv(Q, v3.sub(wind_w, v))
+    k = 0.5 * rho * v3.norm(vr)
+    F = (k * cda[0] * vr[0], k * cda[1] * vr[1], k * cda[2] * vr[2])
+    return F, v3.cross((r_cp[0], r_cp[1], r_cp[2]), F)
 
 
 @njit(cache=True, nogil=True)
 def contact_loads(x, Q, v, w_b, P: PlantKernel):
-    """Penalty ground contact: world force and body moment about the base CM from all feet."""
+    """Penalty ground contact: world force and body moment about the base CM from all feet.
+
+    Called only when P.contact_on (the struct is passed by value, so callers skip the call).
+    """
     F = (0.0, 0.0, 0.0)
     M = (0.0, 0.0, 0.0)
-    if not P.contact_on:
-        return F, M
     for k in range(P.feet_b.shape[0]):
         fb = r3(P.feet_b, k)
         pw = v3.add(x, v3.mv(Q, fb))
@@ -145,8 +153,8 @@ def contact_loads(x, Q, v, w_b, P: PlantKernel):
 
 
 @njit(cache=True, nogil=True)
-def derivative(t, y, u, P: PlantKernel, dy):
-    """dy/dt of the plant state (plant/state.py) for VA torques u (9,) held over the step.
+def derivative_w(y, u, P: PlantKernel, wind_w, dy):
+    """dy/dt of the plant state (plant/state.py) for VA torques u (9,) and wind velocity wind_w.
 
     Implements (1a)-(4c) through the generalised-speed form of docs/model.md: translational and
     rotational Newton-Euler of the base and each VA with the pivot constraint F_c,i (3a)
@@ -166,8 +174,11 @@ def derivative(t, y, u, P: PlantKernel, dy):
     Sp = v3.hat(p)
     m_tot = P.m_b + 3.0 * mp
 
-    FD, MD = wind_loads_b(t, Q, v, P)
-    Fc, Mc = contact_loads(x, Q, v, w, P)
+    FD, MD = wind_loads_b(wind_w, Q, v, P.rho, P.cda, P.r_cp)
+    Fc = (0.0, 0.0, 0.0)
+    Mc = (0.0, 0.0, 0.0)
+    if P.contact_on:
+        Fc, Mc = contact_loads(x, Q, v, w, P)
 
     # Right-hand side r = generalised forces - velocity-product terms.
     g_p_b = v3.mtv(Q, (0.0, 0.0, -mp * P.g))  # Q^T g_p
@@ -184,14 +195,12 @@ def derivative(t, y, u, P: PlantKernel, dy):
     Kww = J
     Tst = np.empty((3, 3, 3))  # T_i = -m_p R_i S(p) per VA (world), for back-substitution
     Wst = np.empty((3, 3, 3))  # W_i = -m_p S(b_p_i) Q_i S(p)
-    us = np.empty(9)
-    saturate_input(u, y, P, us)
     for i in range(3):
         o = 13 + 7 * i
         Qi = v3.quat_to_rot(y4(y, o))
         wi = y3(y, o + 4)
         bp = r3(P.b_p, i)
-        ui = (us[3 * i], us[3 * i + 1], us[3 * i + 2])
+        ui = saturate_va(i, u, y, P.lim_on, P.tau_gimbal, P.tau_spin, P.w_max)
         sum_bp = v3.add(sum_bp, bp)
         Sb = v3.hat(bp)
         Sigma_Sbp2 = v3.madd(Sigma_Sbp2, v3.mm(Sb, Sb))
@@ -260,6 +269,12 @@ def derivative(t, y, u, P: PlantKernel, dy):
     for a in range(3):
         dy[7 + a] = vdot[a]
         dy[10 + a] = wdot[a]
+
+
+@njit(cache=True, nogil=True)
+def derivative(t, y, u, P: PlantKernel, dy):
+    """dy/dt at time t, with the wind velocity evaluated at t (see derivative_w)."""
+    derivative_w(y, u, P, wind_velocity_w(t, P.wind), dy)
 
 
 def mass_matrix(y: NDArray[np.float64], cfg_or_kernel) -> NDArray[np.float64]:

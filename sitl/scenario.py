@@ -1,0 +1,174 @@
+"""Section V in one process: the paper scenario ("paper-fig2") and its outputs.
+
+The run uses the product's modules: the plant (plant.dynamics / plant.integrator) with the paper
+preset as truth, the autopilot's TricopterController with its own model (the truth with the
+paper's parameter errors), the figure-8 reference, stepped by sitl.closed_loop.run_periods.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from autopilot.config import ControllerGains, paper_controller_model
+from autopilot.controller import AUX_SIZE, TricopterController
+from autopilot.trajectories import Figure8Roll
+from plant.dynamics import pack_plant
+from plant.integrator import new_work
+from plant.state import make_state
+from sitl.closed_loop import run_periods
+from sitl.metrics import PAIRS, paper_metrics, series
+from tricopter_common import so3
+from tricopter_common.params import ParameterError, paper_plant
+
+
+@dataclass
+class PaperRun:
+    """Inputs of the paper scenario (defaults: Section V)."""
+
+    wind: bool = True
+    control_rate_hz: float = 1000.0
+    step_s: float = 0.0005
+    duration_s: float = 210.0
+    spin_sign: int = 1  # the printed model; see docs/model.md "Spin sign"
+    model_errors: bool = True
+
+    def steps_per_period(self) -> int:
+        if not (math.isfinite(self.control_rate_hz) and self.control_rate_hz > 0):
+            raise ParameterError(f"control_rate_hz: must be finite and > 0, got {self.control_rate_hz}")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ParameterError(f"duration_s: must be finite and > 0, got {self.duration_s}")
+        ratio = (1.0 / self.control_rate_hz) / self.step_s
+        n = round(ratio)
+        if n < 1 or abs(ratio - n) > 1e-6 * ratio:
+            raise ParameterError(
+                f"step_s: the control period 1/{self.control_rate_hz:g} Hz must be a whole number of "
+                f"plant steps, got step_s={self.step_s:g} (ratio {ratio:.6g})")
+        return n
+
+
+@dataclass
+class RunResult:
+    t: NDArray[np.float64]
+    y: NDArray[np.float64]
+    u: NDArray[np.float64]
+    aux: NDArray[np.float64]
+    refs: NDArray[np.float64]
+    series: dict[str, NDArray[np.float64]]
+    metrics: dict[str, object] = field(default_factory=dict)
+
+
+def initial_state() -> NDArray[np.float64]:
+    """Section V: x(0) = [-1; -1; 0], Q(0) = Q_r(0, 179 deg, 0), Q_i(0) = I, all rates zero."""
+    return make_state(x=(-1.0, -1.0, 0.0), R_wb=so3.q_r(0.0, math.radians(179.0), 0.0))
+
+
+def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> RunResult:
+    """Run Section V; stops early (metrics 'diverged_at_s') if the state stops being finite."""
+    steps = cfg.steps_per_period()
+    plant_cfg = paper_plant(wind=cfg.wind, step_s=cfg.step_s)
+    plant_cfg = plant_cfg.replace(vehicle=plant_cfg.vehicle.replace(spin_sign=cfg.spin_sign))
+    P = pack_plant(plant_cfg)
+    model = paper_controller_model() if cfg.model_errors else plant_cfg.vehicle
+    ctl = TricopterController(model.replace(spin_sign=cfg.spin_sign), ControllerGains(),
+                              rate_hz=cfg.control_rate_hz)
+    dt = ctl.dt
+    n = int(round(cfg.duration_s / dt)) + 1
+    t = np.arange(n) * dt
+    refs = Figure8Roll().sample(t)
+    y = initial_state()
+    log_y = np.zeros((n, 34))
+    log_u = np.zeros((n, 9))
+    log_aux = np.zeros((n, AUX_SIZE))
+    work, u, aux = new_work(), np.zeros(9), np.zeros(AUX_SIZE)
+    chunk = max(1, int(round(chunk_s / dt)))
+    # A zero-length call compiles (or loads from the JIT cache) outside the timed loop.
+    t_jit = time.perf_counter()
+    run_periods(y, 0.0, refs, 0, 0, ctl.kernel, ctl.mem, dt, P, cfg.step_s, steps, work, u, aux,
+                log_y, log_u, log_aux)
+    jit_s = time.perf_counter() - t_jit
+    t_wall = time.perf_counter()
+    diverged = None
+    with tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2",
+              mininterval=0.5) as bar:
+        k = 0
+        while k < n:
+            m = min(chunk, n - k)
+            run_periods(y, 0.0, refs, k, m, ctl.kernel, ctl.mem, dt, P, cfg.step_s, steps, work, u, aux,
+                        log_y, log_u, log_aux)
+            k += m
+            bar.update(m)
+            if not np.all(np.isfinite(y)):
+                diverged = float(t[k - 1])
+                break
+    wall = time.perf_counter() - t_wall
+    t, log_y, log_u, log_aux, refs = t[:k], log_y[:k], log_u[:k], log_aux[:k], refs[:k]
+    s = series(t, log_y, refs, plant_cfg.vehicle.b_F)
+    metrics: dict[str, object] = {
+        "scenario": "paper-fig2", "sim_time_s": float(t[-1]), "wall_time_s": wall,
+        "realtime_factor": float(t[-1]) / wall if wall > 0 else None, "jit_load_s": jit_s,
+        "control_rate_hz": cfg.control_rate_hz, "plant_step_s": cfg.step_s, "wind": cfg.wind,
+        "spin_sign": cfg.spin_sign, "model_errors": cfg.model_errors,
+        "diverged_at_s": diverged,
+    }
+    metrics.update(paper_metrics(t, s))
+    return RunResult(t, log_y, log_u, log_aux, refs, s, metrics)
+
+
+LOG_COLUMNS_DOC = """\
+log.csv columns (SI units, world frame z up, quaternions w x y z):
+  t_s; x_m y_m z_m; qw qx qy qz (base -> world); vx vy vz; wx wy wz (base rate, base frame);
+  per VA i=1..3: va{i}_qw..qz (VA -> base), va{i}_wx..wz (absolute VA rate in the VA frame);
+  xd_m yd_m zd_m; qd_w..qd_z (desired attitude); u{i}_x u{i}_y u{i}_z (VA torques, VA frame);
+  F{i}d_x..z (desired thrust vectors, base frame); pos_err_m; psi; va_pair_psi_12 13 23;
+  thrust{i}_n; spin{i}_rad_s.
+"""
+
+
+def log_header() -> list[str]:
+    h = ["t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "wx", "wy", "wz"]
+    for i in range(1, 4):
+        h += [f"va{i}_qw", f"va{i}_qx", f"va{i}_qy", f"va{i}_qz", f"va{i}_wx", f"va{i}_wy", f"va{i}_wz"]
+    h += ["xd_m", "yd_m", "zd_m", "qd_w", "qd_x", "qd_y", "qd_z"]
+    h += [f"u{i}_{a}" for i in range(1, 4) for a in "xyz"]
+    h += [f"F{i}d_{a}" for i in range(1, 4) for a in "xyz"]
+    h += ["pos_err_m", "psi"] + [f"va_pair_psi_{i + 1}{j + 1}" for i, j in PAIRS]
+    h += [f"thrust{i}_n" for i in range(1, 4)] + [f"spin{i}_rad_s" for i in range(1, 4)]
+    return h
+
+
+def write_outputs(res: RunResult, out: Path, log_rate_hz: float = 100.0, figure: bool = True) -> None:
+    """metrics.json, log.csv (decimated to log_rate_hz) and fig2.png into out/."""
+    out.mkdir(parents=True, exist_ok=True)
+    dt = float(res.t[1] - res.t[0]) if res.t.size > 1 else 1.0
+    every = max(1, int(round((1.0 / log_rate_hz) / dt)))
+    idx = np.arange(0, res.t.size, every)
+    s = res.series
+    cols = [res.t[idx, None], res.y[idx], res.refs[idx, 0:3], res.refs[idx, 9:13], res.u[idx], res.aux[idx, 0:9],
+            s["pos_err_m"][idx, None], s["psi"][idx, None]]
+    cols += [s[f"va_pair_psi_{i + 1}{j + 1}"][idx, None] for i, j in PAIRS]
+    cols += [s["thrust_n"][idx], s["spin_rad_s"][idx]]
+    table = np.hstack(cols)
+    tmp = out / "log.csv.tmp"
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(log_header())
+        np.savetxt(fh, table, delimiter=",", fmt="%.10g")
+    tmp.replace(out / "log.csv")
+    metrics = dict(res.metrics)
+    metrics["log"] = {"file": "log.csv", "rate_hz": 1.0 / (every * dt), "rows": int(idx.size)}
+    tmpj = out / "metrics.json.tmp"
+    tmpj.write_text(json.dumps(metrics, indent=2) + "\n")
+    tmpj.replace(out / "metrics.json")
+    if figure:
+        from sitl.plots import plot_fig2
+
+        plot_fig2(res, out / "fig2.png")

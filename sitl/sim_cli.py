@@ -1,0 +1,59 @@
+"""`tricopter-sim`: one-process scenarios (the paper's Section V)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tricopter_common.params import ParameterError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tricopter-sim", description=__doc__)
+    sub = p.add_subparsers(dest="scenario", required=True)
+    f = sub.add_parser("paper-fig2", help="Section V: recovery from upside down, figure 8 with a 360 deg rotation")
+    f.add_argument("--out", type=Path, required=True, help="output directory (metrics.json, log.csv, fig2.png)")
+    f.add_argument("--no-wind", action="store_true", help="calm air instead of the fresh breeze")
+    f.add_argument("--control-rate", type=float, default=1000.0, metavar="HZ",
+                   help="controller rate, zero-order hold (default 1000)")
+    f.add_argument("--step", type=float, default=0.0005, metavar="S", help="plant RK4 step (default 0.0005)")
+    f.add_argument("--duration", type=float, default=210.0, metavar="S", help="simulated time (default 210)")
+    f.add_argument("--log-rate", type=float, default=100.0, metavar="HZ", help="log.csv rate (default 100)")
+    f.add_argument("--spin-sign", type=int, choices=(-1, 1), default=1,
+                   help="propeller spin sign (+1 the printed model, -1 dissipative; docs/model.md)")
+    f.add_argument("--no-model-errors", action="store_true", help="controller model = truth")
+    f.add_argument("--no-figure", action="store_true", help="skip fig2.png")
+    f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from sitl.scenario import PaperRun, run_paper, write_outputs
+
+    cfg = PaperRun(wind=not args.no_wind, control_rate_hz=args.control_rate, step_s=args.step,
+                   duration_s=args.duration, spin_sign=args.spin_sign, model_errors=not args.no_model_errors)
+    try:
+        cfg.steps_per_period()
+        if not args.log_rate > 0:
+            raise ParameterError(f"--log-rate: must be > 0, got {args.log_rate}")
+    except ParameterError as exc:
+        print(f"tricopter-sim: error: {exc}", file=sys.stderr)
+        return 2
+    res = run_paper(cfg, progress=not args.no_progress)
+    write_outputs(res, args.out, log_rate_hz=args.log_rate, figure=not args.no_figure)
+    m = res.metrics
+    keys = ("sim_time_s", "wall_time_s", "realtime_factor", "pos_err_max_last50_m", "att_psi_max_last50",
+            "va_pair_psi_max_last50", "t_pos_settle_s", "t_att_settle_s")
+    print(json.dumps({k: m[k] for k in keys}, indent=2))
+    print(f"wrote {args.out}/metrics.json, log.csv" + ("" if args.no_figure else ", fig2.png"))
+    if m.get("diverged_at_s") is not None:
+        print(f"tricopter-sim: the run diverged at t = {m['diverged_at_s']:.3f} s", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
