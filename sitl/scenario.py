@@ -27,7 +27,7 @@ from plant.state import make_state
 from sitl.closed_loop import run_periods
 from sitl.metrics import PAIRS, paper_metrics, series
 from tricopter_common import so3
-from tricopter_common.params import ParameterError, paper_plant
+from tricopter_common.params import ParameterError, PlantConfig, paper_plant
 
 
 @dataclass
@@ -71,20 +71,23 @@ def initial_state() -> NDArray[np.float64]:
     return make_state(x=(-1.0, -1.0, 0.0), R_wb=so3.q_r(0.0, math.radians(179.0), 0.0))
 
 
-def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> RunResult:
-    """Run Section V; stops early (metrics 'diverged_at_s') if the state stops being finite."""
-    steps = cfg.steps_per_period()
-    plant_cfg = paper_plant(wind=cfg.wind, step_s=cfg.step_s)
-    plant_cfg = plant_cfg.replace(vehicle=plant_cfg.vehicle.replace(spin_sign=cfg.spin_sign))
-    P = pack_plant(plant_cfg)
-    model = paper_controller_model() if cfg.model_errors else plant_cfg.vehicle
-    ctl = TricopterController(model.replace(spin_sign=cfg.spin_sign), ControllerGains(),
-                              rate_hz=cfg.control_rate_hz)
+def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory, y0: NDArray[np.float64],
+                    duration_s: float, progress: bool = False, chunk_s: float = 1.0,
+                    desc: str = "sim") -> tuple[RunResult, dict[str, object]]:
+    """Fly `trajectory` (anything with sample(t) -> (n, 19)) from y0 with the controller at its rate.
+
+    Stops early if the state stops being finite. Returns the run and timing facts.
+    """
     dt = ctl.dt
-    n = int(round(cfg.duration_s / dt)) + 1
+    ratio = dt / plant_cfg.step_s
+    steps = round(ratio)
+    if steps < 1 or abs(ratio - steps) > 1e-6 * ratio:
+        raise ParameterError(f"step_s: the control period {dt:g} s must be a whole number of plant steps")
+    P = pack_plant(plant_cfg)
+    n = int(round(duration_s / dt)) + 1
     t = np.arange(n) * dt
-    refs = Figure8Roll().sample(t)
-    y = initial_state()
+    refs = trajectory.sample(t)
+    y = np.array(y0, dtype=float)
     log_y = np.zeros((n, 34))
     log_u = np.zeros((n, 9))
     log_aux = np.zeros((n, AUX_SIZE))
@@ -92,17 +95,16 @@ def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> Run
     chunk = max(1, int(round(chunk_s / dt)))
     # A zero-length call compiles (or loads from the JIT cache) outside the timed loop.
     t_jit = time.perf_counter()
-    run_periods(y, 0.0, refs, 0, 0, ctl.kernel, ctl.mem, dt, P, cfg.step_s, steps, work, u, aux,
+    run_periods(y, 0.0, refs, 0, 0, ctl.kernel, ctl.mem, dt, P, plant_cfg.step_s, steps, work, u, aux,
                 log_y, log_u, log_aux)
     jit_s = time.perf_counter() - t_jit
     t_wall = time.perf_counter()
     diverged = None
-    with tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2",
-              mininterval=0.5) as bar:
+    with tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc=desc, mininterval=0.5) as bar:
         k = 0
         while k < n:
             m = min(chunk, n - k)
-            run_periods(y, 0.0, refs, k, m, ctl.kernel, ctl.mem, dt, P, cfg.step_s, steps, work, u, aux,
+            run_periods(y, 0.0, refs, k, m, ctl.kernel, ctl.mem, dt, P, plant_cfg.step_s, steps, work, u, aux,
                         log_y, log_u, log_aux)
             k += m
             bar.update(m)
@@ -112,15 +114,30 @@ def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> Run
     wall = time.perf_counter() - t_wall
     t, log_y, log_u, log_aux, refs = t[:k], log_y[:k], log_u[:k], log_aux[:k], refs[:k]
     s = series(t, log_y, refs, plant_cfg.vehicle.b_F)
-    metrics: dict[str, object] = {
-        "scenario": "paper-fig2", "sim_time_s": float(t[-1]), "wall_time_s": wall,
+    timing: dict[str, object] = {
+        "sim_time_s": float(t[-1]), "wall_time_s": wall,
         "realtime_factor": float(t[-1]) / wall if wall > 0 else None, "jit_load_s": jit_s,
-        "control_rate_hz": cfg.control_rate_hz, "plant_step_s": cfg.step_s, "wind": cfg.wind,
-        "spin_sign": cfg.spin_sign, "model_errors": cfg.model_errors,
         "diverged_at_s": diverged,
     }
-    metrics.update(paper_metrics(t, s))
-    return RunResult(t, log_y, log_u, log_aux, refs, s, metrics)
+    return RunResult(t, log_y, log_u, log_aux, refs, s), timing
+
+
+def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> RunResult:
+    """Run Section V; stops early (metrics 'diverged_at_s') if the state stops being finite."""
+    cfg.steps_per_period()
+    plant_cfg = paper_plant(wind=cfg.wind, step_s=cfg.step_s)
+    plant_cfg = plant_cfg.replace(vehicle=plant_cfg.vehicle.replace(spin_sign=cfg.spin_sign))
+    model = paper_controller_model() if cfg.model_errors else plant_cfg.vehicle
+    ctl = TricopterController(model.replace(spin_sign=cfg.spin_sign), ControllerGains(),
+                              rate_hz=cfg.control_rate_hz)
+    res, timing = run_closed_loop(plant_cfg, ctl, Figure8Roll(), initial_state(), cfg.duration_s,
+                                  progress=progress, chunk_s=chunk_s, desc="paper-fig2")
+    metrics: dict[str, object] = {"scenario": "paper-fig2", **timing,
+                                  "control_rate_hz": cfg.control_rate_hz, "plant_step_s": cfg.step_s,
+                                  "wind": cfg.wind, "spin_sign": cfg.spin_sign, "model_errors": cfg.model_errors}
+    metrics.update(paper_metrics(res.t, res.series))
+    res.metrics = metrics
+    return res
 
 
 LOG_COLUMNS_DOC = """\
