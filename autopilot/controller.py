@@ -138,3 +138,33 @@ class TricopterController:
         """VA torques (9,) for state y (34,) and reference ref (19,). Returns an internal buffer."""
         control_step(y, ref, self.kernel, self.mem, self.dt, self.u, self.aux)
         return self.u
+
+    def hold_vas(self, y: NDArray[np.float64], spin_rad_s: float) -> NDArray[np.float64]:
+        """Ground use: VAs held along body +e3, propellers at spin_rad_s (signed). Resets the
+        pose loop's memory, so the next update() starts afresh."""
+        self.mem[:] = 0.0
+        va_hold_step(y, self.kernel, spin_rad_s, self.u)
+        return self.u
+
+
+@njit(cache=True, nogil=True)
+def va_hold_step(y, C: ControllerKernel, spin, u):
+    """Vectoring only, for the ground: every VA points along the body's +e3 and spins at `spin`
+    (rad/s, signed; 0 brakes the propellers). Used while disarmed (gimbals hold, rotors stopped)
+    and armed idle (rotors at idle speed); no pose control."""
+    Q = v3.quat_to_rot((y[3], y[4], y[5], y[6]))
+    w = _r3(y, 10)
+    Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))
+    p = (0.0, 0.0, C.d)
+    qd = (0.0, 0.0, 1.0)
+    bwd = v3.scale(spin, qd)
+    for i in range(3):
+        o = 13 + 7 * i
+        Qi = v3.quat_to_rot((y[o], y[o + 1], y[o + 2], y[o + 3]))
+        wi = _r3(y, o + 4)
+        bp = (C.b_p[i, 0], C.b_p[i, 1], C.b_p[i, 2])
+        a_hat = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))
+        ui, _ = vectoring_torque(Qi, wi, w, qd, bwd, (0.0, 0.0, 0.0), a_hat, Qt_gp, C)
+        u[3 * i] = ui[0]
+        u[3 * i + 1] = ui[1]
+        u[3 * i + 2] = ui[2]

@@ -3,8 +3,7 @@
 A sample is the 19-float reference of :mod:`autopilot.controller`:
 x_d (3), v_d (3), a_d (3) in I_R; q_d (4, w x y z, Q_d base -> world); b_omega_d (3) and
 b_omega_d' (3) in the desired body frame (dQ_d/dt = Q_d S(b_omega_d)).
-(9) needs x_d to its second derivative and Q_d to its second; jerk is also provided where a
-trajectory has it, for smoothness checks.
+(9) needs x_d to its second derivative and Q_d to its second.
 """
 
 from __future__ import annotations
@@ -59,8 +58,9 @@ class Figure8Roll:
         a = np.column_stack([-self.a_x * self.w_x ** 2 * np.sin(self.w_x * t),
                              -self.a_y * self.w_y ** 2 * np.sin(self.w_y * t), z])
         rate = 2.0 * math.pi / self.rot_period_s
-        R = np.stack([so3.q_r(0.0, rate * tk, 0.0) for tk in t]) if n < 64 else \
-            _rot_y_stack(-rate * t)
+        # Q_r(0, g, 0) = R_y(-g); one vectorised path for any n, so a process that samples one
+        # instant gets bit-identical references to a run that samples them all at once.
+        R = _rot_y_stack(-rate * t)
         w = np.tile([0.0, -rate, 0.0], (n, 1))
         return pack_reference(x, v, a, R, w, np.zeros((n, 3)))
 

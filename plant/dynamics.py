@@ -9,8 +9,8 @@ generalised speeds nu = [v; b_omega; m_omega_1; m_omega_2; m_omega_3] this gives
 with a symmetric positive-definite mass matrix of arrow structure: the 6x6 base block couples to
 each VA's 3x3 block, and the VA blocks M_ii = J_p - m_p S(p)^2 are constant. The printed (A5) is
 not used (errata E2, E3). We solve by block elimination (Schur complement on the base block), so
-one derivative costs a 6x6 Cholesky and a few 3x3 products, with no allocation but two scratch
-arrays.
+one derivative costs a 6x6 Cholesky and a few 3x3 products on register tuples, plus five small
+scratch arrays.
 """
 
 from __future__ import annotations

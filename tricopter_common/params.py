@@ -74,6 +74,11 @@ class _Validated:
         for k, v in data.items():
             sub = _NESTED.get((cls.__name__, k))
             kwargs[k] = sub.from_dict(v, f"{prefix or cls.__name__}.{k}") if sub and isinstance(v, dict) else v
+        missing = [f.name for f in known.values()
+                   if f.name not in kwargs and f.default is dataclasses.MISSING
+                   and f.default_factory is dataclasses.MISSING]
+        if missing:
+            raise ParameterError(f"{prefix or cls.__name__}: missing field(s) {missing}")
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
@@ -110,9 +115,11 @@ class VehicleParams(_Validated):
     J_p: Any  # VA inertia about its CM in I_i [kg m^2]
     g: float = 9.81  # [m/s^2]
     rho: float = 1.225  # air density [kg/m^3]
-    # Propeller spin sign along e_i3 (paper-notes E10): -1 makes M_p = +b_T F_p oppose the spin,
-    # i.e. a dissipative propeller. +1 is the energy-injecting reading of the printed model.
-    spin_sign: int = -1
+    # Propeller spin sign along e_i3 (paper-notes E10), i.e. the direction the motors drive the
+    # propellers; the plant's physics does not read it (f ~ w3^2, M_p = +b_T F_p either way), the
+    # autopilot's model does. +1 is the printed model (M_p pushes along the spin: it injects
+    # power); -1 is a dissipative propeller (the SITL vehicle). docs/model.md "Spin sign".
+    spin_sign: int = 1
 
     def __post_init__(self) -> None:
         n = "VehicleParams"
@@ -166,8 +173,9 @@ class ActuatorLimits(_Validated):
 
     enabled: bool = False
     gimbal_torque_max_nm: float = 0.5  # |u_1|, |u_2| per VA
-    spin_torque_max_nm: float = 0.15  # |u_3|: motor drive torque
-    rotor_speed_max_rad_s: float = 1100.0  # |w_3|; thrust max = b_F w_max^2
+    spin_torque_max_nm: float = 0.15  # |u_3|: motor drive torque (prop drag at 170 rad/s: 0.073)
+    # |w_3|: 170 rad/s gives 9.85 N per rotor with the paper's b_F, a thrust-to-weight of 2.55.
+    rotor_speed_max_rad_s: float = 170.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -185,7 +193,11 @@ class GroundContact(_Validated):
     """
 
     enabled: bool = False
-    feet_b: Any = ((0.097, -0.056, -0.15), (0.0, 0.112, -0.15), (-0.097, -0.056, -0.15))
+    # Three landing-gear feet under the arm tips (tip-over at atan(0.112 / 0.15) = 37 deg), and
+    # the three arm tips themselves, so a vehicle that does tip over rests on its arms instead of
+    # sinking through the ground.
+    feet_b: Any = ((0.194, -0.112, -0.15), (0.0, 0.224, -0.15), (-0.194, -0.112, -0.15),
+                   (0.194, -0.112, 0.0), (0.0, 0.224, 0.0), (-0.194, -0.112, 0.0))
     stiffness_n_m: float = 2.0e4
     damping_n_s_m: float = 300.0
     friction_mu: float = 0.6
@@ -195,7 +207,10 @@ class GroundContact(_Validated):
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ParameterError(f"GroundContact.enabled: must be a bool, got {self.enabled!r}")
-        feet = np.array(self.feet_b, dtype=float)
+        try:
+            feet = np.array(self.feet_b, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"GroundContact.feet_b: expected (n, 3) numbers, got {self.feet_b!r}") from exc
         if feet.ndim != 2 or feet.shape[1] != 3 or not 1 <= feet.shape[0] <= 6:
             raise ParameterError(f"GroundContact.feet_b: expected (n, 3) with 1 <= n <= 6, got {feet.shape}")
         _set(self, "feet_b", _arr("GroundContact.feet_b", feet, feet.shape))
@@ -272,6 +287,20 @@ class WindParams(_Validated):
 
 
 @dataclass(frozen=True, eq=False)
+class HomePosition(_Validated):
+    """Where world (0, 0, 0) is on the Earth, for the MAVLink edge (PX4 SITL's default home)."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0  # AMSL of the ground at the world origin
+
+    def __post_init__(self) -> None:
+        _set(self, "lat_deg", _num("HomePosition.lat_deg", self.lat_deg, lo=-90.0, lo_open=False, hi=90.0))
+        _set(self, "lon_deg", _num("HomePosition.lon_deg", self.lon_deg, lo=-180.0, lo_open=False, hi=180.0))
+        _set(self, "alt_m", _num("HomePosition.alt_m", self.alt_m, lo=-500.0, hi=9000.0))
+
+
+@dataclass(frozen=True, eq=False)
 class PlantConfig(_Validated):
     """Everything the plant process needs: truth vehicle, options and the integrator step."""
 
@@ -280,6 +309,7 @@ class PlantConfig(_Validated):
     contact: GroundContact = field(default_factory=GroundContact)
     noise: SensorNoise = field(default_factory=SensorNoise)
     wind: WindParams = field(default_factory=lambda: WindParams(kind="calm"))
+    home: HomePosition = field(default_factory=HomePosition)
     # RK4 step. 0.5 ms: the VA loop's closed-loop poles sit near 144 and 300 1/s with nutation up to
     # 300 rad/s in the paper's transient; 0.5 ms reproduces the 0.25 ms transient, 1 ms moves its
     # peaks by ~1 % (docs/model.md, "Numerics").
@@ -287,7 +317,7 @@ class PlantConfig(_Validated):
 
     def __post_init__(self) -> None:
         for k, t in (("vehicle", VehicleParams), ("limits", ActuatorLimits), ("contact", GroundContact),
-                     ("noise", SensorNoise), ("wind", WindParams)):
+                     ("noise", SensorNoise), ("wind", WindParams), ("home", HomePosition)):
             if not isinstance(getattr(self, k), t):
                 raise ParameterError(f"PlantConfig.{k}: expected {t.__name__}, got {type(getattr(self, k)).__name__}")
         _set(self, "step_s", _num("PlantConfig.step_s", self.step_s, lo=0.0, hi=0.01))
@@ -299,6 +329,7 @@ _NESTED: dict[tuple[str, str], type[_Validated]] = {
     ("PlantConfig", "contact"): GroundContact,
     ("PlantConfig", "noise"): SensorNoise,
     ("PlantConfig", "wind"): WindParams,
+    ("PlantConfig", "home"): HomePosition,
 }
 
 # --- Section V ---------------------------------------------------------------------------------
@@ -328,6 +359,11 @@ def paper_plant(wind: bool = True, step_s: float = 0.0005) -> PlantConfig:
     """Section V: no contact, no limits, no noise; the fresh-breeze wind unless ``wind`` is False."""
     return PlantConfig(vehicle=paper_vehicle(), wind=WindParams(kind="fresh_breeze" if wind else "calm"),
                        step_s=step_s)
+
+
+def sitl_vehicle() -> VehicleParams:
+    """The SITL vehicle: Section V's, with dissipative propellers (spin_sign -1)."""
+    return paper_vehicle(spin_sign=-1)
 
 
 def sitl_plant(wind: bool = False, step_s: float = 0.0005) -> PlantConfig:

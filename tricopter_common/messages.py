@@ -1,0 +1,233 @@
+"""The message schema between the SITL processes: versioned, binary, fixed layout.
+
+Every message is a 24-byte header followed by a fixed payload (numpy structured dtypes, little
+endian). The header carries the simulated time in integer nanoseconds and a sequence number, so
+every frame is stamped. :func:`decode` refuses a message of the wrong magic, version, kind or
+size, or with a non-finite float where one is required, by raising :class:`MessageError`; the
+receiving process counts and logs it (:class:`DropCounter`) and keeps running.
+
+This module is the one definition of the wire format: processes never pack bytes themselves.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+MAGIC = 0x5443  # "TC"
+VERSION = 1
+
+
+class Kind(enum.IntEnum):
+    STATE = 1
+    ACTUATOR = 2
+    SETPOINT = 3
+    COMMAND = 4
+    REPLY = 5
+    STATUS = 6
+    PLANT_STATUS = 7
+    PARAM = 8
+
+
+HEADER = np.dtype([("magic", "<u2"), ("version", "u1"), ("kind", "u1"), ("vehicle", "<u2"),
+                   ("flags", "<u2"), ("seq", "<u4"), ("pad", "<u4"), ("t_ns", "<i8")])
+assert HEADER.itemsize == 24
+
+
+class PlantMode(enum.IntEnum):
+    LOCKSTEP = 0
+    FREE_RUN = 1  # lockstep lost: time runs on, rotors stopped
+    PACED = 2
+    ACTUATOR_TIMEOUT = 3  # paced and no command within the timeout: rotors stopped
+
+
+class SetpointMask(enum.IntFlag):
+    POSITION = 1
+    ATTITUDE = 2
+    VEL_FF = 4
+    ACC_FF = 8
+
+
+class Command(enum.IntEnum):
+    """Commands on the command topic; params p[0..6] as noted."""
+
+    ARM = 1  # p0: 1 force (skip the pre-arm checks)
+    DISARM = 2  # p0: 1 force (also in the air)
+    TAKEOFF = 3  # p0: height above home [m] (<= 0: the TKO_HEIGHT parameter)
+    LAND = 4
+    SET_MODE = 5  # p0: FlightMode
+    PARAM_SET = 6  # name, p0: value
+    PARAM_GET = 7  # name
+    PARAM_LIST = 8
+    RETURN = 9  # return to home, then land
+    REPOSITION = 10  # p0..p2: position x, y, z (world, NaN: keep), p3: yaw about E3 (NaN: keep)
+
+
+class Result(enum.IntEnum):
+    """Same values as MAVLink's MAV_RESULT."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+
+
+class FlightMode(enum.IntEnum):
+    IDLE = 0  # on the ground: disarmed or armed idle
+    TAKEOFF = 1
+    HOLD = 2
+    OFFBOARD = 3
+    LAND = 4
+    RETURN = 5
+    MISSION = 6
+    TRAJECTORY = 7  # a scripted reference (the paper scenario)
+
+
+class LandedState(enum.IntEnum):
+    """Same values as MAVLink's MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+PAYLOADS: dict[Kind, np.dtype] = {
+    Kind.STATE: np.dtype([("y", "<f8", (34,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
+                          ("plant_mode", "u1"), ("pad", "u1", (7,))]),
+    Kind.ACTUATOR: np.dtype([("u", "<f8", (9,)), ("state_seq", "<u4"), ("armed", "u1"), ("pad", "u1", (3,))]),
+    Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_ff", "<f8", (3,)),
+                             ("a_ff", "<f8", (3,)), ("mask", "<u4"), ("source", "u1"), ("pad", "u1", (3,))]),
+    Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),
+                            ("params", "<f8", (7,)), ("name", "S16")]),
+    Kind.REPLY: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("result", "u1"), ("pad", "u1"),
+                          ("value", "<f8"), ("text", "S64")]),
+    Kind.STATUS: np.dtype([("mode", "u1"), ("armed", "u1"), ("landed", "u1"), ("failsafe", "u1"),
+                           ("errors", "<u4"), ("x_ref", "<f8", (3,)), ("q_ref", "<f8", (4,)),
+                           ("loop_p50_us", "<f8"), ("loop_p99_us", "<f8"), ("loop_max_us", "<f8"),
+                           ("state_age_s", "<f8"), ("dropped", "<u4"), ("rejected_setpoints", "<u4"),
+                           ("text", "S64")]),
+    Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
+                                 ("timeouts", "<u4"), ("pad2", "u1", (4,)), ("speed", "<f8"),
+                                 ("rtf", "<f8"), ("text", "S64")]),
+    Kind.PARAM: np.dtype([("index", "<u2"), ("count", "<u2"), ("pad", "u1", (4,)), ("value", "<f8"),
+                          ("min", "<f8"), ("max", "<f8"), ("name", "S16")]),
+}
+# Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
+# come first and are contiguous, so one vectorised check covers them.
+FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT}
+SIZES = {k: HEADER.itemsize + d.itemsize for k, d in PAYLOADS.items()}
+_N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in PAYLOADS[k].names
+                    if PAYLOADS[k][n].base.kind == "f") for k in FINITE_REQUIRED}
+for _k in FINITE_REQUIRED:  # the layout promise above
+    assert PAYLOADS[_k].fields[PAYLOADS[_k].names[0]][1] == 0
+    assert all(PAYLOADS[_k][n].base.kind == "f" for n in PAYLOADS[_k].names[:len(
+        [n for n in PAYLOADS[_k].names if PAYLOADS[_k][n].base.kind == "f"])])
+_HDR = struct.Struct("<HBBHHIIq")
+
+
+class MessageError(ValueError):
+    """A received message is refused; ``reason`` is a short stable key for counting."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass
+class Header:
+    kind: Kind
+    vehicle: int
+    seq: int
+    t_ns: int
+    flags: int = 0
+
+
+def new(kind: Kind) -> np.ndarray:
+    """A zeroed payload record of the kind (fill its fields, then :func:`encode`)."""
+    return np.zeros((), dtype=PAYLOADS[kind])
+
+
+def encode(kind: Kind, payload: np.ndarray | dict[str, Any] | None, *, seq: int, t_ns: int,
+           vehicle: int = 0, flags: int = 0) -> bytes:
+    """Header + payload bytes. ``payload`` is a record from :func:`new` or a dict of fields."""
+    h = np.zeros((), dtype=HEADER)
+    h["magic"], h["version"], h["kind"], h["vehicle"] = MAGIC, VERSION, int(kind), vehicle
+    h["flags"], h["seq"], h["t_ns"] = flags, seq & 0xFFFFFFFF, t_ns
+    if payload is None or isinstance(payload, dict):
+        rec = new(kind)
+        for k, v in (payload or {}).items():
+            rec[k] = v.encode()[:rec[k].dtype.itemsize] if isinstance(v, str) else v
+    else:
+        rec = payload
+    return h.tobytes() + rec.tobytes()
+
+
+def decode_header(buf: bytes | bytearray | memoryview, expect: Kind | None = None) -> Header:
+    """Check magic, version, kind and size; raises MessageError(reason)."""
+    n = len(buf)
+    if n < HEADER.itemsize:
+        raise MessageError("truncated", f"{n} bytes < header {HEADER.itemsize}")
+    magic, version, kind_i, vehicle, flags, seq, _, t_ns = _HDR.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise MessageError("bad_magic", f"0x{magic:04x}")
+    if version != VERSION:
+        raise MessageError("bad_version", f"version {version}, expected {VERSION}")
+    try:
+        kind = Kind(kind_i)
+    except ValueError:
+        raise MessageError("unknown_kind", f"kind {kind_i}") from None
+    if expect is not None and kind != expect:
+        raise MessageError("wrong_kind", f"{kind.name} on a {expect.name} topic")
+    if n != SIZES[kind]:
+        raise MessageError("bad_size", f"{kind.name} of {n} bytes, expected {SIZES[kind]}")
+    return Header(kind, vehicle, seq, t_ns, flags)
+
+
+def floats(buf: bytes | bytearray | memoryview, kind: Kind) -> np.ndarray:
+    """The checked-finite leading float block of a FINITE_REQUIRED message (a read-only view)."""
+    f = np.frombuffer(buf, dtype="<f8", count=_N_FLOATS[kind], offset=HEADER.itemsize)
+    if not np.isfinite(f).all():
+        raise MessageError("non_finite", f"{kind.name}: {int(np.count_nonzero(~np.isfinite(f)))} values")
+    return f
+
+
+def decode(buf: bytes | bytearray | memoryview, expect: Kind | None = None) -> tuple[Header, np.ndarray]:
+    """Parse and check a message; raises MessageError(reason) on anything malformed."""
+    h = decode_header(buf, expect)
+    if h.kind in FINITE_REQUIRED:
+        floats(buf, h.kind)
+    return h, np.frombuffer(buf, dtype=PAYLOADS[h.kind], count=1, offset=HEADER.itemsize)[0]
+
+
+def text(field_value: Any) -> str:
+    """A fixed-size bytes field as str."""
+    return bytes(field_value).split(b"\0", 1)[0].decode("utf-8", "replace")
+
+
+@dataclass
+class DropCounter:
+    """Counts refused messages per reason and logs the first of each reason once."""
+
+    log: logging.Logger
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, topic: str, err: MessageError) -> None:
+        key = f"{topic}:{err.reason}"
+        c = self.counts.get(key, 0)
+        self.counts[key] = c + 1
+        if c == 0:
+            self.log.warning("dropped a message on %s: %s (further drops of this kind are counted only)",
+                             topic, err)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())

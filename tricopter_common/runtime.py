@@ -1,0 +1,58 @@
+"""Process scaffolding shared by the SITL processes: logging and clean signal handling."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s", datefmt="%H:%M:%S")
+    return logging.getLogger(name)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; loops poll it (their blocking waits are bounded)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, self._handler)
+
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
+    """Sleep to `deadline` (perf_counter seconds): coarse sleep, then a short spin for accuracy."""
+    while True:
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            return
+        if left > spin_s:
+            time.sleep(left - spin_s)
+
+
+def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
+    """Atomic .npz write (temp file in the same folder, then rename)."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".rec-", suffix=".npz", dir=out.parent)
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
