@@ -130,6 +130,17 @@ class TricopterController:
     def reset(self) -> None:
         self.mem[:] = 0.0
 
+    def warm_up(self) -> None:
+        """Compile (or load from the JIT cache) the kernels now, leaving the memory reset."""
+        y = np.zeros(34)
+        for o in (3, 13, 20, 27):
+            y[o] = 1.0
+        ref = np.zeros(19)
+        ref[9] = 1.0
+        self.update(y, ref)
+        self.hold_vas(y, 0.0)
+        self.reset()
+
     def set_gains(self, gains: ControllerGains) -> None:
         self.gains = gains
         self.kernel = pack_controller(self.model, gains)

@@ -88,3 +88,29 @@ def _rot_y_stack(ang: NDArray[np.float64]) -> NDArray[np.float64]:
     R[:, 2, 0] = -s
     R[:, 2, 2] = c
     return R
+
+
+@dataclass(frozen=True)
+class Tabulated:
+    """A trajectory sampled once on the time grid t_k = k dt_ns 1e-9 (the SITL's timebase), then
+    looked up: a process sampling instant by instant gets exactly the values of a one-process run
+    that sampled the same grid at once."""
+
+    dt_ns: int
+    refs: NDArray[np.float64]
+
+    @staticmethod
+    def grid(duration_s: float, rate_hz: float) -> tuple[int, NDArray[np.float64]]:
+        dt_ns = int(round(1e9 / rate_hz))
+        n = int(round(duration_s * rate_hz)) + 1
+        return dt_ns, (np.arange(n, dtype=np.int64) * dt_ns) * 1e-9
+
+    @classmethod
+    def of(cls, traj, duration_s: float, rate_hz: float) -> "Tabulated":
+        dt_ns, t = cls.grid(duration_s, rate_hz)
+        return cls(dt_ns, traj.sample(t))
+
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        k = np.clip(np.rint(np.atleast_1d(np.asarray(t, dtype=float)) * 1e9 / self.dt_ns).astype(np.int64),
+                    0, len(self.refs) - 1)
+        return self.refs[k]

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from autopilot.config import ControllerGains, paper_controller_model
 from autopilot.controller import AUX_SIZE, TricopterController
-from autopilot.trajectories import Figure8Roll
+from autopilot.trajectories import Figure8Roll, Tabulated
 from plant.dynamics import pack_plant
 from plant.integrator import new_work
 from plant.state import make_state
@@ -84,8 +84,8 @@ def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory
     if steps < 1 or abs(ratio - steps) > 1e-6 * ratio:
         raise ParameterError(f"step_s: the control period {dt:g} s must be a whole number of plant steps")
     P = pack_plant(plant_cfg)
-    n = int(round(duration_s / dt)) + 1
-    t = np.arange(n) * dt
+    _, t = Tabulated.grid(duration_s, ctl.rate_hz)  # the SITL timebase, t_k = k dt_ns 1e-9
+    n = t.size
     refs = trajectory.sample(t)
     y = np.array(y0, dtype=float)
     log_y = np.zeros((n, 34))

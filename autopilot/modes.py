@@ -1,0 +1,411 @@
+"""Flight modes, arming, landing detection and the offboard contract: a pure state machine.
+
+Inputs: the vehicle state (sim time t [s], y), commands and setpoints. Output per update: what the
+controllers should do (hold the VAs on the ground, or fly a reference). No clock, no transport.
+
+Modes (messages.FlightMode): IDLE (on the ground; disarmed: gimbals hold, rotors stopped; armed:
+rotors at idle), TAKEOFF, HOLD, OFFBOARD, LAND, RETURN, TRAJECTORY (a scripted reference). As in
+PX4: offboard is entered only after setpoints arrived at >= 2 Hz for 1 s, and when they stop for
+COM_OF_LOSS_T the vehicle holds (or lands / returns, COM_OBL_ACT).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autopilot.params import ParamStore
+from autopilot.reference import ReferenceLimits, SmoothReference
+from tricopter_common import so3
+from tricopter_common.messages import Command, FlightMode, LandedState, Result, SetpointMask
+
+log = logging.getLogger("autopilot.modes")
+
+AUTO_DISARM_IDLE_S = 10.0  # armed on the ground without taking off: disarm (PX4 COM_DISARM_PRFLT)
+
+
+@dataclass
+class Output:
+    """What the controllers do this period: 'hold' (VAs only, spin) or 'fly' (ref)."""
+
+    kind: str
+    spin_rad_s: float = 0.0
+    ref: NDArray[np.float64] | None = None
+
+
+def level_with_yaw(R_wb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The level attitude with the heading of R_wb's body x axis (or y when x is vertical)."""
+    bx = R_wb[:, 0]
+    if math.hypot(bx[0], bx[1]) < 1e-3:
+        by = R_wb[:, 1]
+        return so3.rot_z(math.atan2(by[1], by[0]) - math.pi / 2)
+    return so3.rot_z(math.atan2(bx[1], bx[0]))
+
+
+def tilt_deg(R_wb: NDArray[np.float64]) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, R_wb[2, 2]))))
+
+
+class FlightManager:
+    """Modes and transitions of one vehicle. ``rest_height_m``: base CM height when landed."""
+
+    def __init__(self, params: ParamStore, spin_sign: int, rest_height_m: float,
+                 home_w: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        self.p = params
+        self.spin_sign = spin_sign
+        self.rest_height = rest_height_m
+        self.home = np.array(home_w, dtype=float)
+        self.mode = FlightMode.IDLE
+        self.armed = False
+        self.landed = LandedState.ON_GROUND
+        self.failsafe = 0
+        self.text = ""
+        self.ref: SmoothReference | None = None
+        self.trajectory = None  # object with sample(t) for TRAJECTORY
+        self._t = 0.0
+        self._y: NDArray[np.float64] | None = None
+        self._last_sp_t = -math.inf
+        self._stream_start = math.inf
+        self._landing_descent = False
+        self._on_ground_since: float | None = None
+        self._armed_idle_since = 0.0
+        self._land_xy: NDArray[np.float64] | None = None
+        self.rejected_setpoints = 0
+        self.events: list[str] = []
+
+    # --- helpers -------------------------------------------------------------------------------
+    def _event(self, msg: str) -> None:
+        self.text = msg[:63]
+        self.events.append(msg)
+        log.info(msg)
+
+    def limits(self, v_max: float | None = None) -> ReferenceLimits:
+        p = self.p
+        return ReferenceLimits(v_max_m_s=v_max or p["REF_V_MAX"], a_max_m_s2=p["REF_A_MAX"],
+                               j_max_m_s3=p["REF_J_MAX"], w_max_rad_s=p["REF_W_MAX"],
+                               wdot_max_rad_s2=p["REF_WDOT_MAX"])
+
+    def _pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        y = self._y
+        return y[0:3].copy(), so3.quat_to_rot(y[3:7])
+
+    def _ref_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        r = self.ref.sample(self._t)
+        return r[0:3].copy(), so3.quat_to_rot(r[9:13])
+
+    def _start_ref_from_vehicle(self, v_max: float | None = None) -> None:
+        x, R = self._pose()
+        self.ref = SmoothReference(self.limits(v_max), self._t, x, R)
+
+    def _retarget(self, x, R, v_max: float | None = None, v_ff=None, a_ff=None) -> None:
+        if self.ref is None:
+            self._start_ref_from_vehicle(v_max)
+        self.ref.limits = self.limits(v_max)
+        self.ref.set_target(self._t, x, R, v_ff=v_ff, a_ff=a_ff)
+
+    def on_ground(self) -> bool:
+        y = self._y
+        ground = self.home[2] + self.rest_height
+        return (y[2] - ground < 0.05 and float(np.linalg.norm(y[7:10])) < 0.2
+                and float(np.linalg.norm(y[10:13])) < 0.5)
+
+    # --- commands -----------------------------------------------------------------------------
+    def command(self, cmd: int, params: tuple[float, ...], t: float, y: NDArray[np.float64]) -> tuple[Result, str]:
+        """Apply a command; returns its result and a reason (empty when accepted)."""
+        self._t, self._y = t, y
+        try:
+            c = Command(cmd)
+        except ValueError:
+            return Result.UNSUPPORTED, f"unknown command {cmd}"
+        if c == Command.ARM:
+            return self._arm(force=params[0] == 1.0)
+        if c == Command.DISARM:
+            return self._disarm(force=params[0] == 1.0)
+        if c == Command.TAKEOFF:
+            return self._takeoff(params[0])
+        if c == Command.LAND:
+            return self._land()
+        if c == Command.RETURN:
+            return self._return()
+        if c == Command.REPOSITION:
+            return self._reposition(params)
+        if c == Command.SET_MODE:
+            return self.set_mode(int(params[0]))
+        return Result.UNSUPPORTED, f"{c.name} is not a flight command"
+
+    def _arm(self, force: bool) -> tuple[Result, str]:
+        if self.armed:
+            return Result.ACCEPTED, "already armed"
+        if not force:
+            if not np.all(np.isfinite(self._y)):
+                return Result.DENIED, "arming refused: state not finite"
+            if not self.on_ground():
+                return Result.DENIED, "arming refused: not on the ground"
+            tilt = tilt_deg(so3.quat_to_rot(self._y[3:7]))
+            if tilt > self.p["ARM_TILT_MAX"]:
+                return Result.DENIED, f"arming refused: tilted {tilt:.0f} deg > ARM_TILT_MAX"
+        self.armed = True
+        self.mode = FlightMode.IDLE
+        self._armed_idle_since = self._t
+        self._event("armed" + (" (forced)" if force else ""))
+        return Result.ACCEPTED, ""
+
+    def _disarm(self, force: bool) -> tuple[Result, str]:
+        if not self.armed:
+            return Result.ACCEPTED, "already disarmed"
+        if self.landed != LandedState.ON_GROUND and not self.on_ground() and not force:
+            return Result.DENIED, "disarm refused: in the air (use force to kill)"
+        self._do_disarm("disarmed" + (" (forced)" if force else ""))
+        return Result.ACCEPTED, ""
+
+    def _do_disarm(self, why: str) -> None:
+        self.armed = False
+        self.mode = FlightMode.IDLE
+        self.ref = None
+        self._event(why)
+
+    def _takeoff(self, height: float) -> tuple[Result, str]:
+        if not self.armed:
+            return Result.TEMPORARILY_REJECTED, "takeoff refused: not armed"
+        if self.landed != LandedState.ON_GROUND and self.mode != FlightMode.IDLE:
+            return Result.TEMPORARILY_REJECTED, "takeoff refused: already flying"
+        h = height if (math.isfinite(height) and height > 0) else self.p["TKO_HEIGHT"]
+        if h > 100.0:
+            return Result.DENIED, f"takeoff refused: height {h:g} m > 100 m"
+        x, R = self._pose()
+        self._start_ref_from_vehicle()
+        target = np.array([x[0], x[1], self.home[2] + self.rest_height + h])
+        self.ref.set_target(self._t, target, level_with_yaw(R))
+        self.mode = FlightMode.TAKEOFF
+        self.landed = LandedState.TAKEOFF
+        self._event(f"takeoff to {h:.2f} m")
+        return Result.ACCEPTED, ""
+
+    def _in_air_check(self) -> str:
+        if not self.armed:
+            return "not armed"
+        if self.mode == FlightMode.IDLE:
+            return "on the ground: take off first"
+        return ""
+
+    def _land(self) -> tuple[Result, str]:
+        why = self._in_air_check()
+        if why:
+            return Result.TEMPORARILY_REJECTED, f"land refused: {why}"
+        x, R = self._ref_pose()
+        self._land_xy = x[:2].copy()
+        # Level first (keeping heading and position), then descend at LND_SPEED (see update()).
+        self._retarget(x, level_with_yaw(R))
+        self.mode = FlightMode.LAND
+        self.landed = LandedState.LANDING
+        self._landing_descent = False
+        self._event("landing")
+        return Result.ACCEPTED, ""
+
+    def _return(self) -> tuple[Result, str]:
+        why = self._in_air_check()
+        if why:
+            return Result.TEMPORARILY_REJECTED, f"return refused: {why}"
+        x, R = self._ref_pose()
+        z = max(x[2], self.home[2] + self.rest_height + self.p["TKO_HEIGHT"])
+        self._retarget(np.array([self.home[0], self.home[1], z]), level_with_yaw(R))
+        self.mode = FlightMode.RETURN
+        self._event("returning home")
+        return Result.ACCEPTED, ""
+
+    def _reposition(self, params: tuple[float, ...]) -> tuple[Result, str]:
+        why = self._in_air_check()
+        if why:
+            return Result.TEMPORARILY_REJECTED, f"reposition refused: {why}"
+        x, R = self._ref_pose()
+        tgt = np.array([params[i] if math.isfinite(params[i]) else x[i] for i in range(3)])
+        why = self._envelope(tgt)
+        if why:
+            return Result.DENIED, f"reposition refused: {why}"
+        if math.isfinite(params[3]):
+            R = so3.rot_z(params[3]) @ level_with_yaw(R).T @ R
+        self._retarget(tgt, R)
+        self.mode = FlightMode.HOLD
+        self._event("reposition")
+        return Result.ACCEPTED, ""
+
+    def set_mode(self, mode: int) -> tuple[Result, str]:
+        try:
+            m = FlightMode(mode)
+        except ValueError:
+            return Result.UNSUPPORTED, f"unknown mode {mode}"
+        if m == self.mode:
+            return Result.ACCEPTED, ""
+        if m == FlightMode.TAKEOFF:
+            return self._takeoff(float("nan"))
+        if m == FlightMode.LAND:
+            return self._land()
+        if m == FlightMode.RETURN:
+            return self._return()
+        if m == FlightMode.HOLD:
+            why = self._in_air_check()
+            if why:
+                return Result.TEMPORARILY_REJECTED, f"hold refused: {why}"
+            x, R = self._ref_pose()
+            self._retarget(x, R)
+            self.mode = FlightMode.HOLD
+            self._event("hold")
+            return Result.ACCEPTED, ""
+        if m == FlightMode.OFFBOARD:
+            why = self._in_air_check()
+            if why:
+                return Result.TEMPORARILY_REJECTED, f"offboard refused: {why}"
+            if not self.offboard_stream_ok():
+                return Result.TEMPORARILY_REJECTED, "offboard refused: no setpoint stream (>= 2 Hz for 1 s)"
+            self.mode = FlightMode.OFFBOARD
+            self._event("offboard")
+            return Result.ACCEPTED, ""
+        if m == FlightMode.IDLE:
+            return Result.DENIED, "use land or disarm"
+        return Result.UNSUPPORTED, f"mode {m.name} not supported"
+
+    # --- setpoints ----------------------------------------------------------------------------
+    def offboard_stream_ok(self) -> bool:
+        """PX4's rule: setpoints have arrived at >= 2 Hz (no gap over 0.5 s) for at least 1 s."""
+        return self._t - self._last_sp_t <= 0.5 and self._t - self._stream_start >= 1.0
+
+    def _envelope(self, x: NDArray[np.float64]) -> str:
+        d = float(np.linalg.norm(x - self.home))
+        if d > self.p["SP_POS_MAX"]:
+            return f"{d:.0f} m from home > SP_POS_MAX"
+        if x[2] - self.home[2] < self.p["SP_ALT_MIN"]:
+            return f"height {x[2] - self.home[2]:.2f} m < SP_ALT_MIN"
+        return ""
+
+    def setpoint(self, mask: int, x_w, q_wb, v_ff, a_ff, t: float, y: NDArray[np.float64],
+                 apply: bool = True) -> str:
+        """Take an offboard pose setpoint; returns '' or the reason it was rejected.
+
+        apply=False checks it and counts it for the stream rule, without replanning (used for all
+        but the newest of several queued setpoints)."""
+        self._t, self._y = t, y
+        why = ""
+        vals = np.concatenate([np.ravel(x_w), np.ravel(q_wb), np.ravel(v_ff), np.ravel(a_ff)])
+        if not np.all(np.isfinite(vals)):
+            why = "non-finite setpoint"
+        elif not mask & (SetpointMask.POSITION | SetpointMask.ATTITUDE):
+            why = "setpoint has neither position nor attitude"
+        elif mask & SetpointMask.POSITION and self._envelope(np.asarray(x_w, float)):
+            why = "setpoint outside the envelope: " + self._envelope(np.asarray(x_w, float))
+        elif mask & SetpointMask.ATTITUDE and abs(float(np.linalg.norm(q_wb)) - 1.0) > 1e-3:
+            why = f"attitude quaternion norm {float(np.linalg.norm(q_wb)):.4f} != 1"
+        if why:
+            self.rejected_setpoints += 1
+            self._event("setpoint rejected: " + why)
+            return why
+        if t - self._last_sp_t > 0.5:
+            self._stream_start = t
+        self._last_sp_t = t
+        if apply and self.mode == FlightMode.OFFBOARD:
+            xt, Rt = self.ref.target if self.ref is not None else self._pose()
+            x = np.asarray(x_w, float) if mask & SetpointMask.POSITION else xt
+            R = so3.quat_to_rot(so3.quat_normalize(q_wb)) if mask & SetpointMask.ATTITUDE else Rt
+            vf = np.asarray(v_ff, float) if mask & SetpointMask.VEL_FF else None
+            af = np.asarray(a_ff, float) if mask & SetpointMask.ACC_FF else None
+            if self._same_target(x, R, vf, af):
+                return ""  # a repeated setpoint (MAVSDK streams the same one at 20 Hz): nothing to replan
+            try:
+                self._retarget(x, R, v_ff=vf, a_ff=af)
+                self._last_apply = (np.array(x, float), np.array(R, float),
+                                    None if vf is None else vf.copy(), None if af is None else af.copy())
+            except ValueError as exc:
+                self.rejected_setpoints += 1
+                self._event(f"setpoint rejected: {exc}")
+                return str(exc)
+        return ""
+
+    def _same_target(self, x, R, vf, af) -> bool:
+        last = getattr(self, "_last_apply", None)
+        if last is None or self.ref is None:
+            return False
+        lx, lR, lv, la = last
+        xt, Rt = self.ref.target
+        same = lambda a, b: (a is None and b is None) or (a is not None and b is not None and np.allclose(a, b, atol=1e-9, rtol=0))
+        return (np.allclose(x, lx, atol=1e-9, rtol=0) and np.allclose(R, lR, atol=1e-9, rtol=0) and same(vf, lv)
+                and same(af, la) and np.allclose(xt, lx, atol=1e-6, rtol=0))
+
+    # --- periodic -----------------------------------------------------------------------------
+    def update(self, t: float, y: NDArray[np.float64]) -> Output:
+        """Transitions that depend on time and state; what to do this period."""
+        self._t, self._y = t, y
+        m = self.mode
+        if m == FlightMode.TRAJECTORY:
+            return Output("fly", ref=self.trajectory.sample(t)[0])
+        if m == FlightMode.IDLE or not self.armed:
+            if self.armed and t - self._armed_idle_since > AUTO_DISARM_IDLE_S:
+                self._do_disarm(f"auto-disarmed: idle {AUTO_DISARM_IDLE_S:g} s without takeoff")
+            self.landed = LandedState.ON_GROUND
+            spin = self.spin_sign * self.p["IDLE_SPIN"] if self.armed else 0.0
+            return Output("hold", spin_rad_s=spin)
+        ref = self.ref.sample(t)
+        if m == FlightMode.TAKEOFF:
+            if self.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.15:
+                self.landed = LandedState.IN_AIR
+                self.mode = FlightMode.HOLD
+                self._event("takeoff complete: hold")
+            elif y[2] - self.home[2] - self.rest_height > 0.1:
+                self.landed = LandedState.TAKEOFF
+        elif m == FlightMode.OFFBOARD:
+            if t - self._last_sp_t > self.p["COM_OF_LOSS_T"]:
+                act = int(self.p["COM_OBL_ACT"])
+                self._event(f"offboard lost ({t - self._last_sp_t:.2f} s without setpoints)")
+                if act == 1:
+                    self._land()
+                elif act == 2:
+                    self._return()
+                else:
+                    self.set_mode(FlightMode.HOLD)
+                ref = self.ref.sample(t)
+        elif m == FlightMode.RETURN:
+            if self.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.3:
+                self._land()
+                ref = self.ref.sample(t)
+        elif m == FlightMode.LAND:
+            ref = self._update_land(t, y, ref)
+            if not self.armed:
+                return Output("hold", spin_rad_s=0.0)
+        if m in (FlightMode.HOLD, FlightMode.OFFBOARD, FlightMode.RETURN):
+            self.landed = LandedState.IN_AIR
+        return Output("fly", ref=ref)
+
+    def _update_land(self, t: float, y: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self._landing_descent and self.ref.settled(t):
+            # level: now descend below the ground so touchdown is certain; the reference's speed
+            # limit is the landing speed
+            x, R = self._ref_pose()
+            below = self.home[2] + self.rest_height - 0.5
+            self._retarget(np.array([x[0], x[1], below]), R, v_max=self.p["LND_SPEED"])
+            self._landing_descent = True
+            ref = self.ref.sample(t)
+        if self._landing_descent and self.on_ground():
+            if self._on_ground_since is None:
+                self._on_ground_since = t
+            elif t - self._on_ground_since >= self.p["LND_DET_T"]:
+                self._on_ground_since = None
+                self.landed = LandedState.ON_GROUND
+                self._do_disarm("landed: disarmed")
+        else:
+            self._on_ground_since = None
+        return ref
+
+    def fail(self, reason: str, code: int = 1) -> None:
+        """A failsafe outside this object's knowledge (state loss): disarm, say why."""
+        self.failsafe = code
+        if self.armed:
+            self._do_disarm(f"failsafe: {reason}: disarmed")
+        else:
+            self._event(f"failsafe: {reason}")
+
+    def clear_failsafe(self) -> None:
+        if self.failsafe:
+            self.failsafe = 0
+            self._event("failsafe cleared")

@@ -1,0 +1,289 @@
+"""`tricopter-autopilot`: flight modes, references and the paper's controllers on the plant's time.
+
+It answers every plant state with one actuator command (same sequence number), so the plant can
+run in lockstep. The control loop runs at the rate of the states (1 kHz): the vectoring loops
+need >= 500 Hz for the paper's gains, and allocation and pose control run in the same update at
+the same rate, because (8)'s output is what the VA loops track: holding it for several VA
+periods would put a zero-order-hold lag inside the fastest loop, and the whole update costs only
+a few microseconds (bench/sim_speed.py).
+
+Commands and setpoints are applied between states, on the state's simulated time. State loss
+(no state within COM_STATE_TO of wall clock) is a failsafe: the vehicle is disarmed (the plant
+stops the rotors anyway when commands stop) and the reason is logged and published.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autopilot.config import ControllerGains
+from autopilot.controller import TricopterController
+from autopilot.modes import FlightManager
+from autopilot.params import SPECS, ParamError, ParamStore
+from tricopter_common import messages as msg
+from tricopter_common import topics
+from tricopter_common.messages import Command, FlightMode, Result
+from tricopter_common.params import GroundContact, VehicleParams, paper_model_errors, paper_vehicle, sitl_vehicle
+from tricopter_common.runtime import StopFlag, setup_logging, write_npz
+from tricopter_common.transport import add_zenoh_args, options_from_args
+
+
+def gains_from(params: ParamStore) -> ControllerGains:
+    p = params
+    return ControllerGains(K_Q=(p["ATT_KQ_X"], p["ATT_KQ_Y"], p["ATT_KQ_Z"]),
+                           K_omega=(p["ATT_KW_X"], p["ATT_KW_Y"], p["ATT_KW_Z"]), k_x=p["POS_KX"],
+                           k_v=p["POS_KV"], gamma=p["VA_GAMMA"], Lambda=p["VA_LAMBDA"], eta=p["VA_ETA"])
+
+
+class Autopilot:
+    """The process's pure core: state in, actuator torques out; commands and setpoints."""
+
+    def __init__(self, model: VehicleParams, params: ParamStore, rate_hz: float, rest_height_m: float) -> None:
+        self.params = params
+        self.ctl = TricopterController(model, gains_from(params), rate_hz)
+        self.fm = FlightManager(params, model.spin_sign, rest_height_m)
+        self._pver = params.version
+        self.t = 0.0
+        self.y: NDArray[np.float64] | None = None
+
+    def on_state(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        self.t, self.y = t, y
+        if self.params.version != self._pver:
+            self._pver = self.params.version
+            self.ctl.set_gains(gains_from(self.params))
+        out = self.fm.update(t, y)
+        if out.kind == "hold":
+            return self.ctl.hold_vas(y, out.spin_rad_s)
+        return self.ctl.update(y, out.ref)
+
+    def command(self, cmd: int, p: tuple[float, ...], name: str) -> tuple[Result, str, float]:
+        """(result, text, value). Parameter commands here; flight commands to the FlightManager."""
+        if cmd == Command.PARAM_SET:
+            try:
+                v = self.params.set(name, p[0])
+                return Result.ACCEPTED, name, v
+            except ParamError as exc:
+                return Result.DENIED, str(exc), self.params.values.get(name, math.nan)
+        if cmd == Command.PARAM_GET:
+            if name not in self.params.values:
+                return Result.DENIED, f"unknown parameter {name!r}", math.nan
+            return Result.ACCEPTED, name, self.params[name]
+        if cmd == Command.PARAM_LIST:
+            return Result.ACCEPTED, f"{len(SPECS)} parameters", float(len(SPECS))
+        if self.y is None:
+            return Result.TEMPORARILY_REJECTED, "no plant state yet", math.nan
+        r, text = self.fm.command(cmd, p, self.t, self.y)
+        return r, text, math.nan
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="tricopter-autopilot", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--vehicle-id", type=int, default=0)
+    p.add_argument("--preset", choices=("sitl", "paper"), default="sitl",
+                   help="the autopilot's model: sitl (dissipative propellers) or paper (Section V, +1 spin)")
+    p.add_argument("--model-errors", action="store_true",
+                   help="apply Section V's parameter errors to the autopilot's model")
+    p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]; must match the plant's")
+    p.add_argument("--params", default=None, metavar="JSON", help="parameter file (read, and written on every set)")
+    p.add_argument("--trajectory", choices=("paper-fig2",), default=None,
+                   help="fly a scripted reference from t = 0 (armed, no checks): the paper scenario")
+    p.add_argument("--duration", type=float, default=210.0, help="length of the --trajectory [s]")
+    p.add_argument("--record", default=None, metavar="NPZ", help="write t, u, diagnostics of every update at exit")
+    p.add_argument("--log-level", default="INFO")
+    add_zenoh_args(p)
+    args = p.parse_args(argv)
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        p.error(f"--rate must be finite and > 0, got {args.rate}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    vid = args.vehicle_id
+    log = setup_logging(f"autopilot[{vid}]", args.log_level)
+    try:
+        params = ParamStore(args.params)
+    except ParamError as exc:
+        log.error("%s", exc)
+        return 2
+    truth = paper_vehicle() if args.preset == "paper" else sitl_vehicle()
+    model = truth.with_errors(paper_model_errors()) if args.model_errors else truth
+    contact = GroundContact()
+    ap = Autopilot(model, params, args.rate, contact.ground_z_m - float(np.min(contact.feet_b[:, 2])))
+    if args.trajectory == "paper-fig2":
+        from autopilot.trajectories import Figure8Roll, Tabulated
+
+        ap.fm.trajectory = Tabulated.of(Figure8Roll(), args.duration, args.rate)
+        ap.fm.mode = FlightMode.TRAJECTORY
+        ap.fm.armed = True
+    # JIT-load the kernels before subscribing, so the first state is answered at once
+    ap.ctl.warm_up()
+    import zenoh
+
+    stop = StopFlag()
+    session = zenoh.open(options_from_args(args, vid, "autopilot").build())
+    pub_act = session.declare_publisher(topics.ACTUATOR.key(vid), express=True)
+    pub_status = session.declare_publisher(topics.STATUS.key(vid))
+    pub_reply = session.declare_publisher(topics.REPLY.key(vid))
+    pub_param = session.declare_publisher(topics.PARAM.key(vid))
+    q_state: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+    q_events: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    subs = [
+        session.declare_subscriber(topics.STATE.key(vid),
+                                   lambda s: q_state.put((time.perf_counter(), s.payload.to_bytes()))),
+        session.declare_subscriber(topics.COMMAND.key(vid), lambda s: q_events.put(("command", s.payload.to_bytes()))),
+        session.declare_subscriber(topics.SETPOINT.key(vid), lambda s: q_events.put(("setpoint", s.payload.to_bytes()))),
+    ]
+    drops = msg.DropCounter(log)
+    replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
+    act = msg.new(msg.Kind.ACTUATOR)
+    loop_us: deque[float] = deque(maxlen=2000)
+    rec_t: list[float] = []
+    rec_u: list[NDArray] = []
+    rec_aux: list[NDArray] = []
+    last_state_wall = time.perf_counter()
+    last_status_wall = 0.0
+    last_seq = -1
+    state_lost = False
+    log.info("vehicle %d: %s model%s, %g Hz; waiting for states on %s", vid, args.preset,
+             " with Section V's errors" if args.model_errors else "", args.rate, topics.STATE.key(vid))
+
+    def publish_status(t_ns: int) -> None:
+        fm = ap.fm
+        ref = fm.ref.sample(ap.t) if fm.ref is not None else None
+        lu = np.array(loop_us) if loop_us else np.zeros(1)
+        pub_status.put(msg.encode(msg.Kind.STATUS, {
+            "mode": int(fm.mode), "armed": int(fm.armed), "landed": int(fm.landed), "failsafe": fm.failsafe,
+            "x_ref": ref[0:3] if ref is not None else np.full(3, np.nan),
+            "q_ref": ref[9:13] if ref is not None else np.full(4, np.nan),
+            "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
+            "loop_max_us": float(lu.max()), "state_age_s": time.perf_counter() - last_state_wall,
+            "dropped": drops.total, "rejected_setpoints": fm.rejected_setpoints, "text": fm.text,
+        }, seq=max(last_seq, 0), t_ns=t_ns, vehicle=vid))
+
+    def handle_event(kind: str, b: bytes, apply: bool = True) -> None:
+        if kind == "command":
+            try:
+                h, rec = msg.decode(b, msg.Kind.COMMAND)
+            except msg.MessageError as exc:
+                drops.drop(topics.COMMAND.name, exc)
+                return
+            cmd, rid = int(rec["command"]), int(rec["request_id"])
+            if rid in replied:  # a resend: answer again, do not run it twice
+                pub_reply.put(replied[rid])
+                return
+            name = msg.text(rec["name"])
+            p = tuple(float(v) for v in rec["params"])
+            r, text, value = ap.command(cmd, p, name)
+            if cmd in (Command.PARAM_GET, Command.PARAM_SET, Command.PARAM_LIST):
+                names = [s.name for s in SPECS] if cmd == Command.PARAM_LIST else ([name] if name in params.values else [])
+                for nm in names:
+                    spec = next(s for s in SPECS if s.name == nm)
+                    pub_param.put(msg.encode(msg.Kind.PARAM, {
+                        "index": [s.name for s in SPECS].index(nm), "count": len(SPECS), "value": params[nm],
+                        "min": spec.lo, "max": spec.hi, "name": nm}, seq=rid, t_ns=int(ap.t * 1e9), vehicle=vid))
+            if r != Result.ACCEPTED:
+                log.info("command %d refused (%s): %s", cmd, r.name, text)
+            reply = msg.encode(msg.Kind.REPLY, {"request_id": rid, "command": cmd, "result": int(r),
+                                                "value": value, "text": text}, seq=rid, t_ns=int(ap.t * 1e9), vehicle=vid)
+            replied[rid] = reply
+            while len(replied) > 64:
+                replied.pop(next(iter(replied)))
+            pub_reply.put(reply)
+            publish_status(int(ap.t * 1e9))
+        else:
+            try:
+                h, rec = msg.decode(b, msg.Kind.SETPOINT)
+            except msg.MessageError as exc:
+                drops.drop(topics.SETPOINT.name, exc)
+                ap.fm.rejected_setpoints += 1
+                ap.fm.text = f"setpoint rejected: {exc}"[:63]
+                publish_status(int(ap.t * 1e9))
+                return
+            if ap.y is None:
+                return
+            why = ap.fm.setpoint(int(rec["mask"]), rec["x_w"], rec["q_wb"], rec["v_ff"], rec["a_ff"], ap.t, ap.y,
+                                 apply=apply)
+            if why:
+                publish_status(int(ap.t * 1e9))
+
+    try:
+        while not stop:
+            try:
+                t_rx, b = q_state.get(timeout=0.02)
+            except queue.Empty:
+                b = None
+            # Commands (in order) and setpoints (only the newest of those queued: a stream of
+            # setpoints must never back up behind the control loop), before the next update.
+            sps: list[bytes] = []
+            for _ in range(256):  # bounded per period
+                try:
+                    kind, payload = q_events.get_nowait()
+                except queue.Empty:
+                    break
+                if kind == "setpoint":
+                    sps.append(payload)
+                else:
+                    handle_event(kind, payload)
+            for i, payload in enumerate(sps):  # every one checked, the newest applied
+                handle_event("setpoint", payload, apply=i == len(sps) - 1)
+            now = time.perf_counter()
+            if b is None:
+                if not state_lost and now - last_state_wall > params["COM_STATE_TO"] and last_seq >= 0:
+                    state_lost = True
+                    ap.fm.fail(f"plant state lost ({now - last_state_wall:.2f} s)")
+                    log.error("plant state lost: no state for %.2f s (COM_STATE_TO)", now - last_state_wall)
+                    publish_status(int(ap.t * 1e9))
+                if now - last_status_wall > 0.5:
+                    publish_status(int(ap.t * 1e9))
+                    last_status_wall = now
+                continue
+            try:
+                h = msg.decode_header(b, msg.Kind.STATE)
+                y = np.array(msg.floats(b, msg.Kind.STATE)[:34])
+            except msg.MessageError as exc:
+                drops.drop(topics.STATE.name, exc)
+                continue
+            if state_lost or h.seq < last_seq:
+                # the plant came back (or restarted): start afresh from what it says now
+                log.info("plant state back at t=%.3f s (seq %d)", h.t_ns * 1e-9, h.seq)
+                state_lost = False
+                ap.fm.clear_failsafe()
+                ap.ctl.reset()
+            last_state_wall = now
+            last_seq = h.seq
+            t = h.t_ns * 1e-9
+            u = ap.on_state(t, y)
+            act["u"] = u
+            act["state_seq"] = h.seq
+            act["armed"] = int(ap.fm.armed)
+            pub_act.put(msg.encode(msg.Kind.ACTUATOR, act, seq=h.seq, t_ns=h.t_ns, vehicle=vid))
+            loop_us.append((time.perf_counter() - t_rx) * 1e6)
+            if args.record:
+                rec_t.append(t)
+                rec_u.append(u.copy())
+                rec_aux.append(ap.ctl.aux.copy())
+            if now - last_status_wall > 0.1:
+                publish_status(h.t_ns)
+                last_status_wall = now
+    finally:
+        log.info("stopping; %d messages dropped", drops.total)
+        if args.record:
+            write_npz(args.record, t=np.array(rec_t), u=np.array(rec_u), aux=np.array(rec_aux))
+        for s in subs:
+            s.undeclare()
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

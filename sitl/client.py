@@ -1,0 +1,189 @@
+"""A small Zenoh client of one vehicle: commands with replies, pose setpoints, status, telemetry.
+
+For scripts, tests and benchmarks that talk to the processes directly (the MAVLink bridge is the
+way for ground stations). Every wait is bounded by a timeout.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tricopter_common import messages as msg
+from tricopter_common import so3, topics
+from tricopter_common.messages import Command, FlightMode, Result, SetpointMask
+from tricopter_common.transport import ZenohOptions, default_endpoint
+
+
+@dataclass
+class Reply:
+    result: Result
+    text: str
+    value: float
+
+
+class VehicleClient:
+    def __init__(self, vehicle_id: int = 0, options: ZenohOptions | None = None) -> None:
+        import zenoh
+
+        self.vid = vehicle_id
+        self.session = zenoh.open((options or ZenohOptions(connect=[default_endpoint(vehicle_id)])).build())
+        self._cmd = self.session.declare_publisher(topics.COMMAND.key(vehicle_id))
+        self._sp = self.session.declare_publisher(topics.SETPOINT.key(vehicle_id))
+        self._lock = threading.Lock()
+        self._replies: dict[int, Reply] = {}
+        self._reply_ev = threading.Condition(self._lock)
+        self._ids = itertools.count(int(time.time() * 1000) % 1_000_000)
+        self.status: dict | None = None
+        self.status_t_ns = -1
+        self.texts: list[str] = []
+        self.y: NDArray[np.float64] | None = None
+        self.t_ns = -1
+        self.plant_status: dict | None = None
+        self.params: dict[str, float] = {}
+        s = self.session
+        self._subs = [
+            s.declare_subscriber(topics.REPLY.key(vehicle_id), self._on_reply),
+            s.declare_subscriber(topics.STATUS.key(vehicle_id), self._on_status),
+            s.declare_subscriber(topics.TELEMETRY.key(vehicle_id), self._on_telemetry),
+            s.declare_subscriber(topics.PLANT_STATUS.key(vehicle_id), self._on_plant_status),
+            s.declare_subscriber(topics.PARAM.key(vehicle_id), self._on_param),
+        ]
+
+    # --- callbacks ---
+    def _on_reply(self, sample) -> None:
+        try:
+            _, r = msg.decode(sample.payload.to_bytes(), msg.Kind.REPLY)
+        except msg.MessageError:
+            return
+        with self._lock:
+            self._replies[int(r["request_id"])] = Reply(Result(int(r["result"])), msg.text(r["text"]), float(r["value"]))
+            self._reply_ev.notify_all()
+
+    def _on_status(self, sample) -> None:
+        try:
+            h, r = msg.decode(sample.payload.to_bytes(), msg.Kind.STATUS)
+        except msg.MessageError:
+            return
+        st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item()) for n in r.dtype.names if n != "text"}
+        st["text"] = msg.text(r["text"])
+        st["mode"] = FlightMode(st["mode"])
+        with self._lock:
+            self.status, self.status_t_ns = st, h.t_ns
+            if st["text"] and (not self.texts or self.texts[-1] != st["text"]):
+                self.texts.append(st["text"])
+
+    def _on_telemetry(self, sample) -> None:
+        try:
+            h = msg.decode_header(sample.payload.to_bytes(), msg.Kind.STATE)
+            y = np.array(msg.floats(sample.payload.to_bytes(), msg.Kind.STATE)[:34])
+        except msg.MessageError:
+            return
+        with self._lock:
+            self.y, self.t_ns = y, h.t_ns
+
+    def _on_plant_status(self, sample) -> None:
+        try:
+            _, r = msg.decode(sample.payload.to_bytes(), msg.Kind.PLANT_STATUS)
+        except msg.MessageError:
+            return
+        with self._lock:
+            self.plant_status = {"mode": msg.PlantMode(int(r["mode"])), "dropped": int(r["dropped"]),
+                                 "timeouts": int(r["timeouts"]), "rtf": float(r["rtf"]), "text": msg.text(r["text"])}
+
+    def _on_param(self, sample) -> None:
+        try:
+            _, r = msg.decode(sample.payload.to_bytes(), msg.Kind.PARAM)
+        except msg.MessageError:
+            return
+        with self._lock:
+            self.params[msg.text(r["name"])] = float(r["value"])
+
+    # --- requests ---
+    def command(self, cmd: Command, params: ArrayLike = (), name: str = "", timeout: float = 5.0,
+                retry_s: float = 0.5) -> Reply:
+        """Send a command and wait for its reply, resending it (same request id, so the
+        autopilot runs it once) every retry_s until the reply or the timeout."""
+        p = np.full(7, np.nan)
+        p[:len(params)] = params
+        rid = next(self._ids)
+        payload = msg.encode(msg.Kind.COMMAND, {"request_id": rid, "command": int(cmd), "params": p,
+                                                "name": name}, seq=rid, t_ns=0, vehicle=self.vid)
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while rid not in self._replies:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"no reply to {cmd.name} within {timeout} s")
+                self._cmd.put(payload)
+                self._reply_ev.wait(min(left, retry_s))
+            return self._replies.pop(rid)
+
+    def arm(self, force: bool = False) -> Reply:
+        return self.command(Command.ARM, [1.0 if force else 0.0])
+
+    def disarm(self, force: bool = False) -> Reply:
+        return self.command(Command.DISARM, [1.0 if force else 0.0])
+
+    def takeoff(self, height_m: float = float("nan")) -> Reply:
+        return self.command(Command.TAKEOFF, [height_m])
+
+    def land(self) -> Reply:
+        return self.command(Command.LAND)
+
+    def set_mode(self, mode: FlightMode) -> Reply:
+        return self.command(Command.SET_MODE, [float(mode)])
+
+    def set_param(self, name: str, value: float) -> Reply:
+        return self.command(Command.PARAM_SET, [value], name=name)
+
+    def get_param(self, name: str) -> Reply:
+        return self.command(Command.PARAM_GET, name=name)
+
+    def setpoint(self, x_w: ArrayLike | None = None, R_wb: ArrayLike | None = None,
+                 v_ff: ArrayLike | None = None, a_ff: ArrayLike | None = None) -> None:
+        mask = 0
+        rec = msg.new(msg.Kind.SETPOINT)
+        if x_w is not None:
+            rec["x_w"], mask = x_w, mask | SetpointMask.POSITION
+        if R_wb is not None:
+            rec["q_wb"], mask = so3.rot_to_quat(R_wb), mask | SetpointMask.ATTITUDE
+        else:
+            rec["q_wb"] = (1.0, 0.0, 0.0, 0.0)
+        if v_ff is not None:
+            rec["v_ff"], mask = v_ff, mask | SetpointMask.VEL_FF
+        if a_ff is not None:
+            rec["a_ff"], mask = a_ff, mask | SetpointMask.ACC_FF
+        rec["mask"] = mask
+        self._sp.put(msg.encode(msg.Kind.SETPOINT, rec, seq=0, t_ns=0, vehicle=self.vid))
+
+    def put_raw(self, topic: topics.Topic, payload: bytes) -> None:
+        """Publish arbitrary bytes on one of this vehicle's topics (for fault injection)."""
+        self.session.put(topic.key(self.vid), payload)
+
+    def wait_for(self, pred, timeout: float, poll_s: float = 0.02) -> bool:
+        """Poll pred(client) until true or timeout (wall seconds)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                ok = pred(self)
+            if ok:
+                return True
+            time.sleep(poll_s)
+        return False
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> "VehicleClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,237 @@
+"""The real plant and autopilot processes over Zenoh (loopback): lockstep, flight, failsafes, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from sitl.client import VehicleClient
+from sitl.scenario import PaperRun, run_paper
+from tests.procs import ROOT, Vehicle, wait
+from tricopter_common import messages as msg
+from tricopter_common import so3, topics
+from tricopter_common.messages import FlightMode, PlantMode, Result
+
+
+@pytest.fixture
+def vehicle_factory(tmp_path):
+    made: list[tuple[Vehicle, VehicleClient]] = []
+
+    def make(vid: int, plant_args=(), ap_args=()):
+        v = Vehicle(vid, tmp_path, list(plant_args), list(ap_args))
+        c = VehicleClient(vid)
+        made.append((v, c))
+        ok = c.wait_for(lambda c: c.status is not None and c.status["state_age_s"] < 0.3 and c.y is not None, 60)
+        assert ok, "vehicle not ready:\n" + v.logs()
+        return v, c
+
+    yield make
+    for v, c in made:
+        c.close()
+        v.stop()
+        assert not v.plant.alive() and not v.ap.alive()
+
+
+def _takeoff(c: VehicleClient, h: float = 2.0) -> None:
+    assert c.arm().result == Result.ACCEPTED
+    assert c.takeoff(h).result == Result.ACCEPTED
+    assert c.wait_for(lambda c: c.status["mode"] == FlightMode.HOLD, 60), c.texts
+
+
+def _stream(c: VehicleClient, x, R, seconds: float, period: float = 0.05) -> None:
+    """Send setpoints for `seconds` of simulated time (bounded in wall time too)."""
+    t_end = c.t_ns * 1e-9 + seconds
+    deadline = time.monotonic() + 20 * seconds + 30
+    while c.t_ns * 1e-9 < t_end and time.monotonic() < deadline:
+        c.setpoint(x, R)
+        t0 = c.t_ns
+        c.wait_for(lambda c: c.t_ns - t0 >= period * 1e9, 5.0, poll_s=0.002)
+
+
+def _att_err(c: VehicleClient, R) -> float:
+    return float(so3.psi(R, so3.quat_to_rot(c.y[3:7])))
+
+
+@pytest.mark.scenario
+def test_paper_scenario_across_processes_matches_one_process(tmp_path):
+    out = tmp_path / "scn"
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "--vehicle-id", "20", "scenario", "paper-fig2",
+                        "--out", str(out), "--no-figure", "--log-level", "WARNING"],
+                       cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stdout + r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["sim_time_s"] == pytest.approx(210.0)
+    assert m["pos_err_max_last50_m"] < 0.02
+    assert m["att_psi_max_last50"] < 1e-4
+    assert m["va_pair_psi_max_last50"] < 0.006
+    assert m["t_pos_settle_s"] < 1.0 and m["t_att_settle_s"] < 2.0
+    one = run_paper(PaperRun(), progress=False)
+    y = np.load(out / "plant.npz")["y"]
+    assert y.shape == one.y.shape
+    # same code, same order of operations: equal to round-off (in practice bit for bit)
+    assert np.max(np.abs(y - one.y)) <= 1e-9
+
+
+@pytest.mark.scenario
+def test_takeoff_roll_flip_land_with_contact_and_limits(vehicle_factory):
+    v, c = vehicle_factory(11)  # sitl preset: ground contact, actuator limits, lockstep
+    assert c.status["mode"] == FlightMode.IDLE and not c.status["armed"]
+    _takeoff(c, 2.0)
+    assert abs(c.y[2] - 2.15) < 0.05  # base CM 0.15 m above the feet
+    x = np.array([0.0, 0.0, 2.15])
+    R90 = so3.rot_x(math.pi / 2)
+    _stream(c, x, R90, 1.2)
+    assert c.set_mode(FlightMode.OFFBOARD).result == Result.ACCEPTED
+    _stream(c, x, R90, 6.0)
+    assert _att_err(c, R90) < 1e-4, c.texts
+    assert np.linalg.norm(c.y[0:3] - x) < 0.02
+    # a 180 deg yaw-pitch step: body rotated by pi about (0, 1, 1)/sqrt(2) from the 90 deg roll
+    R180 = so3.expm_so3(math.pi * np.array([0.0, 1.0, 1.0]) / math.sqrt(2)) @ R90
+    _stream(c, x, R180, 10.0)
+    assert _att_err(c, R180) < 1e-4, c.texts
+    assert np.linalg.norm(c.y[0:3] - x) < 0.05
+    assert c.land().result == Result.ACCEPTED
+    assert c.wait_for(lambda c: not c.status["armed"], 120), c.texts
+    assert abs(c.y[2] - 0.15) < 0.01
+    assert c.status["landed"] == msg.LandedState.ON_GROUND
+    assert v.plant.alive() and v.ap.alive()
+
+
+def test_arming_and_setpoints_are_refused_with_reasons(vehicle_factory):
+    v, c = vehicle_factory(12)
+    r = c.takeoff(2.0)
+    assert r.result == Result.TEMPORARILY_REJECTED and "not armed" in r.text
+    r = c.set_mode(FlightMode.OFFBOARD)
+    assert r.result == Result.TEMPORARILY_REJECTED
+    _takeoff(c, 1.0)
+    # offboard needs the stream first
+    r = c.set_mode(FlightMode.OFFBOARD)
+    assert r.result == Result.TEMPORARILY_REJECTED and "stream" in r.text
+    before = c.status["rejected_setpoints"]
+    c.setpoint([0.0, 0.0, float("nan")], np.eye(3))  # NaN: the decoder refuses it
+    c.setpoint([5000.0, 0.0, 2.0], np.eye(3))  # out of the envelope
+    assert c.wait_for(lambda c: c.status["rejected_setpoints"] >= before + 2, 10)
+    assert any("envelope" in t for t in c.texts), c.texts
+    r = c.command(msg.Command.DISARM, [0.0])
+    assert r.result == Result.DENIED and "in the air" in r.text
+    assert c.status["armed"]
+    r = c.command(999)
+    assert r.result == Result.UNSUPPORTED
+
+
+def test_parameters_are_range_checked_and_applied_live(vehicle_factory):
+    v, c = vehicle_factory(13)
+    r = c.get_param("POS_KX")
+    assert r.result == Result.ACCEPTED and r.value == 100.0
+    r = c.set_param("POS_KX", 1e9)
+    assert r.result == Result.DENIED and "outside" in r.text and r.value == 100.0
+    r = c.set_param("NO_SUCH_PARAM", 1.0)
+    assert r.result == Result.DENIED
+    r = c.set_param("POS_KX", 80.0)
+    assert r.result == Result.ACCEPTED and r.value == 80.0
+    assert c.get_param("POS_KX").value == 80.0
+    r = c.command(msg.Command.PARAM_LIST)
+    assert r.result == Result.ACCEPTED
+    assert c.wait_for(lambda c: len(c.params) >= int(r.value), 10)
+
+
+def test_bad_messages_on_every_topic_are_dropped_and_counted(vehicle_factory):
+    v, c = vehicle_factory(14)
+    _takeoff(c, 1.0)
+    good_state = msg.encode(msg.Kind.STATE, {"y": np.zeros(34)}, seq=1, t_ns=0, vehicle=14)
+    good_act = msg.encode(msg.Kind.ACTUATOR, {"u": np.zeros(9)}, seq=1, t_ns=0, vehicle=14)
+    good_cmd = msg.encode(msg.Kind.COMMAND, {"command": 1}, seq=1, t_ns=0, vehicle=14)
+    good_sp = msg.encode(msg.Kind.SETPOINT, {"q_wb": (1, 0, 0, 0), "mask": 1}, seq=1, t_ns=0, vehicle=14)
+    nan_state = bytearray(good_state)
+    nan_state[24:32] = np.array([np.nan]).tobytes()
+    nan_act = bytearray(good_act)
+    nan_act[32:40] = np.array([np.inf]).tobytes()
+    wrong_version = bytearray(good_cmd)
+    wrong_version[2] = 99
+    for topic, bad in ((topics.STATE, nan_state), (topics.STATE, good_state[:-3]), (topics.ACTUATOR, nan_act),
+                       (topics.ACTUATOR, good_act[:10]), (topics.COMMAND, wrong_version),
+                       (topics.SETPOINT, good_sp + b"x"), (topics.STATE, wrong_version),
+                       (topics.ACTUATOR, bytes(good_act[:2]) + bytes([0x99]) + bytes(good_act[3:]))):
+        c.put_raw(topic, bytes(bad))
+    assert c.wait_for(lambda c: c.status["dropped"] >= 4 and c.plant_status and c.plant_status["dropped"] >= 3, 10), \
+        (c.status, c.plant_status)
+    assert v.plant.alive() and v.ap.alive()
+    z0 = c.y[2]
+    assert c.wait_for(lambda c: c.t_ns > 0, 1)
+    t0 = c.t_ns
+    assert c.wait_for(lambda c: c.t_ns - t0 > 2e9, 30)
+    assert abs(c.y[2] - z0) < 0.02 and c.status["mode"] == FlightMode.HOLD  # still flying
+    assert "dropped a message on state" in v.ap.log() and "dropped a message on actuator" in v.plant.log()
+
+
+def test_killing_the_autopilot_stops_the_rotors_and_it_restarts_cleanly(vehicle_factory):
+    v, c = vehicle_factory(15)
+    _takeoff(c, 1.0)
+    v.ap.kill(signal.SIGKILL)
+    assert c.wait_for(lambda c: c.plant_status and c.plant_status["mode"] == PlantMode.FREE_RUN, 10)
+    assert c.wait_for(lambda c: c.y[2] < 0.2, 20), c.y[:3]  # fell: the rotors stopped
+    assert np.all(np.abs(c.y[[19, 26, 33]]) < 5.0)
+    assert "free-running, rotors stopped" in v.plant.log()
+    v.restart_autopilot()
+    assert c.wait_for(lambda c: c.plant_status["mode"] == PlantMode.LOCKSTEP and c.status is not None
+                      and c.status["state_age_s"] < 0.3, 60), v.logs()
+    assert "lockstep" in v.plant.log().split("free-running")[-1]
+    assert c.arm().result in (Result.ACCEPTED, Result.DENIED)  # answers again
+    assert v.plant.alive()
+
+
+def test_killing_the_plant_is_a_failsafe_and_it_restarts_cleanly(vehicle_factory):
+    v, c = vehicle_factory(16)
+    _takeoff(c, 1.0)
+    v.plant.kill(signal.SIGKILL)
+    assert c.wait_for(lambda c: c.status["failsafe"] != 0 and not c.status["armed"], 10), c.status
+    assert any("plant state lost" in t for t in c.texts), c.texts
+    assert "plant state lost" in v.ap.log()
+    v.restart_plant()
+    assert c.wait_for(lambda c: c.status["failsafe"] == 0 and c.status["state_age_s"] < 0.3, 60), v.logs()
+    assert c.status["mode"] == FlightMode.IDLE and not c.status["armed"]
+    assert c.arm().result == Result.ACCEPTED  # on the ground again: can fly again
+    assert v.ap.alive()
+
+
+def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "--count", "2", "--vehicle-id", "30",
+                          "--speed", "1", "--log-dir", str(tmp_path)], cwd=ROOT, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    lines: list[str] = []
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 90 and len([ln for ln in lines if "ready to arm" in ln]) < 2:
+            line = p.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+        assert len([ln for ln in lines if "ready to arm" in ln]) == 2, "".join(lines)
+        children = [int(x) for x in subprocess.run(["pgrep", "-f", "--", "--vehicle-id 3[01]"], capture_output=True,
+                                                   text=True).stdout.split()]
+        assert len(children) >= 4
+        with VehicleClient(31) as c:
+            assert c.wait_for(lambda c: c.status is not None, 10)
+            assert c.arm().result == Result.ACCEPTED
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=30)
+        assert p.returncode == 0
+        assert wait(lambda: all(not os.path.exists(f"/proc/{pid}") or
+                                open(f"/proc/{pid}/stat").read().split()[2] == "Z" for pid in children), 10)
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        subprocess.run(["pkill", "-9", "-f", "--", "--vehicle-id 3[01]"], capture_output=True)
+        p.wait(timeout=10)
