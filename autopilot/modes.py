@@ -339,7 +339,8 @@ class FlightManager:
         self._t, self._y = t, y
         m = self.mode
         if m == FlightMode.TRAJECTORY:
-            return Output("fly", ref=self.trajectory.sample(t)[0])
+            tr = self.trajectory
+            return Output("fly", ref=tr.at(t) if hasattr(tr, "at") else tr.sample(t)[0])
         if m == FlightMode.IDLE or not self.armed:
             if self.armed and t - self._armed_idle_since > AUTO_DISARM_IDLE_S:
                 self._do_disarm(f"auto-disarmed: idle {AUTO_DISARM_IDLE_S:g} s without takeoff")

@@ -19,7 +19,6 @@ import math
 import queue
 import sys
 import time
-from collections import deque
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +31,7 @@ from tricopter_common import messages as msg
 from tricopter_common import topics
 from tricopter_common.messages import Command, FlightMode, Result
 from tricopter_common.params import GroundContact, VehicleParams, paper_model_errors, paper_vehicle, sitl_vehicle
-from tricopter_common.runtime import StopFlag, setup_logging, write_npz
+from tricopter_common.runtime import StopFlag, quiet_gc, setup_logging, write_npz
 from tricopter_common.transport import add_zenoh_args, options_from_args
 
 
@@ -145,8 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     ]
     drops = msg.DropCounter(log)
     replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
-    act = msg.new(msg.Kind.ACTUATOR)
-    loop_us: deque[float] = deque(maxlen=2000)
+    enc_act = msg.FastEncoder(msg.Kind.ACTUATOR, vid)
+    loop_us = np.zeros(1000)  # ring buffer of the last 1000 loop latencies
+    n_loop = 0
     rec_t: list[float] = []
     rec_u: list[NDArray] = []
     rec_aux: list[NDArray] = []
@@ -154,13 +154,15 @@ def main(argv: list[str] | None = None) -> int:
     last_status_wall = 0.0
     last_seq = -1
     state_lost = False
+    skipped = 0  # stale states not answered because a newer one was waiting
     log.info("vehicle %d: %s model%s, %g Hz; waiting for states on %s", vid, args.preset,
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATE.key(vid))
 
     def publish_status(t_ns: int) -> None:
+        nonlocal n_loop
         fm = ap.fm
         ref = fm.ref.sample(ap.t) if fm.ref is not None else None
-        lu = np.array(loop_us) if loop_us else np.zeros(1)
+        lu = loop_us[:min(n_loop, loop_us.size)] if n_loop else np.zeros(1)
         pub_status.put(msg.encode(msg.Kind.STATUS, {
             "mode": int(fm.mode), "armed": int(fm.armed), "landed": int(fm.landed), "failsafe": fm.failsafe,
             "x_ref": ref[0:3] if ref is not None else np.full(3, np.nan),
@@ -216,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             if why:
                 publish_status(int(ap.t * 1e9))
 
+    quiet_gc()
     try:
         while not stop:
             try:
@@ -247,12 +250,25 @@ def main(argv: list[str] | None = None) -> int:
                     publish_status(int(ap.t * 1e9))
                     last_status_wall = now
                 continue
-            try:
-                h = msg.decode_header(b, msg.Kind.STATE)
-                y = np.array(msg.floats(b, msg.Kind.STATE)[:34])
-            except msg.MessageError as exc:
-                drops.drop(topics.STATE.name, exc)
+            # Behind (paced plant, busy machine)? Answer only the newest valid state: every queued
+            # one is checked (and counted if malformed), the older valid ones are skipped.
+            got = None
+            for _ in range(1000):
+                try:
+                    h = msg.decode_header(b, msg.Kind.STATE)
+                    y = np.array(msg.floats(b, msg.Kind.STATE)[:34])
+                    if got is not None:
+                        skipped += 1
+                    got = (h, y)
+                except msg.MessageError as exc:
+                    drops.drop(topics.STATE.name, exc)
+                try:
+                    t_rx, b = q_state.get_nowait()
+                except queue.Empty:
+                    break
+            if got is None:
                 continue
+            h, y = got
             if state_lost or h.seq < last_seq:
                 # the plant came back (or restarted): start afresh from what it says now
                 log.info("plant state back at t=%.3f s (seq %d)", h.t_ns * 1e-9, h.seq)
@@ -263,11 +279,11 @@ def main(argv: list[str] | None = None) -> int:
             last_seq = h.seq
             t = h.t_ns * 1e-9
             u = ap.on_state(t, y)
-            act["u"] = u
-            act["state_seq"] = h.seq
-            act["armed"] = int(ap.fm.armed)
-            pub_act.put(msg.encode(msg.Kind.ACTUATOR, act, seq=h.seq, t_ns=h.t_ns, vehicle=vid))
-            loop_us.append((time.perf_counter() - t_rx) * 1e6)
+            enc_act.rec["state_seq"] = h.seq
+            enc_act.rec["armed"] = int(ap.fm.armed)
+            pub_act.put(enc_act.pack(h.seq, h.t_ns, u))
+            loop_us[n_loop % loop_us.size] = (time.perf_counter() - t_rx) * 1e6
+            n_loop += 1
             if args.record:
                 rec_t.append(t)
                 rec_u.append(u.copy())
@@ -276,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
                 publish_status(h.t_ns)
                 last_status_wall = now
     finally:
-        log.info("stopping; %d messages dropped", drops.total)
+        log.info("stopping; %d messages dropped, %d stale states skipped", drops.total, skipped)
         if args.record:
             write_npz(args.record, t=np.array(rec_t), u=np.array(rec_u), aux=np.array(rec_aux))
         for s in subs:

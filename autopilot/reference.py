@@ -22,7 +22,7 @@ The fastest plan within the limits is taken from these families, each with one f
   integrals give the end of the blend in closed form, so for a given ``T_a`` the cruise velocity
   is parallel to ``E = y1 - y0 - T_a v0/2 - T_a^2 a0/10 - T_a^3 j0/120`` and its speed is the
   largest that respects ``v_max`` and leaves ``T_b >= 0`` (the largest is the fastest, see
-  :func:`_cruise_times`). From rest this is the straight-line ramp-cruise-ramp profile.
+  :func:`_cruise`). From rest this is the straight-line ramp-cruise-ramp profile.
 * **settle-then-cruise** (only when ``a0`` or ``j0`` is non-zero, i.e. a replan mid-ramp): the
   velocity first blends over ``T_1`` to its natural end ``v0 + 0.6 a0 T_1 + 0.15 j0 T_1^2``, which
   takes acceleration and jerk to zero without overshooting ``a0``, then the fastest
@@ -36,15 +36,18 @@ velocity 35/16 D/T: a 10 m step with the default limits takes 10.94 s, blend-cru
 (the time-optimal jerk-limited S-curve, only C^2, takes 6.25 s). For short, acceleration-limited
 steps the two coincide (sqrt(7.5 D/a) vs sqrt(7.513 D/a)).
 
-The free duration is searched on a geometric grid (100 points, 50 for settle-then-cruise), all
-candidates checked at once on samples (33 per piece), the fastest passing ones exactly in order,
-and the feasibility boundary below the best point refined by three finer grids (relative
-resolution ~1e-5). The exact check: the peaks of ``|v|``, ``|a|``, ``|j|`` of every piece are
-taken at the real roots of ``d/ds |f(s)|^2``; a plan is feasible if every peak is within
-``limit * (1 + 1e-9)``. If no candidate of any family is feasible (when the start state itself
-violates the limits, e.g. when feed-forward makes the relative start velocity exceed ``v_max``),
-the plan with the smallest worst peak/limit ratio on samples is taken: the limits are then
-exceeded, as little as this search finds.
+The free duration is searched on a geometric grid (100 points, 50 for settle-then-cruise): the
+candidates are tried in order of total duration, each first checked on samples (33 per piece,
+stopping at the first sample over a limit) and, if it passes, exactly; the first to pass both is
+the best grid point. Then the feasibility boundary below it is refined by three finer grids
+(relative resolution ~1e-5). The exact check: the peaks of ``|v|``, ``|a|``, ``|j|`` of every
+piece are taken at the real roots in [0, 1] of ``d/ds |f(s)|^2`` (isolated between the roots of
+its derivatives, recursively, and polished by safeguarded Newton steps; ``|f|^2`` is also
+evaluated at the ends, at 1/4, 1/2, 3/4 and at the roots of its second derivative); a plan is
+feasible if every peak is within ``limit * (1 + 1e-9)``. If no candidate of any family is
+feasible (when the start state itself violates the limits, e.g. when feed-forward makes the
+relative start velocity exceed ``v_max``), the plan with the smallest worst peak/limit ratio on
+samples is taken: the limits are then exceeded, as little as this search finds.
 
 Attitude: ``R(t) = R_c exp(S(phi(t)))`` with ``R_c`` the reference attitude at replanning and
 ``phi`` planned as above from ``(0, w_c, wdot_c, wddot_c + w_c x wdot_c / 2)`` (the exact initial
@@ -67,39 +70,58 @@ planner plans the motion relative to it, from the relative state to rest, so the
 (:meth:`SmoothReference.settled`). The limits apply to the relative motion; the feed-forward
 motion itself is the caller's responsibility.
 
+Limits: :attr:`SmoothReference.limits` may be reassigned at any time; the new limits apply from
+the next :meth:`~SmoothReference.set_target` on (the current plan is kept as it is).
+
+Re-sent setpoints: a :meth:`~SmoothReference.set_target` whose target equals the current one
+(within 1e-9 m and 1e-9 rad, without feed-forward, now or before, and under the limits of the
+current plan or once it has finished) keeps the current plan, which already goes there from the
+same state (clients stream unchanged setpoints at 20-50 Hz).
+
 Conventions: quaternions ``(w, x, y, z)``, base -> world. The quaternion sign follows continuity
 along and across plans (it is not forced to ``w >= 0``; ``R(q) = R(-q)``). Times before the
-current plan's start are clamped to the start, in :meth:`~SmoothReference.sample` and in
-:meth:`~SmoothReference.set_target` alike. Planning costs ~20-40 ms from rest and ~50-250 ms
-mid-flight (numpy, one core); :meth:`~SmoothReference.sample` ~50 us.
+last :meth:`~SmoothReference.set_target` (or :meth:`~SmoothReference.reset`) are clamped to it, in
+:meth:`~SmoothReference.sample` and in :meth:`~SmoothReference.set_target` alike.
+
+Cost (bench/reference_speed.py): the planner, the checks and the sampling are numba kernels
+(``cache=True``); planning costs well under a millisecond from rest and about a millisecond
+mid-flight, :meth:`~SmoothReference.sample` a few microseconds. The first use in a process
+compiles the kernels or loads them from the JIT cache: call :func:`warm_up` at start-up to do
+that outside the control loop.
 """
 
 from __future__ import annotations
 
-import bisect
-import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import Callable
 
 import numpy as np
+from numba import njit
 from numpy.polynomial import polynomial as npoly
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from autopilot.trajectories import REF_SIZE
 from tricopter_common import so3
+from tricopter_common.vec3 import add, cross, dot, norm, scale, sub
 
 Array = NDArray[np.float64]
 
 _ROT_TOL = 1e-6          # orthonormality / determinant tolerance of an input rotation
 _LIMIT_TOL = 1e-9        # relative slack of the limit checks (rounding)
+_LIM = 1.0 + _LIMIT_TOL
 _MIN_SEG_S = 1e-12       # pieces shorter than this are dropped
 _GRID_N = 100            # grid points of each family's parameter
 _ATT_JERK_FACTOR = 4.0   # internal |phi'''| bound: factor * wdot_max^2 / w_max
 _SMOOTHSTEP_D1 = 1.875                 # max of d/ds (10 s^3 - 15 s^4 + 6 s^5)
 _SMOOTHSTEP_D2 = 10.0 / math.sqrt(3.0)  # max |d^2/ds^2| of the same
 _SEPTIC_V, _SEPTIC_A, _SEPTIC_J = 35.0 / 16.0, 7.5132, 52.5  # rest-to-rest septic peaks (x D/T^k)
+_SAME_POS_M = 1e-9       # a re-sent target within this (and _SAME_ROT_RAD) keeps the current plan
+_SAME_ROT_RAD = 1e-9
+
+# numpy's floating-point semantics (inf / nan instead of ZeroDivisionError): overflowing
+# candidates are infeasible, as with np.errstate(ignore) before.
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 # --- limits --------------------------------------------------------------------------------------
@@ -129,7 +151,18 @@ class ReferenceLimits:
                 raise ValueError(f"ReferenceLimits.{f.name} must be a finite number > 0, got {val!r}")
 
 
-# --- piecewise polynomials -----------------------------------------------------------------------
+def _designs(lim: ReferenceLimits) -> tuple[tuple, tuple, tuple]:
+    """Kernel arguments (v, a, j, check_acc, wdot) of the position, the attitude on a straight path
+    in exponential coordinates (w' = phi'', checked exactly) and on a curved one (|w'| checked on
+    samples, |phi''| not checked); wdot = 0: no |w'| check."""
+    jw = _ATT_JERK_FACTOR * lim.wdot_max_rad_s2**2 / lim.w_max_rad_s
+    pos = (float(lim.v_max_m_s), float(lim.a_max_m_s2), float(lim.j_max_m_s3), True, 0.0)
+    line = (float(lim.w_max_rad_s), float(lim.wdot_max_rad_s2), float(jw), True, 0.0)
+    curved = (float(lim.w_max_rad_s), float(lim.wdot_max_rad_s2), float(jw), False, float(lim.wdot_max_rad_s2))
+    return pos, line, curved
+
+
+# --- constants of the pieces ---------------------------------------------------------------------
 
 # Quintic Hermite basis on s in [0, 1] (coefficients low -> high): value at 0, slope at 0,
 # curvature at 0, value at 1 (slope and curvature at 1 are zero).
@@ -140,9 +173,8 @@ _H5 = np.array([0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
 _NC = 8  # coefficients per piece (degree 7)
 # position coefficients 1..6 of a Hermite-velocity piece from (v0 T, a0 T^2, j0 T^3, v1 T)
 _HERMITE_POS = np.stack([_H0, _H1, _H2, _H5], axis=1) / np.arange(1.0, 7.0)[:, None]
-_POWERS = np.arange(float(_NC))
-# _DER[k] @ c: coefficients of the k-th derivative in s of a piece with coefficients c.
-_DER = np.stack([np.linalg.matrix_power(np.diag(np.arange(1.0, _NC), 1), k) for k in range(4)])
+# _FALL[k, m] = (m + 1) ... (m + k): coefficient m of the k-th s-derivative is _FALL[k, m] c[m + k].
+_FALL = np.array([[math.prod(range(m + 1, m + k + 1)) for m in range(_NC)] for k in range(4)], dtype=float)
 
 # Septic: c4..c7 from p(1), p'(1), p''(1), p'''(1).
 _SEPTIC_INV = np.linalg.inv(np.array([[1.0, 1.0, 1.0, 1.0],
@@ -150,365 +182,119 @@ _SEPTIC_INV = np.linalg.inv(np.array([[1.0, 1.0, 1.0, 1.0],
                                       [12.0, 20.0, 30.0, 42.0],
                                       [24.0, 60.0, 120.0, 210.0]]))
 
-
-def _hermite(p0: Array, v0: Array, a0: Array, j0: Array, v1: Array, T: Array) -> Array:
-    """Batch (N, 8, 3) of position coefficients (in s = tau / T) of pieces whose velocity is the
-    quintic Hermite blend from (v0, a0, j0) to (v1, 0, 0) over T; rows (N, 3) or (3,), T (N,)."""
-    T = np.asarray(T, dtype=float)[:, None]
-    c = np.zeros((T.shape[0], _NC, 3))
-    c[:, 0] = p0
-    c[:, 1:7] = _HERMITE_POS @ np.stack(np.broadcast_arrays(v0 * T, a0 * T**2, j0 * T**3, v1 * T), axis=1)
-    return c
-
-
-def _linear(p0: Array, v: Array, T: Array) -> Array:
-    c = np.zeros((np.shape(T)[0], _NC, 3))
-    c[:, 0] = p0
-    c[:, 1] = v * np.asarray(T)[:, None]
-    return c
-
-
-def _septic_coefs(p0: Array, v0: Array, a0: Array, j0: Array, p1: Array, T: Array) -> Array:
-    """Batch (N, 8, 3): septic from (p0, v0, a0, j0) to (p1, 0, 0, 0) over T (N,)."""
-    T = np.asarray(T, dtype=float)[:, None]
-    c = np.zeros((T.shape[0], _NC, 3))
-    c[:, 0] = p0
-    c[:, 1] = v0 * T
-    c[:, 2] = a0 * T**2 / 2.0
-    c[:, 3] = j0 * T**3 / 6.0
-    rhs = np.stack([p1 - c[:, 0] - c[:, 1] - c[:, 2] - c[:, 3], -(c[:, 1] + 2.0 * c[:, 2] + 3.0 * c[:, 3]),
-                    -(2.0 * c[:, 2] + 6.0 * c[:, 3]), -6.0 * c[:, 3]], axis=1)
-    c[:, 4:] = _SEPTIC_INV @ rhs
-    return c
+# A plan ("block", one float64 array): pieces from tau = 0, at rest at `end` afterwards.
+#   [0] number of pieces n <= 4, [1] duration, [2:5] end, [5:9] starts, [9:13] durations,
+#   [13:] dc: (4 pieces, 4 derivatives, 8 coefficients, 3 axes), dc[i, k] = coefficients in
+#   s = (tau - start_i) / T_i of the k-th *time* derivative of piece i (physical units).
+_PMAX = 4
+_B_N, _B_DUR, _B_END, _B_ST, _B_DU, _B_DC = 0, 1, 2, 5, 9, 13
+_BLOCK = _B_DC + _PMAX * 4 * _NC * 3
+# The reference's state ("S"): [0] t_min (times are clamped to it), [1] t0 (the plan's tau = 0),
+# [2:5] x_target, [5:8] v_ff, [8:11] a_ff, [11:15] q_c, then the position and the attitude block.
+_S_TMIN, _S_T0, _S_X, _S_VFF, _S_AFF, _S_QC, _S_POS = 0, 1, 2, 5, 8, 11, 15
+_S_ATT = _S_POS + _BLOCK
+_S_SIZE = _S_ATT + _BLOCK
+_STATE_SIZE = REF_SIZE + 6  # sample layout, then the position jerk and w''
 
 
 class _Plan:
-    """A C^3 curve in R^3 made of polynomial pieces, from tau = 0; at rest at ``end`` afterwards.
+    """Read-only view of a plan block (see _BLOCK): durations (P,), starts (P,), duration, end,
+    dc (P, 4, 8, 3)."""
 
-    Pieces: durations (P,) and position coefficients (P, 8, 3) in s = (tau - start) / T.
-    """
+    __slots__ = ("block",)
 
-    __slots__ = ("durations", "starts", "duration", "end", "dc", "_starts")
-
-    def __init__(self, durations: ArrayLike, coefs: ArrayLike, end: ArrayLike):
-        durations = np.asarray(durations, dtype=float).reshape(-1)
-        keep = durations > _MIN_SEG_S
-        self.durations = durations[keep]
-        self.starts = np.concatenate([[0.0], np.cumsum(self.durations)[:-1]])[: self.durations.size]
-        self.duration = float(np.sum(self.durations))
-        self._starts = self.starts.tolist()
-        self.end = np.array(end, dtype=float)
-        # dc[i, k] = coefficients (in s) of the k-th time derivative of piece i (physical units).
-        c = np.asarray(coefs, dtype=float).reshape(-1, _NC, 3)[keep]
-        scale = self.durations[:, None] ** -np.arange(4.0)[None, :]
-        self.dc = np.einsum("kab,nbj->nkaj", _DER, c) * scale[:, :, None, None]
-
-    @classmethod
-    def rest(cls, y: ArrayLike) -> "_Plan":
-        return cls(np.zeros(0), np.zeros((0, _NC, 3)), y)
-
-    def eval(self, tau: ArrayLike) -> Array:
-        """(4, m, 3): value and first three derivatives at times tau (clamped to [0, duration])."""
-        tau = np.atleast_1d(np.asarray(tau, dtype=float))
-        out = np.zeros((4, tau.size, 3))
-        out[0] = self.end
-        if self.durations.size:
-            inside = tau < self.duration
-            ti = tau[inside]
-            idx = np.clip(np.searchsorted(self.starts, ti, side="right") - 1, 0, self.durations.size - 1)
-            s = np.clip((ti - self.starts[idx]) / self.durations[idx], 0.0, 1.0)[:, None, None]
-            coef = self.dc[idx]  # (m, 4, 8, 3)
-            val = coef[:, :, _NC - 1]
-            for i in range(_NC - 2, -1, -1):
-                val = val * s + coef[:, :, i]
-            out[:, inside] = val.transpose(1, 0, 2)
-        return out
-
-    def eval1(self, tau: float) -> Array:
-        """(4, 3): value and first three derivatives at one time tau (clamped to [0, duration])."""
-        if not tau < self.duration:
-            out = np.zeros((4, 3))
-            out[0] = self.end
-            return out
-        i = max(bisect.bisect_right(self._starts, tau) - 1, 0)
-        s = min(max((tau - self.starts[i]) / self.durations[i], 0.0), 1.0)
-        return s ** _POWERS @ self.dc[i]
-
-    def sample_taus(self, per_piece: int) -> Array:
-        """Sample times, ``per_piece`` per piece including its ends."""
-        s = np.linspace(0.0, 1.0, per_piece)
-        return (self.starts[:, None] + self.durations[:, None] * s[None, :]).ravel()
-
-
-def _poly_peak_norm(f: Array) -> float:
-    """max over s in [0, 1] of |f(s)| for a vector polynomial f (coefficients (n, 3), low -> high)."""
-    g = np.zeros(2 * f.shape[0] - 1)
-    for j in range(3):
-        g += np.convolve(f[:, j], f[:, j])
-    cands = [0.0, 1.0, 0.25, 0.5, 0.75]
-    gd = npoly.polyder(g)
-    scale = float(np.max(np.abs(gd))) if gd.size else 0.0
-    if scale > 0.0:
-        n = gd.size
-        while n > 1 and abs(gd[n - 1]) <= 1e-13 * scale:
-            n -= 1
-        if n > 1:
-            r = npoly.polyroots(gd[:n])
-            r = r[np.abs(r.imag) <= 1e-7].real
-            r = r[(r >= -1e-9) & (r <= 1.0 + 1e-9)]
-            cands.extend(np.clip(r, 0.0, 1.0).tolist())
-    return float(math.sqrt(max(float(np.max(npoly.polyval(np.array(cands), g))), 0.0)))
-
-
-# --- the planner ---------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Design:
-    v: float              # speed limit (also the cruise speed bound)
-    a: float              # acceleration used to design the stop ramp
-    j: float              # jerk limit (design and check)
-    check_acc: bool       # False: |y''| is not checked (a curved attitude path checks |w'| instead)
-    wdot: float | None = None  # limit of |w'| of R_c exp(S(y)) (attitude on a curved path), or None
+    def __init__(self, block: Array):
+        self.block = block
 
     @property
-    def tau(self) -> float:
-        return max(self.v / self.a, self.a / self.j, math.sqrt(self.v / self.j))
+    def n(self) -> int:
+        return int(self.block[_B_N])
 
-    def ramp_time(self, s: float) -> float:
-        return max(_SMOOTHSTEP_D1 * s / self.a, math.sqrt(_SMOOTHSTEP_D2 * s / self.j))
+    @property
+    def durations(self) -> Array:
+        return self.block[_B_DU:_B_DU + self.n]
 
-    def rest_to_rest_septic(self, D: float) -> float:
-        return max(_SEPTIC_V * D / self.v, math.sqrt(_SEPTIC_A * D / self.a), (_SEPTIC_J * D / self.j) ** (1 / 3))
+    @property
+    def starts(self) -> Array:
+        return self.block[_B_ST:_B_ST + self.n]
 
-    def derivative_limits(self) -> list[tuple[int, float]]:
-        return [(1, self.v), (3, self.j)] + ([(2, self.a)] if self.check_acc else [])
+    @property
+    def duration(self) -> float:
+        return float(self.block[_B_DUR])
 
+    @property
+    def end(self) -> Array:
+        return self.block[_B_END:_B_END + 3]
 
-_S_POW = np.linspace(0.0, 1.0, 33)[:, None] ** np.arange(float(_NC))[None, :]  # sample points of s
-
-
-def _sampled_ratio(durs: Array, coefs: Array, d: _Design) -> Array:
-    """Worst peak / limit on 33 samples per piece, for a batch: durs (N, P), coefs (N, P, 8, 3).
-
-    Never larger than the exact ratio (up to rounding); non-finite results count as infeasible.
-    """
-    valid = durs > _MIN_SEG_S
-    T = np.where(valid, durs, 1.0)
-    vals = _S_POW @ (_DER @ coefs[:, :, None])  # (N, P, 4, 33, 3)
-    vals *= (T[..., None] ** -np.arange(4.0))[..., None, None]
-    peaks = np.where(valid[..., None], np.linalg.norm(vals, axis=-1).max(axis=-1), 0.0)  # (N, P, 4)
-    r = np.zeros(durs.shape[0])
-    for k, L in d.derivative_limits():
-        r = np.maximum(r, peaks[..., k].max(axis=1) / L)
-    if d.wdot is not None:
-        wd = _body_rates(*(vals[:, :, k].reshape(-1, 3) for k in range(3)))[1]
-        wd = np.linalg.norm(wd, axis=1).reshape(vals.shape[0], vals.shape[1], -1)
-        r = np.maximum(r, np.where(valid, wd.max(axis=-1), 0.0).max(axis=1) / d.wdot)
-    return np.nan_to_num(r, nan=np.inf)
+    @property
+    def dc(self) -> Array:
+        return self.block[_B_DC:].reshape(_PMAX, 4, _NC, 3)[: self.n]
 
 
-def _exact_ratio(plan: _Plan, d: _Design) -> float:
-    """Worst peak / limit: exact polynomial peaks; |w'| on 49 samples per piece, zoomed at the top."""
-    r = 0.0
-    for i in range(plan.durations.size):
-        for k, L in d.derivative_limits():
-            r = max(r, _poly_peak_norm(plan.dc[i, k]) / L)
-    if d.wdot is not None and plan.durations.size:
-
-        def norms(taus: Array) -> Array:
-            dd = plan.eval(taus)
-            return np.linalg.norm(_body_rates(dd[0], dd[1], dd[2])[1], axis=1)
-
-        taus0 = plan.sample_taus(49)
-        n0 = norms(taus0)
-        best = float(np.max(n0))
-        for i0 in np.argsort(n0)[-3:]:  # zoom on the three largest samples
-            taus, i = taus0, int(i0)
-            for _ in range(3):
-                taus = np.linspace(taus[max(i - 1, 0)], taus[min(i + 1, taus.size - 1)], 17)
-                n = norms(taus)
-                i = int(np.argmax(n))
-                best = max(best, float(n[i]))
-        r = max(r, best / d.wdot)
-    return r if math.isfinite(r) else math.inf
+# --- kernels: plan blocks ------------------------------------------------------------------------
 
 
-def _cruise_times(Evec: Array, Ta: Array, d: _Design) -> tuple[Array, Array, Array]:
-    """Cruise and stop times and the cruise velocity of blend-cruise-stop plans (vectorised).
-
-    ``Evec`` (..., 3) is what the cruise and the stop must cover after a blend of duration ``Ta``
-    (...): ``v_c (Ta/2 + T_b + T_c/2) = Evec`` with the stop ``T_c = ramp_time(|v_c|)``. The total
-    time ``|E|/s + (Ta + T_c(s))/2`` decreases with the speed s up to the speed at which the cruise
-    vanishes (in both the acceleration- and the jerk-limited branch of T_c), so the fastest speed
-    is min(v_max, that speed): the root of ``s (Ta + T_c(s)) / 2 = |E|``.
-    """
-    E = np.linalg.norm(Evec, axis=-1)
-    ca = _SMOOTHSTEP_D1 / d.a
-    cj = math.sqrt(_SMOOTHSTEP_D2 / d.j)
-    s_a = 4.0 * E / (Ta + np.sqrt(Ta * Ta + 8.0 * ca * E))  # ca s^2 + Ta s = 2E
-    r = np.minimum(np.sqrt(2.0 * E / Ta), np.cbrt(2.0 * E / cj))
-    for _ in range(60):  # Newton from above on cj r^3 + Ta r^2 = 2E, r = sqrt(s) (convex, increasing)
-        dg = 3.0 * cj * r * r + 2.0 * Ta * r
-        step = np.where(dg > 0.0, (cj * r**3 + Ta * r * r - 2.0 * E) / np.where(dg > 0.0, dg, 1.0), 0.0)
-        r = r - step
-        if not np.any(np.abs(step) > 1e-15 * r):
-            break
-    s = np.minimum(d.v, np.minimum(s_a, np.maximum(r, 0.0) ** 2))
-    pos = s > 0.0
-    Tc = np.where(pos, np.maximum(_SMOOTHSTEP_D1 * s / d.a, np.sqrt(_SMOOTHSTEP_D2 * s / d.j)), 0.0)
-    Tb = np.where(pos, E / np.where(pos, s, 1.0) - (Ta + Tc) / 2.0, 0.0)
-    Tb = np.where(Tb > _MIN_SEG_S, Tb, 0.0)
-    vc = Evec / (Ta / 2.0 + Tb + Tc / 2.0)[..., None]
-    return Tb, Tc, vc
+@njit(**_JIT)
+def _rest_block(end, B):
+    B[:] = 0.0
+    for c in range(3):
+        B[_B_END + c] = end[c]
 
 
-Pieces = tuple[Array, Array]  # batch: durations (N, P), coefficients (N, P, 8, 3)
+@njit(**_JIT)
+def _make_block(D, C, P, end, B):
+    """Block of the pieces with durations D[:P] and position coefficients C[:P] (8, 3) in s; pieces
+    not longer than _MIN_SEG_S are dropped."""
+    B[:] = 0.0
+    n = 0
+    acc = 0.0
+    for p in range(P):
+        T = D[p]
+        if T > _MIN_SEG_S:
+            B[_B_ST + n] = acc
+            B[_B_DU + n] = T
+            acc += T
+            for k in range(4):
+                sc = T ** (-float(k))
+                o = _B_DC + (n * 4 + k) * 24
+                for m in range(_NC - k):
+                    f = _FALL[k, m]
+                    for c in range(3):
+                        B[o + 3 * m + c] = C[p, m + k, c] * f * sc
+            n += 1
+    B[_B_N] = n
+    B[_B_DUR] = acc
+    for c in range(3):
+        B[_B_END + c] = end[c]
 
 
-def _blend_cruise_stop(st: Array, y1: Array, Ta: Array, d: _Design) -> Pieces:
-    """Hermite velocity blend from the state to v_c over Ta, cruise at v_c, smoothstep to rest at y1.
-
-    The Hermite integrals put the end of the blend at y0 + Ta (v0 + v_c)/2 + Ta^2 a0/10 +
-    Ta^3 j0/120, so v_c is parallel to E = y1 - y0 - Ta v0/2 - Ta^2 a0/10 - Ta^3 j0/120.
-    """
-    y0, v0, a0, j0 = st
-    T = Ta[:, None]
-    Evec = (y1 - y0) - T * v0 / 2.0 - a0 * T**2 / 10.0 - j0 * T**3 / 120.0
-    Tb, Tc, vc = _cruise_times(Evec, Ta, d)
-    pa = y0 + T * (v0 + vc) / 2.0 + a0 * T**2 / 10.0 + j0 * T**3 / 120.0
-    pb = pa + vc * Tb[:, None]
-    z = np.zeros_like(vc)
-    coefs = np.stack([_hermite(y0, v0, a0, j0, vc, Ta), _linear(pa, vc, Tb), _hermite(pb, vc, z, z, z, Tc)], axis=1)
-    return np.stack([Ta, Tb, Tc], axis=1), coefs
+@njit(**_JIT)
+def _piece_val(B, o, p, k, s):
+    """k-th time derivative of piece p of the block at B[o:] at s (Horner)."""
+    q = o + _B_DC + (p * 4 + k) * 24 + 21
+    x, y, z = B[q], B[q + 1], B[q + 2]
+    for _ in range(_NC - 1):
+        q -= 3
+        x = x * s + B[q]
+        y = y * s + B[q + 1]
+        z = z * s + B[q + 2]
+    return (x, y, z)
 
 
-def _stage2(pm: Array, vm: Array, y1: Array, G: Array, d: _Design):
-    """Blend-cruise-stop from rows (pm, vm, 0, 0) over blend-time grids G (N, M): the fastest
-    point of each row within the limits (exact and analytic here: the blend is
-    vm + (v_c - vm) H5(s), so |v| <= max(|vm|, |v_c|) and |a|, |j| peak at 1.875 and 5.7735
-    |v_c - vm| / Ta^k), or the least violating one."""
-    Evec = (y1 - pm)[:, None, :] - G[..., None] * vm[:, None, :] / 2.0
-    Tb, Tc, vc = _cruise_times(Evec, G, d)
-    dv = np.linalg.norm(vc - vm[:, None, :], axis=-1)
-    ratio = np.maximum(_SMOOTHSTEP_D1 * dv / G / d.a, _SMOOTHSTEP_D2 * dv / G**2 / d.j)
-    feas = ratio <= 1.0 + _LIMIT_TOL
-    k = np.where(feas.any(axis=1), np.argmin(np.where(feas, G + Tb + Tc, np.inf), axis=1), np.argmin(ratio, axis=1))
-    rows = np.arange(G.shape[0])
-    return k, feas, (G[rows, k], Tb[rows, k], Tc[rows, k], vc[rows, k]), (G + Tb + Tc)[rows, k]
+@njit(**_JIT)
+def _locate(B, o, tau):
+    """(piece, s) of time tau in the block at B[o:], or (-1, 0) once the plan has finished."""
+    if not tau < B[o + _B_DUR]:
+        return -1, 0.0
+    n = int(B[o + _B_N])
+    p = 0
+    while p + 1 < n and B[o + _B_ST + p + 1] <= tau:
+        p += 1
+    s = (tau - B[o + _B_ST + p]) / B[o + _B_DU + p]
+    return p, min(max(s, 0.0), 1.0)
 
 
-def _settle_then_cruise(st: Array, y1: Array, T1: Array, d: _Design) -> Pieces:
-    """Two stages: over T1 the velocity blends to its natural end v_m = v0 + 0.6 a0 T1 + 0.15 j0 T1^2
-    (clipped to |v_m| <= v_max): the acceleration is then a0 (1 - 4s^3 + 3s^4) plus the bump
-    j0 T1 s (1-s)^2 (1+2s), so a0 causes no overshoot and acceleration and jerk reach zero; then the
-    fastest blend-cruise-stop from that state (grid of 160 blend times, refined once)."""
-    y0, v0, a0, j0 = st
-    T = T1[:, None]
-    vm = v0 + 0.6 * a0 * T + 0.15 * j0 * T**2
-    n = np.linalg.norm(vm, axis=1, keepdims=True)
-    vm = vm * np.where(n > d.v, d.v / np.where(n > 0.0, n, 1.0), 1.0)
-    pm = y0 + T * (v0 + vm) / 2.0 + a0 * T**2 / 10.0 + j0 * T**3 / 120.0
-    D = np.linalg.norm(y1 - pm, axis=1)
-    T_rr = np.maximum.reduce([_SEPTIC_V * D / d.v, np.sqrt(_SEPTIC_A * D / d.a), np.cbrt(_SEPTIC_J * D / d.j)])
-    G = np.geomspace(np.full(D.shape, 1e-3 * d.tau), 50.0 * d.tau + T_rr, 160, axis=1)
-    k, feas, best, total = _stage2(pm, vm, y1, G, d)
-    rows = np.arange(G.shape[0])
-    refine = feas[rows, k] & (k > 0) & ~feas[rows, np.maximum(k - 1, 0)]
-    lo = np.where(refine, G[rows, np.maximum(k - 1, 0)], G[rows, k])
-    k2, feas2, best2, total2 = _stage2(pm, vm, y1, np.linspace(lo, G[rows, k], 33, axis=1)[:, 1:], d)
-    use2 = refine & feas2[rows, k2] & (total2 < total)
-    Ta, Tb, Tc, vc = (np.where(use2[(...,) + (None,) * (b.ndim - 1)], b2, b) for b, b2 in zip(best, best2))
-    pa = pm + Ta[:, None] * (vm + vc) / 2.0
-    pb = pa + vc * Tb[:, None]
-    z = np.zeros_like(vc)
-    coefs = np.stack([_hermite(y0, v0, a0, j0, vm, T1), _hermite(pm, vm, z, z, vc, Ta),
-                      _linear(pa, vc, Tb), _hermite(pb, vc, z, z, z, Tc)], axis=1)
-    return np.stack([T1, Ta, Tb, Tc], axis=1), coefs
-
-
-def _septic(st: Array, y1: Array, T: Array, d: _Design) -> Pieces:
-    return T[:, None], _septic_coefs(st[0], st[1], st[2], st[3], y1, T)[:, None]
-
-
-@dataclass
-class _Choice:
-    feasible: bool
-    total: float
-    ratio: float
-    plan: _Plan
-
-
-def _search(build: Callable[[Array], Pieces], grid: Array, y1: Array, d: _Design) -> _Choice:
-    """Fastest feasible plan of a one-parameter family: sampled check of the whole grid at once,
-    exact check in order of duration, then three finer grids (24 intervals each) at the
-    feasibility boundary below the best point, and the exact check there."""
-    lim = 1.0 + _LIMIT_TOL
-    durs, coefs = build(grid)
-    totals = durs.sum(axis=1)
-    sampled = _sampled_ratio(durs, coefs, d)
-    ok: dict[int, bool] = {}
-
-    def ok_i(i: int) -> bool:
-        if i not in ok:
-            ok[i] = bool(sampled[i] <= lim) and _exact_ratio(_Plan(durs[i], coefs[i], y1), d) <= lim
-        return ok[i]
-
-    best = next((int(i) for i in np.argsort(totals, kind="stable") if ok_i(int(i))), None)
-    if best is None:
-        i = int(np.argmin(sampled))
-        return _Choice(False, float(totals[i]), float(sampled[i]), _Plan(durs[i], coefs[i], y1))
-    total, plan = float(totals[best]), _Plan(durs[best], coefs[best], y1)
-    if best > 0 and not ok_i(best - 1):
-        lo, hi = float(grid[best - 1]), float(grid[best])
-        for _ in range(3):
-            fine = np.geomspace(lo, hi, 25)[1:-1]
-            good = _sampled_ratio(*build(fine), d) <= lim
-            if not good.any():
-                lo = float(fine[-1])
-                continue
-            j = int(np.argmax(good))
-            lo, hi = (float(fine[j - 1]) if j > 0 else lo), float(fine[j])
-        for f in (1.0, 1.0 + 1e-4, 1.0 + 1e-3, 1.0 + 1e-2, 1.0 + 3e-2):
-            if hi * f >= grid[best]:
-                break
-            dd, cc = build(np.array([hi * f]))
-            p = _Plan(dd[0], cc[0], y1)
-            if _exact_ratio(p, d) <= lim:
-                if p.duration < total:
-                    total, plan = p.duration, p
-                break
-    return _Choice(True, total, 1.0, plan)
-
-
-def _plan(st: Array, y1: Array, d: _Design) -> _Choice:
-    """Fastest plan from the state st = (y, y', y'', y''') to y1 at rest."""
-    if not np.any(st[1:]) and np.array_equal(st[0], y1):
-        return _Choice(True, 0.0, 0.0, _Plan.rest(y1))
-    tau = d.tau
-    T_rr = d.rest_to_rest_septic(float(np.linalg.norm(y1 - st[0])))
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # overflow: infeasible
-        best = _search(lambda T: _blend_cruise_stop(st, y1, T, d),
-                       np.geomspace(1e-3 * tau, 50.0 * tau + T_rr, _GRID_N), y1, d)
-        if np.any(st[2:]):  # accelerating: also settle acceleration and jerk first
-            best = _better(best, _search(lambda T: _settle_then_cruise(st, y1, T, d),
-                                         np.geomspace(1e-3 * tau, 10.0 * tau, _GRID_N // 2), y1, d))
-        if not best.feasible:
-            ref = max(T_rr, tau)
-            best = _better(best, _search(lambda T: _septic(st, y1, T, d),
-                                         np.geomspace(0.02 * ref, 20.0 * ref, _GRID_N), y1, d))
-    return best
-
-
-def _better(a: _Choice, b: _Choice) -> _Choice:
-    if a.feasible != b.feasible:
-        return a if a.feasible else b
-    if a.feasible:
-        return a if a.total <= b.total else b
-    return a if a.ratio <= b.ratio else b
-
-
-# --- SO(3) kinematics of exponential coordinates ---------------------------------------------------
+# --- kernels: SO(3) kinematics of exponential coordinates -----------------------------------------
 
 _NSER = 30  # enough for |phi|^2 <= 80 to ~1e-16 relative
 # J_r(phi) = I - alpha(u) S(phi) + beta(u) S(phi)^2, u = |phi|^2 (entire series in u).
@@ -522,6 +308,61 @@ for _j, _c in enumerate((_ALPHA, npoly.polyder(_ALPHA), npoly.polyder(_ALPHA, 2)
 _POW = np.arange(float(_NSER))
 
 
+@njit(**_JIT)
+def _series(u):
+    """alpha, alpha_u, alpha_uu, beta, beta_u, beta_uu at u (Horner)."""
+    s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+    for i in range(_NSER - 1, -1, -1):
+        s0 = s0 * u + _SERIES[i, 0]
+        s1 = s1 * u + _SERIES[i, 1]
+        s2 = s2 * u + _SERIES[i, 2]
+        s3 = s3 * u + _SERIES[i, 3]
+        s4 = s4 * u + _SERIES[i, 4]
+        s5 = s5 * u + _SERIES[i, 5]
+    return s0, s1, s2, s3, s4, s5
+
+
+@njit(**_JIT)
+def _wdot(phi, d1, d2):
+    """w' of w = J_r(phi) phi' (3-tuples; see _body_rates_one)."""
+    u = dot(phi, phi)
+    u1 = 2.0 * dot(phi, d1)
+    al, al_u, _, be, be_u, _ = _series(u)
+    al1, be1 = al_u * u1, be_u * u1
+    c1 = cross(phi, d1)
+    c1d = cross(phi, d2)
+    c2 = cross(phi, c1)
+    c2d = add(cross(d1, c1), cross(phi, c1d))
+    return add(add(sub(sub(d2, scale(al1, c1)), scale(al, c1d)), scale(be1, c2)), scale(be, c2d))
+
+
+@njit(**_JIT)
+def _body_rates_one(phi, d1, d2, d3):
+    """w = J_r(phi) phi' and its first two time derivatives, for one sample (3-vectors in, 3-tuples
+    out): the kernel behind sample() and the |w'| checks; :func:`_body_rates` is its numpy twin."""
+    p = (phi[0], phi[1], phi[2])
+    v1 = (d1[0], d1[1], d1[2])
+    v2 = (d2[0], d2[1], d2[2])
+    v3 = (d3[0], d3[1], d3[2])
+    u = dot(p, p)
+    u1 = 2.0 * dot(p, v1)
+    u2 = 2.0 * (dot(v1, v1) + dot(p, v2))
+    al, al_u, al_uu, be, be_u, be_uu = _series(u)
+    al1, al2 = al_u * u1, al_uu * u1 * u1 + al_u * u2
+    be1, be2 = be_u * u1, be_uu * u1 * u1 + be_u * u2
+    c1 = cross(p, v1)
+    c1d = cross(p, v2)
+    c1dd = add(cross(v1, v2), cross(p, v3))
+    c2 = cross(p, c1)
+    c2d = add(cross(v1, c1), cross(p, c1d))
+    c2dd = add(add(cross(v2, c1), scale(2.0, cross(v1, c1d))), cross(p, c1dd))
+    w = add(sub(v1, scale(al, c1)), scale(be, c2))
+    wd = add(add(sub(sub(v2, scale(al1, c1)), scale(al, c1d)), scale(be1, c2)), scale(be, c2d))
+    wdd = add(add(add(sub(sub(sub(v3, scale(al2, c1)), scale(2.0 * al1, c1d)), scale(al, c1dd)),
+                      scale(be2, c2)), scale(2.0 * be1, c2d)), scale(be, c2dd))
+    return w, wd, wdd
+
+
 def _cross(a: Array, b: Array) -> Array:
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
@@ -531,7 +372,8 @@ def _cross(a: Array, b: Array) -> Array:
 
 
 def _body_rates(phi: Array, d1: Array, d2: Array, d3: Array | None = None):
-    """w = J_r(phi) phi' and its first two time derivatives (the second only with d3), rows (m, 3)."""
+    """Vectorised numpy twin of :func:`_body_rates_one` (rows (m, 3); the second derivative only
+    with d3), kept as its independent cross-check."""
     u = np.einsum("ij,ij->i", phi, phi)
     u1 = 2.0 * np.einsum("ij,ij->i", phi, d1)
     u2 = 2.0 * (np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", phi, d2))
@@ -554,40 +396,6 @@ def _body_rates(phi: Array, d1: Array, d2: Array, d3: Array | None = None):
     return w, wd, wdd
 
 
-def _cr(a, b) -> tuple[float, float, float]:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _dot(a, b) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _lin(*terms) -> list[float]:
-    """sum of c * v over (c, v) pairs, 3-vectors."""
-    return [sum(c * v[i] for c, v in terms) for i in range(3)]
-
-
-def _body_rates_one(phi, d1, d2, d3) -> tuple[list[float], list[float], list[float]]:
-    """:func:`_body_rates` for one sample, in Python floats (the per-sample hot path)."""
-    phi, d1, d2, d3 = (tuple(map(float, x)) for x in (phi, d1, d2, d3))
-    u = _dot(phi, phi)
-    u1 = 2.0 * _dot(phi, d1)
-    u2 = 2.0 * (_dot(d1, d1) + _dot(phi, d2))
-    al, al_u, al_uu, be, be_u, be_uu = (u**_POW @ _SERIES).tolist()
-    al1, al2 = al_u * u1, al_uu * u1 * u1 + al_u * u2
-    be1, be2 = be_u * u1, be_uu * u1 * u1 + be_u * u2
-    c1 = _cr(phi, d1)
-    c1d = _cr(phi, d2)
-    c1dd = _lin((1.0, _cr(d1, d2)), (1.0, _cr(phi, d3)))
-    c2 = _cr(phi, c1)
-    c2d = _lin((1.0, _cr(d1, c1)), (1.0, _cr(phi, c1d)))
-    c2dd = _lin((1.0, _cr(d2, c1)), (2.0, _cr(d1, c1d)), (1.0, _cr(phi, c1dd)))
-    w = _lin((1.0, d1), (-al, c1), (be, c2))
-    wd = _lin((1.0, d2), (-al1, c1), (-al, c1d), (be1, c2), (be, c2d))
-    wdd = _lin((1.0, d3), (-al2, c1), (-2.0 * al1, c1d), (-al, c1dd), (be2, c2), (2.0 * be1, c2d), (be, c2dd))
-    return w, wd, wdd
-
-
 def _qmul(p: Array, q: Array) -> Array:
     """Hamilton product of (..., 4) quaternions (w, x, y, z)."""
     pw, pv = p[..., :1], p[..., 1:]
@@ -597,10 +405,577 @@ def _qmul(p: Array, q: Array) -> Array:
     return np.concatenate([w, v], axis=-1)
 
 
-def _qexp(phi: Array) -> Array:
-    """Unit quaternion of exp(S(phi)), rows (m, 3) -> (m, 4)."""
-    th = np.linalg.norm(phi, axis=-1, keepdims=True)
-    return np.concatenate([np.cos(th / 2.0), phi * (0.5 * np.sinc(th / (2.0 * math.pi)))], axis=-1)
+# --- kernels: limit checks -----------------------------------------------------------------------
+
+
+@njit(**_JIT)
+def _upd(r, x):
+    """max(r, x), nan counting as infinite."""
+    if x > r:
+        return x
+    if x != x:
+        return math.inf
+    return r
+
+
+@njit(**_JIT)
+def _sampled_ratio(B, v, a, j, check_acc, wdot, stop):
+    """Worst peak / limit on 33 samples per piece of the block B (never larger than the exact ratio,
+    up to rounding; nan counts as infinite). Returns as soon as the ratio exceeds `stop`."""
+    r = 0.0
+    for p in range(int(B[_B_N])):
+        for i in range(33):
+            s = i * (1.0 / 32.0)
+            x1 = _piece_val(B, 0, p, 1, s)
+            x2 = _piece_val(B, 0, p, 2, s)
+            r = _upd(r, norm(x1) / v)
+            if check_acc:
+                r = _upd(r, norm(x2) / a)
+            r = _upd(r, norm(_piece_val(B, 0, p, 3, s)) / j)
+            if wdot > 0.0:
+                r = _upd(r, norm(_wdot(_piece_val(B, 0, p, 0, s), x1, x2)) / wdot)
+            if r > stop:
+                return r
+    return r
+
+
+@njit(**_JIT)
+def _polyval(c, n, x):
+    """c[0] + c[1] x + ... + c[n-1] x^(n-1) (Horner)."""
+    y = c[n - 1]
+    for i in range(n - 2, -1, -1):
+        y = y * x + c[i]
+    return y
+
+
+@njit(**_JIT)
+def _bracketed_root(f, df, n, a, b, fa):
+    """Root in [a, b] of the polynomial f (n coefficients), monotone there, f(a) f(b) < 0; df its
+    derivative (n - 1 coefficients). Newton steps, bisection when they leave the bracket."""
+    x = 0.5 * (a + b)
+    for _ in range(200):
+        fx = _polyval(f, n, x)
+        if fx == 0.0:
+            return x
+        if (fx < 0.0) == (fa < 0.0):
+            a, fa = x, fx
+        else:
+            b = x
+        dfx = _polyval(df, n - 1, x)
+        xn = x - fx / dfx if dfx != 0.0 else 0.5 * (a + b)
+        if not (a < xn < b):
+            xn = 0.5 * (a + b)
+        if abs(xn - x) <= 1e-15 or b - a <= 1e-15:
+            return xn
+        x = xn
+    return x
+
+
+@njit(**_JIT)
+def _peak_sq(B, p, k):
+    """max over s in [0, 1] of |f(s)|^2, f = the k-th derivative of piece p of the block B: at the
+    ends, 1/4, 1/2, 3/4, the real roots in [0, 1] of g' (g = |f|^2) and those of g''. The roots are
+    isolated level by level, from the highest derivative of g' down: between consecutive roots of
+    g^(m+1), g^(m) is monotone and has a root where it changes sign."""
+    o = _B_DC + (p * 4 + k) * 24
+    g = np.zeros(2 * _NC - 1)
+    for c in range(3):
+        for i in range(_NC):
+            fi = B[o + 3 * i + c]
+            if fi != 0.0:
+                for m in range(_NC):
+                    g[i + m] += fi * B[o + 3 * m + c]
+    best = max(_polyval(g, 15, 0.0), _polyval(g, 15, 1.0), _polyval(g, 15, 0.25), _polyval(g, 15, 0.5),
+               _polyval(g, 15, 0.75))
+    sc = 0.0
+    for i in range(14):
+        sc = max(sc, abs((i + 1) * g[i + 1]))
+    if not sc > 0.0:
+        return best
+    n = 14  # coefficients of g'; drop negligible top ones
+    while n > 1 and abs(n * g[n]) <= 1e-13 * sc:
+        n -= 1
+    if n <= 1:
+        return best
+    d = n - 1  # degree of g'
+    # Dm[m] = coefficients of the m-th derivative of g', degree d - m
+    Dm = np.zeros((d + 1, d + 1))
+    for i in range(n):
+        Dm[0, i] = (i + 1) * g[i + 1]
+    for m in range(1, d + 1):
+        for i in range(d - m + 1):
+            Dm[m, i] = (i + 1) * Dm[m - 1, i + 1]
+    pts = np.empty(d + 2)
+    new = np.empty(d + 2)
+    npts = 0  # roots in (0, 1) of the current level, ascending; level d (constant) has none
+    for m in range(d - 1, -1, -1):
+        nc = d - m + 1
+        nn = 0
+        a = 0.0
+        fa = _polyval(Dm[m], nc, a)
+        for e in range(npts + 1):
+            b = pts[e] if e < npts else 1.0
+            fb = _polyval(Dm[m], nc, b)
+            if fa == 0.0:
+                if nn == 0 or new[nn - 1] < a:
+                    new[nn] = a
+                    nn += 1
+            elif fb != 0.0 and (fa < 0.0) != (fb < 0.0):
+                new[nn] = _bracketed_root(Dm[m], Dm[m + 1], nc, a, b, fa)
+                nn += 1
+            a, fa = b, fb
+        if fa == 0.0 and (nn == 0 or new[nn - 1] < 1.0):
+            new[nn] = 1.0
+            nn += 1
+        if m == 1:  # roots of g'': g is evaluated there too (covers tangential roots of g')
+            for i in range(nn):
+                best = max(best, _polyval(g, 15, new[i]))
+        pts, new = new, pts
+        npts = nn
+    for i in range(npts):
+        best = max(best, _polyval(g, 15, pts[i]))
+    return best
+
+
+@njit(**_JIT)
+def _wd_norm(B, tau):
+    p, s = _locate(B, 0, tau)
+    if p < 0:
+        return 0.0  # at rest at the end
+    return norm(_wdot(_piece_val(B, 0, p, 0, s), _piece_val(B, 0, p, 1, s), _piece_val(B, 0, p, 2, s)))
+
+
+@njit(**_JIT)
+def _exact_ratio(B, v, a, j, check_acc, wdot):
+    """Worst peak / limit of the block B: exact polynomial peaks; |w'| on 49 samples per piece,
+    zoomed (3 x 17 points) at the three largest."""
+    n = int(B[_B_N])
+    r = 0.0
+    for p in range(n):
+        r = _upd(r, math.sqrt(max(_peak_sq(B, p, 1), 0.0)) / v)
+        r = _upd(r, math.sqrt(max(_peak_sq(B, p, 3), 0.0)) / j)
+        if check_acc:
+            r = _upd(r, math.sqrt(max(_peak_sq(B, p, 2), 0.0)) / a)
+    if wdot > 0.0 and n > 0:
+        N0 = 49 * n
+        taus0 = np.empty(N0)
+        n0 = np.empty(N0)
+        best = 0.0
+        for p in range(n):
+            st, du = B[_B_ST + p], B[_B_DU + p]
+            for i in range(49):
+                s = i * (1.0 / 48.0) if i < 48 else 1.0
+                taus0[p * 49 + i] = st + du * s
+                n0[p * 49 + i] = _wd_norm(B, st + du * s)
+                best = _upd(best, n0[p * 49 + i])
+        top = np.argsort(n0, kind="mergesort")[N0 - 3:]
+        for i0 in top:
+            lo, hi = taus0[max(i0 - 1, 0)], taus0[min(i0 + 1, N0 - 1)]
+            for _ in range(3):
+                step = (hi - lo) / 16.0
+                ib, vb = 0, -1.0
+                for i in range(17):
+                    x = i * step + lo if i < 16 else hi
+                    val = _wd_norm(B, x)
+                    best = _upd(best, val)
+                    if val > vb:
+                        ib, vb = i, val
+                lo, hi = (max(ib - 1, 0) * step + lo, (ib + 1) * step + lo if ib + 1 < 16 else hi)
+        r = _upd(r, best / wdot)
+    return r if r < math.inf else math.inf
+
+
+# --- kernels: the plan families ------------------------------------------------------------------
+
+
+@njit(**_JIT)
+def _geomspace(start, stop, n, out):
+    """np.geomspace(start, stop, n) for 0 < start, stop."""
+    ls = math.log10(start)
+    step = (math.log10(stop) - ls) / (n - 1)
+    for i in range(n):
+        out[i] = 10.0 ** (i * step + ls)
+    out[0] = start
+    out[n - 1] = stop
+
+
+@njit(**_JIT)
+def _cruise(Ev, Ta, v, a, j):
+    """Cruise and stop times and the cruise velocity of a blend-cruise-stop plan.
+
+    ``Ev`` is what the cruise and the stop must cover after a blend of duration ``Ta``:
+    ``v_c (Ta/2 + T_b + T_c/2) = Ev`` with the stop ``T_c = ramp_time(|v_c|)``. The total time
+    ``|E|/s + (Ta + T_c(s))/2`` decreases with the speed s up to the speed at which the cruise
+    vanishes (in both the acceleration- and the jerk-limited branch of T_c), so the fastest speed
+    is min(v_max, that speed): the root of ``s (Ta + T_c(s)) / 2 = |E|``.
+    """
+    E = norm(Ev)
+    ca = _SMOOTHSTEP_D1 / a
+    cj = math.sqrt(_SMOOTHSTEP_D2 / j)
+    s_a = 4.0 * E / (Ta + math.sqrt(Ta * Ta + 8.0 * ca * E))  # ca s^2 + Ta s = 2E
+    r = min(math.sqrt(2.0 * E / Ta), np.cbrt(2.0 * E / cj))
+    for _ in range(60):  # Newton from above on cj r^3 + Ta r^2 = 2E, r = sqrt(s) (convex, increasing)
+        dg = 3.0 * cj * r * r + 2.0 * Ta * r
+        step = (cj * r * r * r + Ta * r * r - 2.0 * E) / dg if dg > 0.0 else 0.0
+        r = r - step
+        if not abs(step) > 1e-15 * r:
+            break
+    s = min(v, min(s_a, max(r, 0.0) ** 2))
+    Tc = 0.0
+    Tb = 0.0
+    if s > 0.0:
+        Tc = max(_SMOOTHSTEP_D1 * s / a, math.sqrt(_SMOOTHSTEP_D2 * s / j))
+        Tb = E / s - (Ta + Tc) / 2.0
+    if not Tb > _MIN_SEG_S:
+        Tb = 0.0
+    den = Ta / 2.0 + Tb + Tc / 2.0
+    return Tb, Tc, (Ev[0] / den, Ev[1] / den, Ev[2] / den)
+
+
+@njit(**_JIT)
+def _hermite_into(C, p, p0, v0, a0, j0, v1, T):
+    """Position coefficients (in s = tau / T) of a piece whose velocity is the quintic Hermite blend
+    from (v0, a0, j0) to (v1, 0, 0) over T."""
+    T2 = T * T
+    T3 = T2 * T
+    for c in range(3):
+        x0, x1, x2, x3 = v0[c] * T, a0[c] * T2, j0[c] * T3, v1[c] * T
+        C[p, 0, c] = p0[c]
+        for m in range(6):
+            C[p, m + 1, c] = (_HERMITE_POS[m, 0] * x0 + _HERMITE_POS[m, 1] * x1 + _HERMITE_POS[m, 2] * x2
+                              + _HERMITE_POS[m, 3] * x3)
+        C[p, 7, c] = 0.0
+
+
+@njit(**_JIT)
+def _linear_into(C, p, p0, vel, T):
+    for c in range(3):
+        C[p, 0, c] = p0[c]
+        C[p, 1, c] = vel[c] * T
+        for m in range(2, _NC):
+            C[p, m, c] = 0.0
+
+
+@njit(**_JIT)
+def _blend_end(y0, v0, a0, j0, v1, T):
+    """End of a Hermite blend from (y0, v0, a0, j0) to v1 over T."""
+    T2 = T * T
+    T3 = T2 * T
+    return (y0[0] + T * (v0[0] + v1[0]) / 2.0 + a0[0] * T2 / 10.0 + j0[0] * T3 / 120.0,
+            y0[1] + T * (v0[1] + v1[1]) / 2.0 + a0[1] * T2 / 10.0 + j0[1] * T3 / 120.0,
+            y0[2] + T * (v0[2] + v1[2]) / 2.0 + a0[2] * T2 / 10.0 + j0[2] * T3 / 120.0)
+
+
+@njit(**_JIT)
+def _blend_cruise_stop(y0, v0, a0, j0, y1, Ta, v, a, j, D, C):
+    """Hermite velocity blend from the state to v_c over Ta, cruise at v_c, smoothstep to rest at y1.
+
+    The Hermite integrals put the end of the blend at y0 + Ta (v0 + v_c)/2 + Ta^2 a0/10 +
+    Ta^3 j0/120, so v_c is parallel to E = y1 - y0 - Ta v0/2 - Ta^2 a0/10 - Ta^3 j0/120.
+    """
+    z = (0.0, 0.0, 0.0)
+    Ev = sub(sub(y1, y0), _blend_end(z, v0, a0, j0, z, Ta))
+    Tb, Tc, vc = _cruise(Ev, Ta, v, a, j)
+    pa = _blend_end(y0, v0, a0, j0, vc, Ta)
+    pb = add(pa, scale(Tb, vc))
+    _hermite_into(C, 0, y0, v0, a0, j0, vc, Ta)
+    _linear_into(C, 1, pa, vc, Tb)
+    _hermite_into(C, 2, pb, vc, z, z, z, Tc)
+    D[0], D[1], D[2] = Ta, Tb, Tc
+    return 3
+
+
+@njit(**_JIT)
+def _stage2(pm, vm, y1, G, i0, n, v, a, j, feas):
+    """Blend-cruise-stop from (pm, vm, 0, 0) over the blend times G[i0:i0+n]: the index of the
+    fastest point within the limits (exact and analytic here: the blend is vm + (v_c - vm) H5(s),
+    so |v| <= max(|vm|, |v_c|) and |a|, |j| peak at 1.875 and 5.7735 |v_c - vm| / Ta^k), or of the
+    least violating one; feas[i] tells whether point i is within the limits."""
+    kf, tf = -1, math.inf
+    kr, rr = i0, math.inf
+    Eb = sub(y1, pm)
+    for i in range(i0, i0 + n):
+        g = G[i]
+        Tb, Tc, vc = _cruise(sub(Eb, scale(0.5, scale(g, vm))), g, v, a, j)
+        dv = norm(sub(vc, vm))
+        ratio = max(_SMOOTHSTEP_D1 * dv / g / a, _SMOOTHSTEP_D2 * dv / (g * g) / j)
+        feas[i] = ratio <= _LIM
+        tot = g + Tb + Tc
+        if feas[i] and tot < tf:
+            kf, tf = i, tot
+        if ratio < rr:
+            kr, rr = i, ratio
+    if kf >= 0:
+        return kf, tf
+    return kr, math.inf
+
+
+@njit(**_JIT)
+def _settle_then_cruise(y0, v0, a0, j0, y1, T1, v, a, j, tau_d, D, C):
+    """Two stages: over T1 the velocity blends to its natural end v_m = v0 + 0.6 a0 T1 + 0.15 j0 T1^2
+    (clipped to |v_m| <= v_max): the acceleration is then a0 (1 - 4s^3 + 3s^4) plus the bump
+    j0 T1 s (1-s)^2 (1+2s), so a0 causes no overshoot and acceleration and jerk reach zero; then the
+    fastest blend-cruise-stop from that state (grid of 160 blend times, refined once)."""
+    z = (0.0, 0.0, 0.0)
+    T = T1
+    vm = add(add(v0, scale(0.6 * T, a0)), scale(0.15 * T * T, j0))
+    nv = norm(vm)
+    if nv > v:
+        vm = scale(v / nv, vm)
+    pm = _blend_end(y0, v0, a0, j0, vm, T)
+    Dd = norm(sub(y1, pm))
+    T_rr = max(_SEPTIC_V * Dd / v, max(math.sqrt(_SEPTIC_A * Dd / a), np.cbrt(_SEPTIC_J * Dd / j)))
+    G = np.empty(160 + 33)
+    feas = np.zeros(160 + 33, dtype=np.bool_)
+    _geomspace(1e-3 * tau_d, 50.0 * tau_d + T_rr, 160, G)
+    k, total = _stage2(pm, vm, y1, G, 0, 160, v, a, j, feas)
+    if feas[k] and k > 0 and not feas[k - 1]:  # refine once between the last infeasible and k
+        lo, hi = G[k - 1], G[k]
+        step = (hi - lo) / 32.0
+        for i in range(1, 33):
+            G[160 + i] = i * step + lo if i < 32 else hi
+        k2, total2 = _stage2(pm, vm, y1, G, 161, 32, v, a, j, feas)
+        if feas[k2] and total2 < total:
+            k = k2
+    Ta = G[k]
+    Tb, Tc, vc = _cruise(sub(sub(y1, pm), scale(0.5, scale(Ta, vm))), Ta, v, a, j)
+    pa = add(pm, scale(Ta / 2.0, add(vm, vc)))
+    pb = add(pa, scale(Tb, vc))
+    _hermite_into(C, 0, y0, v0, a0, j0, vm, T1)
+    _hermite_into(C, 1, pm, vm, z, z, vc, Ta)
+    _linear_into(C, 2, pa, vc, Tb)
+    _hermite_into(C, 3, pb, vc, z, z, z, Tc)
+    D[0], D[1], D[2], D[3] = T1, Ta, Tb, Tc
+    return 4
+
+
+@njit(**_JIT)
+def _septic(y0, v0, a0, j0, y1, T, D, C):
+    """Septic from (y0, v0, a0, j0) to (y1, 0, 0, 0) over T."""
+    for c in range(3):
+        c0, c1, c2, c3 = y0[c], v0[c] * T, a0[c] * T * T / 2.0, j0[c] * T * T * T / 6.0
+        r0 = y1[c] - c0 - c1 - c2 - c3
+        r1 = -(c1 + 2.0 * c2 + 3.0 * c3)
+        r2 = -(2.0 * c2 + 6.0 * c3)
+        r3 = -6.0 * c3
+        C[0, 0, c], C[0, 1, c], C[0, 2, c], C[0, 3, c] = c0, c1, c2, c3
+        for m in range(4):
+            C[0, 4 + m, c] = (_SEPTIC_INV[m, 0] * r0 + _SEPTIC_INV[m, 1] * r1 + _SEPTIC_INV[m, 2] * r2
+                              + _SEPTIC_INV[m, 3] * r3)
+    D[0] = T
+    return 1
+
+
+@njit(**_JIT)
+def _build(fam, st, y1, x, v, a, j, tau_d, D, C):
+    """Pieces of family fam (0 blend-cruise-stop, 1 settle-then-cruise, 2 septic) with free
+    parameter x from the state st (4, 3) to y1 at rest, into D (4,), C (4, 8, 3); returns P."""
+    y0 = (st[0, 0], st[0, 1], st[0, 2])
+    v0 = (st[1, 0], st[1, 1], st[1, 2])
+    a0 = (st[2, 0], st[2, 1], st[2, 2])
+    j0 = (st[3, 0], st[3, 1], st[3, 2])
+    t1 = (y1[0], y1[1], y1[2])
+    if fam == 0:
+        return _blend_cruise_stop(y0, v0, a0, j0, t1, x, v, a, j, D, C)
+    if fam == 1:
+        return _settle_then_cruise(y0, v0, a0, j0, t1, x, v, a, j, tau_d, D, C)
+    return _septic(y0, v0, a0, j0, t1, x, D, C)
+
+
+# --- kernels: the search -------------------------------------------------------------------------
+
+
+@njit(**_JIT)
+def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
+    """Fastest feasible plan of a one-parameter family into the block `out`; returns (feasible,
+    total duration, ratio). The grid's candidates are tried in order of total duration (sampled
+    check, then exact); then three finer grids (24 intervals each) at the feasibility boundary below
+    the best point (first sampled-feasible point), and the exact check there. If no grid point is
+    feasible: the one with the smallest sampled ratio."""
+    N = grid.size
+    D = np.zeros((N, _PMAX))
+    C = np.zeros((N, _PMAX, _NC, 3))
+    totals = np.empty(N)
+    P = 1
+    for i in range(N):
+        P = _build(fam, st, y1, grid[i], v, a, j, tau_d, D[i], C[i])
+        tot = 0.0
+        for p in range(P):
+            tot += D[i, p]
+        totals[i] = tot
+    end = (y1[0], y1[1], y1[2])
+    tmp = np.empty(_BLOCK)
+    status = np.zeros(N, dtype=np.int8)  # 0: unknown, 1: feasible, 2: not
+
+    best = -1
+    for i in np.argsort(totals, kind="mergesort"):
+        _make_block(D[i], C[i], P, end, tmp)
+        ok = (_sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
+              and _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM)
+        status[i] = 1 if ok else 2
+        if ok:
+            best = i
+            break
+    if best < 0:
+        ib, rb = 0, math.inf
+        for i in range(N):
+            _make_block(D[i], C[i], P, end, tmp)
+            r = _sampled_ratio(tmp, v, a, j, check_acc, wdot, math.inf)
+            if r < rb:
+                ib, rb = i, r
+        _make_block(D[ib], C[ib], P, end, out)
+        return False, totals[ib], rb
+
+    total = totals[best]
+    _make_block(D[best], C[best], P, end, out)
+    if best > 0:
+        if status[best - 1] == 0:
+            _make_block(D[best - 1], C[best - 1], P, end, tmp)
+            ok = (_sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
+                  and _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM)
+            status[best - 1] = 1 if ok else 2
+        if status[best - 1] == 2:
+            lo, hi = grid[best - 1], grid[best]
+            fine = np.empty(25)
+            Dr = np.zeros(_PMAX)
+            Cr = np.zeros((_PMAX, _NC, 3))
+            for _ in range(3):
+                _geomspace(lo, hi, 25, fine)
+                jg = -1
+                for jj in range(1, 24):
+                    Pr = _build(fam, st, y1, fine[jj], v, a, j, tau_d, Dr, Cr)
+                    _make_block(Dr, Cr, Pr, end, tmp)
+                    if _sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM:
+                        jg = jj
+                        break
+                if jg < 0:
+                    lo = fine[23]
+                    continue
+                if jg > 1:
+                    lo = fine[jg - 1]
+                hi = fine[jg]
+            for f in (1.0, 1.0 + 1e-4, 1.0 + 1e-3, 1.0 + 1e-2, 1.0 + 3e-2):
+                x = hi * f
+                if x >= grid[best]:
+                    break
+                Pr = _build(fam, st, y1, x, v, a, j, tau_d, Dr, Cr)
+                _make_block(Dr, Cr, Pr, end, tmp)
+                if _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM:
+                    if tmp[_B_DUR] < total:
+                        total = tmp[_B_DUR]
+                        out[:] = tmp
+                    break
+    return True, total, 1.0
+
+
+@njit(**_JIT)
+def _better(fa, ta, ra, fb, tb, rb):
+    """True if choice b = (feasible, total, ratio) is better than choice a."""
+    if fa != fb:
+        return fb
+    if fa:
+        return not ta <= tb
+    return not ra <= rb
+
+
+@njit(**_JIT)
+def _plan_into(st, y1, v, a, j, check_acc, wdot, out):
+    """Fastest plan from the state st = (y, y', y'', y''') (4, 3) to y1 at rest, into the block `out`;
+    returns (feasible, total, ratio)."""
+    moving = False
+    for r in range(1, 4):
+        for c in range(3):
+            if st[r, c] != 0.0:
+                moving = True
+    if not moving and st[0, 0] == y1[0] and st[0, 1] == y1[1] and st[0, 2] == y1[2]:
+        _rest_block(y1, out)
+        return True, 0.0, 0.0
+    accelerating = False
+    for r in range(2, 4):
+        for c in range(3):
+            if st[r, c] != 0.0:
+                accelerating = True
+    tau_d = max(v / a, max(a / j, math.sqrt(v / j)))
+    Dd = math.sqrt((y1[0] - st[0, 0]) ** 2 + (y1[1] - st[0, 1]) ** 2 + (y1[2] - st[0, 2]) ** 2)
+    T_rr = max(_SEPTIC_V * Dd / v, max(math.sqrt(_SEPTIC_A * Dd / a), (_SEPTIC_J * Dd / j) ** (1.0 / 3.0)))
+    grid = np.empty(_GRID_N)
+    _geomspace(1e-3 * tau_d, 50.0 * tau_d + T_rr, _GRID_N, grid)
+    f, t, r = _search(0, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out)
+    tmp = np.empty(_BLOCK)
+    if accelerating:  # also settle acceleration and jerk first
+        g2 = np.empty(_GRID_N // 2)
+        _geomspace(1e-3 * tau_d, 10.0 * tau_d, _GRID_N // 2, g2)
+        f2, t2, r2 = _search(1, st, y1, g2, v, a, j, check_acc, wdot, tau_d, tmp)
+        if _better(f, t, r, f2, t2, r2):
+            f, t, r = f2, t2, r2
+            out[:] = tmp
+    if not f:
+        ref = max(T_rr, tau_d)
+        _geomspace(0.02 * ref, 20.0 * ref, _GRID_N, grid)
+        f2, t2, r2 = _search(2, st, y1, grid, v, a, j, check_acc, wdot, tau_d, tmp)
+        if _better(f, t, r, f2, t2, r2):
+            f, t, r = f2, t2, r2
+            out[:] = tmp
+    return f, t, r
+
+
+# --- kernels: sampling ---------------------------------------------------------------------------
+
+
+@njit(**_JIT)
+def _eval_into(S, t, out):
+    """The reference at time t (clamped to S[_S_TMIN]) into out: the (19,) sample layout, then (if
+    out has room) the position jerk and w''."""
+    tau = max(t, S[_S_TMIN]) - S[_S_T0]
+    z = (0.0, 0.0, 0.0)
+    o = _S_POS
+    p, s = _locate(S, o, tau)
+    if p >= 0:
+        x0, x1, x2, x3 = (_piece_val(S, o, p, 0, s), _piece_val(S, o, p, 1, s), _piece_val(S, o, p, 2, s),
+                          _piece_val(S, o, p, 3, s))
+    else:
+        x0, x1, x2, x3 = (S[o + _B_END], S[o + _B_END + 1], S[o + _B_END + 2]), z, z, z
+    for c in range(3):
+        vf, af = S[_S_VFF + c], S[_S_AFF + c]
+        out[c] = x0[c] + (S[_S_X + c] + vf * tau + 0.5 * af * tau * tau)
+        out[3 + c] = x1[c] + (vf + af * tau)
+        out[6 + c] = x2[c] + af
+    o = _S_ATT
+    p, s = _locate(S, o, tau)
+    if p >= 0:
+        phi, d1, d2, d3 = (_piece_val(S, o, p, 0, s), _piece_val(S, o, p, 1, s), _piece_val(S, o, p, 2, s),
+                           _piece_val(S, o, p, 3, s))
+    else:
+        phi, d1, d2, d3 = (S[o + _B_END], S[o + _B_END + 1], S[o + _B_END + 2]), z, z, z
+    w, wd, wdd = _body_rates_one(phi, d1, d2, d3)
+    th = math.sqrt(dot(phi, phi))
+    k = math.sin(th / 2.0) / th if th > 1e-4 else 0.5 - th * th / 48.0  # sin(th/2)/th
+    e0, e1, e2, e3 = math.cos(th / 2.0), k * phi[0], k * phi[1], k * phi[2]
+    cw, cx, cy, cz = S[_S_QC], S[_S_QC + 1], S[_S_QC + 2], S[_S_QC + 3]
+    qw = cw * e0 - cx * e1 - cy * e2 - cz * e3
+    qx = cw * e1 + cx * e0 + cy * e3 - cz * e2
+    qy = cw * e2 - cx * e3 + cy * e0 + cz * e1
+    qz = cw * e3 + cx * e2 - cy * e1 + cz * e0
+    qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    out[9], out[10], out[11], out[12] = qw / qn, qx / qn, qy / qn, qz / qn
+    for c in range(3):
+        out[13 + c] = w[c]
+        out[16 + c] = wd[c]
+    if out.size >= _STATE_SIZE:
+        for c in range(3):
+            out[19 + c] = x3[c]
+            out[22 + c] = wdd[c]
+
+
+def warm_up() -> None:
+    """Compile the kernels (or load them from the JIT cache) now, e.g. at process start-up, so that
+    the first set_target in the control loop does not pay for it."""
+    ref = SmoothReference(ReferenceLimits(), 0.0, np.zeros(3), np.eye(3))
+    ref.set_target(0.0, [1.0, 0.0, 0.0], so3.rot_x(2.0))
+    ref.set_target(0.3, [0.0, 1.0, 0.0], so3.rot_y(1.0) @ so3.rot_z(2.0))  # mid-ramp, curved path
+    ref.set_target(0.4, [0.0, 0.0, 0.0], np.eye(3), v_ff=[3.0, 0.0, 0.0])  # infeasible: septic too
+    ref.sample(0.5)
+    ref.jerk(0.5)
 
 
 # --- input checks --------------------------------------------------------------------------------
@@ -646,114 +1021,130 @@ class SmoothReference:
     """Setpoint steps -> C^3 pose references within :class:`ReferenceLimits` (see module docstring)."""
 
     def __init__(self, limits: ReferenceLimits, t: float, x: ArrayLike, R_wb: ArrayLike):
+        self.limits = limits
+        self.reset(t, x, R_wb)
+
+    @property
+    def limits(self) -> ReferenceLimits:
+        """The limits of the next plans (reassign before set_target; the current plan is kept)."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: ReferenceLimits) -> None:
         if not isinstance(limits, ReferenceLimits):
             raise TypeError("limits must be a ReferenceLimits")
         self._limits = limits
-        self._pos_design = _Design(limits.v_max_m_s, limits.a_max_m_s2, limits.j_max_m_s3, True)
-        # attitude on a straight path in exponential coordinates (w' = phi'') / on a curved one
-        self._att_design_line = _Design(limits.w_max_rad_s, limits.wdot_max_rad_s2,
-                                        _ATT_JERK_FACTOR * limits.wdot_max_rad_s2**2 / limits.w_max_rad_s, True)
-        self._att_design = dataclasses.replace(self._att_design_line, check_acc=False,
-                                               wdot=limits.wdot_max_rad_s2)
-        self.reset(t, x, R_wb)
+        self._designs = _designs(limits)
 
-    # state: position x_T + v_ff tau + a_ff tau^2/2 + pos(tau); attitude q_c * exp(att(tau)),
-    # tau = t - t0.
+    # state (the array self._S, see _S_SIZE): position x_T + v_ff tau + a_ff tau^2/2 + pos(tau);
+    # attitude q_c * exp(att(tau)); tau = max(t, t_min) - t0.
 
     def reset(self, t: float, x: ArrayLike, R_wb: ArrayLike) -> None:
         """Jump: at rest at pose (x, R_wb) from time t."""
         t = _time(t)
         x = _vec3(x, "x")
         R = _rotation(R_wb, "R_wb")
-        self._t0 = t
-        self._x_tgt, self._R_tgt = x, R
-        self._v_ff, self._a_ff = np.zeros(3), np.zeros(3)
-        self._pos = _Plan.rest(np.zeros(3))
-        self._q_c = so3.rot_to_quat(R)
-        self._att = _Plan.rest(np.zeros(3))
+        S = np.zeros(_S_SIZE)
+        S[_S_TMIN] = S[_S_T0] = t
+        S[_S_X:_S_X + 3] = x
+        S[_S_QC:_S_QC + 4] = so3.rot_to_quat(R)
+        self._commit(S, x, R, np.zeros(3), np.zeros(3))
+
+    def _commit(self, S: Array, x: Array, R: Array, vff: Array, aff: Array) -> None:
+        self._S = S
+        self._t_min, self._t0 = float(S[_S_TMIN]), float(S[_S_T0])
+        self._x_tgt, self._R_tgt, self._v_ff, self._a_ff = x, R, vff, aff
+        self._pos = _Plan(S[_S_POS:_S_POS + _BLOCK])
+        self._att = _Plan(S[_S_ATT:_S_ATT + _BLOCK])
+        self._end = max(self._pos.duration, self._att.duration)
+        self._plan_limits = self._limits
 
     def set_target(self, t: float, x_target: ArrayLike, R_target: ArrayLike,
                    v_ff: ArrayLike | None = None, a_ff: ArrayLike | None = None) -> None:
-        """Replan from the reference's state at t (clamped to the current plan's start) to the target
-        at rest (moving with v_ff, a_ff if given). Invalid input raises ValueError and changes
+        """Replan from the reference's state at t (clamped to the last set_target / reset) to the
+        target at rest (moving with v_ff, a_ff if given). A target equal to the current one keeps
+        the current plan (see the module docstring). Invalid input raises ValueError and changes
         nothing."""
         t = _time(t)
         x1 = _vec3(x_target, "x_target")
         R1 = _rotation(R_target, "R_target")
         vff = np.zeros(3) if v_ff is None else _vec3(v_ff, "v_ff")
         aff = np.zeros(3) if a_ff is None else _vec3(a_ff, "a_ff")
-        t = max(t, self._t0)
-        pos_state = self._pos_state(t)
-        q_now, w, wd, wdd = self._att_state(t)
+        t = max(t, self._t_min)
+        if self._same_target(t, x1, R1, vff, aff):
+            self._t_min = t
+            self._S[_S_TMIN] = t
+            return
+        state = np.empty(_STATE_SIZE)
+        _eval_into(self._S, t, state)
+        pos_state = np.stack([state[0:3], state[3:6], state[6:9], state[19:22]])
+        q_now, w, wd, wdd = state[9:13], state[13:16], state[16:19], state[22:25]
+        pos_d, line_d, curved_d = self._designs
 
+        S = np.empty(_S_SIZE)
         rel = pos_state - np.stack([x1, vff, aff, np.zeros(3)])
-        pos_choice = _plan(rel, np.zeros(3), self._pos_design)
+        _plan_into(rel, np.zeros(3), *pos_d, S[_S_POS:_S_POS + _BLOCK])
 
         q1 = so3.rot_to_quat(R1)
         phi_t = Rotation.from_quat(so3.to_scipy(_qmul(np.array([q_now[0], *(-q_now[1:])]), q1))).as_rotvec()
         att_state = np.stack([np.zeros(3), w, wd, wdd + 0.5 * np.cross(w, wd)])
         # On a straight path through phi = 0, w' = phi'' exactly: check it as a polynomial.
         sv = np.linalg.svd(np.vstack([phi_t, att_state[1:]]), compute_uv=False)
-        design = self._att_design_line if sv[1] <= 1e-12 * sv[0] else self._att_design
-        att_choice = _plan(att_state, phi_t, design)
+        design = line_d if sv[1] <= 1e-12 * sv[0] else curved_d
+        att_block = S[_S_ATT:_S_ATT + _BLOCK]
+        choice = _plan_into(att_state, phi_t, *design, att_block)
         th = float(np.linalg.norm(phi_t))
         if th > math.pi / 2.0 and np.any(att_state[1:]):  # moving: also try the other way round
-            alt = _plan(att_state, phi_t * (1.0 - 2.0 * math.pi / th), design)
-            att_choice = _better(att_choice, alt)
+            alt_block = np.empty(_BLOCK)
+            alt = _plan_into(att_state, phi_t * (1.0 - 2.0 * math.pi / th), *design, alt_block)
+            if _better(*choice, *alt):
+                att_block[:] = alt_block
 
         # commit (nothing above mutates self)
-        self._t0 = t
-        self._x_tgt, self._R_tgt, self._v_ff, self._a_ff = x1, R1, vff, aff
-        self._pos = pos_choice.plan
-        self._q_c = q_now
-        self._att = att_choice.plan
+        S[_S_TMIN] = S[_S_T0] = t
+        S[_S_X:_S_X + 3] = x1
+        S[_S_VFF:_S_VFF + 3] = vff
+        S[_S_AFF:_S_AFF + 3] = aff
+        S[_S_QC:_S_QC + 4] = q_now
+        self._commit(S, x1, R1, vff, aff)
+
+    def _same_target(self, t: float, x1: Array, R1: Array, vff: Array, aff: Array) -> bool:
+        """The target of the current plan, re-sent: same pose within _SAME_POS_M and _SAME_ROT_RAD,
+        no feed-forward (before or now), and the current plan made under the current limits or
+        finished (at rest there, whatever the limits)."""
+        if vff.any() or aff.any() or self._v_ff.any() or self._a_ff.any():
+            return False
+        dx = x1 - self._x_tgt
+        if not math.sqrt(float(dx @ dx)) <= _SAME_POS_M:
+            return False
+        # |R1 - R|_F = 2 sqrt(2) |sin(angle / 2)|
+        if not float(np.linalg.norm(R1 - self._R_tgt)) <= math.sqrt(2.0) * _SAME_ROT_RAD:
+            return False
+        return (self._plan_limits is self._limits or self._plan_limits == self._limits
+                or t - self._t0 >= self._end)
 
     def _tau(self, t: float) -> float:
-        return max(_time(t) - self._t0, 0.0)
-
-    def _pos_state(self, t: float) -> Array:
-        tau = self._tau(t)
-        d = self._pos.eval1(tau)
-        d[0] += self._x_tgt + self._v_ff * tau + 0.5 * self._a_ff * tau * tau
-        d[1] += self._v_ff + self._a_ff * tau
-        d[2] += self._a_ff
-        return d
-
-    def _att_state(self, t: float) -> tuple[Array, Array, Array, Array]:
-        d = self._att.eval1(self._tau(t))
-        w, wd, wdd = _body_rates_one(d[0], d[1], d[2], d[3])
-        phi = d[0].tolist()
-        th = math.sqrt(_dot(phi, phi))
-        k = math.sin(th / 2.0) / th if th > 1e-4 else 0.5 - th * th / 48.0  # sin(th/2)/th
-        e = (math.cos(th / 2.0), k * phi[0], k * phi[1], k * phi[2])
-        cw, cx, cy, cz = self._q_c.tolist()
-        q = np.array([cw * e[0] - cx * e[1] - cy * e[2] - cz * e[3],
-                      cw * e[1] + cx * e[0] + cy * e[3] - cz * e[2],
-                      cw * e[2] - cx * e[3] + cy * e[0] + cz * e[1],
-                      cw * e[3] + cx * e[2] - cy * e[1] + cz * e[0]])
-        return q / math.sqrt(float(q @ q)), np.array(w), np.array(wd), np.array(wdd)
+        return max(_time(t), self._t_min) - self._t0
 
     def sample(self, t: float) -> Array:
         """(19,) reference: x_d, v_d, a_d (world); q_d (w, x, y, z); w_d, w_d' (desired body frame)."""
-        p = self._pos_state(t)
-        q, w, wd, _ = self._att_state(t)
         out = np.empty(REF_SIZE)
-        out[0:9] = p[0:3].ravel()
-        out[9:13] = q
-        out[13:16] = w
-        out[16:19] = wd
+        _eval_into(self._S, _time(t), out)
         return out
 
     def jerk(self, t: float) -> Array:
         """(3,) position jerk (world)."""
-        return self._pos_state(t)[3].copy()
+        out = np.empty(_STATE_SIZE)
+        _eval_into(self._S, _time(t), out)
+        return out[19:22].copy()
 
     def settled(self, t: float) -> bool:
         """True once both the position and the attitude plan have finished."""
-        return self._tau(t) >= max(self._pos.duration, self._att.duration)
+        return self._tau(t) >= self._end
 
     @property
     def target(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x_target, R_target) of the last set_target / reset (R projected onto SO(3)); with
-        feed-forward, x_target is the target's position at the time of set_target."""
+        """(x_target, R_target) of the current plan, i.e. of the last set_target / reset (R projected
+        onto SO(3)) that replanned; with feed-forward, x_target is the target's position at the time
+        of set_target."""
         return self._x_tgt.copy(), self._R_tgt.copy()

@@ -110,6 +110,11 @@ class Tabulated:
         dt_ns, t = cls.grid(duration_s, rate_hz)
         return cls(dt_ns, traj.sample(t))
 
+    def at(self, t: float) -> NDArray[np.float64]:
+        """The sample at one instant (scalar fast path of sample())."""
+        k = min(max(int(round(t * 1e9 / self.dt_ns)), 0), len(self.refs) - 1)
+        return self.refs[k]
+
     def sample(self, t: ArrayLike) -> NDArray[np.float64]:
         k = np.clip(np.rint(np.atleast_1d(np.asarray(t, dtype=float)) * 1e9 / self.dt_ns).astype(np.int64),
                     0, len(self.refs) - 1)

@@ -83,8 +83,8 @@ def main() -> None:
           f"p99 {p99 * 1e6:.0f} us -> lockstep limit at 1 kHz: {limit:.1f}x real time")
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        cmd = [sys.executable, "-m", "sitl.launcher", "scenario", "paper-fig2", "--out", d, "--duration",
-               str(args.duration), "--no-figure", "--log-level", "WARNING"]
+        cmd = [sys.executable, "-m", "sitl.launcher", "--log-level", "WARNING", "scenario", "paper-fig2", "--out", d,
+               "--duration", str(args.duration), "--no-figure"]
         if args.pin:
             cmd = ["taskset", "-c", "0"] + cmd
         subprocess.run(cmd, check=True, env=env, timeout=1200, capture_output=True)

@@ -31,7 +31,7 @@ from tricopter_common import messages as msg
 from tricopter_common import so3, topics
 from tricopter_common.params import (GroundContact, ParameterError, PlantConfig, WindParams, load_plant_config,
                                      paper_plant, sitl_plant)
-from tricopter_common.runtime import StopFlag, setup_logging, sleep_until, write_npz
+from tricopter_common.runtime import StopFlag, quiet_gc, setup_logging, sleep_until, write_npz
 from tricopter_common.transport import add_zenoh_args, options_from_args
 
 
@@ -142,6 +142,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="paced: simulated seconds without commands before the rotors stop (default 0.1)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this simulated time (0: run until stopped)")
     p.add_argument("--record", default=None, metavar="NPZ", help="write t, y, u of every period at exit")
+    p.add_argument("--timing", default=None, metavar="NPZ",
+                   help="paced: write each period's wall start time and whether its command was late, at exit")
     p.add_argument("--wait-peer", type=float, default=30.0,
                    help="wall seconds to wait for the autopilot to subscribe before time starts (default 30)")
     p.add_argument("--log-level", default="INFO")
@@ -184,16 +186,14 @@ def main(argv: list[str] | None = None) -> int:
     mode = msg.PlantMode.PACED if args.speed > 0 else msg.PlantMode.LOCKSTEP
     timeouts = 0
     n_stop = int(round(args.duration * args.rate)) if args.duration > 0 else -1
-    state_rec = msg.new(msg.Kind.STATE)
+    enc_state = msg.FastEncoder(msg.Kind.STATE, vid)
     log.info("vehicle %d: %s, %s wind, %s; listening for actuator commands on %s", vid,
              args.config or args.preset, "fresh-breeze" if args.wind else "calm",
              f"paced at {args.speed:g}x" if args.speed > 0 else "lockstep", topics.ACTUATOR.key(vid))
 
     def publish_state() -> None:
-        state_rec["y"] = sim.y
-        state_rec["u_applied"] = sim.u_applied
-        state_rec["plant_mode"] = int(mode)
-        b = msg.encode(msg.Kind.STATE, state_rec, seq=sim.k, t_ns=sim.t_ns, vehicle=vid)
+        enc_state.set("plant_mode", int(mode))
+        b = enc_state.pack(sim.k, sim.t_ns, sim.y, sim.u_applied)
         pub_state.put(b)
         if sim.k % topics.TELEMETRY_DECIMATION == 0:
             pub_tel.put(b)
@@ -243,7 +243,10 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(0.005)
     if not pub_state.matching_status.matching:
         log.warning("no autopilot subscribed after %.1f s: starting anyway", args.wait_peer)
+    quiet_gc()
     wall0 = time.perf_counter()
+    tim_start: list[float] = []
+    tim_late: list[bool] = []
     last_status = -1.0
     last_cmd_t = -math.inf
     u_hold = np.zeros(9)
@@ -268,6 +271,9 @@ def main(argv: list[str] | None = None) -> int:
                                 sim.t, args.actuator_timeout)
                     publish_status("actuator timeout: rotors stopped")
                 sleep_until(deadline)
+                if args.timing:
+                    tim_start.append(time.perf_counter() - wall0)
+                    tim_late.append(u is None)
                 do_step(None if mode == msg.PlantMode.ACTUATOR_TIMEOUT else u_hold)
             elif mode == msg.PlantMode.LOCKSTEP:
                 u = take_command(sim.k, args.grace)
@@ -301,6 +307,9 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - wall0
         log.info("stopped at t=%.3f s after %.2f s wall (%.1fx real time); %d dropped, %d timeouts",
                  sim.t, wall, sim.t / max(wall, 1e-9), drops.total, timeouts)
+        if args.timing:
+            write_npz(args.timing, start_s=np.array(tim_start), late=np.array(tim_late),
+                      period_s=sim.dt / max(args.speed, 1e-9))
         if args.record:
             write_npz(args.record, t=np.array(rec_t), y=np.array(rec_y), u=np.array(rec_u), wall_s=wall)
             log.info("recorded %d periods to %s", len(rec_t), args.record)

@@ -104,21 +104,28 @@ def wait_ready(vehicle_ids: list[int], timeout_s: float, group: ProcessGroup) ->
 
     t0 = time.perf_counter()
     ready: dict[int, float] = {}
-    conf = ZenohOptions(connect=[default_endpoint(v) for v in vehicle_ids]).build()
-    with zenoh.open(conf) as s:
-        def cb(sample):
-            try:
-                h, rec = msg.decode(sample.payload.to_bytes(), msg.Kind.STATUS)
-            except msg.MessageError:
-                return
-            if h.vehicle not in ready and float(rec["state_age_s"]) < 0.2 and h.t_ns > 0:
-                ready[h.vehicle] = time.perf_counter() - t0
-        sub = s.declare_subscriber("tricopter/*/status", cb)
+
+    def cb(sample):
+        try:
+            h, rec = msg.decode(sample.payload.to_bytes(), msg.Kind.STATUS)
+        except msg.MessageError:
+            return
+        if h.vehicle not in ready and float(rec["state_age_s"]) < 0.2 and h.t_ns > 0:
+            ready[h.vehicle] = time.perf_counter() - t0
+
+    # one client session per vehicle: each vehicle's plant is its own router
+    sessions = [zenoh.open(ZenohOptions(connect=[default_endpoint(v)]).build()) for v in vehicle_ids]
+    try:
+        subs = [s.declare_subscriber(topics.STATUS.key(v), cb) for s, v in zip(sessions, vehicle_ids)]
         while len(ready) < len(vehicle_ids) and time.perf_counter() - t0 < timeout_s:
             if group.poll_dead():
                 break
             time.sleep(0.02)
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        for s in sessions:
+            s.close()
     return ready
 
 

@@ -27,15 +27,17 @@ def vehicle_factory(tmp_path):
 
     def make(vid: int, plant_args=(), ap_args=()):
         v = Vehicle(vid, tmp_path, list(plant_args), list(ap_args))
+        made.append([v, None])  # registered first: stopped even if the client cannot connect
         c = VehicleClient(vid)
-        made.append((v, c))
+        made[-1][1] = c
         ok = c.wait_for(lambda c: c.status is not None and c.status["state_age_s"] < 0.3 and c.y is not None, 60)
         assert ok, "vehicle not ready:\n" + v.logs()
         return v, c
 
     yield make
     for v, c in made:
-        c.close()
+        if c is not None:
+            c.close()
         v.stop()
         assert not v.plant.alive() and not v.ap.alive()
 
@@ -63,8 +65,8 @@ def _att_err(c: VehicleClient, R) -> float:
 @pytest.mark.scenario
 def test_paper_scenario_across_processes_matches_one_process(tmp_path):
     out = tmp_path / "scn"
-    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "--vehicle-id", "20", "scenario", "paper-fig2",
-                        "--out", str(out), "--no-figure", "--log-level", "WARNING"],
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "--vehicle-id", "20", "--log-level", "WARNING",
+                        "scenario", "paper-fig2", "--out", str(out), "--no-figure"],
                        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -176,15 +178,20 @@ def test_bad_messages_on_every_topic_are_dropped_and_counted(vehicle_factory):
 def test_killing_the_autopilot_stops_the_rotors_and_it_restarts_cleanly(vehicle_factory):
     v, c = vehicle_factory(15)
     _takeoff(c, 1.0)
-    v.ap.kill(signal.SIGKILL)
-    assert c.wait_for(lambda c: c.plant_status and c.plant_status["mode"] == PlantMode.FREE_RUN, 10)
-    assert c.wait_for(lambda c: c.y[2] < 0.2, 20), c.y[:3]  # fell: the rotors stopped
-    assert np.all(np.abs(c.y[[19, 26, 33]]) < 5.0)
-    assert "free-running, rotors stopped" in v.plant.log()
+    v.ap.kill(signal.SIGKILL)  # the vehicle's Zenoh hub goes with it: read the plant's log meanwhile
+    assert wait(lambda: "free-running, rotors stopped" in v.plant.log(), 10), v.logs()
+    time.sleep(3.0)  # ~3 s of free-running simulated time: the vehicle falls, the rotors stop
+    with c._lock:  # forget what was heard before the kill
+        c.status = c.plant_status = None
     v.restart_autopilot()
-    assert c.wait_for(lambda c: c.plant_status["mode"] == PlantMode.LOCKSTEP and c.status is not None
-                      and c.status["state_age_s"] < 0.3, 60), v.logs()
+    assert c.wait_for(lambda c: c.plant_status is not None and c.plant_status["mode"] == PlantMode.LOCKSTEP
+                      and c.status is not None and c.status["state_age_s"] < 0.3, 60), v.logs()
     assert "lockstep" in v.plant.log().split("free-running")[-1]
+    t0 = c.t_ns
+    assert c.wait_for(lambda c: c.t_ns > t0, 10)
+    assert c.y[2] < 0.2, c.y[:3]  # it fell to the ground while the autopilot was dead
+    assert np.all(np.abs(c.y[[19, 26, 33]]) < 5.0)  # propellers braked
+    assert c.status["mode"] == FlightMode.IDLE and not c.status["armed"]
     assert c.arm().result in (Result.ACCEPTED, Result.DENIED)  # answers again
     assert v.plant.alive()
 

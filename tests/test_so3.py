@@ -113,8 +113,11 @@ def test_psi_of_rotation_by_theta(theta, seed):
     Qd = random_rot(seed + 1)
     Q = Qd @ Rotation.from_rotvec(theta * axis).as_matrix()
     expect = 2.0 - 2.0 * math.cos(theta / 2.0)
-    assert so3.psi(Qd, Q) == pytest.approx(expect, abs=1e-12)
-    assert so3.psi(Q, Qd) == pytest.approx(expect, abs=1e-12)
+    # Psi = 2 - sqrt(1 + tr): near the antipode sqrt amplifies the trace's round-off (~4e-16)
+    # by 1 / (2 sqrt(1 + tr)), i.e. to ~1e-8 at theta = pi; elsewhere 1e-12 holds.
+    tol = 1e-12 if math.cos(theta / 2.0) > 1e-3 else 1e-7
+    assert so3.psi(Qd, Q) == pytest.approx(expect, abs=tol)
+    assert so3.psi(Q, Qd) == pytest.approx(expect, abs=tol)
 
 
 def test_psi_limits_and_broadcast():

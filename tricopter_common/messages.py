@@ -171,6 +171,33 @@ def encode(kind: Kind, payload: np.ndarray | dict[str, Any] | None, *, seq: int,
     return h.tobytes() + rec.tobytes()
 
 
+class FastEncoder:
+    """Preallocated buffer for the 1 kHz kinds: only seq, t_ns and the leading floats change.
+
+    ``pack(seq, t_ns, *blocks)`` writes the float blocks back to back from the payload's start
+    (the FINITE_REQUIRED layout) and returns the bytes; other fields keep their set() values.
+    """
+
+    def __init__(self, kind: Kind, vehicle: int = 0) -> None:
+        self.kind = kind
+        self.buf = bytearray(encode(kind, None, seq=0, t_ns=0, vehicle=vehicle))
+        self.floats = np.frombuffer(self.buf, dtype="<f8", count=_N_FLOATS[kind], offset=HEADER.itemsize)
+        self.rec = np.frombuffer(self.buf, dtype=PAYLOADS[kind], count=1, offset=HEADER.itemsize)
+
+    def set(self, field_name: str, value: Any) -> None:
+        self.rec[field_name] = value
+
+    def pack(self, seq: int, t_ns: int, *blocks: np.ndarray) -> bytes:
+        struct.pack_into("<I", self.buf, 8, seq & 0xFFFFFFFF)
+        struct.pack_into("<q", self.buf, 16, t_ns)
+        o = 0
+        for b in blocks:
+            n = len(b)
+            self.floats[o:o + n] = b
+            o += n
+        return bytes(self.buf)
+
+
 def decode_header(buf: bytes | bytearray | memoryview, expect: Kind | None = None) -> Header:
     """Check magic, version, kind and size; raises MessageError(reason)."""
     n = len(buf)

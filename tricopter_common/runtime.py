@@ -34,6 +34,17 @@ class StopFlag:
         return self.event.is_set()
 
 
+def quiet_gc() -> None:
+    """For the 1 kHz loops: move everything allocated at start-up out of the collector's sight
+    and collect the young generation less often, so collections stay short (they were the
+    multi-millisecond stalls of the real-time loop)."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(50_000, 50, 100)
+
+
 def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
     """Sleep to `deadline` (perf_counter seconds): coarse sleep, then a short spin for accuracy."""
     while True:

@@ -1,0 +1,75 @@
+"""Benchmark: the 1 kHz loop at --speed 1 (real time): period error p50/p99/max and missed deadlines.
+
+Runs the plant (paced at 1x) and the autopilot for --duration seconds (default 60) with the
+vehicle taking off and hovering, and reads the plant's per-period timing: the start of each
+step against its deadline k * 1 ms. A deadline is missed when a step starts more than half a
+period late or when the autopilot's command for that period had not arrived by its deadline
+(the plant then holds the previous one). Goal (issue 3): p99 < 0.3 ms, no missed deadline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--vehicle-id", type=int, default=40)
+    args = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    from sitl.client import VehicleClient
+    from tricopter_common.messages import Command
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    vid = str(args.vehicle_id)
+    with tempfile.TemporaryDirectory() as d:
+        timing = Path(d) / "timing.npz"
+        procs = [subprocess.Popen([sys.executable, "-m", "autopilot.process", "--vehicle-id", vid, "--log-level", "WARNING"],
+                                  env=env, start_new_session=True),
+                 subprocess.Popen([sys.executable, "-m", "plant.process", "--vehicle-id", vid, "--speed", "1",
+                                   "--duration", str(args.duration), "--timing", str(timing), "--log-level", "WARNING"],
+                                  env=env, start_new_session=True)]
+        try:
+            with VehicleClient(args.vehicle_id) as c:
+                c.wait_for(lambda c: c.status is not None and c.y is not None and c.status["state_age_s"] < 0.2, 60)
+                print("arm:", c.command(Command.ARM, [0.0], timeout=15).result.name, "takeoff:", c.takeoff(2.0).result.name)
+                procs[1].wait(timeout=args.duration + 120)
+        finally:
+            for p in procs:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+            for p in procs:
+                p.wait(timeout=30)
+        T = np.load(timing)
+    start, late, period = T["start_s"], T["late"], float(T["period_s"])
+    k = np.arange(start.size)
+    lag = start - (k + 1) * period  # each step starts at its deadline (k + 1) * period
+    per_err = np.abs(np.diff(start) - period)
+    missed_start = int(np.count_nonzero(lag > 0.5 * period))
+    missed_cmd = int(np.count_nonzero(late))
+    print(f"{start.size} periods at 1 kHz, real time ({start.size * period:.0f} s)")
+    print(f"period error |T_k - 1 ms|: p50 {np.percentile(per_err, 50) * 1e3:.3f} ms, "
+          f"p99 {np.percentile(per_err, 99) * 1e3:.3f} ms, max {per_err.max() * 1e3:.3f} ms "
+          f"(goal p99 < 0.3 ms: {'met' if np.percentile(per_err, 99) < 3e-4 else 'NOT met'}; "
+          f"ratio p99/goal {np.percentile(per_err, 99) / 3e-4:.2f})")
+    print(f"start lag behind deadline: p50 {np.percentile(lag, 50) * 1e3:.3f} ms, max {lag.max() * 1e3:.3f} ms")
+    print(f"missed deadlines: {missed_start} late starts, {missed_cmd} commands not in time "
+          f"(goal 0: {'met' if missed_start + missed_cmd == 0 else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()
