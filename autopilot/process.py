@@ -63,8 +63,10 @@ class Autopilot:
             return self.ctl.hold_vas(y, out.spin_rad_s)
         return self.ctl.update(y, out.ref)
 
-    def command(self, cmd: int, p: tuple[float, ...], name: str) -> tuple[Result, str, float]:
-        """(result, text, value). Parameter commands here; flight commands to the FlightManager."""
+    def command(self, cmd: int, p: tuple[float, ...], name: str, state_age_s: float = 0.0) -> tuple[Result, str, float]:
+        """(result, text, value). Parameter commands here; flight commands to the FlightManager.
+
+        state_age_s: wall time since the last plant state; arming with a stale state is refused."""
         if cmd == Command.PARAM_SET:
             try:
                 v = self.params.set(name, p[0])
@@ -79,6 +81,8 @@ class Autopilot:
             return Result.ACCEPTED, f"{len(SPECS)} parameters", float(len(SPECS))
         if self.y is None:
             return Result.TEMPORARILY_REJECTED, "no plant state yet", math.nan
+        if cmd == Command.ARM and state_age_s > self.params["COM_STATE_TO"] and not p[0] == 1.0:
+            return Result.TEMPORARILY_REJECTED, f"arming refused: state stale ({state_age_s:.2f} s)", math.nan
         r, text = self.fm.command(cmd, p, self.t, self.y)
         return r, text, math.nan
 
@@ -185,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
                 return
             name = msg.text(rec["name"])
             p = tuple(float(v) for v in rec["params"])
-            r, text, value = ap.command(cmd, p, name)
+            r, text, value = ap.command(cmd, p, name, time.perf_counter() - last_state_wall)
             if cmd in (Command.PARAM_GET, Command.PARAM_SET, Command.PARAM_LIST):
                 names = [s.name for s in SPECS] if cmd == Command.PARAM_LIST else ([name] if name in params.values else [])
                 for nm in names:

@@ -26,10 +26,12 @@ from numpy.typing import NDArray
 
 from plant.dynamics import pack_plant
 from plant.integrator import advance, new_work
+from plant.sensors import Sensors
 from plant.state import make_state
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
-from tricopter_common.params import (GroundContact, ParameterError, PlantConfig, WindParams, load_plant_config,
+from tricopter_common.params import (GroundContact, HomePosition, ParameterError, PlantConfig, SensorNoise,
+                                     WindParams, load_plant_config,
                                      paper_plant, sitl_plant)
 from tricopter_common.runtime import StopFlag, quiet_gc, setup_logging, sleep_until, write_npz
 from tricopter_common.transport import add_zenoh_args, options_from_args
@@ -112,6 +114,14 @@ def build_config(args: argparse.Namespace) -> tuple[PlantConfig, NDArray[np.floa
         cfg = sitl_plant(wind=args.wind, step_s=args.step)
     if args.config and args.wind:
         cfg = cfg.replace(wind=WindParams(kind="fresh_breeze"))
+    if args.home:
+        try:
+            lat, lon, alt = (float(v) for v in args.home.split(","))
+        except ValueError:
+            raise ParameterError(f"--home: expected LAT,LON,ALT, got {args.home!r}") from None
+        cfg = cfg.replace(home=HomePosition(lat, lon, alt))
+    if args.noise:
+        cfg = cfg.replace(noise=SensorNoise(enabled=True))
     if args.initial == "paper":
         from sitl.scenario import initial_state
 
@@ -130,6 +140,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="sitl: ground contact and actuator limits on; paper: Section V")
     p.add_argument("--config", default=None, metavar="TOML", help="a PlantConfig file instead of a preset")
     p.add_argument("--wind", action="store_true", help="the fresh-breeze wind (default calm)")
+    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                   help="where the world origin is on Earth (default PX4 SITL's 47.397742,8.545594,488)")
+    p.add_argument("--noise", action="store_true", help="add the preset's sensor noise to the published state")
     p.add_argument("--initial", choices=("ground", "paper"), default="ground",
                    help="ground: resting at the origin; paper: Section V's upside-down start")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
@@ -191,9 +204,11 @@ def main(argv: list[str] | None = None) -> int:
              args.config or args.preset, "fresh-breeze" if args.wind else "calm",
              f"paced at {args.speed:g}x" if args.speed > 0 else "lockstep", topics.ACTUATOR.key(vid))
 
+    noise = Sensors(cfg.noise) if cfg.noise.enabled else None
+
     def publish_state() -> None:
         enc_state.set("plant_mode", int(mode))
-        b = enc_state.pack(sim.k, sim.t_ns, sim.y, sim.u_applied)
+        b = enc_state.pack(sim.k, sim.t_ns, sim.y if noise is None else noise.measure(sim.y), sim.u_applied)
         pub_state.put(b)
         if sim.k % topics.TELEMETRY_DECIMATION == 0:
             pub_tel.put(b)
