@@ -196,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
                     spec = next(s for s in SPECS if s.name == nm)
                     pub_param.put(msg.encode(msg.Kind.PARAM, {
                         "index": [s.name for s in SPECS].index(nm), "count": len(SPECS), "value": params[nm],
+                        "ptype": int(msg.ParamType.INTEGER if spec.integer else msg.ParamType.REAL),
                         "min": spec.lo, "max": spec.hi, "name": nm}, seq=rid, t_ns=int(ap.t * 1e9), vehicle=vid))
             if r != Result.ACCEPTED:
                 log.info("command %d refused (%s): %s", cmd, r.name, text)

@@ -124,6 +124,15 @@ _SAME_ROT_RAD = 1e-9
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
+def _kernel(sig: str, entry: bool = False):
+    """njit with one explicit signature (compiled, or loaded from the cache, at import): one
+    specialisation per kernel, whatever the literal arguments of the calls (with lazy typing, every
+    literal int argument would compile its own copy of the kernel and of all it calls). Only the
+    entry points (called from Python) get the Python wrapper."""
+    sig = sig.replace("V3", "UniTuple(f8, 3)").replace("B1", "f8[::1]")
+    return njit(sig, no_cpython_wrapper=not entry, no_cfunc_wrapper=True, **_JIT)
+
+
 # --- limits --------------------------------------------------------------------------------------
 
 
@@ -234,22 +243,39 @@ class _Plan:
 # --- kernels: plan blocks ------------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_kernel("(i8,)")
+def _vec(n):
+    """np.zeros(n): all the kernels' scratch arrays are made here (one specialisation)."""
+    a = np.empty(n)
+    for i in range(n):
+        a[i] = 0.0
+    return a
+
+
+@_kernel("(f8[::1], f8[::1])")
+def _copy(src, dst):
+    for i in range(src.size):
+        dst[i] = src[i]
+
+
+@_kernel("(f8[::1], B1)")
 def _rest_block(end, B):
-    B[:] = 0.0
+    for i in range(B.size):
+        B[i] = 0.0
     for c in range(3):
         B[_B_END + c] = end[c]
 
 
-@njit(**_JIT)
-def _make_block(D, C, P, end, B):
-    """Block of the pieces with durations D[:P] and position coefficients C[:P] (8, 3) in s; pieces
-    not longer than _MIN_SEG_S are dropped."""
-    B[:] = 0.0
+@_kernel("(f8[::1], i8, f8[::1], i8, i8, V3, B1)")
+def _make_block(D, do, C, co, P, end, B):
+    """Block of the pieces with durations D[do:do+P] and position coefficients in s C[co:] (P, 8, 3)
+    (flat); pieces not longer than _MIN_SEG_S are dropped."""
+    for i in range(B.size):
+        B[i] = 0.0
     n = 0
     acc = 0.0
     for p in range(P):
-        T = D[p]
+        T = D[do + p]
         if T > _MIN_SEG_S:
             B[_B_ST + n] = acc
             B[_B_DU + n] = T
@@ -260,7 +286,7 @@ def _make_block(D, C, P, end, B):
                 for m in range(_NC - k):
                     f = _FALL[k, m]
                     for c in range(3):
-                        B[o + 3 * m + c] = C[p, m + k, c] * f * sc
+                        B[o + 3 * m + c] = C[co + (p * _NC + m + k) * 3 + c] * f * sc
             n += 1
     B[_B_N] = n
     B[_B_DUR] = acc
@@ -268,7 +294,7 @@ def _make_block(D, C, P, end, B):
         B[_B_END + c] = end[c]
 
 
-@njit(**_JIT)
+@_kernel("(B1, i8, i8, i8, f8)")
 def _piece_val(B, o, p, k, s):
     """k-th time derivative of piece p of the block at B[o:] at s (Horner)."""
     q = o + _B_DC + (p * 4 + k) * 24 + 21
@@ -281,7 +307,7 @@ def _piece_val(B, o, p, k, s):
     return (x, y, z)
 
 
-@njit(**_JIT)
+@_kernel("(B1, i8, f8)")
 def _locate(B, o, tau):
     """(piece, s) of time tau in the block at B[o:], or (-1, 0) once the plan has finished."""
     if not tau < B[o + _B_DUR]:
@@ -308,7 +334,7 @@ for _j, _c in enumerate((_ALPHA, npoly.polyder(_ALPHA), npoly.polyder(_ALPHA, 2)
 _POW = np.arange(float(_NSER))
 
 
-@njit(**_JIT)
+@_kernel("(f8,)")
 def _series(u):
     """alpha, alpha_u, alpha_uu, beta, beta_u, beta_uu at u (Horner)."""
     s0 = s1 = s2 = s3 = s4 = s5 = 0.0
@@ -322,7 +348,7 @@ def _series(u):
     return s0, s1, s2, s3, s4, s5
 
 
-@njit(**_JIT)
+@_kernel("(V3, V3, V3)")
 def _wdot(phi, d1, d2):
     """w' of w = J_r(phi) phi' (3-tuples; see _body_rates_one)."""
     u = dot(phi, phi)
@@ -336,14 +362,10 @@ def _wdot(phi, d1, d2):
     return add(add(sub(sub(d2, scale(al1, c1)), scale(al, c1d)), scale(be1, c2)), scale(be, c2d))
 
 
-@njit(**_JIT)
-def _body_rates_one(phi, d1, d2, d3):
-    """w = J_r(phi) phi' and its first two time derivatives, for one sample (3-vectors in, 3-tuples
-    out): the kernel behind sample() and the |w'| checks; :func:`_body_rates` is its numpy twin."""
-    p = (phi[0], phi[1], phi[2])
-    v1 = (d1[0], d1[1], d1[2])
-    v2 = (d2[0], d2[1], d2[2])
-    v3 = (d3[0], d3[1], d3[2])
+@_kernel("(V3, V3, V3, V3)", entry=True)
+def _rates(p, v1, v2, v3):
+    """w = J_r(phi) phi' and its first two time derivatives (from phi and its first three derivatives; 3-tuples):
+    the kernel of sample(); :func:`_wdot` is its w' alone, for the |w'| checks."""
     u = dot(p, p)
     u1 = 2.0 * dot(p, v1)
     u2 = 2.0 * (dot(v1, v1) + dot(p, v2))
@@ -363,6 +385,11 @@ def _body_rates_one(phi, d1, d2, d3):
     return w, wd, wdd
 
 
+def _body_rates_one(phi: ArrayLike, d1: ArrayLike, d2: ArrayLike, d3: ArrayLike):
+    """:func:`_rates` for 3-vectors (the per-sample hot path, as sample() computes it)."""
+    return _rates(*(tuple(float(c) for c in x) for x in (phi, d1, d2, d3)))
+
+
 def _cross(a: Array, b: Array) -> Array:
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
@@ -372,8 +399,8 @@ def _cross(a: Array, b: Array) -> Array:
 
 
 def _body_rates(phi: Array, d1: Array, d2: Array, d3: Array | None = None):
-    """Vectorised numpy twin of :func:`_body_rates_one` (rows (m, 3); the second derivative only
-    with d3), kept as its independent cross-check."""
+    """Vectorised numpy twin of :func:`_rates` and :func:`_wdot` (rows (m, 3); the second
+    derivative only with d3), kept as their independent cross-check."""
     u = np.einsum("ij,ij->i", phi, phi)
     u1 = 2.0 * np.einsum("ij,ij->i", phi, d1)
     u2 = 2.0 * (np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", phi, d2))
@@ -408,7 +435,7 @@ def _qmul(p: Array, q: Array) -> Array:
 # --- kernels: limit checks -----------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_kernel("(f8, f8)")
 def _upd(r, x):
     """max(r, x), nan counting as infinite."""
     if x > r:
@@ -418,50 +445,55 @@ def _upd(r, x):
     return r
 
 
-@njit(**_JIT)
+@_kernel("(B1, f8, f8, f8, b1, f8, f8)")
 def _sampled_ratio(B, v, a, j, check_acc, wdot, stop):
     """Worst peak / limit on 33 samples per piece of the block B (never larger than the exact ratio,
     up to rounding; nan counts as infinite). Returns as soon as the ratio exceeds `stop`."""
     r = 0.0
-    for p in range(int(B[_B_N])):
+    n = int(B[_B_N])
+    for p in range(n):  # the polynomial limits first (cheap), then |w'|
         for i in range(33):
             s = i * (1.0 / 32.0)
-            x1 = _piece_val(B, 0, p, 1, s)
-            x2 = _piece_val(B, 0, p, 2, s)
-            r = _upd(r, norm(x1) / v)
+            r = _upd(r, norm(_piece_val(B, 0, p, 1, s)) / v)
             if check_acc:
-                r = _upd(r, norm(x2) / a)
+                r = _upd(r, norm(_piece_val(B, 0, p, 2, s)) / a)
             r = _upd(r, norm(_piece_val(B, 0, p, 3, s)) / j)
-            if wdot > 0.0:
-                r = _upd(r, norm(_wdot(_piece_val(B, 0, p, 0, s), x1, x2)) / wdot)
+            if r > stop:
+                return r
+    if wdot > 0.0:
+        for p in range(n):
+            for i in range(33):
+                s = i * (1.0 / 32.0)
+                r = _upd(r, norm(_wdot(_piece_val(B, 0, p, 0, s), _piece_val(B, 0, p, 1, s),
+                                       _piece_val(B, 0, p, 2, s))) / wdot)
             if r > stop:
                 return r
     return r
 
 
-@njit(**_JIT)
-def _polyval(c, n, x):
-    """c[0] + c[1] x + ... + c[n-1] x^(n-1) (Horner)."""
-    y = c[n - 1]
+@_kernel("(f8[::1], i8, i8, f8)")
+def _polyval(c, o, n, x):
+    """c[o] + c[o+1] x + ... + c[o+n-1] x^(n-1) (Horner)."""
+    y = c[o + n - 1]
     for i in range(n - 2, -1, -1):
-        y = y * x + c[i]
+        y = y * x + c[o + i]
     return y
 
 
-@njit(**_JIT)
-def _bracketed_root(f, df, n, a, b, fa):
-    """Root in [a, b] of the polynomial f (n coefficients), monotone there, f(a) f(b) < 0; df its
-    derivative (n - 1 coefficients). Newton steps, bisection when they leave the bracket."""
+@_kernel("(f8[::1], i8, i8, i8, f8, f8, f8)")
+def _bracketed_root(c, f, df, n, a, b, fa):
+    """Root in [a, b] of the polynomial c[f:f+n], monotone there, with a sign change; c[df:df+n-1]
+    its derivative. Newton steps, bisection when they leave the bracket."""
     x = 0.5 * (a + b)
     for _ in range(200):
-        fx = _polyval(f, n, x)
+        fx = _polyval(c, f, n, x)
         if fx == 0.0:
             return x
         if (fx < 0.0) == (fa < 0.0):
             a, fa = x, fx
         else:
             b = x
-        dfx = _polyval(df, n - 1, x)
+        dfx = _polyval(c, df, n - 1, x)
         xn = x - fx / dfx if dfx != 0.0 else 0.5 * (a + b)
         if not (a < xn < b):
             xn = 0.5 * (a + b)
@@ -471,22 +503,22 @@ def _bracketed_root(f, df, n, a, b, fa):
     return x
 
 
-@njit(**_JIT)
+@_kernel("(B1, i8, i8)")
 def _peak_sq(B, p, k):
     """max over s in [0, 1] of |f(s)|^2, f = the k-th derivative of piece p of the block B: at the
     ends, 1/4, 1/2, 3/4, the real roots in [0, 1] of g' (g = |f|^2) and those of g''. The roots are
     isolated level by level, from the highest derivative of g' down: between consecutive roots of
     g^(m+1), g^(m) is monotone and has a root where it changes sign."""
     o = _B_DC + (p * 4 + k) * 24
-    g = np.zeros(2 * _NC - 1)
+    g = _vec(2 * _NC - 1)
     for c in range(3):
         for i in range(_NC):
             fi = B[o + 3 * i + c]
             if fi != 0.0:
                 for m in range(_NC):
                     g[i + m] += fi * B[o + 3 * m + c]
-    best = max(_polyval(g, 15, 0.0), _polyval(g, 15, 1.0), _polyval(g, 15, 0.25), _polyval(g, 15, 0.5),
-               _polyval(g, 15, 0.75))
+    best = max(_polyval(g, 0, 15, 0.0), _polyval(g, 0, 15, 1.0), _polyval(g, 0, 15, 0.25), _polyval(g, 0, 15, 0.5),
+               _polyval(g, 0, 15, 0.75))
     sc = 0.0
     for i in range(14):
         sc = max(sc, abs((i + 1) * g[i + 1]))
@@ -498,30 +530,31 @@ def _peak_sq(B, p, k):
     if n <= 1:
         return best
     d = n - 1  # degree of g'
-    # Dm[m] = coefficients of the m-th derivative of g', degree d - m
-    Dm = np.zeros((d + 1, d + 1))
+    # Dm[m w:] = coefficients of the m-th derivative of g', degree d - m
+    w = d + 1
+    Dm = _vec(w * w)
     for i in range(n):
-        Dm[0, i] = (i + 1) * g[i + 1]
+        Dm[i] = (i + 1) * g[i + 1]
     for m in range(1, d + 1):
         for i in range(d - m + 1):
-            Dm[m, i] = (i + 1) * Dm[m - 1, i + 1]
-    pts = np.empty(d + 2)
-    new = np.empty(d + 2)
+            Dm[m * w + i] = (i + 1) * Dm[(m - 1) * w + i + 1]
+    pts = _vec(d + 2)
+    new = _vec(d + 2)
     npts = 0  # roots in (0, 1) of the current level, ascending; level d (constant) has none
     for m in range(d - 1, -1, -1):
         nc = d - m + 1
         nn = 0
         a = 0.0
-        fa = _polyval(Dm[m], nc, a)
+        fa = _polyval(Dm, m * w, nc, a)
         for e in range(npts + 1):
             b = pts[e] if e < npts else 1.0
-            fb = _polyval(Dm[m], nc, b)
+            fb = _polyval(Dm, m * w, nc, b)
             if fa == 0.0:
                 if nn == 0 or new[nn - 1] < a:
                     new[nn] = a
                     nn += 1
             elif fb != 0.0 and (fa < 0.0) != (fb < 0.0):
-                new[nn] = _bracketed_root(Dm[m], Dm[m + 1], nc, a, b, fa)
+                new[nn] = _bracketed_root(Dm, m * w, (m + 1) * w, nc, a, b, fa)
                 nn += 1
             a, fa = b, fb
         if fa == 0.0 and (nn == 0 or new[nn - 1] < 1.0):
@@ -529,15 +562,15 @@ def _peak_sq(B, p, k):
             nn += 1
         if m == 1:  # roots of g'': g is evaluated there too (covers tangential roots of g')
             for i in range(nn):
-                best = max(best, _polyval(g, 15, new[i]))
+                best = max(best, _polyval(g, 0, 15, new[i]))
         pts, new = new, pts
         npts = nn
     for i in range(npts):
-        best = max(best, _polyval(g, 15, pts[i]))
+        best = max(best, _polyval(g, 0, 15, pts[i]))
     return best
 
 
-@njit(**_JIT)
+@_kernel("(B1, f8)")
 def _wd_norm(B, tau):
     p, s = _locate(B, 0, tau)
     if p < 0:
@@ -545,7 +578,22 @@ def _wd_norm(B, tau):
     return norm(_wdot(_piece_val(B, 0, p, 0, s), _piece_val(B, 0, p, 1, s), _piece_val(B, 0, p, 2, s)))
 
 
-@njit(**_JIT)
+@_kernel("(f8[::1],)")
+def _top3(x):
+    """Indices of the three largest of x (as the last three of a stable ascending sort; nan largest)."""
+    t0 = t1 = t2 = -1  # t2: the largest
+    for i in range(x.size):
+        # i comes after all earlier indices: among equal values it ranks higher
+        if t2 < 0 or not x[i] < x[t2]:
+            t0, t1, t2 = t1, t2, i
+        elif t1 < 0 or not x[i] < x[t1]:
+            t0, t1 = t1, i
+        elif t0 < 0 or not x[i] < x[t0]:
+            t0 = i
+    return (t0, t1, t2)
+
+
+@_kernel("(B1, f8, f8, f8, b1, f8)")
 def _exact_ratio(B, v, a, j, check_acc, wdot):
     """Worst peak / limit of the block B: exact polynomial peaks; |w'| on 49 samples per piece,
     zoomed (3 x 17 points) at the three largest."""
@@ -558,8 +606,8 @@ def _exact_ratio(B, v, a, j, check_acc, wdot):
             r = _upd(r, math.sqrt(max(_peak_sq(B, p, 2), 0.0)) / a)
     if wdot > 0.0 and n > 0:
         N0 = 49 * n
-        taus0 = np.empty(N0)
-        n0 = np.empty(N0)
+        taus0 = _vec(N0)
+        n0 = _vec(N0)
         best = 0.0
         for p in range(n):
             st, du = B[_B_ST + p], B[_B_DU + p]
@@ -568,8 +616,7 @@ def _exact_ratio(B, v, a, j, check_acc, wdot):
                 taus0[p * 49 + i] = st + du * s
                 n0[p * 49 + i] = _wd_norm(B, st + du * s)
                 best = _upd(best, n0[p * 49 + i])
-        top = np.argsort(n0, kind="mergesort")[N0 - 3:]
-        for i0 in top:
+        for i0 in _top3(n0):
             lo, hi = taus0[max(i0 - 1, 0)], taus0[min(i0 + 1, N0 - 1)]
             for _ in range(3):
                 step = (hi - lo) / 16.0
@@ -588,7 +635,7 @@ def _exact_ratio(B, v, a, j, check_acc, wdot):
 # --- kernels: the plan families ------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_kernel("(f8, f8, i8, f8[::1])")
 def _geomspace(start, stop, n, out):
     """np.geomspace(start, stop, n) for 0 < start, stop."""
     ls = math.log10(start)
@@ -599,9 +646,9 @@ def _geomspace(start, stop, n, out):
     out[n - 1] = stop
 
 
-@njit(**_JIT)
-def _cruise(Ev, Ta, v, a, j):
-    """Cruise and stop times and the cruise velocity of a blend-cruise-stop plan.
+@_kernel("(V3, f8, f8, f8, f8, f8, f8)")
+def _cruise_k(Ev, Ta, v, a, j, ca, cj):
+    """Cruise and stop times and the cruise velocity of a blend-cruise-stop plan (see _cruise).
 
     ``Ev`` is what the cruise and the stop must cover after a blend of duration ``Ta``:
     ``v_c (Ta/2 + T_b + T_c/2) = Ev`` with the stop ``T_c = ramp_time(|v_c|)``. The total time
@@ -610,17 +657,20 @@ def _cruise(Ev, Ta, v, a, j):
     is min(v_max, that speed): the root of ``s (Ta + T_c(s)) / 2 = |E|``.
     """
     E = norm(Ev)
-    ca = _SMOOTHSTEP_D1 / a
-    cj = math.sqrt(_SMOOTHSTEP_D2 / j)
     s_a = 4.0 * E / (Ta + math.sqrt(Ta * Ta + 8.0 * ca * E))  # ca s^2 + Ta s = 2E
-    r = min(math.sqrt(2.0 * E / Ta), np.cbrt(2.0 * E / cj))
-    for _ in range(60):  # Newton from above on cj r^3 + Ta r^2 = 2E, r = sqrt(s) (convex, increasing)
-        dg = 3.0 * cj * r * r + 2.0 * Ta * r
-        step = (cj * r * r * r + Ta * r * r - 2.0 * E) / dg if dg > 0.0 else 0.0
-        r = r - step
-        if not abs(step) > 1e-15 * r:
-            break
-    s = min(v, min(s_a, max(r, 0.0) ** 2))
+    cap = min(v, s_a)
+    rc = math.sqrt(cap)
+    if cj * rc * rc * rc + Ta * rc * rc - 2.0 * E < 0.0:
+        s = cap  # the root below is above sqrt(cap): no need to find it
+    else:
+        r = min(math.sqrt(2.0 * E / Ta), np.cbrt(2.0 * E / cj))
+        for _ in range(60):  # Newton from above on cj r^3 + Ta r^2 = 2E, r = sqrt(s) (convex, increasing)
+            dg = 3.0 * cj * r * r + 2.0 * Ta * r
+            step = (cj * r * r * r + Ta * r * r - 2.0 * E) / dg if dg > 0.0 else 0.0
+            r = r - step
+            if not abs(step) > 1e-15 * r:
+                break
+        s = min(v, min(s_a, max(r, 0.0) ** 2))
     Tc = 0.0
     Tb = 0.0
     if s > 0.0:
@@ -632,31 +682,37 @@ def _cruise(Ev, Ta, v, a, j):
     return Tb, Tc, (Ev[0] / den, Ev[1] / den, Ev[2] / den)
 
 
-@njit(**_JIT)
-def _hermite_into(C, p, p0, v0, a0, j0, v1, T):
+@_kernel("(V3, f8, f8, f8, f8)")
+def _cruise(Ev, Ta, v, a, j):
+    """:func:`_cruise_k` with its constants ca = 1.875 / a and cj = sqrt(5.7735 / j)."""
+    return _cruise_k(Ev, Ta, v, a, j, _SMOOTHSTEP_D1 / a, math.sqrt(_SMOOTHSTEP_D2 / j))
+
+
+@_kernel("(f8[::1], i8, V3, V3, V3, V3, V3, f8)")
+def _hermite_into(C, q, p0, v0, a0, j0, v1, T):
     """Position coefficients (in s = tau / T) of a piece whose velocity is the quintic Hermite blend
     from (v0, a0, j0) to (v1, 0, 0) over T."""
     T2 = T * T
     T3 = T2 * T
     for c in range(3):
         x0, x1, x2, x3 = v0[c] * T, a0[c] * T2, j0[c] * T3, v1[c] * T
-        C[p, 0, c] = p0[c]
+        C[q + c] = p0[c]
         for m in range(6):
-            C[p, m + 1, c] = (_HERMITE_POS[m, 0] * x0 + _HERMITE_POS[m, 1] * x1 + _HERMITE_POS[m, 2] * x2
-                              + _HERMITE_POS[m, 3] * x3)
-        C[p, 7, c] = 0.0
+            C[q + 3 * (m + 1) + c] = (_HERMITE_POS[m, 0] * x0 + _HERMITE_POS[m, 1] * x1
+                                      + _HERMITE_POS[m, 2] * x2 + _HERMITE_POS[m, 3] * x3)
+        C[q + 21 + c] = 0.0
 
 
-@njit(**_JIT)
-def _linear_into(C, p, p0, vel, T):
+@_kernel("(f8[::1], i8, V3, V3, f8)")
+def _linear_into(C, q, p0, vel, T):
     for c in range(3):
-        C[p, 0, c] = p0[c]
-        C[p, 1, c] = vel[c] * T
+        C[q + c] = p0[c]
+        C[q + 3 + c] = vel[c] * T
         for m in range(2, _NC):
-            C[p, m, c] = 0.0
+            C[q + 3 * m + c] = 0.0
 
 
-@njit(**_JIT)
+@_kernel("(V3, V3, V3, V3, V3, f8)")
 def _blend_end(y0, v0, a0, j0, v1, T):
     """End of a Hermite blend from (y0, v0, a0, j0) to v1 over T."""
     T2 = T * T
@@ -666,8 +722,8 @@ def _blend_end(y0, v0, a0, j0, v1, T):
             y0[2] + T * (v0[2] + v1[2]) / 2.0 + a0[2] * T2 / 10.0 + j0[2] * T3 / 120.0)
 
 
-@njit(**_JIT)
-def _blend_cruise_stop(y0, v0, a0, j0, y1, Ta, v, a, j, D, C):
+@_kernel("(V3, V3, V3, V3, V3, f8, f8, f8, f8, f8[::1], i8, f8[::1], i8)")
+def _blend_cruise_stop(y0, v0, a0, j0, y1, Ta, v, a, j, D, do, C, co):
     """Hermite velocity blend from the state to v_c over Ta, cruise at v_c, smoothstep to rest at y1.
 
     The Hermite integrals put the end of the blend at y0 + Ta (v0 + v_c)/2 + Ta^2 a0/10 +
@@ -678,14 +734,14 @@ def _blend_cruise_stop(y0, v0, a0, j0, y1, Ta, v, a, j, D, C):
     Tb, Tc, vc = _cruise(Ev, Ta, v, a, j)
     pa = _blend_end(y0, v0, a0, j0, vc, Ta)
     pb = add(pa, scale(Tb, vc))
-    _hermite_into(C, 0, y0, v0, a0, j0, vc, Ta)
-    _linear_into(C, 1, pa, vc, Tb)
-    _hermite_into(C, 2, pb, vc, z, z, z, Tc)
-    D[0], D[1], D[2] = Ta, Tb, Tc
+    _hermite_into(C, co, y0, v0, a0, j0, vc, Ta)
+    _linear_into(C, co + 24, pa, vc, Tb)
+    _hermite_into(C, co + 48, pb, vc, z, z, z, Tc)
+    D[do], D[do + 1], D[do + 2] = Ta, Tb, Tc
     return 3
 
 
-@njit(**_JIT)
+@_kernel("(V3, V3, V3, f8[::1], i8, i8, f8, f8, f8, f8[::1])")
 def _stage2(pm, vm, y1, G, i0, n, v, a, j, feas):
     """Blend-cruise-stop from (pm, vm, 0, 0) over the blend times G[i0:i0+n]: the index of the
     fastest point within the limits (exact and analytic here: the blend is vm + (v_c - vm) H5(s),
@@ -694,11 +750,16 @@ def _stage2(pm, vm, y1, G, i0, n, v, a, j, feas):
     kf, tf = -1, math.inf
     kr, rr = i0, math.inf
     Eb = sub(y1, pm)
+    ca, cj = _SMOOTHSTEP_D1 / a, math.sqrt(_SMOOTHSTEP_D2 / j)
+    ka, kj = _SMOOTHSTEP_D1 / a, _SMOOTHSTEP_D2 / j
     for i in range(i0, i0 + n):
         g = G[i]
-        Tb, Tc, vc = _cruise(sub(Eb, scale(0.5, scale(g, vm))), g, v, a, j)
+        if g >= tf:  # G ascends and the total is at least g: no later point can be faster
+            break
+        Tb, Tc, vc = _cruise_k(sub(Eb, scale(0.5 * g, vm)), g, v, a, j, ca, cj)
         dv = norm(sub(vc, vm))
-        ratio = max(_SMOOTHSTEP_D1 * dv / g / a, _SMOOTHSTEP_D2 * dv / (g * g) / j)
+        ig = 1.0 / g
+        ratio = max(ka * ig * dv, kj * ig * ig * dv)
         feas[i] = ratio <= _LIM
         tot = g + Tb + Tc
         if feas[i] and tot < tf:
@@ -710,8 +771,8 @@ def _stage2(pm, vm, y1, G, i0, n, v, a, j, feas):
     return kr, math.inf
 
 
-@njit(**_JIT)
-def _settle_then_cruise(y0, v0, a0, j0, y1, T1, v, a, j, tau_d, D, C):
+@_kernel("(V3, V3, V3, V3, V3, f8, f8, f8, f8, f8, f8[::1], i8, f8[::1], i8)")
+def _settle_then_cruise(y0, v0, a0, j0, y1, T1, v, a, j, tau_d, D, do, C, co):
     """Two stages: over T1 the velocity blends to its natural end v_m = v0 + 0.6 a0 T1 + 0.15 j0 T1^2
     (clipped to |v_m| <= v_max): the acceleration is then a0 (1 - 4s^3 + 3s^4) plus the bump
     j0 T1 s (1-s)^2 (1+2s), so a0 causes no overshoot and acceleration and jerk reach zero; then the
@@ -725,8 +786,8 @@ def _settle_then_cruise(y0, v0, a0, j0, y1, T1, v, a, j, tau_d, D, C):
     pm = _blend_end(y0, v0, a0, j0, vm, T)
     Dd = norm(sub(y1, pm))
     T_rr = max(_SEPTIC_V * Dd / v, max(math.sqrt(_SEPTIC_A * Dd / a), np.cbrt(_SEPTIC_J * Dd / j)))
-    G = np.empty(160 + 33)
-    feas = np.zeros(160 + 33, dtype=np.bool_)
+    G = _vec(160 + 33)
+    feas = _vec(160 + 33)
     _geomspace(1e-3 * tau_d, 50.0 * tau_d + T_rr, 160, G)
     k, total = _stage2(pm, vm, y1, G, 0, 160, v, a, j, feas)
     if feas[k] and k > 0 and not feas[k - 1]:  # refine once between the last infeasible and k
@@ -741,16 +802,16 @@ def _settle_then_cruise(y0, v0, a0, j0, y1, T1, v, a, j, tau_d, D, C):
     Tb, Tc, vc = _cruise(sub(sub(y1, pm), scale(0.5, scale(Ta, vm))), Ta, v, a, j)
     pa = add(pm, scale(Ta / 2.0, add(vm, vc)))
     pb = add(pa, scale(Tb, vc))
-    _hermite_into(C, 0, y0, v0, a0, j0, vm, T1)
-    _hermite_into(C, 1, pm, vm, z, z, vc, Ta)
-    _linear_into(C, 2, pa, vc, Tb)
-    _hermite_into(C, 3, pb, vc, z, z, z, Tc)
-    D[0], D[1], D[2], D[3] = T1, Ta, Tb, Tc
+    _hermite_into(C, co, y0, v0, a0, j0, vm, T1)
+    _hermite_into(C, co + 24, pm, vm, z, z, vc, Ta)
+    _linear_into(C, co + 48, pa, vc, Tb)
+    _hermite_into(C, co + 72, pb, vc, z, z, z, Tc)
+    D[do], D[do + 1], D[do + 2], D[do + 3] = T1, Ta, Tb, Tc
     return 4
 
 
-@njit(**_JIT)
-def _septic(y0, v0, a0, j0, y1, T, D, C):
+@_kernel("(V3, V3, V3, V3, V3, f8, f8[::1], i8, f8[::1], i8)")
+def _septic(y0, v0, a0, j0, y1, T, D, do, C, co):
     """Septic from (y0, v0, a0, j0) to (y1, 0, 0, 0) over T."""
     for c in range(3):
         c0, c1, c2, c3 = y0[c], v0[c] * T, a0[c] * T * T / 2.0, j0[c] * T * T * T / 6.0
@@ -758,34 +819,50 @@ def _septic(y0, v0, a0, j0, y1, T, D, C):
         r1 = -(c1 + 2.0 * c2 + 3.0 * c3)
         r2 = -(2.0 * c2 + 6.0 * c3)
         r3 = -6.0 * c3
-        C[0, 0, c], C[0, 1, c], C[0, 2, c], C[0, 3, c] = c0, c1, c2, c3
+        C[co + c], C[co + 3 + c], C[co + 6 + c], C[co + 9 + c] = c0, c1, c2, c3
         for m in range(4):
-            C[0, 4 + m, c] = (_SEPTIC_INV[m, 0] * r0 + _SEPTIC_INV[m, 1] * r1 + _SEPTIC_INV[m, 2] * r2
+            C[co + 3 * (4 + m) + c] = (_SEPTIC_INV[m, 0] * r0 + _SEPTIC_INV[m, 1] * r1 + _SEPTIC_INV[m, 2] * r2
                               + _SEPTIC_INV[m, 3] * r3)
-    D[0] = T
+    D[do] = T
     return 1
 
 
-@njit(**_JIT)
-def _build(fam, st, y1, x, v, a, j, tau_d, D, C):
+@_kernel("(i8, f8[:, ::1], f8[::1], f8, f8, f8, f8, f8, f8[::1], i8, f8[::1], i8)")
+def _build(fam, st, y1, x, v, a, j, tau_d, D, do, C, co):
     """Pieces of family fam (0 blend-cruise-stop, 1 settle-then-cruise, 2 septic) with free
-    parameter x from the state st (4, 3) to y1 at rest, into D (4,), C (4, 8, 3); returns P."""
+    parameter x from the state st (4, 3) to y1 at rest: P durations into D[do:], their position
+    coefficients in s (P, 8, 3) into C[co:] (flat); returns P."""
     y0 = (st[0, 0], st[0, 1], st[0, 2])
     v0 = (st[1, 0], st[1, 1], st[1, 2])
     a0 = (st[2, 0], st[2, 1], st[2, 2])
     j0 = (st[3, 0], st[3, 1], st[3, 2])
     t1 = (y1[0], y1[1], y1[2])
     if fam == 0:
-        return _blend_cruise_stop(y0, v0, a0, j0, t1, x, v, a, j, D, C)
+        return _blend_cruise_stop(y0, v0, a0, j0, t1, x, v, a, j, D, do, C, co)
     if fam == 1:
-        return _settle_then_cruise(y0, v0, a0, j0, t1, x, v, a, j, tau_d, D, C)
-    return _septic(y0, v0, a0, j0, t1, x, D, C)
+        return _settle_then_cruise(y0, v0, a0, j0, t1, x, v, a, j, tau_d, D, do, C, co)
+    return _septic(y0, v0, a0, j0, t1, x, D, do, C, co)
 
 
 # --- kernels: the search -------------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_kernel("(f8[::1],)")
+def _argsort(x):
+    """Stable ascending argsort, nan last (insertion sort: the grids are short and nearly sorted)."""
+    n = x.size
+    idx = np.empty(n, dtype=np.int64)  # the one int array
+    for i in range(n):
+        xi = x[i]
+        k = i
+        while k > 0 and (xi < x[idx[k - 1]] or (x[idx[k - 1]] != x[idx[k - 1]] and xi == xi)):
+            idx[k] = idx[k - 1]
+            k -= 1
+        idx[k] = i
+    return idx
+
+
+@_kernel("(i8, f8[:, ::1], f8[::1], f8[::1], f8, f8, f8, b1, f8, f8, B1)")
 def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
     """Fastest feasible plan of a one-parameter family into the block `out`; returns (feasible,
     total duration, ratio). The grid's candidates are tried in order of total duration (sampled
@@ -793,23 +870,24 @@ def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
     the best point (first sampled-feasible point), and the exact check there. If no grid point is
     feasible: the one with the smallest sampled ratio."""
     N = grid.size
-    D = np.zeros((N, _PMAX))
-    C = np.zeros((N, _PMAX, _NC, 3))
-    totals = np.empty(N)
+    PC = _PMAX * _NC * 3
+    D = _vec(N * _PMAX)
+    C = _vec(N * PC)
+    totals = _vec(N)
     P = 1
     for i in range(N):
-        P = _build(fam, st, y1, grid[i], v, a, j, tau_d, D[i], C[i])
+        P = _build(fam, st, y1, grid[i], v, a, j, tau_d, D, i * _PMAX, C, i * PC)
         tot = 0.0
         for p in range(P):
-            tot += D[i, p]
+            tot += D[i * _PMAX + p]
         totals[i] = tot
     end = (y1[0], y1[1], y1[2])
-    tmp = np.empty(_BLOCK)
-    status = np.zeros(N, dtype=np.int8)  # 0: unknown, 1: feasible, 2: not
+    tmp = _vec(_BLOCK)
+    status = _vec(N)  # 0: unknown, 1: feasible, 2: not
 
     best = -1
-    for i in np.argsort(totals, kind="mergesort"):
-        _make_block(D[i], C[i], P, end, tmp)
+    for i in _argsort(totals):
+        _make_block(D, i * _PMAX, C, i * PC, P, end, tmp)
         ok = (_sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
               and _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM)
         status[i] = 1 if ok else 2
@@ -819,32 +897,32 @@ def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
     if best < 0:
         ib, rb = 0, math.inf
         for i in range(N):
-            _make_block(D[i], C[i], P, end, tmp)
+            _make_block(D, i * _PMAX, C, i * PC, P, end, tmp)
             r = _sampled_ratio(tmp, v, a, j, check_acc, wdot, math.inf)
             if r < rb:
                 ib, rb = i, r
-        _make_block(D[ib], C[ib], P, end, out)
+        _make_block(D, ib * _PMAX, C, ib * PC, P, end, out)
         return False, totals[ib], rb
 
     total = totals[best]
-    _make_block(D[best], C[best], P, end, out)
+    _make_block(D, best * _PMAX, C, best * PC, P, end, out)
     if best > 0:
         if status[best - 1] == 0:
-            _make_block(D[best - 1], C[best - 1], P, end, tmp)
+            _make_block(D, (best - 1) * _PMAX, C, (best - 1) * PC, P, end, tmp)
             ok = (_sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
                   and _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM)
             status[best - 1] = 1 if ok else 2
         if status[best - 1] == 2:
             lo, hi = grid[best - 1], grid[best]
-            fine = np.empty(25)
-            Dr = np.zeros(_PMAX)
-            Cr = np.zeros((_PMAX, _NC, 3))
+            fine = _vec(25)
+            Dr = _vec(_PMAX)
+            Cr = _vec(PC)
             for _ in range(3):
                 _geomspace(lo, hi, 25, fine)
                 jg = -1
                 for jj in range(1, 24):
-                    Pr = _build(fam, st, y1, fine[jj], v, a, j, tau_d, Dr, Cr)
-                    _make_block(Dr, Cr, Pr, end, tmp)
+                    Pr = _build(fam, st, y1, fine[jj], v, a, j, tau_d, Dr, 0, Cr, 0)
+                    _make_block(Dr, 0, Cr, 0, Pr, end, tmp)
                     if _sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM:
                         jg = jj
                         break
@@ -858,17 +936,17 @@ def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
                 x = hi * f
                 if x >= grid[best]:
                     break
-                Pr = _build(fam, st, y1, x, v, a, j, tau_d, Dr, Cr)
-                _make_block(Dr, Cr, Pr, end, tmp)
+                Pr = _build(fam, st, y1, x, v, a, j, tau_d, Dr, 0, Cr, 0)
+                _make_block(Dr, 0, Cr, 0, Pr, end, tmp)
                 if _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM:
                     if tmp[_B_DUR] < total:
                         total = tmp[_B_DUR]
-                        out[:] = tmp
+                        _copy(tmp, out)
                     break
     return True, total, 1.0
 
 
-@njit(**_JIT)
+@_kernel("(b1, f8, f8, b1, f8, f8)", entry=True)
 def _better(fa, ta, ra, fb, tb, rb):
     """True if choice b = (feasible, total, ratio) is better than choice a."""
     if fa != fb:
@@ -878,7 +956,7 @@ def _better(fa, ta, ra, fb, tb, rb):
     return not ra <= rb
 
 
-@njit(**_JIT)
+@_kernel("(f8[:, ::1], f8[::1], f8, f8, f8, b1, f8, B1)", entry=True)
 def _plan_into(st, y1, v, a, j, check_acc, wdot, out):
     """Fastest plan from the state st = (y, y', y'', y''') (4, 3) to y1 at rest, into the block `out`;
     returns (feasible, total, ratio)."""
@@ -898,31 +976,31 @@ def _plan_into(st, y1, v, a, j, check_acc, wdot, out):
     tau_d = max(v / a, max(a / j, math.sqrt(v / j)))
     Dd = math.sqrt((y1[0] - st[0, 0]) ** 2 + (y1[1] - st[0, 1]) ** 2 + (y1[2] - st[0, 2]) ** 2)
     T_rr = max(_SEPTIC_V * Dd / v, max(math.sqrt(_SEPTIC_A * Dd / a), (_SEPTIC_J * Dd / j) ** (1.0 / 3.0)))
-    grid = np.empty(_GRID_N)
+    grid = _vec(_GRID_N)
     _geomspace(1e-3 * tau_d, 50.0 * tau_d + T_rr, _GRID_N, grid)
     f, t, r = _search(0, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out)
-    tmp = np.empty(_BLOCK)
+    tmp = _vec(_BLOCK)
     if accelerating:  # also settle acceleration and jerk first
-        g2 = np.empty(_GRID_N // 2)
+        g2 = _vec(_GRID_N // 2)
         _geomspace(1e-3 * tau_d, 10.0 * tau_d, _GRID_N // 2, g2)
         f2, t2, r2 = _search(1, st, y1, g2, v, a, j, check_acc, wdot, tau_d, tmp)
         if _better(f, t, r, f2, t2, r2):
             f, t, r = f2, t2, r2
-            out[:] = tmp
+            _copy(tmp, out)
     if not f:
         ref = max(T_rr, tau_d)
         _geomspace(0.02 * ref, 20.0 * ref, _GRID_N, grid)
         f2, t2, r2 = _search(2, st, y1, grid, v, a, j, check_acc, wdot, tau_d, tmp)
         if _better(f, t, r, f2, t2, r2):
             f, t, r = f2, t2, r2
-            out[:] = tmp
+            _copy(tmp, out)
     return f, t, r
 
 
 # --- kernels: sampling ---------------------------------------------------------------------------
 
 
-@njit(**_JIT)
+@_kernel("(f8[::1], f8, f8[::1])", entry=True)
 def _eval_into(S, t, out):
     """The reference at time t (clamped to S[_S_TMIN]) into out: the (19,) sample layout, then (if
     out has room) the position jerk and w''."""
@@ -947,7 +1025,7 @@ def _eval_into(S, t, out):
                            _piece_val(S, o, p, 3, s))
     else:
         phi, d1, d2, d3 = (S[o + _B_END], S[o + _B_END + 1], S[o + _B_END + 2]), z, z, z
-    w, wd, wdd = _body_rates_one(phi, d1, d2, d3)
+    w, wd, wdd = _rates(phi, d1, d2, d3)
     th = math.sqrt(dot(phi, phi))
     k = math.sin(th / 2.0) / th if th > 1e-4 else 0.5 - th * th / 48.0  # sin(th/2)/th
     e0, e1, e2, e3 = math.cos(th / 2.0), k * phi[0], k * phi[1], k * phi[2]

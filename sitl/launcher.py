@@ -92,6 +92,11 @@ def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> No
     if args.wind:
         pl.append("--wind")
     group.start(f"plant-{vid}", "plant.process", pl)
+    if not args.no_bridge:
+        br = _common(args, vid) + ["--gcs-host", args.gcs_host, "--api-host", args.api_host]
+        if args.log_dir:
+            br += ["--tlog", str(Path(args.log_dir) / f"vehicle-{vid}.tlog")]
+        group.start(f"bridge-{vid}", "gcs_bridge.process", br)
 
 
 def wait_ready(vehicle_ids: list[int], timeout_s: float, group: ProcessGroup) -> dict[int, float]:
@@ -149,6 +154,10 @@ def run_sitl(args: argparse.Namespace) -> int:
             if v in ready:
                 print(f"vehicle {v}: ready to arm after {ready[v]:.2f} s; Zenoh {default_endpoint(v)}, "
                       f"keys tricopter/{v}/*", flush=True)
+                if not args.no_bridge:
+                    print(f"vehicle {v}: MAVLink system {v + 1}: QGroundControl on UDP {args.gcs_host}:14550 "
+                          f"(sent there, any GCS that answers is served); MAVSDK/pymavlink on "
+                          f"udpin://{args.api_host}:{14540 + v}", flush=True)
             else:
                 print(f"vehicle {v}: NOT ready after {time.perf_counter() - t0:.1f} s (see the logs)", flush=True)
                 rc = 1
@@ -240,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", default=None, help="write each process's log there (default: to this terminal)")
     p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
     p.add_argument("--ready-timeout", type=float, default=60.0)
+    p.add_argument("--no-bridge", action="store_true", help="do not start the MAVLink bridge")
+    p.add_argument("--gcs-host", default="127.0.0.1", help="where the GCS link sends (e.g. host.docker.internal)")
+    p.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
     p.add_argument("--log-level", default="INFO")
     sub = p.add_subparsers(dest="command")
     sc = sub.add_parser("scenario", help="run a scenario across the processes")

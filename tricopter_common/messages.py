@@ -23,6 +23,11 @@ MAGIC = 0x5443  # "TC"
 VERSION = 1
 
 
+class ParamType(enum.IntEnum):
+    REAL = 0
+    INTEGER = 1  # MAVLink INT32, sent byte-wise in the float field
+
+
 class Kind(enum.IntEnum):
     STATE = 1
     ACTUATOR = 2
@@ -118,7 +123,7 @@ PAYLOADS: dict[Kind, np.dtype] = {
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("pad2", "u1", (4,)), ("speed", "<f8"),
                                  ("rtf", "<f8"), ("text", "S64")]),
-    Kind.PARAM: np.dtype([("index", "<u2"), ("count", "<u2"), ("pad", "u1", (4,)), ("value", "<f8"),
+    Kind.PARAM: np.dtype([("index", "<u2"), ("count", "<u2"), ("ptype", "u1"), ("pad", "u1", (3,)), ("value", "<f8"),
                           ("min", "<f8"), ("max", "<f8"), ("name", "S16")]),
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields

@@ -1,0 +1,1 @@
+"""The MAVLink bridge: the only package that speaks MAVLink."""

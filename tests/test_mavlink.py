@@ -1,0 +1,274 @@
+"""The MAVLink bridge against the real processes, with a pymavlink client on UDP loopback."""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs_bridge import ned
+from gcs_bridge.px4_modes import custom_mode
+from tests.procs import Proc
+from tricopter_common.messages import FlightMode
+
+
+class Client:
+    """A MAVLink endpoint (like MAVSDK's udpin://127.0.0.1:P): listens, answers the bridge."""
+
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.2)
+        self.mav = mavlink.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        self.remote = None
+        self.backlog: list = []
+
+    def _read(self) -> list:
+        try:
+            data, addr = self.sock.recvfrom(65536)
+        except socket.timeout:
+            return []
+        self.remote = addr
+        return [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+
+    def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
+        types = (mtype,) if isinstance(mtype, str) else mtype
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for i, m in enumerate(self.backlog):
+                if m.get_type() in types and (cond is None or cond(m)):
+                    return self.backlog.pop(i)
+            self.backlog = self.backlog[-2000:] + self._read()
+        return None
+
+    def drain(self) -> None:
+        self.backlog.clear()
+        t0 = time.monotonic()
+        while self._read() and time.monotonic() - t0 < 2:
+            pass
+
+    def send(self, m) -> None:
+        self.sock.sendto(m.pack(self.mav), self.remote)
+
+    def send_raw(self, b: bytes) -> None:
+        self.sock.sendto(b, self.remote)
+
+    def command(self, target: int, cmd: int, *p: float, timeout: float = 5.0):
+        p = list(p) + [0.0] * (7 - len(p))
+        self.send(self.mav.command_long_encode(target, 1, cmd, 0, *p))
+        return self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == cmd)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    started = []
+
+    def make(vid: int, speed: str = "0", bridge_args=()):
+        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
+              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed], tmp_path),
+              Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid), "--tlog", str(tmp_path / "v.tlog"),
+                                                       *bridge_args], tmp_path)]
+        started.extend(ps)
+        c = Client(14540 + vid)
+        started.append(c)
+        hb = c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status != mavlink.MAV_STATE_BOOT)
+        assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
+        c.drain()
+        return c, ps
+
+    yield make
+    for x in started:
+        if isinstance(x, Client):
+            x.close()
+    for x in started:
+        if isinstance(x, Proc):
+            x.stop()
+            assert not x.alive()
+
+
+def test_heartbeat_identity_and_autopilot_version(sitl):
+    c, ps = sitl(60)
+    hb = c.recv("HEARTBEAT")
+    assert hb.get_srcSystem() == 61 and hb.get_srcComponent() == 1
+    assert hb.type == mavlink.MAV_TYPE_TRICOPTER and hb.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == custom_mode(FlightMode.IDLE) == (4 << 16) | (1 << 24)
+    assert hb.system_status == mavlink.MAV_STATE_STANDBY
+    ack = c.command(61, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    av = c.recv("AUTOPILOT_VERSION")
+    for bit in (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2, mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+                mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT, mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+                mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET):
+        assert av.capabilities & bit
+    assert av.uid & 0xFFFF == 61
+    # PROTOCOL_VERSION (300) is framed by hand: check the frame (CRC extra 217) parses as MAVLink 2
+    c.send(c.mav.command_long_encode(61, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 300, 0, 0, 0, 0, 0, 0))
+    t0 = time.monotonic()
+    raw = None
+    while time.monotonic() - t0 < 5 and raw is None:
+        try:
+            data, _ = c.sock.recvfrom(65536)
+        except socket.timeout:
+            continue
+        if data[0] == 0xFD and data[7:10] == bytes([300 & 0xFF, 300 >> 8, 0]):
+            raw = data
+    assert raw is not None
+    n = raw[1]
+    crc = mavlink.x25crc(raw[1:10 + n])
+    crc.accumulate(bytes([217]))
+    assert struct.unpack("<H", raw[10 + n:12 + n])[0] == crc.crc
+    assert struct.unpack("<H", (raw[10:10 + n] + bytes(22))[:2])[0] == 200
+
+
+def test_telemetry_is_streamed_unprompted_and_intervals_are_honoured(sitl):
+    c, ps = sitl(61, speed="1")
+    for t in ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION",
+              "GPS_RAW_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "BATTERY_STATUS", "VFR_HUD", "SYSTEM_TIME"):
+        assert c.recv(t, 5) is not None, t
+    gp = c.recv("GLOBAL_POSITION_INT")
+    assert abs(gp.lat - 473977420) < 5 and abs(gp.lon - 85455940) < 5 and abs(gp.relative_alt - 150) < 5
+    ext = c.recv("EXTENDED_SYS_STATE")
+    assert ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    att = c.recv("ATTITUDE")
+    assert abs(att.roll) < 1e-3 and abs(att.pitch) < 1e-3
+    # 2 Hz ATTITUDE: count over 3 s of simulated time (at speed 1)
+    ack = c.command(62, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 500000)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    c.drain()
+    a0 = c.recv("ATTITUDE")
+    n, t_last = 0, a0.time_boot_ms
+    while t_last - a0.time_boot_ms < 3000:
+        a = c.recv("ATTITUDE", 3)
+        assert a is not None
+        n, t_last = n + 1, a.time_boot_ms
+    assert 5 <= n <= 7
+    ack = c.command(62, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, -1)
+    c.drain()
+    assert c.recv("ATTITUDE", 1.5) is None
+    assert c.command(62, 31999).result == mavlink.MAV_RESULT_UNSUPPORTED  # unknown command
+
+
+def test_parameters_list_read_and_refused_set(sitl):
+    c, ps = sitl(62)
+    c.send(c.mav.param_request_list_encode(63, 1))
+    got = {}
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 10:
+        m = c.recv("PARAM_VALUE", 1)
+        if m is None:
+            break
+        got[m.param_id] = m
+    assert got and len(got) == next(iter(got.values())).param_count
+    assert got["POS_KX"].param_value == pytest.approx(100.0)
+    ia = got["COM_OBL_ACT"]
+    assert ia.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", ia.param_value))[0] == 0  # byte-wise encoding
+    c.send(c.mav.param_set_encode(63, 1, b"POS_KX", 1e9, mavlink.MAV_PARAM_TYPE_REAL32))
+    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "POS_KX")
+    assert pv.param_value == pytest.approx(100.0)  # refused: the unchanged value is echoed
+    st = c.recv("STATUSTEXT", 5, cond=lambda m: "POS_KX" in m.text)
+    assert st is not None and "outside" in st.text
+    c.send(c.mav.param_set_encode(63, 1, b"POS_KX", 90.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "POS_KX" and m.param_value != 100.0)
+    assert pv.param_value == pytest.approx(90.0)
+    one = struct.unpack("<f", struct.pack("<i", 1))[0]
+    c.send(c.mav.param_set_encode(63, 1, b"COM_OBL_ACT", one, mavlink.MAV_PARAM_TYPE_INT32))
+    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "COM_OBL_ACT" and m.param_value == one)
+    assert pv is not None
+    c.send(c.mav.param_request_read_encode(63, 1, b"POS_KV", -1))
+    assert c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "POS_KV").param_value == pytest.approx(20.0)
+
+
+def test_arm_takeoff_offboard_full_pose_and_land(sitl):
+    c, ps = sitl(63)
+    tgt = 64
+    assert c.command(tgt, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.recv("HEARTBEAT", 5, cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    ack = c.command(tgt, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 2.0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.recv("HEARTBEAT", 60, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD)) is not None
+    assert c.recv("EXTENDED_SYS_STATE", 5, cond=lambda m: m.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR)
+    c.drain()
+    # offboard refused without a stream, then accepted after 1 s of setpoints
+    ack = c.command(tgt, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    q_roll90 = ned.quat_enu_flu_to_ned_frd(np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0]))
+    t_boot = lambda: c.recv("ATTITUDE", 5).time_boot_ms  # noqa: E731
+    t0 = t_boot()
+    roll = None
+    for _ in range(4000):  # bounded; ~20 Hz of simulated time
+        c.send(c.mav.set_position_target_local_ned_encode(0, tgt, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                                                          1.0, 0.5, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
+        c.send(c.mav.set_attitude_target_encode(0, tgt, 1, 0b0000_0111, list(q_roll90), 0, 0, 0, 0.5))
+        a = c.recv("ATTITUDE", 5)
+        t = a.time_boot_ms
+        while t - t0 < 50:
+            a = c.recv("ATTITUDE", 5)
+            t = a.time_boot_ms
+        t0 = t
+        roll = a.roll
+        if c.recv("HEARTBEAT", 0.0, cond=lambda m: m.custom_mode == custom_mode(FlightMode.OFFBOARD)) is None:
+            c.send(c.mav.command_long_encode(tgt, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+        lp = c.recv("LOCAL_POSITION_NED", 1)
+        if lp and abs(lp.x - 1.0) < 0.02 and abs(lp.y - 0.5) < 0.02 and abs(roll - math.pi / 2) < 0.01:
+            break
+    assert abs(roll - math.pi / 2) < 0.01  # rolled right 90 deg in NED/FRD terms
+    assert abs(lp.x - 1.0) < 0.02 and abs(lp.y - 0.5) < 0.02 and abs(lp.z + 2.15) < 0.05
+    c.drain()
+    pt = c.recv("POSITION_TARGET_LOCAL_NED", 5)
+    assert (pt.x, pt.y, pt.z) == pytest.approx((1.0, 0.5, -2.15), abs=1e-6)
+    at = c.recv("ATTITUDE_TARGET", 5)
+    assert np.allclose(np.abs(np.dot(at.q, q_roll90)), 1.0, atol=1e-6)
+    assert c.command(tgt, mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.recv("HEARTBEAT", 120, cond=lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+
+
+def test_bad_input_is_dropped_and_the_bridge_keeps_flying(sitl):
+    c, ps = sitl(64)
+    good = c.mav.command_long_encode(65, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.mav)
+    c.send_raw(b"\x00\x01garbage\xfd\x09")  # garbage
+    c.send_raw(good[:8])  # truncated
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    c.send_raw(bytes(bad_crc))
+    # wrong target system: ignored, no ACK
+    c.send(c.mav.command_long_encode(99, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert c.recv("COMMAND_ACK", 1.5) is None
+    # NaN position setpoint: refused with a STATUSTEXT
+    c.send(c.mav.set_position_target_local_ned_encode(0, 65, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                                                      math.nan, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert c.recv("STATUSTEXT", 5, cond=lambda m: "not finite" in m.text) is not None
+    # a bad arm parameter is DENIED
+    assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 7).result == mavlink.MAV_RESULT_DENIED
+    # still alive and answering
+    assert all(p.alive() for p in ps)
+    assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.recv("HEARTBEAT", 5) is not None
+
+
+def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
+    c, ps = sitl(65)
+    assert c.command(66, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) is not None
+    ps[2].stop()
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "v.tlog"))
+    types = set()
+    for _ in range(100000):
+        m = log.recv_match()
+        if m is None:
+            break
+        types.add(m.get_type())
+    assert {"HEARTBEAT", "ATTITUDE", "COMMAND_LONG", "COMMAND_ACK", "AUTOPILOT_VERSION"} <= types
