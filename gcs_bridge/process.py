@@ -69,6 +69,7 @@ DATA_STREAMS = {
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(n for v in DATA_STREAMS.values() for n in v)
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: force
 GCS_TYPES = {mavlink.MAV_TYPE_GCS}
+FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
 
 
 def raw_v2_frame(link_mav, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
@@ -346,8 +347,10 @@ class Bridge:
             present = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                        | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                       | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+                       | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
             health = present if (st and not st["failsafe"]) else 0
+            if st and not st["armed"] and st["state_age_s"] > 1.0:  # arming would be refused (stale state);
+                health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK    # always healthy when armed (MAVLink spec)
             drops = sum(self.drops.counts.values()) + sum(self.counters.values())
             return link.send(mv.sys_status_encode(present, present, health, 200, 16800, -1, 100, drops & 0xFFFF,
                                                   0, 0, 0, 0, 0))
@@ -481,11 +484,26 @@ class Bridge:
             link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED,
                                                   m.mission_type))
             return
+        if t == "FILE_TRANSFER_PROTOCOL":
+            return self.on_ftp(link, m)
         if t == "MISSION_COUNT":
             link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
                                                   mavlink.MAV_MISSION_UNSUPPORTED, m.mission_type))
             return
         self.counters["unsupported_msg"] += 1
+
+    def on_ftp(self, link: Link, m) -> None:
+        """No MAVFTP server: NAK every request at once (ERR_UnknownCommand), so a client that tries FTP
+        first (MAVProxy fetches @PARAM/param.pck) falls back to the parameter protocol without waiting
+        for its timeout. The reply header echoes the session, names the request opcode and has seq + 1."""
+        req = bytes(m.payload[:12]).ljust(12, b"\0")
+        seq, session, opcode = struct.unpack_from("<HBB", req)
+        if opcode in (FTP_OP_ACK, FTP_OP_NAK):  # a reply, not a request
+            return
+        payload = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0) \
+            + bytes([FTP_ERR_UNKNOWN_COMMAND])
+        link.send(link.mav.file_transfer_protocol_encode(0, m.get_srcSystem(), m.get_srcComponent(),
+                                                         list(payload.ljust(251, b"\0"))))
 
     def on_command(self, link: Link, m) -> None:
         c = m.command
@@ -543,9 +561,13 @@ class Bridge:
         elif c == A.MAV_CMD_DO_SET_MODE:
             if not all(math.isfinite(v) for v in p[:3]):
                 return self.ack(link, m, c, A.MAV_RESULT_DENIED)
-            mode = from_px4(int(p[1]), int(p[2]))
+            if p[1] >= 1 << 16:  # a whole custom_mode as in the heartbeat (MAVProxy's `mode <number>`)
+                main, sub = (int(p[1]) >> 16) & 0xFF, (int(p[1]) >> 24) & 0xFF
+            else:  # PX4 / MAVSDK: p2 the main mode, p3 the sub-mode
+                main, sub = int(p[1]), int(p[2])
+            mode = from_px4(main, sub)
             if mode is None:
-                self.statustext(A.MAV_SEVERITY_WARNING, f"mode {int(p[1])}.{int(p[2])} not supported", link)
+                self.statustext(A.MAV_SEVERITY_WARNING, f"mode {main}.{sub} not supported", link)
                 return self.ack(link, m, c, A.MAV_RESULT_DENIED)
             fwd = (Command.SET_MODE, [float(mode)])
         elif c == A.MAV_CMD_DO_REPOSITION:

@@ -1,0 +1,257 @@
+"""MAVSDK-Python 4.x (the native ctypes binding, synchronous API) against the real processes and the bridge.
+
+MAVSDK listens on the API link (udpin://127.0.0.1:14540+N) as a ground station (system 245, component
+190). Its timers (command retries, the 20 Hz offboard stream, the 1 Hz heartbeat) are wall clock, so the
+plant runs paced at --speed 1. Missions are not tested: the bridge has none yet (MISSION_COUNT is answered
+UNSUPPORTED).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe, log_unsubscribe
+from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, PositionNedYaw
+from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+from pymavlink import mavutil
+
+from gcs_bridge import ned
+from tests.procs import Proc
+
+HOME = (47.397742, 8.545594, 488.0)
+Z0 = 0.15  # height of the body origin above the ground when landed [m]
+
+
+def until(pred, timeout: float, poll: float = 0.05):
+    """pred() until truthy (returned) or the timeout [s] (None)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v or time.monotonic() > deadline:
+            return v or None
+        time.sleep(poll)
+
+
+def value_when(get, cond, timeout: float):
+    """The first value of get() that satisfies cond, polled until the timeout [s] (then None)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        v = get()
+        if cond(v):
+            return v
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(0.05)
+
+
+class Drone:
+    """One MAVSDK instance connected to one vehicle, with the plugins the tests use."""
+
+    def __init__(self, vid: int, timeout: float = 60.0) -> None:
+        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            self.mavsdk.add_any_connection(f"udpin://127.0.0.1:{14540 + vid}")
+            self.system = self.mavsdk.first_autopilot(timeout)
+            assert self.system is not None, "MAVSDK discovered no autopilot"
+        except BaseException:
+            self.mavsdk.destroy()
+            raise
+        self.telemetry = Telemetry(self.system)
+        self.action = Action(self.system)
+        self.param = Param(self.system)
+        self.offboard = Offboard(self.system)
+        self.direct = MavlinkDirect(self.system)
+        self.texts: list[str] = []
+        self.telemetry.subscribe_status_text(lambda st, _ud: self.texts.append(st.text))
+
+    def close(self) -> None:
+        self.mavsdk.destroy()
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    """Start autopilot, plant (paced, --speed 1) and bridge of vehicle `vid`, then MAVSDK on its API link."""
+    procs: list[Proc] = []
+    drones: list[Drone] = []
+    mavsdk_log: list[str] = []
+
+    def on_log(level, message, file, line):  # keep MAVSDK's log for failure messages, off the console
+        mavsdk_log.append(f"[{level.name}] {message}")
+        del mavsdk_log[:-300]
+        return True
+
+    log_subscribe(on_log)
+
+    def make(vid: int):
+        procs.extend([Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
+                      Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", "1"], tmp_path),
+                      Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid),
+                                                               "--tlog", str(tmp_path / "v.tlog")], tmp_path)])
+        d = Drone(vid)
+        drones.append(d)
+        # the vehicle is up once telemetry flows (the bridge heart-beats before the plant has started)
+        assert until(lambda: math.isfinite(d.telemetry.position().latitude_deg), 60), logs()
+        return d, procs
+
+    def logs() -> str:
+        return "\n".join([p.log()[-1500:] for p in procs] + mavsdk_log[-40:])
+
+    make.logs = logs
+    try:
+        yield make
+    finally:
+        for d in drones:
+            d.close()
+        log_unsubscribe()
+        for p in procs:
+            p.stop()
+        assert not any(p.alive() for p in procs)
+
+
+def test_discovery_telemetry_parameters_and_arming(sitl):
+    d, ps = sitl(70)
+    sysid = 71
+    assert d.system.get_system_id() == sysid and 1 in d.system.component_ids()
+    # telemetry, PX4-style unprompted streams
+    pos = d.telemetry.position()
+    assert pos.latitude_deg == pytest.approx(HOME[0], abs=1e-6) and pos.longitude_deg == pytest.approx(HOME[1], abs=1e-6)
+    assert pos.absolute_altitude_m == pytest.approx(HOME[2] + Z0, abs=0.01)
+    assert pos.relative_altitude_m == pytest.approx(Z0, abs=0.01)
+    att = value_when(d.telemetry.attitude_euler, lambda a: math.isfinite(a.roll_deg), 5)
+    assert att is not None
+    assert abs(att.roll_deg) < 0.5 and abs(att.pitch_deg) < 0.5
+    assert att.yaw_deg == pytest.approx(90.0, abs=0.5)  # ENU/FLU identity = facing east
+    pv = d.telemetry.position_velocity_ned()
+    assert np.allclose([pv.position.north_m, pv.position.east_m, pv.position.down_m], [0, 0, -Z0], atol=0.01)
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.READY, 5), d.telemetry.flight_mode()
+    assert until(lambda: d.telemetry.landed_state() == LandedState.ON_GROUND, 5)
+    assert not d.telemetry.armed() and not d.telemetry.in_air()
+    home = value_when(d.telemetry.home, lambda h: math.isfinite(h.latitude_deg), 10)
+    assert home is not None and home.absolute_altitude_m == pytest.approx(HOME[2], abs=0.01)
+    # what MAVSDK's examples wait for before arming
+    health = value_when(d.telemetry.health, lambda h: h.is_armable, 10)
+    assert health is not None, d.telemetry.health()
+    assert health.is_global_position_ok and health.is_home_position_ok and health.is_local_position_ok
+
+    # parameters: read by name, set, refused set (out of range -> error, value unchanged)
+    assert d.param.get_param_float("POS_KX") == pytest.approx(100.0)
+    assert d.param.get_param_int("COM_OBL_ACT") == 0
+    with pytest.raises(ParamError):  # the bridge echoes the unchanged value: MAVSDK retries, then TIMEOUT
+        d.param.set_param_float("POS_KX", 1e9)
+    assert d.param.get_param_float("POS_KX") == pytest.approx(100.0)
+    assert until(lambda: any("POS_KX" in t and "outside" in t for t in d.texts), 5), d.texts
+    d.param.set_param_float("POS_KX", 90.0)
+    assert d.param.get_param_float("POS_KX") == pytest.approx(90.0)
+    d.param.set_param_int("COM_OBL_ACT", 1)  # an INT32 parameter, byte-wise encoded
+    assert d.param.get_param_int("COM_OBL_ACT") == 1
+    with pytest.raises(ParamError):
+        d.param.set_param_int("COM_OBL_ACT", 7)  # range 0 .. 2
+    assert d.param.get_param_int("COM_OBL_ACT") == 1
+    with pytest.raises(ParamError):
+        d.param.get_param_int("POS_KX")  # wrong type
+    allp = d.param.get_all_params()
+    assert len(allp.float_params) + len(allp.int_params) == 28
+    assert {p.name: p.value for p in allp.int_params}["COM_OBL_ACT"] == 1
+    assert {p.name: p.value for p in allp.float_params}["POS_KX"] == pytest.approx(90.0)
+
+    # arm and disarm on the ground
+    d.action.arm()
+    assert until(d.telemetry.armed, 3), sitl.logs()
+    assert until(lambda: any(t == "armed" for t in d.texts), 3), d.texts
+    d.action.disarm()
+    assert until(lambda: not d.telemetry.armed(), 3)
+    with pytest.raises(ActionError):
+        d.action.takeoff()  # not armed: TEMPORARILY_REJECTED
+    assert all(p.alive() for p in ps)
+
+
+def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
+    d, ps = sitl(71)
+    sysid = 72
+    assert until(lambda: d.telemetry.health().is_armable, 10)
+    # takeoff: MAVSDK sends NAV_TAKEOFF with param7 = its takeoff altitude, a height above home (checked in
+    # the tlog below), which the bridge reads as relative since it is below the home altitude
+    d.action.set_takeoff_altitude(2.5)
+    assert d.action.get_takeoff_altitude() == pytest.approx(2.5)
+    d.action.arm()
+    d.action.takeoff()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.TAKEOFF, 3), d.telemetry.flight_mode()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 20), sitl.logs()
+    assert d.telemetry.in_air() and d.telemetry.landed_state() == LandedState.IN_AIR and d.telemetry.armed()
+    z = -(Z0 + 2.5)
+    p = d.telemetry.position_velocity_ned().position
+    assert (p.north_m, p.east_m, p.down_m) == pytest.approx((0.0, 0.0, z), abs=0.03)
+    assert d.telemetry.position().relative_altitude_m == pytest.approx(-z, abs=0.03)
+
+    # offboard, PX4 contract: MAVSDK's start() right after the first setpoint (as in its examples) is refused,
+    # since the autopilot wants >= 2 Hz of setpoints for 1 s; MAVSDK streams at 20 Hz meanwhile
+    d.offboard.set_position_ned(PositionNedYaw(0.0, 0.0, z, 90.0))
+    with pytest.raises(OffboardError) as exc:
+        d.offboard.start()
+    assert exc.value.result == OffboardResult.COMMAND_DENIED
+    time.sleep(1.2)
+    d.offboard.start()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 3)
+    assert d.offboard.is_active()
+
+    def at(n, e, tol=0.03):
+        q = d.telemetry.position_velocity_ned().position
+        return abs(q.north_m - n) < tol and abs(q.east_m - e) < tol and abs(q.down_m - z) < tol
+
+    d.offboard.set_position_ned(PositionNedYaw(1.5, 1.0, z, 90.0))
+    assert until(lambda: at(1.5, 1.0), 15), d.telemetry.position_velocity_ned()
+    d.offboard.set_position_ned(PositionNedYaw(0.5, 1.0, z, 90.0))
+    assert until(lambda: at(0.5, 1.0), 15), d.telemetry.position_velocity_ned()
+
+    # full pose: hover rolled 90 deg. MAVSDK has no API for a position with an attitude, so SET_ATTITUDE_TARGET
+    # goes through MavlinkDirect next to MAVSDK's own position stream; yaw stays 90 deg (east).
+    q = ned.quat_enu_flu_to_ned_frd(np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0]))
+    fields = json.dumps({"time_boot_ms": 0, "target_system": sysid, "target_component": 1, "type_mask": 0b111,
+                         "q": [float(v) for v in q], "body_roll_rate": 0.0, "body_pitch_rate": 0.0,
+                         "body_yaw_rate": 0.0, "thrust": 0.5, "thrust_body": [0.0, 0.0, 0.0]})
+    att_msg = MavlinkMessage(message_name="SET_ATTITUDE_TARGET", system_id=245, component_id=190,
+                             target_system_id=sysid, target_component_id=1, fields_json=fields)
+    rolled = 0
+    for _ in range(200):  # 10 Hz, at most 20 s
+        d.direct.send_message(att_msg)
+        e = d.telemetry.attitude_euler()
+        rolled = rolled + 1 if abs(e.roll_deg - 90.0) < 1.0 else 0
+        if rolled >= 10:  # held for 1 s
+            break
+        time.sleep(0.1)
+    e = d.telemetry.attitude_euler()
+    assert abs(e.roll_deg - 90.0) < 1.0 and abs(e.pitch_deg) < 1.0 and abs(e.yaw_deg - 90.0) < 1.0, e
+    assert at(0.5, 1.0, tol=0.05), d.telemetry.position_velocity_ned()
+    assert d.telemetry.flight_mode() == FlightMode.OFFBOARD
+
+    # land (levels first), touchdown, the autopilot disarms
+    d.action.land()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.LAND, 3)
+    assert until(lambda: not d.telemetry.armed(), 40), sitl.logs()
+    assert not d.telemetry.in_air() and d.telemetry.landed_state() == LandedState.ON_GROUND
+    e = d.telemetry.attitude_euler()
+    assert abs(e.roll_deg) < 2.0 and abs(e.pitch_deg) < 2.0
+    assert d.telemetry.position().relative_altitude_m == pytest.approx(Z0, abs=0.03)
+    assert all(p.alive() for p in ps)
+
+    # what MAVSDK put on the wire (the bridge's .tlog, complete once the bridge has stopped)
+    ps[2].stop()
+    log = mavutil.mavlink_connection(str(tmp_path / "v.tlog"))
+    takeoff, modes = [], []
+    for _ in range(500000):
+        m = log.recv_match(type=["COMMAND_LONG"])
+        if m is None:
+            break
+        if m.get_srcSystem() == 245 and m.command == mavutil.mavlink.MAV_CMD_NAV_TAKEOFF:
+            takeoff.append(m)
+        if m.get_srcSystem() == 245 and m.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE:
+            modes.append((m.param1, m.param2, m.param3))
+    assert takeoff and all(m.param7 == pytest.approx(2.5) for m in takeoff)
+    assert (129.0, 6.0, 0.0) in modes  # PX4 main mode OFFBOARD
