@@ -130,6 +130,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.fm.armed = True
     # JIT-load the kernels before subscribing, so the first state is answered at once
     ap.ctl.warm_up()
+    from autopilot import reference
+
+    reference.warm_up()
     import zenoh
 
     stop = StopFlag()

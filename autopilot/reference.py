@@ -37,10 +37,10 @@ velocity 35/16 D/T: a 10 m step with the default limits takes 10.94 s, blend-cru
 steps the two coincide (sqrt(7.5 D/a) vs sqrt(7.513 D/a)).
 
 The free duration is searched on a geometric grid (100 points, 50 for settle-then-cruise): the
-candidates are tried in order of total duration, each first checked on samples (33 per piece,
-stopping at the first sample over a limit) and, if it passes, exactly; the first to pass both is
-the best grid point. Then the feasibility boundary below it is refined by three finer grids
-(relative resolution ~1e-5). The exact check: the peaks of ``|v|``, ``|a|``, ``|j|`` of every
+candidates are tried in order of total duration, each first checked on samples (33 per piece) and,
+if it passes, exactly; the first to pass both is the best grid point (settle-then-cruise candidates,
+costly to build, are built only while they could still be the answer: :func:`_search`). Then the
+feasibility boundary below it is refined by three finer grids (relative resolution ~1e-5). The exact check: the peaks of ``|v|``, ``|a|``, ``|j|`` of every
 piece are taken at the real roots in [0, 1] of ``d/ds |f(s)|^2`` (isolated between the roots of
 its derivatives, recursively, and polished by safeguarded Newton steps; ``|f|^2`` is also
 evaluated at the ends, at 1/4, 1/2, 3/4 and at the roots of its second derivative); a plan is
@@ -83,11 +83,11 @@ along and across plans (it is not forced to ``w >= 0``; ``R(q) = R(-q)``). Times
 last :meth:`~SmoothReference.set_target` (or :meth:`~SmoothReference.reset`) are clamped to it, in
 :meth:`~SmoothReference.sample` and in :meth:`~SmoothReference.set_target` alike.
 
-Cost (bench/reference_speed.py): the planner, the checks and the sampling are numba kernels
-(``cache=True``); planning costs well under a millisecond from rest and about a millisecond
-mid-flight, :meth:`~SmoothReference.sample` a few microseconds. The first use in a process
-compiles the kernels or loads them from the JIT cache: call :func:`warm_up` at start-up to do
-that outside the control loop.
+Cost (bench/reference_speed.py, 2-core Xeon): the planner, its checks and the sampling are numba
+kernels with explicit signatures (``cache=True``), compiled, or loaded from the JIT cache, when the
+module is imported (~8 s the first time, ~0.3 s from the cache). A replan costs about 0.3 ms from
+rest and about 1 ms mid-flight (median; p99 within ~3 ms), :meth:`~SmoothReference.sample` ~1 us;
+a re-sent target under 0.1 ms. :func:`warm_up` runs them all once (e.g. at process start-up).
 """
 
 from __future__ import annotations
@@ -128,7 +128,8 @@ def _kernel(sig: str, entry: bool = False):
     """njit with one explicit signature (compiled, or loaded from the cache, at import): one
     specialisation per kernel, whatever the literal arguments of the calls (with lazy typing, every
     literal int argument would compile its own copy of the kernel and of all it calls). Only the
-    entry points (called from Python) get the Python wrapper."""
+    entry points get the Python wrapper (it costs compile time): the others can only be called from
+    kernels (from Python, the call would crash the interpreter)."""
     sig = sig.replace("V3", "UniTuple(f8, 3)").replace("B1", "f8[::1]")
     return njit(sig, no_cpython_wrapper=not entry, no_cfunc_wrapper=True, **_JIT)
 
@@ -252,20 +253,6 @@ def _vec(n):
     return a
 
 
-@_kernel("(f8[::1], f8[::1])")
-def _copy(src, dst):
-    for i in range(src.size):
-        dst[i] = src[i]
-
-
-@_kernel("(f8[::1], B1)")
-def _rest_block(end, B):
-    for i in range(B.size):
-        B[i] = 0.0
-    for c in range(3):
-        B[_B_END + c] = end[c]
-
-
 @_kernel("(f8[::1], i8, f8[::1], i8, i8, V3, B1)")
 def _make_block(D, do, C, co, P, end, B):
     """Block of the pieces with durations D[do:do+P] and position coefficients in s C[co:] (P, 8, 3)
@@ -280,13 +267,15 @@ def _make_block(D, do, C, co, P, end, B):
             B[_B_ST + n] = acc
             B[_B_DU + n] = T
             acc += T
-            for k in range(4):
-                sc = T ** (-float(k))
+            iT = 1.0 / T
+            sc = 1.0
+            for k in range(4):  # sc = T^-k
                 o = _B_DC + (n * 4 + k) * 24
                 for m in range(_NC - k):
                     f = _FALL[k, m]
                     for c in range(3):
                         B[o + 3 * m + c] = C[co + (p * _NC + m + k) * 3 + c] * f * sc
+                sc *= iT
             n += 1
     B[_B_N] = n
     B[_B_DUR] = acc
@@ -334,11 +323,33 @@ for _j, _c in enumerate((_ALPHA, npoly.polyder(_ALPHA), npoly.polyder(_ALPHA, 2)
 _POW = np.arange(float(_NSER))
 
 
+def _series_reach(n: int) -> float:
+    """The largest u (<= 100) at which the terms of the series from the n-th on sum to < 1e-18 in
+    every column (all columns are entire series with factorially decaying coefficients)."""
+    if n >= _NSER:
+        return math.inf
+    tail = lambda u: float(np.max(np.abs(_SERIES[n:]).T @ (u ** _POW[n:])))  # noqa: E731
+    lo, hi = 0.0, 100.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if tail(mid) < 1e-18 else (lo, mid)
+    return lo
+
+
+# _SERIES_U[n]: up to this u, the first n + 1 terms are enough (the rest sum to < 1e-18)
+_SERIES_U = np.array([_series_reach(n + 1) for n in range(_NSER)])
+
+
 @_kernel("(f8,)")
 def _series(u):
-    """alpha, alpha_u, alpha_uu, beta, beta_u, beta_uu at u (Horner)."""
+    """alpha, alpha_u, alpha_uu, beta, beta_u, beta_uu at u (Horner, over the terms that matter)."""
+    n = 0
+    while not u <= _SERIES_U[n]:  # the last threshold is inf (and nan runs the whole series)
+        n += 1
+        if n == _NSER - 1:
+            break
     s0 = s1 = s2 = s3 = s4 = s5 = 0.0
-    for i in range(_NSER - 1, -1, -1):
+    for i in range(n, -1, -1):
         s0 = s0 * u + _SERIES[i, 0]
         s1 = s1 * u + _SERIES[i, 1]
         s2 = s2 * u + _SERIES[i, 2]
@@ -423,15 +434,6 @@ def _body_rates(phi: Array, d1: Array, d2: Array, d3: Array | None = None):
     return w, wd, wdd
 
 
-def _qmul(p: Array, q: Array) -> Array:
-    """Hamilton product of (..., 4) quaternions (w, x, y, z)."""
-    pw, pv = p[..., :1], p[..., 1:]
-    qw, qv = q[..., :1], q[..., 1:]
-    w = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
-    v = pw * qv + qw * pv + _cross(pv, qv)
-    return np.concatenate([w, v], axis=-1)
-
-
 # --- kernels: limit checks -----------------------------------------------------------------------
 
 
@@ -445,19 +447,40 @@ def _upd(r, x):
     return r
 
 
+_S33 = np.arange(33.0) / 32.0  # the sample points of the sampled checks, i / 32
+
+
+@_kernel("(B1, i8, f8[::1])")
+def _norms33(B, o, out):
+    """|f(s)| at the 33 points _S33 of the vector polynomial with coefficients B[o:o+24] ((8, 3),
+    low -> high); the coefficients are loaded first so that the loop vectorises."""
+    c0x, c0y, c0z, c1x, c1y, c1z = B[o], B[o + 1], B[o + 2], B[o + 3], B[o + 4], B[o + 5]
+    c2x, c2y, c2z, c3x, c3y, c3z = B[o + 6], B[o + 7], B[o + 8], B[o + 9], B[o + 10], B[o + 11]
+    c4x, c4y, c4z, c5x, c5y, c5z = B[o + 12], B[o + 13], B[o + 14], B[o + 15], B[o + 16], B[o + 17]
+    c6x, c6y, c6z, c7x, c7y, c7z = B[o + 18], B[o + 19], B[o + 20], B[o + 21], B[o + 22], B[o + 23]
+    for i in range(33):
+        s = _S33[i]
+        x = ((((((c7x * s + c6x) * s + c5x) * s + c4x) * s + c3x) * s + c2x) * s + c1x) * s + c0x
+        y = ((((((c7y * s + c6y) * s + c5y) * s + c4y) * s + c3y) * s + c2y) * s + c1y) * s + c0y
+        z = ((((((c7z * s + c6z) * s + c5z) * s + c4z) * s + c3z) * s + c2z) * s + c1z) * s + c0z
+        out[i] = math.sqrt(x * x + y * y + z * z)
+
+
 @_kernel("(B1, f8, f8, f8, b1, f8, f8)")
 def _sampled_ratio(B, v, a, j, check_acc, wdot, stop):
     """Worst peak / limit on 33 samples per piece of the block B (never larger than the exact ratio,
     up to rounding; nan counts as infinite). Returns as soon as the ratio exceeds `stop`."""
     r = 0.0
     n = int(B[_B_N])
+    nrm = _vec(33)
     for p in range(n):  # the polynomial limits first (cheap), then |w'|
-        for i in range(33):
-            s = i * (1.0 / 32.0)
-            r = _upd(r, norm(_piece_val(B, 0, p, 1, s)) / v)
-            if check_acc:
-                r = _upd(r, norm(_piece_val(B, 0, p, 2, s)) / a)
-            r = _upd(r, norm(_piece_val(B, 0, p, 3, s)) / j)
+        for k in range(1, 4):
+            if k == 2 and not check_acc:
+                continue
+            L = v if k == 1 else (a if k == 2 else j)
+            _norms33(B, _B_DC + (p * 4 + k) * 24, nrm)
+            for i in range(33):
+                r = _upd(r, nrm[i] / L)
             if r > stop:
                 return r
     if wdot > 0.0:
@@ -593,7 +616,7 @@ def _top3(x):
     return (t0, t1, t2)
 
 
-@_kernel("(B1, f8, f8, f8, b1, f8)")
+@_kernel("(B1, f8, f8, f8, b1, f8)", entry=True)
 def _exact_ratio(B, v, a, j, check_acc, wdot):
     """Worst peak / limit of the block B: exact polynomial peaks; |w'| on 49 samples per piece,
     zoomed (3 x 17 points) at the three largest."""
@@ -635,20 +658,26 @@ def _exact_ratio(B, v, a, j, check_acc, wdot):
 # --- kernels: the plan families ------------------------------------------------------------------
 
 
-@_kernel("(f8, f8, i8, f8[::1])")
+@_kernel("(f8, f8, i8, f8[::1])", entry=True)
 def _geomspace(start, stop, n, out):
-    """np.geomspace(start, stop, n) for 0 < start, stop."""
-    ls = math.log10(start)
-    step = (math.log10(stop) - ls) / (n - 1)
-    for i in range(n):
-        out[i] = 10.0 ** (i * step + ls)
+    """np.geomspace(start, stop, n) for 0 < start, stop, up to rounding (~1e-15 relative): by the
+    constant ratio, re-anchored every 8 points (several times cheaper than a power per point)."""
+    lr = math.log(stop / start) / (n - 1)
+    r = math.exp(lr)
+    x = start
+    for i in range(n - 1):
+        if i % 8 == 0:
+            x = start * math.exp(i * lr)
+        out[i] = x
+        x *= r
     out[0] = start
     out[n - 1] = stop
 
 
-@_kernel("(V3, f8, f8, f8, f8, f8, f8)")
-def _cruise_k(Ev, Ta, v, a, j, ca, cj):
-    """Cruise and stop times and the cruise velocity of a blend-cruise-stop plan (see _cruise).
+@_kernel("(V3, f8, f8, f8, f8, f8)")
+def _cruise_k(Ev, Ta, v, ca, cj, kj):
+    """Cruise and stop times and the cruise velocity of a blend-cruise-stop plan (see _cruise;
+    ca = 1.875 / a_max, kj = 5.7735 / j_max, cj = sqrt(kj)).
 
     ``Ev`` is what the cruise and the stop must cover after a blend of duration ``Ta``:
     ``v_c (Ta/2 + T_b + T_c/2) = Ev`` with the stop ``T_c = ramp_time(|v_c|)``. The total time
@@ -674,18 +703,19 @@ def _cruise_k(Ev, Ta, v, a, j, ca, cj):
     Tc = 0.0
     Tb = 0.0
     if s > 0.0:
-        Tc = max(_SMOOTHSTEP_D1 * s / a, math.sqrt(_SMOOTHSTEP_D2 * s / j))
+        Tc = max(ca * s, math.sqrt(kj * s))
         Tb = E / s - (Ta + Tc) / 2.0
     if not Tb > _MIN_SEG_S:
         Tb = 0.0
-    den = Ta / 2.0 + Tb + Tc / 2.0
-    return Tb, Tc, (Ev[0] / den, Ev[1] / den, Ev[2] / den)
+    iden = 1.0 / (Ta / 2.0 + Tb + Tc / 2.0)
+    return Tb, Tc, (Ev[0] * iden, Ev[1] * iden, Ev[2] * iden)
 
 
 @_kernel("(V3, f8, f8, f8, f8)")
 def _cruise(Ev, Ta, v, a, j):
     """:func:`_cruise_k` with its constants ca = 1.875 / a and cj = sqrt(5.7735 / j)."""
-    return _cruise_k(Ev, Ta, v, a, j, _SMOOTHSTEP_D1 / a, math.sqrt(_SMOOTHSTEP_D2 / j))
+    kj = _SMOOTHSTEP_D2 / j
+    return _cruise_k(Ev, Ta, v, _SMOOTHSTEP_D1 / a, math.sqrt(kj), kj)
 
 
 @_kernel("(f8[::1], i8, V3, V3, V3, V3, V3, f8)")
@@ -741,34 +771,97 @@ def _blend_cruise_stop(y0, v0, a0, j0, y1, Ta, v, a, j, D, do, C, co):
     return 3
 
 
-@_kernel("(V3, V3, V3, f8[::1], i8, i8, f8, f8, f8, f8[::1])")
-def _stage2(pm, vm, y1, G, i0, n, v, a, j, feas):
-    """Blend-cruise-stop from (pm, vm, 0, 0) over the blend times G[i0:i0+n]: the index of the
-    fastest point within the limits (exact and analytic here: the blend is vm + (v_c - vm) H5(s),
-    so |v| <= max(|vm|, |v_c|) and |a|, |j| peak at 1.875 and 5.7735 |v_c - vm| / Ta^k), or of the
-    least violating one; feas[i] tells whether point i is within the limits."""
+@_kernel("(V3, V3, V3, f8[::1], i8, i8, f8, f8, f8, f8[::1], f8[::1], f8[::1], f8[::1])")
+def _stage2(pm, vm, y1, G, i0, n, v, a, j, feas, rat, tot, newt):
+    """Blend-cruise-stop from (pm, vm, 0, 0) over the blend times G[i0:i0+n] (ascending): the index
+    of the fastest point within the limits (exact and analytic here: the blend is
+    vm + (v_c - vm) H5(s), so |v| <= max(|vm|, |v_c|) and |a|, |j| peak at 1.875 and
+    5.7735 |v_c - vm| / Ta^k), or of the least violating one; feas[i] tells whether point i is
+    within the limits. rat, tot, newt: scratch of G's size.
+
+    :func:`_cruise_k` at every point, in two passes: first without its Newton iteration, branch-free
+    (the compiler vectorises it), then, in the search, again with it where it is needed."""
+    ebx, eby, ebz = y1[0] - pm[0], y1[1] - pm[1], y1[2] - pm[2]
+    vmx, vmy, vmz = vm
+    ka, kj = _SMOOTHSTEP_D1 / a, _SMOOTHSTEP_D2 / j
+    cj = math.sqrt(kj)
+    for i in range(i0, i0 + n):
+        g = G[i]
+        hg = 0.5 * g
+        ex, ey, ez = ebx - hg * vmx, eby - hg * vmy, ebz - hg * vmz
+        E = math.sqrt(ex * ex + ey * ey + ez * ez)
+        s_a = 4.0 * E / (g + math.sqrt(g * g + 8.0 * ka * E))
+        s = min(v, s_a)
+        rc = math.sqrt(s)
+        newt[i] = 0.0 if cj * rc * rc * rc + g * rc * rc - 2.0 * E < 0.0 else 1.0
+        pos = s > 0.0
+        Tc = max(ka * s, math.sqrt(kj * s)) if pos else 0.0
+        Tb = E / s - (g + Tc) / 2.0 if pos else 0.0
+        Tb = Tb if Tb > _MIN_SEG_S else 0.0
+        iden = 1.0 / (g / 2.0 + Tb + Tc / 2.0)
+        dx, dy, dz = ex * iden - vmx, ey * iden - vmy, ez * iden - vmz
+        dv = math.sqrt(dx * dx + dy * dy + dz * dz)
+        ig = 1.0 / g
+        rat[i] = max(ka * ig * dv, kj * ig * ig * dv)
+        tot[i] = g + Tb + Tc
     kf, tf = -1, math.inf
     kr, rr = i0, math.inf
-    Eb = sub(y1, pm)
-    ca, cj = _SMOOTHSTEP_D1 / a, math.sqrt(_SMOOTHSTEP_D2 / j)
-    ka, kj = _SMOOTHSTEP_D1 / a, _SMOOTHSTEP_D2 / j
+    Eb = (ebx, eby, ebz)
     for i in range(i0, i0 + n):
         g = G[i]
         if g >= tf:  # G ascends and the total is at least g: no later point can be faster
             break
-        Tb, Tc, vc = _cruise_k(sub(Eb, scale(0.5 * g, vm)), g, v, a, j, ca, cj)
-        dv = norm(sub(vc, vm))
-        ig = 1.0 / g
-        ratio = max(ka * ig * dv, kj * ig * ig * dv)
-        feas[i] = ratio <= _LIM
-        tot = g + Tb + Tc
-        if feas[i] and tot < tf:
-            kf, tf = i, tot
-        if ratio < rr:
-            kr, rr = i, ratio
+        if newt[i] != 0.0:
+            Tb, Tc, vc = _cruise_k(sub(Eb, scale(0.5 * g, vm)), g, v, ka, cj, kj)
+            dv = norm(sub(vc, vm))
+            ig = 1.0 / g
+            rat[i] = max(ka * ig * dv, kj * ig * ig * dv)
+            tot[i] = g + Tb + Tc
+        feas[i] = rat[i] <= _LIM
+        if feas[i] and tot[i] < tf:
+            kf, tf = i, tot[i]
+        if rat[i] < rr:
+            kr, rr = i, rat[i]
     if kf >= 0:
         return kf, tf
     return kr, math.inf
+
+
+@_kernel("(V3, V3, V3, V3, f8, f8)")
+def _settle(y0, v0, a0, j0, T, v):
+    """End (velocity, position) of the settling blend of settle-then-cruise over T."""
+    vm = add(add(v0, scale(0.6 * T, a0)), scale(0.15 * T * T, j0))
+    nv = norm(vm)
+    if nv > v:
+        vm = scale(v / nv, vm)
+    return vm, _blend_end(y0, v0, a0, j0, vm, T)
+
+
+@_kernel("(f8[:, ::1], f8[::1], f8, f8, f8)")
+def _settle_bound(st, y1, T1, v, j):
+    """A lower bound of the duration of any settle-then-cruise plan over T1 within the limits: its
+    second stage covers |y1 - p_m| at speeds <= v_max, and changes the velocity by |v_m| from and to
+    zero acceleration with |jerk| <= j_max, which takes at least 2 sqrt(|v_m| / j_max)."""
+    vm, pm = _settle((st[0, 0], st[0, 1], st[0, 2]), (st[1, 0], st[1, 1], st[1, 2]),
+                     (st[2, 0], st[2, 1], st[2, 2]), (st[3, 0], st[3, 1], st[3, 2]), T1, v)
+    dist = norm(sub((y1[0], y1[1], y1[2]), pm))
+    return T1 + 0.999999 * max(dist / v, 2.0 * math.sqrt(norm(vm) / j))
+
+
+@_kernel("(f8[:, ::1], f8, f8, f8, f8, b1, f8, f8[::1], f8[::1], B1)")
+def _settle_ok(st, T1, v, a, j, check_acc, wdot, Dr, Cr, tmp):
+    """False if the settling blend of settle-then-cruise over T1 alone fails the sampled check (then
+    the whole plan does: the sampled ratio is a maximum over the pieces), without the costly second
+    stage."""
+    y0 = (st[0, 0], st[0, 1], st[0, 2])
+    v0 = (st[1, 0], st[1, 1], st[1, 2])
+    a0 = (st[2, 0], st[2, 1], st[2, 2])
+    j0 = (st[3, 0], st[3, 1], st[3, 2])
+    vm, _ = _settle(y0, v0, a0, j0, T1, v)
+    _hermite_into(Cr, 0, y0, v0, a0, j0, vm, T1)
+    Dr[0] = T1
+    _make_block(Dr, 0, Cr, 0, 1, y0, tmp)
+    return _sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
 
 
 @_kernel("(V3, V3, V3, V3, V3, f8, f8, f8, f8, f8, f8[::1], i8, f8[::1], i8)")
@@ -778,24 +871,20 @@ def _settle_then_cruise(y0, v0, a0, j0, y1, T1, v, a, j, tau_d, D, do, C, co):
     j0 T1 s (1-s)^2 (1+2s), so a0 causes no overshoot and acceleration and jerk reach zero; then the
     fastest blend-cruise-stop from that state (grid of 160 blend times, refined once)."""
     z = (0.0, 0.0, 0.0)
-    T = T1
-    vm = add(add(v0, scale(0.6 * T, a0)), scale(0.15 * T * T, j0))
-    nv = norm(vm)
-    if nv > v:
-        vm = scale(v / nv, vm)
-    pm = _blend_end(y0, v0, a0, j0, vm, T)
+    vm, pm = _settle(y0, v0, a0, j0, T1, v)
     Dd = norm(sub(y1, pm))
     T_rr = max(_SEPTIC_V * Dd / v, max(math.sqrt(_SEPTIC_A * Dd / a), np.cbrt(_SEPTIC_J * Dd / j)))
     G = _vec(160 + 33)
     feas = _vec(160 + 33)
+    rat, tot, newt = _vec(160 + 33), _vec(160 + 33), _vec(160 + 33)
     _geomspace(1e-3 * tau_d, 50.0 * tau_d + T_rr, 160, G)
-    k, total = _stage2(pm, vm, y1, G, 0, 160, v, a, j, feas)
+    k, total = _stage2(pm, vm, y1, G, 0, 160, v, a, j, feas, rat, tot, newt)
     if feas[k] and k > 0 and not feas[k - 1]:  # refine once between the last infeasible and k
         lo, hi = G[k - 1], G[k]
         step = (hi - lo) / 32.0
         for i in range(1, 33):
             G[160 + i] = i * step + lo if i < 32 else hi
-        k2, total2 = _stage2(pm, vm, y1, G, 161, 32, v, a, j, feas)
+        k2, total2 = _stage2(pm, vm, y1, G, 161, 32, v, a, j, feas, rat, tot, newt)
         if feas[k2] and total2 < total:
             k = k2
     Ta = G[k]
@@ -862,41 +951,74 @@ def _argsort(x):
     return idx
 
 
-@_kernel("(i8, f8[:, ::1], f8[::1], f8[::1], f8, f8, f8, b1, f8, f8, B1)")
+@_kernel("(i8, f8[:, ::1], f8[::1], f8[::1], f8, f8, f8, b1, f8, f8, B1)", entry=True)
 def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
     """Fastest feasible plan of a one-parameter family into the block `out`; returns (feasible,
     total duration, ratio). The grid's candidates are tried in order of total duration (sampled
-    check, then exact); then three finer grids (24 intervals each) at the feasibility boundary below
-    the best point (first sampled-feasible point), and the exact check there. If no grid point is
-    feasible: the one with the smallest sampled ratio."""
+    check, then exact; ties in grid order); then three finer grids (24 intervals each) at the
+    feasibility boundary below the best point (first sampled-feasible point), and the exact check
+    there. If no grid point is feasible: the one with the smallest sampled ratio.
+
+    Settle-then-cruise candidates are costly to build (each has its own search), so they are built
+    lazily, in order of a lower bound of their duration (_settle_bound), only while a candidate
+    within the limits could still be faster than the fastest one built and not yet checked, and
+    not at all when their first piece alone fails the sampled check (_settle_ok): the outcome is
+    the same as building them all."""
     N = grid.size
     PC = _PMAX * _NC * 3
+    P = 3 if fam == 0 else (4 if fam == 1 else 1)
     D = _vec(N * _PMAX)
     C = _vec(N * PC)
     totals = _vec(N)
-    P = 1
+    status = _vec(N)  # 0: unknown, 1: feasible, 2: not
+    built = _vec(N)
+    lb = _vec(N)
     for i in range(N):
-        P = _build(fam, st, y1, grid[i], v, a, j, tau_d, D, i * _PMAX, C, i * PC)
-        tot = 0.0
-        for p in range(P):
-            tot += D[i * _PMAX + p]
-        totals[i] = tot
+        lb[i] = _settle_bound(st, y1, grid[i], v, j) if fam == 1 else -math.inf
+    order = _argsort(lb)
+    nb = 0  # candidates built, in the order of lb
     end = (y1[0], y1[1], y1[2])
     tmp = _vec(_BLOCK)
-    status = _vec(N)  # 0: unknown, 1: feasible, 2: not
+    Dr = _vec(_PMAX)
+    Cr = _vec(PC)
 
     best = -1
-    for i in _argsort(totals):
-        _make_block(D, i * _PMAX, C, i * PC, P, end, tmp)
+    while True:
+        c = -1  # the fastest built candidate not checked yet (ties: the lowest index)
+        for i in range(N):
+            if built[i] == 1.0 and status[i] == 0.0 and (c < 0 or totals[i] < totals[c]):
+                c = i
+        if nb < N and (c < 0 or not totals[c] < lb[order[nb]]):
+            i = order[nb]
+            nb += 1
+            if fam == 1 and not _settle_ok(st, grid[i], v, a, j, check_acc, wdot, Dr, Cr, tmp):
+                status[i] = 2.0  # infeasible whatever its second stage
+                continue
+            _build(fam, st, y1, grid[i], v, a, j, tau_d, D, i * _PMAX, C, i * PC)
+            tot = 0.0
+            for p in range(P):
+                tot += D[i * _PMAX + p]
+            totals[i] = tot if tot == tot else math.inf  # nan (overflow): last
+            built[i] = 1.0
+            continue
+        if c < 0:
+            break
+        _make_block(D, c * _PMAX, C, c * PC, P, end, tmp)
         ok = (_sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
               and _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM)
-        status[i] = 1 if ok else 2
+        status[c] = 1.0 if ok else 2.0
         if ok:
-            best = i
+            best = c
             break
-    if best < 0:
+    if best < 0:  # none feasible: the least violating, of all
         ib, rb = 0, math.inf
         for i in range(N):
+            if built[i] == 0.0:
+                _build(fam, st, y1, grid[i], v, a, j, tau_d, D, i * _PMAX, C, i * PC)
+                tot = 0.0
+                for p in range(P):
+                    tot += D[i * _PMAX + p]
+                totals[i] = tot if tot == tot else math.inf
             _make_block(D, i * _PMAX, C, i * PC, P, end, tmp)
             r = _sampled_ratio(tmp, v, a, j, check_acc, wdot, math.inf)
             if r < rb:
@@ -907,20 +1029,22 @@ def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
     total = totals[best]
     _make_block(D, best * _PMAX, C, best * PC, P, end, out)
     if best > 0:
-        if status[best - 1] == 0:
+        if status[best - 1] == 0.0:  # (not pre-rejected)
+            if built[best - 1] == 0.0:
+                _build(fam, st, y1, grid[best - 1], v, a, j, tau_d, D, (best - 1) * _PMAX, C, (best - 1) * PC)
             _make_block(D, (best - 1) * _PMAX, C, (best - 1) * PC, P, end, tmp)
             ok = (_sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM
                   and _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM)
             status[best - 1] = 1 if ok else 2
-        if status[best - 1] == 2:
+        if status[best - 1] == 2.0:
             lo, hi = grid[best - 1], grid[best]
             fine = _vec(25)
-            Dr = _vec(_PMAX)
-            Cr = _vec(PC)
             for _ in range(3):
                 _geomspace(lo, hi, 25, fine)
                 jg = -1
                 for jj in range(1, 24):
+                    if fam == 1 and not _settle_ok(st, fine[jj], v, a, j, check_acc, wdot, Dr, Cr, tmp):
+                        continue
                     Pr = _build(fam, st, y1, fine[jj], v, a, j, tau_d, Dr, 0, Cr, 0)
                     _make_block(Dr, 0, Cr, 0, Pr, end, tmp)
                     if _sampled_ratio(tmp, v, a, j, check_acc, wdot, _LIM) <= _LIM:
@@ -941,60 +1065,52 @@ def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
                 if _exact_ratio(tmp, v, a, j, check_acc, wdot) <= _LIM:
                     if tmp[_B_DUR] < total:
                         total = tmp[_B_DUR]
-                        _copy(tmp, out)
+                        for q in range(_BLOCK):
+                            out[q] = tmp[q]
                     break
     return True, total, 1.0
 
 
-@_kernel("(b1, f8, f8, b1, f8, f8)", entry=True)
-def _better(fa, ta, ra, fb, tb, rb):
+def _better(a: tuple[bool, float, float], b: tuple[bool, float, float]) -> bool:
     """True if choice b = (feasible, total, ratio) is better than choice a."""
-    if fa != fb:
-        return fb
-    if fa:
-        return not ta <= tb
-    return not ra <= rb
+    if a[0] != b[0]:
+        return b[0]
+    if a[0]:
+        return not a[1] <= b[1]
+    return not a[2] <= b[2]
 
 
-@_kernel("(f8[:, ::1], f8[::1], f8, f8, f8, b1, f8, B1)", entry=True)
-def _plan_into(st, y1, v, a, j, check_acc, wdot, out):
-    """Fastest plan from the state st = (y, y', y'', y''') (4, 3) to y1 at rest, into the block `out`;
-    returns (feasible, total, ratio)."""
-    moving = False
-    for r in range(1, 4):
-        for c in range(3):
-            if st[r, c] != 0.0:
-                moving = True
-    if not moving and st[0, 0] == y1[0] and st[0, 1] == y1[1] and st[0, 2] == y1[2]:
-        _rest_block(y1, out)
+def _plan_into(st: Array, y1: Array, v: float, a: float, j: float, check_acc: bool, wdot: float,
+               out: Array) -> tuple[bool, float, float]:
+    """Fastest plan from the state st (4, 3: y and its first three derivatives) to y1 at rest, into `out`;
+    returns (feasible, total, ratio). The kernel arguments (v, a, j, check_acc, wdot) are those of
+    _designs."""
+    if not st[1:].any() and np.array_equal(st[0], y1):
+        out[:] = 0.0
+        out[_B_END:_B_END + 3] = y1
         return True, 0.0, 0.0
-    accelerating = False
-    for r in range(2, 4):
-        for c in range(3):
-            if st[r, c] != 0.0:
-                accelerating = True
-    tau_d = max(v / a, max(a / j, math.sqrt(v / j)))
-    Dd = math.sqrt((y1[0] - st[0, 0]) ** 2 + (y1[1] - st[0, 1]) ** 2 + (y1[2] - st[0, 2]) ** 2)
-    T_rr = max(_SEPTIC_V * Dd / v, max(math.sqrt(_SEPTIC_A * Dd / a), (_SEPTIC_J * Dd / j) ** (1.0 / 3.0)))
-    grid = _vec(_GRID_N)
+    tau_d = max(v / a, a / j, math.sqrt(v / j))
+    D = float(np.linalg.norm(y1 - st[0]))
+    T_rr = max(_SEPTIC_V * D / v, math.sqrt(_SEPTIC_A * D / a), (_SEPTIC_J * D / j) ** (1 / 3))
+    grid = np.empty(_GRID_N)
     _geomspace(1e-3 * tau_d, 50.0 * tau_d + T_rr, _GRID_N, grid)
-    f, t, r = _search(0, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out)
-    tmp = _vec(_BLOCK)
-    if accelerating:  # also settle acceleration and jerk first
-        g2 = _vec(_GRID_N // 2)
+    best = _search(0, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out)
+    tmp = np.empty(_BLOCK)
+    if st[2:].any():  # accelerating: also settle acceleration and jerk first
+        g2 = np.empty(_GRID_N // 2)
         _geomspace(1e-3 * tau_d, 10.0 * tau_d, _GRID_N // 2, g2)
-        f2, t2, r2 = _search(1, st, y1, g2, v, a, j, check_acc, wdot, tau_d, tmp)
-        if _better(f, t, r, f2, t2, r2):
-            f, t, r = f2, t2, r2
-            _copy(tmp, out)
-    if not f:
+        alt = _search(1, st, y1, g2, v, a, j, check_acc, wdot, tau_d, tmp)
+        if _better(best, alt):
+            best = alt
+            out[:] = tmp
+    if not best[0]:
         ref = max(T_rr, tau_d)
         _geomspace(0.02 * ref, 20.0 * ref, _GRID_N, grid)
-        f2, t2, r2 = _search(2, st, y1, grid, v, a, j, check_acc, wdot, tau_d, tmp)
-        if _better(f, t, r, f2, t2, r2):
-            f, t, r = f2, t2, r2
-            _copy(tmp, out)
-    return f, t, r
+        alt = _search(2, st, y1, grid, v, a, j, check_acc, wdot, tau_d, tmp)
+        if _better(best, alt):
+            best = alt
+            out[:] = tmp
+    return best
 
 
 # --- kernels: sampling ---------------------------------------------------------------------------
@@ -1045,9 +1161,50 @@ def _eval_into(S, t, out):
             out[22 + c] = wdd[c]
 
 
+@_kernel("(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])", entry=True)
+def _start_states(state, x1, vff, aff, q1, rel, att, phi):
+    """From the reference's state at replanning (_eval_into layout) and the target: the position
+    start state relative to the (moving) target, rel (4, 3); the start state of the exponential
+    coordinates, att (4, 3): (0, w, w', w'' + w x w' / 2); and their target, phi = log(q^-1 q1) as
+    scipy's Rotation.from_quat(...).as_rotvec() computes it (principal, |phi| <= pi)."""
+    for c in range(3):
+        rel[0, c] = state[c] - x1[c]
+        rel[1, c] = state[3 + c] - vff[c]
+        rel[2, c] = state[6 + c] - aff[c]
+        rel[3, c] = state[19 + c]
+        att[0, c] = 0.0
+        att[1, c] = state[13 + c]
+        att[2, c] = state[16 + c]
+    w = (state[13], state[14], state[15])
+    wd = (state[16], state[17], state[18])
+    wxwd = cross(w, wd)
+    for c in range(3):
+        att[3, c] = state[22 + c] + 0.5 * wxwd[c]
+    # q^-1 q1 (Hamilton product, (w, x, y, z))
+    pw, px, py, pz = state[9], -state[10], -state[11], -state[12]
+    qw, qx, qy, qz = q1[0], q1[1], q1[2], q1[3]
+    rw = pw * qw - (px * qx + py * qy + pz * qz)
+    rx = pw * qx + qw * px + (py * qz - pz * qy)
+    ry = pw * qy + qw * py + (pz * qx - px * qz)
+    rz = pw * qz + qw * pz + (px * qy - py * qx)
+    # scipy: normalise, canonical sign (w > 0, else the first non-zero of x, y, z positive), log
+    n = math.sqrt(rx * rx + ry * ry + rz * rz + rw * rw)
+    rx, ry, rz, rw = rx / n, ry / n, rz / n, rw / n
+    if rw < 0.0 or (rw == 0.0 and (rx < 0.0 or (rx == 0.0 and (ry < 0.0 or (ry == 0.0 and rz < 0.0))))):
+        rx, ry, rz, rw = -rx, -ry, -rz, -rw
+    angle = 2.0 * math.atan2(math.sqrt(rx * rx + ry * ry + rz * rz), rw)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        k = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+    else:
+        k = angle / math.sin(angle / 2.0)
+    phi[0], phi[1], phi[2] = k * rx, k * ry, k * rz
+
+
 def warm_up() -> None:
-    """Compile the kernels (or load them from the JIT cache) now, e.g. at process start-up, so that
-    the first set_target in the control loop does not pay for it."""
+    """Run every kernel once (they are compiled, or loaded from the JIT cache, when the module is
+    imported), e.g. at process start-up, so that the first plans in the control loop do not pay
+    for first-touch costs."""
     ref = SmoothReference(ReferenceLimits(), 0.0, np.zeros(3), np.eye(3))
     ref.set_target(0.0, [1.0, 0.0, 0.0], so3.rot_x(2.0))
     ref.set_target(0.3, [0.0, 1.0, 0.0], so3.rot_y(1.0) @ so3.rot_z(2.0))  # mid-ramp, curved path
@@ -1079,8 +1236,9 @@ def _vec3(x: ArrayLike, name: str) -> Array:
     return a
 
 
-def _rotation(R: ArrayLike, name: str) -> Array:
-    """Validated rotation matrix, projected onto SO(3) (removes the <= 1e-6 input error)."""
+def _rotation(R: ArrayLike, name: str) -> tuple[Array, Array]:
+    """Validated rotation matrix, projected onto SO(3) (removes the <= 1e-6 input error), and its
+    unit quaternion (w, x, y, z), w >= 0."""
     try:
         a = np.array(R, dtype=float)
     except (TypeError, ValueError):
@@ -1089,7 +1247,9 @@ def _rotation(R: ArrayLike, name: str) -> Array:
         raise ValueError(f"{name} must be a finite 3x3 rotation matrix")
     if so3.orthonormality_error(a) > _ROT_TOL or abs(np.linalg.det(a) - 1.0) > _ROT_TOL:
         raise ValueError(f"{name} is not a rotation (orthonormal with det 1, tolerance {_ROT_TOL:g})")
-    return Rotation.from_matrix(a).as_matrix()
+    rot = Rotation.from_matrix(a)
+    q = so3.from_scipy(rot.as_quat())
+    return rot.as_matrix(), (-q if q[0] < 0.0 else q)
 
 
 # --- the reference generator ---------------------------------------------------------------------
@@ -1121,11 +1281,11 @@ class SmoothReference:
         """Jump: at rest at pose (x, R_wb) from time t."""
         t = _time(t)
         x = _vec3(x, "x")
-        R = _rotation(R_wb, "R_wb")
+        R, q = _rotation(R_wb, "R_wb")
         S = np.zeros(_S_SIZE)
         S[_S_TMIN] = S[_S_T0] = t
         S[_S_X:_S_X + 3] = x
-        S[_S_QC:_S_QC + 4] = so3.rot_to_quat(R)
+        S[_S_QC:_S_QC + 4] = q
         self._commit(S, x, R, np.zeros(3), np.zeros(3))
 
     def _commit(self, S: Array, x: Array, R: Array, vff: Array, aff: Array) -> None:
@@ -1145,7 +1305,7 @@ class SmoothReference:
         nothing."""
         t = _time(t)
         x1 = _vec3(x_target, "x_target")
-        R1 = _rotation(R_target, "R_target")
+        R1, q1 = _rotation(R_target, "R_target")
         vff = np.zeros(3) if v_ff is None else _vec3(v_ff, "v_ff")
         aff = np.zeros(3) if a_ff is None else _vec3(a_ff, "a_ff")
         t = max(t, self._t_min)
@@ -1155,27 +1315,25 @@ class SmoothReference:
             return
         state = np.empty(_STATE_SIZE)
         _eval_into(self._S, t, state)
-        pos_state = np.stack([state[0:3], state[3:6], state[6:9], state[19:22]])
-        q_now, w, wd, wdd = state[9:13], state[13:16], state[16:19], state[22:25]
+        rel, att_state, phi_t = np.empty((4, 3)), np.empty((4, 3)), np.empty(3)
+        _start_states(state, x1, vff, aff, q1, rel, att_state, phi_t)
         pos_d, line_d, curved_d = self._designs
 
         S = np.empty(_S_SIZE)
-        rel = pos_state - np.stack([x1, vff, aff, np.zeros(3)])
         _plan_into(rel, np.zeros(3), *pos_d, S[_S_POS:_S_POS + _BLOCK])
 
-        q1 = so3.rot_to_quat(R1)
-        phi_t = Rotation.from_quat(so3.to_scipy(_qmul(np.array([q_now[0], *(-q_now[1:])]), q1))).as_rotvec()
-        att_state = np.stack([np.zeros(3), w, wd, wdd + 0.5 * np.cross(w, wd)])
         # On a straight path through phi = 0, w' = phi'' exactly: check it as a polynomial.
-        sv = np.linalg.svd(np.vstack([phi_t, att_state[1:]]), compute_uv=False)
+        m = att_state.copy()
+        m[0] = phi_t
+        sv = np.linalg.svd(m, compute_uv=False)
         design = line_d if sv[1] <= 1e-12 * sv[0] else curved_d
         att_block = S[_S_ATT:_S_ATT + _BLOCK]
         choice = _plan_into(att_state, phi_t, *design, att_block)
-        th = float(np.linalg.norm(phi_t))
-        if th > math.pi / 2.0 and np.any(att_state[1:]):  # moving: also try the other way round
+        th = math.sqrt(float(phi_t @ phi_t))
+        if th > math.pi / 2.0 and att_state[1:].any():  # moving: also try the other way round
             alt_block = np.empty(_BLOCK)
             alt = _plan_into(att_state, phi_t * (1.0 - 2.0 * math.pi / th), *design, alt_block)
-            if _better(*choice, *alt):
+            if _better(choice, alt):
                 att_block[:] = alt_block
 
         # commit (nothing above mutates self)
@@ -1183,7 +1341,7 @@ class SmoothReference:
         S[_S_X:_S_X + 3] = x1
         S[_S_VFF:_S_VFF + 3] = vff
         S[_S_AFF:_S_AFF + 3] = aff
-        S[_S_QC:_S_QC + 4] = q_now
+        S[_S_QC:_S_QC + 4] = state[9:13]
         self._commit(S, x1, R1, vff, aff)
 
     def _same_target(self, t: float, x1: Array, R1: Array, vff: Array, aff: Array) -> bool:

@@ -1,6 +1,8 @@
 """Benchmark: cost of autopilot.reference.SmoothReference in the 1 kHz control loop.
 
-Prints, measured in this one run (per-call wall times, perf_counter_ns around each call, GC on):
+Prints, measured in this one run (per-call wall times, perf_counter_ns around each call, GC on;
+each workload is run --repeats times and the run with the lowest median is shown, with the range of
+the runs' medians, so that other processes on the machine disturb the figures less):
   - sample(): median and p99 over calls spread along a mid-flight plan with a curved attitude path;
   - set_target() over three workloads:
       (a) rest-to-rest steps of 10 m and 180 deg (random directions and axes),
@@ -11,8 +13,8 @@ Prints, measured in this one run (per-call wall times, perf_counter_ns around ea
           replan times in [0, 6] s);
     and, for information, (d) the same setpoint re-sent at 50 Hz mid-flight (the no-op path);
   - the cold start: a fresh process with an empty JIT cache (NUMBA_CACHE_DIR -> new temp dir)
-    that imports the module and makes the first plans (all kernels compiled), and the same again
-    with the cache filled.
+    that imports the module (the kernels have explicit signatures: they compile at import) and
+    makes its first plans, and the same again with the cache filled.
 Targets: sample() <= 15 us median; set_target() <= 2 ms median and <= 8 ms p99 in each workload;
 cold start < ~10 s.
 """
@@ -160,6 +162,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=20000, help="sample() calls")
     ap.add_argument("--steps", type=int, default=50, help="rest-to-rest steps (a)")
     ap.add_argument("--replans", type=int, default=100, help="random mid-flight replans (c)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each workload (the best is shown)")
     ap.add_argument("--skip-cold", action="store_true")
     args = ap.parse_args()
 
@@ -178,9 +181,11 @@ def main() -> None:
     LIM = ReferenceLimits()
     bench_mid_flight(SmoothReference, LIM, 3)  # compile / load the cache
 
-    med, p99, mx = stats(bench_sample(SmoothReference, LIM, args.samples))
+    runs = [stats(bench_sample(SmoothReference, LIM, args.samples)) for _ in range(args.repeats)]
+    med, p99, mx = min(runs)
     print(f"sample():                       median {med * 1e3:7.2f} us  p99 {p99 * 1e3:7.2f} us  "
-          f"max {mx * 1e3:8.2f} us   median/target({SAMPLE_TARGET_US:g} us) = {med * 1e3 / SAMPLE_TARGET_US:.3f}")
+          f"max {mx * 1e3:8.2f} us   median/target({SAMPLE_TARGET_US:g} us) = {med * 1e3 / SAMPLE_TARGET_US:.3f}"
+          f"   (run medians {', '.join(f'{r[0] * 1e3:.2f}' for r in runs)} us)")
     loads = [
         ("(a) rest-to-rest 10 m, 180 deg", lambda: bench_rest_to_rest(SmoothReference, LIM, args.steps)),
         ("(b) 50 Hz stream, 500 replans", lambda: bench_stream(SmoothReference, LIM)),
@@ -188,11 +193,13 @@ def main() -> None:
         ("(d) same setpoint re-sent", lambda: bench_stream(SmoothReference, LIM, moving=False)),
     ]
     for name, f in loads:
-        ns = f()
-        med, p99, mx = stats(ns)
-        print(f"set_target {name:31s} n={len(ns):3d}: median {med:7.3f} ms  p99 {p99:7.3f} ms  max {mx:7.3f} ms"
-              f"   median/target({SET_MEDIAN_TARGET_MS:g}) = {med / SET_MEDIAN_TARGET_MS:.3f}"
-              f"  p99/target({SET_P99_TARGET_MS:g}) = {p99 / SET_P99_TARGET_MS:.3f}")
+        all_ns = [f() for _ in range(args.repeats)]
+        runs = [stats(ns) for ns in all_ns]
+        med, p99, mx = min(runs)
+        print(f"set_target {name:31s} n={len(all_ns[0]):3d}: median {med:7.3f} ms  p99 {p99:7.3f} ms  "
+              f"max {mx:7.3f} ms   median/target({SET_MEDIAN_TARGET_MS:g}) = {med / SET_MEDIAN_TARGET_MS:.3f}"
+              f"  p99/target({SET_P99_TARGET_MS:g}) = {p99 / SET_P99_TARGET_MS:.3f}"
+              f"   (run medians {', '.join(f'{r[0]:.3f}' for r in runs)} ms)")
 
 
 if __name__ == "__main__":

@@ -457,3 +457,237 @@ def test_random_replans_mid_flight_are_continuous_within_limits(seed, t_r, seed_
     assert_within_limits(S, J)
     np.testing.assert_allclose(ref.sample(T_end)[0:3], x2, atol=1e-9)
     assert psi(R2, rot(ref.sample(T_end))) < 1e-9
+
+
+# --- JIT kernels, planner regression, fast paths -------------------------------------------------
+
+# Plan durations (position, attitude) [s] of the previous, numpy implementation of the planner on
+# scenarios where the plan is within the limits; the kernels make the same choices (to rounding).
+NUMPY_PLANNER_DURATIONS = {
+    "step10": (6.875006949122, 0.0),
+    "roll180": (0.0, 4.079095582463),
+    "replan0.6": (5.648577400070, 3.640266291897),
+    "curved": (3.222685438793, 3.390956550213),
+    "replan1.4": (7.303939439300, 3.602792049099),
+    "replan3.0": (8.567682431194, 4.177406333557),
+    "stream0": (2.971830974849, 1.637166930627),
+    "stream11": (2.827968868154, 1.526177351682),
+    "stream29": (2.572908731363, 1.269096236018),
+}
+
+
+def _durations(ref: SmoothReference) -> tuple[float, float]:
+    return ref._pos.duration, ref._att.duration
+
+
+def _small_move_stream(ref: SmoothReference, n: int, t: float = 0.5, x=(3.0, 1.0, 0.5), yaw=1.2):
+    """n replans at 50 Hz, the target moving 2 cm and 0.5 deg each; yields (k, t) after each."""
+    x, R = np.array(x), rotvec([0.0, 0.0, yaw])
+    d, ax = np.array([0.6, 0.0, 0.8]), np.array([0.0, 0.6, 0.8])
+    for k in range(n):
+        x = x + 0.02 * d
+        R = R @ rotvec(math.radians(0.5) * ax)
+        ref.set_target(t, x, R)
+        yield k, t, x, R
+        t += 0.02
+
+
+def test_plans_equal_those_of_the_numpy_planner():
+    got = {}
+    u = np.array([2.0, -1.0, 2.0]) / 3.0
+    ref = SmoothReference(LIM, 1.0, [1.0, 2.0, 3.0], I3)
+    ref.set_target(1.0, np.array([1.0, 2.0, 3.0]) + 10.0 * u, I3)
+    got["step10"] = _durations(ref)
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.set_target(0.0, [0.0, 0.0, 0.0], so3.rot_x(math.pi))
+    got["roll180"] = _durations(ref)
+    for t_r in (0.6, 1.4, 3.0):
+        ref = _replanned(t_r)[1]
+        got[f"replan{t_r}"] = _durations(ref)
+        if t_r == 0.6:
+            ref.set_target(1.3, [2.0, 2.0, 2.0], so3.rot_y(-2.0) @ so3.rot_z(1.0))
+            got["curved"] = _durations(ref)
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.set_target(0.0, [3.0, 1.0, 0.5], rotvec([0.0, 0.0, 1.2]))
+    for k, *_ in _small_move_stream(ref, 30):
+        got[f"stream{k}"] = _durations(ref)
+    for name, expected in NUMPY_PLANNER_DURATIONS.items():
+        np.testing.assert_allclose(got[name], expected, rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def test_streamed_small_moves_stay_continuous_within_limits_and_arrive():
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.set_target(0.0, [3.0, 1.0, 0.5], rotvec([0.0, 0.0, 1.2]))  # the stream starts mid-ramp
+    prev = None
+    for k, t, x, R in _small_move_stream(ref, 60):
+        if prev is not None:  # the state at t of the plan before, and of the one after
+            b = ref.sample(t)
+            np.testing.assert_allclose(b[0:9], prev[0][0:9], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(rot(b), rot(prev[0]), rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b[13:19], prev[0][13:19], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(ref.jerk(t), prev[1], rtol=0, atol=1e-9)
+        _, S, J = dense(ref, t, t + 0.02, 41)
+        assert_within_limits(S, J)
+        prev = ref.sample(t + 0.02), ref.jerk(t + 0.02)
+    T_end = settle_time(ref, t)
+    _, S, J = dense(ref, t, T_end, 1500)
+    assert_within_limits(S, J)
+    np.testing.assert_allclose(ref.sample(T_end)[0:3], x, atol=1e-9)
+    assert psi(R, rot(ref.sample(T_end))) < 1e-9
+
+
+def test_re_sent_target_keeps_the_plan():
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.set_target(0.0, [10.0, 0.0, 0.0], so3.rot_x(math.pi))
+    ts = np.linspace(1.0, 12.0, 23)
+    before = [ref.sample(t) for t in ts]
+    x, R = ref.target
+    ref.set_target(1.0, x + 1e-10, so3.rot_x(1e-10) @ R)  # the same target, re-sent mid-flight
+    for t, b in zip(ts, before):
+        np.testing.assert_array_equal(ref.sample(t), b)
+    np.testing.assert_array_equal(ref.target[0], x)
+    # times before it are clamped to it, as after any set_target
+    np.testing.assert_array_equal(ref.sample(0.5), ref.sample(1.0))
+    assert not ref.settled(1.0) and ref.settled(12.0)
+    # a new target replans (still continuous)
+    ref.set_target(2.0, x + 1e-6, R)
+    assert not np.array_equal(ref.sample(4.0), before[6])
+    np.testing.assert_allclose(ref.sample(2.0)[0:9], before[2][0:9], atol=1e-9)
+
+
+def test_re_sent_target_with_feed_forward_or_new_limits_replans():
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.set_target(0.0, [5.0, 0.0, 0.0], I3, v_ff=[0.2, 0.0, 0.0])
+    x, R = ref.target
+    end = ref._pos.duration
+    ref.set_target(1.0, x, R, v_ff=[0.2, 0.0, 0.0])  # the moving target is elsewhere by now
+    assert ref._t0 == 1.0 and ref._pos.duration != end
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.set_target(0.0, [5.0, 0.0, 0.0], I3)
+    slow = ReferenceLimits(v_max_m_s=0.5)
+    ref.limits = slow
+    ref.set_target(0.5, [5.0, 0.0, 0.0], I3)  # same target, new limits: replanned under them
+    assert ref._t0 == 0.5
+    T_end = settle_time(ref, 0.5)
+    _, S, J = dense(ref, 0.5, T_end, 3000)
+    assert norms(S[:, 3:6]).max() <= max(0.5, norms(S[:1, 3:6]).max()) * TOL
+
+
+def test_limits_apply_from_the_next_plan():
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    assert ref.limits is LIM
+    ref.set_target(0.0, [4.0, 0.0, 0.0], so3.rot_z(2.0))
+    t_fast = settle_time(ref, 0.0)
+    slow = ReferenceLimits(v_max_m_s=1.0, a_max_m_s2=1.0, j_max_m_s3=2.0, w_max_rad_s=0.5, wdot_max_rad_s2=0.5)
+    before = ref.sample(1.0)
+    ref.limits = slow  # the current plan is kept
+    np.testing.assert_array_equal(ref.sample(1.0), before)
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    ref.limits = slow
+    ref.set_target(0.0, [4.0, 0.0, 0.0], so3.rot_z(2.0))
+    t_slow = settle_time(ref, 0.0)
+    assert t_slow > t_fast + 1.0
+    _, S, J = dense(ref, 0.0, t_slow, 4000)
+    assert_within_limits(S, J, slow)
+    with pytest.raises(TypeError):
+        ref.limits = {"v_max_m_s": 1.0}
+    assert ref.limits is slow
+
+
+def _block(dcs: dict[tuple[int, int], np.ndarray], durations=(1.0,)) -> np.ndarray:
+    """A plan block with the given time-derivative coefficients dc[(piece, k)] (8, 3)."""
+    B = np.zeros(refmod._BLOCK)
+    B[refmod._B_N] = len(durations)
+    B[refmod._B_DUR] = sum(durations)
+    B[refmod._B_ST:refmod._B_ST + len(durations)] = np.r_[0.0, np.cumsum(durations)[:-1]]
+    B[refmod._B_DU:refmod._B_DU + len(durations)] = durations
+    dc = B[refmod._B_DC:].reshape(refmod._PMAX, 4, refmod._NC, 3)
+    for (p, k), c in dcs.items():
+        dc[p, k, : len(c)] = c
+    return B
+
+
+def _dense_peak(c: np.ndarray, n: int = 200001) -> float:
+    s = np.linspace(0.0, 1.0, n)
+    return float(np.max(np.linalg.norm(np.polynomial.polynomial.polyval(s, c), axis=0)))
+
+
+def test_exact_peak_check_never_misses_the_peak():
+    rng = np.random.default_rng(7)
+    big = 1e30  # only the velocity polynomial is limited
+    cases = [rng.normal(size=(deg + 1, 3)) for deg in (1, 2, 3, 5, 6, 6, 6)]
+    cases += [np.c_[np.polynomial.polynomial.polyfromroots([0.3, 0.3, 0.7]), np.zeros(4), np.zeros(4)],
+              np.c_[[0.1, -0.6, 3.0, -2.0], [0.2, 0.0, -1.0, 0.5], [1.0, 1.0, 1.0, 1.0]],  # interior peaks
+              np.c_[[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]],     # at the end
+              np.c_[[1.0, -3.0, 3.0, -1.0], [0.0] * 4, [0.0] * 4]]                          # (1 - s)^3
+    for c in cases:
+        peak = _dense_peak(c)
+        r = refmod._exact_ratio(_block({(0, 1): c}), 1.0, big, big, True, 0.0)
+        assert peak - 1e-12 <= r <= peak * (1.0 + 1e-9) + 1e-12
+    # a flat maximum (a 7-fold root of d/ds |f|^2) and a sharp one between the samples
+    c = np.c_[np.polynomial.polynomial.polyfromroots([0.41] * 4) * -1.0 + [1.0, 0, 0, 0, 0], [0.0] * 5, [0.0] * 5]
+    assert refmod._exact_ratio(_block({(0, 1): c}), 1.0, big, big, True, 0.0) == pytest.approx(1.0, abs=1e-12)
+    s0 = 0.5 / 32.0
+    c = np.c_[np.polynomial.polynomial.polyfromroots([s0, s0]) * -50.0 + [1.0, 0.0, 0.0], [0.0] * 3, [0.0] * 3]
+    assert refmod._exact_ratio(_block({(0, 1): c}), 1.0, big, big, True, 0.0) >= 1.0 - 1e-12
+    # and every checked derivative of every piece counts
+    z = np.zeros((1, 3))
+    B = _block({(0, 1): z, (1, 1): z, (1, 3): np.array([[0.0, 0.0, 2.0]])}, durations=(1.0, 2.0))
+    assert refmod._exact_ratio(B, 1.0, 1.0, 1.0, True, 0.0) == pytest.approx(2.0)
+    B = _block({(0, 2): np.array([[0.0, 3.0, 0.0]])})
+    assert refmod._exact_ratio(B, 1.0, 1.0, 1.0, True, 0.0) == pytest.approx(3.0)
+    assert refmod._exact_ratio(B, 1.0, 1.0, 1.0, False, 0.0) == 0.0  # |y''| unchecked (curved attitude)
+
+
+def test_angular_acceleration_check_on_a_curved_path_finds_the_peak():
+    ref = _replanned(0.6)[1]
+    ref.set_target(1.3, [2.0, 2.0, 2.0], so3.rot_y(-2.0) @ so3.rot_z(1.0))
+    block = ref._att.block.copy()
+    ts = np.linspace(1.3, 1.3 + ref._att.duration, 20001)
+    peak = norms(np.array([ref.sample(t)[16:19] for t in ts])).max()  # |w'| as sample() computes it
+    big = 1e30
+    r = refmod._exact_ratio(block, big, big, big, False, 1.0)
+    assert peak * (1.0 - 1e-6) <= r <= peak * (1.0 + 1e-6)
+    # the numpy twin of the kernels gives the same |w'| on the plan's polynomials
+    tau = ts[::100] - 1.3
+    i = np.clip(np.searchsorted(ref._att.starts, tau, side="right") - 1, 0, ref._att.n - 1)
+    sv = np.clip((tau - ref._att.starts[i]) / ref._att.durations[i], 0.0, 1.0)
+    vals = [np.einsum("nm,nmc->nc", sv[:, None] ** np.arange(8.0), ref._att.dc[i, k]) for k in range(3)]
+    wd = norms(refmod._body_rates(*vals)[1])
+    np.testing.assert_allclose(wd, norms(np.array([ref.sample(t)[16:19] for t in ts[::100]])), rtol=1e-9, atol=1e-12)
+
+
+def test_start_state_kernel_matches_numpy_and_scipy():
+    rng = np.random.default_rng(5)
+    quats = [so3.rot_to_quat(Rotation.random(random_state=i).as_matrix()) for i in range(30)]
+    quats += [np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0, 0.0]),
+              np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, -0.6, 0.0, 0.8]), np.array([-0.5, 0.5, -0.5, 0.5])]
+    for i, q1 in enumerate(quats):
+        q_now = quats[(i * 7 + 3) % len(quats)]
+        state = rng.normal(size=refmod._STATE_SIZE)
+        state[9:13] = q_now
+        x1, vff, aff = rng.normal(size=(3, 3))
+        rel, att, phi = np.empty((4, 3)), np.empty((4, 3)), np.empty(3)
+        refmod._start_states(state, x1, vff, aff, q1, rel, att, phi)
+        np.testing.assert_array_equal(rel, np.stack([state[0:3] - x1, state[3:6] - vff, state[6:9] - aff,
+                                                     state[19:22]]))
+        w, wd, wdd = state[13:16], state[16:19], state[22:25]
+        np.testing.assert_allclose(att, np.stack([np.zeros(3), w, wd, wdd + 0.5 * np.cross(w, wd)]),
+                                   rtol=1e-15, atol=1e-15)
+        rel_q = so3.to_scipy(np.r_[q_now[0] * q1[0] + q_now[1:] @ q1[1:],
+                                   q_now[0] * q1[1:] - q1[0] * q_now[1:] - np.cross(q_now[1:], q1[1:])])
+        np.testing.assert_allclose(phi, Rotation.from_quat(rel_q).as_rotvec(), rtol=0, atol=2e-15)
+
+
+def test_geomspace_kernel_matches_numpy():
+    for a, b, n in ((1e-3, 53.0, 160), (0.02, 200.0, 100), (1e-3, 10.0, 50), (2.0, 2.000001, 25)):
+        out = np.empty(n)
+        refmod._geomspace(a, b, n, out)
+        np.testing.assert_allclose(out, np.geomspace(a, b, n), rtol=4e-15)
+        assert out[0] == a and out[-1] == b and np.all(np.diff(out) > 0)
+
+
+def test_warm_up_compiles_everything_and_leaves_no_state():
+    refmod.warm_up()
+    ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
+    np.testing.assert_array_equal(ref.sample(0.0)[0:9], 0.0)
