@@ -25,7 +25,7 @@ ECHO = r"""
 import sys, time, zenoh
 sys.path.insert(0, sys.argv[1])
 from tricopter_common.transport import ZenohOptions
-s = zenoh.open(ZenohOptions(listen=["tcp/127.0.0.1:7499"]).build())
+s = zenoh.open(ZenohOptions(mode="router", listen=["tcp/127.0.0.1:7499"]).build())  # like the autopilot
 pub = s.declare_publisher("bench/pong", express=True)
 sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(bytes(104)))
 t_end = time.time() + float(sys.argv[2])
