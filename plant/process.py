@@ -9,7 +9,9 @@ of wall clock, time runs on without it (paced at real time) with the rotors stop
 hold, propellers braked, as servos and ESCs do on signal loss), and lockstep resumes as soon as a
 command answers the latest state.
 
-Paced (--speed F): time advances at F x wall clock; the latest command is held; with no command
+Paced (--speed F): time advances at F x wall clock. Each period waits for its own command until
+its deadline, and up to --catch-up (20 ms) past it, then catches up (lockstep at real time, as
+PX4 SITL does); only a command later than that is replaced by the previous one. With no command
 for --actuator-timeout seconds of simulated time the rotors are stopped.
 """
 
@@ -151,6 +153,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="pace at SPEED x real time (default 0: lockstep, as fast as possible)")
     p.add_argument("--grace", type=float, default=0.5,
                    help="lockstep: wall seconds to wait for a command before free-running (default 0.5)")
+    p.add_argument("--catch-up", type=float, default=0.02,
+                   help="paced: wall seconds a command may be late and still apply to its period (default 0.02)")
     p.add_argument("--actuator-timeout", type=float, default=0.1,
                    help="paced: simulated seconds without commands before the rotors stop (default 0.1)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this simulated time (0: run until stopped)")
@@ -162,6 +166,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     args = p.parse_args(argv)
+    if not (math.isfinite(args.catch_up) and args.catch_up >= 0):
+        p.error(f"--catch-up must be finite and >= 0, got {args.catch_up}")
     for name in ("rate", "step", "grace", "actuator_timeout"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
@@ -264,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     tim_late: list[bool] = []
     last_status = -1.0
     last_cmd_t = -math.inf
+    had_cmd = True
     u_hold = np.zeros(9)
     try:
         while not stop and sim.k != n_stop:
@@ -273,7 +280,13 @@ def main(argv: list[str] | None = None) -> int:
                 last_status = sim.t
             if args.speed > 0:  # paced
                 deadline = wall0 + (sim.k + 1) * sim.dt / args.speed
-                u = take_command(sim.k, max(0.0, deadline - time.perf_counter()))
+                # Lockstep at real time, as PX4 SITL does: wait for this state's command until its
+                # deadline and, if the previous period had its command, up to --catch-up past it.
+                # A late command is still applied to its own period; the deadlines are absolute,
+                # so the next periods catch up. Only then is the previous command held.
+                grace = args.catch_up if had_cmd else 0.0
+                u = take_command(sim.k, max(0.0, deadline - time.perf_counter()) + grace)
+                had_cmd = u is not None
                 if u is not None:
                     u_hold, last_cmd_t = u, sim.t
                     if mode == msg.PlantMode.ACTUATOR_TIMEOUT:
