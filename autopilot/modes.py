@@ -4,7 +4,8 @@ Inputs: the vehicle state (sim time t [s], y), commands and setpoints. Output pe
 controllers should do (hold the VAs on the ground, or fly a reference). No clock, no transport.
 
 Modes (messages.FlightMode): IDLE (on the ground; disarmed: gimbals hold, rotors stopped; armed:
-rotors at idle), TAKEOFF, HOLD, OFFBOARD, LAND, RETURN, TRAJECTORY (a scripted reference). As in
+rotors at idle), TAKEOFF, HOLD, OFFBOARD, LAND, RETURN, MISSION (autopilot/mission.py), TRAJECTORY
+(a scripted reference). As in
 PX4: offboard is entered only after setpoints arrived at >= 2 Hz for 1 s, and when they stop for
 COM_OF_LOSS_T the vehicle holds (or lands / returns, COM_OBL_ACT).
 """
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.mission import MissionRunner
 from autopilot.params import ParamStore
 from autopilot.reference import ReferenceLimits, SmoothReference
 from tricopter_common import so3
@@ -76,6 +78,7 @@ class FlightManager:
         self._land_xy: NDArray[np.float64] | None = None
         self.rejected_setpoints = 0
         self.events: list[str] = []
+        self.mission = MissionRunner()
 
     # --- helpers -------------------------------------------------------------------------------
     def _event(self, msg: str) -> None:
@@ -135,6 +138,18 @@ class FlightManager:
             return self._reposition(params)
         if c == Command.SET_MODE:
             return self.set_mode(int(params[0]))
+        if c == Command.MISSION_SET:
+            if not (math.isfinite(params[0]) and math.isfinite(params[1])):
+                return Result.DENIED, "mission set: mission id and count needed"
+            return self.mission.commit(self, int(params[0]), int(params[1]))
+        if c == Command.MISSION_CURRENT:
+            if not math.isfinite(params[0]):
+                return Result.DENIED, "mission current: no item"
+            return self.mission.set_current(self, int(params[0]))
+        if c == Command.MISSION_START:
+            if self.mode == FlightMode.MISSION and not math.isfinite(params[0]):
+                return Result.ACCEPTED, ""
+            return self.mission.start(self, params[0])
         return Result.UNSUPPORTED, f"{c.name} is not a flight command"
 
     def _arm(self, force: bool) -> tuple[Result, str]:
@@ -196,15 +211,19 @@ class FlightManager:
         why = self._in_air_check()
         if why:
             return Result.TEMPORARILY_REJECTED, f"land refused: {why}"
+        self._start_landing()
+        self.mode = FlightMode.LAND
+        return Result.ACCEPTED, ""
+
+    def _start_landing(self) -> None:
+        """Level first (keeping heading and position), then descend at LND_SPEED (_update_land)."""
         x, R = self._ref_pose()
         self._land_xy = x[:2].copy()
-        # Level first (keeping heading and position), then descend at LND_SPEED (see update()).
         self._retarget(x, level_with_yaw(R))
-        self.mode = FlightMode.LAND
         self.landed = LandedState.LANDING
         self._landing_descent = False
+        self._on_ground_since = None
         self._event("landing")
-        return Result.ACCEPTED, ""
 
     def _return(self) -> tuple[Result, str]:
         why = self._in_air_check()
@@ -246,6 +265,8 @@ class FlightManager:
             return self._land()
         if m == FlightMode.RETURN:
             return self._return()
+        if m == FlightMode.MISSION:
+            return self.mission.start(self)
         if m == FlightMode.HOLD:
             why = self._in_air_check()
             if why:
@@ -338,6 +359,8 @@ class FlightManager:
         """Transitions that depend on time and state; what to do this period."""
         self._t, self._y = t, y
         m = self.mode
+        if m != FlightMode.MISSION:
+            self.mission.pause()
         if m == FlightMode.TRAJECTORY:
             tr = self.trajectory
             return Output("fly", ref=tr.at(t) if hasattr(tr, "at") else tr.sample(t)[0])
@@ -347,6 +370,11 @@ class FlightManager:
             self.landed = LandedState.ON_GROUND
             spin = self.spin_sign * self.p["IDLE_SPIN"] if self.armed else 0.0
             return Output("hold", spin_rad_s=spin)
+        if m == FlightMode.MISSION:
+            ref = self.mission.update(self, t, y)
+            if not self.armed:  # the mission landed
+                return Output("hold", spin_rad_s=0.0)
+            return Output("fly", ref=ref)
         ref = self.ref.sample(t)
         if m == FlightMode.TAKEOFF:
             if self.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.15:

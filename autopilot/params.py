@@ -54,6 +54,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ARM_TILT_MAX", 30.0, 5.0, 90.0, "deg", "largest tilt at which arming is allowed"),
     ParamSpec("SP_POS_MAX", 1000.0, 1.0, 1e5, "m", "setpoint envelope: largest distance from home"),
     ParamSpec("SP_ALT_MIN", -1.0, -100.0, 0.0, "m", "setpoint envelope: lowest height above home"),
+    ParamSpec("NAV_ACC_RAD", 0.5, 0.05, 100.0, "m", "mission: waypoint acceptance radius when the item gives none"),
     # failsafes and timeouts (simulated time unless noted)
     ParamSpec("COM_STATE_TO", 0.5, 0.05, 10.0, "s", "plant state loss timeout (wall clock)"),
     ParamSpec("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "s", "offboard setpoint loss timeout"),

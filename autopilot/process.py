@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from autopilot.config import ControllerGains
 from autopilot.controller import TricopterController
+from autopilot.mission import item_from_record
 from autopilot.modes import FlightManager
 from autopilot.params import SPECS, ParamError, ParamStore
 from tricopter_common import messages as msg
@@ -79,6 +80,10 @@ class Autopilot:
             return Result.ACCEPTED, name, self.params[name]
         if cmd == Command.PARAM_LIST:
             return Result.ACCEPTED, f"{len(SPECS)} parameters", float(len(SPECS))
+        if self.y is None and cmd == Command.MISSION_SET:  # an upload needs no vehicle state
+            r, text = self.fm.mission.commit(self.fm, int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
+                else (Result.DENIED, "mission set: mission id and count needed")
+            return r, text, math.nan
         if self.y is None:
             return Result.TEMPORARILY_REJECTED, "no plant state yet", math.nan
         if cmd == Command.ARM and state_age_s > self.params["COM_STATE_TO"] and not p[0] == 1.0:
@@ -148,9 +153,12 @@ def main(argv: list[str] | None = None) -> int:
                                    lambda s: q_state.put((time.perf_counter(), s.payload.to_bytes()))),
         session.declare_subscriber(topics.COMMAND.key(vid), lambda s: q_events.put(("command", s.payload.to_bytes()))),
         session.declare_subscriber(topics.SETPOINT.key(vid), lambda s: q_events.put(("setpoint", s.payload.to_bytes()))),
+        # mission items go through the same queue as the command that commits them, so they arrive first
+        session.declare_subscriber(topics.MISSION.key(vid), lambda s: q_events.put(("mission", s.payload.to_bytes()))),
     ]
     drops = msg.DropCounter(log)
     replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
+    deferred: dict[int, tuple[float, bytes]] = {}  # commands waiting for their data: id -> (first seen, msg)
     enc_act = msg.FastEncoder(msg.Kind.ACTUATOR, vid)
     loop_us = np.zeros(1000)  # ring buffer of the last 1000 loop latencies
     n_loop = 0
@@ -177,9 +185,24 @@ def main(argv: list[str] | None = None) -> int:
             "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
             "loop_max_us": float(lu.max()), "state_age_s": time.perf_counter() - last_state_wall,
             "dropped": drops.total, "rejected_setpoints": fm.rejected_setpoints, "text": fm.text,
+            "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
+            "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
+            "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
         }, seq=max(last_seq, 0), t_ns=t_ns, vehicle=vid))
 
     def handle_event(kind: str, b: bytes, apply: bool = True) -> None:
+        if kind == "mission":
+            try:
+                h, rec = msg.decode(b, msg.Kind.MISSION_ITEM)
+                why = ap.fm.mission.store.stage(int(rec["mission_id"]), int(rec["seq"]), int(rec["count"]),
+                                                item_from_record(rec))
+            except (msg.MessageError, ValueError) as exc:
+                why = str(exc)
+                if isinstance(exc, msg.MessageError):
+                    drops.drop(topics.MISSION.name, exc)
+            if why:  # the commit will then find the item missing and say so
+                log.warning("mission item refused: %s", why)
+            return
         if kind == "command":
             try:
                 h, rec = msg.decode(b, msg.Kind.COMMAND)
@@ -192,6 +215,14 @@ def main(argv: list[str] | None = None) -> int:
                 return
             name = msg.text(rec["name"])
             p = tuple(float(v) for v in rec["params"])
+            if cmd == Command.MISSION_SET and all(map(math.isfinite, p[:2])) and \
+                    not ap.fm.mission.store.complete(int(p[0]), int(p[1])):
+                # its items may still be on their way (another key): retry for up to 0.5 s
+                first = deferred.get(rid, (time.perf_counter(), b))[0]
+                if time.perf_counter() - first < 0.5:
+                    deferred[rid] = (first, b)
+                    return
+            deferred.pop(rid, None)
             r, text, value = ap.command(cmd, p, name, time.perf_counter() - last_state_wall)
             if cmd in (Command.PARAM_GET, Command.PARAM_SET, Command.PARAM_LIST):
                 names = [s.name for s in SPECS] if cmd == Command.PARAM_LIST else ([name] if name in params.values else [])
@@ -245,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
                     sps.append(payload)
                 else:
                     handle_event(kind, payload)
+            for payload in [b for _, b in deferred.values()]:
+                handle_event("command", payload)
             for i, payload in enumerate(sps):  # every one checked, the newest applied
                 handle_event("setpoint", payload, apply=i == len(sps) - 1)
             now = time.perf_counter()

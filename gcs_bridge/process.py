@@ -30,8 +30,9 @@ import numpy as np
 # CURRENT_MODE); on the wire the common messages are identical.
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs_bridge import ned
-from gcs_bridge.px4_modes import custom_mode, from_px4
+from gcs_bridge import ned, signing
+from gcs_bridge.mission import MissionServer
+from gcs_bridge.px4_modes import AVAILABLE, custom_mode, from_px4, from_standard, standard_mode
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
 from tricopter_common.messages import Command, FlightMode, LandedState, Result
@@ -49,10 +50,11 @@ DEFAULT_RATES = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 2.0, "ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 20.0,
     "LOCAL_POSITION_NED": 20.0, "GLOBAL_POSITION_INT": 10.0, "HOME_POSITION": 0.5, "GPS_RAW_INT": 5.0,
     "BATTERY_STATUS": 1.0, "VFR_HUD": 4.0, "POSITION_TARGET_LOCAL_NED": 10.0, "ATTITUDE_TARGET": 10.0,
-    "SYSTEM_TIME": 1.0,
+    "SYSTEM_TIME": 1.0, "MISSION_CURRENT": 1.0, "CURRENT_MODE": 1.0, "AVAILABLE_MODES_MONITOR": 0.2,
 }
 MSG_ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES}
 MSG_ID["AUTOPILOT_VERSION"] = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+MSG_ID["AVAILABLE_MODES"] = mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES
 # PROTOCOL_VERSION (300) is in the MAVLink spec but in no pymavlink 2.4.50 dialect; QGroundControl
 # asks for it and falls back to MAVLink 1 without it, so it is framed by hand (raw_v2_frame).
 MSG_ID["PROTOCOL_VERSION"] = 300
@@ -103,8 +105,10 @@ class Tlog:
 class Link:
     """One UDP MAVLink endpoint: a bound socket, a default remote, its own stream intervals."""
 
-    def __init__(self, name: str, bind: tuple[str, int], remote: tuple[str, int], sysid: int, tlog: Tlog) -> None:
+    def __init__(self, name: str, bind: tuple[str, int], remote: tuple[str, int], sysid: int, tlog: Tlog,
+                 trusted: bool = False) -> None:
         self.name = name
+        self.trusted = trusted  # may change the signing key (SETUP_SIGNING)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(bind)
@@ -120,7 +124,14 @@ class Link:
         self.rx_bad = 0
 
     def send(self, m) -> None:
+        if self.mav.signing.sign_outgoing:
+            signing.refresh_timestamp(self.mav)
         self.send_bytes(m.pack(self.mav))
+
+    @property
+    def rx_unsigned(self) -> int:
+        """Messages dropped for signing (unsigned or badly signed) since the key was set."""
+        return signing.rejected(self.parser)
 
     def send_bytes(self, b: bytes) -> None:
         self.tlog.write(b)
@@ -147,7 +158,8 @@ class Link:
                 continue
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
+                    if "signature" not in str(getattr(m, "reason", "")):  # those are counted by signing
+                        self.rx_bad += 1
                 else:
                     out.append(m)
         return out
@@ -159,8 +171,9 @@ class Pending:
     command: int
     sender: tuple[int, int]
     deadline: float
-    kind: str = "command"  # or "param"
+    kind: str = "command"  # or "param", or "callback" (on_reply(result, text))
     param_name: str = ""
+    on_reply: object = None
 
 
 @dataclass
@@ -192,15 +205,25 @@ class Bridge:
         self.sysid = self.vid + 1
         self.home = HomePosition(*args.home) if args.home else HomePosition()
         self.tlog = Tlog(args.tlog)
+        trusted = set(args.trusted_link or ())
         self.links = [
             Link("gcs", ("0.0.0.0" if args.gcs_host != "127.0.0.1" else "127.0.0.1", args.gcs_local_port + self.vid),
-                 (args.gcs_host, args.gcs_port), self.sysid, self.tlog),
+                 (args.gcs_host, args.gcs_port), self.sysid, self.tlog, "gcs" in trusted),
             Link("api", ("0.0.0.0" if args.api_host != "127.0.0.1" else "127.0.0.1", args.api_local_port + self.vid),
-                 (args.api_host, args.api_port + self.vid), self.sysid, self.tlog),
+                 (args.api_host, args.api_port + self.vid), self.sysid, self.tlog, "api" in trusted),
         ]
+        self.key_file = args.signing_key_file
+        self.set_signing_key(signing.load_key(self.key_file) if self.key_file else None, persist=False)
         self.session = zenoh.open(options_from_args(args, self.vid, "bridge").build())
         self.pub_cmd = self.session.declare_publisher(topics.COMMAND.key(self.vid))
         self.pub_sp = self.session.declare_publisher(topics.SETPOINT.key(self.vid))
+        self.pub_mission = self.session.declare_publisher(topics.MISSION.key(self.vid))
+        self.missions = MissionServer(
+            self.home, publish_item=lambda rec: self.pub_mission.put(msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0,
+                                                                                 vehicle=self.vid)),
+            commit=lambda mid, n, done: self._request(Command.MISSION_SET, [mid, n], kind="callback",
+                                                      on_reply=done),
+            statustext=lambda link, sev, text: self.statustext(sev, text, link), log=log)
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         s = self.session
         self.subs = [s.declare_subscriber(t.key(self.vid), (lambda name: lambda smp: self.events.put((name, smp.payload.to_bytes())))(t.name))
@@ -209,7 +232,8 @@ class Bridge:
         self.pending: dict[int, Pending] = {}
         self.next_rid = (int(time.time()) % 100000) * 1000
         self.drops = msg.DropCounter(log)
-        self.counters = {"wrong_target": 0, "non_finite": 0, "unsupported_msg": 0}
+        self.counters = {"wrong_target": 0, "non_finite": 0, "unsupported_msg": 0, "setup_signing_refused": 0}
+        self.shown: dict[str, object] = {}  # what was last sent on change (mission progress, mode)
         self.clock_sim = 0.0
         self.clock_wall = time.monotonic()
         self.last_t_ns = -1
@@ -235,16 +259,24 @@ class Bridge:
 
     # --- Zenoh side ------------------------------------------------------------------------
     def _request(self, cmd: Command, params=(), name: str = "", kind: str = "command", link: Link | None = None,
-                 mav_cmd: int = 0, sender=(0, 0)) -> int:
+                 mav_cmd: int = 0, sender=(0, 0), on_reply=None) -> int:
         self.next_rid += 1
         rid = self.next_rid
         p = np.full(7, np.nan)
         p[:len(params)] = params
         self.pub_cmd.put(msg.encode(msg.Kind.COMMAND, {"request_id": rid, "command": int(cmd), "params": p, "name": name},
                                     seq=rid, t_ns=0, vehicle=self.vid))
-        if link is not None:
-            self.pending[rid] = Pending(link, mav_cmd, sender, time.monotonic() + 3.0, kind, name)
+        if link is not None or on_reply is not None:
+            self.pending[rid] = Pending(link, mav_cmd, sender, time.monotonic() + 3.0, kind, name, on_reply)
         return rid
+
+    def set_signing_key(self, key: bytes | None, persist: bool = True) -> None:
+        """Sign every link with the key and drop what is not signed with it (None: signing off)."""
+        for i, lk in enumerate(self.links):
+            signing.configure(lk.mav, lk.parser, key, link_id=i)
+        if persist and self.key_file:
+            signing.save_key(self.key_file, key)
+        self.log.info("MAVLink signing %s", "on" if key else "off")
 
     def handle_zenoh(self, name: str, b: bytes) -> None:
         try:
@@ -262,6 +294,7 @@ class Bridge:
                                                            or "rejected" in st["text"]) else mavlink.MAV_SEVERITY_INFO
                     self.statustext(sev, st["text"])
                 self.v.status = st
+                self.on_status_change(st)
             elif name == "param":
                 _, r = msg.decode(b, msg.Kind.PARAM)
                 self.v.params[msg.text(r["name"])] = (float(r["value"]), int(r["index"]), int(r["count"]),
@@ -272,10 +305,27 @@ class Bridge:
         except msg.MessageError as exc:
             self.drops.drop(name, exc)
 
+    def on_status_change(self, st: dict) -> None:
+        """What MAVLink sends on change, on every link: mission progress and the mode."""
+        prev, self.shown = self.shown, {"reached_n": st["mission_reached_n"], "mode": st["mode"],
+                                        "mission": (st["mission_seq"], st["mission_state"], st["mission_count"])}
+        if not prev:
+            return
+        for lk in self.links:
+            if st["mission_reached_n"] != prev["reached_n"] and st["mission_reached"] >= 0:
+                lk.send(lk.mav.mission_item_reached_encode(st["mission_reached"]))
+            if self.shown["mission"] != prev["mission"]:
+                self.send_stream(lk, "MISSION_CURRENT")
+            if st["mode"] != prev["mode"]:
+                self.send_stream(lk, "CURRENT_MODE")
+                self.heartbeat(lk)  # PX4 and ArduPilot also send one at once on a mode change
+
     def _on_reply(self, rid: int, result: Result, text: str, value: float) -> None:
         p = self.pending.pop(rid, None)
         if p is None:
             return
+        if p.kind == "callback":
+            return p.on_reply(int(result), text)
         if p.kind == "command":
             p.link.send(self.mav(p.link).command_ack_encode(p.command, int(result), 0, 0, p.sender[0], p.sender[1]))
             if result != Result.ACCEPTED and text:
@@ -295,7 +345,9 @@ class Bridge:
         for rid, p in list(self.pending.items()):
             if now > p.deadline:
                 del self.pending[rid]
-                if p.kind == "command":
+                if p.kind == "callback":
+                    p.on_reply(int(Result.FAILED), "autopilot did not answer")
+                elif p.kind == "command":
                     p.link.send(self.mav(p.link).command_ack_encode(p.command, mavlink.MAV_RESULT_FAILED, 0, 0,
                                                                     p.sender[0], p.sender[1]))
                     self.statustext(mavlink.MAV_SEVERITY_ERROR, "autopilot did not answer", p.link)
@@ -351,7 +403,8 @@ class Bridge:
             health = present if (st and not st["failsafe"]) else 0
             if st and not st["armed"] and st["state_age_s"] > 1.0:  # arming would be refused (stale state);
                 health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK    # always healthy when armed (MAVLink spec)
-            drops = sum(self.drops.counts.values()) + sum(self.counters.values())
+            drops = (sum(self.drops.counts.values()) + sum(self.counters.values())
+                     + sum(lk.rx_bad + lk.rx_unsigned for lk in self.links))
             return link.send(mv.sys_status_encode(present, present, health, 200, 16800, -1, 100, drops & 0xFFFF,
                                                   0, 0, 0, 0, 0))
         if name == "BATTERY_STATUS":
@@ -360,6 +413,18 @@ class Bridge:
         if name == "EXTENDED_SYS_STATE":
             landed = st["landed"] if st else LandedState.UNDEFINED
             return link.send(mv.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
+        if name == "MISSION_CURRENT":
+            count = int(st["mission_count"]) if st else 0
+            seq = max(int(st["mission_seq"]), 0) if st else 0
+            state = int(st["mission_state"]) if st else mavlink.MISSION_STATE_UNKNOWN
+            in_mission = 1 if (st and FlightMode(st["mode"]) == FlightMode.MISSION) else 2
+            return link.send(mv.mission_current_encode(seq, count, state, in_mission))
+        if name == "CURRENT_MODE":
+            mode = FlightMode(st["mode"]) if st else FlightMode.IDLE
+            cm = custom_mode(mode)
+            return link.send(mv.current_mode_encode(standard_mode(mode), cm, cm))
+        if name == "AVAILABLE_MODES_MONITOR":
+            return link.send(mv.available_modes_monitor_encode(0))  # the set of modes never changes
         if name == "HOME_POSITION":
             h = self.home
             q = [1.0, 0.0, 0.0, 0.0]
@@ -424,9 +489,19 @@ class Bridge:
         link.send(link.mav.autopilot_version_encode(CAPABILITIES, (0 << 24) | (1 << 16) | (0 << 8) | 255, 0, 0, 0,
                                                     [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18))
 
-    def send_message(self, link: Link, msg_id: int) -> bool:
+    def send_available_modes(self, link: Link, index: int) -> None:
+        """AVAILABLE_MODES: all of them (index 0) or the one at index 1..N."""
+        n = len(AVAILABLE)
+        for i, a in enumerate(AVAILABLE, start=1):
+            if index in (0, i):
+                link.send(link.mav.available_modes_encode(n, i, a.standard, custom_mode(a.mode), a.properties,
+                                                          a.name.encode()))
+
+    def send_message(self, link: Link, msg_id: int, param2: float = 0.0) -> bool:
         if msg_id == MSG_ID["AUTOPILOT_VERSION"]:
             self.send_autopilot_version(link)
+        elif msg_id == MSG_ID["AVAILABLE_MODES"]:
+            self.send_available_modes(link, int(param2) if math.isfinite(param2) else 0)
         elif msg_id == MSG_ID["PROTOCOL_VERSION"]:
             payload = struct.pack("<HHH8s8s", 200, 100, 200, b"\0" * 8, b"\0" * 8)
             link.send_bytes(raw_v2_frame(link.mav, 300, PROTOCOL_VERSION_CRC_EXTRA, payload))
@@ -477,20 +552,35 @@ class Bridge:
                 elif not m.start_stop:
                     link.interval[MSG_ID[n]] = math.inf
             return
-        if t in ("MISSION_REQUEST_LIST",):
-            link.send(link.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), 0, m.mission_type))
+        if self.missions.handle(link, m):
             return
-        if t == "MISSION_CLEAR_ALL":
-            link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED,
-                                                  m.mission_type))
+        if t == "MISSION_SET_CURRENT":  # deprecated for MAV_CMD_DO_SET_MISSION_CURRENT, still sent by GCSs
+            def done(result: int, text: str, lk=link) -> None:
+                if result != Result.ACCEPTED:
+                    self.statustext(mavlink.MAV_SEVERITY_WARNING, text or "set current refused", lk)
+                    self.send_stream(lk, "MISSION_CURRENT")  # says what is current still
+            self._request(Command.MISSION_CURRENT, [float(m.seq)], kind="callback", on_reply=done)
             return
+        if t == "PING":
+            if m.target_system == 0 and m.target_component == 0:  # a request (an answer is addressed to someone)
+                link.send(link.mav.ping_encode(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()))
+            return
+        if t == "SETUP_SIGNING":
+            return self.on_setup_signing(link, m)
         if t == "FILE_TRANSFER_PROTOCOL":
             return self.on_ftp(link, m)
-        if t == "MISSION_COUNT":
-            link.send(link.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
-                                                  mavlink.MAV_MISSION_UNSUPPORTED, m.mission_type))
-            return
         self.counters["unsupported_msg"] += 1
+
+    def on_setup_signing(self, link: Link, m) -> None:
+        """A new key (all zeros: signing off), only on a trusted link; refused and counted elsewhere."""
+        if not link.trusted:
+            self.counters["setup_signing_refused"] += 1
+            self.log.warning("SETUP_SIGNING on the untrusted %s link refused", link.name)
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: link not trusted", link)
+            return
+        key = bytes(m.secret_key)
+        self.set_signing_key(None if not any(key) else key)
+        self.statustext(mavlink.MAV_SEVERITY_NOTICE, f"signing {'off' if not any(key) else 'on'}")
 
     def on_ftp(self, link: Link, m) -> None:
         """No MAVFTP server: NAK every request at once (ERR_UnknownCommand), so a client that tries FTP
@@ -513,7 +603,10 @@ class Bridge:
         sender = (m.get_srcSystem(), m.get_srcComponent())
         A = mavlink
         if c == A.MAV_CMD_REQUEST_MESSAGE:
-            ok = math.isfinite(p[0]) and self.send_message(link, int(p[0]))
+            if math.isfinite(p[0]) and int(p[0]) == MSG_ID["AVAILABLE_MODES"] and \
+                    math.isfinite(p[1]) and not 0 <= int(p[1]) <= len(AVAILABLE):
+                return self.ack(link, m, c, A.MAV_RESULT_DENIED)
+            ok = math.isfinite(p[0]) and self.send_message(link, int(p[0]), p[1])
             return self.ack(link, m, c, A.MAV_RESULT_ACCEPTED if ok else A.MAV_RESULT_DENIED)
         if c == A.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not (math.isfinite(p[0]) and math.isfinite(p[1])) or int(p[0]) not in ID_NAME:
@@ -570,6 +663,18 @@ class Bridge:
                 self.statustext(A.MAV_SEVERITY_WARNING, f"mode {main}.{sub} not supported", link)
                 return self.ack(link, m, c, A.MAV_RESULT_DENIED)
             fwd = (Command.SET_MODE, [float(mode)])
+        elif c == A.MAV_CMD_DO_SET_STANDARD_MODE:
+            mode = from_standard(int(p[0])) if math.isfinite(p[0]) else None
+            if mode is None:
+                self.statustext(A.MAV_SEVERITY_WARNING, f"standard mode {p[0]:g} not available", link)
+                return self.ack(link, m, c, A.MAV_RESULT_DENIED)
+            fwd = (Command.SET_MODE, [float(mode)])
+        elif c == A.MAV_CMD_DO_SET_MISSION_CURRENT:
+            if not math.isfinite(p[0]) or p[0] < 0:
+                return self.ack(link, m, c, A.MAV_RESULT_DENIED)
+            fwd = (Command.MISSION_CURRENT, [float(int(p[0]))])
+        elif c == A.MAV_CMD_MISSION_START:
+            fwd = (Command.MISSION_START, [float(int(p[0])) if math.isfinite(p[0]) and p[0] >= 0 else math.nan])
         elif c == A.MAV_CMD_DO_REPOSITION:
             lat = p[4] * 1e-7 if is_int else p[4]
             lon = p[5] * 1e-7 if is_int else p[5]
@@ -725,6 +830,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--api-local-port", type=int, default=14580, help="local API-link port base (+ vehicle id)")
     p.add_argument("--home", type=lambda s: tuple(float(v) for v in s.split(",")), default=None, metavar="LAT,LON,ALT")
     p.add_argument("--tlog", default=None, metavar="FILE", help="write every MAVLink message in and out here")
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: the key (64 hex digits, or a passphrase); SETUP_SIGNING writes it here")
+    p.add_argument("--trusted-link", action="append", choices=("gcs", "api"), default=None,
+                   help="a link that may set the signing key with SETUP_SIGNING (repeatable; default none)")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     return p.parse_args(argv)
@@ -734,7 +843,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     log = setup_logging(f"bridge[{args.vehicle_id}]", args.log_level)
     stop = StopFlag()
-    b = Bridge(args, log)
+    try:
+        b = Bridge(args, log)
+    except (signing.SigningError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
     log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", b.vid, b.sysid, args.gcs_host,
              args.gcs_port, args.api_host, args.api_port + b.vid)
     socks = {lk.sock: lk for lk in b.links}
@@ -755,12 +868,15 @@ def main(argv: list[str] | None = None) -> int:
                 except queue.Empty:
                     break
             b.expire_pending()
+            b.missions.pos_max_m = b.v.params.get("SP_POS_MAX", (math.inf,))[0]
+            b.missions.tick()
             b.refresh_params()
             b.streams()
             b.link_failsafe()
     finally:
-        log.info("stopping; counters %s, zenoh drops %d, bad MAVLink %s", b.counters, b.drops.total,
-                 {lk.name: lk.rx_bad for lk in b.links})
+        log.info("stopping; counters %s, missions %s, zenoh drops %d, bad MAVLink %s, dropped for signing %s",
+                 b.counters, b.missions.counters, b.drops.total, {lk.name: lk.rx_bad for lk in b.links},
+                 {lk.name: lk.rx_unsigned for lk in b.links})
         b.close()
     return 0
 

@@ -26,6 +26,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_bridge.px4_modes import custom_mode
+from autopilot.params import SPECS
 from tests.procs import Proc
 from tests.test_mavlink import Client
 from tricopter_common.messages import FlightMode
@@ -142,7 +143,7 @@ def test_mavproxy_connects_and_downloads_and_sets_parameters(sitl):
     # follows without MAVProxy's ~10 s FTP timeout
     detected = time.monotonic()
     m = mp.expect(r"Received (\d+) parameters", 15)
-    assert int(m[1]) == count == 28
+    assert int(m[1]) == count == len(SPECS)
     assert time.monotonic() - detected < 8
     assert "FTP: request timed out" not in mp.out()
     assert "Mode(%d)" % custom_mode(FlightMode.IDLE) in mp.out()  # MAVProxy shows the PX4 custom_mode number

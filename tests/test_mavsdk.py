@@ -23,6 +23,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
 
 from gcs_bridge import ned
+from autopilot.params import SPECS
 from tests.procs import Proc
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -157,7 +158,7 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
     with pytest.raises(ParamError):
         d.param.get_param_int("POS_KX")  # wrong type
     allp = d.param.get_all_params()
-    assert len(allp.float_params) + len(allp.int_params) == 28
+    assert len(allp.float_params) + len(allp.int_params) == len(SPECS)
     assert {p.name: p.value for p in allp.int_params}["COM_OBL_ACT"] == 1
     assert {p.name: p.value for p in allp.float_params}["POS_KX"] == pytest.approx(90.0)
 

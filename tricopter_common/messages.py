@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 MAGIC = 0x5443  # "TC"
-VERSION = 1
+VERSION = 2  # 2: mission fields in STATUS, MISSION_ITEM
 
 
 class ParamType(enum.IntEnum):
@@ -37,6 +37,7 @@ class Kind(enum.IntEnum):
     STATUS = 6
     PLANT_STATUS = 7
     PARAM = 8
+    MISSION_ITEM = 9
 
 
 HEADER = np.dtype([("magic", "<u2"), ("version", "u1"), ("kind", "u1"), ("vehicle", "<u2"),
@@ -71,6 +72,30 @@ class Command(enum.IntEnum):
     PARAM_LIST = 8
     RETURN = 9  # return to home, then land
     REPOSITION = 10  # p0..p2: position x, y, z (world, NaN: keep), p3: yaw about E3 (NaN: keep)
+    MISSION_SET = 11  # p0: mission id, p1: item count: replace the mission by the staged items (0: clear)
+    MISSION_CURRENT = 12  # p0: the item to fly next
+    MISSION_START = 13  # p0: first item (NaN: the current one); then fly the mission (MISSION mode)
+
+
+class MissionAction(enum.IntEnum):
+    """What a mission item does (the bridge maps MAVLink's MAV_CMD_NAV_* / DO_* onto these)."""
+
+    WAYPOINT = 1  # fly to x_w (NaN components: keep), heading yaw (NaN: keep), hold hold_s
+    TAKEOFF = 2  # climb to x_w[2] (from the ground: take off) at the current x, y
+    LAND = 3  # fly to x_w[0:2] (NaN: here), then land and disarm
+    RETURN = 4  # return home and land (ends the mission)
+    SPEED = 5  # speed_m_s for the items after this one (NaN: no change; <= 0: the default REF_V_MAX)
+
+
+class MissionState(enum.IntEnum):
+    """Same values as MAVLink's MISSION_STATE."""
+
+    UNKNOWN = 0
+    NO_MISSION = 1
+    NOT_STARTED = 2
+    ACTIVE = 3
+    PAUSED = 4
+    COMPLETE = 5
 
 
 class Result(enum.IntEnum):
@@ -119,12 +144,18 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            ("errors", "<u4"), ("x_ref", "<f8", (3,)), ("q_ref", "<f8", (4,)),
                            ("loop_p50_us", "<f8"), ("loop_p99_us", "<f8"), ("loop_max_us", "<f8"),
                            ("state_age_s", "<f8"), ("dropped", "<u4"), ("rejected_setpoints", "<u4"),
-                           ("text", "S64")]),
+                           ("mission_id", "<u4"), ("mission_count", "<u2"), ("mission_seq", "<i2"),
+                           ("mission_reached", "<i2"), ("mission_reached_n", "<u2"), ("mission_state", "u1"),
+                           ("pad", "u1", (7,)), ("text", "S64")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("pad2", "u1", (4,)), ("speed", "<f8"),
                                  ("rtf", "<f8"), ("text", "S64")]),
     Kind.PARAM: np.dtype([("index", "<u2"), ("count", "<u2"), ("ptype", "u1"), ("pad", "u1", (3,)), ("value", "<f8"),
                           ("min", "<f8"), ("max", "<f8"), ("name", "S16")]),
+    # one item of a mission being uploaded; staged by (mission_id, seq) until a MISSION_SET command
+    Kind.MISSION_ITEM: np.dtype([("mission_id", "<u4"), ("seq", "<u2"), ("count", "<u2"), ("action", "u1"),
+                                 ("autocontinue", "u1"), ("pad", "u1", (6,)), ("x_w", "<f8", (3,)),
+                                 ("yaw_rad", "<f8"), ("hold_s", "<f8"), ("accept_m", "<f8"), ("speed_m_s", "<f8")]),
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.

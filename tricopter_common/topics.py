@@ -32,9 +32,10 @@ COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on 
 REPLY = Topic("reply", Kind.REPLY, "autopilot", "bridge, CLI, tests", "one per command")
 STATUS = Topic("status", Kind.STATUS, "autopilot", "bridge, plant, tools", "10 Hz and on change")
 PARAM = Topic("param", Kind.PARAM, "autopilot", "bridge, tools", "on PARAM_GET/SET/LIST")
+MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload (then a MISSION_SET command)")
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, tools", "2 Hz and on change")
 
-TOPICS = (STATE, ACTUATOR, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, PLANT_STATUS)
+TOPICS = (STATE, ACTUATOR, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION, PLANT_STATUS)
 TELEMETRY_DECIMATION = 20
 
 

@@ -1,0 +1,295 @@
+"""Missions: the items in force, their staging during an upload, and flying them (MISSION mode).
+
+Pure objects, driven by :class:`autopilot.modes.FlightManager`: no clock, no transport. The MAVLink
+mission protocol (and the conversion of MAVLink items to these) is the bridge's
+(`gcs_bridge/mission.py`); what arrives here is already in the paper's world frame (ENU, z up,
+origin at home), one :class:`MissionItem` per MAVLink item, with the same sequence numbers.
+
+Semantics (PX4's where it has them, docs/mavlink.md "Missions"):
+- WAYPOINT: fly to the position (NaN components keep the current ones) with the given heading (NaN:
+  keep), level; reached within the acceptance radius (NAV_ACC_RAD when the item gives none); then
+  hold ``hold_s``; then the next item if ``autocontinue``, else stay until MISSION_CURRENT.
+- TAKEOFF: climb (or take off) to the item's height at the current x, y.
+- LAND: fly to x, y (NaN: here) at the current height, land, disarm; the mission is complete.
+- RETURN: the RETURN mode (home, then land); the mission is complete.
+- SPEED: the cruise speed for the following items (NaN: no change; <= 0: back to REF_V_MAX).
+- Started on the ground (armed), the vehicle first takes off to the first item's height (or
+  TKO_HEIGHT), as PX4 does. After the last item it holds there, in MISSION mode, COMPLETE.
+- Leaving MISSION mode pauses the mission; coming back resumes the current item.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tricopter_common import so3
+from tricopter_common.messages import FlightMode, LandedState, MissionAction, MissionState, Result
+
+if TYPE_CHECKING:  # the runner drives the flight manager's primitives
+    from autopilot.modes import FlightManager
+
+MAX_ITEMS = 1000
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    action: MissionAction
+    x_w: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # world [m]; NaN: keep
+    yaw_rad: float = math.nan  # heading about E3 (ENU); NaN: keep
+    hold_s: float = 0.0
+    accept_m: float = math.nan  # NaN or <= 0: NAV_ACC_RAD
+    speed_m_s: float = math.nan
+    autocontinue: bool = True
+
+    def check(self) -> str:
+        """'' if the item can be flown, else why not."""
+        try:
+            MissionAction(self.action)
+        except ValueError:
+            return f"unknown action {self.action}"
+        vals = (self.hold_s, self.accept_m, self.speed_m_s, self.yaw_rad, *self.x_w)
+        if any(math.isinf(v) for v in vals):
+            return "infinite value"
+        if not (math.isnan(self.hold_s) or 0.0 <= self.hold_s <= 3600.0):
+            return f"hold time {self.hold_s:g} s outside [0, 3600]"
+        if self.action == MissionAction.TAKEOFF and not math.isfinite(self.x_w[2]):
+            return "takeoff item without an altitude"
+        return ""
+
+
+class MissionStore:
+    """The mission in force, plus items staged by an upload until it is committed whole."""
+
+    def __init__(self) -> None:
+        self.items: list[MissionItem] = []
+        self.mission_id = 0
+        self._staged: dict[int, dict[int, MissionItem]] = {}
+        self._refused: dict[int, str] = {}  # mission id -> why an item of it was refused
+
+    def stage(self, mission_id: int, seq: int, count: int, item: MissionItem) -> str:
+        why = item.check() if (0 < count <= MAX_ITEMS and 0 <= seq < count) else "out of range"
+        if why:
+            why = f"item {seq} of {count}: {why}"
+            self._refused[mission_id] = why
+            while len(self._refused) > 8:
+                self._refused.pop(next(iter(self._refused)))
+            return why
+        if len(self._staged) > 4 and mission_id not in self._staged:  # abandoned uploads
+            self._staged.pop(next(iter(self._staged)))
+        self._staged.setdefault(mission_id, {})[seq] = item
+        return ""
+
+    def complete(self, mission_id: int, count: int) -> bool:
+        """Are all the items of a commit here (or refused)? Items and the commit travel on different
+        Zenoh keys, whose relative order is not guaranteed: the process waits a little for them."""
+        return mission_id in self._refused or len(self._staged.get(mission_id, {})) >= count
+
+    def commit(self, mission_id: int, count: int) -> tuple[Result, str]:
+        """Replace the mission by the staged items 0..count-1 of ``mission_id`` (count 0 clears)."""
+        if not 0 <= count <= MAX_ITEMS:
+            return Result.DENIED, f"mission of {count} items: at most {MAX_ITEMS}"
+        staged = self._staged.pop(mission_id, {})
+        if mission_id in self._refused:
+            return Result.DENIED, self._refused.pop(mission_id)
+        missing = [s for s in range(count) if s not in staged]
+        if missing:
+            return Result.FAILED, f"mission {mission_id}: {len(missing)} of {count} items missing (first {missing[0]})"
+        self.items = [staged[s] for s in range(count)]
+        self.mission_id = mission_id
+        return Result.ACCEPTED, ""
+
+
+class MissionRunner:
+    """Flies the mission in force; the state MAVLink's MISSION_CURRENT / MISSION_ITEM_REACHED report."""
+
+    def __init__(self) -> None:
+        self.store = MissionStore()
+        self.state = MissionState.NO_MISSION
+        self.current = 0
+        self.reached = -1  # last item reached
+        self.reached_n = 0  # reach events so far (a repeat of the same seq is still an event)
+        self.speed: float | None = None
+        self._phase = "enter"
+        self._target: NDArray[np.float64] | None = None
+        self._hold_until = math.inf
+
+    @property
+    def items(self) -> list[MissionItem]:
+        return self.store.items
+
+    # --- commands ----------------------------------------------------------------------------
+    def commit(self, fm: FlightManager, mission_id: int, count: int) -> tuple[Result, str]:
+        r, why = self.store.commit(mission_id, count)
+        if r != Result.ACCEPTED:
+            return r, why
+        self.current, self.reached, self.speed = 0, -1, None
+        self.state = MissionState.NOT_STARTED if self.items else MissionState.NO_MISSION
+        if fm.mode == FlightMode.MISSION:  # the mission changed under the vehicle: stop and hold
+            fm.set_mode(FlightMode.HOLD)
+            fm._event("mission changed: hold")
+        else:
+            fm._event(f"mission of {count} items" if count else "mission cleared")
+        return Result.ACCEPTED, ""
+
+    def set_current(self, fm: FlightManager, seq: int) -> tuple[Result, str]:
+        if not self.items:
+            return Result.DENIED, "no mission"
+        if not 0 <= seq < len(self.items):
+            return Result.DENIED, f"item {seq} outside 0..{len(self.items) - 1}"
+        self.current = seq
+        if fm.mode == FlightMode.MISSION and fm.landed != LandedState.ON_GROUND:
+            self.state = MissionState.ACTIVE
+            self._phase = "enter"
+        elif self.state == MissionState.COMPLETE:
+            self.state = MissionState.PAUSED
+        fm._event(f"mission: next item {seq}")
+        return Result.ACCEPTED, ""
+
+    def start(self, fm: FlightManager, first: float = math.nan) -> tuple[Result, str]:
+        """Enter MISSION mode (fm.set_mode(MISSION) and MISSION_START come here)."""
+        if not self.items:
+            return Result.DENIED, "mission refused: no mission uploaded"
+        if not fm.armed:
+            return Result.TEMPORARILY_REJECTED, "mission refused: not armed"
+        if math.isfinite(first):
+            if not 0 <= int(first) < len(self.items):
+                return Result.DENIED, f"mission refused: item {int(first)} outside 0..{len(self.items) - 1}"
+            self.current = int(first)
+        elif self.state == MissionState.COMPLETE:
+            self.current = 0
+        self.state = MissionState.ACTIVE
+        if fm.mode == FlightMode.IDLE:  # on the ground: take off first (unless the item is a takeoff)
+            item = self.items[self.current]
+            self._phase = "enter" if item.action == MissionAction.TAKEOFF else "takeoff"
+        else:
+            self._phase = "enter"
+        fm.mode = FlightMode.MISSION
+        fm._event(f"mission: item {self.current} of {len(self.items)}")
+        return Result.ACCEPTED, ""
+
+    def pause(self) -> None:
+        if self.state == MissionState.ACTIVE:
+            self.state = MissionState.PAUSED
+
+    # --- flying ------------------------------------------------------------------------------
+    def _reach(self, t: float, hold_s: float) -> None:
+        self.reached = self.current
+        self.reached_n += 1
+        self._hold_until = t + (hold_s if math.isfinite(hold_s) else 0.0)
+        self._phase = "hold"
+
+    def _advance(self, fm: FlightManager) -> None:
+        if self.current + 1 >= len(self.items):
+            self.state = MissionState.COMPLETE
+            self._phase = "done"
+            fm._event("mission complete: hold")
+        else:
+            self.current += 1
+            self._phase = "enter"
+
+    def _takeoff_to(self, fm: FlightManager, z_w: float) -> None:
+        x, R = fm._pose()
+        fm._start_ref_from_vehicle(self.speed)
+        from autopilot.modes import level_with_yaw
+
+        self._target = np.array([x[0], x[1], z_w])
+        fm.ref.set_target(fm._t, self._target, level_with_yaw(R))
+        fm.landed = LandedState.TAKEOFF
+
+    def update(self, fm: FlightManager, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The reference this period; advances through the items."""
+        from autopilot.modes import level_with_yaw
+
+        p = fm.p
+        if self._phase == "takeoff":  # implicit takeoff from the ground
+            item = self.items[self.current]
+            h = item.x_w[2] - fm.home[2] - fm.rest_height if math.isfinite(item.x_w[2]) else math.nan
+            h = h if math.isfinite(h) and h >= 0.3 else p["TKO_HEIGHT"]
+            self._takeoff_to(fm, fm.home[2] + fm.rest_height + h)
+            self._phase = "climb"
+            fm._event(f"mission: takeoff to {h:.2f} m")
+        if self._phase == "climb":
+            ref = fm.ref.sample(t)
+            if fm.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.15:
+                fm.landed = LandedState.IN_AIR
+                self._phase = "enter"
+            else:
+                return ref
+        if self.state != MissionState.ACTIVE:
+            return fm.ref.sample(t)
+        for _ in range(len(self.items) + 1):  # items that finish at once (SPEED) do not take a period each
+            if self._phase != "enter":
+                break
+            self._enter(fm, t, level_with_yaw)
+        ref = fm.ref.sample(t)
+        item = self.items[self.current] if self.current < len(self.items) else None
+        if self._phase == "go" and item is not None:
+            acc = item.accept_m if (math.isfinite(item.accept_m) and item.accept_m > 0) else p["NAV_ACC_RAD"]
+            if np.linalg.norm(y[0:3] - self._target) <= acc and np.linalg.norm(ref[0:3] - self._target) <= acc:
+                if fm.landed == LandedState.TAKEOFF:
+                    fm.landed = LandedState.IN_AIR
+                if item.action == MissionAction.LAND:
+                    fm._start_landing()
+                    self._phase = "land"
+                else:
+                    self._reach(t, item.hold_s)
+        if self._phase == "land":
+            ref = fm._update_land(t, y, ref)
+            if not fm.armed:  # touched down and disarmed
+                self.reached, self.reached_n = self.current, self.reached_n + 1
+                self.state = MissionState.COMPLETE
+                self._phase = "done"
+        if self._phase == "hold" and t >= self._hold_until and item is not None and item.autocontinue:
+            self._advance(fm)
+        return ref
+
+    def _enter(self, fm: FlightManager, t: float, level_with_yaw) -> None:
+        item = self.items[self.current]
+        a = item.action
+        if a == MissionAction.SPEED:
+            if math.isfinite(item.speed_m_s):  # NaN: no change; <= 0: back to the default
+                self.speed = item.speed_m_s if item.speed_m_s > 0 else None
+            if self.speed is not None and self.speed > fm.p["REF_V_MAX"]:
+                fm._event(f"mission: speed {self.speed:g} m/s limited to REF_V_MAX")
+                self.speed = fm.p["REF_V_MAX"]
+            self._reach(t, 0.0)
+            self._advance(fm)
+            return
+        if a == MissionAction.RETURN:
+            self._reach(t, 0.0)
+            self.state = MissionState.COMPLETE
+            self._phase = "done"
+            fm._return()
+            return
+        if a == MissionAction.TAKEOFF and (fm.ref is None or fm.landed == LandedState.ON_GROUND):
+            self._takeoff_to(fm, item.x_w[2])  # from the ground
+            self._phase = "go"
+            return
+        x, R = fm._ref_pose()
+        tgt = np.array([item.x_w[i] if math.isfinite(item.x_w[i]) else x[i] for i in range(3)])
+        if a == MissionAction.TAKEOFF:
+            tgt[0:2] = x[0:2]
+        elif a == MissionAction.LAND:
+            tgt[2] = x[2]
+        why = fm._envelope(tgt)
+        if why:
+            fm._event(f"mission item {self.current}: {why}: hold")
+            self.state = MissionState.PAUSED
+            fm.set_mode(FlightMode.HOLD)
+            return
+        heading = level_with_yaw(R) if not math.isfinite(item.yaw_rad) else so3.rot_z(item.yaw_rad)
+        self._target = tgt
+        fm._retarget(tgt, heading, v_max=self.speed)
+        self._phase = "go"
+
+
+def item_from_record(rec) -> MissionItem:
+    """A MISSION_ITEM message payload (tricopter_common.messages) as a MissionItem."""
+    return MissionItem(action=int(rec["action"]), x_w=tuple(float(v) for v in rec["x_w"]),
+                       yaw_rad=float(rec["yaw_rad"]), hold_s=float(rec["hold_s"]), accept_m=float(rec["accept_m"]),
+                       speed_m_s=float(rec["speed_m_s"]), autocontinue=bool(rec["autocontinue"]))

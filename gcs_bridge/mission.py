@@ -1,0 +1,315 @@
+"""The MAVLink mission microservice (https://mavlink.io/en/services/mission.html), vehicle side.
+
+Upload (MISSION_COUNT, then the vehicle asks for each item with MISSION_REQUEST_INT and the client
+answers MISSION_ITEM_INT, or the legacy MISSION_ITEM), download (MISSION_REQUEST_LIST, then
+MISSION_REQUEST_INT or the legacy MISSION_REQUEST answered with MISSION_ITEM_INT / MISSION_ITEM),
+clear (MISSION_CLEAR_ALL) and set current (MISSION_SET_CURRENT). Each item is checked and
+converted to the autopilot's world frame here (the MAVLink edge; frames in gcs_bridge/ned.py), and
+the whole mission goes to the autopilot as MISSION_ITEM messages plus one MISSION_SET command; the
+client's MISSION_ACK says ACCEPTED only once the autopilot has taken it, so an accepted mission is
+the one that flies. The bridge keeps the items as MAVLink sent them, for download.
+
+Only mission_type MISSION holds items; FENCE and RALLY lists are empty (count 0 is accepted, a
+non-empty upload is UNSUPPORTED). Protocol timeouts are wall clock (a link property, unlike the
+flight timers): an item not received within 0.5 s is asked for again, 5 times, then the upload
+is cancelled.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import development as mavlink
+
+from gcs_bridge import ned
+from tricopter_common.messages import MissionAction
+from tricopter_common.params import HomePosition
+
+A = mavlink
+MAX_ITEMS = 1000
+REQUEST_TIMEOUT_S = 0.5
+REQUEST_RETRIES = 5
+# MAV_CMD -> what it does here; every other command in a mission is refused (MAV_MISSION_UNSUPPORTED)
+ACTIONS = {
+    A.MAV_CMD_NAV_WAYPOINT: MissionAction.WAYPOINT,
+    A.MAV_CMD_NAV_LOITER_TIME: MissionAction.WAYPOINT,  # a waypoint with a hold time (p1)
+    A.MAV_CMD_NAV_TAKEOFF: MissionAction.TAKEOFF,
+    A.MAV_CMD_NAV_LAND: MissionAction.LAND,
+    A.MAV_CMD_NAV_RETURN_TO_LAUNCH: MissionAction.RETURN,
+    A.MAV_CMD_DO_CHANGE_SPEED: MissionAction.SPEED,
+}
+GLOBAL_AMSL = {A.MAV_FRAME_GLOBAL, A.MAV_FRAME_GLOBAL_INT}
+GLOBAL_REL = {A.MAV_FRAME_GLOBAL_RELATIVE_ALT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+LOCAL = {A.MAV_FRAME_LOCAL_NED, A.MAV_FRAME_LOCAL_ENU}
+INT_FRAMES = {A.MAV_FRAME_GLOBAL_INT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+
+
+class ItemError(ValueError):
+    """An item this vehicle cannot fly; ``code`` is the MAV_MISSION_RESULT for the MISSION_ACK."""
+
+    def __init__(self, code: int, text: str) -> None:
+        super().__init__(text)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class RawItem:
+    """A mission item as MAVLink carries it in MISSION_ITEM_INT (x, y: degE7 or m x 1e4)."""
+
+    frame: int
+    command: int
+    autocontinue: int
+    params: tuple[float, float, float, float]
+    x: int
+    y: int
+    z: float
+
+    @classmethod
+    def of(cls, m) -> RawItem:
+        """From MISSION_ITEM_INT, or from the legacy MISSION_ITEM (float x, y)."""
+        if m.get_type() == "MISSION_ITEM_INT":
+            x, y = int(m.x), int(m.y)
+        else:
+            scale = 1e7 if m.frame in GLOBAL_AMSL | GLOBAL_REL else 1e4
+            if not (math.isfinite(m.x) and math.isfinite(m.y)):
+                raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, "position not finite")
+            x, y = int(round(m.x * scale)), int(round(m.y * scale))
+        return cls(int(m.frame), int(m.command), int(m.autocontinue),
+                   (float(m.param1), float(m.param2), float(m.param3), float(m.param4)), x, y, float(m.z))
+
+    def legacy_xy(self) -> tuple[float, float]:
+        scale = 1e-7 if self.frame in GLOBAL_AMSL | GLOBAL_REL else 1e-4
+        return self.x * scale, self.y * scale
+
+
+def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) -> dict:
+    """The autopilot's MISSION_ITEM fields for one MAVLink item; raises ItemError."""
+    act = ACTIONS.get(item.command)
+    if act is None:
+        raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} not supported in missions")
+    p1, p2, _, p4 = item.params
+    if any(math.isinf(v) for v in (*item.params, item.z)):
+        raise ItemError(A.MAV_MISSION_INVALID, "infinite parameter")
+    out = {"action": int(act), "autocontinue": int(bool(item.autocontinue)), "x_w": np.full(3, np.nan),
+           "yaw_rad": math.nan, "hold_s": 0.0, "accept_m": math.nan, "speed_m_s": math.nan}
+    if act == MissionAction.SPEED:
+        # p2: speed; -1 no change, -2 back to the default (MAVLink's DO_CHANGE_SPEED)
+        if p2 == -1 or math.isnan(p2):
+            out["speed_m_s"] = math.nan
+        elif p2 == -2 or p2 == 0:
+            out["speed_m_s"] = 0.0
+        elif p2 > 0:
+            out["speed_m_s"] = p2
+        else:
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"speed {p2:g} m/s")
+        return out
+    if act == MissionAction.RETURN:
+        return out
+    # the position: NaN (or 0, 0 in a global frame, as many planners send for "here") keeps the current one
+    if item.frame in GLOBAL_AMSL | GLOBAL_REL:
+        given = not (item.x == 0 and item.y == 0)
+        lat, lon = (item.x * 1e-7, item.y * 1e-7) if given else (math.nan, math.nan)
+        if given and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"latitude/longitude {lat:.7f}, {lon:.7f}")
+        alt_amsl = item.z if item.frame in GLOBAL_AMSL else home.alt_m + item.z
+        x = ned.global_to_local_enu(lat if given else home.lat_deg, lon if given else home.lon_deg,
+                                    alt_amsl if math.isfinite(item.z) else home.alt_m, home)
+        if not given:
+            x[0:2] = np.nan
+        if not math.isfinite(item.z):
+            x[2] = np.nan
+    elif item.frame in LOCAL:
+        v = np.array([item.x * 1e-4, item.y * 1e-4, item.z])
+        x = ned.ned_to_enu(v) if item.frame == A.MAV_FRAME_LOCAL_NED else v
+    else:
+        raise ItemError(A.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} not supported")
+    if act in (MissionAction.WAYPOINT, MissionAction.LAND) and np.all(np.isfinite(x[0:2])) \
+            and float(np.linalg.norm(x[0:2])) > pos_max_m:
+        raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"{float(np.linalg.norm(x[0:2])):.0f} m from home > SP_POS_MAX")
+    if act == MissionAction.TAKEOFF and not math.isfinite(x[2]):
+        raise ItemError(A.MAV_MISSION_INVALID_PARAM7, "takeoff without an altitude")
+    out["x_w"] = x
+    if act == MissionAction.WAYPOINT:
+        if not (math.isnan(p1) or 0 <= p1 <= 3600):
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM1, f"hold time {p1:g} s")
+        out["hold_s"] = 0.0 if math.isnan(p1) else p1
+        if item.command == A.MAV_CMD_NAV_WAYPOINT:
+            if not (math.isnan(p2) or p2 >= 0):
+                raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"acceptance radius {p2:g} m")
+            out["accept_m"] = p2
+    if act in (MissionAction.WAYPOINT, MissionAction.TAKEOFF) and math.isfinite(p4):
+        out["yaw_rad"] = float(ned.yaw_ned_to_enu(math.radians(p4)))
+    return out
+
+
+def mission_id_of(items: list[RawItem]) -> int:
+    """A 32-bit id of the mission's content (MAVLink's opaque-id idea), never 0 for a non-empty one."""
+    h = zlib.crc32(repr(items).encode())
+    return h or 1
+
+
+@dataclass
+class Upload:
+    partner: tuple[int, int]
+    count: int
+    items: list[RawItem] = field(default_factory=list)
+    next_request_at: float = 0.0
+    retries: int = 0
+    committing: bool = False
+
+
+class MissionServer:
+    """One vehicle's mission microservice. The bridge gives it a way to send MAVLink on a link, to
+    publish items, and to send the MISSION_SET command (the reply comes back to :meth:`committed`)."""
+
+    def __init__(self, home: HomePosition, publish_item: Callable[[dict], None],
+                 commit: Callable[[int, int, Callable[[int, str], None]], None],
+                 statustext: Callable[[object, int, str], None], log) -> None:
+        self.home = home
+        self.publish_item = publish_item
+        self.commit = commit
+        self.statustext = statustext
+        self.log = log
+        self.items: list[RawItem] = []  # the mission in force, as uploaded
+        self.current = 0
+        self.upload: Upload | None = None
+        self.upload_link = None
+        self.pos_max_m = math.inf
+        self.counters = {"uploads": 0, "downloads": 0, "refused_items": 0, "cancelled": 0}
+
+    # --- helpers ------------------------------------------------------------------------------
+    @staticmethod
+    def _ack(link, partner: tuple[int, int], code: int, mission_type: int = 0) -> None:
+        link.send(link.mav.mission_ack_encode(partner[0], partner[1], code, mission_type))
+
+    def _request(self, link, up: Upload) -> None:
+        link.send(link.mav.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items),
+                                                      A.MAV_MISSION_TYPE_MISSION))
+        up.next_request_at = time.monotonic() + REQUEST_TIMEOUT_S
+
+    def _end_upload(self) -> None:
+        self.upload, self.upload_link = None, None
+
+    # --- messages -----------------------------------------------------------------------------
+    def handle(self, link, m) -> bool:
+        """Handle a mission-protocol message; False if it is not one."""
+        t = m.get_type()
+        partner = (m.get_srcSystem(), m.get_srcComponent())
+        mtype = getattr(m, "mission_type", A.MAV_MISSION_TYPE_MISSION)
+        if t == "MISSION_COUNT":
+            self.on_count(link, m, partner, mtype)
+        elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            self.on_item(link, m, partner)
+        elif t == "MISSION_REQUEST_LIST":
+            n = len(self.items) if mtype == A.MAV_MISSION_TYPE_MISSION else 0
+            link.send(link.mav.mission_count_encode(partner[0], partner[1], n, mtype))
+            self.counters["downloads"] += 1
+        elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            self.on_request(link, m, partner, mtype, legacy=t == "MISSION_REQUEST")
+        elif t == "MISSION_CLEAR_ALL":
+            if mtype != A.MAV_MISSION_TYPE_MISSION:
+                self._ack(link, partner, A.MAV_MISSION_ACCEPTED, mtype)
+            elif self.upload is not None:
+                self._ack(link, partner, A.MAV_MISSION_DENIED, mtype)
+            else:
+                self._start_commit(link, partner, [])
+        elif t == "MISSION_ACK":
+            pass  # the end of a download (nothing to release), or a client's own cancel of an upload
+        else:
+            return False
+        return True
+
+    def on_count(self, link, m, partner, mtype) -> None:
+        n = int(m.count)
+        if mtype != A.MAV_MISSION_TYPE_MISSION:
+            return self._ack(link, partner, A.MAV_MISSION_ACCEPTED if n == 0 else A.MAV_MISSION_UNSUPPORTED, mtype)
+        up = self.upload
+        if up is not None and (up.partner != partner or up.committing):
+            self.statustext(link, A.MAV_SEVERITY_WARNING, "mission upload refused: another one is in progress")
+            return self._ack(link, partner, A.MAV_MISSION_DENIED, mtype)
+        if n > MAX_ITEMS:
+            self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission of {n} items: at most {MAX_ITEMS}")
+            return self._ack(link, partner, A.MAV_MISSION_NO_SPACE, mtype)
+        if n == 0:
+            self._end_upload()
+            return self._start_commit(link, partner, [])
+        self.upload, self.upload_link = Upload(partner, n), link  # a repeated COUNT restarts
+        self._request(link, self.upload)
+
+    def on_item(self, link, m, partner) -> None:
+        up = self.upload
+        if up is None or up.partner != partner or up.committing or link is not self.upload_link:
+            return  # not ours, or a late resend after the end (the ACK answered it already)
+        if getattr(m, "mission_type", 0) != A.MAV_MISSION_TYPE_MISSION:
+            return
+        if m.seq != len(up.items):
+            if m.seq < len(up.items):
+                return  # a duplicate: ignore it (the request for the next one is on its way)
+            return self._request(link, up)  # out of order: ask again for the one we need
+        try:
+            raw = RawItem.of(m)
+            to_internal(raw, self.home, self.pos_max_m)
+        except ItemError as exc:
+            self.counters["refused_items"] += 1
+            self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {exc}"[:50])
+            self._end_upload()
+            return self._ack(link, partner, exc.code)
+        up.items.append(raw)
+        up.retries = 0
+        if len(up.items) < up.count:
+            return self._request(link, up)
+        self._start_commit(link, partner, up.items)
+
+    def _start_commit(self, link, partner, items: list[RawItem]) -> None:
+        mid = mission_id_of(items) if items else 0
+        if self.upload is not None:
+            self.upload.committing = True
+        for seq, raw in enumerate(items):
+            rec = to_internal(raw, self.home, self.pos_max_m)
+            rec.update(mission_id=mid, seq=seq, count=len(items))
+            self.publish_item(rec)
+
+        def done(result: int, text: str) -> None:
+            self._end_upload()
+            if result == 0:
+                self.items, self.current = list(items), 0
+                self.counters["uploads"] += 1
+                self.log.info("mission of %d items accepted (id %08x)", len(items), mid)
+                self._ack(link, partner, A.MAV_MISSION_ACCEPTED)
+            else:
+                self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
+                self._ack(link, partner, A.MAV_MISSION_ERROR)
+
+        self.commit(mid, len(items), done)
+
+    def on_request(self, link, m, partner, mtype, legacy: bool) -> None:
+        items = self.items if mtype == A.MAV_MISSION_TYPE_MISSION else []
+        if not 0 <= m.seq < len(items):
+            return self._ack(link, partner, A.MAV_MISSION_INVALID_SEQUENCE, mtype)
+        it = items[m.seq]
+        args = (partner[0], partner[1], m.seq, it.frame, it.command, int(m.seq == self.current), it.autocontinue,
+                *it.params)
+        if legacy:
+            link.send(link.mav.mission_item_encode(*args, *it.legacy_xy(), it.z, mtype))
+        else:
+            link.send(link.mav.mission_item_int_encode(*args, it.x, it.y, it.z, mtype))
+
+    # --- periodic -----------------------------------------------------------------------------
+    def tick(self) -> None:
+        """Resend the pending item request; cancel the upload after the retries."""
+        up = self.upload
+        if up is None or up.committing or time.monotonic() < up.next_request_at:
+            return
+        if up.retries >= REQUEST_RETRIES:
+            self.counters["cancelled"] += 1
+            self.statustext(self.upload_link, A.MAV_SEVERITY_WARNING,
+                            f"mission upload timed out at item {len(up.items)}")
+            self._ack(self.upload_link, up.partner, A.MAV_MISSION_OPERATION_CANCELLED)
+            return self._end_upload()
+        up.retries += 1
+        self._request(self.upload_link, up)
