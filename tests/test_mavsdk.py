@@ -2,8 +2,7 @@
 
 MAVSDK listens on the API link (udpin://127.0.0.1:14540+N) as a ground station (system 245, component
 190). Its timers (command retries, the 20 Hz offboard stream, the 1 Hz heartbeat) are wall clock, so the
-plant runs paced at --speed 1. Missions are not tested: the bridge has none yet (MISSION_COUNT is answered
-UNSUPPORTED).
+plant runs paced at --speed 1.
 """
 
 from __future__ import annotations
@@ -17,6 +16,7 @@ import pytest
 from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe, log_unsubscribe
 from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
 from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, PositionNedYaw
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
@@ -25,6 +25,7 @@ from pymavlink import mavutil
 from gcs_bridge import ned
 from autopilot.params import SPECS
 from tests.procs import Proc
+from tricopter_common.params import HomePosition
 
 HOME = (47.397742, 8.545594, 488.0)
 Z0 = 0.15  # height of the body origin above the ground when landed [m]
@@ -256,3 +257,71 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
             modes.append((m.param1, m.param2, m.param3))
     assert takeoff and all(m.param7 == pytest.approx(2.5) for m in takeoff)
     assert (129.0, 6.0, 0.0) in modes  # PX4 main mode OFFBOARD
+
+
+def test_mission_of_four_waypoints(sitl, tmp_path):
+    """MAVSDK's mission plugin: upload four waypoints, fly them in MISSION mode, download, clear, land."""
+    d, ps = sitl(72)
+    mission = Mission(d.system)
+    assert until(lambda: d.telemetry.health().is_armable, 10)
+    alt = 2.5
+    square = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0), (0.0, 0.0)]  # (north, east) [m]
+    items = []
+    for n, e in square:
+        lat, lon, _ = ned.local_enu_to_global((e, n, 0.0), HomePosition(*HOME))
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt, speed_m_s=1.5,
+                                 is_fly_through=False, gimbal_pitch_deg=math.nan, gimbal_yaw_deg=math.nan,
+                                 camera_action=MissionItem.CameraAction.NONE, loiter_time_s=math.nan,
+                                 camera_photo_interval_s=math.nan, acceptance_radius_m=0.3, yaw_deg=math.nan,
+                                 camera_photo_distance_m=math.nan, vehicle_action=MissionItem.VehicleAction.NONE))
+    mission.upload_mission(MissionPlan(items))
+    got = mission.download_mission().mission_items
+    assert len(got) == 4
+    for a, b in zip(got, items):
+        assert a.latitude_deg == pytest.approx(b.latitude_deg, abs=1e-6)
+        assert a.longitude_deg == pytest.approx(b.longitude_deg, abs=1e-6)
+        assert a.relative_altitude_m == pytest.approx(alt, abs=1e-3)
+    progress: list[tuple[int, int]] = []
+    mission.subscribe_mission_progress(lambda p, _ud: progress.append((p.current, p.total)))
+    d.action.arm()
+    assert until(d.telemetry.armed, 3)
+    mission.start_mission()  # from the ground: the vehicle takes off to the first item's height first
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.MISSION, 3), d.telemetry.flight_mode()
+    track = []
+
+    def done():
+        q = d.telemetry.position_velocity_ned().position
+        track.append((q.north_m, q.east_m, q.down_m))
+        return mission.is_mission_finished()
+
+    assert until(done, 120, poll=0.1), (progress[-5:], sitl.logs())
+    assert d.telemetry.flight_mode() == FlightMode.MISSION and d.telemetry.in_air()
+    track_a = np.array(track)
+    for n, e in square:  # every corner was flown through, at the mission's height
+        dist = np.linalg.norm(track_a - (n, e, -(alt)), axis=1)
+        assert dist.min() < 0.35, (n, e, dist.min())
+    assert progress and progress[-1] == (4, 4), progress[-5:]
+    currents = [c for c, _ in progress]
+    assert currents == sorted(currents)  # progress only moves forward
+
+    mission.clear_mission()
+    assert mission.download_mission().mission_items == []
+    d.action.land()
+    assert until(lambda: not d.telemetry.armed(), 40), sitl.logs()
+    assert all(p.alive() for p in ps)
+
+    # on the wire: MAVSDK's items (NAV_WAYPOINT, DO_CHANGE_SPEED) and one MISSION_ITEM_REACHED per item
+    ps[2].stop()
+    log = mavutil.mavlink_connection(str(tmp_path / "v.tlog"))
+    uploaded, reached = {}, []
+    for _ in range(500000):
+        m = log.recv_match(type=["MISSION_ITEM_INT", "MISSION_ITEM_REACHED"])
+        if m is None:
+            break
+        if m.get_type() == "MISSION_ITEM_INT" and m.get_srcSystem() == 245:
+            uploaded[m.seq] = m.command
+        elif m.get_type() == "MISSION_ITEM_REACHED":
+            reached.append(m.seq)
+    assert sorted(uploaded.values()).count(mavutil.mavlink.MAV_CMD_NAV_WAYPOINT) == 4, uploaded
+    assert mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED in uploaded.values()
+    assert sorted(set(reached)) == sorted(uploaded), (reached, uploaded)
