@@ -78,12 +78,16 @@ class FlightManager:
         self._land_xy: NDArray[np.float64] | None = None
         self.rejected_setpoints = 0
         self.events: list[str] = []
+        self.n_events = 0
         self.mission = MissionRunner()
 
     # --- helpers -------------------------------------------------------------------------------
     def _event(self, msg: str) -> None:
         self.text = msg[:63]
         self.events.append(msg)
+        self.n_events += 1
+        if len(self.events) > 200:  # the recent ones (the process sends each one on as it happens)
+            del self.events[:100]
         log.info(msg)
 
     def limits(self, v_max: float | None = None) -> ReferenceLimits:

@@ -173,8 +173,20 @@ def main(argv: list[str] | None = None) -> int:
     log.info("vehicle %d: %s model%s, %g Hz; waiting for states on %s", vid, args.preset,
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATE.key(vid))
 
+    events_sent = 0
+
     def publish_status(t_ns: int) -> None:
-        nonlocal n_loop
+        """The status; one per event since the last call, so every event's text reaches the bridge
+        (a status carries one text, and one update can make several: "offboard lost", "landing")."""
+        nonlocal events_sent
+        fm = ap.fm
+        new = min(fm.n_events - events_sent, len(fm.events))
+        events_sent = fm.n_events
+        for text in fm.events[len(fm.events) - new:-1]:
+            _publish_status(t_ns, text)
+        _publish_status(t_ns, fm.text)
+
+    def _publish_status(t_ns: int, text: str) -> None:
         fm = ap.fm
         ref = fm.ref.sample(ap.t) if fm.ref is not None else None
         lu = loop_us[:min(n_loop, loop_us.size)] if n_loop else np.zeros(1)
@@ -184,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             "q_ref": ref[9:13] if ref is not None else np.full(4, np.nan),
             "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
             "loop_max_us": float(lu.max()), "state_age_s": time.perf_counter() - last_state_wall,
-            "dropped": drops.total, "rejected_setpoints": fm.rejected_setpoints, "text": fm.text,
+            "dropped": drops.total, "rejected_setpoints": fm.rejected_setpoints, "text": text[:63],
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
             "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
@@ -329,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
                 rec_t.append(t)
                 rec_u.append(u.copy())
                 rec_aux.append(ap.ctl.aux.copy())
-            if now - last_status_wall > 0.1:
+            if now - last_status_wall > 0.1 or ap.fm.n_events != events_sent:
                 publish_status(h.t_ns)
                 last_status_wall = now
     finally:

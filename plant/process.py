@@ -11,8 +11,9 @@ command answers the latest state.
 
 Paced (--speed F): time advances at F x wall clock. Each period waits for its own command until
 its deadline, and up to --catch-up (20 ms) past it, then catches up (lockstep at real time, as
-PX4 SITL does); only a command later than that is replaced by the previous one. With no command
-for --actuator-timeout seconds of simulated time the rotors are stopped.
+PX4 SITL does); only a command later than that is replaced by the previous one. A speed beyond
+what the machine can do runs as fast as lockstep allows. With no command for --actuator-timeout
+seconds of simulated time the rotors are stopped.
 """
 
 from __future__ import annotations
@@ -269,8 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     tim_start: list[float] = []
     tim_late: list[bool] = []
     last_status = -1.0
-    last_cmd_t = -math.inf
-    had_cmd = True
+    last_cmd_t = 0.0  # the actuator timeout counts from the start
     u_hold = np.zeros(9)
     try:
         while not stop and sim.k != n_stop:
@@ -281,12 +281,14 @@ def main(argv: list[str] | None = None) -> int:
             if args.speed > 0:  # paced
                 deadline = wall0 + (sim.k + 1) * sim.dt / args.speed
                 # Lockstep at real time, as PX4 SITL does: wait for this state's command until its
-                # deadline and, if the previous period had its command, up to --catch-up past it.
-                # A late command is still applied to its own period; the deadlines are absolute,
-                # so the next periods catch up. Only then is the previous command held.
-                grace = args.catch_up if had_cmd else 0.0
+                # deadline and up to --catch-up past it. A late command is still applied to its own
+                # period; the deadlines are absolute, so the next periods catch up. Only then is the
+                # previous command held. The catch-up wait applies after a miss too: a speed the
+                # machine cannot reach (--speed 10 on 2 vCPUs) keeps every deadline in the past, and
+                # not waiting then starved the autopilot of its own states until the rotors stopped
+                # (seen here at 1.9x). Once the actuator timeout has fired (autopilot gone), no wait.
+                grace = args.catch_up if mode != msg.PlantMode.ACTUATOR_TIMEOUT else 0.0
                 u = take_command(sim.k, max(0.0, deadline - time.perf_counter()) + grace)
-                had_cmd = u is not None
                 if u is not None:
                     u_hold, last_cmd_t = u, sim.t
                     if mode == msg.PlantMode.ACTUATOR_TIMEOUT:
