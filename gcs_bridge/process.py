@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import ned, signing
 from gcs_bridge.mission import MissionServer
-from gcs_bridge.px4_modes import AVAILABLE, custom_mode, from_px4, from_standard, standard_mode
+from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, from_px4, from_standard, standard_mode
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
 from tricopter_common.messages import Command, FlightMode, LandedState, Result
@@ -149,19 +149,26 @@ class Link:
                 break
             except OSError:
                 break
-            self.remote = addr  # answer whoever talks to us
             self.tlog.write(data)
             try:
                 msgs = self.parser.parse_buffer(data) or []
             except Exception:  # pymavlink raises several types on garbage; never let it kill us
                 self.rx_bad += 1
-                continue
+                msgs = []
+            if self.parser.buf_len():  # a truncated frame: a datagram is whole, so drop the rest
+                self.rx_bad += 1       # rather than let it swallow the start of the next datagram
+                self.parser.buf, self.parser.buf_index = bytearray(), 0
+                self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+            accepted = False
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     if "signature" not in str(getattr(m, "reason", "")):  # those are counted by signing
                         self.rx_bad += 1
                 else:
                     out.append(m)
+                    accepted = True
+            if accepted:  # answer whoever talks to us: never garbage, nor (signing on) an unsigned sender
+                self.remote = addr
         return out
 
 
@@ -309,11 +316,18 @@ class Bridge:
         """What MAVLink sends on change, on every link: mission progress and the mode."""
         prev, self.shown = self.shown, {"reached_n": st["mission_reached_n"], "mode": st["mode"],
                                         "mission": (st["mission_seq"], st["mission_state"], st["mission_count"])}
+        self.missions.current = max(int(st["mission_seq"]), 0)  # the download marks the vehicle's current item
         if not prev:
             return
+        # The status comes at <= 10 Hz: items that finish at once (DO_CHANGE_SPEED, a takeoff or a
+        # waypoint followed by one) are several reach events in one status. Items are reached in order,
+        # so n events ending at item r are r-n+1..r.
+        n = (int(st["mission_reached_n"]) - int(prev["reached_n"])) & 0xFFFF
+        last = int(st["mission_reached"])
+        reached = range(last - n + 1 if n <= min(last + 1, 16) else last, last + 1) if n and last >= 0 else ()
         for lk in self.links:
-            if st["mission_reached_n"] != prev["reached_n"] and st["mission_reached"] >= 0:
-                lk.send(lk.mav.mission_item_reached_encode(st["mission_reached"]))
+            for seq in reached:
+                lk.send(lk.mav.mission_item_reached_encode(seq))
             if self.shown["mission"] != prev["mission"]:
                 self.send_stream(lk, "MISSION_CURRENT")
             if st["mode"] != prev["mode"]:
@@ -405,8 +419,10 @@ class Bridge:
                 health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK    # always healthy when armed (MAVLink spec)
             drops = (sum(self.drops.counts.values()) + sum(self.counters.values())
                      + sum(lk.rx_bad + lk.rx_unsigned for lk in self.links))
-            return link.send(mv.sys_status_encode(present, present, health, 200, 16800, -1, 100, drops & 0xFFFF,
-                                                  0, 0, 0, 0, 0))
+            # errors_comm: "dropped packets on all links (corrupted on reception)": every message
+            # refused (malformed, wrong target, non-finite, unsigned) and every Zenoh drop
+            return link.send(mv.sys_status_encode(present, present, health, 200, 16800, -1, 100, 0,
+                                                  min(drops, 0xFFFF), 0, 0, 0, 0))
         if name == "BATTERY_STATUS":
             return link.send(mv.battery_status_encode(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                                                       2500, [4200, 4200, 4200, 4200] + [65535] * 6, -1, -1, -1, 100))
@@ -414,11 +430,7 @@ class Bridge:
             landed = st["landed"] if st else LandedState.UNDEFINED
             return link.send(mv.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
         if name == "MISSION_CURRENT":
-            count = int(st["mission_count"]) if st else 0
-            seq = max(int(st["mission_seq"]), 0) if st else 0
-            state = int(st["mission_state"]) if st else mavlink.MISSION_STATE_UNKNOWN
-            in_mission = 1 if (st and FlightMode(st["mode"]) == FlightMode.MISSION) else 2
-            return link.send(mv.mission_current_encode(seq, count, state, in_mission))
+            return self.send_mission_current(link)
         if name == "CURRENT_MODE":
             mode = FlightMode(st["mode"]) if st else FlightMode.IDLE
             cm = custom_mode(mode)
@@ -474,6 +486,17 @@ class Bridge:
                 return
             return link.send(mv.attitude_target_encode(t_ms, 0b0000_0111, list(q), 0, 0, 0, 0.0))
 
+    def send_mission_current(self, link: Link, seq: int | None = None) -> None:
+        """MISSION_CURRENT from the vehicle's status; ``seq``: the item just set current (its status may
+        not be here yet). total is UINT16_MAX without a mission (0 would mean "not supported")."""
+        st = self.v.status
+        count = int(st["mission_count"]) if st else 0
+        if seq is None:
+            seq = max(int(st["mission_seq"]), 0) if st else 0
+        state = int(st["mission_state"]) if st else mavlink.MISSION_STATE_UNKNOWN
+        in_mission = 1 if (st and FlightMode(st["mode"]) == FlightMode.MISSION) else 2
+        link.send(link.mav.mission_current_encode(seq, count if count > 0 else 0xFFFF, state, in_mission))
+
     def send_param(self, link: Link, name: str) -> None:
         if name not in self.v.params:
             return
@@ -494,8 +517,8 @@ class Bridge:
         n = len(AVAILABLE)
         for i, a in enumerate(AVAILABLE, start=1):
             if index in (0, i):
-                link.send(link.mav.available_modes_encode(n, i, a.standard, custom_mode(a.mode), a.properties,
-                                                          a.name.encode()))
+                name = a.name.encode() if a.standard == STD_NON_STANDARD else b""  # GCSs name the standard ones
+                link.send(link.mav.available_modes_encode(n, i, a.standard, custom_mode(a.mode), a.properties, name))
 
     def send_message(self, link: Link, msg_id: int, param2: float = 0.0) -> bool:
         if msg_id == MSG_ID["AUTOPILOT_VERSION"]:
@@ -555,10 +578,11 @@ class Bridge:
         if self.missions.handle(link, m):
             return
         if t == "MISSION_SET_CURRENT":  # deprecated for MAV_CMD_DO_SET_MISSION_CURRENT, still sent by GCSs
-            def done(result: int, text: str, lk=link) -> None:
+            def done(result: int, text: str, lk=link, seq=int(m.seq)) -> None:
                 if result != Result.ACCEPTED:
                     self.statustext(mavlink.MAV_SEVERITY_WARNING, text or "set current refused", lk)
-                    self.send_stream(lk, "MISSION_CURRENT")  # says what is current still
+                    return self.send_mission_current(lk)  # says what is current still
+                self.send_mission_current(lk, seq)  # emitted whether or not the item changed (the spec)
             self._request(Command.MISSION_CURRENT, [float(m.seq)], kind="callback", on_reply=done)
             return
         if t == "PING":
@@ -665,14 +689,31 @@ class Bridge:
             fwd = (Command.SET_MODE, [float(mode)])
         elif c == A.MAV_CMD_DO_SET_STANDARD_MODE:
             mode = from_standard(int(p[0])) if math.isfinite(p[0]) else None
-            if mode is None:
+            if mode is None:  # "If the specified mode is not supported, the vehicle should ACK with FAILED"
                 self.statustext(A.MAV_SEVERITY_WARNING, f"standard mode {p[0]:g} not available", link)
-                return self.ack(link, m, c, A.MAV_RESULT_DENIED)
+                return self.ack(link, m, c, A.MAV_RESULT_FAILED)
             fwd = (Command.SET_MODE, [float(mode)])
         elif c == A.MAV_CMD_DO_SET_MISSION_CURRENT:
-            if not math.isfinite(p[0]) or p[0] < 0:
+            # p1: the item, -1 the current one (a reset); out of range, or no mission: FAILED (the spec);
+            # MISSION_CURRENT is emitted whether or not the item changed
+            if not math.isfinite(p[0]):
                 return self.ack(link, m, c, A.MAV_RESULT_DENIED)
-            fwd = (Command.MISSION_CURRENT, [float(int(p[0]))])
+            st = self.v.status
+            seq = int(p[0]) if int(p[0]) != -1 else (int(st["mission_seq"]) if st else -1)
+            if seq < 0:
+                self.statustext(A.MAV_SEVERITY_WARNING, "set current refused: no such item" if int(p[0]) != -1
+                                else "set current refused: no mission", link)
+                return self.ack(link, m, c, A.MAV_RESULT_FAILED)
+
+            def done(result: int, text: str, lk=link, msg_in=m, seq=seq) -> None:
+                self.ack(lk, msg_in, A.MAV_CMD_DO_SET_MISSION_CURRENT,
+                         A.MAV_RESULT_FAILED if result == Result.DENIED else int(result))
+                if result != Result.ACCEPTED:
+                    self.statustext(A.MAV_SEVERITY_WARNING, text or "set current refused", lk)
+                    return self.send_mission_current(lk)
+                self.send_mission_current(lk, seq)
+            self._request(Command.MISSION_CURRENT, [float(seq)], kind="callback", on_reply=done)
+            return
         elif c == A.MAV_CMD_MISSION_START:
             fwd = (Command.MISSION_START, [float(int(p[0])) if math.isfinite(p[0]) and p[0] >= 0 else math.nan])
         elif c == A.MAV_CMD_DO_REPOSITION:

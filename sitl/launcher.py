@@ -96,6 +96,10 @@ def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> No
         br = _common(args, vid) + ["--gcs-host", args.gcs_host, "--api-host", args.api_host]
         if args.log_dir:
             br += ["--tlog", str(Path(args.log_dir) / f"vehicle-{vid}.tlog")]
+        if args.signing_key_dir:
+            br += ["--signing-key-file", str(Path(args.signing_key_dir) / f"vehicle-{vid}.key")]
+        for lk in args.trusted_link or ():
+            br += ["--trusted-link", lk]
         group.start(f"bridge-{vid}", "gcs_bridge.process", br)
 
 
@@ -252,6 +256,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-bridge", action="store_true", help="do not start the MAVLink bridge")
     p.add_argument("--gcs-host", default="127.0.0.1", help="where the GCS link sends (e.g. host.docker.internal)")
     p.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
+    p.add_argument("--signing-key-dir", default=None, metavar="DIR",
+                   help="MAVLink 2 signing: vehicle N's key is DIR/vehicle-N.key (signing is on where it exists)")
+    p.add_argument("--trusted-link", action="append", choices=("gcs", "api"), default=None,
+                   help="a link whose SETUP_SIGNING is accepted (repeatable; default none)")
     p.add_argument("--log-level", default="INFO")
     sub = p.add_subparsers(dest="command")
     sc = sub.add_parser("scenario", help="run a scenario across the processes")

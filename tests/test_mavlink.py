@@ -252,10 +252,14 @@ def test_bad_input_is_dropped_and_the_bridge_keeps_flying(sitl):
     assert c.recv("STATUSTEXT", 5, cond=lambda m: "not finite" in m.text) is not None
     # a bad arm parameter is DENIED
     assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 7).result == mavlink.MAV_RESULT_DENIED
-    # still alive and answering
+    # still alive and answering; a truncated frame does not swallow the next datagram
     assert all(p.alive() for p in ps)
-    assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    c.send_raw(good[:8])
+    assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0).result == mavlink.MAV_RESULT_ACCEPTED
     assert c.recv("HEARTBEAT", 5) is not None
+    # counted: garbage, 2 truncated, bad CRC, wrong target, NaN (SYS_STATUS errors_comm)
+    st = c.recv("SYS_STATUS", 5, cond=lambda m: m.errors_comm >= 6)
+    assert st is not None, c.recv("SYS_STATUS", 2)
 
 
 def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
