@@ -174,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATE.key(vid))
 
     events_sent = 0
+    reached_sent = 0
 
     def publish_status(t_ns: int) -> None:
         """The status; one per event since the last call, so every event's text reaches the bridge
@@ -341,7 +342,9 @@ def main(argv: list[str] | None = None) -> int:
                 rec_t.append(t)
                 rec_u.append(u.copy())
                 rec_aux.append(ap.ctl.aux.copy())
-            if now - last_status_wall > 0.1 or ap.fm.n_events != events_sent:
+            if now - last_status_wall > 0.1 or ap.fm.n_events != events_sent or \
+                    ap.fm.mission.reached_n != reached_sent:  # every item reached, as it happens
+                reached_sent = ap.fm.mission.reached_n
                 publish_status(h.t_ns)
                 last_status_wall = now
     finally:

@@ -10,9 +10,12 @@ client's MISSION_ACK says ACCEPTED only once the autopilot has taken it, so an a
 the one that flies. The bridge keeps the items as MAVLink sent them, for download.
 
 Only mission_type MISSION holds items; FENCE and RALLY lists are empty (count 0 is accepted, a
-non-empty upload is UNSUPPORTED). Protocol timeouts are wall clock (a link property, unlike the
-flight timers): an item not received within 0.5 s is asked for again, 5 times, then the upload
-is cancelled.
+non-empty upload is UNSUPPORTED); MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears the mission.
+Protocol timeouts are wall clock (a link property, unlike the flight timers): an item not
+received within 0.5 s is asked for again, 5 times, then the upload is cancelled
+(MAV_MISSION_OPERATION_CANCELLED); the client may cancel its upload with a MISSION_ACK. Items are
+checked against SP_POS_MAX, so an upload at start-up waits (up to 3 s) for the parameters before
+it asks for the first item.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ A = mavlink
 MAX_ITEMS = 1000
 REQUEST_TIMEOUT_S = 0.5
 REQUEST_RETRIES = 5
+PARAMS_WAIT_S = 3.0  # an upload waits this long for SP_POS_MAX (the autopilot's parameters) at start-up
 # MAV_CMD -> what it does here; every other command in a mission is refused (MAV_MISSION_UNSUPPORTED)
 ACTIONS = {
     A.MAV_CMD_NAV_WAYPOINT: MissionAction.WAYPOINT,
@@ -47,6 +51,9 @@ GLOBAL_AMSL = {A.MAV_FRAME_GLOBAL, A.MAV_FRAME_GLOBAL_INT}
 GLOBAL_REL = {A.MAV_FRAME_GLOBAL_RELATIVE_ALT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 LOCAL = {A.MAV_FRAME_LOCAL_NED, A.MAV_FRAME_LOCAL_ENU}
 INT_FRAMES = {A.MAV_FRAME_GLOBAL_INT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+# param1..param4, z (param7): the MAV_MISSION_RESULT naming the bad field
+INVALID_CODES = (A.MAV_MISSION_INVALID_PARAM1, A.MAV_MISSION_INVALID_PARAM2, A.MAV_MISSION_INVALID_PARAM3,
+                 A.MAV_MISSION_INVALID_PARAM4, A.MAV_MISSION_INVALID_PARAM7)
 
 
 class ItemError(ValueError):
@@ -93,8 +100,9 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) 
     if act is None:
         raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} not supported in missions")
     p1, p2, _, p4 = item.params
-    if any(math.isinf(v) for v in (*item.params, item.z)):
-        raise ItemError(A.MAV_MISSION_INVALID, "infinite parameter")
+    for i, v in enumerate((*item.params, item.z)):  # the MAV_MISSION_INVALID_PARAMn of the field
+        if math.isinf(v):
+            raise ItemError(INVALID_CODES[i], f"param{i + 1 if i < 4 else 7} infinite")
     out = {"action": int(act), "autocontinue": int(bool(item.autocontinue)), "x_w": np.full(3, np.nan),
            "yaw_rad": math.nan, "hold_s": 0.0, "accept_m": math.nan, "speed_m_s": math.nan}
     if act == MissionAction.SPEED:
@@ -114,8 +122,10 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) 
     if item.frame in GLOBAL_AMSL | GLOBAL_REL:
         given = not (item.x == 0 and item.y == 0)
         lat, lon = (item.x * 1e-7, item.y * 1e-7) if given else (math.nan, math.nan)
-        if given and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"latitude/longitude {lat:.7f}, {lon:.7f}")
+        if given and not -90.0 <= lat <= 90.0:
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"latitude {lat:.7f}")
+        if given and not -180.0 <= lon <= 180.0:
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM6_Y, f"longitude {lon:.7f}")
         alt_amsl = item.z if item.frame in GLOBAL_AMSL else home.alt_m + item.z
         x = ned.global_to_local_enu(lat if given else home.lat_deg, lon if given else home.lon_deg,
                                     alt_amsl if math.isfinite(item.z) else home.alt_m, home)
@@ -142,7 +152,8 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) 
             if not (math.isnan(p2) or p2 >= 0):
                 raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"acceptance radius {p2:g} m")
             out["accept_m"] = p2
-    if act in (MissionAction.WAYPOINT, MissionAction.TAKEOFF) and math.isfinite(p4):
+    # p4 is the heading of NAV_WAYPOINT and NAV_TAKEOFF (NAV_LOITER_TIME's p4 is a cross-track flag)
+    if item.command in (A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_TAKEOFF) and math.isfinite(p4):
         out["yaw_rad"] = float(ned.yaw_ned_to_enu(math.radians(p4)))
     return out
 
@@ -161,6 +172,8 @@ class Upload:
     next_request_at: float = 0.0
     retries: int = 0
     committing: bool = False
+    waiting: bool = False  # for the parameters: no item asked for yet
+    started: float = field(default_factory=time.monotonic)
 
 
 class MissionServer:
@@ -212,14 +225,20 @@ class MissionServer:
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self.on_request(link, m, partner, mtype, legacy=t == "MISSION_REQUEST")
         elif t == "MISSION_CLEAR_ALL":
-            if mtype != A.MAV_MISSION_TYPE_MISSION:
+            if mtype not in (A.MAV_MISSION_TYPE_MISSION, A.MAV_MISSION_TYPE_ALL):  # FENCE, RALLY: always empty
                 self._ack(link, partner, A.MAV_MISSION_ACCEPTED, mtype)
             elif self.upload is not None:
                 self._ack(link, partner, A.MAV_MISSION_DENIED, mtype)
-            else:
-                self._start_commit(link, partner, [])
+            else:  # MISSION, or ALL (the mission is the only non-empty list)
+                self._start_commit(link, partner, [], mtype)
         elif t == "MISSION_ACK":
-            pass  # the end of a download (nothing to release), or a client's own cancel of an upload
+            # the end of a download (nothing to release), or the client's own cancel of its upload
+            up = self.upload
+            if up is not None and up.partner == partner and not up.committing and link is self.upload_link \
+                    and mtype == A.MAV_MISSION_TYPE_MISSION:
+                self.counters["cancelled"] += 1
+                self.log.info("mission upload cancelled by %d/%d (MISSION_ACK %d)", *partner, m.type)
+                self._end_upload()
         else:
             return False
         return True
@@ -239,12 +258,16 @@ class MissionServer:
             self._end_upload()
             return self._start_commit(link, partner, [])
         self.upload, self.upload_link = Upload(partner, n), link  # a repeated COUNT restarts
-        self._request(link, self.upload)
+        if math.isfinite(self.pos_max_m):
+            self._request(link, self.upload)
+        else:  # SP_POS_MAX not known yet (start-up): items could not be checked; tick() asks once it is
+            self.upload.waiting = True
+            self.log.info("mission upload of %d items waits for the vehicle parameters (SP_POS_MAX)", n)
 
     def on_item(self, link, m, partner) -> None:
         up = self.upload
-        if up is None or up.partner != partner or up.committing or link is not self.upload_link:
-            return  # not ours, or a late resend after the end (the ACK answered it already)
+        if up is None or up.partner != partner or up.committing or up.waiting or link is not self.upload_link:
+            return  # not ours, not asked for yet, or a late resend after the end (the ACK answered it already)
         if getattr(m, "mission_type", 0) != A.MAV_MISSION_TYPE_MISSION:
             return
         if m.seq != len(up.items):
@@ -265,25 +288,35 @@ class MissionServer:
             return self._request(link, up)
         self._start_commit(link, partner, up.items)
 
-    def _start_commit(self, link, partner, items: list[RawItem]) -> None:
+    def _start_commit(self, link, partner, items: list[RawItem],
+                      mission_type: int = A.MAV_MISSION_TYPE_MISSION) -> None:
         mid = mission_id_of(items) if items else 0
-        if self.upload is not None:
-            self.upload.committing = True
-        for seq, raw in enumerate(items):
-            rec = to_internal(raw, self.home, self.pos_max_m)
+        up = self.upload  # None for a clear; the commit ends this upload only, never a later one
+        if up is not None:
+            up.committing = True
+        try:
+            recs = [to_internal(raw, self.home, self.pos_max_m) for raw in items]
+        except ItemError as exc:  # checked on arrival, but SP_POS_MAX may have changed since
+            self.counters["refused_items"] += 1
+            self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission refused: {exc}"[:50])
+            if self.upload is up:
+                self._end_upload()
+            return self._ack(link, partner, exc.code, mission_type)
+        for seq, rec in enumerate(recs):
             rec.update(mission_id=mid, seq=seq, count=len(items))
             self.publish_item(rec)
 
         def done(result: int, text: str) -> None:
-            self._end_upload()
+            if self.upload is up:
+                self._end_upload()
             if result == 0:
                 self.items, self.current = list(items), 0
                 self.counters["uploads"] += 1
                 self.log.info("mission of %d items accepted (id %08x)", len(items), mid)
-                self._ack(link, partner, A.MAV_MISSION_ACCEPTED)
+                self._ack(link, partner, A.MAV_MISSION_ACCEPTED, mission_type)
             else:
                 self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
-                self._ack(link, partner, A.MAV_MISSION_ERROR)
+                self._ack(link, partner, A.MAV_MISSION_ERROR, mission_type)
 
         self.commit(mid, len(items), done)
 
@@ -303,6 +336,17 @@ class MissionServer:
     def tick(self) -> None:
         """Resend the pending item request; cancel the upload after the retries."""
         up = self.upload
+        if up is not None and up.waiting:
+            if math.isfinite(self.pos_max_m):
+                up.waiting = False
+                return self._request(self.upload_link, up)
+            if time.monotonic() - up.started > PARAMS_WAIT_S:
+                self.counters["cancelled"] += 1
+                self.statustext(self.upload_link, A.MAV_SEVERITY_WARNING,
+                                "mission upload refused: no vehicle parameters")
+                self._ack(self.upload_link, up.partner, A.MAV_MISSION_DENIED)
+                self._end_upload()
+            return
         if up is None or up.committing or time.monotonic() < up.next_request_at:
             return
         if up.retries >= REQUEST_RETRIES:

@@ -15,6 +15,7 @@ back to wall time so the vehicle keeps heart-beating and can report the failure.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import queue
 import select
@@ -75,15 +76,23 @@ FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes 
 
 
 def raw_v2_frame(link_mav, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
-    """A MAVLink 2 frame for a message pymavlink does not know (unsigned)."""
+    """A MAVLink 2 frame for a message pymavlink does not know; signed when the link signs (a
+    signature-checking client such as QGroundControl or MAVSDK would drop it unsigned)."""
     p = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 drops trailing zero bytes
     seq = link_mav.seq
     link_mav.seq = (seq + 1) % 256
-    hdr = struct.pack("<BBBBBBBHB", 0xFD, len(p), 0, 0, seq, link_mav.srcSystem, link_mav.srcComponent,
-                      msg_id & 0xFFFF, msg_id >> 16)
+    sg = link_mav.signing
+    signed = bool(sg.sign_outgoing and sg.secret_key)
+    hdr = struct.pack("<BBBBBBBHB", 0xFD, len(p), mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, seq,
+                      link_mav.srcSystem, link_mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
     crc = mavlink.x25crc(hdr[1:] + p)
     crc.accumulate(bytes([crc_extra]))
-    return hdr + p + struct.pack("<H", crc.crc)
+    frame = hdr + p + struct.pack("<H", crc.crc)
+    if signed:  # link id, 48-bit timestamp, then the first 6 bytes of SHA-256(key + all before)
+        frame += struct.pack("<BQ", sg.link_id, sg.timestamp)[:7]
+        frame += hashlib.sha256(sg.secret_key + frame).digest()[:6]
+        sg.timestamp += 1
+    return frame
 
 
 class Tlog:
@@ -130,7 +139,7 @@ class Link:
 
     @property
     def rx_unsigned(self) -> int:
-        """Messages dropped for signing (unsigned or badly signed) since the key was set."""
+        """Messages dropped for signing (unsigned, badly signed, replayed) since start, over every key."""
         return signing.rejected(self.parser)
 
     def send_bytes(self, b: bytes) -> None:
@@ -278,11 +287,12 @@ class Bridge:
         return rid
 
     def set_signing_key(self, key: bytes | None, persist: bool = True) -> None:
-        """Sign every link with the key and drop what is not signed with it (None: signing off)."""
-        for i, lk in enumerate(self.links):
-            signing.configure(lk.mav, lk.parser, key, link_id=i)
+        """Sign every link with the key and drop what is not signed with it (None: signing off).
+        The key file is written first: a key that cannot be stored is not taken (raises OSError)."""
         if persist and self.key_file:
             signing.save_key(self.key_file, key)
+        for i, lk in enumerate(self.links):
+            signing.configure(lk.mav, lk.parser, key, link_id=i)
         self.log.info("MAVLink signing %s", "on" if key else "off")
 
     def handle_zenoh(self, name: str, b: bytes) -> None:
@@ -293,6 +303,8 @@ class Bridge:
                 self.v.t_ns = h.t_ns
             elif name == "status":
                 _, r = msg.decode(b, msg.Kind.STATUS)
+                if self.v.status is None:  # the autopilot is up: ask for its parameters now
+                    self.param_list_asked = -math.inf
                 st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item()) for n in r.dtype.names if n != "text"}
                 st["text"] = msg.text(r["text"])
                 if st["text"] and st["text"] != self.last_text:
@@ -527,6 +539,8 @@ class Bridge:
             self.send_available_modes(link, int(param2) if math.isfinite(param2) else 0)
         elif msg_id == MSG_ID["PROTOCOL_VERSION"]:
             payload = struct.pack("<HHH8s8s", 200, 100, 200, b"\0" * 8, b"\0" * 8)
+            if link.mav.signing.sign_outgoing:
+                signing.refresh_timestamp(link.mav)
             link.send_bytes(raw_v2_frame(link.mav, 300, PROTOCOL_VERSION_CRC_EXTRA, payload))
         elif msg_id in ID_NAME:
             self.send_stream(link, ID_NAME[msg_id])
@@ -603,7 +617,15 @@ class Bridge:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: link not trusted", link)
             return
         key = bytes(m.secret_key)
-        self.set_signing_key(None if not any(key) else key)
+        try:
+            self.set_signing_key(None if not any(key) else key)
+        except OSError as exc:
+            self.log.error("SETUP_SIGNING: key file %s not written (%s): key unchanged", self.key_file, exc)
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, "SETUP_SIGNING failed: key file not written", link)
+            return
+        if any(key) and int(m.initial_timestamp) < 1 << 48:  # the sender's initial timestamp, if ahead of ours
+            for lk in self.links:
+                lk.mav.signing.timestamp = max(lk.mav.signing.timestamp, int(m.initial_timestamp))
         self.statustext(mavlink.MAV_SEVERITY_NOTICE, f"signing {'off' if not any(key) else 'on'}")
 
     def on_ftp(self, link: Link, m) -> None:

@@ -2,9 +2,11 @@
 
 With a key, every link signs what it sends, and drops (and counts) every message that arrives
 unsigned or badly signed (wrong key, replayed or old timestamp): pymavlink's parser does the
-check, this module sets it up. SETUP_SIGNING (a new key, or all zeros to turn signing off) is
-taken only on a link marked trusted, as the spec requires; the key is then stored atomically in
-the key file so a restart keeps it.
+check, this module sets it up (and has the signature compared before pymavlink records a
+stream's timestamp, so a forged packet cannot block a genuine sender). SETUP_SIGNING (a new key,
+or all zeros to turn signing off) is taken only on a link marked trusted, as the spec requires;
+the key is then stored atomically in the key file (first: a key that cannot be stored is not
+taken) so a restart keeps it.
 
 Key file: 64 hex digits (the 32-byte key), or any other text, taken as a passphrase whose SHA-256
 is the key (MAVProxy's `signing setup <passphrase>` and QGroundControl make the same key).
@@ -48,9 +50,14 @@ def load_key(path: str | os.PathLike) -> bytes | None:
     if not p.exists():
         return None
     try:
-        return key_from_text(p.read_text())
+        text = p.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise SigningError(f"signing key file {p}: unreadable ({exc})") from exc
+    try:
+        key = key_from_text(text)
+    except SigningError as exc:
+        raise SigningError(f"signing key file {p}: {exc}") from exc
+    return None if not any(key) else key  # all zeros means off, as in SETUP_SIGNING
 
 
 def save_key(path: str | os.PathLike, key: bytes | None) -> None:
@@ -88,6 +95,28 @@ def configure(sender, parser, key: bytes | None, link_id: int) -> None:
     sender.signing.sign_outgoing = key is not None
     parser.signing.sign_outgoing = False
     parser.signing.allow_unsigned_callback = (lambda _mav, _msg_id: False) if key is not None else None
+    _check_signature_first(parser)
+
+
+def _check_signature_first(parser) -> None:
+    """pymavlink (2.4.x) records a stream's timestamp *before* it compares the signature, so one
+    forged packet (any key) with a far-future timestamp and a client's link id, system and
+    component would make every later genuine message of that client "old": a denial of service
+    without the key. Check the signature first (as the C library does), then pymavlink's own
+    check (timestamps, replay) for the packets that carry a good one."""
+    if "check_signature" in vars(parser):
+        return
+    pymavlink_check = parser.check_signature
+
+    def check_signature(msgbuf, src_system, src_component) -> bool:
+        h = hashlib.sha256()
+        h.update(parser.signing.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return pymavlink_check(msgbuf, src_system, src_component)
+
+    parser.check_signature = check_signature
 
 
 def refresh_timestamp(sender) -> None:
