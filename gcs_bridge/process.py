@@ -325,8 +325,8 @@ class Bridge:
             self.drops.drop(name, exc)
 
     def on_status_change(self, st: dict) -> None:
-        """What MAVLink sends on change, on every link: mission progress and the mode."""
-        prev, self.shown = self.shown, {"reached_n": st["mission_reached_n"], "mode": st["mode"],
+        """What MAVLink sends on change, on every link: mission progress, the landed state, the mode."""
+        prev, self.shown = self.shown, {"reached_n": st["mission_reached_n"], "mode": st["mode"], "landed": st["landed"],
                                         "mission": (st["mission_seq"], st["mission_state"], st["mission_count"])}
         self.missions.current = max(int(st["mission_seq"]), 0)  # the download marks the vehicle's current item
         if not prev:
@@ -342,6 +342,8 @@ class Bridge:
                 lk.send(lk.mav.mission_item_reached_encode(seq))
             if self.shown["mission"] != prev["mission"]:
                 self.send_stream(lk, "MISSION_CURRENT")
+            if st["landed"] != prev["landed"]:  # before the mode: "takeoff complete" is both at once
+                self.send_stream(lk, "EXTENDED_SYS_STATE")
             if st["mode"] != prev["mode"]:
                 self.send_stream(lk, "CURRENT_MODE")
                 self.heartbeat(lk)  # PX4 and ArduPilot also send one at once on a mode change
