@@ -1,0 +1,41 @@
+# One vehicle with Linux host networking: the containers share the host's network, so the
+# processes use their native defaults, exactly as `tricopter-sitl` does: the autopilot is the
+# Zenoh router on tcp/127.0.0.1:7450+N, the bridge sends to 127.0.0.1:14550 (GCS) and
+# 127.0.0.1:14540+N (API) and listens on 18570+N / 14580+N. Linux engines only (Docker Desktop's
+# "host" is its VM).
+#
+#   docker compose -f docker/compose.host.yaml up --build
+#   VEHICLE_ID=1 docker compose -f docker/compose.host.yaml -p tricopter-sitl-host-1 up -d
+#
+# Environment (all optional): VEHICLE_ID (0), GCS_HOST / API_HOST (127.0.0.1; another address
+# makes the bridge listen on all interfaces), SIM_SPEED (1), LOG_LEVEL, SITL_IMAGE.
+name: tricopter-sitl-host
+
+x-sitl: &sitl
+  image: ${SITL_IMAGE:-tricopter-sitl:latest}
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
+  init: true
+  network_mode: host
+  stop_grace_period: 5s
+  environment:
+    NUMBA_DEBUG_CACHE: ${NUMBA_DEBUG_CACHE:-0}
+
+services:
+  autopilot:
+    <<: *sitl
+    command: ["tricopter-autopilot", "--vehicle-id", "${VEHICLE_ID:-0}", "--log-level", "${LOG_LEVEL:-INFO}"]
+
+  plant:
+    <<: *sitl
+    command: ["tricopter-plant", "--vehicle-id", "${VEHICLE_ID:-0}", "--log-level", "${LOG_LEVEL:-INFO}",
+              "--speed", "${SIM_SPEED:-1}"]
+    depends_on: [autopilot]
+
+  bridge:
+    <<: *sitl
+    command: ["tricopter-bridge", "--vehicle-id", "${VEHICLE_ID:-0}", "--log-level", "${LOG_LEVEL:-INFO}",
+              "--gcs-host", "${GCS_HOST:-127.0.0.1}", "--api-host", "${API_HOST:-127.0.0.1}"]
+    depends_on: [autopilot]
+    cap_add: [NET_RAW]       # the health check observes the bridge's packets (sitl/healthcheck.py)
