@@ -56,23 +56,20 @@ COPY plant ./plant
 COPY autopilot ./autopilot
 COPY gcs_bridge ./gcs_bridge
 COPY sitl ./sitl
-# The project (not editable), then the sources go. The health check observes the bridge's
-# packets (sitl/healthcheck.py): CAP_NET_RAW for one copy of the interpreter only, a file
-# capability written without libcap's setcap tool.
+# The project (not editable), then the sources go.
 RUN --mount=type=bind,source=docker/wheels,target=/wheels \
     set -eu; \
     if ls /wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links /wheels; else set --; fi; \
     pip install "$@" --no-deps . && pip check; \
-    cp "$(readlink -f /opt/venv/bin/python3)" /opt/venv/bin/python-netraw; \
-    python3 -c 'import os, struct; os.setxattr("/opt/venv/bin/python-netraw", "security.capability", struct.pack("<5I", 0x02000001, 1 << 13, 0, 0, 0))'; \
     rm -rf /src
 WORKDIR /home/sitl
 # Compile every kernel now into NUMBA_CACHE_DIR; a process on the same CPU model loads them.
 USER 10001:0
 RUN python -m sitl.warm_jit && chmod -R g+rwX /var/cache/numba
 USER 10001:10001
-# Healthy: the bridge's HEARTBEAT is on the wire (STANDBY/ACTIVE); in an autopilot or plant
-# container: its Zenoh router port listens / it is connected to it.
+# Healthy: the bridge's HEARTBEAT is on the wire, STANDBY or ACTIVE (the bridge sends a copy to
+# its --heartbeat-mirror port, where the check listens: sitl/healthcheck.py); in an autopilot or
+# plant container: its Zenoh router port listens / it is connected to it. No capability needed.
 HEALTHCHECK --interval=5s --timeout=5s --start-period=60s --retries=3 \
-    CMD ["/opt/venv/bin/python-netraw", "-I", "-m", "sitl.healthcheck"]
+    CMD ["tricopter-healthcheck"]
 CMD ["tricopter-sitl", "--help"]

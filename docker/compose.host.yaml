@@ -5,10 +5,12 @@
 # "host" is its VM).
 #
 #   docker compose -f docker/compose.host.yaml up --build
-#   VEHICLE_ID=1 docker compose -f docker/compose.host.yaml -p tricopter-sitl-host-1 up -d
+#   VEHICLE_ID=1 HEALTH_PORT=14600 docker compose -f docker/compose.host.yaml -p tricopter-sitl-host-1 up -d
 #
 # Environment (all optional): VEHICLE_ID (0), GCS_HOST / API_HOST (127.0.0.1; another address
-# makes the bridge listen on all interfaces), SIM_SPEED (1), LOG_LEVEL, SITL_IMAGE.
+# makes the bridge listen on all interfaces), SIM_SPEED (1), LOG_LEVEL, SITL_IMAGE, HEALTH_PORT
+# (14599: the loopback port of the bridge's health-check HEARTBEAT copy; one per vehicle here,
+# since the vehicles share the host's network).
 name: tricopter-sitl-host
 
 x-sitl: &sitl
@@ -36,6 +38,6 @@ services:
   bridge:
     <<: *sitl
     command: ["tricopter-bridge", "--vehicle-id", "${VEHICLE_ID:-0}", "--log-level", "${LOG_LEVEL:-INFO}",
-              "--gcs-host", "${GCS_HOST:-127.0.0.1}", "--api-host", "${API_HOST:-127.0.0.1}"]
+              "--gcs-host", "${GCS_HOST:-127.0.0.1}", "--api-host", "${API_HOST:-127.0.0.1}",
+              "--heartbeat-mirror", "127.0.0.1:${HEALTH_PORT:-14599}"]
     depends_on: [autopilot]
-    cap_add: [NET_RAW]       # the health check observes the bridge's packets (sitl/healthcheck.py)

@@ -40,8 +40,7 @@ services:
     <<: *sitl
     command: ["tricopter-bridge", "--vehicle-id", "${VEHICLE_ID:-0}", "--log-level", "${LOG_LEVEL:-INFO}",
               "--gcs-host", "${GCS_HOST:-host.docker.internal}", "--api-host", "${API_HOST:-host.docker.internal}",
-              "--zenoh-connect", "tcp/autopilot:7450"]
+              "--zenoh-connect", "tcp/autopilot:7450", "--heartbeat-mirror", "127.0.0.1:14599"]
     depends_on: [autopilot]
     extra_hosts:
       - "host.docker.internal:${HOST_GATEWAY:-host-gateway}"
-    cap_add: [NET_RAW]       # the health check observes the bridge's packets (sitl/healthcheck.py)

@@ -228,6 +228,15 @@ class Bridge:
             Link("api", ("0.0.0.0" if args.api_host != "127.0.0.1" else "127.0.0.1", args.api_local_port + self.vid),
                  (args.api_host, args.api_port + self.vid), self.sysid, self.tlog, "api" in trusted),
         ]
+        self.status_wall = -math.inf
+        self.mirror = None
+        if args.heartbeat_mirror:
+            host, _, port = args.heartbeat_mirror.rpartition(":")
+            if not port.isdigit() or not host:
+                raise OSError(f"--heartbeat-mirror: expected HOST:PORT, got {args.heartbeat_mirror!r}")
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setblocking(False)
+            self.mirror = (sock, mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1), (host, int(port)))
         self.key_file = args.signing_key_file
         self.set_signing_key(signing.load_key(self.key_file) if self.key_file else None, persist=False)
         self.session = zenoh.open(options_from_args(args, self.vid, "bridge").build())
@@ -266,6 +275,14 @@ class Bridge:
         """Simulated time [s]; advances with wall time while the simulation has stalled."""
         w = time.monotonic()
         if self.v.t_ns != self.last_t_ns:
+            if self.v.t_ns < self.last_t_ns:  # the plant restarted: the schedules were in its old time
+                t = self.v.t_ns * 1e-9
+                for lk in self.links:
+                    lk.next_due.clear()
+                    if lk.last_gcs_hb is not None:
+                        lk.last_gcs_hb = t
+                self.att_target_t = -math.inf
+                self.log.info("simulated time went back to %.3f s (plant restart): schedules reset", t)
             self.last_t_ns = self.v.t_ns
             self.clock_sim = self.v.t_ns * 1e-9
             self.clock_wall = w
@@ -313,6 +330,7 @@ class Bridge:
                                                            or "rejected" in st["text"]) else mavlink.MAV_SEVERITY_INFO
                     self.statustext(sev, st["text"])
                 self.v.status = st
+                self.status_wall = time.monotonic()
                 self.on_status_change(st)
             elif name == "param":
                 _, r = msg.decode(b, msg.Kind.PARAM)
@@ -409,12 +427,22 @@ class Bridge:
                 | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
         if st is None or self.v.y is None:
             status = mavlink.MAV_STATE_BOOT
-        elif st["failsafe"] or st["state_age_s"] > 1.0:
+        elif st["failsafe"] or st["state_age_s"] > 1.0 or self.autopilot_silent():
             status = mavlink.MAV_STATE_CRITICAL
         else:
             status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
-        link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_TRICOPTER, mavlink.MAV_AUTOPILOT_GENERIC, base,
-                                            custom_mode(mode), status))
+        hb = link.mav.heartbeat_encode(mavlink.MAV_TYPE_TRICOPTER, mavlink.MAV_AUTOPILOT_GENERIC, base,
+                                       custom_mode(mode), status)
+        link.send(hb)
+        if self.mirror is not None and link is self.links[0]:  # the health check's copy (send-only)
+            try:
+                self.mirror[0].sendto(hb.pack(self.mirror[1]), self.mirror[2])
+            except OSError:
+                pass  # no health check listening right now
+
+    def autopilot_silent(self) -> bool:
+        """No status from the autopilot for 1.5 s of wall clock (it publishes at >= 2 Hz): gone."""
+        return time.monotonic() - self.status_wall > 1.5
 
     def send_stream(self, link: Link, name: str) -> None:
         mv, y, st = link.mav, self.v.y, self.v.status
@@ -428,7 +456,7 @@ class Bridge:
                        | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                        | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                        | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-            health = present if (st and not st["failsafe"]) else 0
+            health = present if (st and not st["failsafe"] and not self.autopilot_silent()) else 0
             if st and not st["armed"] and st["state_age_s"] > 1.0:  # arming would be refused (stale state);
                 health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK    # always healthy when armed (MAVLink spec)
             drops = (sum(self.drops.counts.values()) + sum(self.counters.values())
@@ -880,6 +908,8 @@ class Bridge:
         self.session.close()
         for lk in self.links:
             lk.sock.close()
+        if self.mirror is not None:
+            self.mirror[0].close()
         self.tlog.close()
 
 
@@ -895,6 +925,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--api-local-port", type=int, default=14580, help="local API-link port base (+ vehicle id)")
     p.add_argument("--home", type=lambda s: tuple(float(v) for v in s.split(",")), default=None, metavar="LAT,LON,ALT")
     p.add_argument("--tlog", default=None, metavar="FILE", help="write every MAVLink message in and out here")
+    p.add_argument("--heartbeat-mirror", default=None, metavar="HOST:PORT",
+                   help="also send each GCS-link HEARTBEAT there, send-only (the container health check)")
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
                    help="MAVLink 2 signing: the key (64 hex digits, or a passphrase); SETUP_SIGNING writes it here")
     p.add_argument("--trusted-link", action="append", choices=("gcs", "api"), default=None,

@@ -276,3 +276,71 @@ def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
             break
         types.add(m.get_type())
     assert {"HEARTBEAT", "ATTITUDE", "COMMAND_LONG", "COMMAND_ACK", "AUTOPILOT_VERSION"} <= types
+
+
+def test_health_mirror_and_a_dead_autopilot_is_critical(tmp_path):
+    """--heartbeat-mirror: the container health check passes on the mirrored HEARTBEAT; with the
+    autopilot gone the HEARTBEAT says CRITICAL within 3 s and the health check fails."""
+    import subprocess
+    import sys
+
+    from tests.procs import ROOT
+
+    vid, port = 66, 24666
+    ps = [Proc("ap", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
+          Proc("pl", "plant.process", ["--vehicle-id", str(vid), "--speed", "1"], tmp_path),
+          Proc("br", "gcs_bridge.process", ["--vehicle-id", str(vid), "--heartbeat-mirror", f"127.0.0.1:{port}"],
+               tmp_path)]
+    c = Client(14540 + vid)
+
+    def health() -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "sitl.healthcheck", "--vehicle-id", str(vid), "--listen",
+                               f"127.0.0.1:{port}", "--timeout", "3"], capture_output=True, text=True, cwd=ROOT,
+                              timeout=30)
+    try:
+        assert c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status == mavlink.MAV_STATE_STANDBY) is not None
+        r = health()
+        assert r.returncode == 0 and "STANDBY" in r.stdout, r.stdout
+        ps[0].stop()
+        hb = c.recv("HEARTBEAT", 5, cond=lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL)
+        assert hb is not None, "the bridge still reports a healthy vehicle without its autopilot"
+        r = health()
+        assert r.returncode == 1 and "CRITICAL" in r.stdout, r.stdout
+        ps[2].stop()
+        r = health()
+        assert r.returncode == 1 and "no HEARTBEAT" in r.stdout, r.stdout
+    finally:
+        c.close()
+        for p in ps:
+            p.stop()
+            assert not p.alive()
+
+
+def test_streams_go_on_after_a_plant_restart(tmp_path):
+    """The bridge's schedules are in simulated time: a restarted plant starts again from 0."""
+    from tests.procs import Vehicle
+
+    vid = 67
+    v = Vehicle(vid, tmp_path, plant_args=["--speed", "1"])
+    br = Proc("br", "gcs_bridge.process", ["--vehicle-id", str(vid)], tmp_path)
+    c = Client(14540 + vid)
+    try:
+        a = c.recv("ATTITUDE", 60, cond=lambda m: m.time_boot_ms > 3000)
+        assert a is not None
+        v.restart_plant()
+        a = c.recv("ATTITUDE", 30, cond=lambda m: m.time_boot_ms < 2000)
+        assert a is not None, "no telemetry after the plant restarted"
+        t0 = a.time_boot_ms
+        n = 0
+        for _ in range(200):  # the 20 Hz stream, not a trickle
+            if c.recv("ATTITUDE", 2, cond=lambda m: m.time_boot_ms > t0) is None:
+                break
+            n += 1
+            if n >= 20:
+                break
+        assert n >= 20
+    finally:
+        c.close()
+        br.stop()
+        v.stop()
+        assert not br.alive() and not v.plant.alive() and not v.ap.alive()

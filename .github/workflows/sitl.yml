@@ -80,12 +80,12 @@ jobs:
           c=$(docker compose -p sitl-0 ps -q bridge)
           bridge=$(pgrep -P "$(docker inspect -f '{{.State.Pid}}' "$c")" | head -1)
           sudo kill -STOP "$bridge"
-          if docker exec "$c" /opt/venv/bin/python-netraw -I -m sitl.healthcheck; then
+          if docker exec "$c" tricopter-healthcheck; then
             sudo kill -CONT "$bridge"; echo "healthy with the bridge stopped"; exit 1
           fi
           sudo kill -CONT "$bridge"
           sleep 2
-          docker exec "$c" /opt/venv/bin/python-netraw -I -m sitl.healthcheck
+          docker exec "$c" tricopter-healthcheck
 
       - name: Logs
         if: failure()
