@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -186,6 +187,10 @@ def write_outputs(res: RunResult, out: Path, log_rate_hz: float = 100.0, figure:
     tmpj.write_text(json.dumps(metrics, indent=2) + "\n")
     tmpj.replace(out / "metrics.json")
     if figure:
-        from sitl.plots import plot_fig2
-
+        try:
+            from sitl.plots import plot_fig2
+        except ImportError:  # matplotlib is the optional [plots] extra
+            print("fig2.png not written: matplotlib is not installed (pip install 'tricopter-sitl[plots]')",
+                  file=sys.stderr)
+            return
         plot_fig2(res, out / "fig2.png")
