@@ -13,12 +13,10 @@ import math
 import struct
 import time
 
-import pytest
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge.px4_modes import custom_mode
-from tests.procs import Proc
-from tests.test_mavlink_mission import DevClient
+from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
 from tricopter_common.messages import FlightMode
 
 A = mavlink
@@ -58,32 +56,6 @@ class SimClock:
         return (self.t_sim - self.sim0) / max(time.monotonic() - self.wall0, 1e-9)
 
 
-@pytest.fixture
-def sitl(tmp_path):
-    started = []
-
-    def make(vid: int, gcs_port: int):
-        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
-              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", "10"], tmp_path),
-              Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid), "--gcs-port", str(gcs_port)], tmp_path)]
-        started.extend(ps)
-        c = DevClient(gcs_port, sysid=255, compid=190)  # a ground station on the GCS link
-        started.append(c)
-        hb = c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status != A.MAV_STATE_BOOT)
-        assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
-        c.drain()
-        return c, ps
-
-    yield make
-    for x in started:
-        if isinstance(x, DevClient):
-            x.close()
-    for x in started:
-        if isinstance(x, Proc):
-            x.stop()
-            assert not x.alive()
-
-
 def set_param(c: DevClient, target: int, name: str, value: float, is_int: bool = False) -> None:
     v = struct.unpack("<f", struct.pack("<i", int(value)))[0] if is_int else value
     c.send(c.mav.param_set_encode(target, 1, name.encode(), v, A.MAV_PARAM_TYPE_INT32 if is_int else A.MAV_PARAM_TYPE_REAL32))
@@ -114,7 +86,7 @@ def take_off(c: DevClient, target: int, clock: SimClock, every) -> None:
 
 def test_gcs_heartbeat_loss_returns_after_the_timeout_in_simulated_time(sitl):
     vid, target, timeout_s = 100, 101, 4.0
-    c, ps = sitl(vid, gcs_port=24650)
+    _, ps, c = sitl(vid, speed="10", gcs_port=24650)  # c: a ground station on the GCS link
     clock = SimClock(c)
     last = {"wall": 0.0, "sim": math.nan}
 
@@ -146,7 +118,7 @@ def test_gcs_heartbeat_loss_returns_after_the_timeout_in_simulated_time(sitl):
 
 def test_offboard_loss_lands_after_the_timeout_in_simulated_time(sitl):
     vid, target, timeout_s = 101, 102, 1.5
-    c, ps = sitl(vid, gcs_port=24651)
+    _, ps, c = sitl(vid, speed="10", gcs_port=24651)
     clock = SimClock(c)
     hb = {"wall": 0.0}
     last = {"sim": math.nan, "t": -1.0}

@@ -13,86 +13,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_bridge import ned
 from gcs_bridge.px4_modes import custom_mode
+from tests.mavlink_client import Client, sitl  # noqa: F401  (the fixture)
 from tests.procs import Proc
 from tricopter_common.messages import FlightMode
-
-
-class Client:
-    """A MAVLink endpoint (like MAVSDK's udpin://127.0.0.1:P): listens, answers the bridge."""
-
-    def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.2)
-        self.mav = mavlink.MAVLink(None, sysid, compid)
-        self.mav.robust_parsing = True
-        self.remote = None
-        self.backlog: list = []
-
-    def _read(self) -> list:
-        try:
-            data, addr = self.sock.recvfrom(65536)
-        except socket.timeout:
-            return []
-        self.remote = addr
-        return [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-
-    def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
-        types = (mtype,) if isinstance(mtype, str) else mtype
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for i, m in enumerate(self.backlog):
-                if m.get_type() in types and (cond is None or cond(m)):
-                    return self.backlog.pop(i)
-            self.backlog = self.backlog[-2000:] + self._read()
-        return None
-
-    def drain(self) -> None:
-        self.backlog.clear()
-        t0 = time.monotonic()
-        while self._read() and time.monotonic() - t0 < 2:
-            pass
-
-    def send(self, m) -> None:
-        self.sock.sendto(m.pack(self.mav), self.remote)
-
-    def send_raw(self, b: bytes) -> None:
-        self.sock.sendto(b, self.remote)
-
-    def command(self, target: int, cmd: int, *p: float, timeout: float = 5.0):
-        p = list(p) + [0.0] * (7 - len(p))
-        self.send(self.mav.command_long_encode(target, 1, cmd, 0, *p))
-        return self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == cmd)
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-@pytest.fixture
-def sitl(tmp_path):
-    started = []
-
-    def make(vid: int, speed: str = "0", bridge_args=()):
-        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
-              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed], tmp_path),
-              Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid), "--tlog", str(tmp_path / "v.tlog"),
-                                                       *bridge_args], tmp_path)]
-        started.extend(ps)
-        c = Client(14540 + vid)
-        started.append(c)
-        hb = c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status != mavlink.MAV_STATE_BOOT)
-        assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
-        c.drain()
-        return c, ps
-
-    yield make
-    for x in started:
-        if isinstance(x, Client):
-            x.close()
-    for x in started:
-        if isinstance(x, Proc):
-            x.stop()
-            assert not x.alive()
 
 
 def test_heartbeat_identity_and_autopilot_version(sitl):
@@ -263,7 +186,7 @@ def test_bad_input_is_dropped_and_the_bridge_keeps_flying(sitl):
 
 
 def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
-    c, ps = sitl(65)
+    c, ps = sitl(65, bridge_args=("--tlog", str(tmp_path / "v.tlog")))
     assert c.command(66, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) is not None
     ps[2].stop()
     from pymavlink import mavutil

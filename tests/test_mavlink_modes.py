@@ -11,7 +11,7 @@ import math
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge.px4_modes import custom_mode
-from tests.test_mavlink_mission import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
 from tricopter_common.messages import FlightMode
 
 A = mavlink

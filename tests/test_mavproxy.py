@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs_bridge.px4_modes import custom_mode
 from autopilot.params import SPECS
 from tests.procs import Proc
-from tests.test_mavlink import Client
+from tests.mavlink_client import Client
 from tricopter_common.messages import FlightMode
 
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import signing
 from tests.procs import ROOT
-from tests.test_mavlink_mission import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
 
 A = mavlink
 KEY1 = bytes(range(1, 33))

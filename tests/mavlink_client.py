@@ -1,0 +1,156 @@
+"""The MAVLink side of the tests: a raw-socket pymavlink client and the fixture that starts one
+vehicle's processes (autopilot, plant, bridge) with clients on its links. Loopback only; every
+process started is stopped, by process group, and checked dead.
+"""
+
+from __future__ import annotations
+
+import collections
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common
+from pymavlink.dialects.v20 import development as mavlink
+
+from tests.procs import Proc
+
+A = mavlink
+
+
+class Client:
+    """A MAVLink endpoint (like MAVSDK's udpin://127.0.0.1:P): listens, answers the bridge."""
+
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.2)
+        self.mav = common.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        self.remote = None
+        self.backlog: list = []
+
+    def _read(self) -> list:
+        try:
+            data, addr = self.sock.recvfrom(65536)
+        except socket.timeout:
+            return []
+        self.remote = addr
+        return self._parse(data)
+
+    def _parse(self, data: bytes) -> list:
+        return [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+
+    def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
+        types = (mtype,) if isinstance(mtype, str) else mtype
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for i, m in enumerate(self.backlog):
+                if m.get_type() in types and (cond is None or cond(m)):
+                    return self.backlog.pop(i)
+            self.backlog = self.backlog[-2000:] + self._read()
+        return None
+
+    def drain(self) -> None:
+        self.backlog.clear()
+        t0 = time.monotonic()
+        while self._read() and time.monotonic() - t0 < 2:
+            pass
+
+    def send(self, m) -> None:
+        self.sock.sendto(m.pack(self.mav), self.remote)
+
+    def send_raw(self, b: bytes) -> None:
+        self.sock.sendto(b, self.remote)
+
+    def command(self, target: int, cmd: int, *p: float, timeout: float = 5.0):
+        p = list(p) + [0.0] * (7 - len(p))
+        self.send(self.mav.command_long_encode(target, 1, cmd, 0, *p))
+        return self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == cmd)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class DevClient(Client):
+    """The test client, in the development dialect (the bridge's). Keeps the last raw datagrams."""
+
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
+        super().__init__(port, sysid, compid)
+        self.mav = mavlink.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        self.raw: collections.deque[bytes] = collections.deque(maxlen=200)
+        self.reached: list[int] = []  # every MISSION_ITEM_REACHED seq seen (the backlog is bounded)
+
+    def _parse(self, data: bytes) -> list:
+        self.raw.append(data)
+        out = super()._parse(data)
+        self.reached += [m.seq for m in out if m.get_type() == "MISSION_ITEM_REACHED"]
+        return out
+
+    def upload(self, target: int, items: list, mission_type: int = 0, timeout: float = 10.0):
+        """Answer the vehicle's requests with `items` (MISSION_ITEM_INT messages); the final MISSION_ACK."""
+        self.send(self.mav.mission_count_encode(target, 1, len(items), mission_type))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.recv(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), 2.0)
+            if m is None or m.get_type() == "MISSION_ACK":
+                return m
+            self.send(items[m.seq])
+        return None
+
+    def download(self, target: int, legacy: bool = False, mission_type: int = 0):
+        self.send(self.mav.mission_request_list_encode(target, 1, mission_type))
+        cnt = self.recv("MISSION_COUNT", 3.0)
+        assert cnt is not None
+        assert cnt.mission_type == mission_type
+        out = []
+        for seq in range(cnt.count):
+            enc = self.mav.mission_request_encode if legacy else self.mav.mission_request_int_encode
+            self.send(enc(target, 1, seq, mission_type))
+            it = self.recv("MISSION_ITEM" if legacy else "MISSION_ITEM_INT", 3.0, cond=lambda m, s=seq: m.seq == s)
+            assert it is not None, f"no item {seq}"
+            out.append(it)
+        self.send(self.mav.mission_ack_encode(target, 1, A.MAV_MISSION_ACCEPTED, mission_type))
+        return out
+
+    def text(self, needle: str, timeout: float = 3.0):
+        """The next STATUSTEXT containing needle (None if none came)."""
+        return self.recv("STATUSTEXT", timeout, cond=lambda m: needle in m.text)
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.backlog if m.get_type() == "STATUSTEXT"]
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    """make(vid, speed, bridge_args, gcs_port): the three processes and a client on the API link
+    (and, with gcs_port, a second one on the GCS link: the bridge started with --gcs-port)."""
+    started = []
+
+    def make(vid: int, speed: str = "0", bridge_args=(), gcs_port: int | None = None):
+        extra = ["--gcs-port", str(gcs_port)] if gcs_port else []
+        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
+              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed], tmp_path),
+              Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid), *extra, *bridge_args], tmp_path)]
+        started.extend(ps)
+        c = DevClient(14540 + vid)
+        started.append(c)
+        hb = c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status != A.MAV_STATE_BOOT)
+        assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
+        c.backlog.clear()
+        if gcs_port is None:
+            return c, ps
+        g = DevClient(gcs_port, sysid=255, compid=190)
+        started.append(g)
+        assert g.recv("HEARTBEAT", 10) is not None, "no heartbeat on the GCS link"
+        return c, ps, g
+
+    yield make
+    for x in started:
+        if isinstance(x, DevClient):
+            x.close()
+    for x in started:
+        if isinstance(x, Proc):
+            x.stop()
+            assert not x.alive()
