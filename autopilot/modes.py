@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from autopilot.mission import MissionRunner
 from autopilot.params import ParamStore
-from autopilot.reference import ReferenceLimits, SmoothReference
+from autopilot.reference import ReferenceLimits, SmoothReference, stop_distance
 from tricopter_common import so3
 from tricopter_common.messages import Command, FlightMode, LandedState, Result, SetpointMask
 
@@ -103,6 +103,17 @@ class FlightManager:
     def _ref_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         r = self.ref.sample(self._t)
         return r[0:3].copy(), so3.quat_to_rot(r[9:13])
+
+    def _stop_point(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Where a hold should stop: ahead of the reference by the planner's own stopping distance,
+        so a vehicle switched to hold while moving brakes to a stop instead of overshooting the
+        point of the switch and coming back (0.32 m at 1.5 m/s before)."""
+        r = self.ref.sample(self._t)
+        x, v, R = r[0:3].copy(), r[3:6], so3.quat_to_rot(r[9:13])
+        speed = float(np.linalg.norm(v))
+        if speed > 1e-3:
+            x += v / speed * stop_distance(speed, self.limits())
+        return x, R
 
     def _start_ref_from_vehicle(self, v_max: float | None = None) -> None:
         x, R = self._pose()
@@ -275,7 +286,7 @@ class FlightManager:
             why = self._in_air_check()
             if why:
                 return Result.TEMPORARILY_REJECTED, f"hold refused: {why}"
-            x, R = self._ref_pose()
+            x, R = self._stop_point()
             self._retarget(x, R)
             self.mode = FlightMode.HOLD
             self._event("hold")

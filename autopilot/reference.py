@@ -1201,6 +1201,18 @@ def _start_states(state, x1, vff, aff, q1, rel, att, phi):
     phi[0], phi[1], phi[2] = k * rx, k * ry, k * rz
 
 
+def stop_distance(speed_m_s: float, limits: ReferenceLimits) -> float:
+    """How far the planner's stop (the quintic smoothstep of blend-cruise-stop) travels from a
+    cruise at ``speed_m_s`` to rest: ``s T_c / 2`` with ``T_c = max(1.875 s / a_max,
+    sqrt(5.7735 s / j_max))`` (module docstring). A target that far ahead is reached by a pure
+    stop, with no overshoot and no coming back."""
+    s = abs(speed_m_s)
+    if s <= 0.0:
+        return 0.0
+    T_c = max(1.875 * s / limits.a_max_m_s2, math.sqrt(5.7735 * s / limits.j_max_m_s3))
+    return 0.5 * s * T_c
+
+
 def warm_up() -> None:
     """Run every kernel once (they are compiled, or loaded from the JIT cache, when the module is
     imported), e.g. at process start-up, so that the first plans in the control loop do not pay

@@ -191,3 +191,23 @@ def test_return_item_ends_the_mission_in_return_mode():
     assert fm.mission.state == MissionState.COMPLETE and fm.mission.reached == 2
     assert L.run_until(lambda: not fm.armed, 60.0)
     assert np.linalg.norm(L.sim.y[0:2]) < 0.3
+
+
+def test_hold_from_full_speed_brakes_to_a_stop_without_coming_back():
+    L = Loop()
+    z = L.z0 + 1.0
+    L.upload([MissionItem(MissionAction.SPEED, speed_m_s=1.5), MissionItem(WP, (8.0, 0.0, z))])
+    fm = L.ap.fm
+    L.cmd(Command.ARM, 0.0)
+    L.cmd(Command.MISSION_START, 0.0)
+    assert L.run_until(lambda: L.sim.y[7] > 1.45, 40.0)  # cruising east at 1.5 m/s
+    x_switch = L.sim.y[0]
+    assert L.cmd(Command.SET_MODE, FlightMode.HOLD)[0] == Result.ACCEPTED
+    xs = []
+    for _ in range(60):  # 6 s
+        L.step(100)
+        xs.append(L.sim.y[0])
+    xs = np.array(xs)
+    assert xs[-1] > x_switch + 0.3  # it braked ahead, as a vehicle does
+    assert xs.max() - xs[-1] < 0.02, (xs.max(), xs[-1])  # and did not overshoot and come back
+    assert np.linalg.norm(L.sim.y[7:10]) < 0.02
