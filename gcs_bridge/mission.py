@@ -191,6 +191,7 @@ class MissionServer:
         self.items: list[RawItem] = []  # the mission in force, as uploaded
         self.current = 0
         self.upload: Upload | None = None
+        self.last_ack: tuple | None = None  # (partner, count, MISSION_ACK code, wall time) of the last upload
         self.upload_link = None
         self.pos_max_m = math.inf
         self.counters = {"uploads": 0, "downloads": 0, "refused_items": 0, "cancelled": 0}
@@ -266,6 +267,11 @@ class MissionServer:
 
     def on_item(self, link, m, partner) -> None:
         up = self.upload
+        last = self.last_ack
+        if up is None and last is not None and last[0] == partner and m.seq == last[1] - 1 \
+                and time.monotonic() - last[3] < 5.0:
+            # the last item again, after the end: the client missed the final MISSION_ACK (spec: resend it)
+            return self._ack(link, partner, last[2], getattr(m, "mission_type", 0))
         if up is None or up.partner != partner or up.committing or up.waiting or link is not self.upload_link:
             return  # not ours, not asked for yet, or a late resend after the end (the ACK answered it already)
         if getattr(m, "mission_type", 0) != A.MAV_MISSION_TYPE_MISSION:
@@ -309,14 +315,15 @@ class MissionServer:
         def done(result: int, text: str) -> None:
             if self.upload is up:
                 self._end_upload()
+            code = A.MAV_MISSION_ACCEPTED if result == 0 else A.MAV_MISSION_ERROR
             if result == 0:
                 self.items, self.current = list(items), 0
                 self.counters["uploads"] += 1
                 self.log.info("mission of %d items accepted (id %08x)", len(items), mid)
-                self._ack(link, partner, A.MAV_MISSION_ACCEPTED, mission_type)
             else:
                 self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
-                self._ack(link, partner, A.MAV_MISSION_ERROR, mission_type)
+            self._ack(link, partner, code, mission_type)
+            self.last_ack = (partner, len(items), code, time.monotonic()) if items else None
 
         self.commit(mid, len(items), done)
 

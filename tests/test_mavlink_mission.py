@@ -57,6 +57,9 @@ def test_upload_download_and_fly_a_mission(sitl):
     items = square(c, sysid)
     ack = c.upload(sysid, items)
     assert ack is not None and ack.type == A.MAV_MISSION_ACCEPTED, (ack, c.texts())
+    c.send(items[-1])  # as a client that missed the final ACK resends the last item: the ACK again
+    again = c.recv("MISSION_ACK", 3)
+    assert again is not None and again.type == A.MAV_MISSION_ACCEPTED
     got = c.download(sysid)
     assert [(g.command, g.x, g.y, g.z) for g in got] == [(i.command, i.x, i.y, i.z) for i in items]
     legacy = c.download(sysid, legacy=True)
