@@ -114,6 +114,7 @@ class MissionRunner:
         self.reached = -1  # last item reached
         self.reached_n = 0  # reach events so far (a repeat of the same seq is still an event)
         self.speed: float | None = None
+        self.last = -1  # the item after which the mission is complete (MISSION_START p2)
         self._phase = "enter"
         self._target: NDArray[np.float64] | None = None
         self._hold_until = math.inf
@@ -127,7 +128,7 @@ class MissionRunner:
         r, why = self.store.commit(mission_id, count)
         if r != Result.ACCEPTED:
             return r, why
-        self.current, self.reached, self.speed = 0, -1, None
+        self.current, self.reached, self.speed, self.last = 0, -1, None, len(self.items) - 1
         self.state = MissionState.NOT_STARTED if self.items else MissionState.NO_MISSION
         if fm.mode == FlightMode.MISSION:  # the mission changed under the vehicle: stop and hold
             fm.set_mode(FlightMode.HOLD)
@@ -142,6 +143,8 @@ class MissionRunner:
         if not 0 <= seq < len(self.items):
             return Result.DENIED, f"item {seq} outside 0..{len(self.items) - 1}"
         self.current = seq
+        if seq > self.last:  # past the end given to MISSION_START: fly on to the end
+            self.last = len(self.items) - 1
         if fm.mode == FlightMode.MISSION and fm.landed != LandedState.ON_GROUND:
             self.state = MissionState.ACTIVE
             self._phase = "enter"
@@ -150,8 +153,9 @@ class MissionRunner:
         fm._event(f"mission: next item {seq}")
         return Result.ACCEPTED, ""
 
-    def start(self, fm: FlightManager, first: float = math.nan) -> tuple[Result, str]:
-        """Enter MISSION mode (fm.set_mode(MISSION) and MISSION_START come here)."""
+    def start(self, fm: FlightManager, first: float = math.nan, last: float = math.nan) -> tuple[Result, str]:
+        """Enter MISSION mode (fm.set_mode(MISSION) and MISSION_START come here). ``last``: the
+        mission is complete after that item (MISSION_START's p2; NaN: the whole mission)."""
         if not self.items:
             return Result.DENIED, "mission refused: no mission uploaded"
         if not fm.armed:
@@ -162,6 +166,9 @@ class MissionRunner:
             self.current = int(first)
         elif self.state == MissionState.COMPLETE:
             self.current = 0
+        if math.isfinite(last) and not self.current <= int(last) < len(self.items):
+            return Result.DENIED, f"mission refused: last item {int(last)} outside {self.current}..{len(self.items) - 1}"
+        self.last = int(last) if math.isfinite(last) else len(self.items) - 1
         self.state = MissionState.ACTIVE
         if fm.mode == FlightMode.IDLE:  # on the ground: take off first (unless the item is a takeoff)
             item = self.items[self.current]
@@ -184,7 +191,7 @@ class MissionRunner:
         self._phase = "hold"
 
     def _advance(self, fm: FlightManager) -> None:
-        if self.current + 1 >= len(self.items):
+        if self.current + 1 >= len(self.items) or self.current >= self.last:
             self.state = MissionState.COMPLETE
             self._phase = "done"
             fm._event("mission complete: hold")

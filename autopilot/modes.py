@@ -162,9 +162,9 @@ class FlightManager:
                 return Result.DENIED, "mission current: no item"
             return self.mission.set_current(self, int(params[0]))
         if c == Command.MISSION_START:
-            if self.mode == FlightMode.MISSION and not math.isfinite(params[0]):
+            if self.mode == FlightMode.MISSION and not math.isfinite(params[0]) and not math.isfinite(params[1]):
                 return Result.ACCEPTED, ""
-            return self.mission.start(self, params[0])
+            return self.mission.start(self, params[0], params[1])
         return Result.UNSUPPORTED, f"{c.name} is not a flight command"
 
     def _arm(self, force: bool) -> tuple[Result, str]:

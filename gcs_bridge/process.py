@@ -767,7 +767,10 @@ class Bridge:
             self._request(Command.MISSION_CURRENT, [float(seq)], kind="callback", on_reply=done)
             return
         elif c == A.MAV_CMD_MISSION_START:
-            fwd = (Command.MISSION_START, [float(int(p[0])) if math.isfinite(p[0]) and p[0] >= 0 else math.nan])
+            # p1 first item, p2 last item; the common "0, 0" (QGroundControl, MAVProxy) is the whole mission
+            first = float(int(p[0])) if math.isfinite(p[0]) and p[0] >= 0 else math.nan
+            last = float(int(p[1])) if math.isfinite(p[1]) and p[1] > 0 and p[1] >= p[0] else math.nan
+            fwd = (Command.MISSION_START, [first, last])
         elif c == A.MAV_CMD_DO_REPOSITION:
             lat = p[4] * 1e-7 if is_int else p[4]
             lon = p[5] * 1e-7 if is_int else p[5]

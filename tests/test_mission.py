@@ -211,3 +211,28 @@ def test_hold_from_full_speed_brakes_to_a_stop_without_coming_back():
     assert xs[-1] > x_switch + 0.3  # it braked ahead, as a vehicle does
     assert xs.max() - xs[-1] < 0.02, (xs.max(), xs[-1])  # and did not overshoot and come back
     assert np.linalg.norm(L.sim.y[7:10]) < 0.02
+
+
+def test_mission_start_with_first_and_last_items():
+    L = Loop()
+    z = L.z0 + 1.0
+    pts = [(1.0, 0.0, z), (1.0, 1.0, z), (0.0, 1.0, z), (0.0, 0.0, z)]
+    L.upload([MissionItem(WP, p, accept_m=0.15) for p in pts])
+    fm = L.ap.fm
+    L.cmd(Command.ARM, 0.0)
+    assert L.cmd(Command.MISSION_START, 1.0, 5.0)[0] == Result.DENIED  # last beyond the mission
+    assert L.cmd(Command.MISSION_START, 1.0, 2.0) == (Result.ACCEPTED, "")
+    reached: list[int] = []
+    n = 0
+
+    def progress() -> bool:
+        nonlocal n
+        if fm.mission.reached_n != n:
+            n = fm.mission.reached_n
+            reached.append(fm.mission.reached)
+        return fm.mission.state == MissionState.COMPLETE
+
+    assert L.run_until(progress, 60.0)
+    assert reached == [1, 2]
+    L.step(2000)
+    assert np.linalg.norm(L.sim.y[0:3] - pts[2]) < 0.15 and fm.mode == FlightMode.MISSION

@@ -74,7 +74,7 @@ class Command(enum.IntEnum):
     REPOSITION = 10  # p0..p2: position x, y, z (world, NaN: keep), p3: yaw about E3 (NaN: keep)
     MISSION_SET = 11  # p0: mission id, p1: item count: replace the mission by the staged items (0: clear)
     MISSION_CURRENT = 12  # p0: the item to fly next
-    MISSION_START = 13  # p0: first item (NaN: the current one); then fly the mission (MISSION mode)
+    MISSION_START = 13  # p0: first item (NaN: the current one), p1: last item (NaN: all); MISSION mode
 
 
 class MissionAction(enum.IntEnum):
