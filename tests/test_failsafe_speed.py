@@ -77,6 +77,32 @@ def wait_mode(c: DevClient, clock: SimClock, mode: FlightMode, wall_s: float, ev
     return None
 
 
+class GcsHeartbeat:
+    """A ground station's HEARTBEAT every 0.1 s of wall time (well under the timeouts at any speed
+    here); call() sends one when due and remembers the simulated time of the last one."""
+
+    def __init__(self, c: DevClient, clock: SimClock) -> None:
+        self.c, self.clock, self.wall, self.sim = c, clock, 0.0, math.nan
+
+    def __call__(self) -> None:
+        if time.monotonic() - self.wall > 0.1:
+            self.c.send(self.c.mav.heartbeat_encode(A.MAV_TYPE_GCS, A.MAV_AUTOPILOT_INVALID, 0, 0, A.MAV_STATE_ACTIVE))
+            self.wall, self.sim = time.monotonic(), self.clock.t_sim
+
+
+def check_failsafe(c: DevClient, clock: SimClock, t_fs: float | None, t_last: float, timeout_s: float,
+                   text: str, log: str, what: str) -> None:
+    """The failsafe fired (t_fs) its timeout after the last message (t_last), in simulated time, said
+    so in a STATUSTEXT, and the run was fast enough for that to tell simulated from wall timers."""
+    assert t_fs is not None, log
+    dt = t_fs - t_last
+    assert timeout_s - 0.1 <= dt <= timeout_s + 0.6, dt
+    assert c.recv("STATUSTEXT", 5, cond=lambda m: text in m.text) is not None
+    assert clock.ratio() > 1.5, f"simulation ran at {clock.ratio():.2f}x: cannot tell simulated from wall timers"
+    print(f"{what}: failsafe {dt:.3f} s (simulated) after the last message; timeout {timeout_s} s; "
+          f"simulation at {clock.ratio():.2f}x real time")
+
+
 def take_off(c: DevClient, target: int, clock: SimClock, every) -> None:
     assert c.command(target, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
     ack = c.command(target, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 1.5)
@@ -88,13 +114,7 @@ def test_gcs_heartbeat_loss_returns_after_the_timeout_in_simulated_time(sitl):
     vid, target, timeout_s = 100, 101, 4.0
     _, ps, c = sitl(vid, speed="10", gcs_port=24650)  # c: a ground station on the GCS link
     clock = SimClock(c)
-    last = {"wall": 0.0, "sim": math.nan}
-
-    def beat():  # a GCS heartbeat every 0.1 s of wall time (well under the timeout at any speed here)
-        if time.monotonic() - last["wall"] > 0.1:
-            c.send(c.mav.heartbeat_encode(A.MAV_TYPE_GCS, A.MAV_AUTOPILOT_INVALID, 0, 0, A.MAV_STATE_ACTIVE))
-            last["wall"], last["sim"] = time.monotonic(), clock.t_sim
-
+    beat = GcsHeartbeat(c, clock)
     beat()
     set_param(c, target, "COM_DL_LOSS_T", timeout_s)
     take_off(c, target, clock, beat)
@@ -107,26 +127,15 @@ def test_gcs_heartbeat_loss_returns_after_the_timeout_in_simulated_time(sitl):
             break
     # silence: RETURN (COM_DL_ACT default 2) after the timeout, measured in simulated time
     t_fs = wait_mode(c, clock, FlightMode.RETURN, 30)
-    assert t_fs is not None, ps[2].log()[-2000:]
-    dt = t_fs - last["sim"]
-    assert timeout_s - 0.1 <= dt <= timeout_s + 0.6, dt
-    assert c.recv("STATUSTEXT", 5, cond=lambda m: "GCS link lost" in m.text) is not None
-    assert clock.ratio() > 1.5, f"simulation ran at {clock.ratio():.2f}x: cannot tell simulated from wall timers"
-    print(f"GCS loss: failsafe {dt:.3f} s (simulated) after the last heartbeat; timeout {timeout_s} s; "
-          f"simulation at {clock.ratio():.2f}x real time")
+    check_failsafe(c, clock, t_fs, beat.sim, timeout_s, "GCS link lost", ps[2].log()[-2000:], "GCS loss")
 
 
 def test_offboard_loss_lands_after_the_timeout_in_simulated_time(sitl):
     vid, target, timeout_s = 101, 102, 1.5
     _, ps, c = sitl(vid, speed="10", gcs_port=24651)
     clock = SimClock(c)
-    hb = {"wall": 0.0}
+    beat = GcsHeartbeat(c, clock)
     last = {"sim": math.nan, "t": -1.0}
-
-    def beat():
-        if time.monotonic() - hb["wall"] > 0.1:
-            c.send(c.mav.heartbeat_encode(A.MAV_TYPE_GCS, A.MAV_AUTOPILOT_INVALID, 0, 0, A.MAV_STATE_ACTIVE))
-            hb["wall"] = time.monotonic()
 
     def stream():  # a position setpoint every 0.1 s of simulated time (10 Hz), plus the heartbeat
         beat()
@@ -153,10 +162,4 @@ def test_offboard_loss_lands_after_the_timeout_in_simulated_time(sitl):
         if clock.poll(0.01) >= t_end:
             break
     t_fs = wait_mode(c, clock, FlightMode.LAND, 30, beat)  # setpoints stop; heartbeats go on
-    assert t_fs is not None, ps[0].log()[-2000:]
-    dt = t_fs - last["sim"]
-    assert timeout_s - 0.1 <= dt <= timeout_s + 0.6, dt
-    assert c.recv("STATUSTEXT", 5, cond=lambda m: "offboard lost" in m.text) is not None
-    assert clock.ratio() > 1.5, f"simulation ran at {clock.ratio():.2f}x: cannot tell simulated from wall timers"
-    print(f"offboard loss: failsafe {dt:.3f} s (simulated) after the last setpoint; timeout {timeout_s} s; "
-          f"simulation at {clock.ratio():.2f}x real time")
+    check_failsafe(c, clock, t_fs, last["sim"], timeout_s, "offboard lost", ps[0].log()[-2000:], "offboard loss")
