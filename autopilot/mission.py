@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common import so3
-from tricopter_common.messages import FlightMode, LandedState, MissionAction, MissionState, Result
+from tricopter_common.messages import FlightMode, LandedState, MissionAction, MissionState, Result, Severity
 
 if TYPE_CHECKING:  # the runner drives the flight manager's primitives
     from autopilot.modes import FlightManager
@@ -262,7 +262,7 @@ class MissionRunner:
             if math.isfinite(item.speed_m_s):  # NaN: no change; <= 0: back to the default
                 self.speed = item.speed_m_s if item.speed_m_s > 0 else None
             if self.speed is not None and self.speed > fm.p["REF_V_MAX"]:
-                fm._event(f"mission: speed {self.speed:g} m/s limited to REF_V_MAX")
+                fm._event(f"mission: speed {self.speed:g} m/s limited to REF_V_MAX", Severity.NOTICE)
                 self.speed = fm.p["REF_V_MAX"]
             self._reach(t, 0.0)
             self._advance(fm)
@@ -285,7 +285,7 @@ class MissionRunner:
             tgt[2] = x[2]
         why = fm._envelope(tgt)
         if why:
-            fm._event(f"mission item {self.current}: {why}: hold")
+            fm._event(f"mission item {self.current}: {why}: hold", Severity.WARNING)
             self.state = MissionState.PAUSED
             fm.set_mode(FlightMode.HOLD)
             return

@@ -23,7 +23,7 @@ from autopilot.mission import MissionRunner
 from autopilot.params import ParamStore
 from autopilot.reference import ReferenceLimits, SmoothReference, stop_distance
 from tricopter_common import so3
-from tricopter_common.messages import Command, FlightMode, LandedState, Result, SetpointMask
+from tricopter_common.messages import Command, FlightMode, LandedState, Result, SetpointMask, Severity
 
 log = logging.getLogger("autopilot.modes")
 
@@ -66,6 +66,7 @@ class FlightManager:
         self.landed = LandedState.ON_GROUND
         self.failsafe = 0
         self.text = ""
+        self.severity = Severity.INFO  # of text
         self.ref: SmoothReference | None = None
         self.trajectory = None  # object with sample(t) for TRAJECTORY
         self._t = 0.0
@@ -77,14 +78,15 @@ class FlightManager:
         self._armed_idle_since = 0.0
         self._land_xy: NDArray[np.float64] | None = None
         self.rejected_setpoints = 0
-        self.events: list[str] = []
+        self.events: list[tuple[str, Severity]] = []
         self.n_events = 0
         self.mission = MissionRunner()
 
     # --- helpers -------------------------------------------------------------------------------
-    def _event(self, msg: str) -> None:
+    def _event(self, msg: str, severity: Severity = Severity.INFO) -> None:
         self.text = msg[:63]
-        self.events.append(msg)
+        self.severity = severity
+        self.events.append((msg, severity))
         self.n_events += 1
         if len(self.events) > 200:  # the recent ones (the process sends each one on as it happens)
             del self.events[:100]
@@ -192,11 +194,11 @@ class FlightManager:
         self._do_disarm("disarmed" + (" (forced)" if force else ""))
         return Result.ACCEPTED, ""
 
-    def _do_disarm(self, why: str) -> None:
+    def _do_disarm(self, why: str, severity: Severity = Severity.INFO) -> None:
         self.armed = False
         self.mode = FlightMode.IDLE
         self.ref = None
-        self._event(why)
+        self._event(why, severity)
 
     def _takeoff(self, height: float) -> tuple[Result, str]:
         if not self.armed:
@@ -336,7 +338,7 @@ class FlightManager:
             why = f"attitude quaternion norm {float(np.linalg.norm(q_wb)):.4f} != 1"
         if why:
             self.rejected_setpoints += 1
-            self._event("setpoint rejected: " + why)
+            self._event("setpoint rejected: " + why, Severity.WARNING)
             return why
         if t - self._last_sp_t > 0.5:
             self._stream_start = t
@@ -355,7 +357,7 @@ class FlightManager:
                                     None if vf is None else vf.copy(), None if af is None else af.copy())
             except ValueError as exc:
                 self.rejected_setpoints += 1
-                self._event(f"setpoint rejected: {exc}")
+                self._event(f"setpoint rejected: {exc}", Severity.WARNING)
                 return str(exc)
         return ""
 
@@ -381,7 +383,7 @@ class FlightManager:
             return Output("fly", ref=tr.at(t) if hasattr(tr, "at") else tr.sample(t)[0])
         if m == FlightMode.IDLE or not self.armed:
             if self.armed and t - self._armed_idle_since > AUTO_DISARM_IDLE_S:
-                self._do_disarm(f"auto-disarmed: idle {AUTO_DISARM_IDLE_S:g} s without takeoff")
+                self._do_disarm(f"auto-disarmed: idle {AUTO_DISARM_IDLE_S:g} s without takeoff", Severity.NOTICE)
             self.landed = LandedState.ON_GROUND
             spin = self.spin_sign * self.p["IDLE_SPIN"] if self.armed else 0.0
             return Output("hold", spin_rad_s=spin)
@@ -401,7 +403,7 @@ class FlightManager:
         elif m == FlightMode.OFFBOARD:
             if t - self._last_sp_t > self.p["COM_OF_LOSS_T"]:
                 act = int(self.p["COM_OBL_ACT"])
-                self._event(f"offboard lost ({t - self._last_sp_t:.2f} s without setpoints)")
+                self._event(f"offboard lost ({t - self._last_sp_t:.2f} s without setpoints)", Severity.CRITICAL)
                 if act == 1:
                     self._land()
                 elif act == 2:
@@ -445,9 +447,9 @@ class FlightManager:
         """A failsafe outside this object's knowledge (state loss): disarm, say why."""
         self.failsafe = code
         if self.armed:
-            self._do_disarm(f"failsafe: {reason}: disarmed")
+            self._do_disarm(f"failsafe: {reason}: disarmed", Severity.CRITICAL)
         else:
-            self._event(f"failsafe: {reason}")
+            self._event(f"failsafe: {reason}", Severity.CRITICAL)
 
     def clear_failsafe(self) -> None:
         if self.failsafe:

@@ -183,11 +183,11 @@ def main(argv: list[str] | None = None) -> int:
         fm = ap.fm
         new = min(fm.n_events - events_sent, len(fm.events))
         events_sent = fm.n_events
-        for text in fm.events[len(fm.events) - new:-1]:
-            _publish_status(t_ns, text)
-        _publish_status(t_ns, fm.text)
+        for text, severity in fm.events[len(fm.events) - new:-1]:
+            _publish_status(t_ns, text, severity)
+        _publish_status(t_ns, fm.text, fm.severity)
 
-    def _publish_status(t_ns: int, text: str) -> None:
+    def _publish_status(t_ns: int, text: str, severity: msg.Severity) -> None:
         fm = ap.fm
         ref = fm.ref.sample(ap.t) if fm.ref is not None else None
         lu = loop_us[:min(n_loop, loop_us.size)] if n_loop else np.zeros(1)
@@ -201,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
             "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
+            "kernels": int(msg.Kernels.HOLD | msg.Kernels.FLIGHT), "severity": int(severity),
         }, seq=max(last_seq, 0), t_ns=t_ns, vehicle=vid))
 
     def handle_event(kind: str, b: bytes, apply: bool = True) -> None:
@@ -260,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             except msg.MessageError as exc:
                 drops.drop(topics.SETPOINT.name, exc)
                 ap.fm.rejected_setpoints += 1
-                ap.fm.text = f"setpoint rejected: {exc}"[:63]
+                ap.fm.text, ap.fm.severity = f"setpoint rejected: {exc}"[:63], msg.Severity.WARNING
                 publish_status(int(ap.t * 1e9))
                 return
             if ap.y is None:

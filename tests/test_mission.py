@@ -125,7 +125,7 @@ def test_mission_from_the_ground_four_waypoints_then_land():
     assert fm.mission.state == MissionState.COMPLETE
     assert fm.landed == LandedState.ON_GROUND and fm.mode == FlightMode.IDLE
     assert abs(L.sim.y[2] - L.z0) < 0.05 and np.linalg.norm(L.sim.y[0:2]) < 0.3
-    assert any("mission: takeoff" in e for e in fm.events)
+    assert any("mission: takeoff" in e for e, _ in fm.events)
 
 
 def test_pause_resume_set_current_and_the_heading_item():
@@ -176,7 +176,7 @@ def test_new_mission_while_flying_one_holds():
     L.step(500)
     L.upload([MissionItem(WP, (0.0, 3.0, z))], mission_id=2)
     assert fm.mode == FlightMode.HOLD and fm.mission.state == MissionState.NOT_STARTED
-    assert any("mission changed" in e for e in fm.events)
+    assert any("mission changed" in e for e, _ in fm.events)
 
 
 def test_return_item_ends_the_mission_in_return_mode():

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 MAGIC = 0x5443  # "TC"
-VERSION = 2  # 2: mission fields in STATUS, MISSION_ITEM
+VERSION = 3  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS
 
 
 class ParamType(enum.IntEnum):
@@ -38,6 +38,7 @@ class Kind(enum.IntEnum):
     PLANT_STATUS = 7
     PARAM = 8
     MISSION_ITEM = 9
+    LINK_STATUS = 10
 
 
 HEADER = np.dtype([("magic", "<u2"), ("version", "u1"), ("kind", "u1"), ("vehicle", "<u2"),
@@ -50,6 +51,14 @@ class PlantMode(enum.IntEnum):
     FREE_RUN = 1  # lockstep lost: time runs on, rotors stopped
     PACED = 2
     ACTUATOR_TIMEOUT = 3  # paced and no command within the timeout: rotors stopped
+    BOOTING = 4  # loading (or compiling) its kernels; time has not started
+
+
+class Kernels(enum.IntFlag):
+    """Which of the autopilot's JIT kernel sets are loaded (STATUS ``kernels``)."""
+
+    HOLD = 1  # what answers states on the ground: the vehicle can arm
+    FLIGHT = 2  # pose control and the reference planner: the vehicle can take off
 
 
 class SetpointMask(enum.IntFlag):
@@ -96,6 +105,19 @@ class MissionState(enum.IntEnum):
     ACTIVE = 3
     PAUSED = 4
     COMPLETE = 5
+
+
+class Severity(enum.IntEnum):
+    """How much a status text matters; same values as MAVLink's MAV_SEVERITY."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
 
 
 class Result(enum.IntEnum):
@@ -146,16 +168,24 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            ("state_age_s", "<f8"), ("dropped", "<u4"), ("rejected_setpoints", "<u4"),
                            ("mission_id", "<u4"), ("mission_count", "<u2"), ("mission_seq", "<i2"),
                            ("mission_reached", "<i2"), ("mission_reached_n", "<u2"), ("mission_state", "u1"),
-                           ("pad", "u1", (7,)), ("text", "S64")]),
+                           # kernels: Kernels flags, kernels_done of kernels_total JIT kernels loaded (or
+                           # compiled) so far; severity: the Severity of text
+                           ("kernels", "u1"), ("severity", "u1"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
+                           ("pad", "u1"), ("text", "S64")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
-                                 ("timeouts", "<u4"), ("pad2", "u1", (4,)), ("speed", "<f8"),
-                                 ("rtf", "<f8"), ("text", "S64")]),
+                                 ("timeouts", "<u4"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
+                                 ("speed", "<f8"), ("rtf", "<f8"), ("text", "S64")]),
     Kind.PARAM: np.dtype([("index", "<u2"), ("count", "<u2"), ("ptype", "u1"), ("pad", "u1", (3,)), ("value", "<f8"),
                           ("min", "<f8"), ("max", "<f8"), ("name", "S16")]),
     # one item of a mission being uploaded; staged by (mission_id, seq) until a MISSION_SET command
     Kind.MISSION_ITEM: np.dtype([("mission_id", "<u4"), ("seq", "<u2"), ("count", "<u2"), ("action", "u1"),
                                  ("autocontinue", "u1"), ("pad", "u1", (6,)), ("x_w", "<f8", (3,)),
                                  ("yaw_rad", "<f8"), ("hold_s", "<f8"), ("accept_m", "<f8"), ("speed_m_s", "<f8")]),
+    # the bridge's MAVLink links, for the autopilot's data-link failsafe and the launcher; the header's
+    # t_ns is the bridge's simulated time when it was made
+    Kind.LINK_STATUS: np.dtype([("ready", "u1"), ("gcs_heard", "u1"), ("pad", "u1", (2,)), ("peers", "<u2"),
+                                ("peers_dropped", "<u2"), ("errors_comm", "<u4"), ("pad2", "u1", (4,)),
+                                ("gcs_hb_age_s", "<f8")]),
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.

@@ -33,9 +33,10 @@ REPLY = Topic("reply", Kind.REPLY, "autopilot", "bridge, CLI, tests", "one per c
 STATUS = Topic("status", Kind.STATUS, "autopilot", "bridge, plant, tools", "10 Hz and on change")
 PARAM = Topic("param", Kind.PARAM, "autopilot", "bridge, tools", "on PARAM_GET/SET/LIST")
 MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload (then a MISSION_SET command)")
-PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, tools", "2 Hz and on change")
+PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
+LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 
-TOPICS = (STATE, ACTUATOR, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION, PLANT_STATUS)
+TOPICS = (STATE, ACTUATOR, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK)
 TELEMETRY_DECIMATION = 20
 
 
