@@ -11,16 +11,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from tricopter_common import vec3 as v3
+from tricopter_common.jit import kernel
 
 # A desired thrust below this [N] has no direction: keep the VA where it points (eq. (12) needs
 # ||F|| != 0; the paper relies on gravity for that).
 F_MIN_N = 1e-9
 
 
-@njit(cache=True, nogil=True)
+@kernel("(V3, V3, V3, f8, V3, V3)")
 def allocate(A1, A2, A3, b_T, w_top, w_bot):
     """(8): the minimum-norm thrusts (F_1, F_2, F_3) (base frame) with A F = w."""
     K = np.empty((6, 6))
@@ -50,7 +50,7 @@ def allocate(A1, A2, A3, b_T, w_top, w_bot):
     return F1, F2, F3
 
 
-@njit(cache=True, nogil=True)
+@kernel("(V3, f8, f8, V3)")
 def va_command(F, b_F, spin_sign, q_fallback):
     """(11)-(12): pointing q_i,d = F/||F|| and spin w_i,d = sign sqrt(||F|| / b_F)."""
     n = v3.norm(F)

@@ -7,9 +7,11 @@ are the total gains K_Q = k_R + c_2 k_Q and K_omega = k_omega + k_Omega, and c_x
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -72,12 +74,21 @@ class ControllerKernel(NamedTuple):
 
 
 def pack_controller(model: VehicleParams, gains: ControllerGains) -> ControllerKernel:
+    """The kernels' copy: floats and writable C-contiguous arrays, so every model and set of gains
+    packs to the same numba type (:func:`kernel_type`)."""
+    f, a = float, functools.partial(np.array, dtype=float)  # a: a writable copy
     return ControllerKernel(
-        model.m_b, model.m_p, model.d, model.b_F, model.b_T, model.g, float(model.spin_sign),
-        np.ascontiguousarray(model.J), np.ascontiguousarray(model.J_p), np.linalg.inv(model.J_p),
-        np.ascontiguousarray(model.b_p), np.array(gains.K_Q), np.array(gains.K_omega), gains.k_x,
-        gains.k_v, gains.c_x, gains.gamma, gains.Lambda, gains.eta, gains.spin_filter_tau_s,
+        f(model.m_b), f(model.m_p), f(model.d), f(model.b_F), f(model.b_T), f(model.g), f(model.spin_sign),
+        a(model.J), a(model.J_p), np.linalg.inv(model.J_p), a(model.b_p), a(gains.K_Q), a(gains.K_omega),
+        f(gains.k_x), f(gains.k_v), f(gains.c_x), f(gains.gamma), f(gains.Lambda), f(gains.eta),
+        f(gains.spin_filter_tau_s),
     )
+
+
+@functools.cache
+def kernel_type() -> numba.types.Type:
+    """The numba type of a ControllerKernel (the kernels' signatures)."""
+    return numba.typeof(pack_controller(paper_vehicle(), ControllerGains()))
 
 
 def paper_controller_model() -> VehicleParams:

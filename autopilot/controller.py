@@ -15,13 +15,13 @@ around it (inputs in, commands out, no clock or transport).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from autopilot.allocation import allocate, va_command
-from autopilot.config import ControllerGains, ControllerKernel, pack_controller
+from autopilot.config import ControllerGains, ControllerKernel, kernel_type, pack_controller
 from autopilot.pose import attitude_errors, h_base, h_va, reference_accelerations
-from autopilot.vectoring import va_alpha, vectoring_torque
+from autopilot.vectoring import va_alpha, va_hold_step, vectoring_torque
+from tricopter_common import jit
 from tricopter_common import vec3 as v3
 from tricopter_common.params import VehicleParams
 
@@ -35,38 +35,32 @@ AUX_SIZE = 23
 from autopilot.trajectories import REF_SIZE  # noqa: E402,F401  (one definition)
 
 
-@njit(cache=True, nogil=True)
-def _r3(a, o):
-    return (a[o], a[o + 1], a[o + 2])
-
-
-@njit(cache=True, nogil=True)
+@jit.kernel("(f8[::1], f8[::1], C, f8[::1], f8, f8[::1], f8[::1])", types={"C": kernel_type}, entry=True)
 def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
     """One controller update: state y (34), reference ref (19) -> VA torques u (9) in place."""
-    x = _r3(y, 0)
-    Q = v3.quat_to_rot((y[3], y[4], y[5], y[6]))
-    v = _r3(y, 7)
-    w = _r3(y, 10)
-    Qd = v3.quat_to_rot((ref[9], ref[10], ref[11], ref[12]))
-    wd = _r3(ref, 13)
+    x = v3.at3(y, 0)
+    Q = v3.quat_to_rot(v3.at4(y, 3))
+    v = v3.at3(y, 7)
+    w = v3.at3(y, 10)
+    Qd = v3.quat_to_rot(v3.at4(ref, 9))
+    wd = v3.at3(ref, 13)
     eQ, ew, psi, E = attitude_errors(Q, Qd, w, wd)  # (6)-(7)
-    ex = v3.sub(x, _r3(ref, 0))
-    ev = v3.sub(v, _r3(ref, 3))
-    vr, wr = reference_accelerations(ex, ev, _r3(ref, 6), eQ, ew, C)  # (9)
+    ex = v3.sub(x, v3.at3(ref, 0))
+    ev = v3.sub(v, v3.at3(ref, 3))
+    vr, wr = reference_accelerations(ex, ev, v3.at3(ref, 6), eQ, ew, C)  # (9)
     J = v3.m3(C.J)
     Jp = v3.m3(C.J_p)
     p = (0.0, 0.0, C.d)
     Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))  # Q^T g_p
-    H = h_base(w, E, wd, _r3(ref, 16), J)  # (10)
-    Qis = (v3.quat_to_rot((y[13], y[14], y[15], y[16])), v3.quat_to_rot((y[20], y[21], y[22], y[23])),
-           v3.quat_to_rot((y[27], y[28], y[29], y[30])))
-    wis = (_r3(y, 17), _r3(y, 24), _r3(y, 31))
+    H = h_base(w, E, wd, v3.at3(ref, 16), J)  # (10)
+    Qis = (v3.quat_to_rot(v3.at4(y, 13)), v3.quat_to_rot(v3.at4(y, 20)), v3.quat_to_rot(v3.at4(y, 27)))
+    wis = (v3.at3(y, 17), v3.at3(y, 24), v3.at3(y, 31))
     A1 = v3.add(v3.mv(Qis[0], p), (C.b_p[0, 0], C.b_p[0, 1], C.b_p[0, 2]))
     A2 = v3.add(v3.mv(Qis[1], p), (C.b_p[1, 0], C.b_p[1, 1], C.b_p[1, 2]))
     A3 = v3.add(v3.mv(Qis[2], p), (C.b_p[2, 0], C.b_p[2, 1], C.b_p[2, 2]))
     As = (A1, A2, A3)
     for i in range(3):
-        alpha = va_alpha(Qis[i], wis[i], w, _r3(mem, MEM_BWD + 3 * i), _r3(mem, MEM_BWD_DOT + 3 * i))
+        alpha = va_alpha(Qis[i], wis[i], w, v3.at3(mem, MEM_BWD + 3 * i), v3.at3(mem, MEM_BWD_DOT + 3 * i))
         H = v3.add(H, h_va(Qis[i], wis[i], alpha, As[i], Qt_gp, Jp))
     # (8): w = [Q^T (m_b v_r' - g_S); w_r' - H], g_S = -(m_b + 3 m_p) g E3
     m_tot = C.m_b + 3.0 * C.m_p
@@ -77,7 +71,7 @@ def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
     vr_b = v3.mtv(Q, vr)
     for i in range(3):
         F = Fs[i]
-        qfb = v3.col(Qis[i], 2) if first else _r3(mem, MEM_QD + 3 * i)
+        qfb = v3.col(Qis[i], 2) if first else v3.at3(mem, MEM_QD + 3 * i)
         qd, wdi = va_command(F, C.b_F, C.spin_sign, qfb)  # (11)-(12)
         # spin-command rate: backward difference through a first-order low-pass
         if first:
@@ -130,16 +124,12 @@ class TricopterController:
     def reset(self) -> None:
         self.mem[:] = 0.0
 
-    def warm_up(self) -> None:
-        """Compile (or load from the JIT cache) the kernels now, leaving the memory reset."""
-        y = np.zeros(34)
-        for o in (3, 13, 20, 27):
-            y[o] = 1.0
-        ref = np.zeros(19)
-        ref[9] = 1.0
-        self.update(y, ref)
-        self.hold_vas(y, 0.0)
-        self.reset()
+    @staticmethod
+    def warm_up() -> None:
+        """Load (or compile) every controller kernel now (autopilot/kernels.py)."""
+        from autopilot.kernels import ALL
+
+        jit.load(ALL)
 
     def set_gains(self, gains: ControllerGains) -> None:
         self.gains = gains
@@ -157,25 +147,3 @@ class TricopterController:
         va_hold_step(y, self.kernel, spin_rad_s, self.u)
         return self.u
 
-
-@njit(cache=True, nogil=True)
-def va_hold_step(y, C: ControllerKernel, spin, u):
-    """Vectoring only, for the ground: every VA points along the body's +e3 and spins at `spin`
-    (rad/s, signed; 0 brakes the propellers). Used while disarmed (gimbals hold, rotors stopped)
-    and armed idle (rotors at idle speed); no pose control."""
-    Q = v3.quat_to_rot((y[3], y[4], y[5], y[6]))
-    w = _r3(y, 10)
-    Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))
-    p = (0.0, 0.0, C.d)
-    qd = (0.0, 0.0, 1.0)
-    bwd = v3.scale(spin, qd)
-    for i in range(3):
-        o = 13 + 7 * i
-        Qi = v3.quat_to_rot((y[o], y[o + 1], y[o + 2], y[o + 3]))
-        wi = _r3(y, o + 4)
-        bp = (C.b_p[i, 0], C.b_p[i, 1], C.b_p[i, 2])
-        a_hat = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))
-        ui, _ = vectoring_torque(Qi, wi, w, qd, bwd, (0.0, 0.0, 0.0), a_hat, Qt_gp, C)
-        u[3 * i] = ui[0]
-        u[3 * i + 1] = ui[1]
-        u[3 * i + 2] = ui[2]

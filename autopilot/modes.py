@@ -6,8 +6,8 @@ controllers should do (hold the VAs on the ground, or fly a reference). No clock
 Modes (messages.FlightMode): IDLE (on the ground; disarmed: gimbals hold, rotors stopped; armed:
 rotors at idle), TAKEOFF, HOLD, OFFBOARD, LAND, RETURN, MISSION (autopilot/mission.py), TRAJECTORY
 (a scripted reference). As in
-PX4: offboard is entered only after setpoints arrived at >= 2 Hz for 1 s, and when they stop for
-COM_OF_LOSS_T the vehicle holds (or lands / returns, COM_OBL_ACT).
+PX4: offboard is entered only after setpoints arrived at >= 2 Hz for 1 s; when they stop, the
+offboard-loss failsafe (autopilot/failsafe.py) applies COM_OBL_ACT through :meth:`apply_failsafe`.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.failsafe import Action, Decision, escalates
 from autopilot.mission import MissionRunner
 from autopilot.params import ParamStore
 from autopilot.reference import ReferenceLimits, SmoothReference, stop_distance
@@ -64,7 +65,6 @@ class FlightManager:
         self.mode = FlightMode.IDLE
         self.armed = False
         self.landed = LandedState.ON_GROUND
-        self.failsafe = 0
         self.text = ""
         self.severity = Severity.INFO  # of text
         self.ref: SmoothReference | None = None
@@ -91,6 +91,10 @@ class FlightManager:
         if len(self.events) > 200:  # the recent ones (the process sends each one on as it happens)
             del self.events[:100]
         log.info(msg)
+
+    def event(self, msg: str, severity: Severity = Severity.INFO) -> None:
+        """Report something that happened (the status text; logged)."""
+        self._event(msg, severity)
 
     def limits(self, v_max: float | None = None) -> ReferenceLimits:
         p = self.p
@@ -367,7 +371,11 @@ class FlightManager:
             return False
         lx, lR, lv, la = last
         xt, Rt = self.ref.target
-        same = lambda a, b: (a is None and b is None) or (a is not None and b is not None and np.allclose(a, b, atol=1e-9, rtol=0))
+
+        def same(a, b) -> bool:
+            return (a is None and b is None) or (a is not None and b is not None
+                                                 and np.allclose(a, b, atol=1e-9, rtol=0))
+
         return (np.allclose(x, lx, atol=1e-9, rtol=0) and np.allclose(R, lR, atol=1e-9, rtol=0) and same(vf, lv)
                 and same(af, la) and np.allclose(xt, lx, atol=1e-6, rtol=0))
 
@@ -400,17 +408,6 @@ class FlightManager:
                 self._event("takeoff complete: hold")
             elif y[2] - self.home[2] - self.rest_height > 0.1:
                 self.landed = LandedState.TAKEOFF
-        elif m == FlightMode.OFFBOARD:
-            if t - self._last_sp_t > self.p["COM_OF_LOSS_T"]:
-                act = int(self.p["COM_OBL_ACT"])
-                self._event(f"offboard lost ({t - self._last_sp_t:.2f} s without setpoints)", Severity.CRITICAL)
-                if act == 1:
-                    self._land()
-                elif act == 2:
-                    self._return()
-                else:
-                    self.set_mode(FlightMode.HOLD)
-                ref = self.ref.sample(t)
         elif m == FlightMode.RETURN:
             if self.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.3:
                 self._land()
@@ -443,15 +440,19 @@ class FlightManager:
             self._on_ground_since = None
         return ref
 
-    def fail(self, reason: str, code: int = 1) -> None:
-        """A failsafe outside this object's knowledge (state loss): disarm, say why."""
-        self.failsafe = code
-        if self.armed:
-            self._do_disarm(f"failsafe: {reason}: disarmed", Severity.CRITICAL)
-        else:
-            self._event(f"failsafe: {reason}", Severity.CRITICAL)
+    def apply_failsafe(self, d: Decision) -> None:
+        """Take a failsafe's action (autopilot/failsafe.py), unless the vehicle already does as much."""
+        if not escalates(d.action, self.mode, self.armed):
+            doing = f": already {self.mode.name.lower()}" if self.armed else ""
+            self._event(f"failsafe: {d.text}{doing}", Severity.CRITICAL)
+            return
+        if d.action == Action.DISARM:
+            self._do_disarm(f"failsafe: {d.text}", Severity.CRITICAL)
+            return
+        self._event(f"failsafe: {d.text}", Severity.CRITICAL)
+        {Action.HOLD: lambda: self.set_mode(FlightMode.HOLD), Action.LAND: self._land,
+         Action.RETURN: self._return}[d.action]()
 
-    def clear_failsafe(self) -> None:
-        if self.failsafe:
-            self.failsafe = 0
-            self._event("failsafe cleared")
+    def setpoint_age(self, t: float) -> float | None:
+        """Simulated seconds since the last offboard setpoint (None: none yet)."""
+        return t - self._last_sp_t if math.isfinite(self._last_sp_t) else None

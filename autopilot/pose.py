@@ -7,16 +7,16 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
+from autopilot.config import kernel_type
 from tricopter_common import vec3 as v3
+from tricopter_common.jit import kernel
 
 # Below this, 1 + tr(Q_d^T Q) is treated as 0: the antipodal case of paper-notes E9, where
 # e_Q is 0/0. There e_Q = 0 (the paper's unstable equilibrium), never NaN.
 ANTIPODE_EPS = 1e-12
 
 
-@njit(cache=True, nogil=True)
+@kernel("(M3, M3, V3, V3)")
 def attitude_errors(Q, Qd, w_b, wd_b):
     """(6)-(7) and (A1): returns e_Q, e_omega, Psi, E = Q_d^T Q.
 
@@ -31,7 +31,7 @@ def attitude_errors(Q, Qd, w_b, wd_b):
     return eQ, ew, psi, E
 
 
-@njit(cache=True, nogil=True)
+@kernel("(V3, V3, V3, V3, V3, C)", types={"C": kernel_type})
 def reference_accelerations(ex, ev, ad, eQ, ew, C):
     """(9): v_r' = v_d' - k_v e_v - c_x k_x e_x;  w_r' = -K_omega e_omega - K_Q e_Q (torque level)."""
     kx = C.c_x * C.k_x
@@ -42,7 +42,7 @@ def reference_accelerations(ex, ev, ad, eQ, ew, C):
     return vr, wr
 
 
-@njit(cache=True, nogil=True)
+@kernel("(V3, M3, V3, V3, M3)")
 def h_base(w_b, E, wd_b, wd_dot_b, J):
     """Base part of (10): J b_w x b_w + J (S(b_w) Q^T Q_d b_w_d - Q^T Q_d b_w_d')."""
     Jw = v3.mv(J, w_b)
@@ -50,7 +50,7 @@ def h_base(w_b, E, wd_b, wd_dot_b, J):
     return v3.add(v3.cross(Jw, w_b), v3.mv(J, ff))
 
 
-@njit(cache=True, nogil=True)
+@kernel("(M3, V3, V3, V3, V3, M3)")
 def h_va(Qi, wi, alpha_i, A_i, Qt_gp, Jp):
     """VA i's part of (10), reconstructed (docs/model.md "H"):
     Q_i (-J_p m_alpha_i - m_w_i x J_p m_w_i) + A_i x Q^T g_p."""

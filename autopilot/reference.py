@@ -84,10 +84,10 @@ last :meth:`~SmoothReference.set_target` (or :meth:`~SmoothReference.reset`) are
 :meth:`~SmoothReference.sample` and in :meth:`~SmoothReference.set_target` alike.
 
 Cost (bench/reference_speed.py, 2-core Xeon): the planner, its checks and the sampling are numba
-kernels with explicit signatures (``cache=True``), compiled, or loaded from the JIT cache, when the
-module is imported (~8 s the first time, ~0.3 s from the cache). A replan costs about 0.3 ms from
-rest and about 1 ms mid-flight (median; p99 within ~3 ms), :meth:`~SmoothReference.sample` ~1 us;
-a re-sent target under 0.1 ms. :func:`warm_up` runs them all once (e.g. at process start-up).
+kernels with explicit signatures (tricopter_common/jit.py), compiled, or loaded from the JIT cache,
+by ``jit.load`` (the first SmoothReference does it; ~14 s the first time, ~0.5 s from the cache).
+A replan costs about 0.3 ms from rest and about 1 ms mid-flight (median; p99 within ~3 ms),
+:meth:`~SmoothReference.sample` ~1 us; a re-sent target under 0.1 ms. :func:`warm_up` runs them all once (e.g. at process start-up).
 """
 
 from __future__ import annotations
@@ -96,13 +96,11 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
 from numpy.polynomial import polynomial as npoly
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from autopilot.trajectories import REF_SIZE
-from tricopter_common import so3
+from tricopter_common import jit, so3
 from tricopter_common.vec3 import add, cross, dot, norm, scale, sub
 
 Array = NDArray[np.float64]
@@ -119,19 +117,14 @@ _SEPTIC_V, _SEPTIC_A, _SEPTIC_J = 35.0 / 16.0, 7.5132, 52.5  # rest-to-rest sept
 _SAME_POS_M = 1e-9       # a re-sent target within this (and _SAME_ROT_RAD) keeps the current plan
 _SAME_ROT_RAD = 1e-9
 
-# numpy's floating-point semantics (inf / nan instead of ZeroDivisionError): overflowing
-# candidates are infeasible, as with np.errstate(ignore) before.
-_JIT = dict(cache=True, nogil=True, error_model="numpy")
-
 
 def _kernel(sig: str, entry: bool = False):
-    """njit with one explicit signature (compiled, or loaded from the cache, at import): one
-    specialisation per kernel, whatever the literal arguments of the calls (with lazy typing, every
-    literal int argument would compile its own copy of the kernel and of all it calls). Only the
-    entry points get the Python wrapper (it costs compile time): the others can only be called from
-    kernels (from Python, the call would crash the interpreter)."""
-    sig = sig.replace("V3", "UniTuple(f8, 3)").replace("B1", "f8[::1]")
-    return njit(sig, no_cpython_wrapper=not entry, no_cfunc_wrapper=True, **_JIT)
+    """A kernel (tricopter_common/jit.py) with numpy's floating-point semantics (inf / nan instead
+    of ZeroDivisionError: overflowing candidates are infeasible); V3 a 3-tuple, B1 a plan block
+    (f8[::1]). One specialisation per kernel: with lazy typing, every literal int
+    argument of the calls would compile its own copy of the kernel and of all it calls. Only the
+    entry points are callable from Python."""
+    return jit.kernel(sig.replace("B1", "f8[::1]"), entry=entry, error_model="numpy")
 
 
 # --- limits --------------------------------------------------------------------------------------
@@ -1214,9 +1207,8 @@ def stop_distance(speed_m_s: float, limits: ReferenceLimits) -> float:
 
 
 def warm_up() -> None:
-    """Run every kernel once (they are compiled, or loaded from the JIT cache, when the module is
-    imported), e.g. at process start-up, so that the first plans in the control loop do not pay
-    for first-touch costs."""
+    """Load the kernels (tricopter_common/jit.py) and run every one once, so that the first plans in
+    the control loop do not pay for first-touch costs."""
     ref = SmoothReference(ReferenceLimits(), 0.0, np.zeros(3), np.eye(3))
     ref.set_target(0.0, [1.0, 0.0, 0.0], so3.rot_x(2.0))
     ref.set_target(0.3, [0.0, 1.0, 0.0], so3.rot_y(1.0) @ so3.rot_z(2.0))  # mid-ramp, curved path
@@ -1259,6 +1251,8 @@ def _rotation(R: ArrayLike, name: str) -> tuple[Array, Array]:
         raise ValueError(f"{name} must be a finite 3x3 rotation matrix")
     if so3.orthonormality_error(a) > _ROT_TOL or abs(np.linalg.det(a) - 1.0) > _ROT_TOL:
         raise ValueError(f"{name} is not a rotation (orthonormal with det 1, tolerance {_ROT_TOL:g})")
+    from scipy.spatial.transform import Rotation  # imported on first use (a slow import; see so3)
+
     rot = Rotation.from_matrix(a)
     q = so3.from_scipy(rot.as_quat())
     return rot.as_matrix(), (-q if q[0] < 0.0 else q)
@@ -1271,6 +1265,7 @@ class SmoothReference:
     """Setpoint steps -> C^3 pose references within :class:`ReferenceLimits` (see module docstring)."""
 
     def __init__(self, limits: ReferenceLimits, t: float, x: ArrayLike, R_wb: ArrayLike):
+        jit.load(("tricopter_common.vec3", __name__))  # a no-op once loaded
         self.limits = limits
         self.reset(t, x, R_wb)
 

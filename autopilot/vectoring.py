@@ -7,12 +7,12 @@ Docs: docs/model.md "Vectoring controller".
 
 from __future__ import annotations
 
-from numba import njit
-
+from autopilot.config import ControllerKernel, kernel_type
 from tricopter_common import vec3 as v3
+from tricopter_common.jit import kernel
 
 
-@njit(cache=True, nogil=True)
+@kernel("(M3, V3, V3, V3, V3)")
 def va_alpha(Qi, wi, w_b, bwd, bwd_dot):
     """(18b) with E1: m_alpha_i = Q_i^T b_w_d' - S(m_w_i) Q_i^T b_w_d + Q_i^T (b_w x b_w_d).
 
@@ -22,7 +22,7 @@ def va_alpha(Qi, wi, w_b, bwd, bwd_dot):
                   v3.mtv(Qi, v3.cross(w_b, bwd)))
 
 
-@njit(cache=True, nogil=True)
+@kernel("(M3, V3, V3, V3, V3, V3, V3, V3, C)", types={"C": kernel_type})
 def vectoring_torque(Qi, wi, w_b, qd, bwd, bwd_dot, a_hat_b, Qt_gp, C):
     """^m u_i of (18a) for VA i.
 
@@ -52,3 +52,26 @@ def vectoring_torque(Qi, wi, w_b, qd, bwd, bwd_dot, a_hat_b, Qt_gp, C):
     inner = v3.sub(v3.scale(C.eta, v3.sub(alpha, f)),
                    v3.add(v3.add(v3.scale(psi_dot, eq), v3.scale(lp, eq_dot)), v3.scale(C.gamma, S)))
     return v3.scale(1.0 / C.eta, v3.mv(Jp, inner)), psi
+
+
+@kernel("(f8[::1], C, f8, f8[::1])", types={"C": kernel_type}, entry=True)
+def va_hold_step(y, C: ControllerKernel, spin, u):
+    """Vectoring only, for the ground: every VA points along the body's +e3 and spins at `spin`
+    (rad/s, signed; 0 brakes the propellers). Used while disarmed (gimbals hold, rotors stopped)
+    and armed idle (rotors at idle speed); no pose control."""
+    Q = v3.quat_to_rot(v3.at4(y, 3))
+    w = v3.at3(y, 10)
+    Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))
+    p = (0.0, 0.0, C.d)
+    qd = (0.0, 0.0, 1.0)
+    bwd = v3.scale(spin, qd)
+    for i in range(3):
+        o = 13 + 7 * i
+        Qi = v3.quat_to_rot(v3.at4(y, o))
+        wi = v3.at3(y, o + 4)
+        bp = (C.b_p[i, 0], C.b_p[i, 1], C.b_p[i, 2])
+        a_hat = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))
+        ui, _ = vectoring_torque(Qi, wi, w, qd, bwd, (0.0, 0.0, 0.0), a_hat, Qt_gp, C)
+        u[3 * i] = ui[0]
+        u[3 * i + 1] = ui[1]
+        u[3 * i + 2] = ui[2]

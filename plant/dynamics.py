@@ -15,15 +15,17 @@ scratch arrays.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from plant.wind import WindTable, build_wind_table, wind_velocity_w
 from tricopter_common import vec3 as v3
+from tricopter_common.jit import kernel
 from tricopter_common.params import PlantConfig
 
 
@@ -58,37 +60,31 @@ class PlantKernel(NamedTuple):
 
 
 def pack_plant(cfg: PlantConfig) -> PlantKernel:
+    """The kernels' copy of the configuration: floats, bools and writable C-contiguous arrays, so
+    every configuration packs to the same numba type (:func:`kernel_type`)."""
     vp = cfg.vehicle
     s_p = np.array([[0.0, -vp.d, 0.0], [vp.d, 0.0, 0.0], [0.0, 0.0, 0.0]])
     m_ii = vp.J_p - vp.m_p * s_p @ s_p
     lim, con = cfg.limits, cfg.contact
+    a = functools.partial(np.array, dtype=float)  # a writable copy
     return PlantKernel(
-        vp.m_b, vp.m_p, vp.d, vp.b_F, vp.b_T, vp.g, vp.rho,
-        np.ascontiguousarray(vp.J), np.ascontiguousarray(vp.J_p), np.linalg.inv(m_ii),
-        np.ascontiguousarray(vp.b_p), lim.enabled, lim.gimbal_torque_max_nm, lim.spin_torque_max_nm,
-        lim.rotor_speed_max_rad_s, con.enabled, con.stiffness_n_m, con.damping_n_s_m, con.friction_mu,
-        con.v_eps_m_s, con.ground_z_m, np.ascontiguousarray(con.feet_b), np.array(cfg.wind.cda_m2),
-        np.array(cfg.wind.r_cp_b_m), build_wind_table(cfg.wind),
+        float(vp.m_b), float(vp.m_p), float(vp.d), float(vp.b_F), float(vp.b_T), float(vp.g), float(vp.rho),
+        a(vp.J), a(vp.J_p), np.linalg.inv(m_ii), a(vp.b_p), bool(lim.enabled), float(lim.gimbal_torque_max_nm),
+        float(lim.spin_torque_max_nm), float(lim.rotor_speed_max_rad_s), bool(con.enabled), float(con.stiffness_n_m),
+        float(con.damping_n_s_m), float(con.friction_mu), float(con.v_eps_m_s), float(con.ground_z_m), a(con.feet_b),
+        a(cfg.wind.cda_m2), a(cfg.wind.r_cp_b_m), build_wind_table(cfg.wind),
     )
 
 
-@njit(cache=True, nogil=True)
-def r3(a, i):
-    """Row i of a 2-D array -> 3-tuple."""
-    return (a[i, 0], a[i, 1], a[i, 2])
+@functools.cache
+def kernel_type() -> numba.types.Type:
+    """The numba type of a PlantKernel (the kernels' signatures)."""
+    from tricopter_common.params import sitl_plant
+
+    return numba.typeof(pack_plant(sitl_plant()))
 
 
-@njit(cache=True, nogil=True)
-def y3(y, o):
-    return (y[o], y[o + 1], y[o + 2])
-
-
-@njit(cache=True, nogil=True)
-def y4(y, o):
-    return (y[o], y[o + 1], y[o + 2], y[o + 3])
-
-
-@njit(cache=True, nogil=True)
+@kernel("(i8, f8[::1], f8[::1], b1, f8, f8, f8)")
 def saturate_va(i, u, y, lim_on, tau_gimbal, tau_spin, w_max):
     """Actuator limits on VA i's commanded torque (returned unchanged unless lim_on).
 
@@ -105,7 +101,7 @@ def saturate_va(i, u, y, lim_on, tau_gimbal, tau_spin, w_max):
     return (u0, u1, u2)
 
 
-@njit(cache=True, nogil=True)
+@kernel("(f8[::1], f8[::1], P, f8[::1])", types={"P": kernel_type}, lazy=True)
 def saturate_input(u, y, P: PlantKernel, out):
     """Actuator limits applied to all nine commanded VA torques, into out."""
     for i in range(3):
@@ -115,7 +111,7 @@ def saturate_input(u, y, P: PlantKernel, out):
         out[3 * i + 2] = ui[2]
 
 
-@njit(cache=True, nogil=True)
+@kernel("(V3, M3, V3, f8, f8[::1], f8[::1])")
 def wind_loads_b(wind_w, Q, v, rho, cda, r_cp):
     """Drag of the air-relative velocity in body axes: F_D, M_D of (4a)-(4b), docs/model.md "Wind"."""
     vr = v3.mtv(Q, v3.sub(wind_w, v))
@@ -124,7 +120,7 @@ def wind_loads_b(wind_w, Q, v, rho, cda, r_cp):
     return F, v3.cross((r_cp[0], r_cp[1], r_cp[2]), F)
 
 
-@njit(cache=True, nogil=True)
+@kernel("(V3, M3, V3, V3, P)", types={"P": kernel_type})
 def contact_loads(x, Q, v, w_b, P: PlantKernel):
     """Penalty ground contact: world force and body moment about the base CM from all feet.
 
@@ -133,7 +129,7 @@ def contact_loads(x, Q, v, w_b, P: PlantKernel):
     F = (0.0, 0.0, 0.0)
     M = (0.0, 0.0, 0.0)
     for k in range(P.feet_b.shape[0]):
-        fb = r3(P.feet_b, k)
+        fb = v3.row(P.feet_b, k)
         pw = v3.add(x, v3.mv(Q, fb))
         depth = P.z_ground - pw[2]
         if depth <= 0.0:
@@ -152,7 +148,7 @@ def contact_loads(x, Q, v, w_b, P: PlantKernel):
     return F, M
 
 
-@njit(cache=True, nogil=True)
+@kernel("(f8[::1], f8[::1], P, V3, f8[::1])", types={"P": kernel_type})
 def derivative_w(y, u, P: PlantKernel, wind_w, dy):
     """dy/dt of the plant state (plant/state.py) for VA torques u (9,) and wind velocity wind_w.
 
@@ -161,10 +157,10 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
     eliminated, thrust f_i = b_F (m_omega_i . e3)^2 along e_i3 (Table I), propeller torque
     b_T F_p,i (2), wind wrench on the base and optional ground contact.
     """
-    x = y3(y, 0)
-    qb = y4(y, 3)
-    v = y3(y, 7)
-    w = y3(y, 10)
+    x = v3.at3(y, 0)
+    qb = v3.at4(y, 3)
+    v = v3.at3(y, 7)
+    w = v3.at3(y, 10)
     Q = v3.quat_to_rot(qb)
     J = v3.m3(P.J)
     Jp = v3.m3(P.J_p)
@@ -197,9 +193,9 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
     Wst = np.empty((3, 3, 3))  # W_i = -m_p S(b_p_i) Q_i S(p)
     for i in range(3):
         o = 13 + 7 * i
-        Qi = v3.quat_to_rot(y4(y, o))
-        wi = y3(y, o + 4)
-        bp = r3(P.b_p, i)
+        Qi = v3.quat_to_rot(v3.at4(y, o))
+        wi = v3.at3(y, o + 4)
+        bp = v3.row(P.b_p, i)
         ui = saturate_va(i, u, y, P.lim_on, P.tau_gimbal, P.tau_spin, P.w_max)
         sum_bp = v3.add(sum_bp, bp)
         Sb = v3.hat(bp)
@@ -230,8 +226,8 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
                 Tst[i, a, b] = T[a][b]
                 Wst[i, a, b] = Wm[a][b]
         # quaternion kinematics: (1c) corrected, E1: dQ_i = Q_i S(w_i) - S(b_w) Q_i
-        qd1 = v3.quat_rate_right(y4(y, o), wi)
-        qd2 = v3.quat_rate_left(y4(y, o), w)
+        qd1 = v3.quat_rate_right(v3.at4(y, o), wi)
+        qd2 = v3.quat_rate_left(v3.at4(y, o), w)
         for a in range(4):
             dy[o + a] = qd1[a] - qd2[a]
     # M_vw = -m_p Q S(sum b_p), M_ww = J - m_p sum S(b_p)^2 (added to the Schur accumulators)
@@ -271,7 +267,7 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
         dy[10 + a] = wdot[a]
 
 
-@njit(cache=True, nogil=True)
+@kernel("(f8, f8[::1], f8[::1], P, f8[::1])", types={"P": kernel_type}, lazy=True)
 def derivative(t, y, u, P: PlantKernel, dy):
     """dy/dt at time t, with the wind velocity evaluated at t (see derivative_w)."""
     derivative_w(y, u, P, wind_velocity_w(t, P.wind), dy)

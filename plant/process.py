@@ -28,16 +28,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.dynamics import pack_plant
-from plant.integrator import advance, new_work
+from plant.integrator import advance, new_work, steps_per_period
+from plant.kernels import PLANT
 from plant.sensors import Sensors
 from plant.state import make_state
+from tricopter_common import jit, so3, topics
 from tricopter_common import messages as msg
-from tricopter_common import so3, topics
-from tricopter_common.params import (GroundContact, HomePosition, ParameterError, PlantConfig, SensorNoise,
-                                     WindParams, load_plant_config,
-                                     paper_plant, sitl_plant)
+from tricopter_common.params import (
+    GroundContact,
+    HomePosition,
+    ParameterError,
+    PlantConfig,
+    SensorNoise,
+    WindParams,
+    load_plant_config,
+    paper_plant,
+    sitl_plant,
+)
 from tricopter_common.runtime import StopFlag, quiet_gc, setup_logging, sleep_until, write_npz
-from tricopter_common.transport import add_zenoh_args, options_from_args
+from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 
 def rest_height(contact: GroundContact) -> float:
@@ -49,14 +58,12 @@ class PlantSim:
     """The stepping core: state, integer time, one control period per step. No transport."""
 
     def __init__(self, cfg: PlantConfig, y0: NDArray[np.float64], rate_hz: float) -> None:
+        self.steps = steps_per_period(rate_hz, cfg.step_s)
+        jit.load(PLANT)  # a no-op once loaded (the process loads them first, showing progress)
         self.cfg = cfg
         self.P = pack_plant(cfg)
         self.dt = 1.0 / rate_hz
         self.dt_ns = int(round(1e9 / rate_hz))
-        ratio = self.dt / cfg.step_s
-        self.steps = round(ratio)
-        if self.steps < 1 or abs(ratio - self.steps) > 1e-6 * ratio:
-            raise ParameterError(f"step_s: the control period {self.dt:g} s must be a whole number of plant steps")
         self.y = np.array(y0, dtype=float)
         self.k = 0
         self.work = new_work()
@@ -106,6 +113,24 @@ class PlantSim:
                 brake = max(-lim.spin_torque_max_nm, min(lim.spin_torque_max_nm, brake))
             u[3 * i:3 * i + 3] = (tau[0], tau[1], brake)
         return u
+
+
+def load_kernels(log, report) -> int:
+    """Load the plant's kernels, compiling them on a first start; ``report(progress, text)`` at most
+    every 0.25 s and at the end. Returns how many are loaded."""
+    last = [-1.0]
+
+    def on_progress(p: jit.Progress) -> None:
+        now = time.perf_counter()
+        if now - last[0] >= 0.25 or p.done == p.total:
+            last[0] = now
+            report(p, "compiling kernels (first start only)" if p.compiled else "loading kernels")
+
+    p = jit.load(PLANT, progress=on_progress)
+    if p.compiled:
+        log.info("compiled %d of %d kernels in %.1f s (first start only; later starts load them)",
+                 p.compiled, p.total, p.seconds)
+    return p.total
 
 
 def build_config(args: argparse.Namespace) -> tuple[PlantConfig, NDArray[np.float64]]:
@@ -163,12 +188,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--timing", default=None, metavar="NPZ",
                    help="paced: write each period's wall start time and whether its command was late, at exit")
     p.add_argument("--wait-peer", type=float, default=30.0,
-                   help="wall seconds to wait for the autopilot to subscribe before time starts (default 30)")
+                   help="wall seconds to wait for the autopilot to subscribe before time starts (0: until it does; "
+                        "default 30)")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     args = p.parse_args(argv)
     if not (math.isfinite(args.catch_up) and args.catch_up >= 0):
         p.error(f"--catch-up must be finite and >= 0, got {args.catch_up}")
+    if not (math.isfinite(args.wait_peer) and args.wait_peer >= 0):
+        p.error(f"--wait-peer must be finite and >= 0, got {args.wait_peer}")
     for name in ("rate", "step", "grace", "actuator_timeout"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
@@ -185,18 +213,23 @@ def main(argv: list[str] | None = None) -> int:
     log = setup_logging(f"plant[{args.vehicle_id}]", args.log_level)
     try:
         cfg, y0 = build_config(args)
-        sim = PlantSim(cfg, y0, args.rate)
+        steps_per_period(args.rate, cfg.step_s)
     except (ParameterError, OSError) as exc:
         log.error("bad configuration: %s", exc)
         return 2
-    import zenoh
-
     stop = StopFlag()
     vid = args.vehicle_id
-    session = zenoh.open(options_from_args(args, vid, "plant").build())
+    # The session first, then the kernels: the launcher sees the progress of a first start's compile.
+    session = open_session(options_from_args(args, vid, "plant"), log, stop=lambda: bool(stop))
+    if session is None:
+        return 0
+    pub_status = session.declare_publisher(topics.PLANT_STATUS.key(vid))
+    kernels_loaded = load_kernels(log, lambda p, text: pub_status.put(msg.encode(msg.Kind.PLANT_STATUS, {
+        "mode": int(msg.PlantMode.BOOTING), "kernels_done": p.done, "kernels_total": p.total, "speed": args.speed,
+        "text": text}, seq=0, t_ns=0, vehicle=vid)))
+    sim = PlantSim(cfg, y0, args.rate)
     pub_state = session.declare_publisher(topics.STATE.key(vid), express=True)
     pub_tel = session.declare_publisher(topics.TELEMETRY.key(vid))
-    pub_status = session.declare_publisher(topics.PLANT_STATUS.key(vid))
     q_act: queue.SimpleQueue[bytes] = queue.SimpleQueue()
     sub = session.declare_subscriber(topics.ACTUATOR.key(vid), lambda s: q_act.put(s.payload.to_bytes()))
     drops = msg.DropCounter(log)
@@ -224,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         rtf = sim.t / max(time.perf_counter() - wall0, 1e-9)
         pub_status.put(msg.encode(msg.Kind.PLANT_STATUS, {
             "mode": int(mode), "dropped": drops.total, "timeouts": timeouts, "speed": args.speed,
-            "rtf": rtf, "text": text}, seq=sim.k, t_ns=sim.t_ns, vehicle=vid))
+            "rtf": rtf, "kernels_done": kernels_loaded, "kernels_total": kernels_loaded, "text": text},
+            seq=sim.k, t_ns=sim.t_ns, vehicle=vid))
 
     def take_command(want_seq: int, timeout: float) -> NDArray | None:
         """The command answering state want_seq, waiting up to timeout (wall s); None if none."""
@@ -258,10 +292,10 @@ def main(argv: list[str] | None = None) -> int:
             rec_y.append(y_before)
             rec_u.append(sim.u_applied.copy())
 
-    # JIT-load the kernels, then start the clock once the autopilot listens (or after --wait-peer)
-    advance(0.0, sim.y.copy(), np.zeros(9), sim.P, cfg.step_s, 1, new_work())
+    # start the clock once the autopilot listens (or after --wait-peer)
     t_wait = time.perf_counter()
-    while not stop and not pub_state.matching_status.matching and time.perf_counter() - t_wait < args.wait_peer:
+    wait_peer = math.inf if args.wait_peer <= 0 else args.wait_peer
+    while not stop and not pub_state.matching_status.matching and time.perf_counter() - t_wait < wait_peer:
         time.sleep(0.005)
     if not pub_state.matching_status.matching:
         log.warning("no autopilot subscribed after %.1f s: starting anyway", args.wait_peer)

@@ -13,13 +13,15 @@ come from a seeded generator: the same seed gives the same wind. The loads on th
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from tricopter_common.jit import kernel
 from tricopter_common.params import WindParams
 
 
@@ -68,7 +70,13 @@ def build_wind_table(p: WindParams) -> WindTable:
     return WindTable(along * p.mean_speed_m_s, axes, om, amp, ph)
 
 
-@njit(cache=True, nogil=True)
+@functools.cache
+def table_type() -> numba.types.Type:
+    """The numba type of a WindTable (calm or not, the same)."""
+    return numba.typeof(build_wind_table(WindParams()))
+
+
+@kernel("(f8, W)", types={"W": table_type})
 def wind_velocity_w(t: float, wt: WindTable):
     """Wind velocity in the world frame at time t [s], as a 3-tuple."""
     g0 = 0.0

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
 from tricopter_common.messages import Command, FlightMode, Result, SetpointMask
-from tricopter_common.transport import ZenohOptions, default_endpoint
+from tricopter_common.transport import ZenohOptions, default_endpoint, open_session
 
 
 @dataclass
@@ -29,14 +29,13 @@ class Reply:
 
 class VehicleClient:
     def __init__(self, vehicle_id: int = 0, options: ZenohOptions | None = None) -> None:
-        import zenoh
-
         self.vid = vehicle_id
-        self.session = zenoh.open((options or ZenohOptions(connect=[default_endpoint(vehicle_id)])).build())
+        self.session = open_session(options or ZenohOptions(connect=[default_endpoint(vehicle_id)]))
         self._cmd = self.session.declare_publisher(topics.COMMAND.key(vehicle_id))
         self._sp = self.session.declare_publisher(topics.SETPOINT.key(vehicle_id))
         self._lock = threading.Lock()
         self._replies: dict[int, Reply] = {}
+        self._progress: dict[int, Reply] = {}  # the latest IN_PROGRESS reply of a command still running
         self._reply_ev = threading.Condition(self._lock)
         self._ids = itertools.count(int(time.time() * 1000) % 1_000_000)
         self.status: dict | None = None
@@ -61,8 +60,9 @@ class VehicleClient:
             _, r = msg.decode(sample.payload.to_bytes(), msg.Kind.REPLY)
         except msg.MessageError:
             return
+        reply = Reply(Result(int(r["result"])), msg.text(r["text"]), float(r["value"]))
         with self._lock:
-            self._replies[int(r["request_id"])] = Reply(Result(int(r["result"])), msg.text(r["text"]), float(r["value"]))
+            (self._progress if reply.result == Result.IN_PROGRESS else self._replies)[int(r["request_id"])] = reply
             self._reply_ev.notify_all()
 
     def _on_status(self, sample) -> None:
@@ -107,8 +107,9 @@ class VehicleClient:
     # --- requests ---
     def command(self, cmd: Command, params: ArrayLike = (), name: str = "", timeout: float = 5.0,
                 retry_s: float = 0.5) -> Reply:
-        """Send a command and wait for its reply, resending it (same request id, so the
-        autopilot runs it once) every retry_s until the reply or the timeout."""
+        """Send a command and wait for its final reply, resending it (same request id, so the
+        autopilot runs it once) every retry_s until the reply or the timeout. An IN_PROGRESS reply
+        (e.g. a takeoff waiting for the flight kernels on a first start) restarts the timeout."""
         p = np.full(7, np.nan)
         p[:len(params)] = params
         rid = next(self._ids)
@@ -117,11 +118,14 @@ class VehicleClient:
         deadline = time.monotonic() + timeout
         with self._lock:
             while rid not in self._replies:
+                if self._progress.pop(rid, None) is not None:
+                    deadline = time.monotonic() + timeout
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise TimeoutError(f"no reply to {cmd.name} within {timeout} s")
                 self._cmd.put(payload)
                 self._reply_ev.wait(min(left, retry_s))
+            self._progress.pop(rid, None)
             return self._replies.pop(rid)
 
     def arm(self, force: bool = False) -> Reply:
@@ -182,7 +186,7 @@ class VehicleClient:
             s.undeclare()
         self.session.close()
 
-    def __enter__(self) -> "VehicleClient":
+    def __enter__(self) -> VehicleClient:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -7,13 +7,12 @@ advance() of the plant with the torques held (zero-order hold). Order per period
 
 from __future__ import annotations
 
-from numba import njit
-
 from autopilot.controller import control_step
 from plant.integrator import advance
+from tricopter_common.jit import kernel
 
 
-@njit(cache=True, nogil=True)
+@kernel(lazy=True)  # typed at its first call, after the plant and autopilot kernels are loaded
 def run_periods(y, t0, refs, k0, n, C, mem, dt, P, h, steps, work, u, aux, log_y, log_u, log_aux):
     """Run n control periods starting at index k0 (time t0 + k0 dt), logging every period."""
     for k in range(k0, k0 + n):

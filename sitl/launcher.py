@@ -17,10 +17,12 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sitl.readiness import Readiness
 from tricopter_common.transport import default_endpoint
 
 
@@ -80,7 +82,8 @@ class ProcessGroup:
 
 
 def _common(args: argparse.Namespace, vid: int) -> list[str]:
-    return ["--vehicle-id", str(vid), "--log-level", args.log_level]
+    # the launcher owns the one ready timeout: its children wait for their router as long as it takes
+    return ["--vehicle-id", str(vid), "--log-level", args.log_level, "--router-wait", "0"]
 
 
 def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> None:
@@ -88,7 +91,7 @@ def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> No
     if args.params_dir:
         ap += ["--params", str(Path(args.params_dir) / f"params-{vid}.json")]
     group.start(f"autopilot-{vid}", "autopilot.process", ap)
-    pl = _common(args, vid) + ["--speed", str(args.speed)]
+    pl = _common(args, vid) + ["--speed", str(args.speed), "--wait-peer", "0"]
     if args.wind:
         pl.append("--wind")
     group.start(f"plant-{vid}", "plant.process", pl)
@@ -103,39 +106,80 @@ def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> No
         group.start(f"bridge-{vid}", "gcs_bridge.process", br)
 
 
-def wait_ready(vehicle_ids: list[int], timeout_s: float, group: ProcessGroup) -> dict[int, float]:
-    """Wait until each vehicle's autopilot reports status while the plant's state is fresh."""
-    import zenoh
+class Watch:
+    """The vehicles' start-up and flight-kernel messages, over one Zenoh client session per vehicle
+    (each vehicle's autopilot is its own router), into a :class:`Readiness`."""
 
-    from tricopter_common import messages as msg
-    from tricopter_common import topics
-    from tricopter_common.transport import ZenohOptions
+    def __init__(self, vehicle_ids: list[int], bridge: bool, t0: float) -> None:
+        from tricopter_common import messages as msg
+        from tricopter_common import topics
+        from tricopter_common.transport import ZenohOptions, open_session
 
-    t0 = time.perf_counter()
-    ready: dict[int, float] = {}
+        self.t0 = t0
+        self.state = Readiness.of(vehicle_ids, bridge)
+        self.lock = threading.Lock()
+        self.sessions = []
+        self.subs = []
+        feeds = ((topics.STATUS, msg.Kind.STATUS, self.state.on_status),
+                 (topics.PLANT_STATUS, msg.Kind.PLANT_STATUS, self.state.on_plant_status),
+                 (topics.LINK, msg.Kind.LINK_STATUS, self.state.on_link))
 
-    def cb(sample):
-        try:
-            h, rec = msg.decode(sample.payload.to_bytes(), msg.Kind.STATUS)
-        except msg.MessageError:
-            return
-        if h.vehicle not in ready and float(rec["state_age_s"]) < 0.2 and h.t_ns > 0:
-            ready[h.vehicle] = time.perf_counter() - t0
+        def feed(kind, handler):
+            def cb(sample) -> None:
+                try:
+                    h, rec = msg.decode(sample.payload.to_bytes(), kind)
+                except msg.MessageError:
+                    return
+                with self.lock:
+                    handler(h.vehicle, {n: rec[n] for n in rec.dtype.names}, time.perf_counter() - self.t0)
+            return cb
 
-    # one client session per vehicle: each vehicle's plant is its own router
-    sessions = [zenoh.open(ZenohOptions(connect=[default_endpoint(v)]).build()) for v in vehicle_ids]
-    try:
-        subs = [s.declare_subscriber(topics.STATUS.key(v), cb) for s, v in zip(sessions, vehicle_ids)]
-        while len(ready) < len(vehicle_ids) and time.perf_counter() - t0 < timeout_s:
-            if group.poll_dead():
-                break
-            time.sleep(0.02)
-        for sub in subs:
+        for v in vehicle_ids:  # the router may not be up yet: wait for it (the caller bounds the wait)
+            s = open_session(ZenohOptions(connect=[default_endpoint(v)], router_wait_s=math.inf))
+            self.sessions.append(s)
+            self.subs += [s.declare_subscriber(t.key(v), feed(kind, handler)) for t, kind, handler in feeds]
+
+    def close(self) -> None:
+        for sub in self.subs:
             sub.undeclare()
-    finally:
-        for s in sessions:
+        for s in self.sessions:
             s.close()
-    return ready
+
+
+def wait_ready(watch: Watch, timeout_s: float, group: ProcessGroup, stopping, out=sys.stdout) -> bool:
+    """Wait until every vehicle is ready, showing the kernels' progress on a first start. Gives up
+    when nothing has moved for ``timeout_s`` (a compile that advances is waited for, however long it
+    takes), or when a process dies."""
+    tty = out.isatty()
+    last_move = time.perf_counter()
+    last_line = -math.inf
+    shown = False
+    while not stopping():
+        with watch.lock:
+            st = watch.state
+            if st.changed:
+                st.changed = False
+                last_move = time.perf_counter()
+            if st.all_ready():
+                break
+            compiling = st.kernels_left()
+            line = st.progress_line() if compiling else st.waiting_line()
+        now = time.perf_counter()
+        if group.poll_dead() or now - last_move > timeout_s:
+            if tty and shown:
+                out.write("\n")
+            return False
+        since = now - watch.t0
+        if (compiling and since > 1.5 or since > 5.0) and (tty or now - last_line > 5.0):
+            what = "compiling flight kernels (first start only)" if compiling else "waiting"
+            text = f"{what} [{since:.0f} s]: {line}"
+            out.write(("\r" + text[:160].ljust(160)) if tty else text + "\n")
+            out.flush()
+            last_line, shown = now, True
+        time.sleep(0.05)
+    if tty and shown:
+        out.write("\r" + " " * 160 + "\r")
+    return watch.state.all_ready()
 
 
 def run_sitl(args: argparse.Namespace) -> int:
@@ -150,25 +194,39 @@ def run_sitl(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     t0 = time.perf_counter()
     rc = 0
+    watch = None
     try:
         for v in ids:
             start_vehicle(group, args, v)
-        ready = wait_ready(ids, args.ready_timeout, group)
+        watch = Watch(ids, not args.no_bridge, t0)
+        ok = wait_ready(watch, args.ready_timeout, group, lambda: stopping["flag"])
+        if stopping["flag"]:
+            return 0
+        flight_pending = set()
         for v in ids:
-            if v in ready:
-                print(f"vehicle {v}: ready to arm after {ready[v]:.2f} s; Zenoh {default_endpoint(v)}, "
-                      f"keys tricopter/{v}/*", flush=True)
+            vs = watch.state.vehicles[v]
+            if vs.ready_at is not None:
+                extra = "" if vs.flight_at is not None else \
+                    "; its flight kernels are still compiling (first start only): a takeoff waits for them"
+                print(f"vehicle {v}: ready to arm after {vs.ready_at:.2f} s; Zenoh {default_endpoint(v)}, "
+                      f"keys tricopter/{v}/*{extra}", flush=True)
+                if vs.flight_at is None:
+                    flight_pending.add(v)
                 if not args.no_bridge:
                     print(f"vehicle {v}: MAVLink system {v + 1}: QGroundControl on UDP {args.gcs_host}:14550 "
                           f"(sent there, any GCS that answers is served); MAVSDK/pymavlink on "
                           f"udpin://{args.api_host}:{14540 + v}", flush=True)
             else:
-                print(f"vehicle {v}: NOT ready after {time.perf_counter() - t0:.1f} s (see the logs)", flush=True)
+                dead = [c.name for c in group.poll_dead()]
+                why = f"{', '.join(dead)} exited" if dead else f"nothing moved for {args.ready_timeout:g} s"
+                print(f"vehicle {v}: NOT ready after {time.perf_counter() - t0:.1f} s ({why}); it was waiting for "
+                      f"{vs.waiting_for()}; see the logs", flush=True)
                 rc = 1
-        if rc:
-            return rc
-        print(f"{len(ids)} vehicle(s) running at {'lockstep, as fast as possible' if args.speed == 0 else f'{args.speed:g}x real time'}"
-              f"{'; logs in ' + args.log_dir if args.log_dir else ''}. Ctrl-C stops them.", flush=True)
+        if rc or not ok:
+            return rc or 1
+        pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
+        print(f"{len(ids)} vehicle(s) running at {pace}{'; logs in ' + args.log_dir if args.log_dir else ''}. "
+              "Ctrl-C stops them.", flush=True)
         while not stopping["flag"]:
             dead = group.poll_dead()
             if dead:
@@ -176,8 +234,16 @@ def run_sitl(args: argparse.Namespace) -> int:
                     print(f"{c.name} exited with code {c.proc.returncode}; stopping the others", flush=True)
                 rc = 1
                 break
+            with watch.lock:
+                for v in sorted(flight_pending):
+                    at = watch.state.vehicles[v].flight_at
+                    if at is not None:
+                        print(f"vehicle {v}: flight kernels ready after {at:.2f} s", flush=True)
+                        flight_pending.discard(v)
             time.sleep(0.1)
     finally:
+        if watch is not None:
+            watch.close()
         group.stop()
         print("stopped", flush=True)
     return rc
@@ -195,13 +261,14 @@ def run_scenario(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     group = ProcessGroup(log_dir=out / "logs")
     vid = args.vehicle_id
-    common = ["--vehicle-id", str(vid), "--log-level", args.log_level]
+    common = _common(args, vid)
     rec_p, rec_a = out / "plant.npz", out / "autopilot.npz"
     t0 = time.perf_counter()
     try:
-        group.start("autopilot", "autopilot.process",
-                    common + ["--preset", "paper", "--model-errors", "--trajectory", "paper-fig2", "--record", str(rec_a)])
-        pl = common + ["--preset", "paper", "--initial", "paper", "--duration", str(args.duration), "--record", str(rec_p)]
+        group.start("autopilot", "autopilot.process", common + ["--preset", "paper", "--model-errors", "--trajectory",
+                                                                "paper-fig2", "--record", str(rec_a)])
+        pl = common + ["--preset", "paper", "--initial", "paper", "--duration", str(args.duration), "--record",
+                       str(rec_p), "--wait-peer", "0"]
         if not args.no_wind:
             pl.append("--wind")
         plant = group.start("plant", "plant.process", pl)
@@ -252,7 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind", action="store_true", help="fresh-breeze wind")
     p.add_argument("--log-dir", default=None, help="write each process's log there (default: to this terminal)")
     p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
-    p.add_argument("--ready-timeout", type=float, default=60.0)
+    p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
+                   help="give up when the start has not moved for S seconds (a compile that advances is waited "
+                        "for, however long it takes; default 60)")
     p.add_argument("--no-bridge", action="store_true", help="do not start the MAVLink bridge")
     p.add_argument("--gcs-host", default="127.0.0.1", help="where the GCS link sends (e.g. host.docker.internal)")
     p.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")

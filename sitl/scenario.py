@@ -21,13 +21,15 @@ from tqdm import tqdm
 
 from autopilot.config import ControllerGains, paper_controller_model
 from autopilot.controller import AUX_SIZE, TricopterController
+from autopilot.kernels import ALL as CONTROL
 from autopilot.trajectories import Figure8Roll, Tabulated
 from plant.dynamics import pack_plant
-from plant.integrator import new_work
+from plant.integrator import new_work, steps_per_period
+from plant.kernels import PLANT
 from plant.state import make_state
 from sitl.closed_loop import run_periods
 from sitl.metrics import PAIRS, paper_metrics, series
-from tricopter_common import so3
+from tricopter_common import jit, so3
 from tricopter_common.params import ParameterError, PlantConfig, paper_plant
 
 
@@ -80,10 +82,7 @@ def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory
     Stops early if the state stops being finite. Returns the run and timing facts.
     """
     dt = ctl.dt
-    ratio = dt / plant_cfg.step_s
-    steps = round(ratio)
-    if steps < 1 or abs(ratio - steps) > 1e-6 * ratio:
-        raise ParameterError(f"step_s: the control period {dt:g} s must be a whole number of plant steps")
+    steps = steps_per_period(ctl.rate_hz, plant_cfg.step_s)
     P = pack_plant(plant_cfg)
     _, t = Tabulated.grid(duration_s, ctl.rate_hz)  # the SITL timebase, t_k = k dt_ns 1e-9
     n = t.size
@@ -94,8 +93,9 @@ def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory
     log_aux = np.zeros((n, AUX_SIZE))
     work, u, aux = new_work(), np.zeros(9), np.zeros(AUX_SIZE)
     chunk = max(1, int(round(chunk_s / dt)))
-    # A zero-length call compiles (or loads from the JIT cache) outside the timed loop.
+    # The kernels, and a zero-length call, compile (or load from the JIT cache) outside the timed loop.
     t_jit = time.perf_counter()
+    jit.load(PLANT + CONTROL)
     run_periods(y, 0.0, refs, 0, 0, ctl.kernel, ctl.mem, dt, P, plant_cfg.step_s, steps, work, u, aux,
                 log_y, log_u, log_aux)
     jit_s = time.perf_counter() - t_jit

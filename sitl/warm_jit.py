@@ -1,12 +1,11 @@
 """Fill the numba JIT cache (`python -m sitl.warm_jit`), e.g. once when a container image is built.
 
-The kernels use ``cache=True``: the first process that runs a kernel compiles it (15-20 s for all
-of them) and writes it to the cache (NUMBA_CACHE_DIR, else __pycache__ next to the sources);
-later processes load it in well under a second. This runs what the plant and the autopilot
-processes run, in one process and without Zenoh: their start-up warm-ups, then a short flight of
-the autopilot's core against the plant's stepping core (ground idle, arm, takeoff, an offboard
-pose rolled 90 deg, land), plus the windy and the paper plant. With NUMBA_DEBUG_CACHE=1 a process
-prints "[cache] data saved" for anything it had to compile; after this, a SITL flight should print
+Every kernel (tricopter_common/jit.py) is cached (NUMBA_CACHE_DIR, else __pycache__ next to the
+sources): the first process that loads one compiles it, later ones load it in well under a
+second. This loads every kernel of the plant and the autopilot, then flies the autopilot's core
+against the plant's stepping core for a few seconds (ground idle, arm, takeoff, an offboard pose
+rolled 90 deg, land) as a check that they work. With NUMBA_DEBUG_CACHE=1 a process prints
+"[cache] data saved" for anything it had to compile; after this, a SITL flight should print
 none (the container CI checks that).
 """
 
@@ -19,22 +18,10 @@ import time
 import numpy as np
 
 
-def plant_warm_up() -> None:
-    from plant.process import PlantSim, rest_height
-    from plant.state import make_state
-    from tricopter_common.params import paper_plant, sitl_plant
-
-    for cfg in (sitl_plant(wind=True), paper_plant(wind=True)):
-        sim = PlantSim(cfg, make_state(x=(0.0, 0.0, rest_height(cfg.contact))), 1000.0)
-        for _ in range(3):
-            sim.step(np.zeros(9))
-            sim.step_stopped()
-
-
 def fly() -> dict[str, float]:
     """A short flight of the autopilot core against the plant core; returns what it reached."""
+    from autopilot.core import Autopilot
     from autopilot.params import ParamStore
-    from autopilot.process import Autopilot
     from plant.process import PlantSim, rest_height
     from plant.state import make_state
     from tricopter_common import so3
@@ -45,10 +32,6 @@ def fly() -> dict[str, float]:
     contact = GroundContact()
     sim = PlantSim(cfg, make_state(x=(0.0, 0.0, rest_height(cfg.contact))), 1000.0)
     ap = Autopilot(sitl_vehicle(), ParamStore(None), 1000.0, contact.ground_z_m - float(np.min(contact.feet_b[:, 2])))
-    ap.ctl.warm_up()
-    from autopilot import reference
-
-    reference.warm_up()
     out: dict[str, float] = {}
 
     def run(seconds: float, until=None, each=None) -> None:
@@ -88,12 +71,16 @@ def fly() -> dict[str, float]:
 
 
 def main() -> int:
+    from autopilot.kernels import ALL
+    from plant.kernels import PLANT
+    from tricopter_common import jit
+
     t0 = time.perf_counter()
-    plant_warm_up()
+    p = jit.load(PLANT + ALL)
     t1 = time.perf_counter()
     reached = fly()
     t2 = time.perf_counter()
-    print(f"warm_jit: plant kernels {t1 - t0:.1f} s, flight {t2 - t1:.1f} s; "
+    print(f"warm_jit: {p.total} kernels ({p.compiled} compiled) in {t1 - t0:.1f} s, flight {t2 - t1:.1f} s; "
           + ", ".join(f"{k} {v:.2f}" for k, v in reached.items()), flush=True)
     return 0
 

@@ -11,8 +11,11 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from autopilot.allocation import F_MIN_N, allocate, allocation_matrix, va_command
-from tricopter_common import so3
+from tricopter_common import jit, so3
 from tricopter_common.params import paper_model_errors, paper_vehicle
+
+pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
+allocate, va_command = jit.from_python(allocate), jit.from_python(va_command)
 
 SETTINGS = settings(max_examples=30, deadline=None)
 seeds = st.integers(0, 2**31 - 1)

@@ -13,7 +13,7 @@ import pytest
 
 from autopilot.mission import MissionItem, MissionStore
 from autopilot.params import ParamStore
-from autopilot.process import Autopilot
+from autopilot.core import Autopilot
 from plant.process import PlantSim, rest_height
 from plant.state import make_state
 from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, MissionState, Result

@@ -26,9 +26,12 @@ from plant.dynamics import derivative, mass_matrix, pack_plant, saturate_input
 from plant.integrator import advance, new_work, rk4_step
 from plant.state import N_STATE, QUAT_SLICES, make_state, unpack, va_q, va_w
 from plant.wind import wind_velocity_w
-from tricopter_common import so3
+from tricopter_common import jit, so3
 from tricopter_common.params import (ActuatorLimits, GroundContact, PlantConfig, WindParams,
                                      paper_vehicle)
+
+pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
+wind_velocity_w = jit.from_python(wind_velocity_w)
 
 H = 0.0005
 E3 = np.array([0.0, 0.0, 1.0])

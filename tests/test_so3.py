@@ -10,8 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from tricopter_common import so3
-from tricopter_common import vec3 as v3
+from tricopter_common import jit, so3, vec3
+
+pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
+v3 = jit.FromPython(vec3)
 
 finite = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
 vec = st.tuples(finite, finite, finite).map(np.array)

@@ -22,9 +22,12 @@ from autopilot.vectoring import va_alpha, vectoring_torque
 from plant.dynamics import pack_plant
 from plant.integrator import advance, new_work
 from plant.state import make_state, unpack
-from tricopter_common import so3
-from tricopter_common import vec3 as v3
+from tricopter_common import jit, so3, vec3
 from tricopter_common.params import GroundContact, PlantConfig, paper_model_errors, paper_vehicle
+
+pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
+v3 = jit.FromPython(vec3)
+va_alpha, vectoring_torque = jit.from_python(va_alpha), jit.from_python(vectoring_torque)
 
 C_TRUE = pack_controller(paper_vehicle(), ControllerGains())
 ZERO = (0.0, 0.0, 0.0)

@@ -10,7 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from plant.wind import build_wind_table, wind_series_w, wind_velocity_w
+from tricopter_common import jit
 from tricopter_common.params import WindParams
+
+pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
+wind_velocity_w = jit.from_python(wind_velocity_w)
 
 KN = 1852.0 / 3600.0  # m/s per knot
 T_LONG = np.arange(0.0, 2000.0, 0.01)  # 200 000 samples over 2000 s

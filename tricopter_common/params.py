@@ -141,7 +141,7 @@ class VehicleParams(_Validated):
         """^m p = d e3 (eq. 3b)."""
         return np.array([0.0, 0.0, self.d])
 
-    def with_errors(self, err: "ModelErrors") -> "VehicleParams":
+    def with_errors(self, err: ModelErrors) -> VehicleParams:
         """The autopilot's model: this vehicle with Section V's relative parameter errors applied."""
         return self.replace(
             b_F=self.b_F * (1 + err.b_F), b_T=self.b_T * (1 + err.b_T), d=self.d * (1 + err.d),

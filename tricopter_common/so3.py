@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 Array = NDArray[np.float64]
 
@@ -89,6 +88,8 @@ def from_scipy(q_xyzw: ArrayLike) -> Array:
 
 def rot_to_quat(r: ArrayLike) -> Array:
     """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (..., 3, 3)."""
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial costs 0.3 s of every process's start
+
     q = from_scipy(Rotation.from_matrix(np.asarray(r, dtype=float)).as_quat())
     return np.where(q[..., :1] < 0.0, -q, q)
 
@@ -100,6 +101,8 @@ def quat_normalize(q: ArrayLike) -> Array:
 
 def expm_so3(w: ArrayLike) -> Array:
     """exp(S(w)) (Rodrigues)."""
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_rotvec(np.asarray(w, dtype=float)).as_matrix()
 
 

@@ -8,7 +8,8 @@ other, so a third process depends on gossip building direct links, which was the
 intermittent "not ready" starts here; and the autopilot is the vehicle's hub, as a flight
 controller is: when the plant dies the autopilot still reaches the bridge and tools and reports
 the failsafe; when the autopilot dies the vehicle is gone, which is what a ground station sees.
-Clients wait for the router at start and reconnect when it restarts. Measured here: a
+Clients wait for the router at start (``--router-wait``: 30 s by default; the launcher, which owns
+the one ready timeout, passes 0, "until it is up") and reconnect when it restarts. Measured here: a
 client-router round trip is no slower than a peer one (~200 us median on a loaded 2-core
 machine, ~40-80 us quiet).
 
@@ -19,25 +20,31 @@ the same processes run in containers, across hosts, or behind a separate zenohd 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-from dataclasses import dataclass, field
+import logging
+import math
+import time
+from collections.abc import Callable
 
 BASE_PORT = 7450
+ATTEMPT_MS = 1000  # one attempt to reach the router; open_session() repeats them
 
 
 def default_endpoint(vehicle_id: int) -> str:
     return f"tcp/127.0.0.1:{BASE_PORT + vehicle_id}"
 
 
-@dataclass
+@dataclasses.dataclass
 class ZenohOptions:
     mode: str = "client"
-    listen: list[str] = field(default_factory=list)
-    connect: list[str] = field(default_factory=list)
+    listen: list[str] = dataclasses.field(default_factory=list)
+    connect: list[str] = dataclasses.field(default_factory=list)
     lowlatency: bool = True
     multicast: bool = False
     config_file: str | None = None
-    connect_timeout_ms: int = 30000
+    connect_timeout_ms: int = 30000  # one zenoh.open; open_session() makes short attempts instead
+    router_wait_s: float = 30.0  # open_session: how long to wait for the router (inf: until it is up)
 
     def build(self):
         import zenoh
@@ -47,19 +54,46 @@ class ZenohOptions:
             return conf
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        if not self.multicast:  # nothing to scout for: don't wait for it (a router waited 0.5 s to open)
+            conf.insert_json5("scouting/delay", "0")
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
             # wait (bounded) for the router at start instead of failing at once, and retry fast:
             # processes of one vehicle start in any order
-            conf.insert_json5("connect/timeout_ms", json.dumps({"router": -1, "peer": -1, "client": self.connect_timeout_ms}))
+            conf.insert_json5("connect/timeout_ms",
+                              json.dumps({"router": -1, "peer": -1, "client": self.connect_timeout_ms}))
             conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500,
                                                            "period_increase_factor": 1.5}))
         if self.lowlatency:
             conf.insert_json5("transport/unicast/lowlatency", "true")
             conf.insert_json5("transport/unicast/qos/enabled", "false")
         return conf
+
+
+def open_session(opts: ZenohOptions, log: logging.Logger | None = None,
+                 stop: Callable[[], bool] = lambda: False):
+    """zenoh.open, waiting for the router (attempts of ATTEMPT_MS) for up to ``opts.router_wait_s``
+    or until ``stop()``; the attempts are short so that a signal is seen between them. Raises the
+    last error when the wait is over (None if stopped)."""
+    import zenoh
+
+    attempt = dataclasses.replace(opts, connect_timeout_ms=ATTEMPT_MS)
+    t0 = time.monotonic()
+    said = False
+    while True:
+        try:
+            return zenoh.open(attempt.build())
+        except zenoh.ZError as exc:
+            waited = time.monotonic() - t0
+            if stop():
+                return None
+            if not opts.connect or waited > opts.router_wait_s:
+                raise
+            if not said and log is not None:
+                log.info("waiting for the Zenoh router at %s (%s)", ", ".join(opts.connect), exc)
+                said = True
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
@@ -72,6 +106,8 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="connect endpoint (repeatable), e.g. a zenohd router; others default to the autopilot's")
     g.add_argument("--zenoh-no-lowlatency", action="store_true", help="use the default (QoS) transport")
     g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh JSON5 config (overrides the rest)")
+    g.add_argument("--router-wait", type=float, default=30.0, metavar="S",
+                   help="wait up to S seconds for the Zenoh router at start (0: until it is up; default 30)")
 
 
 def options_from_args(args: argparse.Namespace, vehicle_id: int, role: str) -> ZenohOptions:
@@ -84,5 +120,7 @@ def options_from_args(args: argparse.Namespace, vehicle_id: int, role: str) -> Z
         else:
             connect = [default_endpoint(vehicle_id)]
     mode = args.zenoh_mode or ("router" if role == "autopilot" and not connect else "client")
+    wait = getattr(args, "router_wait", 30.0)
     return ZenohOptions(mode=mode, listen=listen or [], connect=connect or [],
-                        lowlatency=not args.zenoh_no_lowlatency, config_file=args.zenoh_config)
+                        lowlatency=not args.zenoh_no_lowlatency, config_file=args.zenoh_config,
+                        router_wait_s=math.inf if wait <= 0 else wait)

@@ -2,7 +2,8 @@
 
 Vectors are 3-tuples, matrices are 3-tuples of row 3-tuples, quaternions are (w, x, y, z)
 4-tuples. Numba keeps tuples in registers, so the plant derivative and the 1 kHz controllers
-allocate nothing per call. The numpy-level equivalents for everything outside the hot path live in
+allocate nothing per call. These are kernels (tricopter_common/jit.py) that only other kernels
+call. The numpy-level equivalents for everything outside the hot path live in
 :mod:`tricopter_common.so3`.
 """
 
@@ -10,49 +11,47 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
-_JIT = dict(cache=True, nogil=True)
+from tricopter_common.jit import kernel
 
 
-@njit(**_JIT)
+@kernel("(V3, V3)")
 def add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(**_JIT)
+@kernel("(V3, V3)")
 def sub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(**_JIT)
+@kernel("(f8, V3)")
 def scale(s, a):
     return (s * a[0], s * a[1], s * a[2])
 
 
-@njit(**_JIT)
+@kernel("(V3, V3)")
 def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(**_JIT)
+@kernel("(V3, V3)")
 def cross(a, b):
     """a x b, i.e. S(a) b with S of eq. (A3)."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(**_JIT)
+@kernel("(V3,)")
 def norm(a):
     return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
-@njit(**_JIT)
+@kernel("(M3, V3)")
 def mv(m, a):
     """M a."""
     return (dot(m[0], a), dot(m[1], a), dot(m[2], a))
 
 
-@njit(**_JIT)
+@kernel("(M3, V3)")
 def mtv(m, a):
     """M^T a."""
     return (
@@ -62,17 +61,17 @@ def mtv(m, a):
     )
 
 
-@njit(**_JIT)
+@kernel("(M3, i8)")
 def col(m, j):
     return (m[0][j], m[1][j], m[2][j])
 
 
-@njit(**_JIT)
+@kernel("(M3,)")
 def transpose(m):
     return (col(m, 0), col(m, 1), col(m, 2))
 
 
-@njit(**_JIT)
+@kernel("(M3, M3)")
 def mm(a, b):
     """A B."""
     bt = transpose(b)
@@ -83,18 +82,18 @@ def mm(a, b):
     )
 
 
-@njit(**_JIT)
+@kernel("(M3, M3)")
 def mtm(a, b):
     """A^T B."""
     return mm(transpose(a), b)
 
 
-@njit(**_JIT)
+@kernel("(M3,)")
 def trace(m):
     return m[0][0] + m[1][1] + m[2][2]
 
 
-@njit(**_JIT)
+@kernel("(Q4,)")
 def quat_to_rot(q):
     """Rotation matrix of a unit quaternion (w, x, y, z): active, R v = q v q*."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -105,7 +104,7 @@ def quat_to_rot(q):
     )
 
 
-@njit(**_JIT)
+@kernel("(Q4, Q4)")
 def quat_mul(p, q):
     """Hamilton product p (x) q; R(p (x) q) = R(p) R(q)."""
     return (
@@ -116,7 +115,7 @@ def quat_mul(p, q):
     )
 
 
-@njit(**_JIT)
+@kernel("(Q4, V3)")
 def quat_rate_right(q, w):
     """dq/dt for dR/dt = R S(w) (w in the moving frame): 0.5 q (x) (0, w)."""
     return (
@@ -127,7 +126,7 @@ def quat_rate_right(q, w):
     )
 
 
-@njit(**_JIT)
+@kernel("(Q4, V3)")
 def quat_rate_left(q, w):
     """dq/dt for dR/dt = S(w) R (w in the fixed frame): 0.5 (0, w) (x) q."""
     return (
@@ -138,34 +137,52 @@ def quat_rate_left(q, w):
     )
 
 
-@njit(**_JIT)
+@kernel("(f8[:, ::1],)")
 def m3(a):
     """3x3 array -> tuple matrix."""
     return ((a[0, 0], a[0, 1], a[0, 2]), (a[1, 0], a[1, 1], a[1, 2]), (a[2, 0], a[2, 1], a[2, 2]))
 
 
-@njit(**_JIT)
+@kernel("(f8[::1], i8)")
+def at3(a, o):
+    """a[o:o + 3] of a 1-D array as a 3-tuple (a state or reference slice: plant/state.py)."""
+    return (a[o], a[o + 1], a[o + 2])
+
+
+@kernel("(f8[::1], i8)")
+def at4(a, o):
+    """a[o:o + 4] of a 1-D array as a 4-tuple (a quaternion)."""
+    return (a[o], a[o + 1], a[o + 2], a[o + 3])
+
+
+@kernel("(f8[:, ::1], i8)")
+def row(a, i):
+    """Row i of an (n, 3) array as a 3-tuple."""
+    return (a[i, 0], a[i, 1], a[i, 2])
+
+
+@kernel("(V3,)")
 def hat(a):
     """S(a) of eq. (A3) as a tuple matrix."""
     return ((0.0, -a[2], a[1]), (a[2], 0.0, -a[0]), (-a[1], a[0], 0.0))
 
 
-@njit(**_JIT)
+@kernel("(M3, M3)")
 def madd(a, b):
     return (add(a[0], b[0]), add(a[1], b[1]), add(a[2], b[2]))
 
 
-@njit(**_JIT)
+@kernel("(M3, M3)")
 def msub(a, b):
     return (sub(a[0], b[0]), sub(a[1], b[1]), sub(a[2], b[2]))
 
 
-@njit(**_JIT)
+@kernel("(f8, M3)")
 def mscale(s, a):
     return (scale(s, a[0]), scale(s, a[1]), scale(s, a[2]))
 
 
-@njit(**_JIT)
+@kernel("(f8[:, ::1], f8[::1])")
 def chol_solve6(K, b):
     """Solve K z = b in place (b <- z) for a 6x6 SPD K (K is overwritten by its Cholesky factor)."""
     n = 6

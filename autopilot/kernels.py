@@ -1,0 +1,11 @@
+"""The autopilot's JIT kernels (tricopter_common/jit.py), in load order.
+
+HOLD answers states on the ground (disarmed, or armed at idle): with it loaded the vehicle can
+arm. FLIGHT is pose control and the reference planner: it is needed from the first takeoff on,
+and on a first start it is compiled in a child process while HOLD already serves (docs/sitl.md
+"Cold start").
+"""
+
+HOLD = ("tricopter_common.vec3", "autopilot.vectoring")
+FLIGHT = ("autopilot.pose", "autopilot.allocation", "autopilot.controller", "autopilot.reference")
+ALL = HOLD + FLIGHT

@@ -1,0 +1,299 @@
+"""One vehicle's autopilot between its messages and its pure core (:class:`autopilot.core.Autopilot`).
+
+It decodes what arrives (states, commands, setpoints, mission items, the bridge's link status),
+answers every state with one actuator command, runs commands once each (a resend is answered from
+the reply cache), holds back what cannot run yet, and publishes the status and the parameters.
+The publishers and the wall clock are injected; :mod:`autopilot.process` wires them to Zenoh.
+
+Held-back commands:
+- a MISSION_SET whose items are still on their way (Zenoh orders messages per key, not across
+  keys): retried for up to MISSION_ITEMS_WAIT_S;
+- a flight command before the flight kernels are loaded (a first start compiles them while the
+  ground kernels already serve): answered IN_PROGRESS, with the load's progress, every
+  PROGRESS_EVERY_S until the kernels are in, then run and answered; FAILED if they cannot load.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autopilot.core import Autopilot
+from autopilot.failsafe import Failsafe
+from autopilot.mission import item_from_record
+from autopilot.params import SPECS
+from tricopter_common import messages as msg
+from tricopter_common import topics
+from tricopter_common.messages import Command, Kernels, Result, Severity
+
+MISSION_ITEMS_WAIT_S = 0.5
+PROGRESS_EVERY_S = 1.0
+FLIGHT_WAIT_S = 600.0  # a flight command waits this long for the flight kernels, then FAILED
+STATUS_EVERY_S = 0.1  # wall clock, while states come; 0.5 s without them
+REPLY_CACHE = 64
+# commands that plan a reference or fly: they need the flight kernels (autopilot/kernels.py)
+NEEDS_FLIGHT = frozenset({Command.TAKEOFF, Command.LAND, Command.RETURN, Command.REPOSITION, Command.SET_MODE,
+                          Command.MISSION_START})
+SPEC_INDEX = {s.name: i for i, s in enumerate(SPECS)}
+
+
+@dataclass
+class Outputs:
+    """Where the node's messages go (Zenoh publishers' put, or a test's list.append)."""
+
+    actuator: Callable[[bytes], None]
+    status: Callable[[bytes], None]
+    reply: Callable[[bytes], None]
+    param: Callable[[bytes], None]
+
+
+@dataclass
+class KernelState:
+    """How far the kernels are: the Kernels flags loaded, and the load in progress (done of total)."""
+
+    loaded: Kernels = Kernels(0)
+    done: int = 0
+    total: int = 0
+    failed: str = ""
+
+
+@dataclass
+class Held:
+    first_wall: float
+    payload: bytes
+    last_progress: float = -math.inf
+
+
+@dataclass
+class Recording:
+    t: list[float] = field(default_factory=list)
+    u: list[NDArray] = field(default_factory=list)
+    aux: list[NDArray] = field(default_factory=list)
+
+
+class AutopilotNode:
+    def __init__(self, vid: int, ap: Autopilot, out: Outputs, wall: Callable[[], float], log: logging.Logger,
+                 record: bool = False) -> None:
+        self.vid = vid
+        self.ap = ap
+        self.out = out
+        self.wall = wall
+        self.log = log
+        self.kernels = KernelState()
+        self.drops = msg.DropCounter(log)
+        self.replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
+        self.held: dict[int, Held] = {}  # request id -> a command waiting (items, or flight kernels)
+        self.enc_act = msg.FastEncoder(msg.Kind.ACTUATOR, vid)
+        self.loop_us = np.zeros(1000)  # ring buffer of the last 1000 state-to-command latencies
+        self.n_loop = 0
+        self.rec = Recording() if record else None
+        self.last_state_wall: float | None = None
+        self.last_seq = -1
+        self.skipped = 0  # stale states not answered because a newer one was waiting
+        self.last_status_wall = -math.inf
+        self.events_sent = 0
+        self.reached_sent = 0
+
+    # --- states ------------------------------------------------------------------------------------
+    def on_states(self, batch: list[tuple[float, bytes]]) -> None:
+        """States received since the last call, oldest first, with their receive times (wall): each
+        is checked (a malformed one counted), only the newest valid one is answered."""
+        got = None
+        for t_rx, b in batch:
+            try:
+                h = msg.decode_header(b, msg.Kind.STATE)
+                y = np.array(msg.floats(b, msg.Kind.STATE)[:34])
+            except msg.MessageError as exc:
+                self.drops.drop(topics.STATE.name, exc)
+                continue
+            if got is not None:
+                self.skipped += 1
+            got = (t_rx, h, y)
+        if got is None:
+            return
+        t_rx, h, y = got
+        ap = self.ap
+        now = self.wall()
+        if h.seq < self.last_seq or Failsafe.STATE_LOSS in ap.failsafes.active:
+            # the plant came back (or restarted): start afresh from what it says now
+            self.log.info("plant state back at t=%.3f s (seq %d)", h.t_ns * 1e-9, h.seq)
+            ap.ctl.reset()
+        self.last_state_wall = now
+        self.last_seq = h.seq
+        ap.state_age(0.0)
+        t = h.t_ns * 1e-9
+        u = ap.on_state(t, y)
+        self.enc_act.rec["state_seq"] = h.seq
+        self.enc_act.rec["armed"] = int(ap.fm.armed)
+        self.out.actuator(self.enc_act.pack(h.seq, h.t_ns, u))
+        self.loop_us[self.n_loop % self.loop_us.size] = (self.wall() - t_rx) * 1e6
+        self.n_loop += 1
+        if self.rec is not None:
+            self.rec.t.append(t)
+            self.rec.u.append(u.copy())
+            self.rec.aux.append(ap.ctl.aux.copy())
+        fm = ap.fm
+        if now - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
+                fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
+            self.reached_sent = fm.mission.reached_n
+            self.publish_status()
+
+    def state_age(self) -> float | None:
+        return None if self.last_state_wall is None else self.wall() - self.last_state_wall
+
+    # --- periodic ----------------------------------------------------------------------------------
+    def tick(self) -> None:
+        """Between states: held commands, the state-loss failsafe, the status when it is due."""
+        for rid, hd in list(self.held.items()):
+            self._retry(rid, hd)
+        age = self.state_age()
+        was = self.ap.failsafes.active
+        self.ap.state_age(age)
+        if self.ap.failsafes.active != was:
+            if self.ap.failsafes.active > was:
+                self.log.error("plant state lost: no state for %.2f s (COM_STATE_TO)", age)
+            self.publish_status()
+        if age is None or age > STATUS_EVERY_S:
+            if self.wall() - self.last_status_wall > 0.5:
+                self.publish_status()
+
+    # --- commands, setpoints, mission items, link ---------------------------------------------------
+    def on_command(self, b: bytes) -> None:
+        try:
+            _, rec = msg.decode(b, msg.Kind.COMMAND)
+        except msg.MessageError as exc:
+            self.drops.drop(topics.COMMAND.name, exc)
+            return
+        rid = int(rec["request_id"])
+        if rid in self.replied:  # a resend: answer again, do not run it twice
+            self.out.reply(self.replied[rid])
+            return
+        if rid in self.held:  # a resend of a held command: it is still running
+            return
+        self.held[rid] = Held(self.wall(), b)
+        self._retry(rid, self.held[rid])
+
+    def _retry(self, rid: int, hd: Held) -> None:
+        """Run a held command if it can run now; else say so (IN_PROGRESS), or give up."""
+        _, rec = msg.decode(hd.payload, msg.Kind.COMMAND)
+        cmd, name = int(rec["command"]), msg.text(rec["name"])
+        p = tuple(float(v) for v in rec["params"])
+        now = self.wall()
+        ap = self.ap
+        if cmd == Command.MISSION_SET and all(map(math.isfinite, p[:2])) and \
+                not ap.fm.mission.store.complete(int(p[0]), int(p[1])) and now - hd.first_wall < MISSION_ITEMS_WAIT_S:
+            return  # its items may still be on their way (another key)
+        if cmd in NEEDS_FLIGHT and Kernels.FLIGHT not in self.kernels.loaded:
+            k = self.kernels
+            if k.failed or now - hd.first_wall > FLIGHT_WAIT_S:
+                del self.held[rid]
+                return self._reply(rid, cmd, Result.FAILED, f"flight kernels not loaded: {k.failed or 'timeout'}")
+            if now - hd.last_progress >= PROGRESS_EVERY_S:
+                hd.last_progress = now
+                pct = 100.0 * k.done / k.total if k.total else math.nan
+                self._reply(rid, cmd, Result.IN_PROGRESS, "flight kernels loading (first start only)", pct,
+                            cache=False)
+            return
+        del self.held[rid]
+        r, text, value = ap.command(cmd, p, name, self.state_age() or 0.0)
+        if cmd in (Command.PARAM_GET, Command.PARAM_SET, Command.PARAM_LIST):
+            names = [s.name for s in SPECS] if cmd == Command.PARAM_LIST else \
+                ([name] if name in ap.params.values else [])
+            for nm in names:
+                self.publish_param(nm, rid)
+        if r != Result.ACCEPTED:
+            self.log.info("command %d refused (%s): %s", cmd, r.name, text)
+        self._reply(rid, cmd, r, text, value)
+        self.publish_status()
+
+    def _reply(self, rid: int, cmd: int, r: Result, text: str, value: float = math.nan, cache: bool = True) -> None:
+        b = msg.encode(msg.Kind.REPLY, {"request_id": rid, "command": cmd, "result": int(r), "value": value,
+                                        "text": text}, seq=rid, t_ns=int(self.ap.t * 1e9), vehicle=self.vid)
+        if cache:
+            self.replied[rid] = b
+            while len(self.replied) > REPLY_CACHE:
+                self.replied.pop(next(iter(self.replied)))
+        self.out.reply(b)
+
+    def on_setpoint(self, b: bytes, apply: bool = True) -> None:
+        """An offboard setpoint; ``apply=False``: checked and counted for the stream rule only (all
+        but the newest of several queued ones)."""
+        fm = self.ap.fm
+        try:
+            _, rec = msg.decode(b, msg.Kind.SETPOINT)
+        except msg.MessageError as exc:
+            self.drops.drop(topics.SETPOINT.name, exc)
+            fm.rejected_setpoints += 1
+            fm.event(f"setpoint rejected: {exc}", Severity.WARNING)
+            self.publish_status()
+            return
+        if self.ap.y is None:
+            return
+        if fm.setpoint(int(rec["mask"]), rec["x_w"], rec["q_wb"], rec["v_ff"], rec["a_ff"], self.ap.t, self.ap.y,
+                       apply=apply):
+            self.publish_status()
+
+    def on_mission_item(self, b: bytes) -> None:
+        try:
+            _, rec = msg.decode(b, msg.Kind.MISSION_ITEM)
+            why = self.ap.fm.mission.store.stage(int(rec["mission_id"]), int(rec["seq"]), int(rec["count"]),
+                                                 item_from_record(rec))
+        except msg.MessageError as exc:
+            self.drops.drop(topics.MISSION.name, exc)
+            why = str(exc)
+        except ValueError as exc:
+            why = str(exc)
+        if why:  # the commit will then find the item missing and say so
+            self.log.warning("mission item refused: %s", why)
+
+    def on_link(self, b: bytes) -> None:
+        try:
+            h, rec = msg.decode(b, msg.Kind.LINK_STATUS)
+        except msg.MessageError as exc:
+            self.drops.drop(topics.LINK.name, exc)
+            return
+        self.ap.on_link(h.t_ns * 1e-9, bool(rec["gcs_heard"]), float(rec["gcs_hb_age_s"]))
+
+    # --- out ---------------------------------------------------------------------------------------
+    def publish_param(self, name: str, rid: int) -> None:
+        spec = SPECS[SPEC_INDEX[name]]
+        self.out.param(msg.encode(msg.Kind.PARAM, {
+            "index": SPEC_INDEX[name], "count": len(SPECS), "value": self.ap.params[name],
+            "ptype": int(msg.ParamType.INTEGER if spec.integer else msg.ParamType.REAL),
+            "min": spec.lo, "max": spec.hi, "name": name}, seq=rid, t_ns=int(self.ap.t * 1e9), vehicle=self.vid))
+
+    def publish_status(self) -> None:
+        """The status; one per event since the last call, so every event's text reaches the bridge
+        (a status carries one text, and one update can make several: "offboard lost", "landing")."""
+        fm = self.ap.fm
+        new = min(fm.n_events - self.events_sent, len(fm.events))
+        self.events_sent = fm.n_events
+        for text, severity in fm.events[len(fm.events) - new:-1]:
+            self._status(text, severity)
+        self._status(fm.text, fm.severity)
+        self.last_status_wall = self.wall()
+
+    def _status(self, text: str, severity: Severity) -> None:
+        ap, fm, k = self.ap, self.ap.fm, self.kernels
+        ref = fm.ref.sample(ap.t) if fm.ref is not None else None
+        lu = self.loop_us[:min(self.n_loop, self.loop_us.size)] if self.n_loop else np.zeros(1)
+        age = self.state_age()
+        self.out.status(msg.encode(msg.Kind.STATUS, {
+            "mode": int(fm.mode), "armed": int(fm.armed), "landed": int(fm.landed),
+            "failsafe": int(ap.failsafes.active),
+            "x_ref": ref[0:3] if ref is not None else np.full(3, np.nan),
+            "q_ref": ref[9:13] if ref is not None else np.full(4, np.nan),
+            "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
+            "loop_max_us": float(lu.max()), "state_age_s": math.inf if age is None else age,
+            "dropped": self.drops.total, "rejected_setpoints": fm.rejected_setpoints, "text": text[:63],
+            "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
+            "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
+            "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
+            "kernels": int(k.loaded), "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
+            "severity": int(severity),
+        }, seq=max(self.last_seq, 0), t_ns=int(ap.t * 1e9), vehicle=self.vid))
