@@ -15,8 +15,16 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from tricopter_common.params import (ParameterError, VehicleParams, _arr, _num, _set, _Validated,
-                                     paper_model_errors, paper_vehicle)
+from tricopter_common.params import (
+    ParameterError,
+    VehicleParams,
+    _arr,
+    _num,
+    _set,
+    _Validated,
+    paper_model_errors,
+    paper_vehicle,
+)
 
 
 @dataclass(frozen=True, eq=False)

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     truth = paper_vehicle() if args.preset == "paper" else sitl_vehicle()
     model = truth.with_errors(paper_model_errors()) if args.model_errors else truth
     contact = GroundContact()
-    ap = Autopilot(model, params, args.rate, contact.ground_z_m - float(np.min(contact.feet_b[:, 2])))
+    ap = Autopilot(model, params, args.rate, contact.rest_height_m)
     if args.trajectory == "paper-fig2":
         from autopilot.trajectories import Figure8Roll, Tabulated
 

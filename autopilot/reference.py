@@ -87,7 +87,8 @@ Cost (bench/reference_speed.py, 2-core Xeon): the planner, its checks and the sa
 kernels with explicit signatures (tricopter_common/jit.py), compiled, or loaded from the JIT cache,
 by ``jit.load`` (the first SmoothReference does it; ~14 s the first time, ~0.5 s from the cache).
 A replan costs about 0.3 ms from rest and about 1 ms mid-flight (median; p99 within ~3 ms),
-:meth:`~SmoothReference.sample` ~1 us; a re-sent target under 0.1 ms. :func:`warm_up` runs them all once (e.g. at process start-up).
+:meth:`~SmoothReference.sample` ~1 us; a re-sent target under 0.1 ms. :func:`warm_up` runs them all
+once.
 """
 
 from __future__ import annotations

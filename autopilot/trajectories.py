@@ -106,7 +106,7 @@ class Tabulated:
         return dt_ns, (np.arange(n, dtype=np.int64) * dt_ns) * 1e-9
 
     @classmethod
-    def of(cls, traj, duration_s: float, rate_hz: float) -> "Tabulated":
+    def of(cls, traj, duration_s: float, rate_hz: float) -> Tabulated:
         dt_ns, t = cls.grid(duration_s, rate_hz)
         return cls(dt_ns, traj.sample(t))
 

@@ -50,8 +50,8 @@ from tricopter_common.transport import add_zenoh_args, open_session, options_fro
 
 
 def rest_height(contact: GroundContact) -> float:
-    """Base CM height when resting level on the ground (static penetration included)."""
-    return contact.ground_z_m - float(np.min(contact.feet_b[:, 2]))
+    """Base CM height when resting level on the ground."""
+    return contact.rest_height_m
 
 
 class PlantSim:

@@ -31,7 +31,7 @@ def fly() -> dict[str, float]:
     cfg = sitl_plant()
     contact = GroundContact()
     sim = PlantSim(cfg, make_state(x=(0.0, 0.0, rest_height(cfg.contact))), 1000.0)
-    ap = Autopilot(sitl_vehicle(), ParamStore(None), 1000.0, contact.ground_z_m - float(np.min(contact.feet_b[:, 2])))
+    ap = Autopilot(sitl_vehicle(), ParamStore(None), 1000.0, contact.rest_height_m)
     out: dict[str, float] = {}
 
     def run(seconds: float, until=None, each=None) -> None:

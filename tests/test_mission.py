@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from autopilot.core import Autopilot
 from autopilot.mission import MissionItem, MissionStore
 from autopilot.params import ParamStore
-from autopilot.core import Autopilot
 from plant.process import PlantSim, rest_height
 from plant.state import make_state
 from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, MissionState, Result
@@ -63,7 +63,7 @@ class Loop:
         self.sim = PlantSim(cfg, make_state(x=(0.0, 0.0, z0)), 1000.0)
         contact = GroundContact()
         self.ap = Autopilot(sitl_vehicle(), ParamStore(None), 1000.0,
-                            contact.ground_z_m - float(np.min(contact.feet_b[:, 2])))
+                            contact.rest_height_m)
         self.z0 = z0
         self.step(10)
 

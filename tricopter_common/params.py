@@ -219,6 +219,11 @@ class GroundContact(_Validated):
         _set(self, "friction_mu", _num("GroundContact.friction_mu", self.friction_mu, lo=0.0, lo_open=False))
         _set(self, "ground_z_m", _num("GroundContact.ground_z_m", self.ground_z_m))
 
+    @property
+    def rest_height_m(self) -> float:
+        """Base CM height when resting level on the ground, on the lowest feet."""
+        return self.ground_z_m - float(np.min(self.feet_b[:, 2]))
+
 
 @dataclass(frozen=True, eq=False)
 class SensorNoise(_Validated):

@@ -1,0 +1,123 @@
+"""The failsafe table (autopilot/failsafe.py) and its actions in the flight manager, without processes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from autopilot.failsafe import RULES, Action, Decision, Failsafe, FailsafeMonitor, Situation, escalates
+from autopilot.params import ParamStore
+from tricopter_common.messages import FlightMode
+
+FLYING = dict(armed=True, in_air=True)
+
+
+def situation(mode=FlightMode.HOLD, armed=True, in_air=True, **ages) -> Situation:
+    return Situation(armed, in_air, mode, {Failsafe[k.upper()]: v for k, v in ages.items()})
+
+
+@pytest.fixture
+def params():
+    return ParamStore(None)
+
+
+def test_every_rule_names_real_parameters(params):
+    for r in RULES:
+        assert r.timeout_param in params.values
+        assert (r.action_param in params.values) != (r.action is not None)
+    assert {r.failsafe for r in RULES} == set(Failsafe)
+
+
+@pytest.mark.parametrize("name, timeout_param, mode", [
+    ("offboard_loss", "COM_OF_LOSS_T", FlightMode.OFFBOARD),
+    ("datalink_loss", "COM_DL_LOSS_T", FlightMode.MISSION),
+    ("state_loss", "COM_STATE_TO", FlightMode.HOLD),
+])
+def test_fires_once_after_the_timeout_then_rearms_when_fresh(params, name, timeout_param, mode):
+    mon = FailsafeMonitor(params)
+    f = Failsafe[name.upper()]
+    timeout = params[timeout_param]
+    fired, _ = mon.update(situation(mode, **{name: timeout * 0.99}))
+    assert fired == [] and not mon.active
+    fired, _ = mon.update(situation(mode, **{name: timeout * 1.01}))
+    assert [d.failsafe for d in fired] == [f] and f in mon.active
+    fired, _ = mon.update(situation(mode, **{name: timeout * 5}))
+    assert fired == [] and f in mon.active  # once, and active while quiet
+    fired, cleared = mon.update(situation(mode, **{name: 0.0}))
+    assert fired == [] and cleared == f and not mon.active
+    fired, _ = mon.update(situation(mode, **{name: timeout * 2}))
+    assert [d.failsafe for d in fired] == [f]  # re-armed
+
+
+def test_actions_come_from_the_parameters(params):
+    for value, action in ((0, Action.HOLD), (1, Action.LAND), (2, Action.RETURN)):
+        params.set("COM_OBL_ACT", value)
+        params.set("COM_DL_ACT", value)
+        mon = FailsafeMonitor(params)
+        fired, _ = mon.update(situation(FlightMode.OFFBOARD, offboard_loss=99.0, datalink_loss=99.0))
+        assert {d.failsafe: d.action for d in fired} == {Failsafe.OFFBOARD_LOSS: action,
+                                                         Failsafe.DATALINK_LOSS: action}
+    fired, _ = FailsafeMonitor(params).update(situation(state_loss=99.0))
+    assert fired[0].action == Action.DISARM and "plant state lost" in fired[0].text
+
+
+def test_an_input_never_heard_cannot_fire(params):
+    mon = FailsafeMonitor(params)
+    fired, _ = mon.update(situation(FlightMode.OFFBOARD, offboard_loss=None, datalink_loss=None, state_loss=None))
+    assert fired == [] and not mon.active
+
+
+def test_when_each_can_fire(params):
+    # offboard loss only in OFFBOARD; data-link loss only armed and in the air; state loss always
+    for mode in FlightMode:
+        fired, _ = FailsafeMonitor(params).update(situation(mode, offboard_loss=99.0))
+        assert bool(fired) == (mode == FlightMode.OFFBOARD)
+    for armed, in_air in ((False, False), (True, False), (True, True)):
+        fired, _ = FailsafeMonitor(params).update(situation(armed=armed, in_air=in_air, datalink_loss=99.0))
+        assert bool(fired) == (armed and in_air)
+        fired, _ = FailsafeMonitor(params).update(situation(armed=armed, in_air=in_air, state_loss=99.0))
+        assert len(fired) == 1
+
+
+def test_landing_clears_the_datalink_failsafe_and_a_new_flight_fires_it_again(params):
+    mon = FailsafeMonitor(params)
+    assert mon.update(situation(datalink_loss=99.0))[0]
+    _, cleared = mon.update(situation(FlightMode.IDLE, armed=False, in_air=False, datalink_loss=120.0))
+    assert cleared == Failsafe.DATALINK_LOSS
+    assert mon.update(situation(datalink_loss=130.0))[0]
+
+
+def test_wall_and_simulated_rules_are_evaluated_apart(params):
+    mon = FailsafeMonitor(params)
+    s = situation(FlightMode.OFFBOARD, offboard_loss=99.0, state_loss=99.0)
+    fired, _ = mon.update(s, wall_clock=True)
+    assert [d.failsafe for d in fired] == [Failsafe.STATE_LOSS]
+    fired, _ = mon.update(s, wall_clock=False)
+    assert [d.failsafe for d in fired] == [Failsafe.OFFBOARD_LOSS]
+
+
+def test_actions_only_escalate():
+    assert escalates(Action.RETURN, FlightMode.MISSION, True)
+    assert escalates(Action.LAND, FlightMode.RETURN, True)
+    assert not escalates(Action.RETURN, FlightMode.LAND, True)  # a landing is not sent home
+    assert not escalates(Action.HOLD, FlightMode.HOLD, True)
+    assert escalates(Action.DISARM, FlightMode.LAND, True)
+    assert not escalates(Action.DISARM, FlightMode.IDLE, False)
+
+
+@pytest.mark.usefixtures("kernels")
+@pytest.mark.parametrize("action, mode", [(Action.HOLD, FlightMode.HOLD), (Action.LAND, FlightMode.LAND),
+                                          (Action.RETURN, FlightMode.RETURN)])
+def test_the_flight_manager_takes_the_action(params, action, mode):
+    from autopilot.modes import FlightManager
+    from plant.state import make_state
+
+    fm = FlightManager(params, 1, 0.15)
+    y = make_state(x=(3.0, 0.0, 2.0))
+    fm.command(1, (1.0,) + (math.nan,) * 6, 0.0, y)  # force-arm in the air
+    fm.command(3, (2.0,) + (math.nan,) * 6, 0.0, y)  # take off ...
+    fm.mode = FlightMode.MISSION if action != Action.HOLD else FlightMode.OFFBOARD
+    fm.apply_failsafe(Decision(Failsafe.DATALINK_LOSS, action, 12.0, "GCS link lost (12.00 s): x"))
+    assert fm.mode == mode and fm.armed
+    assert any("failsafe: GCS link lost" in e for e, _ in fm.events)
