@@ -45,9 +45,9 @@ class VehicleStart:
         """What the vehicle waits for, in words."""
         if not self.ap_seen:
             return "the autopilot (its Zenoh router)"
-        if not self.plant_seen:
+        if not (self.plant_seen or self.state_seen):
             return "the plant"
-        if self.plant_booting:
+        if self.plant_seen and self.plant_booting:
             return f"the plant's kernels ({self.plant_done}/{self.plant_total})"
         if Kernels.HOLD not in self.ap_kernels:
             return f"the autopilot's kernels ({self.ap_done}/{self.ap_total})"

@@ -8,7 +8,7 @@ from sitl.readiness import Readiness
 from tricopter_common.messages import Kernels, PlantMode
 
 
-def status(kernels=Kernels(0), done=0, total=29, age=math.inf) -> dict:
+def status(kernels: Kernels = Kernels.HOLD, done=0, total=29, age=math.inf) -> dict:
     return {"kernels": int(kernels), "kernels_done": done, "kernels_total": total, "state_age_s": age}
 
 
@@ -20,7 +20,7 @@ def test_a_start_in_order_with_what_it_waits_for():
     r = Readiness.of([0], bridge=True)
     v = r.vehicles[0]
     assert "autopilot" in v.waiting_for() and not r.kernels_left()
-    r.on_status(0, status(done=3), 0.5)
+    r.on_status(0, status(Kernels(0), done=3), 0.5)
     assert "plant" in v.waiting_for()
     r.on_plant_status(0, plant(done=10), 0.6)
     assert r.kernels_left() and "plant's kernels (10/34)" in v.waiting_for()
