@@ -107,6 +107,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="apply Section V's parameter errors to the autopilot's model")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]; must match the plant's")
     p.add_argument("--params", default=None, metavar="JSON", help="parameter file (read, and written on every set)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start, checked like a PARAM_SET (repeatable; saved to --params if given)")
     p.add_argument("--trajectory", choices=("paper-fig2",), default=None,
                    help="fly a scripted reference from t = 0 (armed, no checks): the paper scenario")
     p.add_argument("--duration", type=float, default=210.0, help="length of the --trajectory [s]")
@@ -125,6 +127,11 @@ def main(argv: list[str] | None = None) -> int:
     log = setup_logging(f"autopilot[{vid}]", args.log_level)
     try:
         params = ParamStore(args.params)
+        for item in args.param:
+            name, sep, value = item.partition("=")
+            if not sep:
+                raise ParamError(f"--param {item!r}: expected NAME=VALUE")
+            params.set(name.strip(), value.strip())
     except ParamError as exc:
         log.error("%s", exc)
         return 2

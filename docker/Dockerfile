@@ -1,7 +1,10 @@
 # syntax=docker/dockerfile:1
 #
-# One image for the three SITL processes of a vehicle; the command picks the process:
-#   tricopter-autopilot ... | tricopter-plant ... | tricopter-bridge ...   (docker/compose.yaml)
+# One image for the SITL. By default it runs the whole vehicle in one container (the launcher, like
+# PX4's px4-sitl images), sending MAVLink to $GCS_HOST (host.docker.internal):
+#   docker run --rm -it --add-host=host.docker.internal:host-gateway tricopter-sitl
+# or one process per container, the command picking the process (docker/compose.yaml):
+#   tricopter-autopilot ... | tricopter-plant ... | tricopter-bridge ...
 #
 # Build from the repository root:
 #   docker build -f docker/Dockerfile -t tricopter-sitl .
@@ -25,6 +28,8 @@ LABEL org.opencontainers.image.title="tricopter-sitl" \
 # function ... no locator available"). Writable by uid 10001 and by group 0 (any uid, gid 0).
 ENV PATH=/opt/venv/bin:$PATH \
     NUMBA_CACHE_DIR=/var/cache/numba \
+    GCS_HOST=host.docker.internal \
+    API_HOST=host.docker.internal \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 PIP_ROOT_USER_ACTION=ignore
 RUN useradd --system --uid 10001 --user-group --home-dir /home/sitl --create-home --shell /usr/sbin/nologin sitl \
@@ -72,4 +77,5 @@ USER 10001:10001
 # plant container: its Zenoh router port listens / it is connected to it. No capability needed.
 HEALTHCHECK --interval=5s --timeout=5s --start-period=60s --retries=3 \
     CMD ["tricopter-healthcheck"]
-CMD ["tricopter-sitl", "--help"]
+# The whole vehicle; the environment sets VEHICLE_ID, SIM_SPEED, GCS_HOST, API_HOST, LOG_LEVEL.
+CMD ["tricopter-sitl", "--heartbeat-mirror", "127.0.0.1:14599"]

@@ -3,9 +3,13 @@
     tricopter-sitl [--count N] [--vehicle-id ID] [--speed F] [--wind] [--log-dir DIR]
     tricopter-sitl scenario paper-fig2 --out DIR [--no-wind]
 
-Each vehicle gets its own plant and autopilot process (and, once it exists, MAVLink bridge),
-each in its own process group. Ctrl-C or SIGTERM stops them all: SIGTERM to each group, then
-SIGKILL to whatever is left after a grace period, so no process outlives the launcher.
+Each vehicle gets its own plant, autopilot and MAVLink bridge process, each in its own process
+group. The launcher owns the one ready timeout: its children wait for their Zenoh router as long
+as it takes, and it waits as long as a first start's kernel compile advances, showing how far it
+is. Ctrl-C or SIGTERM stops them all: SIGTERM to each group, then SIGKILL to whatever is left
+after a grace period, so no process outlives the launcher. The container image runs it as its
+default command; the environment (VEHICLE_ID, SIM_SPEED, GCS_HOST, API_HOST, LOG_LEVEL) gives
+the defaults there.
 """
 
 from __future__ import annotations
@@ -103,6 +107,9 @@ def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> No
             br += ["--signing-key-file", str(Path(args.signing_key_dir) / f"vehicle-{vid}.key")]
         for lk in args.trusted_link or ():
             br += ["--trusted-link", lk]
+        if args.heartbeat_mirror:  # vehicle N mirrors to PORT + (N - the first id): one port each
+            host, _, port = args.heartbeat_mirror.rpartition(":")
+            br += ["--heartbeat-mirror", f"{host}:{int(port) + vid - args.vehicle_id}"]
         group.start(f"bridge-{vid}", "gcs_bridge.process", br)
 
 
@@ -265,10 +272,13 @@ def run_scenario(args: argparse.Namespace) -> int:
     rec_p, rec_a = out / "plant.npz", out / "autopilot.npz"
     t0 = time.perf_counter()
     try:
+        # The run must be deterministic, so no wall-clock failsafe may interrupt it: a busy machine
+        # can stall a process for more than the defaults (0.5 s of lockstep grace, COM_STATE_TO).
         group.start("autopilot", "autopilot.process", common + ["--preset", "paper", "--model-errors", "--trajectory",
-                                                                "paper-fig2", "--record", str(rec_a)])
+                                                                "paper-fig2", "--record", str(rec_a),
+                                                                "--param", "COM_STATE_TO=10"])
         pl = common + ["--preset", "paper", "--initial", "paper", "--duration", str(args.duration), "--record",
-                       str(rec_p), "--wait-peer", "0"]
+                       str(rec_p), "--wait-peer", "0", "--grace", "30"]
         if not args.no_wind:
             pl.append("--wind")
         plant = group.start("plant", "plant.process", pl)
@@ -312,10 +322,12 @@ def run_scenario(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tricopter-sitl", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0, help="first vehicle id (default 0)")
+    env = os.environ.get  # the container image's settings (docker/README.md), as compose names them
+    p.add_argument("--vehicle-id", type=int, default=env("VEHICLE_ID", "0"),
+                   help="first vehicle id (default 0, or $VEHICLE_ID)")
     p.add_argument("--count", type=int, default=1, help="number of vehicles (ids vehicle-id ...)")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="simulation speed, x real time (default 1; 0: lockstep as fast as possible)")
+    p.add_argument("--speed", type=float, default=env("SIM_SPEED", "1"),  # argparse converts (and checks) it
+                   help="simulation speed, x real time (default 1, or $SIM_SPEED; 0: lockstep as fast as possible)")
     p.add_argument("--wind", action="store_true", help="fresh-breeze wind")
     p.add_argument("--log-dir", default=None, help="write each process's log there (default: to this terminal)")
     p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
@@ -323,13 +335,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up when the start has not moved for S seconds (a compile that advances is waited "
                         "for, however long it takes; default 60)")
     p.add_argument("--no-bridge", action="store_true", help="do not start the MAVLink bridge")
-    p.add_argument("--gcs-host", default="127.0.0.1", help="where the GCS link sends (e.g. host.docker.internal)")
-    p.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
+    p.add_argument("--gcs-host", default=env("GCS_HOST", "127.0.0.1"),
+                   help="where the GCS link sends (default 127.0.0.1, or $GCS_HOST; e.g. host.docker.internal)")
+    p.add_argument("--api-host", default=env("API_HOST", env("GCS_HOST", "127.0.0.1")),
+                   help="where the API link sends (default: as --gcs-host, or $API_HOST)")
+    p.add_argument("--heartbeat-mirror", default=None, metavar="HOST:PORT",
+                   help="the bridges also send each GCS-link HEARTBEAT there (vehicle N: PORT + N - the first id), "
+                        "for the container health check")
     p.add_argument("--signing-key-dir", default=None, metavar="DIR",
                    help="MAVLink 2 signing: vehicle N's key is DIR/vehicle-N.key (signing is on where it exists)")
     p.add_argument("--trusted-link", action="append", choices=("gcs", "api"), default=None,
                    help="a link whose SETUP_SIGNING is accepted (repeatable; default none)")
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", default=env("LOG_LEVEL", "INFO"))
     sub = p.add_subparsers(dest="command")
     sc = sub.add_parser("scenario", help="run a scenario across the processes")
     sc.add_argument("name", choices=("paper-fig2",))

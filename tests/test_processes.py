@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -55,7 +56,8 @@ def _stream(c: VehicleClient, x, R, seconds: float, period: float = 0.05) -> Non
     while c.t_ns * 1e-9 < t_end and time.monotonic() < deadline:
         c.setpoint(x, R)
         t0 = c.t_ns
-        c.wait_for(lambda c: c.t_ns - t0 >= period * 1e9, 5.0, poll_s=0.002)
+        c.wait_for(lambda c, t0=t0: c.t_ns - t0 >= period * 1e9, 5.0, poll_s=0.002)
+    assert c.t_ns * 1e-9 >= t_end, f"simulated time stalled at {c.t_ns * 1e-9:.2f} s (wanted {t_end:.2f} s)"
 
 
 def _att_err(c: VehicleClient, R) -> float:
@@ -213,20 +215,16 @@ def test_killing_the_plant_is_a_failsafe_and_it_restarts_cleanly(vehicle_factory
 def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     p = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "--count", "2", "--vehicle-id", "30",
-                          "--speed", "1", "--log-dir", str(tmp_path)], cwd=ROOT, env=env,
+                          "--speed", "1", "--log-dir", str(tmp_path), "--ready-timeout", "120"], cwd=ROOT, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
     try:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 90 and len([ln for ln in lines if "ready to arm" in ln]) < 2:
-            line = p.stdout.readline()
-            if not line:
-                break
+        for line in read_lines(p, 240, until=lambda ls: sum("ready to arm" in ln for ln in ls) == 2):
             lines.append(line)
-        assert len([ln for ln in lines if "ready to arm" in ln]) == 2, "".join(lines)
+        assert sum("ready to arm" in ln for ln in lines) == 2, "".join(lines)
         children = [int(x) for x in subprocess.run(["pgrep", "-f", "--", "--vehicle-id 3[01]"], capture_output=True,
                                                    text=True).stdout.split()]
-        assert len(children) >= 4
+        assert len(children) >= 6  # two vehicles of three processes
         with VehicleClient(31) as c:
             assert c.wait_for(lambda c: c.status is not None, 10)
             assert c.arm().result == Result.ACCEPTED
@@ -242,3 +240,27 @@ def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path):
             pass
         subprocess.run(["pkill", "-9", "-f", "--", "--vehicle-id 3[01]"], capture_output=True)
         p.wait(timeout=10)
+
+
+def read_lines(p: subprocess.Popen, timeout_s: float, until):
+    """The process's output lines until until(lines so far) or timeout_s of wall time (not
+    blocked by a silent process)."""
+    got: list[str] = []
+    buf = ""
+    deadline = time.monotonic() + timeout_s
+    fd = p.stdout.fileno()
+    os.set_blocking(fd, False)
+    while time.monotonic() < deadline and not until(got):
+        r, _, _ = select.select([fd], [], [], 0.2)
+        if not r:
+            if p.poll() is not None:
+                break
+            continue
+        chunk = os.read(fd, 65536).decode(errors="replace")
+        if not chunk:
+            break
+        buf += chunk
+        *done, buf = buf.split("\n")
+        for ln in done:
+            got.append(ln + "\n")
+            yield ln + "\n"
