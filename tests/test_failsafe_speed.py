@@ -1,10 +1,12 @@
-"""Failsafes at --speed 10: GCS heartbeat loss (bridge) and offboard setpoint loss (autopilot).
+"""Failsafes on simulated time: GCS heartbeat loss and offboard setpoint loss (both decided by the
+autopilot; the bridge reports the GCS link's health).
 
 Both timers run on simulated time, so the failsafe fires its timeout after the last message in
-simulated time whatever the speed-up. The simulated time is what the bridge stamps in
-ATTITUDE.time_boot_ms. Each test also checks the run was well faster than real time: at 1x
-wall-clock and simulated timers would agree and the test could not tell them apart.
-Vehicle ids 100-103.
+simulated time whatever the speed. The simulated time is what the bridge stamps in
+ATTITUDE.time_boot_ms. The SITL runs *slower* than real time (--speed 0.3), which every machine
+can do: a timer on wall time would fire after the timeout in wall time, 0.3 of it in simulated
+time, so each test checks both the simulated delay (the timeout) and the wall delay (over twice
+the timeout). Vehicle ids 100-103.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
 from tricopter_common.messages import FlightMode
 
 A = mavlink
+POS_ONLY = 0b0000_1111_1111_1000
 
 
 def seen(c: DevClient, mtype: str, cond) -> bool:
@@ -55,31 +58,51 @@ class SimClock:
     def ratio(self) -> float:
         return (self.t_sim - self.sim0) / max(time.monotonic() - self.wall0, 1e-9)
 
+    def wall_at(self, t_sim: float) -> float:
+        """The wall time (monotonic) at which simulated time t_sim was (about) reached."""
+        return self.wall0 + (t_sim - self.sim0) / max(self.ratio(), 1e-9)
+
 
 def set_param(c: DevClient, target: int, name: str, value: float, is_int: bool = False) -> None:
     v = struct.unpack("<f", struct.pack("<i", int(value)))[0] if is_int else value
-    c.send(c.mav.param_set_encode(target, 1, name.encode(), v, A.MAV_PARAM_TYPE_INT32 if is_int else A.MAV_PARAM_TYPE_REAL32))
+    ptype = A.MAV_PARAM_TYPE_INT32 if is_int else A.MAV_PARAM_TYPE_REAL32
+    c.send(c.mav.param_set_encode(target, 1, name.encode(), v, ptype))
     pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == name and m.param_value == v)
     assert pv is not None, f"{name} not set"
 
 
-def wait_mode(c: DevClient, clock: SimClock, mode: FlightMode, wall_s: float, every=None) -> float | None:
-    """Poll until a HEARTBEAT shows `mode` (calling every() meanwhile); the simulated time then."""
+def wait_mode(c: DevClient, clock: SimClock, mode: FlightMode, wall_s: float, every=None) -> tuple[float, float]:
+    """Poll until a HEARTBEAT shows `mode` (calling every() meanwhile): the simulated and the wall
+    time then (NaN, NaN if it did not within wall_s)."""
     deadline = time.monotonic() + wall_s
     for _ in range(100000):
         if every is not None:
             every()
         clock.poll(0.02)
         if seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(mode)):
-            return clock.t_sim
+            return clock.t_sim, time.monotonic()
         if time.monotonic() > deadline:
-            return None
-    return None
+            break
+    return math.nan, math.nan
+
+
+def run_for(c: DevClient, clock: SimClock, sim_s: float, every, wall_s: float,
+            never: FlightMode | None = None) -> None:
+    """Call every() while sim_s of simulated time pass (bounded by wall_s of wall time); no
+    HEARTBEAT may show the mode ``never`` meanwhile."""
+    t_end = clock.poll() + sim_s
+    deadline = time.monotonic() + wall_s
+    for _ in range(100000):
+        every()
+        assert never is None or not seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(never)), never
+        if clock.poll(0.02) >= t_end:
+            return
+        assert time.monotonic() < deadline, f"simulated time stalled at {clock.t_sim:.2f} s"
 
 
 class GcsHeartbeat:
     """A ground station's HEARTBEAT every 0.1 s of wall time (well under the timeouts at any speed
-    here); call() sends one when due and remembers the simulated time of the last one."""
+    here); call() sends one when due and remembers the simulated and wall time of the last one."""
 
     def __init__(self, c: DevClient, clock: SimClock) -> None:
         self.c, self.clock, self.wall, self.sim = c, clock, 0.0, math.nan
@@ -90,76 +113,64 @@ class GcsHeartbeat:
             self.wall, self.sim = time.monotonic(), self.clock.t_sim
 
 
-def check_failsafe(c: DevClient, clock: SimClock, t_fs: float | None, t_last: float, timeout_s: float,
-                   text: str, log: str, what: str) -> None:
-    """The failsafe fired (t_fs) its timeout after the last message (t_last), in simulated time, said
-    so in a STATUSTEXT, and the run was fast enough for that to tell simulated from wall timers."""
-    assert t_fs is not None, log
-    dt = t_fs - t_last
-    assert timeout_s - 0.1 <= dt <= timeout_s + 0.6, dt
-    assert c.recv("STATUSTEXT", 5, cond=lambda m: text in m.text) is not None
-    assert clock.ratio() > 1.5, f"simulation ran at {clock.ratio():.2f}x: cannot tell simulated from wall timers"
-    print(f"{what}: failsafe {dt:.3f} s (simulated) after the last message; timeout {timeout_s} s; "
-          f"simulation at {clock.ratio():.2f}x real time")
+def check_failsafe(c: DevClient, clock: SimClock, at: tuple[float, float], last: tuple[float, float],
+                   timeout_s: float, text: str, log: str, what: str) -> None:
+    """The failsafe fired (at: simulated, wall time) its timeout after the last message (last), in
+    simulated time, said so in a STATUSTEXT, and its wall delay is unlike a wall-clock timer's."""
+    assert math.isfinite(at[0]), log
+    dt_sim, dt_wall = at[0] - last[0], at[1] - last[1]
+    assert timeout_s - 0.1 <= dt_sim <= timeout_s + 0.6, (dt_sim, dt_wall)
+    assert dt_wall > 2.0 * timeout_s, (dt_sim, dt_wall)  # at --speed 0.3: ~3.3 x the timeout in wall time
+    assert c.recv("STATUSTEXT", 10, cond=lambda m: text in m.text) is not None
+    print(f"{what}: failsafe {dt_sim:.3f} s (simulated), {dt_wall:.2f} s (wall) after the last message; "
+          f"timeout {timeout_s} s; simulation at {clock.ratio():.2f}x real time")
 
 
 def take_off(c: DevClient, target: int, clock: SimClock, every) -> None:
     assert c.command(target, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
-    ack = c.command(target, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 1.5)
+    ack = c.command(target, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 1.0, timeout=30)
     assert ack.result == A.MAV_RESULT_ACCEPTED
-    assert wait_mode(c, clock, FlightMode.HOLD, 60, every) is not None
+    assert math.isfinite(wait_mode(c, clock, FlightMode.HOLD, 120, every)[0])
 
 
 def test_gcs_heartbeat_loss_returns_after_the_timeout_in_simulated_time(sitl):
-    vid, target, timeout_s = 100, 101, 4.0
-    _, ps, c = sitl(vid, speed="10", gcs_port=24650)  # c: a ground station on the GCS link
+    vid, target, timeout_s = 100, 101, 2.0
+    _, ps, c = sitl(vid, speed="0.3", gcs_port=24650)  # c: a ground station on the GCS link
     clock = SimClock(c)
     beat = GcsHeartbeat(c, clock)
     beat()
     set_param(c, target, "COM_DL_LOSS_T", timeout_s)
     take_off(c, target, clock, beat)
-    # with heartbeats: no failsafe for three timeouts of simulated time
-    t_end = clock.poll() + 3 * timeout_s
-    for _ in range(100000):
-        beat()
-        assert not seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(FlightMode.RETURN))
-        if clock.poll(0.02) >= t_end:
-            break
+    # with heartbeats: no failsafe for two timeouts of simulated time
+    run_for(c, clock, 2 * timeout_s, beat, 120, never=FlightMode.RETURN)
     # silence: RETURN (COM_DL_ACT default 2) after the timeout, measured in simulated time
-    t_fs = wait_mode(c, clock, FlightMode.RETURN, 30)
-    check_failsafe(c, clock, t_fs, beat.sim, timeout_s, "GCS link lost", ps[2].log()[-2000:], "GCS loss")
+    at = wait_mode(c, clock, FlightMode.RETURN, 60)
+    check_failsafe(c, clock, at, (beat.sim, beat.wall), timeout_s, "GCS link lost", ps[0].log()[-2000:], "GCS loss")
 
 
 def test_offboard_loss_lands_after_the_timeout_in_simulated_time(sitl):
     vid, target, timeout_s = 101, 102, 1.5
-    _, ps, c = sitl(vid, speed="10", gcs_port=24651)
+    _, ps, c = sitl(vid, speed="0.3", gcs_port=24651)
     clock = SimClock(c)
     beat = GcsHeartbeat(c, clock)
-    last = {"sim": math.nan, "t": -1.0}
+    last = {"sim": math.nan, "wall": math.nan, "t": -1.0}
 
     def stream():  # a position setpoint every 0.1 s of simulated time (10 Hz), plus the heartbeat
         beat()
         if clock.t_sim - last["t"] >= 0.1:
-            c.send(c.mav.set_position_target_local_ned_encode(0, target, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
-                                                              0.5, 0.0, -1.65, 0, 0, 0, 0, 0, 0, 0, 0))
+            c.send(c.mav.set_position_target_local_ned_encode(0, target, 1, A.MAV_FRAME_LOCAL_NED, POS_ONLY,
+                                                              0.5, 0.0, -1.15, 0, 0, 0, 0, 0, 0, 0, 0))
             last["t"] = last["sim"] = clock.t_sim
+            last["wall"] = time.monotonic()
 
     beat()
     set_param(c, target, "COM_OF_LOSS_T", timeout_s)
     set_param(c, target, "COM_OBL_ACT", 1, is_int=True)  # land
     take_off(c, target, clock, beat)
-    t_on = clock.poll() + 1.5
-    for _ in range(100000):  # >= 1 s of stream before offboard (the PX4 contract)
-        stream()
-        if clock.poll(0.01) >= t_on:
-            break
-    assert c.command(target, A.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == A.MAV_RESULT_ACCEPTED
-    assert wait_mode(c, clock, FlightMode.OFFBOARD, 10, stream) is not None
-    t_end = clock.poll() + 3 * timeout_s
-    for _ in range(100000):  # streaming: stays in offboard
-        stream()
-        assert not seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(FlightMode.LAND))
-        if clock.poll(0.01) >= t_end:
-            break
-    t_fs = wait_mode(c, clock, FlightMode.LAND, 30, beat)  # setpoints stop; heartbeats go on
-    check_failsafe(c, clock, t_fs, last["sim"], timeout_s, "offboard lost", ps[0].log()[-2000:], "offboard loss")
+    run_for(c, clock, 1.5, stream, 60)  # >= 1 s of stream before offboard (the PX4 contract)
+    assert c.command(target, A.MAV_CMD_DO_SET_MODE, 1, 6, 0, timeout=10).result == A.MAV_RESULT_ACCEPTED
+    assert math.isfinite(wait_mode(c, clock, FlightMode.OFFBOARD, 30, stream)[0])
+    run_for(c, clock, 2 * timeout_s, stream, 120, never=FlightMode.LAND)  # streaming: stays in offboard
+    at = wait_mode(c, clock, FlightMode.LAND, 60, beat)  # setpoints stop; heartbeats go on
+    check_failsafe(c, clock, at, (last["sim"], last["wall"]), timeout_s, "offboard lost", ps[0].log()[-2000:],
+                   "offboard loss")
