@@ -11,7 +11,9 @@ the one that flies. The bridge keeps the items as MAVLink sent them, for downloa
 
 Only mission_type MISSION holds items; FENCE and RALLY lists are empty (count 0 is accepted, a
 non-empty upload is UNSUPPORTED); MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears the mission.
-Protocol timeouts are wall clock (a link property, unlike the flight timers): an item not
+Messages go back to the client that sent the request (a reply target with ``send(m)``: the
+bridge gives a link and the client's address). Protocol timeouts are wall clock (a network
+property, unlike the flight timers; the clock is injected): an item not
 received within 0.5 s is asked for again, 5 times, then the upload is cancelled
 (MAV_MISSION_OPERATION_CANCELLED); the client may cancel its upload with a MISSION_ACK. Items are
 checked against SP_POS_MAX, so an upload at start-up waits (up to 3 s) for the parameters before
@@ -23,8 +25,9 @@ from __future__ import annotations
 import math
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
@@ -34,6 +37,7 @@ from tricopter_common.messages import MissionAction
 from tricopter_common.params import HomePosition
 
 A = mavlink
+E = mavlink.MAVLink(None)  # an encoder only: builds message objects; the reply target frames and sends them
 MAX_ITEMS = 1000
 REQUEST_TIMEOUT_S = 0.5
 REQUEST_RETRIES = 5
@@ -173,16 +177,25 @@ class Upload:
     retries: int = 0
     committing: bool = False
     waiting: bool = False  # for the parameters: no item asked for yet
-    started: float = field(default_factory=time.monotonic)
+    started: float = 0.0  # wall clock
+
+
+class ReplyTarget(Protocol):
+    """Where an answer goes: the client that asked (compared with ==: one client, one target)."""
+
+    def send(self, m) -> None: ...
 
 
 class MissionServer:
-    """One vehicle's mission microservice. The bridge gives it a way to send MAVLink on a link, to
-    publish items, and to send the MISSION_SET command (the reply comes back to :meth:`committed`)."""
+    """One vehicle's mission microservice. The bridge gives it the clients' reply targets, a way to
+    publish items, to send the MISSION_SET command (its reply comes back to the ``done`` callback)
+    and STATUSTEXTs, and the wall clock."""
 
     def __init__(self, home: HomePosition, publish_item: Callable[[dict], None],
                  commit: Callable[[int, int, Callable[[int, str], None]], None],
-                 statustext: Callable[[object, int, str], None], log) -> None:
+                 statustext: Callable[[ReplyTarget, int, str], None], log,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
         self.home = home
         self.publish_item = publish_item
         self.commit = commit
@@ -192,50 +205,50 @@ class MissionServer:
         self.current = 0
         self.upload: Upload | None = None
         self.last_ack: tuple | None = None  # (partner, count, MISSION_ACK code, wall time) of the last upload
-        self.upload_link = None
+        self.upload_peer: ReplyTarget | None = None
         self.pos_max_m = math.inf
         self.counters = {"uploads": 0, "downloads": 0, "refused_items": 0, "cancelled": 0}
 
     # --- helpers ------------------------------------------------------------------------------
     @staticmethod
-    def _ack(link, partner: tuple[int, int], code: int, mission_type: int = 0) -> None:
-        link.send(link.mav.mission_ack_encode(partner[0], partner[1], code, mission_type))
+    def _ack(peer, partner: tuple[int, int], code: int, mission_type: int = 0) -> None:
+        peer.send(E.mission_ack_encode(partner[0], partner[1], code, mission_type))
 
-    def _request(self, link, up: Upload) -> None:
-        link.send(link.mav.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items),
-                                                      A.MAV_MISSION_TYPE_MISSION))
-        up.next_request_at = time.monotonic() + REQUEST_TIMEOUT_S
+    def _request(self, peer, up: Upload) -> None:
+        peer.send(E.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items),
+                                               A.MAV_MISSION_TYPE_MISSION))
+        up.next_request_at = self.clock() + REQUEST_TIMEOUT_S
 
     def _end_upload(self) -> None:
-        self.upload, self.upload_link = None, None
+        self.upload, self.upload_peer = None, None
 
     # --- messages -----------------------------------------------------------------------------
-    def handle(self, link, m) -> bool:
+    def handle(self, peer, m) -> bool:
         """Handle a mission-protocol message; False if it is not one."""
         t = m.get_type()
         partner = (m.get_srcSystem(), m.get_srcComponent())
         mtype = getattr(m, "mission_type", A.MAV_MISSION_TYPE_MISSION)
         if t == "MISSION_COUNT":
-            self.on_count(link, m, partner, mtype)
+            self.on_count(peer, m, partner, mtype)
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
-            self.on_item(link, m, partner)
+            self.on_item(peer, m, partner)
         elif t == "MISSION_REQUEST_LIST":
             n = len(self.items) if mtype == A.MAV_MISSION_TYPE_MISSION else 0
-            link.send(link.mav.mission_count_encode(partner[0], partner[1], n, mtype))
+            peer.send(E.mission_count_encode(partner[0], partner[1], n, mtype))
             self.counters["downloads"] += 1
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            self.on_request(link, m, partner, mtype, legacy=t == "MISSION_REQUEST")
+            self.on_request(peer, m, partner, mtype, legacy=t == "MISSION_REQUEST")
         elif t == "MISSION_CLEAR_ALL":
             if mtype not in (A.MAV_MISSION_TYPE_MISSION, A.MAV_MISSION_TYPE_ALL):  # FENCE, RALLY: always empty
-                self._ack(link, partner, A.MAV_MISSION_ACCEPTED, mtype)
+                self._ack(peer, partner, A.MAV_MISSION_ACCEPTED, mtype)
             elif self.upload is not None:
-                self._ack(link, partner, A.MAV_MISSION_DENIED, mtype)
+                self._ack(peer, partner, A.MAV_MISSION_DENIED, mtype)
             else:  # MISSION, or ALL (the mission is the only non-empty list)
-                self._start_commit(link, partner, [], mtype)
+                self._start_commit(peer, partner, [], mtype)
         elif t == "MISSION_ACK":
             # the end of a download (nothing to release), or the client's own cancel of its upload
             up = self.upload
-            if up is not None and up.partner == partner and not up.committing and link is self.upload_link \
+            if up is not None and up.partner == partner and not up.committing and peer == self.upload_peer \
                     and mtype == A.MAV_MISSION_TYPE_MISSION:
                 self.counters["cancelled"] += 1
                 self.log.info("mission upload cancelled by %d/%d (MISSION_ACK %d)", *partner, m.type)
@@ -244,57 +257,57 @@ class MissionServer:
             return False
         return True
 
-    def on_count(self, link, m, partner, mtype) -> None:
+    def on_count(self, peer, m, partner, mtype) -> None:
         n = int(m.count)
         if mtype != A.MAV_MISSION_TYPE_MISSION:
-            return self._ack(link, partner, A.MAV_MISSION_ACCEPTED if n == 0 else A.MAV_MISSION_UNSUPPORTED, mtype)
+            return self._ack(peer, partner, A.MAV_MISSION_ACCEPTED if n == 0 else A.MAV_MISSION_UNSUPPORTED, mtype)
         up = self.upload
         if up is not None and (up.partner != partner or up.committing):
-            self.statustext(link, A.MAV_SEVERITY_WARNING, "mission upload refused: another one is in progress")
-            return self._ack(link, partner, A.MAV_MISSION_DENIED, mtype)
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, "mission upload refused: another one is in progress")
+            return self._ack(peer, partner, A.MAV_MISSION_DENIED, mtype)
         if n > MAX_ITEMS:
-            self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission of {n} items: at most {MAX_ITEMS}")
-            return self._ack(link, partner, A.MAV_MISSION_NO_SPACE, mtype)
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission of {n} items: at most {MAX_ITEMS}")
+            return self._ack(peer, partner, A.MAV_MISSION_NO_SPACE, mtype)
         if n == 0:
             self._end_upload()
-            return self._start_commit(link, partner, [])
-        self.upload, self.upload_link = Upload(partner, n), link  # a repeated COUNT restarts
+            return self._start_commit(peer, partner, [])
+        self.upload, self.upload_peer = Upload(partner, n, started=self.clock()), peer  # a repeated COUNT restarts
         if math.isfinite(self.pos_max_m):
-            self._request(link, self.upload)
+            self._request(peer, self.upload)
         else:  # SP_POS_MAX not known yet (start-up): items could not be checked; tick() asks once it is
             self.upload.waiting = True
             self.log.info("mission upload of %d items waits for the vehicle parameters (SP_POS_MAX)", n)
 
-    def on_item(self, link, m, partner) -> None:
+    def on_item(self, peer, m, partner) -> None:
         up = self.upload
         last = self.last_ack
         if up is None and last is not None and last[0] == partner and m.seq == last[1] - 1 \
-                and time.monotonic() - last[3] < 5.0:
+                and self.clock() - last[3] < 5.0:
             # the last item again, after the end: the client missed the final MISSION_ACK (spec: resend it)
-            return self._ack(link, partner, last[2], getattr(m, "mission_type", 0))
-        if up is None or up.partner != partner or up.committing or up.waiting or link is not self.upload_link:
+            return self._ack(peer, partner, last[2], getattr(m, "mission_type", 0))
+        if up is None or up.partner != partner or up.committing or up.waiting or peer != self.upload_peer:
             return  # not ours, not asked for yet, or a late resend after the end (the ACK answered it already)
         if getattr(m, "mission_type", 0) != A.MAV_MISSION_TYPE_MISSION:
             return
         if m.seq != len(up.items):
             if m.seq < len(up.items):
                 return  # a duplicate: ignore it (the request for the next one is on its way)
-            return self._request(link, up)  # out of order: ask again for the one we need
+            return self._request(peer, up)  # out of order: ask again for the one we need
         try:
             raw = RawItem.of(m)
             to_internal(raw, self.home, self.pos_max_m)
         except ItemError as exc:
             self.counters["refused_items"] += 1
-            self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {exc}"[:50])
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {exc}"[:50])
             self._end_upload()
-            return self._ack(link, partner, exc.code)
+            return self._ack(peer, partner, exc.code)
         up.items.append(raw)
         up.retries = 0
         if len(up.items) < up.count:
-            return self._request(link, up)
-        self._start_commit(link, partner, up.items)
+            return self._request(peer, up)
+        self._start_commit(peer, partner, up.items)
 
-    def _start_commit(self, link, partner, items: list[RawItem],
+    def _start_commit(self, peer, partner, items: list[RawItem],
                       mission_type: int = A.MAV_MISSION_TYPE_MISSION) -> None:
         mid = mission_id_of(items) if items else 0
         up = self.upload  # None for a clear; the commit ends this upload only, never a later one
@@ -304,10 +317,10 @@ class MissionServer:
             recs = [to_internal(raw, self.home, self.pos_max_m) for raw in items]
         except ItemError as exc:  # checked on arrival, but SP_POS_MAX may have changed since
             self.counters["refused_items"] += 1
-            self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission refused: {exc}"[:50])
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission refused: {exc}"[:50])
             if self.upload is up:
                 self._end_upload()
-            return self._ack(link, partner, exc.code, mission_type)
+            return self._ack(peer, partner, exc.code, mission_type)
         for seq, rec in enumerate(recs):
             rec.update(mission_id=mid, seq=seq, count=len(items))
             self.publish_item(rec)
@@ -321,23 +334,23 @@ class MissionServer:
                 self.counters["uploads"] += 1
                 self.log.info("mission of %d items accepted (id %08x)", len(items), mid)
             else:
-                self.statustext(link, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
-            self._ack(link, partner, code, mission_type)
-            self.last_ack = (partner, len(items), code, time.monotonic()) if items else None
+                self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
+            self._ack(peer, partner, code, mission_type)
+            self.last_ack = (partner, len(items), code, self.clock()) if items else None
 
         self.commit(mid, len(items), done)
 
-    def on_request(self, link, m, partner, mtype, legacy: bool) -> None:
+    def on_request(self, peer, m, partner, mtype, legacy: bool) -> None:
         items = self.items if mtype == A.MAV_MISSION_TYPE_MISSION else []
         if not 0 <= m.seq < len(items):
-            return self._ack(link, partner, A.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return self._ack(peer, partner, A.MAV_MISSION_INVALID_SEQUENCE, mtype)
         it = items[m.seq]
         args = (partner[0], partner[1], m.seq, it.frame, it.command, int(m.seq == self.current), it.autocontinue,
                 *it.params)
         if legacy:
-            link.send(link.mav.mission_item_encode(*args, *it.legacy_xy(), it.z, mtype))
+            peer.send(E.mission_item_encode(*args, *it.legacy_xy(), it.z, mtype))
         else:
-            link.send(link.mav.mission_item_int_encode(*args, it.x, it.y, it.z, mtype))
+            peer.send(E.mission_item_int_encode(*args, it.x, it.y, it.z, mtype))
 
     # --- periodic -----------------------------------------------------------------------------
     def tick(self) -> None:
@@ -346,21 +359,21 @@ class MissionServer:
         if up is not None and up.waiting:
             if math.isfinite(self.pos_max_m):
                 up.waiting = False
-                return self._request(self.upload_link, up)
-            if time.monotonic() - up.started > PARAMS_WAIT_S:
+                return self._request(self.upload_peer, up)
+            if self.clock() - up.started > PARAMS_WAIT_S:
                 self.counters["cancelled"] += 1
-                self.statustext(self.upload_link, A.MAV_SEVERITY_WARNING,
+                self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
                                 "mission upload refused: no vehicle parameters")
-                self._ack(self.upload_link, up.partner, A.MAV_MISSION_DENIED)
+                self._ack(self.upload_peer, up.partner, A.MAV_MISSION_DENIED)
                 self._end_upload()
             return
-        if up is None or up.committing or time.monotonic() < up.next_request_at:
+        if up is None or up.committing or self.clock() < up.next_request_at:
             return
         if up.retries >= REQUEST_RETRIES:
             self.counters["cancelled"] += 1
-            self.statustext(self.upload_link, A.MAV_SEVERITY_WARNING,
+            self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
                             f"mission upload timed out at item {len(up.items)}")
-            self._ack(self.upload_link, up.partner, A.MAV_MISSION_OPERATION_CANCELLED)
+            self._ack(self.upload_peer, up.partner, A.MAV_MISSION_OPERATION_CANCELLED)
             return self._end_upload()
         up.retries += 1
-        self._request(self.upload_link, up)
+        self._request(self.upload_peer, up)
