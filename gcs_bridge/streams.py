@@ -1,0 +1,344 @@
+"""The messages the bridge sends of the vehicle: one registry of message id, default rate and encoder.
+
+Every encoder is a pure function of a :class:`View` (a snapshot of what the bridge knows) and
+returns the messages to send (none when the data is not there yet). Streams with a default rate go
+out unprompted on simulated time (PX4-like rates; the plant's telemetry is 50 Hz);
+SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change a link's rates; REQUEST_MESSAGE sends any
+registered message once. Messages are built without a link (pymavlink's ``*_encode`` methods only
+construct them); the link frames and signs them.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+# 'development' is the common dialect plus the messages not yet moved into it (AVAILABLE_MODES,
+# CURRENT_MODE); on the wire the common messages are identical.
+from pymavlink.dialects.v20 import development as mavlink
+
+from gcs_bridge import ned
+from gcs_bridge.link import RawMessage
+from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
+from tricopter_common import so3
+from tricopter_common.messages import FlightMode, LandedState
+from tricopter_common.params import HomePosition
+
+A = mavlink
+E = mavlink.MAVLink(None)  # an encoder only: its *_encode methods build message objects, nothing else
+CAPABILITIES = (A.MAV_PROTOCOL_CAPABILITY_MISSION_INT | A.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | A.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | A.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | A.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | A.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+# PROTOCOL_VERSION (300) is in the MAVLink spec but in no pymavlink 2.4.50 dialect; QGroundControl
+# asks for it and falls back to MAVLink 1 without it, so it is framed by hand (link.RawMessage).
+PROTOCOL_VERSION_ID = 300
+PROTOCOL_VERSION_CRC_EXTRA = 217
+MAX_RATE_HZ = 50.0  # the vehicle's telemetry rate: a faster stream would repeat itself
+SILENT_AFTER_S = 1.5  # no autopilot status for this long (wall clock; it publishes at >= 2 Hz): gone
+SENSORS = (A.MAV_SYS_STATUS_SENSOR_3D_GYRO | A.MAV_SYS_STATUS_SENSOR_3D_ACCEL | A.MAV_SYS_STATUS_SENSOR_GPS
+           | A.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | A.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | A.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | A.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | A.MAV_SYS_STATUS_PREARM_CHECK)
+POS_ONLY = 0b0000_1111_1111_1000  # POSITION_TARGET_LOCAL_NED type_mask: position only
+RATES_IGNORED = 0b0000_0111  # ATTITUDE_TARGET type_mask: body rates ignored
+
+
+@dataclass(frozen=True)
+class View:
+    """What the encoders may use. Internal frames: world ENU, body FLU, quaternions w, x, y, z."""
+
+    vehicle_id: int
+    home: HomePosition
+    t_sim_s: float  # the bridge's simulated time
+    unix_s: float
+    y: NDArray[np.float64] | None = None  # the plant state (x, q, v, w, ...), None before the first
+    status: dict | None = None  # the autopilot's last STATUS, None before the first
+    autopilot_silent: bool = False
+    errors_comm: int = 0
+    pos_target_enu: NDArray[np.float64] | None = None  # the last offboard position target
+    att_target_R_enu_flu: NDArray[np.float64] | None = None  # the last offboard attitude target
+
+    @property
+    def t_boot_ms(self) -> int:
+        return int(self.t_sim_s * 1000) & 0xFFFFFFFF
+
+    @property
+    def mode(self) -> FlightMode:
+        return FlightMode(self.status["mode"]) if self.status else FlightMode.IDLE
+
+
+Encoder = Callable[[View, float], list]
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A message the bridge sends: its id, its default rate [Hz] (0: off unless asked; None: on request
+    only, no interval), and its encoder (view, REQUEST_MESSAGE param2) -> messages."""
+
+    name: str
+    msg_id: int
+    rate_hz: float | None
+    encode: Encoder
+
+    @property
+    def default_interval_s(self) -> float:
+        return 1.0 / self.rate_hz if self.rate_hz else math.inf
+
+
+# --- encoders ----------------------------------------------------------------------------------
+def heartbeat(v: View, _arg: float = 0.0) -> list:
+    st = v.status
+    armed = bool(st and st["armed"])
+    base = (A.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | A.MAV_MODE_FLAG_GUIDED_ENABLED | A.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | (A.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
+    if st is None or v.y is None:
+        status = A.MAV_STATE_BOOT
+    elif st["failsafe"] or st["state_age_s"] > 1.0 or v.autopilot_silent:
+        status = A.MAV_STATE_CRITICAL
+    else:
+        status = A.MAV_STATE_ACTIVE if armed else A.MAV_STATE_STANDBY
+    return [E.heartbeat_encode(A.MAV_TYPE_TRICOPTER, A.MAV_AUTOPILOT_GENERIC, base, custom_mode(v.mode), status)]
+
+
+def sys_status(v: View, _arg: float = 0.0) -> list:
+    st = v.status
+    health = SENSORS if (st and not st["failsafe"] and not v.autopilot_silent) else 0
+    if st and not st["armed"] and st["state_age_s"] > 1.0:  # arming would be refused (stale state);
+        health &= ~A.MAV_SYS_STATUS_PREARM_CHECK            # always healthy when armed (MAVLink spec)
+    # errors_comm: "dropped packets on all links (corrupted on reception)": every message refused
+    # (malformed, wrong target, non-finite, unsigned) and every Zenoh drop
+    return [E.sys_status_encode(SENSORS, SENSORS, health, 200, 16800, -1, 100, 0, min(v.errors_comm, 0xFFFF),
+                                0, 0, 0, 0)]
+
+
+def system_time(v: View, _arg: float = 0.0) -> list:
+    return [E.system_time_encode(int(v.unix_s * 1e6), v.t_boot_ms)]
+
+
+def battery_status(v: View, _arg: float = 0.0) -> list:
+    return [E.battery_status_encode(0, A.MAV_BATTERY_FUNCTION_ALL, A.MAV_BATTERY_TYPE_LIPO, 2500,
+                                    [4200, 4200, 4200, 4200] + [65535] * 6, -1, -1, -1, 100)]
+
+
+def extended_sys_state(v: View, _arg: float = 0.0) -> list:
+    landed = v.status["landed"] if v.status else LandedState.UNDEFINED
+    return [E.extended_sys_state_encode(A.MAV_VTOL_STATE_UNDEFINED, landed)]
+
+
+def mission_current(v: View, _arg: float = 0.0, seq: int | None = None) -> list:
+    """MISSION_CURRENT from the vehicle's status; ``seq``: the item just set current (its status may
+    not be here yet). total is UINT16_MAX without a mission (0 would mean "not supported")."""
+    st = v.status
+    count = int(st["mission_count"]) if st else 0
+    if seq is not None:
+        cur = seq
+    else:
+        cur = max(int(st["mission_seq"]), 0) if st else 0
+    state = int(st["mission_state"]) if st else A.MISSION_STATE_UNKNOWN
+    in_mission = 1 if v.mode == FlightMode.MISSION and st else 2
+    return [E.mission_current_encode(cur, count if count > 0 else 0xFFFF, state, in_mission)]
+
+
+def current_mode(v: View, _arg: float = 0.0) -> list:
+    cm = custom_mode(v.mode)
+    return [E.current_mode_encode(standard_mode(v.mode), cm, cm)]
+
+
+def available_modes_monitor(v: View, _arg: float = 0.0) -> list:
+    return [E.available_modes_monitor_encode(0)]  # the set of modes never changes
+
+
+def available_modes(v: View, index: float = 0.0) -> list:
+    """AVAILABLE_MODES: all of them (index 0) or the one at index 1..N."""
+    i_req = int(index) if math.isfinite(index) else 0
+    n = len(AVAILABLE)
+    return [E.available_modes_encode(n, i, a.standard, custom_mode(a.mode), a.properties,
+                                     a.name.encode() if a.standard == STD_NON_STANDARD else b"")  # GCSs name the rest
+            for i, a in enumerate(AVAILABLE, start=1) if i_req in (0, i)]
+
+
+def home_position(v: View, _arg: float = 0.0) -> list:
+    h = v.home
+    return [E.home_position_encode(int(h.lat_deg * 1e7), int(h.lon_deg * 1e7), int(h.alt_m * 1000), 0.0, 0.0, 0.0,
+                                   [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)]
+
+
+def autopilot_version(v: View, _arg: float = 0.0) -> list:
+    uid = (0x5443 << 48) | (0x5349 << 32) | (v.vehicle_id + 1)  # unique per vehicle (MAVSDK tells them apart)
+    return [E.autopilot_version_encode(CAPABILITIES, (0 << 24) | (1 << 16) | (0 << 8) | 255, 0, 0, 0,
+                                       [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)]
+
+
+def protocol_version(v: View, _arg: float = 0.0) -> list:
+    payload = struct.pack("<HHH8s8s", 200, 100, 200, b"\0" * 8, b"\0" * 8)  # version, min, max, hashes
+    return [RawMessage("PROTOCOL_VERSION", PROTOCOL_VERSION_ID, PROTOCOL_VERSION_CRC_EXTRA, payload)]
+
+
+def _pose(v: View):
+    """(x ENU, v ENU, R NED/FRD, w FRD) of the plant state."""
+    y = v.y
+    return y[0:3], y[7:10], ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[3:7])), ned.flu_to_frd(y[10:13])
+
+
+def attitude(v: View, _arg: float = 0.0) -> list:
+    if v.y is None:
+        return []
+    _, _, R_ned, w_frd = _pose(v)
+    r, p, yw = ned.euler_ned_frd(R_ned)
+    return [E.attitude_encode(v.t_boot_ms, r, p, yw, *w_frd)]
+
+
+def attitude_quaternion(v: View, _arg: float = 0.0) -> list:
+    if v.y is None:
+        return []
+    q = ned.quat_enu_flu_to_ned_frd(v.y[3:7])
+    return [E.attitude_quaternion_encode(v.t_boot_ms, *q, *ned.flu_to_frd(v.y[10:13]))]
+
+
+def local_position_ned(v: View, _arg: float = 0.0) -> list:
+    if v.y is None:
+        return []
+    return [E.local_position_ned_encode(v.t_boot_ms, *ned.enu_to_ned(v.y[0:3]), *ned.enu_to_ned(v.y[7:10]))]
+
+
+def global_position_int(v: View, _arg: float = 0.0) -> list:
+    if v.y is None:
+        return []
+    x_enu, v_enu, R_ned, _ = _pose(v)
+    lat, lon, alt = ned.local_enu_to_global(x_enu, v.home)
+    v_ned = ned.enu_to_ned(v_enu)
+    return [E.global_position_int_encode(v.t_boot_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                                         int(x_enu[2] * 1000), int(v_ned[0] * 100), int(v_ned[1] * 100),
+                                         int(v_ned[2] * 100), ned.heading_cdeg(R_ned))]
+
+
+def gps_raw_int(v: View, _arg: float = 0.0) -> list:
+    if v.y is None:
+        return []
+    lat, lon, alt = ned.local_enu_to_global(v.y[0:3], v.home)
+    v_ned = ned.enu_to_ned(v.y[7:10])
+    return [E.gps_raw_int_encode(int(v.t_sim_s * 1e6), A.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7),
+                                 int(alt * 1000), 80, 120, int(np.hypot(v_ned[0], v_ned[1]) * 100), 65535, 16)]
+
+
+def vfr_hud(v: View, _arg: float = 0.0) -> list:
+    if v.y is None:
+        return []
+    x_enu, v_enu, R_ned, _ = _pose(v)
+    _, _, alt = ned.local_enu_to_global(x_enu, v.home)
+    v_ned = ned.enu_to_ned(v_enu)
+    speed = float(np.hypot(v_ned[0], v_ned[1]))
+    return [E.vfr_hud_encode(speed, speed, ned.heading_cdeg(R_ned) // 100, 0, float(alt), float(-v_ned[2]))]
+
+
+def position_target_local_ned(v: View, _arg: float = 0.0) -> list:
+    st = v.status
+    if v.pos_target_enu is not None:
+        tgt = v.pos_target_enu
+    elif st is not None and np.all(np.isfinite(st["x_ref"])):
+        tgt = st["x_ref"]
+    else:
+        return []
+    return [E.position_target_local_ned_encode(v.t_boot_ms, A.MAV_FRAME_LOCAL_NED, POS_ONLY,
+                                               *ned.enu_to_ned(np.asarray(tgt)), 0, 0, 0, 0, 0, 0, 0, 0)]
+
+
+def attitude_target(v: View, _arg: float = 0.0) -> list:
+    st = v.status
+    if v.att_target_R_enu_flu is not None:
+        q = ned.quat_enu_flu_to_ned_frd(so3.rot_to_quat(v.att_target_R_enu_flu))
+    elif st is not None and np.all(np.isfinite(st["q_ref"])):
+        q = ned.quat_enu_flu_to_ned_frd(st["q_ref"])
+    else:
+        return []
+    return [E.attitude_target_encode(v.t_boot_ms, RATES_IGNORED, list(q), 0, 0, 0, 0.0)]
+
+
+def _stream(name: str, rate_hz: float | None, encode: Encoder, msg_id: int | None = None) -> Stream:
+    return Stream(name, getattr(A, f"MAVLINK_MSG_ID_{name}") if msg_id is None else msg_id, rate_hz, encode)
+
+
+# The registry. HEARTBEAT first: at start, and after a plant restart, it goes out before the rest.
+REGISTRY: tuple[Stream, ...] = (
+    _stream("HEARTBEAT", 1.0, heartbeat),
+    _stream("SYS_STATUS", 1.0, sys_status),
+    _stream("EXTENDED_SYS_STATE", 2.0, extended_sys_state),
+    _stream("ATTITUDE", 20.0, attitude),
+    _stream("ATTITUDE_QUATERNION", 20.0, attitude_quaternion),
+    _stream("LOCAL_POSITION_NED", 20.0, local_position_ned),
+    _stream("GLOBAL_POSITION_INT", 10.0, global_position_int),
+    _stream("HOME_POSITION", 0.5, home_position),
+    _stream("GPS_RAW_INT", 5.0, gps_raw_int),
+    _stream("BATTERY_STATUS", 1.0, battery_status),
+    _stream("VFR_HUD", 4.0, vfr_hud),
+    _stream("POSITION_TARGET_LOCAL_NED", 10.0, position_target_local_ned),
+    _stream("ATTITUDE_TARGET", 10.0, attitude_target),
+    _stream("SYSTEM_TIME", 1.0, system_time),
+    _stream("MISSION_CURRENT", 1.0, mission_current),
+    _stream("CURRENT_MODE", 1.0, current_mode),
+    _stream("AVAILABLE_MODES_MONITOR", 0.2, available_modes_monitor),
+    _stream("AUTOPILOT_VERSION", None, autopilot_version),
+    _stream("AVAILABLE_MODES", None, available_modes),
+    _stream("PROTOCOL_VERSION", None, protocol_version, msg_id=PROTOCOL_VERSION_ID),
+)
+BY_ID: dict[int, Stream] = {s.msg_id: s for s in REGISTRY}
+BY_NAME: dict[str, Stream] = {s.name: s for s in REGISTRY}
+STREAMED: tuple[Stream, ...] = tuple(s for s in REGISTRY if s.rate_hz is not None)
+
+# REQUEST_DATA_STREAM groups (legacy) -> streams
+DATA_STREAMS: dict[int, tuple[str, ...]] = {
+    A.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "GPS_RAW_INT", "BATTERY_STATUS"),
+    A.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
+    A.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
+    A.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    A.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME",),
+}
+DATA_STREAMS[A.MAV_DATA_STREAM_ALL] = tuple(n for names in DATA_STREAMS.values() for n in names)
+assert all(n in BY_NAME and BY_NAME[n].rate_hz for names in DATA_STREAMS.values() for n in names)
+
+
+def default_intervals() -> dict[int, float]:
+    """A link's stream intervals [s] at start: msg id -> 1 / default rate (inf: off)."""
+    return {s.msg_id: s.default_interval_s for s in STREAMED}
+
+
+def interval_of(us: float, stream: Stream) -> float | None:
+    """SET_MESSAGE_INTERVAL's param2 [us] as an interval [s]: -1 off, 0 the default, > 0 at most
+    MAX_RATE_HZ; None if invalid."""
+    if not math.isfinite(us):
+        return None
+    if us == -1:
+        return math.inf
+    if us == 0:
+        return stream.default_interval_s
+    if us > 0:
+        return max(us * 1e-6, 1.0 / MAX_RATE_HZ)
+    return None
+
+
+class Schedule:
+    """A periodic event on simulated time: due at start, then every interval; a late one is not made
+    up for (at most one per call), and after a long gap it starts afresh."""
+
+    def __init__(self) -> None:
+        self.next_due: dict[int, float] = {}
+
+    def due(self, key: int, interval_s: float, now: float) -> bool:
+        if not math.isfinite(interval_s):
+            return False
+        due = self.next_due.get(key, now)
+        if now + 1e-9 < due:
+            return False
+        self.next_due[key] = max(due + interval_s, now) if now - due < interval_s else now + interval_s
+        return True
+
+    def reset(self, key: int | None = None) -> None:
+        if key is None:
+            self.next_due.clear()
+        else:
+            self.next_due.pop(key, None)
