@@ -22,8 +22,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import signing
-from tests.procs import ROOT
 from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.procs import ROOT
 
 A = mavlink
 KEY1 = bytes(range(1, 33))
@@ -60,7 +60,8 @@ def frame_timestamp(data: bytes) -> int:
     return int.from_bytes(data[-12:-6], "little")
 
 
-def forged(key: bytes, msg, sysid: int = 245, compid: int = 190, link_id: int = 0, timestamp: int | None = None) -> bytes:
+def forged(key: bytes, msg, sysid: int = 245, compid: int = 190, link_id: int = 0,
+           timestamp: int | None = None) -> bytes:
     """msg packed and signed with key by a sender claiming to be sysid/compid on link_id."""
     mav = mavlink.MAVLink(None, sysid, compid)
     mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.link_id = key, True, link_id
@@ -140,7 +141,7 @@ def test_signed_client_is_answered_and_the_rest_is_dropped(sitl, tmp_path):
         assert n >= 10, n
         try:
             got = stranger.recv(65536)
-        except socket.timeout:
+        except TimeoutError:
             got = None
         assert got is None, "the bridge answered an unsigned stranger"
     finally:
@@ -265,7 +266,8 @@ def test_a_bad_key_file_stops_the_bridge_and_an_unwritable_one_keeps_the_key(sit
 def test_hand_framed_protocol_version_is_signed_like_pymavlink_signs():
     """PROTOCOL_VERSION is framed by hand (no pymavlink dialect has it): on a signing link the frame
     carries the signed flag and a signature that pymavlink's own check accepts."""
-    from gcs_bridge.process import PROTOCOL_VERSION_CRC_EXTRA, raw_v2_frame
+    from gcs_bridge.link import raw_v2_frame
+    from gcs_bridge.streams import PROTOCOL_VERSION_CRC_EXTRA
 
     key = bytes(range(32))
     sender = mavlink.MAVLink(None, 7, 1)
