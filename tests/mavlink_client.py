@@ -33,7 +33,7 @@ class Client:
     def _read(self) -> list:
         try:
             data, addr = self.sock.recvfrom(65536)
-        except socket.timeout:
+        except TimeoutError:
             return []
         self.remote = addr
         return self._parse(data)
@@ -64,9 +64,17 @@ class Client:
         self.sock.sendto(b, self.remote)
 
     def command(self, target: int, cmd: int, *p: float, timeout: float = 5.0):
+        """Send COMMAND_LONG; its final COMMAND_ACK (IN_PROGRESS ones skipped, as a client must), or
+        None if none came within the timeout."""
         p = list(p) + [0.0] * (7 - len(p))
         self.send(self.mav.command_long_encode(target, 1, cmd, 0, *p))
-        return self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == cmd)
+        deadline = time.monotonic() + timeout
+        for _ in range(10000):  # bounded; the deadline ends it first
+            left = deadline - time.monotonic()
+            ack = self.recv("COMMAND_ACK", left, cond=lambda m: m.command == cmd) if left > 0 else None
+            if ack is None or ack.result != A.MAV_RESULT_IN_PROGRESS:
+                return ack
+        return None
 
     def close(self) -> None:
         self.sock.close()
