@@ -1,0 +1,175 @@
+"""The MAV_CMD table (gcs_bridge.commands) and the stream registry (gcs_bridge.streams), pure."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import development as mavlink
+
+from gcs_bridge import commands, ned, streams
+from gcs_bridge.commands import Ack, Context, Forward
+from gcs_bridge.px4_modes import AVAILABLE
+from tricopter_common.messages import Command, FlightMode
+from tricopter_common.params import HomePosition
+
+A = mavlink
+HOME = HomePosition()
+CTX = Context(HOME, mission_seq=2)
+NAN = math.nan
+
+
+def run(cmd: int, *p: float, ctx: Context = CTX):
+    return commands.handle(ctx, cmd, tuple(list(p) + [0.0] * (7 - len(p))))
+
+
+# every supported MAV_CMD: what it gives for good parameters
+SUPPORTED = {
+    A.MAV_CMD_REQUEST_MESSAGE: ((A.MAVLINK_MSG_ID_AUTOPILOT_VERSION,),
+                                Ack(A.MAV_RESULT_ACCEPTED, messages=((A.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0.0),))),
+    A.MAV_CMD_SET_MESSAGE_INTERVAL: ((A.MAVLINK_MSG_ID_ATTITUDE, 500_000),
+                                     Ack(A.MAV_RESULT_ACCEPTED, interval=(A.MAVLINK_MSG_ID_ATTITUDE, 0.5))),
+    A.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((1,), Ack(A.MAV_RESULT_ACCEPTED,
+                                                         messages=((A.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0.0),))),
+    A.MAV_CMD_REQUEST_PROTOCOL_VERSION: ((1,), Ack(A.MAV_RESULT_ACCEPTED,
+                                                   messages=((streams.PROTOCOL_VERSION_ID, 0.0),))),
+    A.MAV_CMD_GET_HOME_POSITION: ((), Ack(A.MAV_RESULT_ACCEPTED, messages=((A.MAVLINK_MSG_ID_HOME_POSITION, 0.0),))),
+    A.MAV_CMD_COMPONENT_ARM_DISARM: ((1, 21196), Forward(Command.ARM, (1.0,))),
+    A.MAV_CMD_NAV_TAKEOFF: ((0, 0, 0, NAN, NAN, NAN, HOME.alt_m + 2.0), Forward(Command.TAKEOFF, (2.0,))),
+    A.MAV_CMD_NAV_LAND: ((), Forward(Command.LAND)),
+    A.MAV_CMD_NAV_RETURN_TO_LAUNCH: ((), Forward(Command.RETURN)),
+    A.MAV_CMD_DO_SET_MODE: ((129, 6), Forward(Command.SET_MODE, (float(FlightMode.OFFBOARD),))),
+    A.MAV_CMD_DO_SET_STANDARD_MODE: ((7,), Forward(Command.SET_MODE, (float(FlightMode.LAND),))),
+    A.MAV_CMD_DO_SET_MISSION_CURRENT: ((1,), Forward(Command.MISSION_CURRENT, (1.0,), failed_if_denied=True,
+                                                     mission_current=1)),
+    A.MAV_CMD_MISSION_START: ((0, 3), Forward(Command.MISSION_START, (0.0, 3.0))),
+}
+
+
+@pytest.mark.parametrize("cmd", sorted(SUPPORTED))  # DO_REPOSITION: below, with its frames
+def test_every_supported_command(cmd):
+    p, expected = SUPPORTED[cmd]
+    assert run(cmd, *p) == expected
+
+
+def test_the_table_is_what_the_docs_list():
+    assert set(commands.TABLE) == set(SUPPORTED) | {A.MAV_CMD_DO_REPOSITION}
+
+
+def test_unsupported_command():
+    assert run(31999) == Ack(A.MAV_RESULT_UNSUPPORTED)
+    assert run(A.MAV_CMD_DO_FLIGHTTERMINATION, 1) == Ack(A.MAV_RESULT_UNSUPPORTED)
+
+
+@pytest.mark.parametrize("cmd, p", [
+    (A.MAV_CMD_REQUEST_MESSAGE, (NAN,)),
+    (A.MAV_CMD_REQUEST_MESSAGE, (99999,)),  # no such message here
+    (A.MAV_CMD_REQUEST_MESSAGE, (A.MAVLINK_MSG_ID_AVAILABLE_MODES, len(AVAILABLE) + 1)),
+    (A.MAV_CMD_REQUEST_MESSAGE, (A.MAVLINK_MSG_ID_AVAILABLE_MODES, -1)),
+    (A.MAV_CMD_SET_MESSAGE_INTERVAL, (NAN, 1e6)),
+    (A.MAV_CMD_SET_MESSAGE_INTERVAL, (A.MAVLINK_MSG_ID_ATTITUDE, NAN)),
+    (A.MAV_CMD_SET_MESSAGE_INTERVAL, (A.MAVLINK_MSG_ID_ATTITUDE, -5)),
+    (A.MAV_CMD_SET_MESSAGE_INTERVAL, (A.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 1e6)),  # on request only
+    (A.MAV_CMD_COMPONENT_ARM_DISARM, (NAN,)),
+    (A.MAV_CMD_COMPONENT_ARM_DISARM, (7,)),
+    (A.MAV_CMD_DO_SET_MODE, (1, NAN, 0)),
+    (A.MAV_CMD_DO_SET_MODE, (math.inf, 4, 3)),
+    (A.MAV_CMD_DO_SET_MISSION_CURRENT, (NAN,)),
+])
+def test_non_finite_or_bad_parameters_are_denied(cmd, p):
+    assert run(cmd, *p).result == A.MAV_RESULT_DENIED
+
+
+def test_modes_refused_with_a_reason():
+    out = run(A.MAV_CMD_DO_SET_MODE, 1, 1, 0)  # MANUAL: not here
+    assert out.result == A.MAV_RESULT_DENIED and out.text == "mode 1.0 not supported"
+    # the whole custom_mode in p2 (MAVProxy's `mode N`)
+    assert run(A.MAV_CMD_DO_SET_MODE, 1, (6 << 24) | (4 << 16)) == Forward(Command.SET_MODE, (float(FlightMode.LAND),))
+    assert run(A.MAV_CMD_DO_SET_MODE, 1, 3) == Forward(Command.SET_MODE, (float(FlightMode.HOLD),))  # POSCTL
+    for std in (2, 3, 4, 0, 200, NAN):  # standard modes it does not have: FAILED (the spec)
+        out = run(A.MAV_CMD_DO_SET_STANDARD_MODE, std)
+        assert out.result == A.MAV_RESULT_FAILED and "not available" in out.text
+
+
+def test_arm_disarm_force_and_takeoff_heights():
+    assert run(A.MAV_CMD_COMPONENT_ARM_DISARM, 0) == Forward(Command.DISARM, (0.0,))
+    assert run(A.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == Forward(Command.DISARM, (1.0,))
+    assert run(A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2.5) == Forward(Command.TAKEOFF, (2.5,))  # relative
+    h = run(A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN).params[0]
+    assert math.isnan(h)  # TKO_HEIGHT
+    assert math.isnan(run(A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, -3.0).params[0])
+
+
+def test_mission_current_and_start():
+    assert run(A.MAV_CMD_DO_SET_MISSION_CURRENT, -1).mission_current == 2  # the current item (a reset)
+    out = run(A.MAV_CMD_DO_SET_MISSION_CURRENT, -1, ctx=Context(HOME, mission_seq=-1))
+    assert out.result == A.MAV_RESULT_FAILED and "no mission" in out.text
+    assert run(A.MAV_CMD_DO_SET_MISSION_CURRENT, -2).result == A.MAV_RESULT_FAILED
+    first, last = run(A.MAV_CMD_MISSION_START, NAN, NAN).params
+    assert math.isnan(first) and math.isnan(last)  # resume the current item
+    first, last = run(A.MAV_CMD_MISSION_START, 0, 0).params
+    assert first == 0.0 and math.isnan(last)  # QGroundControl / MAVProxy: the whole mission
+
+
+def test_reposition_converts_frames_in_ned_py():
+    lat, lon, _ = ned.local_enu_to_global((3.0, 4.0, 0.0), HOME)
+    for ctx, x, y in ((CTX, lat, lon), (Context(HOME, is_int=True), lat * 1e7, lon * 1e7)):
+        out = run(A.MAV_CMD_DO_REPOSITION, -1, 0, 0, 0.0, x, y, HOME.alt_m + 2.0, ctx=ctx)
+        assert out.command == Command.REPOSITION
+        assert out.params[:3] == pytest.approx((3.0, 4.0, 2.0), abs=1e-2 if ctx.is_int else 1e-6)
+        assert out.params[3] == pytest.approx(math.pi / 2)  # yaw 0 (north, NED) is +90 deg about up (ENU)
+    assert run(A.MAV_CMD_DO_REPOSITION, -1, 0, 0, 90.0, NAN, NAN, NAN).params[3] == pytest.approx(0.0)  # east
+    out = run(A.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, NAN, NAN, NAN)
+    assert all(math.isnan(v) for v in out.params)  # keep position and heading
+
+
+# --- the stream registry ---------------------------------------------------------------------
+def test_registry_rates_and_ids():
+    rates = {s.name: s.rate_hz for s in streams.STREAMED}
+    assert rates == {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "BATTERY_STATUS": 1.0, "SYSTEM_TIME": 1.0,
+                     "MISSION_CURRENT": 1.0, "CURRENT_MODE": 1.0, "AVAILABLE_MODES_MONITOR": 0.2,
+                     "EXTENDED_SYS_STATE": 2.0, "ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 20.0,
+                     "LOCAL_POSITION_NED": 20.0, "GLOBAL_POSITION_INT": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0,
+                     "ATTITUDE_TARGET": 10.0, "GPS_RAW_INT": 5.0, "VFR_HUD": 4.0, "HOME_POSITION": 0.5}
+    assert streams.REGISTRY[0].name == "HEARTBEAT"
+    for s in streams.REGISTRY:
+        if s.msg_id != streams.PROTOCOL_VERSION_ID:
+            assert s.msg_id == getattr(A, f"MAVLINK_MSG_ID_{s.name}")
+    assert len(streams.BY_ID) == len(streams.REGISTRY)
+
+
+def test_every_encoder_makes_its_message_and_none_without_data():
+    y = np.zeros(34)
+    y[3] = 1.0
+    full = streams.View(0, HOME, 12.345, 1.7e9, y, None, pos_target_enu=np.array([1.0, 2.0, 3.0]),
+                        att_target_R_enu_flu=np.eye(3))
+    empty = streams.View(0, HOME, 0.0, 1.7e9)
+    for s in streams.REGISTRY:
+        out = s.encode(full, 0.0)
+        assert out, s.name
+        assert all(m.get_type() == s.name for m in out)
+        assert all(m.pack(mavlink.MAVLink(None)) for m in out)
+    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED"):
+        assert streams.BY_NAME[name].encode(empty, 0.0) == []
+    assert streams.attitude(full)[0].time_boot_ms == 12345  # simulated time
+    pt = streams.position_target_local_ned(full)[0]
+    assert (pt.x, pt.y, pt.z) == (2.0, 1.0, -3.0)  # ENU -> NED
+    assert streams.attitude_target(full)[0].q == pytest.approx(ned.quat_enu_flu_to_ned_frd([1.0, 0, 0, 0]))
+
+
+def test_set_message_interval_mapping():
+    att = streams.BY_NAME["ATTITUDE"]
+    assert streams.interval_of(-1, att) == math.inf
+    assert streams.interval_of(0, att) == pytest.approx(0.05)  # the default 20 Hz
+    assert streams.interval_of(1e6, att) == pytest.approx(1.0)
+    assert streams.interval_of(1000, att) == pytest.approx(1 / streams.MAX_RATE_HZ)  # at most 50 Hz
+    assert streams.interval_of(-2, att) is None and streams.interval_of(NAN, att) is None
+
+
+def test_schedule_is_not_made_up_for_after_a_gap():
+    s = streams.Schedule()
+    due = [t for t in np.arange(0.0, 1.0001, 0.01) if s.due(1, 0.1, float(t))]
+    assert len(due) == 11
+    assert s.due(1, 0.1, 5.0) and not s.due(1, 0.1, 5.05)  # one after the gap, then on the grid again
+    assert not s.due(2, math.inf, 0.0)
