@@ -12,7 +12,8 @@ with wall time so the vehicle keeps heart-beating and can report the failure. Re
 the mission protocol and the peers' timeout are network timeouts, on the wall clock.
 
 Ready: no HEARTBEAT (nor any stream, nor a status text) goes out until the vehicle is ready: an
-autopilot STATUS with ``Kernels.HOLD``, a plant state, and the whole parameter list. What arrives
+autopilot STATUS with ``Kernels.HOLD`` that says it has plant states, a plant state, and the whole
+parameter list. What arrives
 before is held (at most :data:`HELD_MAX` messages) and handled once ready, so a client that asks
 for everything at the first heartbeat it sees gets complete answers. A held request that would act
 on the vehicle (a forwarded command, PARAM_SET, a mission upload, clear or set-current) is refused
@@ -711,9 +712,12 @@ class Bridge:
         return count > 0 and len(self.params) >= count
 
     def vehicle_ready(self) -> bool:
-        """An autopilot that can answer states on the ground, a plant state, the whole parameter list."""
+        """An autopilot that can answer states on the ground (Kernels.HOLD) and says it has them, a plant
+        state, the whole parameter list. (A status older than the plant would make the first HEARTBEAT
+        CRITICAL: "no state".)"""
         st = self.status
-        return st is not None and bool(st["kernels"] & Kernels.HOLD) and self.y is not None and self.params_complete()
+        return (st is not None and bool(st["kernels"] & Kernels.HOLD) and st["state_age_s"] <= streams.STATE_STALE_S
+                and self.y is not None and self.params_complete())
 
     def _refresh_params(self) -> None:
         """Ask the autopilot for its parameter list until it has arrived (it may start later)."""

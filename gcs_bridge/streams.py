@@ -40,6 +40,7 @@ PROTOCOL_VERSION_ID = 300
 PROTOCOL_VERSION_CRC_EXTRA = 217
 MAX_RATE_HZ = 50.0  # the vehicle's telemetry rate: a faster stream would repeat itself
 SILENT_AFTER_S = 1.5  # no autopilot status for this long (wall clock; it publishes at >= 2 Hz): gone
+STATE_STALE_S = 1.0  # the autopilot's last plant state older than this: CRITICAL (and not ready)
 SENSORS = (A.MAV_SYS_STATUS_SENSOR_3D_GYRO | A.MAV_SYS_STATUS_SENSOR_3D_ACCEL | A.MAV_SYS_STATUS_SENSOR_GPS
            | A.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | A.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
            | A.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | A.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -98,7 +99,7 @@ def heartbeat(v: View, _arg: float = 0.0) -> list:
             | (A.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
     if st is None or v.y is None:
         status = A.MAV_STATE_BOOT
-    elif st["failsafe"] or st["state_age_s"] > 1.0 or v.autopilot_silent:
+    elif st["failsafe"] or st["state_age_s"] > STATE_STALE_S or v.autopilot_silent:
         status = A.MAV_STATE_CRITICAL
     else:
         status = A.MAV_STATE_ACTIVE if armed else A.MAV_STATE_STANDBY
@@ -108,7 +109,7 @@ def heartbeat(v: View, _arg: float = 0.0) -> list:
 def sys_status(v: View, _arg: float = 0.0) -> list:
     st = v.status
     health = SENSORS if (st and not st["failsafe"] and not v.autopilot_silent) else 0
-    if st and not st["armed"] and st["state_age_s"] > 1.0:  # arming would be refused (stale state);
+    if st and not st["armed"] and st["state_age_s"] > STATE_STALE_S:  # arming would be refused (stale);
         health &= ~A.MAV_SYS_STATUS_PREARM_CHECK            # always healthy when armed (MAVLink spec)
     # errors_comm: "dropped packets on all links (corrupted on reception)": every message refused
     # (malformed, wrong target, non-finite, unsigned) and every Zenoh drop

@@ -184,17 +184,17 @@ def test_no_heartbeat_until_status_with_kernels_state_and_all_parameters():
     qgc = Client(r, "gcs", ("127.0.0.1", 40001))
     qgc.heartbeat()
     steps = [lambda: r.status(kernels=0), lambda: r.state(0.0), lambda: r.params(only=2),
-             lambda: r.status(kernels=int(Kernels.FLIGHT))]
+             lambda: r.status(kernels=int(Kernels.FLIGHT)), lambda: r.params(),
+             lambda: r.status(state_age_s=1.5)]  # the autopilot has no plant state (yet)
     for step in steps:  # each still leaves something missing
         step()
-        for _ in range(50):
+        for i in range(50):
             r.wall.t += 0.05
             r.bridge.tick()
+            if i % 20 == 0:
+                qgc.heartbeat()  # 1 Hz, as a GCS does (a peer it stays)
         assert not r.bridge.ready and r.sent == [] and mirrored == []
     r.status(kernels=int(Kernels.HOLD))  # HOLD is what is needed to arm
-    r.bridge.tick()
-    assert not r.bridge.ready, "the third parameter is still missing"
-    r.params()
     r.bridge.tick()
     assert r.bridge.ready
     for link, dest in (("gcs", GCS_DEST), ("api", API_DEST)):
@@ -205,7 +205,7 @@ def test_no_heartbeat_until_status_with_kernels_state_and_all_parameters():
     assert len(mirrored) == 1 and mirrored[0].get_type() == "HEARTBEAT"
     # the parameter list was asked for, once a second of wall clock at most
     asks = [c for c in r.commands() if c[1] == Command.PARAM_LIST]
-    assert 1 <= len(asks) <= 1 + 4 * 50 * 0.05 / core.PARAM_LIST_RETRY_S + 1
+    assert 1 <= len(asks) <= 1 + len(steps) * 50 * 0.05 / core.PARAM_LIST_RETRY_S
 
 
 def test_requests_before_ready_are_held_and_answered_in_full(rig):
