@@ -25,10 +25,10 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_bridge.px4_modes import custom_mode
 from autopilot.params import SPECS
-from tests.procs import Proc
+from gcs_bridge.px4_modes import custom_mode
 from tests.mavlink_client import Client
+from tests.procs import Proc
 from tricopter_common.messages import FlightMode
 
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -146,7 +146,7 @@ def test_mavproxy_connects_and_downloads_and_sets_parameters(sitl):
     assert int(m[1]) == count == len(SPECS)
     assert time.monotonic() - detected < 8
     assert "FTP: request timed out" not in mp.out()
-    assert "Mode(%d)" % custom_mode(FlightMode.IDLE) in mp.out()  # MAVProxy shows the PX4 custom_mode number
+    assert f"Mode({custom_mode(FlightMode.IDLE)})" in mp.out()  # MAVProxy shows the PX4 custom_mode number
     since = mp.run("param show POS_KX")
     mp.expect(r"POS_KX\s+100\.0\b", 5, since)
 
@@ -170,7 +170,7 @@ def test_mavproxy_connects_and_downloads_and_sets_parameters(sitl):
 
 
 def test_mavproxy_arms_takes_off_switches_modes_and_lands(sitl):
-    # paced (--speed 1): MAVProxy's heartbeat and this command channel run on wall time, while the bridge's
+    # paced (--speed 1): MAVProxy's heartbeat and this command channel run on wall time, while the autopilot's
     # GCS link-loss failsafe (COM_DL_LOSS_T = 10 s) runs on simulated time
     vid = 76
     mp, listener, ps = sitl(vid, speed="1")
@@ -210,7 +210,7 @@ def test_mavproxy_arms_takes_off_switches_modes_and_lands(sitl):
     since = run(f"mode {land}")  # a whole PX4 custom_mode, as MAVProxy displays it
     mp.expect(r"DO_SET_MODE: ACCEPTED", 5, since)
     assert heartbeat(mode_is(FlightMode.LAND), 3) is not None
-    mp.expect(r"Mode\(%d\)" % land, 3, since)
+    mp.expect(rf"Mode\({land}\)", 3, since)
     assert listener.recv("LOCAL_POSITION_NED", 10, cond=lambda m: m.z > -1.9) is not None  # descending
     since = run("mode 3")  # a bare PX4 main mode: POSCTL, which is hold here; stops the descent
     mp.expect(r"DO_SET_MODE: ACCEPTED", 5, since)

@@ -22,8 +22,8 @@ from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
 
-from gcs_bridge import ned
 from autopilot.params import SPECS
+from gcs_bridge import ned
 from tests.procs import Proc
 from tricopter_common.params import HomePosition
 
@@ -98,7 +98,7 @@ def sitl(tmp_path):
                                                                "--tlog", str(tmp_path / "v.tlog")], tmp_path)])
         d = Drone(vid)
         drones.append(d)
-        # the vehicle is up once telemetry flows (the bridge heart-beats before the plant has started)
+        # the vehicle is up once telemetry flows (MAVSDK has discovered it at its first HEARTBEAT)
         assert until(lambda: math.isfinite(d.telemetry.position().latitude_deg), 60), logs()
         return d, procs
 
@@ -123,7 +123,8 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
     assert d.system.get_system_id() == sysid and 1 in d.system.component_ids()
     # telemetry, PX4-style unprompted streams
     pos = d.telemetry.position()
-    assert pos.latitude_deg == pytest.approx(HOME[0], abs=1e-6) and pos.longitude_deg == pytest.approx(HOME[1], abs=1e-6)
+    assert pos.latitude_deg == pytest.approx(HOME[0], abs=1e-6)
+    assert pos.longitude_deg == pytest.approx(HOME[1], abs=1e-6)
     assert pos.absolute_altitude_m == pytest.approx(HOME[2] + Z0, abs=0.01)
     assert pos.relative_altitude_m == pytest.approx(Z0, abs=0.01)
     att = value_when(d.telemetry.attitude_euler, lambda a: math.isfinite(a.roll_deg), 5)
@@ -277,7 +278,7 @@ def test_mission_of_four_waypoints(sitl, tmp_path):
     mission.upload_mission(MissionPlan(items))
     got = mission.download_mission().mission_items
     assert len(got) == 4
-    for a, b in zip(got, items):
+    for a, b in zip(got, items, strict=True):  # (the lengths are equal: asserted above)
         assert a.latitude_deg == pytest.approx(b.latitude_deg, abs=1e-6)
         assert a.longitude_deg == pytest.approx(b.longitude_deg, abs=1e-6)
         assert a.relative_altitude_m == pytest.approx(alt, abs=1e-3)
