@@ -16,8 +16,8 @@ autopilot STATUS with ``Kernels.HOLD`` that says it has plant states, a plant st
 parameter list. What arrives
 before is held (at most :data:`HELD_MAX` messages) and handled once ready, so a client that asks
 for everything at the first heartbeat it sees gets complete answers. A held request that would act
-on the vehicle (a forwarded command, PARAM_SET, a mission upload, clear or set-current) is refused
-as not ready instead, since its sender may have given up on it long ago.
+on the vehicle or its links (a forwarded command, PARAM_SET, a mission upload, clear or set-current,
+SETUP_SIGNING) is refused as not ready instead, since its sender may have given up on it long ago.
 """
 
 from __future__ import annotations
@@ -200,6 +200,7 @@ class Bridge:
             "MISSION_COUNT": self._refuse_held_mission,
             "MISSION_CLEAR_ALL": self._refuse_held_mission,
             "MISSION_SET_CURRENT": self._refuse_held_set_current,
+            "SETUP_SIGNING": self._refuse_held_setup_signing,  # a late key change would cut the clients off
         }
         self.zenoh_handlers: dict[str, Callable[[bytes], None]] = {
             topics.TELEMETRY.name: self._on_telemetry,
@@ -678,6 +679,9 @@ class Bridge:
     def _refuse_held_set_current(self, to: Requester, m) -> None:
         self.statustext(A.MAV_SEVERITY_WARNING, NOT_READY_TEXT, to)
         self._send_mission_current(to)
+
+    def _refuse_held_setup_signing(self, to: Requester, m) -> None:
+        self.statustext(A.MAV_SEVERITY_WARNING, NOT_READY_TEXT, to)
 
     # --- signing -------------------------------------------------------------------------------
     def set_signing_key(self, key: bytes | None, persist: bool = True) -> None:

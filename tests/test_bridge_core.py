@@ -235,19 +235,23 @@ def test_requests_before_ready_are_held_and_answered_in_full(rig):
     assert not rig.bridge.held
 
 
-def test_held_requests_that_would_act_are_refused_not_run(rig):
+def test_held_requests_that_would_act_are_refused_not_run():
+    stored = []
+    rig = Rig(trusted=("api",), save_key=stored.append)
     c = Client(rig, "api", ("127.0.0.1", 40100))
     c.command(A.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     c.send(c.mav.param_set_encode(SYSID, 1, b"POS_KX", 90.0, A.MAV_PARAM_TYPE_REAL32))
     c.send(c.mav.mission_count_encode(SYSID, 1, 3, 0))
     c.send(c.mav.mission_set_current_encode(SYSID, 1, 1))
+    c.send(c.mav.setup_signing_encode(SYSID, 1, list(KEY), 0))
     rig.make_ready()
     assert [cmd for _, cmd, _, _ in rig.commands() if cmd != Command.PARAM_LIST] == []  # nothing ran
     assert [a.result for a in c.acks()] == [A.MAV_RESULT_TEMPORARILY_REJECTED]
     assert c.got("PARAM_VALUE")[0].param_value == 100.0  # the value in force
     assert c.got("MISSION_ACK")[0].type == A.MAV_MISSION_DENIED
     assert c.got("MISSION_CURRENT")
-    assert c.texts().count(NOT_READY_TEXT) == 4
+    assert c.texts().count(NOT_READY_TEXT) == 5 and stored == []
+    assert not any(d[2] & A.MAVLINK_IFLAG_SIGNED for _, _, d in rig.sent)  # the key was not changed
     # once ready, the same requests run
     rig.clear()
     c.command(A.MAV_CMD_COMPONENT_ARM_DISARM, 1)
