@@ -323,3 +323,29 @@ def test_everything_asked_at_the_first_heartbeat_is_answered_in_full(tmp_path: P
             p.stop()
         assert not any(p.alive() for p in procs)
 
+
+
+def test_the_test_client_waits_past_in_progress_for_the_final_ack():
+    """tests/mavlink_client.Client.command() as a correct client: IN_PROGRESS acks are skipped, the
+    final one is returned; only progress within the timeout gives None. (Loopback, no processes:
+    the 'vehicle' queues its acks before the command is read.)"""
+    from tests.mavlink_client import Client
+
+    c = Client(0)
+    vehicle = Endpoint(c.sock.getsockname()[1], sysid=61)
+    c.remote = vehicle.addr
+    cmd = A.MAV_CMD_NAV_TAKEOFF
+    try:
+        for result, progress in ((A.MAV_RESULT_IN_PROGRESS, 10), (A.MAV_RESULT_IN_PROGRESS, 255),
+                                 (A.MAV_RESULT_ACCEPTED, 0)):
+            vehicle.send(vehicle.mav.command_ack_encode(cmd, result, progress, 0, 245, 190))
+        ack = c.command(61, cmd, timeout=2.0)
+        assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
+        assert vehicle.poll() == 1 and vehicle.of("COMMAND_LONG")[0].command == cmd  # sent once
+        vehicle.send(vehicle.mav.command_ack_encode(cmd, A.MAV_RESULT_IN_PROGRESS, 50, 0, 245, 190))
+        t0 = time.monotonic()
+        assert c.command(61, cmd, timeout=1.0) is None
+        assert 0.9 < time.monotonic() - t0 < 3.0
+    finally:
+        c.close()
+        vehicle.close()
