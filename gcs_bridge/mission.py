@@ -262,7 +262,9 @@ class MissionServer:
         if mtype != A.MAV_MISSION_TYPE_MISSION:
             return self._ack(peer, partner, A.MAV_MISSION_ACCEPTED if n == 0 else A.MAV_MISSION_UNSUPPORTED, mtype)
         up = self.upload
-        if up is not None and (up.partner != partner or up.committing):
+        # another client's upload: another system/component, or the same ids from another address
+        # (two MAVSDK instances are both 245/190); a repeated COUNT from the uploader restarts
+        if up is not None and (up.partner != partner or peer != self.upload_peer or up.committing):
             self.statustext(peer, A.MAV_SEVERITY_WARNING, "mission upload refused: another one is in progress")
             return self._ack(peer, partner, A.MAV_MISSION_DENIED, mtype)
         if n > MAX_ITEMS:

@@ -653,6 +653,16 @@ def test_mission_upload_is_wired_to_the_autopilot_and_answered_to_the_uploader(r
     assert c.got("MISSION_COUNT")[-1].count == 1
 
 
+def test_a_second_client_with_the_same_ids_cannot_take_over_an_upload(ready):
+    a = Client(ready, "api", ("127.0.0.1", 40100))
+    b = Client(ready, "gcs", ("127.0.0.1", 40001))  # also 245/190, as two MAVSDK instances are
+    a.send(a.mav.mission_count_encode(SYSID, 1, 2, 0))
+    b.send(b.mav.mission_count_encode(SYSID, 1, 1, 0))
+    assert b.got("MISSION_ACK")[-1].type == A.MAV_MISSION_DENIED and not b.got("MISSION_REQUEST_INT")
+    a.send(a.mav.mission_count_encode(SYSID, 1, 2, 0))  # the uploader's own repeat restarts it
+    assert [m.seq for m in a.got("MISSION_REQUEST_INT")] == [0, 0] and not a.got("MISSION_ACK")
+
+
 def test_ftp_is_naked_at_once(ready):
     c = Client(ready, "gcs", ("127.0.0.1", 40001))
     req = struct.pack("<HBBBBBBI", 7, 3, 5, 0, 0, 0, 0, 0) + b"@PARAM/param.pck"
