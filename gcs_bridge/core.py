@@ -13,11 +13,11 @@ the mission protocol and the peers' timeout are network timeouts, on the wall cl
 
 Ready: no HEARTBEAT (nor any stream, nor a status text) goes out until the vehicle is ready: an
 autopilot STATUS with ``Kernels.HOLD`` that says it has plant states, a plant state, and the whole
-parameter list. What arrives
-before is held (at most :data:`HELD_MAX` messages) and handled once ready, so a client that asks
-for everything at the first heartbeat it sees gets complete answers. A held request that would act
-on the vehicle or its links (a forwarded command, PARAM_SET, a mission upload, clear or set-current,
-SETUP_SIGNING) is refused as not ready instead, since its sender may have given up on it long ago.
+parameter list. What arrives before is held (at most :data:`HELD_MAX` messages) and handled once
+ready, so a client that asks for everything at the first heartbeat it sees gets complete answers.
+A held request that would act on the vehicle or its links (a forwarded command, PARAM_SET, a
+mission upload, clear or set-current, SETUP_SIGNING) is refused as not ready instead, since its
+sender may have given up on it long ago.
 """
 
 from __future__ import annotations
