@@ -34,7 +34,7 @@ from gcs_bridge.link import Addr, Link, Tlog, UdpEndpoint
 from tricopter_common import topics
 from tricopter_common.params import HomePosition
 from tricopter_common.runtime import StopFlag, setup_logging
-from tricopter_common.transport import add_zenoh_args, options_from_args
+from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 ZENOH_PER_LOOP = 512  # Zenoh messages handled per loop, so a burst cannot starve the sockets
 SELECT_S = 0.005  # the loop's wait for a datagram; streams are due at most every 20 ms
@@ -108,9 +108,9 @@ def main(argv: list[str] | None = None) -> int:
             except OSError:
                 pass  # no health check listening right now
 
-    import zenoh
-
-    session = zenoh.open(options_from_args(args, vid, "bridge").build())
+    session = open_session(options_from_args(args, vid, "bridge"), log, stop=lambda: bool(stop))
+    if session is None:
+        return 0
     pubs = {t.name: session.declare_publisher(t.key(vid)) for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION,
                                                                    topics.LINK)}
     events: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
