@@ -47,11 +47,16 @@ from tricopter_common.params import HomePosition
 A = mavlink
 E = streams.E
 PENDING_TIMEOUT_S = 3.0  # the autopilot's reply, or its next IN_PROGRESS (wall clock)
+HEARTBEAT_ID = A.MAVLINK_MSG_ID_HEARTBEAT
 STALL_FALLBACK_S = 1.0  # no new simulated time for this long (wall): the clock goes on with wall time
 LINK_STATUS_PERIOD_S = 0.1  # the link topic, simulated time
 PARAM_LIST_RETRY_S = 1.0  # ask the autopilot for its parameters again until the list is whole (wall)
 ATT_TARGET_FRESH_S = 1.0  # an attitude target this recent (simulated) sets the attitude of position targets
 HELD_MAX = 64  # messages held before ready; further ones are dropped and counted
+# HEARTBEAT goes out at its rate of simulated time, and at least this often in wall time: it is the
+# liveness signal, and clients time it out on their wall clock (MAVSDK after 3 s, QGroundControl
+# ~3.5 s), also when the simulation runs slower than real time (--speed 0.3, a slow machine)
+HEARTBEAT_WALL_S = 1.0
 TEXTS_HELD_MAX = 16  # status texts held before ready (the newest)
 NOT_READY_TEXT = "not ready when sent: send it again"
 SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
@@ -142,6 +147,7 @@ class Bridge:
         self.links = list(cfg.links)
         self.intervals = {lk.name: streams.default_intervals() for lk in self.links}  # per link: msg id -> [s]
         self.schedules = {lk.name: streams.Schedule() for lk in self.links}
+        self.heartbeat_wall = {lk.name: -math.inf for lk in self.links}  # when each link's last one went
         self.link_schedule = streams.Schedule()
         # the vehicle, from Zenoh
         self.y: NDArray[np.float64] | None = None
@@ -748,12 +754,19 @@ class Bridge:
             self._replaying = False
 
     def _streams(self) -> None:
-        now = self.now()
+        now, wall = self.now(), self.cfg.wall()
         view = None
         for lk in self.links:
             intervals, schedule = self.intervals[lk.name], self.schedules[lk.name]
             for s in streams.STREAMED:
-                if schedule.due(s.msg_id, intervals[s.msg_id], now):
+                due = schedule.due(s.msg_id, intervals[s.msg_id], now)
+                if s.msg_id == HEARTBEAT_ID and math.isfinite(intervals[s.msg_id]):
+                    if not due and wall - self.heartbeat_wall[lk.name] >= HEARTBEAT_WALL_S:
+                        due = True  # the wall-clock floor; the simulated schedule starts again from here
+                        schedule.next_due[s.msg_id] = now + intervals[s.msg_id]
+                    if due:
+                        self.heartbeat_wall[lk.name] = wall
+                if due:
                     view = view or self.view(now)
                     self._send_stream(lk, s, view)
 

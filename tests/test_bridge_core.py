@@ -437,6 +437,24 @@ def test_streams_at_their_registry_rates_on_simulated_time(ready):
     assert att[-1].time_boot_ms == pytest.approx(10000, abs=20)  # simulated time
 
 
+def test_heartbeat_at_least_once_per_wall_second_when_the_simulation_is_slow(ready):
+    ready.clear()
+    for _ in range(500):  # 10 s of wall time at 0.3x real time: 3 s of simulated time
+        ready.t_sim += 0.006
+        ready.wall.t += 0.02
+        ready.state()
+        ready.bridge.tick()
+    assert len(ready.got("gcs", GCS_DEST, "HEARTBEAT")) in (9, 10)  # the wall-clock floor: once per wall second
+    assert len(ready.got("gcs", GCS_DEST, "SYS_STATUS")) in (2, 3)  # the other streams: simulated time
+    ready.clear()
+    for _ in range(100):  # 2 s of wall time at 5x real time: 10 s of simulated time
+        ready.t_sim += 0.1
+        ready.wall.t += 0.02
+        ready.state()
+        ready.bridge.tick()
+    assert len(ready.got("gcs", GCS_DEST, "HEARTBEAT")) in (9, 10, 11)  # 1 Hz of simulated time, no extra ones
+
+
 def test_set_message_interval_and_request_data_stream_per_link(ready):
     c = Client(ready, "api", ("127.0.0.1", 40100))
     c.command(A.MAV_CMD_SET_MESSAGE_INTERVAL, A.MAVLINK_MSG_ID_ATTITUDE, 500_000)
