@@ -453,6 +453,12 @@ class FlightManager:
         {Action.HOLD: lambda: self.set_mode(FlightMode.HOLD), Action.LAND: self._land,
          Action.RETURN: self._return}[d.action]()
 
+    def takeoff_pending(self, t: float) -> None:
+        """A takeoff was asked for and waits (the flight kernels of a first start): armed on the ground,
+        the vehicle does not auto-disarm meanwhile; the idle time counts again from now."""
+        if self.armed and self.mode == FlightMode.IDLE:
+            self._armed_idle_since = t
+
     def setpoint_age(self, t: float) -> float | None:
         """Simulated seconds since the last offboard setpoint (None: none yet)."""
         return t - self._last_sp_t if math.isfinite(self._last_sp_t) else None

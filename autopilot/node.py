@@ -193,6 +193,7 @@ class AutopilotNode:
             if k.failed or now - hd.first_wall > FLIGHT_WAIT_S:
                 del self.held[rid]
                 return self._reply(rid, cmd, Result.FAILED, f"flight kernels not loaded: {k.failed or 'timeout'}")
+            ap.fm.takeoff_pending(ap.t)  # armed and waiting to take off: no auto-disarm meanwhile
             if now - hd.last_progress >= PROGRESS_EVERY_S:
                 hd.last_progress = now
                 pct = 100.0 * k.done / k.total if k.total else math.nan

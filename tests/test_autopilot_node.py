@@ -145,6 +145,8 @@ def test_a_flight_command_waits_for_the_flight_kernels_with_progress_then_runs()
     rig.step(int(PROGRESS_EVERY_S * 1000) + 10)
     assert [r[0] for r in rig.replies(rid)] == [Result.IN_PROGRESS, Result.IN_PROGRESS]
     assert rig.ap.fm.mode == FlightMode.IDLE  # not flying yet
+    rig.step(12000)  # longer than the auto-disarm after arming (10 s): a takeoff waits, armed
+    assert rig.ap.fm.armed
     k.loaded |= Kernels.FLIGHT
     rig.step(1)
     assert rig.replies(rid)[-1][0] == Result.ACCEPTED and rig.ap.fm.mode == FlightMode.TAKEOFF

@@ -1,7 +1,8 @@
 # Containerized SITL on a GitHub-hosted runner: build docker/Dockerfile, start two vehicles with
 # docker compose, wait for their health checks, fly vehicle 0 with MAVSDK-Python from the runner
 # (arm, takeoff, offboard pose rolled 90 deg, land, disarm) and check that nothing was JIT-compiled
-# at run time. The same flight script as the repository's own container CI (.ci/containers).
+# at run time; then the one-container start (the image's default command, the whole vehicle)
+# flown the same way. The same flight script as the repository's own container CI (.ci/containers).
 name: sitl-containers
 
 on:
@@ -87,14 +88,31 @@ jobs:
           sleep 2
           docker exec "$c" tricopter-healthcheck
 
+      - name: One container (the image's default command), vehicle 2
+        run: |
+          docker run -d --name sitl-one --add-host=host.docker.internal:host-gateway -e VEHICLE_ID=2 \
+            -e NUMBA_DEBUG_CACHE=1 "$SITL_IMAGE"
+          for _ in $(seq 120); do
+            [ "$(docker inspect -f '{{.State.Health.Status}}' sitl-one)" = healthy ] && break; sleep 1
+          done
+          [ "$(docker inspect -f '{{.State.Health.Status}}' sitl-one)" = healthy ]
+          timeout 180 python docker/flight_check.py --vehicle-id 2
+          saved=$(docker logs sitl-one 2>&1 | grep -c "data saved" || true)
+          echo "one container: $saved kernels compiled at run time"
+          [ "$saved" = 0 ]
+          docker stop -t 10 sitl-one
+          [ "$(docker inspect -f '{{.State.ExitCode}}' sitl-one)" = 0 ]
+
       - name: Logs
         if: failure()
         run: |
           docker compose -p sitl-0 logs --no-color --tail 200 || true
           docker compose -p sitl-1 logs --no-color --tail 100 || true
+          docker logs --tail 100 sitl-one || true
 
       - name: Stop
         if: always()
         run: |
           docker compose -p sitl-0 down -t 5 || true
           docker compose -p sitl-1 down -t 5 || true
+          docker rm -f sitl-one || true
