@@ -167,7 +167,8 @@ class MissionRunner:
         elif self.state == MissionState.COMPLETE:
             self.current = 0
         if math.isfinite(last) and not self.current <= int(last) < len(self.items):
-            return Result.DENIED, f"mission refused: last item {int(last)} outside {self.current}..{len(self.items) - 1}"
+            return Result.DENIED, (f"mission refused: last item {int(last)} outside "
+                                   f"{self.current}..{len(self.items) - 1}")
         self.last = int(last) if math.isfinite(last) else len(self.items) - 1
         self.state = MissionState.ACTIVE
         if fm.mode == FlightMode.IDLE:  # on the ground: take off first (unless the item is a takeoff)

@@ -40,14 +40,15 @@ The free duration is searched on a geometric grid (100 points, 50 for settle-the
 candidates are tried in order of total duration, each first checked on samples (33 per piece) and,
 if it passes, exactly; the first to pass both is the best grid point (settle-then-cruise candidates,
 costly to build, are built only while they could still be the answer: :func:`_search`). Then the
-feasibility boundary below it is refined by three finer grids (relative resolution ~1e-5). The exact check: the peaks of ``|v|``, ``|a|``, ``|j|`` of every
-piece are taken at the real roots in [0, 1] of ``d/ds |f(s)|^2`` (isolated between the roots of
-its derivatives, recursively, and polished by safeguarded Newton steps; ``|f|^2`` is also
-evaluated at the ends, at 1/4, 1/2, 3/4 and at the roots of its second derivative); a plan is
-feasible if every peak is within ``limit * (1 + 1e-9)``. If no candidate of any family is
-feasible (when the start state itself violates the limits, e.g. when feed-forward makes the
-relative start velocity exceed ``v_max``), the plan with the smallest worst peak/limit ratio on
-samples is taken: the limits are then exceeded, as little as this search finds.
+feasibility boundary below it is refined by three finer grids (relative resolution ~1e-5).
+The exact check: the peaks of ``|v|``, ``|a|``, ``|j|`` of every piece are taken at the real roots
+in [0, 1] of ``d/ds |f(s)|^2`` (isolated between the roots of its derivatives, recursively, and
+polished by safeguarded Newton steps; ``|f|^2`` is also evaluated at the ends, at 1/4, 1/2, 3/4 and
+at the roots of its second derivative); a plan is feasible if every peak is within ``limit * (1 +
+1e-9)``. If no candidate of any family is feasible (when the start state itself violates the
+limits, e.g. when feed-forward makes the relative start velocity exceed ``v_max``), the plan with
+the smallest worst peak/limit ratio on samples is taken: the limits are then exceeded, as little as
+this search finds.
 
 Attitude: ``R(t) = R_c exp(S(phi(t)))`` with ``R_c`` the reference attitude at replanning and
 ``phi`` planned as above from ``(0, w_c, wdot_c, wddot_c + w_c x wdot_c / 2)`` (the exact initial

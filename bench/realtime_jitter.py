@@ -16,7 +16,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -37,15 +36,16 @@ def main() -> None:
     vid = str(args.vehicle_id)
     with tempfile.TemporaryDirectory() as d:
         timing = Path(d) / "timing.npz"
-        procs = [subprocess.Popen([sys.executable, "-m", "autopilot.process", "--vehicle-id", vid, "--log-level", "WARNING"],
-                                  env=env, start_new_session=True),
+        procs = [subprocess.Popen([sys.executable, "-m", "autopilot.process", "--vehicle-id", vid, "--log-level",
+                                   "WARNING"], env=env, start_new_session=True),
                  subprocess.Popen([sys.executable, "-m", "plant.process", "--vehicle-id", vid, "--speed", "1",
                                    "--duration", str(args.duration), "--timing", str(timing), "--log-level", "WARNING"],
                                   env=env, start_new_session=True)]
         try:
             with VehicleClient(args.vehicle_id) as c:
                 c.wait_for(lambda c: c.status is not None and c.y is not None and c.status["state_age_s"] < 0.2, 60)
-                print("arm:", c.command(Command.ARM, [0.0], timeout=15).result.name, "takeoff:", c.takeoff(2.0).result.name)
+                print("arm:", c.command(Command.ARM, [0.0], timeout=15).result.name,
+                      "takeoff:", c.takeoff(2.0).result.name)
                 procs[1].wait(timeout=args.duration + 120)
         finally:
             for p in procs:

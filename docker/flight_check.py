@@ -134,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
              f"NED ({p.north_m:.2f}, {p.east_m:.2f}, {p.down_m:.2f}) m")
 
         act.land()
-        step("land", until(lambda: tel.flight_mode() == FlightMode.LAND, 5) is not None, f"mode {tel.flight_mode().name}")
+        step("land", until(lambda: tel.flight_mode() == FlightMode.LAND, 5) is not None,
+             f"mode {tel.flight_mode().name}")
         step("disarm", until(lambda: not tel.armed(), 60) is not None, "disarmed after touchdown")
         on_ground = until(lambda: tel.landed_state() == LandedState.ON_GROUND, 5)  # EXTENDED_SYS_STATE is 2 Hz
         e = tel.attitude_euler()

@@ -66,7 +66,8 @@ def test_allocation_matrix_is_force_and_moment_map(seed):
 def test_allocate_meets_the_wrench_and_is_minimum_norm(seed, scale, which):
     vp = paper_vehicle() if which == "truth" else paper_vehicle().with_errors(paper_model_errors())
     A_i = lever_arms(seed, vp)
-    w = np.random.default_rng(seed + 1).normal(size=6) * np.r_[scale, scale, scale, 0.1 * scale, 0.1 * scale, 0.1 * scale]
+    w = np.random.default_rng(seed + 1).normal(size=6) * np.r_[scale, scale, scale,
+                                                               0.1 * scale, 0.1 * scale, 0.1 * scale]
     F = run_allocate(A_i, vp.b_T, w)
     A = my_A(A_i, vp.b_T)
     np.testing.assert_allclose(A @ F, w, rtol=0, atol=1e-10 * np.linalg.norm(w), err_msg="A F != w")

@@ -57,7 +57,6 @@ def test_holds_rolled_90_in_the_fresh_breeze():
 
 def test_model_errors_matter_position_offset_without_them_is_smaller():
     plant = paper_plant(wind=False)
-    R_d = ATTITUDES["level"]
     y0 = make_state(x=(0.0, 0.0, 2.0))
     ref = HoverPose(x=(0.0, 0.0, 2.0))
     errs = []

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
 import struct
 import time
 
@@ -43,7 +42,7 @@ def test_heartbeat_identity_and_autopilot_version(sitl):
     while time.monotonic() - t0 < 5 and raw is None:
         try:
             data, _ = c.sock.recvfrom(65536)
-        except socket.timeout:
+        except TimeoutError:
             continue
         if data[0] == 0xFD and data[7:10] == bytes([300 & 0xFF, 300 >> 8, 0]):
             raw = data

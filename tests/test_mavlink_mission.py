@@ -12,11 +12,9 @@ import collections
 import math
 import time
 
-import pytest
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import ned
-from tests.procs import Proc
 from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
 from tricopter_common.params import HomePosition
 
@@ -94,8 +92,8 @@ def test_legacy_items_clear_all_and_fence_rally(sitl):
     got = c.download(sysid)
     assert len(got) == 4 and [g.command for g in got] == [i.command for i in ints]
     # float32 degrees: a resolution of ~4e-6 deg (~0.4 m) at this latitude
-    assert all(abs(g.x - i.x) <= 50 and abs(g.y - i.y) <= 50 for g, i in zip(got, ints)), \
-        [(g.x, i.x, g.y, i.y) for g, i in zip(got, ints)]
+    assert all(abs(g.x - i.x) <= 50 and abs(g.y - i.y) <= 50 for g, i in zip(got, ints, strict=True)), \
+        [(g.x, i.x, g.y, i.y) for g, i in zip(got, ints, strict=True)]
     assert c.recv("MISSION_CURRENT", 3.0, cond=lambda m: m.total == 4) is not None
     # FENCE and RALLY: empty lists only; the mission is untouched by them
     for mt in (FENCE, RALLY):

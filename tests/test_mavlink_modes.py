@@ -19,7 +19,8 @@ STD = {"NON_STANDARD": 0, "POSITION_HOLD": 1, "ORBIT": 2, "CRUISE": 3, "ALTITUDE
        "MISSION": 6, "LAND": 7, "TAKEOFF": 8}
 assert all(getattr(A, f"MAV_STANDARD_MODE_{k}") == v for k, v in STD.items())  # the spec's numbers
 # what the vehicle has: (standard mode, the flight mode whose custom_mode it carries)
-EXPECTED = {(STD["POSITION_HOLD"], FlightMode.HOLD), (STD["TAKEOFF"], FlightMode.TAKEOFF), (STD["LAND"], FlightMode.LAND),
+EXPECTED = {(STD["POSITION_HOLD"], FlightMode.HOLD), (STD["TAKEOFF"], FlightMode.TAKEOFF),
+            (STD["LAND"], FlightMode.LAND),
             (STD["SAFE_RECOVERY"], FlightMode.RETURN), (STD["MISSION"], FlightMode.MISSION),
             (STD["NON_STANDARD"], FlightMode.OFFBOARD), (STD["NON_STANDARD"], FlightMode.IDLE)}
 

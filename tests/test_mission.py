@@ -197,7 +197,6 @@ def test_hold_from_full_speed_brakes_to_a_stop_without_coming_back():
     L = Loop()
     z = L.z0 + 1.0
     L.upload([MissionItem(MissionAction.SPEED, speed_m_s=1.5), MissionItem(WP, (8.0, 0.0, z))])
-    fm = L.ap.fm
     L.cmd(Command.ARM, 0.0)
     L.cmd(Command.MISSION_START, 0.0)
     assert L.run_until(lambda: L.sim.y[7] > 1.45, 40.0)  # cruising east at 1.5 m/s

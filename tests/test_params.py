@@ -10,10 +10,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tricopter_common.params import (ActuatorLimits, GroundContact, ModelErrors, ParameterError,
-                                     PlantConfig, VehicleParams, WindParams,
-                                     load_plant_config, paper_model_errors, paper_plant, paper_vehicle,
-                                     sitl_plant)
+from tricopter_common.params import (
+    ActuatorLimits,
+    GroundContact,
+    ModelErrors,
+    ParameterError,
+    PlantConfig,
+    VehicleParams,
+    WindParams,
+    load_plant_config,
+    paper_model_errors,
+    paper_plant,
+    paper_vehicle,
+    sitl_plant,
+)
 
 # --- Section V values ----------------------------------------------------------------------------
 

@@ -27,8 +27,7 @@ from plant.integrator import advance, new_work, rk4_step
 from plant.state import N_STATE, QUAT_SLICES, make_state, unpack, va_q, va_w
 from plant.wind import wind_velocity_w
 from tricopter_common import jit, so3
-from tricopter_common.params import (ActuatorLimits, GroundContact, PlantConfig, WindParams,
-                                     paper_vehicle)
+from tricopter_common.params import ActuatorLimits, GroundContact, PlantConfig, WindParams, paper_vehicle
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
 wind_velocity_w = jit.from_python(wind_velocity_w)
@@ -152,11 +151,11 @@ def test_kinematic_rates(seed):
     for i in range(3):
         Ri, wi = s["R_bi"][i], s["omega_m"][i]
         sl = va_q(i)
-        dRi = directional(lambda z: so3.quat_to_rot(z[sl]), y, dy)
+        dRi = directional(lambda z, sl=sl: so3.quat_to_rot(z[sl]), y, dy)
         expect = Ri @ so3.hat(wi) - so3.hat(s["omega_b"]) @ Ri
         np.testing.assert_allclose(dRi, expect, atol=1e-8, err_msg=f"VA {i} kinematics (E1)")
         # the world attitude of the VA turns at its absolute rate: (Q Q_i)' = Q Q_i S(w_i)
-        dRw = directional(lambda z: so3.quat_to_rot(z[3:7]) @ so3.quat_to_rot(z[sl]), y, dy)
+        dRw = directional(lambda z, sl=sl: so3.quat_to_rot(z[3:7]) @ so3.quat_to_rot(z[sl]), y, dy)
         np.testing.assert_allclose(dRw, s["R_wb"] @ Ri @ so3.hat(wi), atol=1e-8)
 
 
@@ -184,7 +183,7 @@ def test_va_cm_velocity_is_derivative_of_position(seed):
     dy = deriv(y, np.zeros(9), P)
     _, vas = dg.va_kinematics(y, P)
     for i in range(3):
-        dxi = directional(lambda z: dg.va_kinematics(z, P)[1][i][0], y, dy)
+        dxi = directional(lambda z, i=i: dg.va_kinematics(z, P)[1][i][0], y, dy)
         np.testing.assert_allclose(vas[i][1], dxi, atol=1e-8)
 
 
@@ -292,13 +291,13 @@ def test_momentum_rates_equal_external_loads(seed):
     np.testing.assert_allclose(dP, F_ext, rtol=1e-8, atol=1e-8 * np.linalg.norm(F_ext))
     # external moment about the world origin
     M_ext = np.cross(x, vp.m_b * ext["gvec"] + Q @ ext["FD"]) + Q @ ext["MD"]
-    for (xi, _, Ri_w, _), (Ft, f) in zip(vas, ext["thrusts"]):
+    for (xi, _, Ri_w, _), (Ft, f) in zip(vas, ext["thrusts"], strict=True):
         M_ext = M_ext + np.cross(xi, vp.m_p * ext["gvec"] + Ft) + Ri_w @ (vp.b_T * f * E3)
     dL = directional(lambda z: dg.angular_momentum(z, P), y, dy)
     np.testing.assert_allclose(dL, M_ext, rtol=1e-8, atol=1e-8 * np.linalg.norm(M_ext))
     # power balance: dT/dt = power of external loads + power of the internal VA torques
     pw = vp.m_b * ext["gvec"] @ s["v"] + (Q @ ext["FD"]) @ s["v"] + ext["MD"] @ s["omega_b"]
-    for i, ((_, vi, Ri_w, wi), (Ft, f)) in enumerate(zip(vas, ext["thrusts"])):
+    for i, ((_, vi, _, wi), (Ft, f)) in enumerate(zip(vas, ext["thrusts"], strict=True)):
         w_rel = wi - s["R_bi"][i].T @ s["omega_b"]
         pw += (vp.m_p * ext["gvec"] + Ft) @ vi + vp.b_T * f * wi[2] + u[3 * i:3 * i + 3] @ w_rel
     dT = directional(lambda z: np.array([dg.kinetic_energy(z, P)]), y, dy)[0]

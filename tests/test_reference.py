@@ -366,7 +366,7 @@ def test_bad_input_raises_and_leaves_the_reference_unchanged(case):
     with pytest.raises(ValueError):
         ref.set_target(**call)
     after = _snapshot(ref)
-    for b, a in zip(before[0] + before[1], after[0] + after[1]):
+    for b, a in zip(before[0] + before[1], after[0] + after[1], strict=True):
         np.testing.assert_array_equal(a, b)
     assert before[2] == after[2]
     np.testing.assert_array_equal(before[3][0], after[3][0])
@@ -519,7 +519,7 @@ def test_streamed_small_moves_stay_continuous_within_limits_and_arrive():
     ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
     ref.set_target(0.0, [3.0, 1.0, 0.5], rotvec([0.0, 0.0, 1.2]))  # the stream starts mid-ramp
     prev = None
-    for k, t, x, R in _small_move_stream(ref, 60):
+    for _, t, x, R in _small_move_stream(ref, 60):  # noqa: B007  (x, R: the last target, checked after)
         if prev is not None:  # the state at t of the plan before, and of the one after
             b = ref.sample(t)
             np.testing.assert_allclose(b[0:9], prev[0][0:9], rtol=0, atol=1e-9)
@@ -543,7 +543,7 @@ def test_re_sent_target_keeps_the_plan():
     before = [ref.sample(t) for t in ts]
     x, R = ref.target
     ref.set_target(1.0, x + 1e-10, so3.rot_x(1e-10) @ R)  # the same target, re-sent mid-flight
-    for t, b in zip(ts, before):
+    for t, b in zip(ts, before, strict=True):
         np.testing.assert_array_equal(ref.sample(t), b)
     np.testing.assert_array_equal(ref.target[0], x)
     # times before it are clamped to it, as after any set_target
