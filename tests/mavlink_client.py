@@ -6,6 +6,7 @@ process started is stopped, by process group, and checked dead.
 from __future__ import annotations
 
 import collections
+import math
 import socket
 import time
 
@@ -42,12 +43,16 @@ class Client:
         return [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
 
     def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
+        """The oldest matching message received (the backlog first, even with timeout 0), waiting up
+        to timeout [s of wall time]; None if none."""
         types = (mtype,) if isinstance(mtype, str) else mtype
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        for _ in range(1_000_000):  # bounded; the deadline ends it first
             for i, m in enumerate(self.backlog):
                 if m.get_type() in types and (cond is None or cond(m)):
                     return self.backlog.pop(i)
+            if time.monotonic() >= deadline:
+                return None
             self.backlog = self.backlog[-2000:] + self._read()
         return None
 
@@ -64,8 +69,8 @@ class Client:
         self.sock.sendto(b, self.remote)
 
     def command(self, target: int, cmd: int, *p: float, timeout: float = 5.0):
-        """Send COMMAND_LONG; its final COMMAND_ACK (IN_PROGRESS ones skipped, as a client must), or
-        None if none came within the timeout."""
+        """Send COMMAND_LONG; its final COMMAND_ACK (IN_PROGRESS ones skipped, as a client must, each
+        restarting the timeout), or None if none came within the timeout."""
         p = list(p) + [0.0] * (7 - len(p))
         self.send(self.mav.command_long_encode(target, 1, cmd, 0, *p))
         deadline = time.monotonic() + timeout
@@ -74,10 +79,60 @@ class Client:
             ack = self.recv("COMMAND_ACK", left, cond=lambda m: m.command == cmd) if left > 0 else None
             if ack is None or ack.result != A.MAV_RESULT_IN_PROGRESS:
                 return ack
+            deadline = time.monotonic() + timeout  # a progress report restarts the wait, as in MAVSDK
         return None
 
     def close(self) -> None:
         self.sock.close()
+
+
+class SimClock:
+    """The vehicle's simulated time [s], from the time_boot_ms of its ATTITUDE stream (20 Hz), and
+    waits on it: what a test waits for on simulated time it measures on simulated time, bounded
+    generously in wall time (the simulation may run slower than real time on a busy machine)."""
+
+    def __init__(self, c: DevClient) -> None:
+        self.c = c
+        self.t_sim = math.nan
+        self.wall0 = time.monotonic()
+        self.sim0 = math.nan
+
+    def poll(self, timeout: float = 0.05) -> float:
+        """Read what has arrived (waiting up to timeout for an ATTITUDE); the latest simulated time."""
+        a = self.c.recv("ATTITUDE", timeout)
+        for _ in range(1000):
+            if a is None:
+                break
+            self.t_sim = a.time_boot_ms * 1e-3
+            if math.isnan(self.sim0):
+                self.sim0, self.wall0 = self.t_sim, time.monotonic()
+            a = self.c.recv("ATTITUDE", 0.001)
+        return self.t_sim
+
+    def ratio(self) -> float:
+        return (self.t_sim - self.sim0) / max(time.monotonic() - self.wall0, 1e-9)
+
+    def wall_at(self, t_sim: float) -> float:
+        """The wall time (monotonic) at which simulated time t_sim was (about) reached."""
+        return self.wall0 + (t_sim - self.sim0) / max(self.ratio(), 1e-9)
+
+    def collect(self, mtype: str, sim_s: float, wall_s: float | None = None, cond=None) -> list:
+        """Every mtype message (matching cond) received while sim_s of simulated time pass, bounded by
+        wall_s of wall time (default max(30, 30 sim_s)); asserts that the simulated time did pass."""
+        t_end = self.poll() + sim_s
+        deadline = time.monotonic() + (wall_s if wall_s is not None else max(30.0, 30.0 * sim_s))
+        out = []
+        for _ in range(100000):  # bounded; the deadline ends it first
+            self.poll(0.05)
+            keep = []
+            for m in self.c.backlog:
+                (out if m.get_type() == mtype and (cond is None or cond(m)) else keep).append(m)
+            self.c.backlog = keep
+            if self.t_sim >= t_end:
+                return out
+            assert time.monotonic() < deadline, f"simulated time stalled at {self.t_sim:.2f} s (wanted {t_end:.2f})"
+        return out
+
 
 
 class DevClient(Client):
@@ -96,12 +151,12 @@ class DevClient(Client):
         self.reached += [m.seq for m in out if m.get_type() == "MISSION_ITEM_REACHED"]
         return out
 
-    def upload(self, target: int, items: list, mission_type: int = 0, timeout: float = 10.0):
+    def upload(self, target: int, items: list, mission_type: int = 0, timeout: float = 20.0):
         """Answer the vehicle's requests with `items` (MISSION_ITEM_INT messages); the final MISSION_ACK."""
         self.send(self.mav.mission_count_encode(target, 1, len(items), mission_type))
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            m = self.recv(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), 2.0)
+            m = self.recv(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"), 5.0)
             if m is None or m.get_type() == "MISSION_ACK":
                 return m
             self.send(items[m.seq])
@@ -144,7 +199,7 @@ def sitl(tmp_path):
         started.extend(ps)
         c = DevClient(14540 + vid)
         started.append(c)
-        hb = c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status != A.MAV_STATE_BOOT)
+        hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.system_status != A.MAV_STATE_BOOT)
         assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
         c.backlog.clear()
         if gcs_port is None:

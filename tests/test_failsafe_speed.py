@@ -18,7 +18,7 @@ import time
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge.px4_modes import custom_mode
-from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.mavlink_client import DevClient, SimClock, sitl  # noqa: F401  (the fixture)
 from tricopter_common.messages import FlightMode
 
 A = mavlink
@@ -32,35 +32,6 @@ def seen(c: DevClient, mtype: str, cond) -> bool:
             c.backlog.pop(i)
             return True
     return False
-
-
-class SimClock:
-    """The latest simulated time [s] seen in the vehicle's ATTITUDE stream, and the wall time then."""
-
-    def __init__(self, c: DevClient) -> None:
-        self.c = c
-        self.t_sim = math.nan
-        self.wall0 = time.monotonic()
-        self.sim0 = math.nan
-
-    def poll(self, timeout: float = 0.05) -> float:
-        """Read what has arrived (waiting up to timeout for an ATTITUDE); the latest simulated time."""
-        a = self.c.recv("ATTITUDE", timeout)
-        for _ in range(1000):
-            if a is None:
-                break
-            self.t_sim = a.time_boot_ms * 1e-3
-            if math.isnan(self.sim0):
-                self.sim0, self.wall0 = self.t_sim, time.monotonic()
-            a = self.c.recv("ATTITUDE", 0.001)
-        return self.t_sim
-
-    def ratio(self) -> float:
-        return (self.t_sim - self.sim0) / max(time.monotonic() - self.wall0, 1e-9)
-
-    def wall_at(self, t_sim: float) -> float:
-        """The wall time (monotonic) at which simulated time t_sim was (about) reached."""
-        return self.wall0 + (t_sim - self.sim0) / max(self.ratio(), 1e-9)
 
 
 def set_param(c: DevClient, target: int, name: str, value: float, is_int: bool = False) -> None:

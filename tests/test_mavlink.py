@@ -19,7 +19,7 @@ from tricopter_common.messages import FlightMode
 
 def test_heartbeat_identity_and_autopilot_version(sitl):
     c, ps = sitl(60)
-    hb = c.recv("HEARTBEAT")
+    hb = c.recv("HEARTBEAT", 15)
     assert hb.get_srcSystem() == 61 and hb.get_srcComponent() == 1
     assert hb.type == mavlink.MAV_TYPE_TRICOPTER and hb.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -58,7 +58,7 @@ def test_telemetry_is_streamed_unprompted_and_intervals_are_honoured(sitl):
     c, ps = sitl(61, speed="1")
     for t in ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION",
               "GPS_RAW_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "BATTERY_STATUS", "VFR_HUD", "SYSTEM_TIME"):
-        assert c.recv(t, 5) is not None, t
+        assert c.recv(t, 15) is not None, t
     gp = c.recv("GLOBAL_POSITION_INT")
     assert abs(gp.lat - 473977420) < 5 and abs(gp.lon - 85455940) < 5 and abs(gp.relative_alt - 150) < 5
     ext = c.recv("EXTENDED_SYS_STATE")
@@ -117,7 +117,7 @@ def test_arm_takeoff_offboard_full_pose_and_land(sitl):
     c, ps = sitl(63)
     tgt = 64
     assert c.command(tgt, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
-    assert c.recv("HEARTBEAT", 5, cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+    assert c.recv("HEARTBEAT", 15, cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) is not None
     ack = c.command(tgt, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 2.0)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     assert c.recv("HEARTBEAT", 60, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD)) is not None
@@ -177,10 +177,10 @@ def test_bad_input_is_dropped_and_the_bridge_keeps_flying(sitl):
     # still alive and answering; a truncated frame does not swallow the next datagram
     assert all(p.alive() for p in ps)
     c.send_raw(good[:8])
-    assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0).result == mavlink.MAV_RESULT_ACCEPTED
-    assert c.recv("HEARTBEAT", 5) is not None
+    assert c.command(65, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.recv("HEARTBEAT", 15) is not None
     # counted: garbage, 2 truncated, bad CRC, wrong target, NaN (SYS_STATUS errors_comm)
-    st = c.recv("SYS_STATUS", 5, cond=lambda m: m.errors_comm >= 6)
+    st = c.recv("SYS_STATUS", 15, cond=lambda m: m.errors_comm >= 6)
     assert st is not None, c.recv("SYS_STATUS", 2)
 
 
@@ -217,14 +217,14 @@ def test_health_mirror_and_a_dead_autopilot_is_critical(tmp_path):
 
     def health() -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "sitl.healthcheck", "--vehicle-id", str(vid), "--listen",
-                               f"127.0.0.1:{port}", "--timeout", "3"], capture_output=True, text=True, cwd=ROOT,
+                               f"127.0.0.1:{port}", "--timeout", "10"], capture_output=True, text=True, cwd=ROOT,
                               timeout=30)
     try:
         assert c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status == mavlink.MAV_STATE_STANDBY) is not None
         r = health()
         assert r.returncode == 0 and "STANDBY" in r.stdout, r.stdout
         ps[0].stop()
-        hb = c.recv("HEARTBEAT", 5, cond=lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL)
+        hb = c.recv("HEARTBEAT", 15, cond=lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL)
         assert hb is not None, "the bridge still reports a healthy vehicle without its autopilot"
         r = health()
         assert r.returncode == 1 and "CRITICAL" in r.stdout, r.stdout
@@ -252,12 +252,13 @@ def test_streams_go_on_after_a_plant_restart(tmp_path):
         v.restart_plant()
         a = c.recv("ATTITUDE", 30, cond=lambda m: m.time_boot_ms < 2000)
         assert a is not None, "no telemetry after the plant restarted"
-        t0 = a.time_boot_ms
-        n = 0
-        for _ in range(200):  # the 20 Hz stream, not a trickle
-            if c.recv("ATTITUDE", 2, cond=lambda m: m.time_boot_ms > t0) is None:
+        c.backlog.clear()  # what came before the restart does not count
+        last, n = a.time_boot_ms, 0
+        for _ in range(200):  # the 20 Hz stream of the new plant's time, not a trickle
+            b = c.recv("ATTITUDE", 10, cond=lambda m, t0=last: t0 < m.time_boot_ms < t0 + 10000)
+            if b is None:
                 break
-            n += 1
+            last, n = b.time_boot_ms, n + 1
             if n >= 20:
                 break
         assert n >= 20

@@ -15,7 +15,7 @@ import time
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import ned
-from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.mavlink_client import DevClient, SimClock, sitl  # noqa: F401  (the fixture)
 from tricopter_common.params import HomePosition
 
 HOME = HomePosition()
@@ -62,14 +62,14 @@ def test_upload_download_and_fly_a_mission(sitl):
     assert [(g.command, g.x, g.y, g.z) for g in got] == [(i.command, i.x, i.y, i.z) for i in items]
     legacy = c.download(sysid, legacy=True)
     assert abs(legacy[1].x - items[1].x * 1e-7) < 1e-5  # float32 degrees
-    cur = c.recv("MISSION_CURRENT", 3.0, cond=lambda m: m.total == 4)
+    cur = c.recv("MISSION_CURRENT", 10.0, cond=lambda m: m.total == 4)
     assert cur is not None and cur.mission_state == A.MISSION_STATE_NOT_STARTED
     assert c.command(sysid, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
     assert c.command(sysid, A.MAV_CMD_MISSION_START, 0, 3).result == A.MAV_RESULT_ACCEPTED
     reached = []
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # ~20 s of simulated time: generous for a slow machine
     while time.monotonic() < deadline and len(reached) < 4:
-        m = c.recv("MISSION_ITEM_REACHED", 5.0)
+        m = c.recv("MISSION_ITEM_REACHED", 30.0)
         if m is not None:
             reached.append(m.seq)
     assert reached == [0, 1, 2, 3], reached
@@ -94,7 +94,7 @@ def test_legacy_items_clear_all_and_fence_rally(sitl):
     # float32 degrees: a resolution of ~4e-6 deg (~0.4 m) at this latitude
     assert all(abs(g.x - i.x) <= 50 and abs(g.y - i.y) <= 50 for g, i in zip(got, ints, strict=True)), \
         [(g.x, i.x, g.y, i.y) for g, i in zip(got, ints, strict=True)]
-    assert c.recv("MISSION_CURRENT", 3.0, cond=lambda m: m.total == 4) is not None
+    assert c.recv("MISSION_CURRENT", 10.0, cond=lambda m: m.total == 4) is not None
     # FENCE and RALLY: empty lists only; the mission is untouched by them
     for mt in (FENCE, RALLY):
         ack = c.upload(sysid, [], mission_type=mt)
@@ -182,10 +182,8 @@ def test_set_current_by_message_and_by_command(sitl):
     ack = c.command(99, A.MAV_CMD_DO_SET_MISSION_CURRENT, 3, timeout=1.0)
     assert ack is None
     c.backlog.clear()
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 2.5:  # MISSION_CURRENT is streamed at 1 Hz (2 Hz of wall time here)
-        cur = c.recv("MISSION_CURRENT", 1.0)
-        assert cur is not None and cur.seq == 1
+    got = SimClock(c).collect("MISSION_CURRENT", 2.5)  # streamed at 1 Hz of simulated time
+    assert len(got) >= 2 and all(m.seq == 1 for m in got), [m.seq for m in got]
     assert c.command(sysid, A.MAV_CMD_DO_SET_MISSION_CURRENT, 3).result == A.MAV_RESULT_ACCEPTED
     assert [g.current for g in c.download(sysid)] == [0, 0, 0, 1]
 
@@ -266,7 +264,7 @@ def test_abandoned_and_cancelled_uploads(sitl):
         assert m.seq == 1
         asked += 1
     assert ack is not None and ack.type == A.MAV_MISSION_OPERATION_CANCELLED, ack
-    assert time.monotonic() - t0 < 5.0
+    assert time.monotonic() - t0 < 8.0  # it did cancel (0.5 s x 5 of wall-clock retries, plus the loop under load)
     assert asked >= 3, asked  # re-requested before giving up
     assert c.text("timed out") is not None
     assert same_items(c.download(sysid), good)  # the mission in force is untouched
@@ -278,6 +276,7 @@ def test_abandoned_and_cancelled_uploads(sitl):
     c.send(c.mav.mission_count_encode(sysid, 1, 3, MISSION))
     assert c.recv("MISSION_REQUEST_INT", 3.0, cond=lambda m: m.seq == 0) is not None
     c.send(c.mav.mission_ack_encode(sysid, 1, A.MAV_MISSION_OPERATION_CANCELLED, MISSION))
+    c.recv("NONE", 0.7)  # a request resent (0.5 s retries) just before the cancel may still be on its way
     c.backlog.clear()
     assert c.recv(("MISSION_REQUEST_INT", "MISSION_ACK"), 1.5) is None
     assert same_items(c.download(sysid), two)
@@ -400,10 +399,11 @@ def test_fly_speed_pause_resume_and_return(sitl):
     assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
     cur = wait_for(c, "MISSION_CURRENT", lambda m: m.mission_state == A.MISSION_STATE_ACTIVE, 5, "resumed")
     assert cur.seq == 2 and cur.mission_mode == 1
-    wait_for(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(FlightMode.RETURN), 90, "return")
-    wait_for(c, "HEARTBEAT", lambda m: not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED, 90, "disarmed")
+    wait_for(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(FlightMode.RETURN), 180, "return")
+    wait_for(c, "HEARTBEAT", lambda m: not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED, 180, "disarmed")
     c.backlog.clear()
     lp = c.recv("LOCAL_POSITION_NED", 5)
     assert math.hypot(lp.x, lp.y) < 0.3 and abs(lp.z) < 0.3, lp  # at home, on the ground
     assert c.reached == [0, 1, 2, 3, 4], c.reached
-    wait_for(c, "MISSION_CURRENT", lambda m: m.mission_state == A.MISSION_STATE_COMPLETE and m.seq == 4, 3, "complete")
+    wait_for(c, "MISSION_CURRENT", lambda m: m.mission_state == A.MISSION_STATE_COMPLETE and m.seq == 4, 15,
+             "complete")

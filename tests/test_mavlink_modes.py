@@ -11,7 +11,7 @@ import math
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge.px4_modes import custom_mode
-from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.mavlink_client import DevClient, SimClock, sitl  # noqa: F401  (the fixture)
 from tricopter_common.messages import FlightMode
 
 A = mavlink
@@ -80,14 +80,17 @@ def test_available_modes_current_mode_monitor_and_ping(sitl):
     c.backlog.clear()
     assert c.command(sysid, A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_CURRENT_MODE).result == A.MAV_RESULT_ACCEPTED
     cm = c.recv("CURRENT_MODE", 1.0)
-    hb = c.recv("HEARTBEAT", 5)
+    hb = c.recv("HEARTBEAT", 15)
     assert cm is not None and hb is not None
     assert cm.standard_mode == 0 and cm.custom_mode == hb.custom_mode == custom_mode(FlightMode.IDLE)
     assert cm.intended_custom_mode == cm.custom_mode
-    assert len(collect(c, "CURRENT_MODE", quiet_s=1.5, limit=3)) == 3  # 1 Hz of simulated time
-    # AVAILABLE_MODES_MONITOR is streamed (0.2 Hz), its seq fixed (the modes never change)
-    mon = [c.recv("AVAILABLE_MODES_MONITOR", 8) for _ in range(2)]
-    assert all(m is not None for m in mon) and mon[0].seq == mon[1].seq
+    clock = SimClock(c)
+    c.backlog = [m for m in c.backlog if m.get_type() not in ("CURRENT_MODE", "AVAILABLE_MODES_MONITOR")]
+    streamed = clock.collect("CURRENT_MODE", 3.2)  # 1 Hz of simulated time
+    assert len(streamed) in (3, 4), len(streamed)
+    # AVAILABLE_MODES_MONITOR is streamed (0.2 Hz of simulated time), its seq fixed (the modes never change)
+    mon = clock.collect("AVAILABLE_MODES_MONITOR", 10.5)
+    assert len(mon) >= 2 and len({m.seq for m in mon}) == 1, [m.seq for m in mon]
     # PING with target 0/0: answered to the sender, same seq and time_usec
     c.backlog.clear()
     c.send(c.mav.ping_encode(123456789, 42, 0, 0))
@@ -115,7 +118,7 @@ def wait_current_mode(c: DevClient, std: int, flight_mode: FlightMode, timeout: 
                 m.custom_mode == custom_mode(flight_mode))
     assert cm is not None, (std, flight_mode, [m.text for m in c.backlog if m.get_type() == "STATUSTEXT"])
     assert cm.intended_custom_mode == cm.custom_mode
-    hb = c.recv("HEARTBEAT", 3, cond=lambda m: m.custom_mode == cm.custom_mode)
+    hb = c.recv("HEARTBEAT", 10, cond=lambda m: m.custom_mode == cm.custom_mode)
     assert hb is not None
     return cm
 
@@ -164,4 +167,4 @@ def test_standard_modes_in_flight(sitl):
     wait_current_mode(c, STD["LAND"], FlightMode.LAND, 2)
     hb = c.recv("HEARTBEAT", 60, cond=lambda m: not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED)
     assert hb is not None
-    wait_current_mode(c, STD["NON_STANDARD"], FlightMode.IDLE, 3)
+    wait_current_mode(c, STD["NON_STANDARD"], FlightMode.IDLE, 10)

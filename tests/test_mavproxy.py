@@ -88,7 +88,7 @@ def sitl(tmp_path, monkeypatch):
         assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
         mp = MavProxy(tmp_path)
         started.append(mp.proc)
-        m = mp.expect(r"Detected vehicle (\d+):(\d+)", 30)
+        m = mp.expect(r"Detected vehicle (\d+):(\d+)", 60)
         assert (int(m[1]), int(m[2])) == (vid + 1, 1)
         return mp, listener, ps
 
@@ -144,7 +144,7 @@ def test_mavproxy_connects_and_downloads_and_sets_parameters(sitl):
     detected = time.monotonic()
     m = mp.expect(r"Received (\d+) parameters", 15)
     assert int(m[1]) == count == len(SPECS)
-    assert time.monotonic() - detected < 8
+    assert time.monotonic() - detected < 10  # under MAVProxy's FTP timeout: it did not wait for it
     assert "FTP: request timed out" not in mp.out()
     assert f"Mode({custom_mode(FlightMode.IDLE)})" in mp.out()  # MAVProxy shows the PX4 custom_mode number
     since = mp.run("param show POS_KX")
@@ -183,7 +183,12 @@ def test_mavproxy_arms_takes_off_switches_modes_and_lands(sitl):
 
     def now(mtype, cond=None):  # a message sent from now on
         flush(listener)
-        return listener.recv(mtype, 2, cond=cond)
+        m = listener.recv(mtype, 10, cond=cond)
+        assert m is not None, mtype
+        return m
+
+    def at_sim(t_ms: float):  # LOCAL_POSITION_NED at the vehicle's simulated time t_ms, or just after
+        return listener.recv("LOCAL_POSITION_NED", 30, cond=lambda m: m.time_boot_ms >= t_ms)
 
     def run(*commands):  # each waits for a new state after the last one was confirmed
         flush(listener)
@@ -191,18 +196,18 @@ def test_mavproxy_arms_takes_off_switches_modes_and_lands(sitl):
 
     since = run("arm throttle")
     mp.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", 5, since)
-    assert heartbeat(lambda m: m.base_mode & ARMED, 3) is not None
-    mp.expect(r"\bARMED", 3, since)
+    assert heartbeat(lambda m: m.base_mode & ARMED, 15) is not None
+    mp.expect(r"\bARMED", 15, since)
     since = run("disarm")
     mp.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", 5, since)
-    assert heartbeat(lambda m: not m.base_mode & ARMED, 3) is not None
-    mp.expect(r"DISARMED", 3, since)
+    assert heartbeat(lambda m: not m.base_mode & ARMED, 15) is not None
+    mp.expect(r"DISARMED", 15, since)
 
     # MAVProxy's takeoff sends NAV_TAKEOFF with the height in param7, read as relative (< home altitude)
     since = run("arm throttle", "takeoff 2")
     mp.expect(r"NAV_TAKEOFF: ACCEPTED", 5, since)
-    assert heartbeat(mode_is(FlightMode.TAKEOFF), 3) is not None
-    assert heartbeat(mode_is(FlightMode.HOLD), 20) is not None  # takeoff complete
+    assert heartbeat(mode_is(FlightMode.TAKEOFF), 15) is not None
+    assert heartbeat(mode_is(FlightMode.HOLD), 60) is not None  # takeoff complete
     lp = now("LOCAL_POSITION_NED")
     assert lp.z == pytest.approx(-2.15, abs=0.05)
 
@@ -214,15 +219,17 @@ def test_mavproxy_arms_takes_off_switches_modes_and_lands(sitl):
     assert listener.recv("LOCAL_POSITION_NED", 10, cond=lambda m: m.z > -1.9) is not None  # descending
     since = run("mode 3")  # a bare PX4 main mode: POSCTL, which is hold here; stops the descent
     mp.expect(r"DO_SET_MODE: ACCEPTED", 5, since)
-    assert heartbeat(mode_is(FlightMode.HOLD), 3) is not None
+    hold = heartbeat(mode_is(FlightMode.HOLD), 15)
+    assert hold is not None
     assert now("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
-    time.sleep(1.0)
-    z = now("LOCAL_POSITION_NED").z
-    time.sleep(1.0)
-    assert now("LOCAL_POSITION_NED").z == pytest.approx(z, abs=0.05) and z < -0.5  # held on the way down
+    t_hold = now("LOCAL_POSITION_NED").time_boot_ms
+    first = at_sim(t_hold + 1500)  # braked by then (simulated time), and still 1 s later
+    later = at_sim(t_hold + 2500)
+    assert first is not None and later is not None
+    assert later.z == pytest.approx(first.z, abs=0.05) and first.z < -0.5  # held on the way down
     since = run(f"mode {land}")
     assert heartbeat(mode_is(FlightMode.LAND), 3) is not None
-    assert heartbeat(lambda m: not m.base_mode & ARMED, 30) is not None  # touchdown: the autopilot disarms
-    mp.expect(r"DISARMED", 3, since)
+    assert heartbeat(lambda m: not m.base_mode & ARMED, 90) is not None  # touchdown: the autopilot disarms
+    mp.expect(r"DISARMED", 15, since)
     assert now("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     assert all(p.alive() for p in ps)

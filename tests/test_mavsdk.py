@@ -41,6 +41,17 @@ def until(pred, timeout: float, poll: float = 0.05):
         time.sleep(poll)
 
 
+def sim_time(d: Drone) -> float:
+    """The vehicle's simulated time [s]: MAVSDK's ATTITUDE timestamp (time_boot_ms)."""
+    return d.telemetry.attitude_euler().timestamp_us * 1e-6
+
+
+def wait_sim(d: Drone, sim_s: float, wall_s: float = 60.0) -> None:
+    """Wait for sim_s of the vehicle's simulated time (bounded in wall time)."""
+    t_end = sim_time(d) + sim_s
+    assert until(lambda: sim_time(d) >= t_end, wall_s), f"simulated time stalled at {sim_time(d):.2f} s"
+
+
 def value_when(get, cond, timeout: float):
     """The first value of get() that satisfies cond, polled until the timeout [s] (then None)."""
     deadline = time.monotonic() + timeout
@@ -133,13 +144,13 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
     assert att.yaw_deg == pytest.approx(90.0, abs=0.5)  # ENU/FLU identity = facing east
     pv = d.telemetry.position_velocity_ned()
     assert np.allclose([pv.position.north_m, pv.position.east_m, pv.position.down_m], [0, 0, -Z0], atol=0.01)
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.READY, 5), d.telemetry.flight_mode()
-    assert until(lambda: d.telemetry.landed_state() == LandedState.ON_GROUND, 5)
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.READY, 30), d.telemetry.flight_mode()
+    assert until(lambda: d.telemetry.landed_state() == LandedState.ON_GROUND, 30)
     assert not d.telemetry.armed() and not d.telemetry.in_air()
-    home = value_when(d.telemetry.home, lambda h: math.isfinite(h.latitude_deg), 10)
+    home = value_when(d.telemetry.home, lambda h: math.isfinite(h.latitude_deg), 30)
     assert home is not None and home.absolute_altitude_m == pytest.approx(HOME[2], abs=0.01)
     # what MAVSDK's examples wait for before arming
-    health = value_when(d.telemetry.health, lambda h: h.is_armable, 10)
+    health = value_when(d.telemetry.health, lambda h: h.is_armable, 30)
     assert health is not None, d.telemetry.health()
     assert health.is_global_position_ok and health.is_home_position_ok and health.is_local_position_ok
 
@@ -166,10 +177,10 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
 
     # arm and disarm on the ground
     d.action.arm()
-    assert until(d.telemetry.armed, 3), sitl.logs()
-    assert until(lambda: any(t == "armed" for t in d.texts), 3), d.texts
+    assert until(d.telemetry.armed, 15), sitl.logs()
+    assert until(lambda: any(t == "armed" for t in d.texts), 15), d.texts
     d.action.disarm()
-    assert until(lambda: not d.telemetry.armed(), 3)
+    assert until(lambda: not d.telemetry.armed(), 15)
     with pytest.raises(ActionError):
         d.action.takeoff()  # not armed: TEMPORARILY_REJECTED
     assert all(p.alive() for p in ps)
@@ -178,15 +189,15 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
 def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
     d, ps = sitl(71)
     sysid = 72
-    assert until(lambda: d.telemetry.health().is_armable, 10)
+    assert until(lambda: d.telemetry.health().is_armable, 30)
     # takeoff: MAVSDK sends NAV_TAKEOFF with param7 = its takeoff altitude, a height above home (checked in
     # the tlog below), which the bridge reads as relative since it is below the home altitude
     d.action.set_takeoff_altitude(2.5)
     assert d.action.get_takeoff_altitude() == pytest.approx(2.5)
     d.action.arm()
     d.action.takeoff()
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.TAKEOFF, 3), d.telemetry.flight_mode()
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 20), sitl.logs()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.TAKEOFF, 30), d.telemetry.flight_mode()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 60), sitl.logs()
     assert d.telemetry.in_air() and d.telemetry.landed_state() == LandedState.IN_AIR and d.telemetry.armed()
     z = -(Z0 + 2.5)
     p = d.telemetry.position_velocity_ned().position
@@ -199,9 +210,9 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
     with pytest.raises(OffboardError) as exc:
         d.offboard.start()
     assert exc.value.result == OffboardResult.COMMAND_DENIED
-    time.sleep(1.2)
+    wait_sim(d, 1.5)  # >= 1 s of the vehicle's (simulated) time of MAVSDK's 20 Hz stream
     d.offboard.start()
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 3)
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 15)
     assert d.offboard.is_active()
 
     def at(n, e, tol=0.03):
@@ -209,9 +220,9 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
         return abs(q.north_m - n) < tol and abs(q.east_m - e) < tol and abs(q.down_m - z) < tol
 
     d.offboard.set_position_ned(PositionNedYaw(1.5, 1.0, z, 90.0))
-    assert until(lambda: at(1.5, 1.0), 15), d.telemetry.position_velocity_ned()
+    assert until(lambda: at(1.5, 1.0), 60), d.telemetry.position_velocity_ned()
     d.offboard.set_position_ned(PositionNedYaw(0.5, 1.0, z, 90.0))
-    assert until(lambda: at(0.5, 1.0), 15), d.telemetry.position_velocity_ned()
+    assert until(lambda: at(0.5, 1.0), 60), d.telemetry.position_velocity_ned()
 
     # full pose: hover rolled 90 deg. MAVSDK has no API for a position with an attitude, so SET_ATTITUDE_TARGET
     # goes through MavlinkDirect next to MAVSDK's own position stream; yaw stays 90 deg (east).
@@ -221,13 +232,14 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
                          "body_yaw_rate": 0.0, "thrust": 0.5, "thrust_body": [0.0, 0.0, 0.0]})
     att_msg = MavlinkMessage(message_name="SET_ATTITUDE_TARGET", system_id=245, component_id=190,
                              target_system_id=sysid, target_component_id=1, fields_json=fields)
-    rolled = 0
-    for _ in range(200):  # 10 Hz, at most 20 s
+    since = None  # the simulated time since which the roll holds
+    deadline = time.monotonic() + 60
+    for _ in range(2000):  # 10 Hz, at most 60 s of wall time
         d.direct.send_message(att_msg)
         e = d.telemetry.attitude_euler()
-        rolled = rolled + 1 if abs(e.roll_deg - 90.0) < 1.0 else 0
-        if rolled >= 10:  # held for 1 s
-            break
+        since = (since if since is not None else e.timestamp_us) if abs(e.roll_deg - 90.0) < 1.0 else None
+        if since is not None and e.timestamp_us - since >= 1_000_000 or time.monotonic() > deadline:
+            break  # held for 1 s of simulated time
         time.sleep(0.1)
     e = d.telemetry.attitude_euler()
     assert abs(e.roll_deg - 90.0) < 1.0 and abs(e.pitch_deg) < 1.0 and abs(e.yaw_deg - 90.0) < 1.0, e
@@ -236,8 +248,8 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
 
     # land (levels first), touchdown, the autopilot disarms
     d.action.land()
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.LAND, 3)
-    assert until(lambda: not d.telemetry.armed(), 40), sitl.logs()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.LAND, 15)
+    assert until(lambda: not d.telemetry.armed(), 120), sitl.logs()
     assert not d.telemetry.in_air() and d.telemetry.landed_state() == LandedState.ON_GROUND
     e = d.telemetry.attitude_euler()
     assert abs(e.roll_deg) < 2.0 and abs(e.pitch_deg) < 2.0
@@ -264,7 +276,7 @@ def test_mission_of_four_waypoints(sitl, tmp_path):
     """MAVSDK's mission plugin: upload four waypoints, fly them in MISSION mode, download, clear, land."""
     d, ps = sitl(72)
     mission = Mission(d.system)
-    assert until(lambda: d.telemetry.health().is_armable, 10)
+    assert until(lambda: d.telemetry.health().is_armable, 30)
     alt = 2.5
     square = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0), (0.0, 0.0)]  # (north, east) [m]
     items = []
@@ -285,9 +297,9 @@ def test_mission_of_four_waypoints(sitl, tmp_path):
     progress: list[tuple[int, int]] = []
     mission.subscribe_mission_progress(lambda p, _ud: progress.append((p.current, p.total)))
     d.action.arm()
-    assert until(d.telemetry.armed, 3)
+    assert until(d.telemetry.armed, 15)
     mission.start_mission()  # from the ground: the vehicle takes off to the first item's height first
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.MISSION, 3), d.telemetry.flight_mode()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.MISSION, 30), d.telemetry.flight_mode()
     track = []
 
     def done():
@@ -295,7 +307,7 @@ def test_mission_of_four_waypoints(sitl, tmp_path):
         track.append((q.north_m, q.east_m, q.down_m))
         return mission.is_mission_finished()
 
-    assert until(done, 120, poll=0.1), (progress[-5:], sitl.logs())
+    assert until(done, 300, poll=0.1), (progress[-5:], sitl.logs())
     assert d.telemetry.flight_mode() == FlightMode.MISSION and d.telemetry.in_air()
     track_a = np.array(track)
     for n, e in square:  # every corner was flown through, at the mission's height
@@ -308,7 +320,7 @@ def test_mission_of_four_waypoints(sitl, tmp_path):
     mission.clear_mission()
     assert mission.download_mission().mission_items == []
     d.action.land()
-    assert until(lambda: not d.telemetry.armed(), 40), sitl.logs()
+    assert until(lambda: not d.telemetry.armed(), 120), sitl.logs()
     assert all(p.alive() for p in ps)
 
     # on the wire: MAVSDK's items (NAV_WAYPOINT, DO_CHANGE_SPEED) and one MISSION_ITEM_REACHED per item

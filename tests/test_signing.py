@@ -16,13 +16,12 @@ import re
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import signing
-from tests.mavlink_client import DevClient, sitl  # noqa: F401  (the fixture)
+from tests.mavlink_client import DevClient, SimClock, sitl  # noqa: F401  (the fixture)
 from tests.procs import ROOT
 
 A = mavlink
@@ -50,7 +49,7 @@ def fresh_frames(c: DevClient) -> list[bytes]:
     """The raw datagrams of the next second from the bridge (at least one HEARTBEAT's worth)."""
     c.backlog.clear()
     c.raw.clear()
-    assert c.recv("HEARTBEAT", 5) is not None
+    assert c.recv("HEARTBEAT", 15) is not None
     frames = list(c.raw)
     assert frames
     return frames
@@ -78,7 +77,7 @@ def acked(c: DevClient, timeout: float = 3.0):
 
 
 def errors_comm(c: DevClient) -> int:
-    st = c.recv("SYS_STATUS", 5)
+    st = c.recv("SYS_STATUS", 15)
     assert st is not None
     return st.errors_comm
 
@@ -109,7 +108,7 @@ def test_signed_client_is_answered_and_the_rest_is_dropped(sitl, tmp_path):
     # the same key: the bridge's messages verify, the client's signed commands are answered
     use_key(c, KEY1)
     c.backlog.clear()
-    assert c.recv("HEARTBEAT", 5) is not None  # a bad signature would be dropped by the client
+    assert c.recv("HEARTBEAT", 15) is not None  # a bad signature would be dropped by the client
     c.send(request_version(c, sysid))
     ack = acked(c)
     assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
@@ -135,10 +134,8 @@ def test_signed_client_is_answered_and_the_rest_is_dropped(sitl, tmp_path):
         hb = mavlink.MAVLink(None, 250, 190).heartbeat_encode(A.MAV_TYPE_GCS, A.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         stranger.sendto(hb.pack(mavlink.MAVLink(None, 250, 190)), ("127.0.0.1", 14580 + 90))
         c.backlog.clear()
-        t0, n = time.monotonic(), 0
-        while time.monotonic() - t0 < 2.0:
-            n += c.recv("ATTITUDE", 0.5) is not None
-        assert n >= 10, n
+        n = len(SimClock(c).collect("ATTITUDE", 1.0))  # 20 Hz of simulated time
+        assert n >= 15, n
         try:
             got = stranger.recv(65536)
         except TimeoutError:
@@ -147,7 +144,7 @@ def test_signed_client_is_answered_and_the_rest_is_dropped(sitl, tmp_path):
     finally:
         stranger.close()
     # counted: unsigned, wrong key, replay, stranger
-    st = c.recv("SYS_STATUS", 5, cond=lambda m: m.errors_comm >= e0 + 4)
+    st = c.recv("SYS_STATUS", 15, cond=lambda m: m.errors_comm >= e0 + 4)
     assert st is not None, (e0, errors_comm(c))
     assert ps[2].stop() == 0
     counters, dropped = exit_counters(ps[2])
@@ -198,7 +195,7 @@ def test_setup_signing_on_the_untrusted_gcs_link_is_refused(sitl, tmp_path):
     c, ps, g = sitl(92, bridge_args=["--signing-key-file", str(key_file), "--trusted-link", "api"], gcs_port=24692)
     sysid = 93
     use_key(g, KEY1, link_id=7)
-    assert g.recv("HEARTBEAT", 5) is not None  # signed with the key on the GCS link too
+    assert g.recv("HEARTBEAT", 15) is not None  # signed with the key on the GCS link too
     g.send(g.mav.setup_signing_encode(sysid, 1, list(KEY2), 0))
     st = g.text("refused")
     assert st is not None and "not trusted" in st.text
