@@ -161,6 +161,8 @@ def wait_ready(watch: Watch, timeout_s: float, group: ProcessGroup, stopping, ou
     last_move = time.perf_counter()
     last_line = -math.inf
     shown = False
+    compile_shown = False  # a compile was shown (a first start)
+    compiled_at = None  # when the kernels shown compiling were in
     while not stopping():
         with watch.lock:
             st = watch.state
@@ -177,15 +179,21 @@ def wait_ready(watch: Watch, timeout_s: float, group: ProcessGroup, stopping, ou
                 out.write("\n")
             return False
         since = now - watch.t0
+        if compile_shown and not compiling and compiled_at is None:
+            compiled_at = since
         if (compiling and since > 1.5 or since > 5.0) and (tty or now - last_line > 5.0):
             what = "compiling flight kernels (first start only)" if compiling else "waiting"
             text = f"{what} [{since:.0f} s]: {line}"
             out.write(("\r" + text[:160].ljust(160)) if tty else text + "\n")
             out.flush()
-            last_line, shown = now, True
+            last_line, shown, compile_shown = now, True, compile_shown or compiling
         time.sleep(0.05)
     if tty and shown:
         out.write("\r" + " " * 160 + "\r")
+    if compile_shown:
+        took = compiled_at if compiled_at is not None else time.perf_counter() - watch.t0
+        out.write(f"kernels compiled in {took:.1f} s (first start only: later starts load them from the JIT cache)\n")
+        out.flush()
     return watch.state.all_ready()
 
 

@@ -96,6 +96,7 @@ class SimClock:
         self.t_sim = math.nan
         self.wall0 = time.monotonic()
         self.sim0 = math.nan
+        self.attitudes: collections.deque = collections.deque(maxlen=2000)  # the ATTITUDEs poll() took
 
     def poll(self, timeout: float = 0.05) -> float:
         """Read what has arrived (waiting up to timeout for an ATTITUDE); the latest simulated time."""
@@ -103,6 +104,7 @@ class SimClock:
         for _ in range(1000):
             if a is None:
                 break
+            self.attitudes.append(a)
             self.t_sim = a.time_boot_ms * 1e-3
             if math.isnan(self.sim0):
                 self.sim0, self.wall0 = self.t_sim, time.monotonic()
@@ -122,8 +124,12 @@ class SimClock:
         t_end = self.poll() + sim_s
         deadline = time.monotonic() + (wall_s if wall_s is not None else max(30.0, 30.0 * sim_s))
         out = []
+        self.attitudes.clear()  # the clock reads (and so takes) the ATTITUDE messages: they count too
         for _ in range(100000):  # bounded; the deadline ends it first
             self.poll(0.05)
+            if mtype == "ATTITUDE":
+                out += [a for a in self.attitudes if cond is None or cond(a)]
+                self.attitudes.clear()
             keep = []
             for m in self.c.backlog:
                 (out if m.get_type() == mtype and (cond is None or cond(m)) else keep).append(m)

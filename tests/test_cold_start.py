@@ -86,5 +86,5 @@ def test_first_start_with_an_empty_jit_cache(tmp_path):
     assert "Traceback" not in out and "Error" not in out, out
     m = re.search(r"ready to arm after ([0-9.]+) s", out)
     assert m, out
-    assert "compiling flight kernels (first start only)" in out, out
+    assert "compiling flight kernels (first start only)" in out and "kernels compiled in" in out, out
     print(f"cold start: ready to arm after {m.group(1)} s")

@@ -182,10 +182,12 @@ def test_two_clients_on_one_gcs_link_and_a_burst_of_garbage_from_a_third(sitl):
         print(f"burst: {n_sent} datagrams in {burst_s:.2f} s wall; heartbeats expected {expected:.2f} "
               f"(simulated {t0}..{t1} ms), received {got}; errors_comm +{script.of('SYS_STATUS')[-1].errors_comm - e0}")
         for e, n in zip(both, got, strict=True):
-            assert math.floor(expected) <= n <= math.ceil(expected), (got, expected)
+            # none missing: one per second of simulated time at least, and no longer gap (the bridge adds
+            # one where a second of wall time passed without: the simulation may run slower than that)
+            assert n >= math.floor(expected), (got, expected)
             stamps = [t for t in heartbeat_stamps(e) if t0 - 1100 <= t <= t1]
             gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-            assert gaps and all(900 <= g <= 1100 for g in gaps), (e.addr, gaps)  # none missing
+            assert gaps and all(g <= 1100 for g in gaps), (e.addr, gaps)
         assert noise.poll() == 0 and noise.datagrams == 0, "the bridge sent something to the noise source"
         refused = script.of("SYS_STATUS")[-1].errors_comm - e0
         assert refused >= n_sent // 5, (refused, n_sent)  # the burst did reach the bridge
