@@ -56,9 +56,10 @@ class Outputs:
 class KernelState:
     """How far the kernels are: the Kernels flags loaded, and the load in progress (done of total)."""
 
-    loaded: Kernels = Kernels(0)
+    loaded: Kernels = Kernels(0)  # HOLD, FLIGHT
     done: int = 0
     total: int = 0
+    compiling: bool = False
     failed: str = ""
 
 
@@ -295,6 +296,7 @@ class AutopilotNode:
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
             "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
-            "kernels": int(k.loaded), "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
+            "kernels": int(k.loaded | (Kernels.COMPILING if k.compiling else 0)),
+            "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
             "severity": int(severity),
         }, seq=max(self.last_seq, 0), t_ns=int(ap.t * 1e9), vehicle=self.vid))

@@ -72,6 +72,7 @@ class FlightKernelLoader:
         try:
             if not self._load_cached():
                 self.log.info("compiling the flight kernels in a child process (first start only)")
+                st.compiling = True
                 t0 = time.perf_counter()
                 self.child = subprocess.Popen([sys.executable, "-m", "tricopter_common.jit", *HOLD, *FLIGHT],
                                               stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
@@ -80,6 +81,7 @@ class FlightKernelLoader:
                     if len(parts) >= 3 and parts[0].isdigit() and parts[1].isdigit():
                         st.done, st.total = int(parts[0]), int(parts[1])
                 rc = self.child.wait()
+                st.compiling = False
                 if rc != 0:
                     raise RuntimeError(f"the kernel compiler exited with {rc}")
                 self.log.info("flight kernels compiled in %.1f s", time.perf_counter() - t0)
@@ -88,7 +90,7 @@ class FlightKernelLoader:
             st.loaded |= Kernels.FLIGHT
             self.log.info("flight kernels loaded")
         except Exception as exc:  # reported to every flight command (FAILED) and in the log
-            st.failed = str(exc)[:60]
+            st.failed, st.compiling = str(exc)[:60], False
             self.log.error("flight kernels: %s", exc)
 
     def stop(self) -> None:
@@ -164,19 +166,35 @@ def main(argv: list[str] | None = None) -> int:
     node = AutopilotNode(vid, ap, out, time.perf_counter, log, record=bool(args.record))
     k = node.kernels
 
+    # Commands, setpoints, mission items and the link status queue up from now on (a request sent
+    # while the kernels load is answered once they are in); the states only once the ground kernels
+    # are in, since the plant starts its clock when the autopilot subscribes to them.
+    q_state: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+    q_events: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+
+    def to_queue(kind: str):
+        return lambda s: q_events.put((kind, s.payload.to_bytes()))
+
+    subs = [
+        session.declare_subscriber(topics.COMMAND.key(vid), to_queue("command")),
+        session.declare_subscriber(topics.SETPOINT.key(vid), to_queue("setpoint")),
+        # mission items go through the same queue as the command that commits them, so they arrive first
+        session.declare_subscriber(topics.MISSION.key(vid), to_queue("mission")),
+        session.declare_subscriber(topics.LINK.key(vid), to_queue("link")),
+    ]
+
     # The ground kernels now (the flight ones too for a scripted trajectory, which flies at once),
     # publishing the progress: the launcher shows it, and the bridge waits for Kernels.HOLD.
     last = [-1.0]
 
     def progress(p) -> None:
-        k.done, k.total = p.done, p.total
+        k.done, k.total, k.compiling = p.done, p.total, p.compiled > 0
         if time.perf_counter() - last[0] >= PROGRESS_EVERY_S:
             last[0] = time.perf_counter()
             node.publish_status()
 
-    log.info("session open; loading the kernels")
     p = jit.load(HOLD + FLIGHT if args.trajectory else HOLD, progress=progress)
-    log.info("kernels loaded")
+    k.compiling = False
     if p.compiled:
         log.info("compiled %d of %d kernels in %.1f s (first start only; later starts load them)", p.compiled,
                  p.total, p.seconds)
@@ -187,21 +205,8 @@ def main(argv: list[str] | None = None) -> int:
         loader.start()
     node.publish_status()
 
-    q_state: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
-    q_events: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-
-    def to_queue(kind: str):
-        return lambda s: q_events.put((kind, s.payload.to_bytes()))
-
-    subs = [
-        session.declare_subscriber(topics.STATE.key(vid),
-                                   lambda s: q_state.put((time.perf_counter(), s.payload.to_bytes()))),
-        session.declare_subscriber(topics.COMMAND.key(vid), to_queue("command")),
-        session.declare_subscriber(topics.SETPOINT.key(vid), to_queue("setpoint")),
-        # mission items go through the same queue as the command that commits them, so they arrive first
-        session.declare_subscriber(topics.MISSION.key(vid), to_queue("mission")),
-        session.declare_subscriber(topics.LINK.key(vid), to_queue("link")),
-    ]
+    subs.append(session.declare_subscriber(topics.STATE.key(vid),
+                                           lambda s: q_state.put((time.perf_counter(), s.payload.to_bytes()))))
     handlers = {"command": node.on_command, "mission": node.on_mission_item, "link": node.on_link}
     log.info("vehicle %d: %s model%s, %g Hz; waiting for states on %s", vid, args.preset,
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATE.key(vid))

@@ -27,6 +27,7 @@ class VehicleStart:
     plant_done: int = 0
     plant_total: int = 0
     plant_seen: bool = False
+    plant_compiling: bool = False  # loading its kernels means compiling them (a first start)
     ap_seen: bool = False
     ap_kernels: Kernels = Kernels(0)
     ap_done: int = 0
@@ -36,6 +37,10 @@ class VehicleStart:
     link_ready: bool = False
     ready_at: float | None = None
     flight_at: float | None = None
+
+    def flight_compiling(self) -> bool:
+        """Its flight kernels are being compiled (a first start), not just loaded."""
+        return Kernels.FLIGHT not in self.ap_kernels and Kernels.COMPILING in self.ap_kernels
 
     def ready(self) -> bool:
         return (Kernels.HOLD in self.ap_kernels and self.state_seen and self.state_age_s < FRESH_STATE_S
@@ -90,8 +95,10 @@ class Readiness:
         v = self.vehicles.get(vid)
         if v is None:
             return
-        self._set(v, plant_seen=True, plant_booting=int(rec["mode"]) == PlantMode.BOOTING,
-                  plant_done=int(rec["kernels_done"]), plant_total=int(rec["kernels_total"]))
+        booting = int(rec["mode"]) == PlantMode.BOOTING
+        self._set(v, plant_seen=True, plant_booting=booting, plant_done=int(rec["kernels_done"]),
+                  plant_total=int(rec["kernels_total"]),
+                  plant_compiling=booting and b"compiling" in bytes(rec.get("text", b"")))
         self._stamp(v, now)
 
     def on_link(self, vid: int, rec: dict, now: float) -> None:
@@ -113,9 +120,9 @@ class Readiness:
         return all(v.ready_at is not None for v in self.vehicles.values())
 
     def kernels_left(self) -> bool:
-        """Is a vehicle loading (on a first start: compiling) the kernels it needs to be ready?"""
-        return any(v.ready_at is None and ((v.plant_seen and v.plant_booting)
-                                           or (v.ap_seen and Kernels.HOLD not in v.ap_kernels))
+        """Is a vehicle compiling (a first start) the kernels it needs to be ready?"""
+        return any(v.ready_at is None and ((v.plant_booting and v.plant_compiling)
+                                           or (Kernels.HOLD not in v.ap_kernels and Kernels.COMPILING in v.ap_kernels))
                    for v in self.vehicles.values())
 
     def progress_line(self) -> str:

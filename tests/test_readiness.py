@@ -12,15 +12,15 @@ def status(kernels: Kernels = Kernels.HOLD, done=0, total=29, age=math.inf) -> d
     return {"kernels": int(kernels), "kernels_done": done, "kernels_total": total, "state_age_s": age}
 
 
-def plant(mode=PlantMode.BOOTING, done=0, total=34) -> dict:
-    return {"mode": int(mode), "kernels_done": done, "kernels_total": total}
+def plant(mode=PlantMode.BOOTING, done=0, total=34, text=b"compiling kernels (first start only)") -> dict:
+    return {"mode": int(mode), "kernels_done": done, "kernels_total": total, "text": text}
 
 
 def test_a_start_in_order_with_what_it_waits_for():
     r = Readiness.of([0], bridge=True)
     v = r.vehicles[0]
     assert "autopilot" in v.waiting_for() and not r.kernels_left()
-    r.on_status(0, status(Kernels(0), done=3), 0.5)
+    r.on_status(0, status(Kernels.COMPILING, done=3), 0.5)
     assert "plant" in v.waiting_for()
     r.on_plant_status(0, plant(done=10), 0.6)
     assert r.kernels_left() and "plant's kernels (10/34)" in v.waiting_for()
@@ -29,12 +29,21 @@ def test_a_start_in_order_with_what_it_waits_for():
     assert "autopilot's kernels (3/29)" in v.waiting_for()
     r.on_status(0, status(Kernels.HOLD, 29, 29), 6.0)
     assert not r.kernels_left() and "states" in v.waiting_for()
-    r.on_status(0, status(Kernels.HOLD, 5, 41, age=0.01), 6.5)  # the flight kernels compile now
-    assert "bridge" in v.waiting_for() and not r.all_ready()
+    r.on_status(0, status(Kernels.HOLD | Kernels.COMPILING, 5, 41, age=0.01), 6.5)  # the flight kernels compile
+    assert "bridge" in v.waiting_for() and not r.all_ready() and v.flight_compiling()
     r.on_link(0, {"ready": 1}, 7.0)
     assert r.all_ready() and v.ready_at == 7.0 and v.flight_at is None
     r.on_status(0, status(Kernels.HOLD | Kernels.FLIGHT, 41, 41, age=0.01), 30.0)
     assert v.flight_at == 30.0
+
+
+def test_a_warm_start_loads_and_is_not_called_a_compile():
+    r = Readiness.of([0], bridge=True)
+    r.on_plant_status(0, plant(done=10, text=b"loading kernels"), 0.3)
+    r.on_status(0, status(Kernels(0), done=5), 0.3)
+    assert not r.kernels_left()  # loading from the JIT cache: no "compiling" to show
+    r.on_status(0, status(Kernels.HOLD, 29, 29, age=0.01), 1.0)
+    assert not r.vehicles[0].flight_compiling()
 
 
 def test_without_a_bridge_and_with_a_stale_state():

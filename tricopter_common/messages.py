@@ -59,6 +59,7 @@ class Kernels(enum.IntFlag):
 
     HOLD = 1  # what answers states on the ground: the vehicle can arm
     FLIGHT = 2  # pose control and the reference planner: the vehicle can take off
+    COMPILING = 4  # some are being compiled (a first start), not just loaded from the JIT cache
 
 
 class SetpointMask(enum.IntFlag):
