@@ -114,7 +114,7 @@ class Progress:
 def kernels_of(modules: Iterable[str]) -> list[Kernel]:
     """The kernels declared in these modules (imported here), in load order."""
     out: list[Kernel] = []
-    for m in modules:
+    for m in dict.fromkeys(modules):  # each once, in order
         importlib.import_module(m)
         out += _REGISTRY.get(m, [])
     return out
@@ -145,7 +145,7 @@ def load(modules: Iterable[str], compile: bool = True,
 
     ``compile=False`` stops at the first kernel that is not cached (``Progress.missing``), having
     loaded the ones before it. ``progress`` is called after each kernel."""
-    modules = tuple(modules)
+    modules = tuple(dict.fromkeys(modules))
     if all(m in _LOADED for m in modules):
         return Progress()
     ks = kernels_of(modules)
