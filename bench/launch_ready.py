@@ -2,11 +2,11 @@
 on every core of the machine and on one (`taskset -c 0`).
 
 Cold: an empty JIT cache (NUMBA_CACHE_DIR -> a new temp dir), as in a fresh clone: the kernels
-compile. Warm: the cache that a cold run filled. Each run starts the launcher, reads its
-"ready to arm after X s" line (measured by the launcher from its start until the vehicle is
-ready: ground kernels, a fresh plant state, the bridge heart-beating with the whole parameter
-list) and, cold, its "flight kernels ready after Y s" line (the takeoff kernels, compiled in the
-background), then stops it with SIGTERM and checks that it exits 0 with no traceback.
+compile. Warm: the cache that a cold run filled. Each run starts the launcher and times, from the
+command, its "ready to arm" line (ground kernels, a fresh plant state, the bridge heart-beating
+with the whole parameter list) and, cold, its "flight kernels ready" line (the takeoff kernels,
+compiled in the background), then stops it with SIGTERM and checks that it exits 0 with no
+traceback.
 
 Prints the medians and their ratios to the goals of issue 9: cold < 10 s on 2 cores and < 20 s on
 one, warm < 2 s.
@@ -33,11 +33,12 @@ GOALS = {("cold", "all"): 10.0, ("cold", "one"): 20.0, ("warm", "all"): 2.0, ("w
 
 
 def once(cache_dir: str, one_core: bool, want_flight: bool, timeout_s: float = 300.0) -> tuple[float, float | None]:
-    """(ready s, flight-kernels-ready s or None) of one launch."""
+    """(ready s, flight-kernels-ready s or None) of one launch, from the command (as a user waits)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_CACHE_DIR=cache_dir)
     argv = [sys.executable, "-m", "sitl.launcher", "--vehicle-id", str(VID), "--log-level", "WARNING"]
     if one_core:
         argv = ["taskset", "-c", "0", *argv]
+    t0 = time.monotonic()
     p = subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          start_new_session=True)
     out, ready, flight = "", None, None
@@ -48,14 +49,14 @@ def once(cache_dir: str, one_core: bool, want_flight: bool, timeout_s: float = 3
         while time.monotonic() < deadline and p.poll() is None:
             if select.select([fd], [], [], 0.2)[0]:
                 out += os.read(fd, 65536).decode(errors="replace")
-            m = re.search(r"ready to arm after ([0-9.]+) s(.*)", out)
+            m = re.search(r"ready to arm after ([0-9.]+) s(.*)\n", out)
             if m and ready is None:
-                ready = float(m.group(1))
+                ready = time.monotonic() - t0
                 if "still compiling" not in m.group(2):
                     flight = ready
             f = re.search(r"flight kernels ready after ([0-9.]+) s", out)
-            if f:
-                flight = float(f.group(1))
+            if f and flight is None:
+                flight = time.monotonic() - t0
             if ready is not None and (flight is not None or not want_flight):
                 break
         if ready is None:
@@ -97,7 +98,8 @@ def main() -> None:
         warms = [once(warm_dir, one, want_flight=False)[0] for _ in range(args.warm)]
         shutil.rmtree(warm_dir, ignore_errors=True)
         rows.append((cores, colds, flights, warms))
-    print(f"launch -> ready to arm, one vehicle with its bridge; this machine has {ncpu} cores ('one': taskset -c 0)")
+    print(f"command -> ready to arm, one vehicle with its bridge; this machine has {ncpu} cores "
+          "('one': taskset -c 0)")
     for cores, colds, flights, warms in rows:
         label = f"{ncpu} cores" if cores == "all" else "1 core "
         for kind, xs in (("cold", colds), ("warm", warms)):

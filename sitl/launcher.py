@@ -26,8 +26,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sitl.readiness import Readiness
 from tricopter_common.transport import default_endpoint
+
+# numpy, zenoh and the message schema are imported where they are used, after the children are
+# started: the launcher's own start is on the path to "ready" (0.2 s of imports).
 
 
 @dataclass
@@ -118,6 +120,7 @@ class Watch:
     (each vehicle's autopilot is its own router), into a :class:`Readiness`."""
 
     def __init__(self, vehicle_ids: list[int], bridge: bool, t0: float) -> None:
+        from sitl.readiness import Readiness
         from tricopter_common import messages as msg
         from tricopter_common import topics
         from tricopter_common.transport import ZenohOptions, open_session

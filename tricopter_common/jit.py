@@ -16,8 +16,9 @@ Why it is done this way, measured on the 2-vCPU machine (docs/sitl.md "Cold star
   ground kernels while its flight kernels compile in a child process; ``load(...,
   compile=False)`` tells from the cache alone whether anything is missing.
 - **LLVM at -O1** (``NUMBA_OPT``, unless set): the kernels are straight-line float arithmetic on
-  tuples, where -O3 buys nothing measurable (plant step 17.9 vs 18.7 us, controller and planner
-  within noise) and costs about a third more compile time.
+  tuples, where -O3 buys little (plant step 17.9 us at -O3, 18.7 us at -O1; the planner's
+  sample() 1.4 vs 2.3 us, its replans within noise; the one-process scenario's real-time factor
+  within noise) and costs 20-40 % more compile time (the plant's kernels 9.6 vs 6.8 s).
 
 Declaration order is load order: a kernel must be declared after the kernels it calls, in the
 same module or in a module loaded before it (a violation fails the load, it cannot go unseen).
