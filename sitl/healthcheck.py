@@ -6,9 +6,9 @@ bridge; this finds which one runs in the container from /proc and checks that):
 - bridge: a MAVLink HEARTBEAT from system N+1, component 1, with system status STANDBY or ACTIVE
   (BOOT: no vehicle data yet; CRITICAL: a failsafe, a stale state, or no autopilot), within
   --timeout. The bridge sends a copy of every GCS-link HEARTBEAT to its --heartbeat-mirror
-  address (send-only; the compose files give 127.0.0.1:14599), where this listens. Nothing is
-  sent to the bridge: it answers whoever talks to it, so a probe that sent it a HEARTBEAT would
-  take the link from the ground station. No capability is needed (cap_drop: ALL works).
+  address (send-only; the compose files and the image's default command give 127.0.0.1:14599),
+  where this listens. Nothing is sent to the bridge (listening is all it takes), so no
+  capability is needed (cap_drop: ALL works).
 - autopilot: its Zenoh router port is listening (/proc/net/tcp).
 - plant: it has a TCP connection established to its Zenoh router.
 
