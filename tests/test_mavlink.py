@@ -215,21 +215,21 @@ def test_health_mirror_and_a_dead_autopilot_is_critical(tmp_path):
                tmp_path)]
     c = Client(14540 + vid)
 
-    def health() -> subprocess.CompletedProcess:
+    def health(timeout_s: float) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "sitl.healthcheck", "--vehicle-id", str(vid), "--listen",
-                               f"127.0.0.1:{port}", "--timeout", "10"], capture_output=True, text=True, cwd=ROOT,
-                              timeout=30)
+                               f"127.0.0.1:{port}", "--timeout", str(timeout_s)], capture_output=True, text=True,
+                              cwd=ROOT, timeout=30)
     try:
         assert c.recv("HEARTBEAT", 60, cond=lambda m: m.system_status == mavlink.MAV_STATE_STANDBY) is not None
-        r = health()
+        r = health(10)  # passes at the first healthy heartbeat
         assert r.returncode == 0 and "STANDBY" in r.stdout, r.stdout
         ps[0].stop()
         hb = c.recv("HEARTBEAT", 15, cond=lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL)
         assert hb is not None, "the bridge still reports a healthy vehicle without its autopilot"
-        r = health()
+        r = health(3)  # fails after the timeout: heartbeats come at least once per wall second
         assert r.returncode == 1 and "CRITICAL" in r.stdout, r.stdout
         ps[2].stop()
-        r = health()
+        r = health(3)
         assert r.returncode == 1 and "no HEARTBEAT" in r.stdout, r.stdout
     finally:
         c.close()
