@@ -94,8 +94,6 @@ class AutopilotNode:
         self.n_loop = 0
         self.rec = Recording() if record else None
         self.last_state_wall: float | None = None
-        self.first_state_wall: float | None = None
-        self.link_ready = False  # the bridge says it heart-beats (its link status)
         self.last_seq = -1
         self.skipped = 0  # stale states not answered because a newer one was waiting
         self.last_status_wall = -math.inf
@@ -127,8 +125,6 @@ class AutopilotNode:
             self.log.info("plant state back at t=%.3f s (seq %d)", h.t_ns * 1e-9, h.seq)
             ap.ctl.reset()
         self.last_state_wall = now
-        if self.first_state_wall is None:
-            self.first_state_wall = now
         self.last_seq = h.seq
         ap.state_age(0.0)
         t = h.t_ns * 1e-9
@@ -147,13 +143,6 @@ class AutopilotNode:
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
             self.reached_sent = fm.mission.reached_n
             self.publish_status()
-
-    def serving(self, alone_s: float) -> bool:
-        """Is the vehicle up: the bridge heart-beats, or (without a bridge) states have been answered
-        for alone_s of wall time? (Then the flight kernels may load without delaying the start.)"""
-        if self.link_ready:
-            return True
-        return self.first_state_wall is not None and self.wall() - self.first_state_wall >= alone_s
 
     def state_age(self) -> float | None:
         return None if self.last_state_wall is None else self.wall() - self.last_state_wall
@@ -270,7 +259,6 @@ class AutopilotNode:
         except msg.MessageError as exc:
             self.drops.drop(topics.LINK.name, exc)
             return
-        self.link_ready = bool(rec["ready"])
         self.ap.on_link(h.t_ns * 1e-9, bool(rec["gcs_heard"]), float(rec["gcs_hb_age_s"]))
 
     # --- out ---------------------------------------------------------------------------------------

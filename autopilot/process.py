@@ -34,7 +34,6 @@ from tricopter_common.transport import add_zenoh_args, open_session, options_fro
 # the launcher, which connect to it.
 
 PROGRESS_EVERY_S = 0.25
-FLIGHT_AFTER_ALONE_S = 1.0  # without a bridge, the flight kernels load after states have come for this long
 
 
 class FlightKernelLoader:
@@ -46,10 +45,6 @@ class FlightKernelLoader:
         self.state, self.log = state, log
         self.child: subprocess.Popen | None = None
         self.thread = threading.Thread(target=self._run, name="flight-kernels", daemon=True)
-
-    @property
-    def started(self) -> bool:
-        return self.thread.ident is not None
 
     def start(self) -> None:
         self.thread.start()
@@ -204,9 +199,10 @@ def main(argv: list[str] | None = None) -> int:
         log.info("compiled %d of %d kernels in %.1f s (first start only; later starts load them)", p.compiled,
                  p.total, p.seconds)
     k.loaded = Kernels.HOLD | (Kernels.FLIGHT if args.trajectory else Kernels(0))
-    # The flight kernels load once the vehicle is up: loading (or compiling) them alongside the start
-    # would only slow the start on a machine with few cores (warm ready on one core 4.4 s before).
-    loader = FlightKernelLoader(k, log) if not args.trajectory else None
+    loader = None
+    if not args.trajectory:
+        loader = FlightKernelLoader(k, log)
+        loader.start()
     node.publish_status()
 
     subs.append(session.declare_subscriber(topics.STATE.key(vid),
@@ -244,8 +240,6 @@ def main(argv: list[str] | None = None) -> int:
                         break
                 node.on_states(batch)
             node.tick()
-            if loader is not None and not loader.started and node.serving(FLIGHT_AFTER_ALONE_S):
-                loader.start()
     finally:
         log.info("stopping; %d messages dropped, %d stale states skipped", node.drops.total, node.skipped)
         if loader is not None:

@@ -52,7 +52,7 @@ def once(cache_dir: str, one_core: bool, want_flight: bool, timeout_s: float = 3
             m = re.search(r"ready to arm after ([0-9.]+) s(.*)\n", out)
             if m and ready is None:
                 ready = time.monotonic() - t0
-                if "loading now" not in m.group(2):
+                if "still compiling" not in m.group(2):
                     flight = ready
             f = re.search(r"flight kernels ready after ([0-9.]+) s", out)
             if f and flight is None:

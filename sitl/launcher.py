@@ -224,8 +224,9 @@ def run_sitl(args: argparse.Namespace) -> int:
         for v in ids:
             vs = watch.state.vehicles[v]
             if vs.ready_at is not None:
-                extra = "" if vs.flight_at is not None else \
-                    "; its flight kernels are loading now (compiling, on a first start): a takeoff waits for them"
+                extra = "" if vs.flight_at is not None else (
+                    "; its flight kernels are still compiling (first start only): a takeoff waits for them"
+                    if vs.flight_compiling() else "; its flight kernels are loading")
                 print(f"vehicle {v}: ready to arm after {vs.ready_at:.2f} s; Zenoh {default_endpoint(v)}, "
                       f"keys tricopter/{v}/*{extra}", flush=True)
                 if vs.flight_at is None:

@@ -38,6 +38,10 @@ class VehicleStart:
     ready_at: float | None = None
     flight_at: float | None = None
 
+    def flight_compiling(self) -> bool:
+        """Its flight kernels are being compiled (a first start), not just loaded."""
+        return Kernels.FLIGHT not in self.ap_kernels and Kernels.COMPILING in self.ap_kernels
+
     def ready(self) -> bool:
         return (Kernels.HOLD in self.ap_kernels and self.state_seen and self.state_age_s < FRESH_STATE_S
                 and (self.link_ready or not self.bridge))

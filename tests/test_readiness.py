@@ -30,7 +30,7 @@ def test_a_start_in_order_with_what_it_waits_for():
     r.on_status(0, status(Kernels.HOLD, 29, 29), 6.0)
     assert not r.kernels_left() and "states" in v.waiting_for()
     r.on_status(0, status(Kernels.HOLD | Kernels.COMPILING, 5, 41, age=0.01), 6.5)  # the flight kernels compile
-    assert "bridge" in v.waiting_for() and not r.all_ready()
+    assert "bridge" in v.waiting_for() and not r.all_ready() and v.flight_compiling()
     r.on_link(0, {"ready": 1}, 7.0)
     assert r.all_ready() and v.ready_at == 7.0 and v.flight_at is None
     r.on_status(0, status(Kernels.HOLD | Kernels.FLIGHT, 41, 41, age=0.01), 30.0)
@@ -43,7 +43,7 @@ def test_a_warm_start_loads_and_is_not_called_a_compile():
     r.on_status(0, status(Kernels(0), done=5), 0.3)
     assert not r.kernels_left()  # loading from the JIT cache: no "compiling" to show
     r.on_status(0, status(Kernels.HOLD, 29, 29, age=0.01), 1.0)
-    assert not r.kernels_left()
+    assert not r.vehicles[0].flight_compiling()
 
 
 def test_without_a_bridge_and_with_a_stale_state():
