@@ -1,0 +1,82 @@
+"""The two vector layouts every process shares: the plant state y and the pose reference r.
+
+The one definition of which float is what; code indexes y and r through these names, never with
+raw numbers (``y[STATE.Q]``, ``r[REF.X]``, ``y[va_q(i)]``).
+
+Plant state y (34 floats, z-up world I_R, paper Section II):
+
+    X      y[0:3]    base CM position, world [m]
+    Q      y[3:7]    base attitude Q (base -> world), quaternion (w, x, y, z)
+    V      y[7:10]   base CM velocity, world [m/s]
+    W      y[10:13]  omega_b: base angular velocity wrt I_R, in I_b [rad/s]
+    VA i (i = 0, 1, 2), at o = 13 + 7 i:
+    va_q(i)  y[o:o+4]    Q_i (VA i -> base), quaternion
+    va_w(i)  y[o+4:o+7]  omega_m: absolute angular velocity of VA i wrt I_R, in I_i (spin included) [rad/s]
+
+Reference r (19 floats; what (9) and the pose controller track):
+
+    X      r[0:3]    x_d, world [m]
+    V      r[3:6]    v_d, world [m/s]
+    A      r[6:9]    a_d, world [m/s^2]
+    Q      r[9:13]   q_d (w, x, y, z), Q_d base -> world
+    W      r[13:16]  b_omega_d, desired body frame [rad/s] (dQ_d/dt = Q_d S(b_omega_d))
+    W_DOT  r[16:19]  b_omega_d', desired body frame [rad/s^2]
+"""
+
+from __future__ import annotations
+
+N_VA = 3
+
+
+class StateLayout:
+    """Names of y's parts (class attributes; one instance, STATE)."""
+
+    X = slice(0, 3)
+    Q = slice(3, 7)
+    V = slice(7, 10)
+    W = slice(10, 13)
+    VA0 = 13  # the first VA's block
+    VA_STRIDE = 7  # q (4) then omega (3) per VA
+    SIZE = 34
+
+    def va(self, i: int) -> int:
+        """Offset of VA i's block (its quaternion, then its angular velocity)."""
+        return self.VA0 + self.VA_STRIDE * i
+
+
+class RefLayout:
+    """Names of r's parts (class attributes; one instance, REF)."""
+
+    X = slice(0, 3)
+    V = slice(3, 6)
+    A = slice(6, 9)
+    Q = slice(9, 13)
+    W = slice(13, 16)
+    W_DOT = slice(16, 19)
+    SIZE = 19
+
+
+STATE = StateLayout()
+REF = RefLayout()
+N_STATE = STATE.SIZE
+REF_SIZE = REF.SIZE
+
+
+def va_q(i: int) -> slice:
+    """VA i's quaternion Q_i (VA -> base) in y."""
+    o = STATE.va(i)
+    return slice(o, o + 4)
+
+
+def va_w(i: int) -> slice:
+    """VA i's absolute angular velocity omega_m (in I_i) in y."""
+    o = STATE.va(i) + 4
+    return slice(o, o + 3)
+
+
+QUAT_SLICES = (STATE.Q, va_q(0), va_q(1), va_q(2))  # the four unit quaternions of y
+assert STATE.va(N_VA) == STATE.SIZE
+
+# The same offsets as plain ints, for numba kernels (which index with at3/at4(a, offset)):
+Y_X, Y_Q, Y_V, Y_W = STATE.X.start, STATE.Q.start, STATE.V.start, STATE.W.start
+R_X, R_V, R_A, R_Q, R_W, R_W_DOT = REF.X.start, REF.V.start, REF.A.start, REF.Q.start, REF.W.start, REF.W_DOT.start
