@@ -1,9 +1,10 @@
 """One vehicle's autopilot between its messages and its pure core (:class:`autopilot.core.Autopilot`).
 
-It decodes what arrives (states, commands, setpoints, mission items, the bridge's link status),
-answers every state with one actuator command, runs commands once each (a resend is answered from
-the reply cache), holds back what cannot run yet, and publishes the status and the parameters.
-The publishers and the wall clock are injected; :mod:`autopilot.process` wires them to Zenoh.
+It decodes what arrives (commands, setpoints, mission items, the bridge's link status), computes
+the command answering each of its states (:mod:`autopilot.fleet` brings the fleet's states and
+sends the fleet's commands), runs commands once each (a resend is answered from the reply cache),
+holds back what cannot run yet, and publishes the status and the parameters. The publishers and
+the wall clock are injected; :mod:`autopilot.process` wires them to Zenoh.
 
 Held-back commands:
 - a MISSION_SET whose items are still on their way (Zenoh orders messages per key, not across
@@ -46,7 +47,6 @@ SPEC_INDEX = {s.name: i for i, s in enumerate(SPECS)}
 class Outputs:
     """Where the node's messages go (Zenoh publishers' put, or a test's list.append)."""
 
-    actuator: Callable[[bytes], None]
     status: Callable[[bytes], None]
     reply: Callable[[bytes], None]
     param: Callable[[bytes], None]
@@ -79,59 +79,41 @@ class Recording:
 
 class AutopilotNode:
     def __init__(self, vid: int, ap: Autopilot, out: Outputs, wall: Callable[[], float], log: logging.Logger,
-                 record: bool = False) -> None:
+                 record: bool = False, kernels: KernelState | None = None) -> None:
         self.vid = vid
         self.ap = ap
         self.out = out
         self.wall = wall
         self.log = log
-        self.kernels = KernelState()
+        self.kernels = KernelState() if kernels is None else kernels  # a fleet's nodes share theirs
         self.drops = msg.DropCounter(log)
+        self.fleet_drops: msg.DropCounter | None = None  # the fleet exchange's (messages of every vehicle)
         self.replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
         self.held: dict[int, Held] = {}  # request id -> a command waiting (items, or flight kernels)
-        self.enc_act = msg.FastEncoder(msg.Kind.ACTUATOR, vid)
         self.loop_us = np.zeros(1000)  # ring buffer of the last 1000 state-to-command latencies
         self.n_loop = 0
         self.rec = Recording() if record else None
         self.last_state_wall: float | None = None
         self.last_seq = -1
-        self.skipped = 0  # stale states not answered because a newer one was waiting
         self.last_status_wall = -math.inf
         self.events_sent = 0
         self.reached_sent = 0
 
     # --- states ------------------------------------------------------------------------------------
-    def on_states(self, batch: list[tuple[float, bytes]]) -> None:
-        """States received since the last call, oldest first, with their receive times (wall): each
-        is checked (a malformed one counted), only the newest valid one is answered."""
-        got = None
-        for t_rx, b in batch:
-            try:
-                h = msg.decode_header(b, msg.Kind.STATE)
-                y = np.array(msg.floats(b, msg.Kind.STATE)[:34])
-            except msg.MessageError as exc:
-                self.drops.drop(topics.STATE.name, exc)
-                continue
-            if got is not None:
-                self.skipped += 1
-            got = (t_rx, h, y)
-        if got is None:
-            return
-        t_rx, h, y = got
+    def on_state(self, t_rx: float, seq: int, t_ns: int, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The actuator torques (9,) answering plant state ``seq`` (``y``: a checked-finite state,
+        received at wall time ``t_rx``)."""
         ap = self.ap
         now = self.wall()
-        if h.seq < self.last_seq or Failsafe.STATE_LOSS in ap.failsafes.active:
+        if seq < self.last_seq or Failsafe.STATE_LOSS in ap.failsafes.active:
             # the plant came back (or restarted): start afresh from what it says now
-            self.log.info("plant state back at t=%.3f s (seq %d)", h.t_ns * 1e-9, h.seq)
+            self.log.info("plant state back at t=%.3f s (seq %d)", t_ns * 1e-9, seq)
             ap.ctl.reset()
         self.last_state_wall = now
-        self.last_seq = h.seq
+        self.last_seq = seq
         ap.state_age(0.0)
-        t = h.t_ns * 1e-9
-        u = ap.on_state(t, y)
-        self.enc_act.rec["state_seq"] = h.seq
-        self.enc_act.rec["armed"] = int(ap.fm.armed)
-        self.out.actuator(self.enc_act.pack(h.seq, h.t_ns, u))
+        t = t_ns * 1e-9
+        u = ap.on_state(t, np.array(y))  # a copy of its own: the core keeps it as the latest state
         self.loop_us[self.n_loop % self.loop_us.size] = (self.wall() - t_rx) * 1e6
         self.n_loop += 1
         if self.rec is not None:
@@ -143,6 +125,11 @@ class AutopilotNode:
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
             self.reached_sent = fm.mission.reached_n
             self.publish_status()
+        return u
+
+    def on_bad_state(self, err: msg.MessageError) -> None:
+        """This vehicle's record of the fleet's states was refused (counted; no command for it)."""
+        self.drops.drop(topics.STATES.name, err)
 
     def state_age(self) -> float | None:
         return None if self.last_state_wall is None else self.wall() - self.last_state_wall
@@ -292,7 +279,8 @@ class AutopilotNode:
             "q_ref": ref[9:13] if ref is not None else np.full(4, np.nan),
             "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
             "loop_max_us": float(lu.max()), "state_age_s": math.inf if age is None else age,
-            "dropped": self.drops.total, "rejected_setpoints": fm.rejected_setpoints, "text": text[:63],
+            "dropped": self.drops.total + (self.fleet_drops.total if self.fleet_drops else 0),
+            "rejected_setpoints": fm.rejected_setpoints, "text": text[:63],
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
             "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),

@@ -1,17 +1,18 @@
-"""`tricopter-autopilot`: flight modes, references and the paper's controllers on the plant's time.
+"""`tricopter-autopilot`: flight modes, references and the paper's controllers on the plant's time,
+for a fleet of vehicles (one by default: --count).
 
-It answers every plant state with one actuator command (same sequence number), so the plant can
-run in lockstep. The control loop runs at the rate of the states (1 kHz): the vectoring loops
-need >= 500 Hz for the paper's gains, and allocation and pose control run in the same update at
-the same rate, because (8)'s output is what the VA loops track: holding it for several VA
-periods would put a zero-order-hold lag inside the fastest loop, and the whole update costs only
-a few microseconds (bench/sim_speed.py).
+It answers every message of plant states with one message of actuator commands (same sequence
+number), so the plant can run in lockstep; each vehicle has its own node (parameters, modes,
+failsafes, missions, status: autopilot/node.py). The control loop runs at the rate of the states
+(1 kHz): the vectoring loops need >= 500 Hz for the paper's gains, and allocation and pose control
+run in the same update at the same rate, because (8)'s output is what the VA loops track: holding
+it for several VA periods would put a zero-order-hold lag inside the fastest loop.
 
 Commands and setpoints are applied between states, on the state's simulated time; the failsafes
 are autopilot/failsafe.py. This module is the wiring: the Zenoh session (opened first: the
-autopilot is the vehicle's router, and the others wait for it), the kernels (the ground ones
+autopilot is the fleet's router, and the others wait for it), the kernels (the ground ones
 before the first state, the flight ones in the background: autopilot/kernels.py), the loop, and
-:class:`autopilot.node.AutopilotNode` between them.
+:class:`autopilot.fleet.FleetExchange` with the vehicles' nodes between them.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.params import ParamError, ParamStore
@@ -102,13 +104,17 @@ class FlightKernelLoader:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-autopilot", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0)
+    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
+    p.add_argument("--count", type=int, default=1, help="vehicles in this autopilot: ids vehicle-id ... (default 1)")
     p.add_argument("--preset", choices=("sitl", "paper"), default="sitl",
                    help="the autopilot's model: sitl (dissipative propellers) or paper (Section V, +1 spin)")
     p.add_argument("--model-errors", action="store_true",
                    help="apply Section V's parameter errors to the autopilot's model")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]; must match the plant's")
-    p.add_argument("--params", default=None, metavar="JSON", help="parameter file (read, and written on every set)")
+    p.add_argument("--params", default=None, metavar="JSON",
+                   help="one vehicle's parameter file (read, and written on every set)")
+    p.add_argument("--params-dir", default=None, metavar="DIR",
+                   help="a fleet's parameter files: DIR/params-<id>.json, one per vehicle")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start, checked like a PARAM_SET (repeatable; saved to --params if given)")
     p.add_argument("--trajectory", choices=("paper-fig2",), default=None,
@@ -120,31 +126,49 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if not (math.isfinite(args.rate) and args.rate > 0):
         p.error(f"--rate must be finite and > 0, got {args.rate}")
+    if not 1 <= args.count <= 1024 or args.vehicle_id < 0:
+        p.error("--count must be in [1, 1024] and --vehicle-id >= 0")
+    if args.params and args.count > 1:
+        p.error("--params is one vehicle's file: a fleet takes --params-dir")
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    vid = args.vehicle_id
-    log = setup_logging(f"autopilot[{vid}]", args.log_level)
-    try:
-        params = ParamStore(args.params)
+def load_params(args: argparse.Namespace, ids: list[int]) -> list[ParamStore]:
+    """Each vehicle's parameters: its file (--params for one vehicle, --params-dir/params-<id>.json
+    for a fleet), then the --param settings, checked like a PARAM_SET. Raises ParamError."""
+    stores = []
+    for v in ids:
+        path = args.params if args.params else (
+            str(Path(args.params_dir) / f"params-{v}.json") if args.params_dir else None)
+        params = ParamStore(path)
         for item in args.param:
             name, sep, value = item.partition("=")
             if not sep:
                 raise ParamError(f"--param {item!r}: expected NAME=VALUE")
             params.set(name.strip(), value.strip())
+        stores.append(params)
+    return stores
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    first, n = args.vehicle_id, args.count
+    ids = list(range(first, first + n))
+    log = setup_logging(f"autopilot[{first}]" if n == 1 else f"autopilot[{first}-{ids[-1]}]", args.log_level)
+    try:
+        stores = load_params(args, ids)
     except ParamError as exc:
         log.error("%s", exc)
         return 2
     stop = StopFlag()
-    session = open_session(options_from_args(args, vid, "autopilot"), log, stop=lambda: bool(stop))
+    session = open_session(options_from_args(args, first, "autopilot", count=n), log, stop=lambda: bool(stop))
     if session is None:
         return 0
     import numpy as np
 
     from autopilot.core import Autopilot
-    from autopilot.node import AutopilotNode, Outputs
+    from autopilot.fleet import FleetExchange
+    from autopilot.node import AutopilotNode, KernelState, Outputs
     from tricopter_common import jit, topics
     from tricopter_common.messages import FlightMode, Kernels
     from tricopter_common.params import GroundContact, paper_model_errors, paper_vehicle, sitl_vehicle
@@ -153,35 +177,44 @@ def main(argv: list[str] | None = None) -> int:
     truth = paper_vehicle() if args.preset == "paper" else sitl_vehicle()
     model = truth.with_errors(paper_model_errors()) if args.model_errors else truth
     contact = GroundContact()
-    ap = Autopilot(model, params, args.rate, contact.rest_height_m)
-    if args.trajectory == "paper-fig2":
-        from autopilot.trajectories import Figure8Roll, Tabulated
+    k = KernelState()  # one load for the fleet
+    nodes: list[AutopilotNode] = []
+    for v, params in zip(ids, stores, strict=True):
+        ap = Autopilot(model, params, args.rate, contact.rest_height_m)
+        if args.trajectory == "paper-fig2":
+            from autopilot.trajectories import Figure8Roll, Tabulated
 
-        ap.fm.trajectory = Tabulated.of(Figure8Roll(), args.duration, args.rate)
-        ap.fm.mode = FlightMode.TRAJECTORY
-        ap.fm.armed = True
-    pubs = {t: session.declare_publisher(t.key(vid), express=t is topics.ACTUATOR)
-            for t in (topics.ACTUATOR, topics.STATUS, topics.REPLY, topics.PARAM)}
-    out = Outputs(pubs[topics.ACTUATOR].put, pubs[topics.STATUS].put, pubs[topics.REPLY].put, pubs[topics.PARAM].put)
-    node = AutopilotNode(vid, ap, out, time.perf_counter, log, record=bool(args.record))
-    k = node.kernels
+            ap.fm.trajectory = Tabulated.of(Figure8Roll(), args.duration, args.rate)
+            ap.fm.mode = FlightMode.TRAJECTORY
+            ap.fm.armed = True
+        pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
+        nodes.append(AutopilotNode(v, ap, Outputs(*(p.put for p in pubs)), time.perf_counter,
+                                   log.getChild(str(v)) if n > 1 else log, record=bool(args.record), kernels=k))
+    pub_act = session.declare_publisher(topics.ACTUATORS.key(first), express=True)
+    fleet = FleetExchange(first, nodes, pub_act.put, log)
 
     # Commands, setpoints, mission items and the link status queue up from now on (a request sent
     # while the kernels load is answered once they are in); the states only once the ground kernels
     # are in, since the plant starts its clock when the autopilot subscribes to them.
     q_state: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
-    q_events: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    q_events: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
 
-    def to_queue(kind: str):
-        return lambda s: q_events.put((kind, s.payload.to_bytes()))
+    def to_queue(i: int, kind: str):
+        return lambda s: q_events.put((i, kind, s.payload.to_bytes()))
 
-    subs = [
-        session.declare_subscriber(topics.COMMAND.key(vid), to_queue("command")),
-        session.declare_subscriber(topics.SETPOINT.key(vid), to_queue("setpoint")),
-        # mission items go through the same queue as the command that commits them, so they arrive first
-        session.declare_subscriber(topics.MISSION.key(vid), to_queue("mission")),
-        session.declare_subscriber(topics.LINK.key(vid), to_queue("link")),
-    ]
+    subs = []
+    for i, v in enumerate(ids):
+        subs += [
+            session.declare_subscriber(topics.COMMAND.key(v), to_queue(i, "command")),
+            session.declare_subscriber(topics.SETPOINT.key(v), to_queue(i, "setpoint")),
+            # mission items go through the same queue as the command that commits them, so they arrive first
+            session.declare_subscriber(topics.MISSION.key(v), to_queue(i, "mission")),
+            session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link")),
+        ]
+
+    def publish_status() -> None:
+        for node in nodes:
+            node.publish_status()
 
     # The ground kernels now (the flight ones too for a scripted trajectory, which flies at once),
     # publishing the progress: the launcher shows it, and the bridge waits for Kernels.HOLD.
@@ -191,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         k.done, k.total, k.compiling = p.done, p.total, p.compiled > 0
         if time.perf_counter() - last[0] >= PROGRESS_EVERY_S:
             last[0] = time.perf_counter()
-            node.publish_status()
+            publish_status()
 
     p = jit.load(HOLD + FLIGHT if args.trajectory else HOLD, progress=progress)
     k.compiling = False
@@ -203,13 +236,15 @@ def main(argv: list[str] | None = None) -> int:
     if not args.trajectory:
         loader = FlightKernelLoader(k, log)
         loader.start()
-    node.publish_status()
+    publish_status()
 
-    subs.append(session.declare_subscriber(topics.STATE.key(vid),
+    subs.append(session.declare_subscriber(topics.STATES.key(first),
                                            lambda s: q_state.put((time.perf_counter(), s.payload.to_bytes()))))
-    handlers = {"command": node.on_command, "mission": node.on_mission_item, "link": node.on_link}
-    log.info("vehicle %d: %s model%s, %g Hz; waiting for states on %s", vid, args.preset,
-             " with Section V's errors" if args.model_errors else "", args.rate, topics.STATE.key(vid))
+    handlers = {"command": AutopilotNode.on_command, "mission": AutopilotNode.on_mission_item,
+                "link": AutopilotNode.on_link}
+    log.info("vehicle%s %s: %s model%s, %g Hz; waiting for states on %s", "s" if n > 1 else "",
+             f"{first}-{ids[-1]}" if n > 1 else first, args.preset,
+             " with Section V's errors" if args.model_errors else "", args.rate, topics.STATES.key(first))
     quiet_gc()
     try:
         while not stop:
@@ -218,34 +253,38 @@ def main(argv: list[str] | None = None) -> int:
                 batch.append(q_state.get(timeout=0.02))
             except queue.Empty:
                 pass
-            # Commands (in order) and setpoints (only the newest of those queued: a stream of
-            # setpoints must never back up behind the control loop), before the next update.
-            sps: list[bytes] = []
-            for _ in range(256):  # bounded per period
+            # Commands (in order) and setpoints (only the newest of those queued per vehicle: a stream
+            # of setpoints must never back up behind the control loop), before the next update.
+            sps: dict[int, list[bytes]] = {}
+            for _ in range(256 * n):  # bounded per period
                 try:
-                    kind, payload = q_events.get_nowait()
+                    i, kind, payload = q_events.get_nowait()
                 except queue.Empty:
                     break
                 if kind == "setpoint":
-                    sps.append(payload)
+                    sps.setdefault(i, []).append(payload)
                 else:
-                    handlers[kind](payload)
-            for i, payload in enumerate(sps):  # every one checked, the newest applied
-                node.on_setpoint(payload, apply=i == len(sps) - 1)
-            if batch:  # behind (paced plant, busy machine)? every queued state is checked, the newest answered
+                    handlers[kind](nodes[i], payload)
+            for i, queued in sps.items():  # every one checked, the newest applied
+                for j, payload in enumerate(queued):
+                    nodes[i].on_setpoint(payload, apply=j == len(queued) - 1)
+            if batch:  # behind (paced plant, busy machine)? every queued message is checked, the newest answered
                 for _ in range(1000):
                     try:
                         batch.append(q_state.get_nowait())
                     except queue.Empty:
                         break
-                node.on_states(batch)
-            node.tick()
+                fleet.on_states(batch)
+            for node in nodes:
+                node.tick()
     finally:
-        log.info("stopping; %d messages dropped, %d stale states skipped", node.drops.total, node.skipped)
+        log.info("stopping; %d messages dropped, %d stale states skipped", fleet.drops.total +
+                 sum(nd.drops.total for nd in nodes), fleet.skipped)
         if loader is not None:
             loader.stop()
-        if node.rec is not None:
-            write_npz(args.record, t=np.array(node.rec.t), u=np.array(node.rec.u), aux=np.array(node.rec.aux))
+        if args.record:  # u (periods, vehicles, 9), aux (periods, vehicles, ...)
+            write_npz(args.record, t=np.array(nodes[0].rec.t), u=np.stack([np.array(nd.rec.u) for nd in nodes], 1),
+                      aux=np.stack([np.array(nd.rec.aux) for nd in nodes], 1), vehicle_ids=np.array(ids))
         for s in subs:
             s.undeclare()
         session.close()

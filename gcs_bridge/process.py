@@ -1,4 +1,4 @@
-"""`tricopter-bridge`: MAVLink 2 (common dialect) to ground stations and APIs, Zenoh to the vehicle.
+"""`tricopter-bridge`: MAVLink 2 (common dialect) to ground stations and APIs, Zenoh to the vehicles.
 
 The only code that imports pymavlink. Its own process, so MAVLink parsing never takes time from
 the autopilot's 1 kHz loop and a crashed link never takes the controller down.
@@ -6,7 +6,8 @@ the autopilot's 1 kHz loop and a crashed link never takes the controller down.
 Links (PX4 SITL conventions): the GCS link sends to UDP 14550 (host configurable) from local
 port 18570+N; the API/offboard link sends to 14540+N from local port 14580+N. Each streams to its
 destination and to every client heard from within 10 s (verified frames only), and answers a
-request to whoever sent it. Vehicle N is MAVLink system N+1, component 1. Nothing is sent
+request to whoever sent it. Vehicle N is MAVLink system N+1, component 1. One bridge process serves
+a fleet (--count): each vehicle has its own sockets, links, Bridge core, tlog and signing key. Nothing is sent
 (no HEARTBEAT) until the vehicle is ready: the autopilot's status, a plant state, all parameters.
 
 Every vehicle timer (streams, the link status on the `link` topic) runs on simulated time from the
@@ -25,6 +26,7 @@ import select
 import socket
 import sys
 import time
+from pathlib import Path
 
 from pymavlink.dialects.v20 import development as mavlink
 
@@ -43,7 +45,8 @@ SELECT_S = 0.005  # the loop's wait for a datagram; streams are due at most ever
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-bridge", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0)
+    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
+    p.add_argument("--count", type=int, default=1, help="vehicles served: ids vehicle-id ... (default 1)")
     p.add_argument("--gcs-host", default="127.0.0.1", help="where the GCS link sends (default 127.0.0.1)")
     p.add_argument("--gcs-port", type=int, default=14550)
     p.add_argument("--gcs-local-port", type=int, default=18570, help="local GCS-link port base (+ vehicle id)")
@@ -51,16 +54,26 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--api-port", type=int, default=14540, help="API link port base (+ vehicle id)")
     p.add_argument("--api-local-port", type=int, default=14580, help="local API-link port base (+ vehicle id)")
     p.add_argument("--home", type=lambda s: tuple(float(v) for v in s.split(",")), default=None, metavar="LAT,LON,ALT")
-    p.add_argument("--tlog", default=None, metavar="FILE", help="write every MAVLink message in and out here")
+    p.add_argument("--tlog", default=None, metavar="FILE",
+                   help="one vehicle: write every MAVLink message in and out here")
+    p.add_argument("--tlog-dir", default=None, metavar="DIR", help="a fleet: vehicle N's tlog is DIR/vehicle-N.tlog")
     p.add_argument("--heartbeat-mirror", default=None, metavar="HOST:PORT",
                    help="also send each GCS-link HEARTBEAT there, send-only (the container health check)")
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
-                   help="MAVLink 2 signing: the key (64 hex digits, or a passphrase); SETUP_SIGNING writes it here")
+                   help="one vehicle's MAVLink 2 signing key (64 hex digits, or a passphrase); SETUP_SIGNING "
+                        "writes it here")
+    p.add_argument("--signing-key-dir", default=None, metavar="DIR",
+                   help="a fleet: vehicle N's key is DIR/vehicle-N.key (signing is on where it exists)")
     p.add_argument("--trusted-link", action="append", choices=("gcs", "api"), default=None,
                    help="a link that may set the signing key with SETUP_SIGNING (repeatable; default none)")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if not 1 <= args.count <= 1024 or args.vehicle_id < 0:
+        p.error("--count must be in [1, 1024] and --vehicle-id >= 0")
+    if args.count > 1 and (args.tlog or args.signing_key_file):
+        p.error("--tlog and --signing-key-file are one vehicle's: a fleet takes --tlog-dir and --signing-key-dir")
+    return args
 
 
 def _bind_host(remote_host: str) -> str:
@@ -75,87 +88,133 @@ def _mirror_address(spec: str) -> Addr:
     return host, int(port)
 
 
+def _per_vehicle(path_or_dir: str | None, is_dir: bool, pattern: str, vid: int) -> str | None:
+    if not path_or_dir:
+        return None
+    return str(Path(path_or_dir) / pattern.format(vid)) if is_dir else path_or_dir
+
+
+class VehicleLinks:
+    """One vehicle's side of the bridge: its two UDP endpoints, its links and its Bridge core."""
+
+    def __init__(self, args: argparse.Namespace, vid: int, index: int, log) -> None:
+        sysid = vid + 1
+        self.vid = vid
+        self.key_file = _per_vehicle(args.signing_key_file or args.signing_key_dir, bool(args.signing_key_dir),
+                                     "vehicle-{}.key", vid)
+        self.key = signing.load_key(self.key_file) if self.key_file else None  # no file: signing off
+        self.mirror_addr = None
+        if args.heartbeat_mirror:  # vehicle index i mirrors to PORT + i: one port each
+            host, port = _mirror_address(args.heartbeat_mirror)
+            self.mirror_addr = (host, port + index)
+        self.gcs_ep = UdpEndpoint((_bind_host(args.gcs_host), args.gcs_local_port + vid))
+        self.api_ep = UdpEndpoint((_bind_host(args.api_host), args.api_local_port + vid))
+        self.tlog = Tlog(_per_vehicle(args.tlog or args.tlog_dir, bool(args.tlog_dir), "vehicle-{}.tlog", vid))
+        trusted = set(args.trusted_link or ())
+        self.links = [Link("gcs", sysid, (args.gcs_host, args.gcs_port), self.gcs_ep.sendto, tlog=self.tlog,
+                           trusted="gcs" in trusted),
+                      Link("api", sysid, (args.api_host, args.api_port + vid), self.api_ep.sendto, tlog=self.tlog,
+                           trusted="api" in trusted)]
+        self.mirror_sock = None
+        self.mirror = None
+        if self.mirror_addr is not None:  # send-only, unsigned: the health check only parses it
+            self.mirror_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.mirror_sock.setblocking(False)
+            mirror_mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+            sock, addr = self.mirror_sock, self.mirror_addr
+
+            def mirror(m) -> None:
+                try:
+                    sock.sendto(m.pack(mirror_mav), addr)
+                except OSError:
+                    pass  # no health check listening right now
+
+            self.mirror = mirror
+        self.bridge: Bridge | None = None
+
+    def start(self, args: argparse.Namespace, session, log) -> None:
+        vid = self.vid
+        pubs = {t.name: session.declare_publisher(t.key(vid))
+                for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION, topics.LINK)}
+        key_file = self.key_file
+        self.bridge = Bridge(BridgeConfig(
+            vehicle_id=vid, links=self.links, publish=lambda topic, data: pubs[topic.name].put(data),
+            home=HomePosition(*args.home) if args.home else HomePosition(), signing_key=self.key,
+            save_key=(lambda k: signing.save_key(key_file, k)) if key_file else None, mirror=self.mirror,
+            # not the ids of a bridge that ran before, nor of another vehicle's
+            first_request_id=((int(time.time()) % 100000) * 1000 + vid * 7919) % 2**31,
+            log=log))
+
+    def close(self) -> None:
+        self.gcs_ep.close()
+        self.api_ep.close()
+        if self.mirror_sock is not None:
+            self.mirror_sock.close()
+        self.tlog.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    vid = args.vehicle_id
-    sysid = vid + 1
-    log = setup_logging(f"bridge[{vid}]", args.log_level)
+    first, n = args.vehicle_id, args.count
+    ids = list(range(first, first + n))
+    log = setup_logging(f"bridge[{first}]" if n == 1 else f"bridge[{first}-{ids[-1]}]", args.log_level)
     stop = StopFlag()
+    vehicles: list[VehicleLinks] = []
     try:
-        key = signing.load_key(args.signing_key_file) if args.signing_key_file else None
-        mirror_addr = _mirror_address(args.heartbeat_mirror) if args.heartbeat_mirror else None
-        gcs_ep = UdpEndpoint((_bind_host(args.gcs_host), args.gcs_local_port + vid))
-        api_ep = UdpEndpoint((_bind_host(args.api_host), args.api_local_port + vid))
+        for i, v in enumerate(ids):
+            vehicles.append(VehicleLinks(args, v, i, log.getChild(str(v)) if n > 1 else log))
     except (signing.SigningError, OSError) as exc:
         log.error("%s", exc)
+        for vl in vehicles:
+            vl.close()
         return 2
-    tlog = Tlog(args.tlog)
-    trusted = set(args.trusted_link or ())
-    links = [Link("gcs", sysid, (args.gcs_host, args.gcs_port), gcs_ep.sendto, tlog=tlog, trusted="gcs" in trusted),
-             Link("api", sysid, (args.api_host, args.api_port + vid), api_ep.sendto, tlog=tlog,
-                  trusted="api" in trusted)]
-    endpoints = {gcs_ep.sock: (gcs_ep, links[0]), api_ep.sock: (api_ep, links[1])}
-    mirror = None
-    mirror_sock = None
-    if mirror_addr is not None:  # send-only, unsigned: the health check only parses it
-        mirror_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        mirror_sock.setblocking(False)
-        mirror_mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
-
-        def mirror(m) -> None:
-            try:
-                mirror_sock.sendto(m.pack(mirror_mav), mirror_addr)
-            except OSError:
-                pass  # no health check listening right now
-
-    session = open_session(options_from_args(args, vid, "bridge"), log, stop=lambda: bool(stop))
+    session = open_session(options_from_args(args, first, "bridge"), log, stop=lambda: bool(stop))
     if session is None:
         return 0
-    pubs = {t.name: session.declare_publisher(t.key(vid)) for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION,
-                                                                   topics.LINK)}
-    events: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    events: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
 
-    def queue_for(name: str):
-        return lambda sample: events.put((name, sample.payload.to_bytes()))
+    def queue_for(i: int, name: str):
+        return lambda sample: events.put((i, name, sample.payload.to_bytes()))
 
-    subs = [session.declare_subscriber(t.key(vid), queue_for(t.name))
-            for t in (topics.TELEMETRY, topics.STATUS, topics.REPLY, topics.PARAM)]
-    key_file = args.signing_key_file
-    b = Bridge(BridgeConfig(
-        vehicle_id=vid, links=links, publish=lambda topic, data: pubs[topic.name].put(data),
-        home=HomePosition(*args.home) if args.home else HomePosition(), signing_key=key,
-        save_key=(lambda k: signing.save_key(key_file, k)) if key_file else None, mirror=mirror,
-        first_request_id=(int(time.time()) % 100000) * 1000,  # not the ids of a bridge that ran before
-        log=log))
-    log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", vid, sysid, args.gcs_host,
-             args.gcs_port, args.api_host, args.api_port + vid)
+    subs = []
+    endpoints = {}
+    for i, vl in enumerate(vehicles):
+        vl.start(args, session, log.getChild(str(vl.vid)) if n > 1 else log)
+        subs += [session.declare_subscriber(t.key(vl.vid), queue_for(i, t.name))
+                 for t in (topics.TELEMETRY, topics.STATUS, topics.REPLY, topics.PARAM)]
+        endpoints[vl.gcs_ep.sock] = (vl.gcs_ep, vl.links[0], vl.bridge)
+        endpoints[vl.api_ep.sock] = (vl.api_ep, vl.links[1], vl.bridge)
+        log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", vl.vid, vl.vid + 1,
+                 args.gcs_host, args.gcs_port, args.api_host, args.api_port + vl.vid)
+    bridges = [vl.bridge for vl in vehicles]
     try:
         while not stop:
             readable, _, _ = select.select(list(endpoints), [], [], SELECT_S)
             for s in readable:
-                ep, link = endpoints[s]
+                ep, link, b = endpoints[s]
                 for data, addr in ep.read():
                     for m in link.receive(data, addr):
                         b.handle(link, m, addr)
-            for _ in range(ZENOH_PER_LOOP):
+            for _ in range(ZENOH_PER_LOOP * n):
                 try:
-                    b.on_zenoh(*events.get_nowait())
+                    i, name, payload = events.get_nowait()
                 except queue.Empty:
                     break
-            b.tick()
+                bridges[i].on_zenoh(name, payload)
+            for b in bridges:
+                b.tick()
     finally:
-        log.info("stopping; counters %s, missions %s, zenoh drops %d, bad MAVLink %s, dropped for signing %s, "
-                 "unknown ids %s, peers refused %s", b.counters, b.missions.counters, b.drops.total,
-                 {lk.name: lk.rx_bad for lk in links}, {lk.name: lk.rx_unsigned for lk in links},
-                 {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
+        for vl in vehicles:
+            b, links = vl.bridge, vl.links
+            log.info("vehicle %d stopping; counters %s, missions %s, zenoh drops %d, bad MAVLink %s, dropped for "
+                     "signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters, b.missions.counters,
+                     b.drops.total, {lk.name: lk.rx_bad for lk in links}, {lk.name: lk.rx_unsigned for lk in links},
+                     {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
         for sub in subs:
             sub.undeclare()
         session.close()
-        gcs_ep.close()
-        api_ep.close()
-        if mirror_sock is not None:
-            mirror_sock.close()
-        tlog.close()
+        for vl in vehicles:
+            vl.close()
     return 0
 
 

@@ -1,7 +1,10 @@
-"""`tricopter-plant`: the physics process. It owns simulated time.
+"""`tricopter-plant`: the physics process of a fleet of vehicles (one by default). It owns simulated time.
 
-Each control period it publishes the state (stamped with the simulated time in ns and the period
-number as sequence) and applies the actuator command answering that state.
+Each control period it publishes the states of all its vehicles in one message (stamped with the
+simulated time in ns and the period number as sequence) and applies the autopilot's one message of
+commands answering it (plant/fleet.py steps them). Each vehicle's telemetry and plant status go to
+its own keys. A vehicle the autopilot has no command for (its state was refused) has its rotors
+stopped; the others fly on.
 
 Lockstep (default): period k advances only when the command for state k has arrived, so a run
 is deterministic and as fast as the processes allow. If no command comes within --grace seconds
@@ -27,12 +30,12 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from plant.dynamics import pack_plant
-from plant.integrator import advance, new_work, steps_per_period
+from plant.fleet import FleetSim
+from plant.integrator import steps_per_period
 from plant.kernels import PLANT
 from plant.sensors import Sensors
 from plant.state import make_state
-from tricopter_common import jit, so3, topics
+from tricopter_common import jit, topics
 from tricopter_common import messages as msg
 from tricopter_common.params import (
     GroundContact,
@@ -52,67 +55,6 @@ from tricopter_common.transport import add_zenoh_args, open_session, options_fro
 def rest_height(contact: GroundContact) -> float:
     """Base CM height when resting level on the ground."""
     return contact.rest_height_m
-
-
-class PlantSim:
-    """The stepping core: state, integer time, one control period per step. No transport."""
-
-    def __init__(self, cfg: PlantConfig, y0: NDArray[np.float64], rate_hz: float) -> None:
-        self.steps = steps_per_period(rate_hz, cfg.step_s)
-        jit.load(PLANT)  # a no-op once loaded (the process loads them first, showing progress)
-        self.cfg = cfg
-        self.P = pack_plant(cfg)
-        self.dt = 1.0 / rate_hz
-        self.dt_ns = int(round(1e9 / rate_hz))
-        self.y = np.array(y0, dtype=float)
-        self.k = 0
-        self.work = new_work()
-        self.u_applied = np.zeros(9)
-        self._hold: NDArray[np.float64] | None = None  # VA attitudes held while the rotors are stopped
-
-    @property
-    def t(self) -> float:
-        return self.k * self.dt  # the same expression as the one-process runner
-
-    @property
-    def t_ns(self) -> int:
-        return self.k * self.dt_ns
-
-    def step(self, u: NDArray[np.float64]) -> None:
-        self._hold = None
-        self.u_applied[:] = u
-        advance(self.t, self.y, self.u_applied, self.P, self.cfg.step_s, self.steps, self.work)
-        self.k += 1
-
-    def step_stopped(self) -> None:
-        """One period with the rotors stopped: gimbal servos hold the VAs, propellers braked."""
-        u = self.stopped_torque()
-        hold = self._hold
-        self.step(u)
-        self._hold = hold
-
-    def stopped_torque(self) -> NDArray[np.float64]:
-        y = self.y
-        if self._hold is None:
-            self._hold = np.stack([so3.quat_to_rot(y[13 + 7 * i:17 + 7 * i]) for i in range(3)])
-        u = np.zeros(9)
-        Jp = self.cfg.vehicle.J_p
-        d, mp = self.cfg.vehicle.d, self.cfg.vehicle.m_p
-        j_eff = Jp[0, 0] + mp * d * d
-        kp, kd = j_eff * (2 * math.pi * 5.0) ** 2, 2 * 0.8 * j_eff * (2 * math.pi * 5.0)
-        w_b = y[10:13]
-        for i in range(3):
-            Qi = so3.quat_to_rot(y[13 + 7 * i:17 + 7 * i])
-            wi = y[17 + 7 * i:20 + 7 * i]
-            e = so3.vee(self._hold[i].T @ Qi - Qi.T @ self._hold[i])
-            w_rel = wi - Qi.T @ w_b
-            tau = -kp * e - kd * w_rel
-            brake = -Jp[2, 2] / 0.05 * wi[2]  # propeller brake, 50 ms time constant
-            lim = self.cfg.limits
-            if lim.enabled:
-                brake = max(-lim.spin_torque_max_nm, min(lim.spin_torque_max_nm, brake))
-            u[3 * i:3 * i + 3] = (tau[0], tau[1], brake)
-        return u
 
 
 def load_kernels(log, report) -> int:
@@ -163,7 +105,8 @@ def build_config(args: argparse.Namespace) -> tuple[PlantConfig, NDArray[np.floa
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-plant", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0)
+    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
+    p.add_argument("--count", type=int, default=1, help="vehicles in this plant: ids vehicle-id ... (default 1)")
     p.add_argument("--preset", choices=("sitl", "paper"), default="sitl",
                    help="sitl: ground contact and actuator limits on; paper: Section V")
     p.add_argument("--config", default=None, metavar="TOML", help="a PlantConfig file instead of a preset")
@@ -205,12 +148,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         p.error(f"--speed must be finite and >= 0, got {args.speed}")
     if not (math.isfinite(args.duration) and args.duration >= 0):
         p.error(f"--duration must be finite and >= 0, got {args.duration}")
+    if not 1 <= args.count <= msg.MAX_BATCH or args.vehicle_id < 0:
+        p.error(f"--count must be in [1, {msg.MAX_BATCH}] and --vehicle-id >= 0")
     return args
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    log = setup_logging(f"plant[{args.vehicle_id}]", args.log_level)
+    first, n = args.vehicle_id, args.count
+    ids = list(range(first, first + n))
+    log = setup_logging(f"plant[{first}]" if n == 1 else f"plant[{first}-{ids[-1]}]", args.log_level)
     try:
         cfg, y0 = build_config(args)
         steps_per_period(args.rate, cfg.step_s)
@@ -218,20 +165,24 @@ def main(argv: list[str] | None = None) -> int:
         log.error("bad configuration: %s", exc)
         return 2
     stop = StopFlag()
-    vid = args.vehicle_id
     # The session first, then the kernels: the launcher sees the progress of a first start's compile.
-    session = open_session(options_from_args(args, vid, "plant"), log, stop=lambda: bool(stop))
+    session = open_session(options_from_args(args, first, "plant"), log, stop=lambda: bool(stop))
     if session is None:
         return 0
-    pub_status = session.declare_publisher(topics.PLANT_STATUS.key(vid))
-    kernels_loaded = load_kernels(log, lambda p, text: pub_status.put(msg.encode(msg.Kind.PLANT_STATUS, {
-        "mode": int(msg.PlantMode.BOOTING), "kernels_done": p.done, "kernels_total": p.total, "speed": args.speed,
-        "text": text}, seq=0, t_ns=0, vehicle=vid)))
-    sim = PlantSim(cfg, y0, args.rate)
-    pub_state = session.declare_publisher(topics.STATE.key(vid), express=True)
-    pub_tel = session.declare_publisher(topics.TELEMETRY.key(vid))
+    pub_status = [session.declare_publisher(topics.PLANT_STATUS.key(v)) for v in ids]
+
+    def booting(p: jit.Progress, text: str) -> None:
+        for v, pub in zip(ids, pub_status, strict=True):
+            pub.put(msg.encode(msg.Kind.PLANT_STATUS, {
+                "mode": int(msg.PlantMode.BOOTING), "kernels_done": p.done, "kernels_total": p.total,
+                "speed": args.speed, "text": text}, seq=0, t_ns=0, vehicle=v))
+
+    kernels_loaded = load_kernels(log, booting)
+    sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate)
+    pub_states = session.declare_publisher(topics.STATES.key(first), express=True)
+    pub_tel = [session.declare_publisher(topics.TELEMETRY.key(v)) for v in ids]
     q_act: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    sub = session.declare_subscriber(topics.ACTUATOR.key(vid), lambda s: q_act.put(s.payload.to_bytes()))
+    sub = session.declare_subscriber(topics.ACTUATORS.key(first), lambda s: q_act.put(s.payload.to_bytes()))
     drops = msg.DropCounter(log)
     rec_t: list[float] = []
     rec_y: list[NDArray] = []
@@ -239,29 +190,40 @@ def main(argv: list[str] | None = None) -> int:
     mode = msg.PlantMode.PACED if args.speed > 0 else msg.PlantMode.LOCKSTEP
     timeouts = 0
     n_stop = int(round(args.duration * args.rate)) if args.duration > 0 else -1
-    enc_state = msg.FastEncoder(msg.Kind.STATE, vid)
-    log.info("vehicle %d: %s, %s wind, %s; listening for actuator commands on %s", vid,
-             args.config or args.preset, "fresh-breeze" if args.wind else "calm",
-             f"paced at {args.speed:g}x" if args.speed > 0 else "lockstep", topics.ACTUATOR.key(vid))
+    enc_states = msg.BatchEncoder(msg.Kind.STATES, first, n)
+    enc_tel = [msg.FastEncoder(msg.Kind.STATE, v) for v in ids]
+    log.info("vehicle%s %s: %s, %s wind, %s; listening for actuator commands on %s", "s" if n > 1 else "",
+             f"{first}-{ids[-1]}" if n > 1 else first, args.config or args.preset,
+             "fresh-breeze" if args.wind else "calm",
+             f"paced at {args.speed:g}x" if args.speed > 0 else "lockstep", topics.ACTUATORS.key(first))
 
-    noise = Sensors(cfg.noise) if cfg.noise.enabled else None
+    # one noise generator per vehicle, each seeded alike: a vehicle's noise does not depend on the fleet
+    noise = [Sensors(cfg.noise) for _ in ids] if cfg.noise.enabled else None
+    no_stop = np.zeros(n, dtype=bool)
 
-    def publish_state() -> None:
-        enc_state.set("plant_mode", int(mode))
-        b = enc_state.pack(sim.k, sim.t_ns, sim.y if noise is None else noise.measure(sim.y), sim.u_applied)
-        pub_state.put(b)
+    def publish_states() -> None:
+        Y = sim.Y if noise is None else np.array([s.measure(y) for s, y in zip(noise, sim.Y, strict=True)])
+        rec = enc_states.rec
+        rec["y"] = Y
+        rec["u_applied"] = sim.U
+        rec["plant_mode"] = int(mode)
+        pub_states.put(enc_states.pack(sim.k, sim.t_ns))
         if sim.k % topics.TELEMETRY_DECIMATION == 0:
-            pub_tel.put(b)
+            for i, (enc, pub) in enumerate(zip(enc_tel, pub_tel, strict=True)):
+                enc.set("plant_mode", int(mode))
+                pub.put(enc.pack(sim.k, sim.t_ns, Y[i], sim.U[i]))
 
     def publish_status(text: str = "") -> None:
         rtf = sim.t / max(time.perf_counter() - wall0, 1e-9)
-        pub_status.put(msg.encode(msg.Kind.PLANT_STATUS, {
-            "mode": int(mode), "dropped": drops.total, "timeouts": timeouts, "speed": args.speed,
-            "rtf": rtf, "kernels_done": kernels_loaded, "kernels_total": kernels_loaded, "text": text},
-            seq=sim.k, t_ns=sim.t_ns, vehicle=vid))
+        for v, pub in zip(ids, pub_status, strict=True):
+            pub.put(msg.encode(msg.Kind.PLANT_STATUS, {
+                "mode": int(mode), "dropped": drops.total, "timeouts": timeouts, "speed": args.speed,
+                "rtf": rtf, "kernels_done": kernels_loaded, "kernels_total": kernels_loaded, "text": text},
+                seq=sim.k, t_ns=sim.t_ns, vehicle=v))
 
-    def take_command(want_seq: int, timeout: float) -> NDArray | None:
-        """The command answering state want_seq, waiting up to timeout (wall s); None if none."""
+    def take_command(want_seq: int, timeout: float) -> tuple[NDArray, NDArray] | None:
+        """The commands answering states want_seq, (U, stopped), waiting up to timeout (wall s);
+        None if none came."""
         deadline = time.perf_counter() + timeout
         while True:
             left = deadline - time.perf_counter()
@@ -270,34 +232,40 @@ def main(argv: list[str] | None = None) -> int:
             except queue.Empty:
                 return None
             try:
-                h = msg.decode_header(b, msg.Kind.ACTUATOR)
-                u = msg.floats(b, msg.Kind.ACTUATOR)
+                h, recs, ok = msg.decode_batch(b, msg.Kind.ACTUATORS)
+                if h.vehicle != first or h.count != n:
+                    raise msg.MessageError("wrong_fleet", f"vehicles {h.vehicle}+{h.count}, this plant has "
+                                                          f"{first}+{n}")
             except msg.MessageError as exc:
-                drops.drop(topics.ACTUATOR.name, exc)
+                drops.drop(topics.ACTUATORS.name, exc)
                 continue
-            if h.seq == want_seq:
-                return np.array(u[:9])
-            # a command for an older state (after a free-run): stale, drop it silently
+            if h.seq != want_seq:
+                continue  # a command for an older state (after a free-run): stale, drop it silently
+            stopped = ~ok | (recs["state_seq"] != want_seq)
+            if not ok.all():
+                drops.drop(topics.ACTUATORS.name, msg.MessageError(
+                    "non_finite", f"vehicles {[ids[i] for i in np.flatnonzero(~ok)]}: rotors stopped"))
+            return recs["u"], (stopped if stopped.any() else None)
 
-    def do_step(u: NDArray | None) -> None:
-        """Advance one period with u (None: rotors stopped), recording what was applied."""
-        y_before = sim.y.copy() if args.record else None
+    def do_step(cmd: tuple[NDArray, NDArray | None] | None) -> None:
+        """Advance one period with the commands (None: every rotor stopped), recording what was applied."""
+        y_before = sim.Y.copy() if args.record else None
         t_before_ns = sim.t_ns
-        if u is None:
-            sim.step_stopped()
+        if cmd is None:
+            sim.step(sim.U, ~no_stop)
         else:
-            sim.step(u)
+            sim.step(*cmd)
         if args.record:
             rec_t.append(t_before_ns * 1e-9)
             rec_y.append(y_before)
-            rec_u.append(sim.u_applied.copy())
+            rec_u.append(sim.U.copy())
 
     # start the clock once the autopilot listens (or after --wait-peer)
     t_wait = time.perf_counter()
     wait_peer = math.inf if args.wait_peer <= 0 else args.wait_peer
-    while not stop and not pub_state.matching_status.matching and time.perf_counter() - t_wait < wait_peer:
+    while not stop and not pub_states.matching_status.matching and time.perf_counter() - t_wait < wait_peer:
         time.sleep(0.005)
-    if not pub_state.matching_status.matching:
+    if not pub_states.matching_status.matching:
         log.warning("no autopilot subscribed after %.1f s: starting anyway", args.wait_peer)
     quiet_gc()
     wall0 = time.perf_counter()
@@ -305,16 +273,16 @@ def main(argv: list[str] | None = None) -> int:
     tim_late: list[bool] = []
     last_status = -1.0
     last_cmd_t = 0.0  # the actuator timeout counts from the start
-    u_hold = np.zeros(9)
+    cmd_hold: tuple[NDArray, NDArray | None] = (np.zeros((n, 9)), None)
     try:
         while not stop and sim.k != n_stop:
-            publish_state()
+            publish_states()
             if sim.t - last_status >= 0.5:
                 publish_status()
                 last_status = sim.t
             if args.speed > 0:  # paced
                 deadline = wall0 + (sim.k + 1) * sim.dt / args.speed
-                # Lockstep at real time, as PX4 SITL does: wait for this state's command until its
+                # Lockstep at real time, as PX4 SITL does: wait for this period's commands until its
                 # deadline and up to --catch-up past it. A late command is still applied to its own
                 # period; the deadlines are absolute, so the next periods catch up. Only then is the
                 # previous command held. The catch-up wait applies after a miss too: a speed the
@@ -322,9 +290,9 @@ def main(argv: list[str] | None = None) -> int:
                 # not waiting then starved the autopilot of its own states until the rotors stopped
                 # (seen here at 1.9x). Once the actuator timeout has fired (autopilot gone), no wait.
                 grace = args.catch_up if mode != msg.PlantMode.ACTUATOR_TIMEOUT else 0.0
-                u = take_command(sim.k, max(0.0, deadline - time.perf_counter()) + grace)
-                if u is not None:
-                    u_hold, last_cmd_t = u, sim.t
+                cmd = take_command(sim.k, max(0.0, deadline - time.perf_counter()) + grace)
+                if cmd is not None:
+                    cmd_hold, last_cmd_t = (cmd[0].copy(), cmd[1]), sim.t
                     if mode == msg.PlantMode.ACTUATOR_TIMEOUT:
                         mode = msg.PlantMode.PACED
                         log.info("t=%.3f s: actuator commands back", sim.t)
@@ -337,11 +305,11 @@ def main(argv: list[str] | None = None) -> int:
                 sleep_until(deadline)
                 if args.timing:
                     tim_start.append(time.perf_counter() - wall0)
-                    tim_late.append(u is None)
-                do_step(None if mode == msg.PlantMode.ACTUATOR_TIMEOUT else u_hold)
+                    tim_late.append(cmd is None)
+                do_step(None if mode == msg.PlantMode.ACTUATOR_TIMEOUT else cmd_hold)
             elif mode == msg.PlantMode.LOCKSTEP:
-                u = take_command(sim.k, args.grace)
-                if u is None:
+                cmd = take_command(sim.k, args.grace)
+                if cmd is None:
                     mode = msg.PlantMode.FREE_RUN
                     timeouts += 1
                     log.warning("t=%.3f s: no actuator command within %.2f s: free-running, rotors stopped",
@@ -349,23 +317,23 @@ def main(argv: list[str] | None = None) -> int:
                     publish_status("lockstep lost: free-running, rotors stopped")
                     free0 = time.perf_counter() - sim.t
                     continue
-                do_step(u)
-            else:  # free run, paced at real time, until a command answers the latest state
+                do_step(cmd)
+            else:  # free run, paced at real time, until a command answers the latest states
                 sleep_until(free0 + sim.t + sim.dt)
-                u = take_command(sim.k, 0.0)
-                if u is not None:
+                cmd = take_command(sim.k, 0.0)
+                if cmd is not None:
                     mode = msg.PlantMode.LOCKSTEP
                     log.info("t=%.3f s: actuator commands back: lockstep", sim.t)
                     publish_status("lockstep resumed")
-                    do_step(u)
+                    do_step(cmd)
                 else:
                     do_step(None)
         if sim.k == n_stop:
-            publish_state()
+            publish_states()
             if args.record:
                 rec_t.append(sim.t_ns * 1e-9)
-                rec_y.append(sim.y.copy())
-                rec_u.append(np.full(9, np.nan))
+                rec_y.append(sim.Y.copy())
+                rec_u.append(np.full((n, 9), np.nan))
     finally:
         publish_status("stopping")
         wall = time.perf_counter() - wall0
@@ -374,13 +342,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.timing:
             write_npz(args.timing, start_s=np.array(tim_start), late=np.array(tim_late),
                       period_s=sim.dt / max(args.speed, 1e-9))
-        if args.record:
-            write_npz(args.record, t=np.array(rec_t), y=np.array(rec_y), u=np.array(rec_u), wall_s=wall)
+        if args.record:  # y (periods, vehicles, 34), u (periods, vehicles, 9)
+            write_npz(args.record, t=np.array(rec_t), y=np.array(rec_y), u=np.array(rec_u), wall_s=wall,
+                      vehicle_ids=np.array(ids))
             log.info("recorded %d periods to %s", len(rec_t), args.record)
         sub.undeclare()
         session.close()
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,9 +3,11 @@
     tricopter-sitl [--count N] [--vehicle-id ID] [--speed F] [--wind] [--log-dir DIR]
     tricopter-sitl scenario paper-fig2 --out DIR [--no-wind]
 
-Each vehicle gets its own plant, autopilot and MAVLink bridge process, each in its own process
-group. The launcher owns the one ready timeout: its children wait for their Zenoh router as long
-as it takes, and it waits as long as a first start's kernel compile advances, showing how far it
+All vehicles share one plant, one autopilot and one MAVLink bridge process (a fleet: one exchange
+of all states and one of all commands per control period), each in its own process group; with
+--process-per-vehicle each vehicle gets its own three, as a way to spread them over machines.
+The launcher owns the one ready timeout: its children wait for their Zenoh router as long as it
+takes, and it waits as long as a first start's kernel compile advances, showing how far it
 is. Ctrl-C or SIGTERM stops them all: SIGTERM to each group, then SIGKILL to whatever is left
 after a grace period, so no process outlives the launcher. The container image runs it as its
 default command; the environment (VEHICLE_ID, SIM_SPEED, GCS_HOST, API_HOST, LOG_LEVEL) gives
@@ -87,46 +89,50 @@ class ProcessGroup:
             c.proc.wait()
 
 
-def _common(args: argparse.Namespace, vid: int) -> list[str]:
+def _common(args: argparse.Namespace, first: int, count: int = 1) -> list[str]:
     # the launcher owns the one ready timeout: its children wait for their router as long as it takes
-    return ["--vehicle-id", str(vid), "--log-level", args.log_level, "--router-wait", "0"]
+    return ["--vehicle-id", str(first), "--count", str(count), "--log-level", args.log_level, "--router-wait", "0"]
 
 
-def start_vehicle(group: ProcessGroup, args: argparse.Namespace, vid: int) -> None:
-    ap = _common(args, vid)
+def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count: int) -> None:
+    """One autopilot, one plant and one bridge process for vehicles first ... first + count - 1
+    (the default layout; with --process-per-vehicle, each vehicle is a fleet of one)."""
+    name = (lambda role: f"{role}-{first}") if args.process_per_vehicle else (lambda role: role)
+    ap = _common(args, first, count)
     if args.params_dir:
-        ap += ["--params", str(Path(args.params_dir) / f"params-{vid}.json")]
-    group.start(f"autopilot-{vid}", "autopilot.process", ap)
-    pl = _common(args, vid) + ["--speed", str(args.speed), "--wait-peer", "0"]
+        ap += ["--params-dir", str(args.params_dir)]
+    group.start(name("autopilot"), "autopilot.process", ap)
+    pl = _common(args, first, count) + ["--speed", str(args.speed), "--wait-peer", "0"]
     if args.wind:
         pl.append("--wind")
-    group.start(f"plant-{vid}", "plant.process", pl)
+    group.start(name("plant"), "plant.process", pl)
     if not args.no_bridge:
-        br = _common(args, vid) + ["--gcs-host", args.gcs_host, "--api-host", args.api_host]
+        br = _common(args, first, count) + ["--gcs-host", args.gcs_host, "--api-host", args.api_host]
         if args.log_dir:
-            br += ["--tlog", str(Path(args.log_dir) / f"vehicle-{vid}.tlog")]
+            br += ["--tlog-dir", str(args.log_dir)]
         if args.signing_key_dir:
-            br += ["--signing-key-file", str(Path(args.signing_key_dir) / f"vehicle-{vid}.key")]
+            br += ["--signing-key-dir", str(args.signing_key_dir)]
         for lk in args.trusted_link or ():
             br += ["--trusted-link", lk]
         if args.heartbeat_mirror:  # vehicle N mirrors to PORT + (N - the first id): one port each
             host, _, port = args.heartbeat_mirror.rpartition(":")
-            br += ["--heartbeat-mirror", f"{host}:{int(port) + vid - args.vehicle_id}"]
-        group.start(f"bridge-{vid}", "gcs_bridge.process", br)
+            br += ["--heartbeat-mirror", f"{host}:{int(port) + first - args.vehicle_id}"]
+        group.start(name("bridge"), "gcs_bridge.process", br)
 
 
 class Watch:
-    """The vehicles' start-up and flight-kernel messages, over one Zenoh client session per vehicle
-    (each vehicle's autopilot is its own router), into a :class:`Readiness`."""
+    """The vehicles' start-up and flight-kernel messages, over one Zenoh client session per router
+    (each fleet's autopilot is its router: ``routers`` maps a router's first vehicle id to the ids
+    it serves), into a :class:`Readiness`."""
 
-    def __init__(self, vehicle_ids: list[int], bridge: bool, t0: float) -> None:
+    def __init__(self, routers: dict[int, list[int]], bridge: bool, t0: float) -> None:
         from sitl.readiness import Readiness
         from tricopter_common import messages as msg
         from tricopter_common import topics
         from tricopter_common.transport import ZenohOptions, open_session
 
         self.t0 = t0
-        self.state = Readiness.of(vehicle_ids, bridge)
+        self.state = Readiness.of([v for ids in routers.values() for v in ids], bridge)
         self.lock = threading.Lock()
         self.sessions = []
         self.subs = []
@@ -144,10 +150,11 @@ class Watch:
                     handler(h.vehicle, {n: rec[n] for n in rec.dtype.names}, time.perf_counter() - self.t0)
             return cb
 
-        for v in vehicle_ids:  # the router may not be up yet: wait for it (the caller bounds the wait)
-            s = open_session(ZenohOptions(connect=[default_endpoint(v)], router_wait_s=math.inf))
+        for first, ids in routers.items():  # the router may not be up yet: wait for it (the caller bounds the wait)
+            s = open_session(ZenohOptions(connect=[default_endpoint(first)], router_wait_s=math.inf))
             self.sessions.append(s)
-            self.subs += [s.declare_subscriber(t.key(v), feed(kind, handler)) for t, kind, handler in feeds]
+            self.subs += [s.declare_subscriber(t.key(v), feed(kind, handler)) for v in ids
+                          for t, kind, handler in feeds]
 
     def close(self) -> None:
         for sub in self.subs:
@@ -213,10 +220,11 @@ def run_sitl(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rc = 0
     watch = None
+    fleets = {v: [v] for v in ids} if args.process_per_vehicle else {ids[0]: ids}
     try:
-        for v in ids:
-            start_vehicle(group, args, v)
-        watch = Watch(ids, not args.no_bridge, t0)
+        for first, members in fleets.items():
+            start_fleet(group, args, first, len(members))
+        watch = Watch(fleets, not args.no_bridge, t0)
         ok = wait_ready(watch, args.ready_timeout, group, lambda: stopping["flag"])
         if stopping["flag"]:
             return 0
@@ -244,7 +252,10 @@ def run_sitl(args: argparse.Namespace) -> int:
         if rc or not ok:
             return rc or 1
         pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
-        print(f"{len(ids)} vehicle(s) running at {pace}{'; logs in ' + args.log_dir if args.log_dir else ''}. "
+        layout = "three processes per vehicle" if args.process_per_vehicle else \
+            "one plant, autopilot and bridge process for all"
+        logs = "; logs in " + args.log_dir if args.log_dir else ""
+        print(f"{len(ids)} vehicle(s) running at {pace}, {layout}{logs}. "
               "Ctrl-C stops them.", flush=True)
         while not stopping["flag"]:
             dead = group.poll_dead()
@@ -280,7 +291,7 @@ def run_scenario(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     group = ProcessGroup(log_dir=out / "logs")
     vid = args.vehicle_id
-    common = _common(args, vid)
+    common = _common(args, vid)  # a fleet of one, through the fleet path
     rec_p, rec_a = out / "plant.npz", out / "autopilot.npz"
     t0 = time.perf_counter()
     try:
@@ -307,7 +318,7 @@ def run_scenario(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     P = np.load(rec_p)
     A = np.load(rec_a)
-    t, y = P["t"], P["y"]
+    t, y = P["t"], P["y"][:, 0]  # (periods, vehicles, 34): the one vehicle
     n = min(len(t), len(A["t"]))
     if n < 2 or not np.allclose(t[:n], A["t"][:n]):
         print("the plant and autopilot records do not line up", file=sys.stderr)
@@ -316,7 +327,7 @@ def run_scenario(args: argparse.Namespace) -> int:
 
     refs = Figure8Roll().sample(t[:n])
     s = series(t[:n], y[:n], refs, paper_vehicle().b_F)
-    res = RunResult(t[:n], y[:n], A["u"][:n], A["aux"][:n], refs, s)
+    res = RunResult(t[:n], y[:n], A["u"][:n, 0], A["aux"][:n, 0], refs, s)
     plant_wall = float(P["wall_s"])  # the plant's own clock, from time 0 to the end (no start-up)
     res.metrics = {"scenario": "paper-fig2", "mode": "processes, lockstep", "sim_time_s": float(t[n - 1]),
                    "wall_time_s": plant_wall, "launch_to_end_s": wall,
@@ -338,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-id", type=int, default=env("VEHICLE_ID", "0"),
                    help="first vehicle id (default 0, or $VEHICLE_ID)")
     p.add_argument("--count", type=int, default=1, help="number of vehicles (ids vehicle-id ...)")
+    p.add_argument("--process-per-vehicle", action="store_true",
+                   help="a plant, autopilot and bridge process for each vehicle (default: one of each for all)")
     p.add_argument("--speed", type=float, default=env("SIM_SPEED", "1"),  # argparse converts (and checks) it
                    help="simulation speed, x real time (default 1, or $SIM_SPEED; 0: lockstep as fast as possible)")
     p.add_argument("--wind", action="store_true", help="fresh-breeze wind")

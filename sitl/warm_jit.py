@@ -22,7 +22,8 @@ def fly() -> dict[str, float]:
     """A short flight of the autopilot core against the plant core; returns what it reached."""
     from autopilot.core import Autopilot
     from autopilot.params import ParamStore
-    from plant.process import PlantSim, rest_height
+    from plant.fleet import PlantSim
+    from plant.process import rest_height
     from plant.state import make_state
     from tricopter_common import so3
     from tricopter_common.messages import Command, FlightMode, SetpointMask

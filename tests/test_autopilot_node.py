@@ -10,9 +10,11 @@ import pytest
 
 from autopilot.core import Autopilot
 from autopilot.failsafe import Failsafe
+from autopilot.fleet import FleetExchange
 from autopilot.node import FLIGHT_WAIT_S, MISSION_ITEMS_WAIT_S, PROGRESS_EVERY_S, AutopilotNode, Outputs
 from autopilot.params import ParamStore
-from plant.process import PlantSim, rest_height
+from plant.fleet import PlantSim
+from plant.process import rest_height
 from plant.state import make_state
 from tricopter_common import messages as msg
 from tricopter_common.messages import Command, FlightMode, Kernels, MissionAction, Result
@@ -32,25 +34,33 @@ class Rig:
         contact = GroundContact()
         self.params = ParamStore(None)
         self.ap = Autopilot(sitl_vehicle(), self.params, 1000.0, contact.rest_height_m)
-        out = Outputs(*(self.sent[k].append for k in ("actuator", "status", "reply", "param")))
+        out = Outputs(*(self.sent[k].append for k in ("status", "reply", "param")))
         self.node = AutopilotNode(VID, self.ap, out, lambda: self.wall, _Log())
+        self.fleet = FleetExchange(VID, [self.node], self.sent["actuator"].append, _Log())
         self.node.kernels.loaded = Kernels.HOLD | (Kernels.FLIGHT if flight_kernels else Kernels(0))
         self.sim = PlantSim(cfg, make_state(x=(0.0, 0.0, rest_height(cfg.contact))), 1000.0)
-        self.enc = msg.FastEncoder(msg.Kind.STATE, VID)
+        self.enc = msg.BatchEncoder(msg.Kind.STATES, VID, 1)
         self.rid = 1000
 
     def state(self) -> bytes:
-        return self.enc.pack(self.sim.k, self.sim.t_ns, self.sim.y, self.sim.u_applied, np.zeros(3))
+        self.enc.rec["y"] = self.sim.y
+        self.enc.rec["u_applied"] = self.sim.u_applied
+        return self.enc.pack(self.sim.k, self.sim.t_ns)
+
+    def answer(self, i: int = -1) -> tuple[int, np.ndarray, int]:
+        """The i-th command sent: (the period it answers, u, the vehicle's record's state_seq)."""
+        h, recs, ok = msg.decode_batch(self.sent["actuator"][i], msg.Kind.ACTUATORS)
+        assert ok.all() and h.vehicle == VID and h.count == 1
+        return h.seq, np.array(recs[0]["u"]), int(recs[0]["state_seq"])
 
     def step(self, n: int = 1, each=None) -> None:
         """n control periods: state -> node -> actuator -> plant; 1 ms of wall clock each."""
         for _ in range(n):
             if each is not None:
                 each()
-            self.node.on_states([(self.wall, self.state())])
+            self.fleet.on_states([(self.wall, self.state())])
             self.node.tick()
-            u = msg.floats(self.sent["actuator"][-1], msg.Kind.ACTUATOR)[:9]
-            self.sim.step(np.array(u))
+            self.sim.step(self.answer()[1])
             self.wall += 0.001
 
     def command(self, cmd: Command, *p: float, name: str = "", rid: int | None = None) -> int:
@@ -96,22 +106,29 @@ class _Log:
 def test_every_state_gets_one_command_with_its_sequence_and_bad_states_are_counted():
     rig = Rig()
     rig.step(5)
-    seqs = [msg.decode_header(b, msg.Kind.ACTUATOR).seq for b in rig.sent["actuator"]]
-    assert seqs == [0, 1, 2, 3, 4]
+    assert [rig.answer(i)[0] for i in range(5)] == [0, 1, 2, 3, 4]
+    assert [rig.answer(i)[2] for i in range(5)] == [0, 1, 2, 3, 4]
     n = len(rig.sent["actuator"])
+    rig.fleet.on_states([(rig.wall, b"garbage")])
+    assert len(rig.sent["actuator"]) == n  # nothing answered
+    assert rig.fleet.drops.total == 1
     bad = bytearray(rig.state())
     bad[24 + 8 * 5:24 + 8 * 6] = np.float64(np.nan).tobytes()  # a NaN in y[5] (after the 24-byte header)
-    rig.node.on_states([(rig.wall, bytes(bad)), (rig.wall, b"garbage")])
-    assert len(rig.sent["actuator"]) == n  # nothing answered
-    assert rig.node.drops.total == 2
+    rig.fleet.on_states([(rig.wall, bytes(bad))])
+    # answered, with no command for the vehicle whose state was refused (the plant stops its rotors)
+    h, recs, ok = msg.decode_batch(rig.sent["actuator"][-1], msg.Kind.ACTUATORS)
+    assert h.seq == rig.sim.k and int(recs[0]["state_seq"]) == msg.NO_COMMAND and ok.all()
+    assert rig.node.drops.total == 1
+    rig.node.publish_status()
+    assert rig.last_status()["dropped"] == 2  # the status counts both
     # behind: three queued states, only the newest is answered, the older ones counted as skipped
     states = []
     for _ in range(3):
         states.append((rig.wall, rig.state()))
         rig.sim.step(np.zeros(9))
-    rig.node.on_states(states)
-    assert msg.decode_header(rig.sent["actuator"][-1], msg.Kind.ACTUATOR).seq == rig.sim.k - 1
-    assert rig.node.skipped == 2
+    rig.fleet.on_states(states)
+    assert rig.answer()[0] == rig.sim.k - 1
+    assert rig.fleet.skipped == 2
 
 
 def test_a_resent_command_is_answered_from_the_cache_and_runs_once():

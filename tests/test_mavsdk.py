@@ -102,11 +102,15 @@ def sitl(tmp_path):
 
     log_subscribe(on_log)
 
-    def make(vid: int):
-        procs.extend([Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
-                      Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", "1"], tmp_path),
-                      Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid),
-                                                               "--tlog", str(tmp_path / "v.tlog")], tmp_path)])
+    def make(vid: int, fleet: tuple[int, int] | None = None):
+        """Vehicle vid alone (its tlog: tmp_path/v.tlog), or in a fleet (first id, count) of one plant,
+        autopilot and bridge process (its tlog: tmp_path/vehicle-<vid>.tlog)."""
+        first, n = fleet or (vid, 1)
+        ids = ["--vehicle-id", str(first), "--count", str(n)]
+        tlog = ["--tlog-dir", str(tmp_path)] if fleet else ["--tlog", str(tmp_path / "v.tlog")]
+        procs.extend([Proc(f"ap{first}", "autopilot.process", ids, tmp_path),
+                      Proc(f"pl{first}", "plant.process", [*ids, "--speed", "1"], tmp_path),
+                      Proc(f"br{first}", "gcs_bridge.process", [*ids, *tlog], tmp_path)])
         d = Drone(vid)
         drones.append(d)
         # the vehicle is up once telemetry flows (MAVSDK has discovered it at its first HEARTBEAT)
@@ -188,7 +192,15 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
 
 def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
     d, ps = sitl(71)
-    sysid = 72
+    _fly_offboard_full_pose_and_land(sitl, d, ps, 72, tmp_path / "v.tlog")
+
+
+def test_the_same_flight_for_vehicle_2_of_a_fleet_of_three(sitl, tmp_path):
+    d, ps = sitl(75, fleet=(73, 3))  # vehicles 73-75 in one plant, autopilot and bridge process
+    _fly_offboard_full_pose_and_land(sitl, d, ps, 76, tmp_path / "vehicle-75.tlog")
+
+
+def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int, tlog) -> None:
     assert until(lambda: d.telemetry.health().is_armable, 30)
     # takeoff: MAVSDK sends NAV_TAKEOFF with param7 = its takeoff altitude, a height above home (checked in
     # the tlog below), which the bridge reads as relative since it is below the home altitude
@@ -258,7 +270,7 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
 
     # what MAVSDK put on the wire (the bridge's .tlog, complete once the bridge has stopped)
     ps[2].stop()
-    log = mavutil.mavlink_connection(str(tmp_path / "v.tlog"))
+    log = mavutil.mavlink_connection(str(tlog))
     takeoff, modes = [], []
     for _ in range(500000):
         m = log.recv_match(type=["COMMAND_LONG"])

@@ -14,7 +14,8 @@ import pytest
 from autopilot.core import Autopilot
 from autopilot.mission import MissionItem, MissionStore
 from autopilot.params import ParamStore
-from plant.process import PlantSim, rest_height
+from plant.fleet import PlantSim
+from plant.process import rest_height
 from plant.state import make_state
 from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, MissionState, Result
 from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle

@@ -79,10 +79,10 @@ def test_paper_scenario_across_processes_matches_one_process(tmp_path):
     assert m["va_pair_psi_max_last50"] < 0.006
     assert m["t_pos_settle_s"] < 1.0 and m["t_att_settle_s"] < 2.0
     one = run_paper(PaperRun(), progress=False)
-    y = np.load(out / "plant.npz")["y"]
+    y = np.load(out / "plant.npz")["y"][:, 0]  # (periods, vehicles, 34): a fleet of one
     assert y.shape == one.y.shape
-    # same code, same order of operations: equal to round-off (in practice bit for bit)
-    assert np.max(np.abs(y - one.y)) <= 1e-9
+    # same code, same order of operations, through the fleet path: bit for bit
+    assert np.array_equal(y, one.y), np.max(np.abs(y - one.y))
 
 
 @pytest.mark.scenario
@@ -151,20 +151,21 @@ def test_parameters_are_range_checked_and_applied_live(vehicle_factory):
 def test_bad_messages_on_every_topic_are_dropped_and_counted(vehicle_factory):
     v, c = vehicle_factory(14)
     _takeoff(c, 1.0)
-    good_state = msg.encode(msg.Kind.STATE, {"y": np.zeros(34)}, seq=1, t_ns=0, vehicle=14)
-    good_act = msg.encode(msg.Kind.ACTUATOR, {"u": np.zeros(9)}, seq=1, t_ns=0, vehicle=14)
+    enc_s, enc_a = msg.BatchEncoder(msg.Kind.STATES, 14, 1), msg.BatchEncoder(msg.Kind.ACTUATORS, 14, 1)
+    good_state, good_act = enc_s.pack(1, 0), enc_a.pack(1, 0)
     good_cmd = msg.encode(msg.Kind.COMMAND, {"command": 1}, seq=1, t_ns=0, vehicle=14)
     good_sp = msg.encode(msg.Kind.SETPOINT, {"q_wb": (1, 0, 0, 0), "mask": 1}, seq=1, t_ns=0, vehicle=14)
-    nan_state = bytearray(good_state)
-    nan_state[24:32] = np.array([np.nan]).tobytes()
+    other_fleet = msg.BatchEncoder(msg.Kind.STATES, 13, 2).pack(1, 0)  # not this autopilot's vehicles
     nan_act = bytearray(good_act)
     nan_act[32:40] = np.array([np.inf]).tobytes()
     wrong_version = bytearray(good_cmd)
     wrong_version[2] = 99
-    for topic, bad in ((topics.STATE, nan_state), (topics.STATE, good_state[:-3]), (topics.ACTUATOR, nan_act),
-                       (topics.ACTUATOR, good_act[:10]), (topics.COMMAND, wrong_version),
-                       (topics.SETPOINT, good_sp + b"x"), (topics.STATE, wrong_version),
-                       (topics.ACTUATOR, bytes(good_act[:2]) + bytes([0x99]) + bytes(good_act[3:]))):
+    # a NaN state is not dropped but answered with no command (tests/test_autopilot_node.py): not sent here,
+    # it would stop the rotors in flight
+    for topic, bad in ((topics.STATES, good_state[:-3]), (topics.STATES, other_fleet), (topics.ACTUATORS, nan_act),
+                       (topics.ACTUATORS, good_act[:10]), (topics.COMMAND, wrong_version),
+                       (topics.SETPOINT, good_sp + b"x"), (topics.STATES, wrong_version),
+                       (topics.ACTUATORS, bytes(good_act[:2]) + bytes([0x99]) + bytes(good_act[3:]))):
         c.put_raw(topic, bytes(bad))
     assert c.wait_for(lambda c: c.status["dropped"] >= 4 and c.plant_status and c.plant_status["dropped"] >= 3, 10), \
         (c.status, c.plant_status)

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 MAGIC = 0x5443  # "TC"
-VERSION = 3  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS
+VERSION = 4  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+# 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles)
 
 
 class ParamType(enum.IntEnum):
@@ -39,10 +40,19 @@ class Kind(enum.IntEnum):
     PARAM = 8
     MISSION_ITEM = 9
     LINK_STATUS = 10
+    STATES = 11  # a fleet's states of one period: ``count`` STATE records, vehicles ``vehicle`` ...
+    ACTUATORS = 12  # the answer: ``count`` ACTUATOR records, in the same order
+
+
+# A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
+# others): the plant and the autopilot of a fleet exchange one message per period, whatever N.
+BATCH_OF = {Kind.STATES: Kind.STATE, Kind.ACTUATORS: Kind.ACTUATOR}
+MAX_BATCH = 1024
+NO_COMMAND = 0xFFFFFFFF  # an ACTUATORS record's state_seq when the autopilot has no command for that vehicle
 
 
 HEADER = np.dtype([("magic", "<u2"), ("version", "u1"), ("kind", "u1"), ("vehicle", "<u2"),
-                   ("flags", "<u2"), ("seq", "<u4"), ("pad", "<u4"), ("t_ns", "<i8")])
+                   ("flags", "<u2"), ("seq", "<u4"), ("count", "<u4"), ("t_ns", "<i8")])
 assert HEADER.itemsize == 24
 
 
@@ -212,10 +222,11 @@ class MessageError(ValueError):
 @dataclass
 class Header:
     kind: Kind
-    vehicle: int
+    vehicle: int  # a batch kind: the first vehicle's id
     seq: int
     t_ns: int
     flags: int = 0
+    count: int = 1  # records in a batch kind's payload
 
 
 def new(kind: Kind) -> np.ndarray:
@@ -225,10 +236,11 @@ def new(kind: Kind) -> np.ndarray:
 
 def encode(kind: Kind, payload: np.ndarray | dict[str, Any] | None, *, seq: int, t_ns: int,
            vehicle: int = 0, flags: int = 0) -> bytes:
-    """Header + payload bytes. ``payload`` is a record from :func:`new` or a dict of fields."""
+    """Header + payload bytes. ``payload`` is a record from :func:`new` or a dict of fields (a
+    batch kind: see :class:`BatchEncoder`)."""
     h = np.zeros((), dtype=HEADER)
     h["magic"], h["version"], h["kind"], h["vehicle"] = MAGIC, VERSION, int(kind), vehicle
-    h["flags"], h["seq"], h["t_ns"] = flags, seq & 0xFFFFFFFF, t_ns
+    h["flags"], h["seq"], h["t_ns"], h["count"] = flags, seq & 0xFFFFFFFF, t_ns, 1
     if payload is None or isinstance(payload, dict):
         rec = new(kind)
         for k, v in (payload or {}).items():
@@ -270,7 +282,7 @@ def decode_header(buf: bytes | bytearray | memoryview, expect: Kind | None = Non
     n = len(buf)
     if n < HEADER.itemsize:
         raise MessageError("truncated", f"{n} bytes < header {HEADER.itemsize}")
-    magic, version, kind_i, vehicle, flags, seq, _, t_ns = _HDR.unpack_from(buf, 0)
+    magic, version, kind_i, vehicle, flags, seq, count, t_ns = _HDR.unpack_from(buf, 0)
     if magic != MAGIC:
         raise MessageError("bad_magic", f"0x{magic:04x}")
     if version != VERSION:
@@ -281,9 +293,15 @@ def decode_header(buf: bytes | bytearray | memoryview, expect: Kind | None = Non
         raise MessageError("unknown_kind", f"kind {kind_i}") from None
     if expect is not None and kind != expect:
         raise MessageError("wrong_kind", f"{kind.name} on a {expect.name} topic")
-    if n != SIZES[kind]:
-        raise MessageError("bad_size", f"{kind.name} of {n} bytes, expected {SIZES[kind]}")
-    return Header(kind, vehicle, seq, t_ns, flags)
+    if kind in BATCH_OF:
+        if not 1 <= count <= MAX_BATCH:
+            raise MessageError("bad_count", f"{kind.name} of {count} records")
+        size = HEADER.itemsize + count * PAYLOADS[BATCH_OF[kind]].itemsize
+    else:
+        size = SIZES[kind]
+    if n != size:
+        raise MessageError("bad_size", f"{kind.name} of {n} bytes, expected {size}")
+    return Header(kind, vehicle, seq, t_ns, flags, count)
 
 
 def floats(buf: bytes | bytearray | memoryview, kind: Kind) -> np.ndarray:
@@ -300,6 +318,37 @@ def decode(buf: bytes | bytearray | memoryview, expect: Kind | None = None) -> t
     if h.kind in FINITE_REQUIRED:
         floats(buf, h.kind)
     return h, np.frombuffer(buf, dtype=PAYLOADS[h.kind], count=1, offset=HEADER.itemsize)[0]
+
+
+def decode_batch(buf: bytes | bytearray | memoryview, expect: Kind) -> tuple[Header, np.ndarray, np.ndarray]:
+    """Parse a batch message: (header, its records (a read-only structured array, one per vehicle),
+    which records are valid). A record with a non-finite float is invalid but the others are not:
+    one vehicle's bad state never holds up the fleet. Raises MessageError for a bad header or size."""
+    h = decode_header(buf, expect)
+    rec_kind = BATCH_OF[expect]
+    recs = np.frombuffer(buf, dtype=PAYLOADS[rec_kind], count=h.count, offset=HEADER.itemsize)
+    f = np.ndarray((h.count, _N_FLOATS[rec_kind]), dtype="<f8", buffer=buf, offset=HEADER.itemsize,
+                   strides=(PAYLOADS[rec_kind].itemsize, 8))
+    return h, recs, np.isfinite(f).all(axis=1)
+
+
+class BatchEncoder:
+    """Preallocated buffer of a batch message for ``count`` vehicles from ``first``: write the
+    records in place (``rec``: a structured array, one row per vehicle), then :meth:`pack`."""
+
+    def __init__(self, kind: Kind, first: int, count: int) -> None:
+        if not 1 <= count <= MAX_BATCH:
+            raise ValueError(f"a batch of {count} records (1 to {MAX_BATCH})")
+        rec_dtype = PAYLOADS[BATCH_OF[kind]]
+        h = np.zeros((), dtype=HEADER)
+        h["magic"], h["version"], h["kind"], h["vehicle"], h["count"] = MAGIC, VERSION, int(kind), first, count
+        self.buf = bytearray(h.tobytes() + bytes(count * rec_dtype.itemsize))
+        self.rec = np.frombuffer(self.buf, dtype=rec_dtype, count=count, offset=HEADER.itemsize)
+
+    def pack(self, seq: int, t_ns: int) -> bytes:
+        struct.pack_into("<I", self.buf, 8, seq & 0xFFFFFFFF)
+        struct.pack_into("<q", self.buf, 16, t_ns)
+        return bytes(self.buf)
 
 
 def text(field_value: Any) -> str:

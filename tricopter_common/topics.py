@@ -1,6 +1,8 @@
 """The topic table: Zenoh key expressions per vehicle, who publishes them, and at what rate.
 
-Every key lives under ``tricopter/<vehicle id>/``, so several vehicles share one Zenoh network.
+Every vehicle's keys live under ``tricopter/<vehicle id>/``, so several vehicles share one Zenoh
+network. The 1 kHz exchange between a fleet's plant and autopilot (one message per period for all
+its vehicles) lives under ``tricopter/fleet/<first vehicle id>/``.
 """
 
 from __future__ import annotations
@@ -20,12 +22,20 @@ class Topic:
     subscribers: str
     rate: str
 
+    fleet: bool = False  # keyed by the fleet's first vehicle id
+
     def key(self, vehicle_id: int) -> str:
-        return f"{PREFIX}/{vehicle_id}/{self.name}"
+        """The key of vehicle ``vehicle_id`` (a fleet topic: of the fleet whose first vehicle it is)."""
+        return f"{PREFIX}/fleet/{vehicle_id}/{self.name}" if self.fleet else f"{PREFIX}/{vehicle_id}/{self.name}"
+
+    def pattern(self) -> str:
+        return f"{PREFIX}/fleet/<first id>/{self.name}" if self.fleet else f"{PREFIX}/<id>/{self.name}"
 
 
-STATE = Topic("state", Kind.STATE, "plant", "autopilot", "every control period (1 kHz)")
-ACTUATOR = Topic("actuator", Kind.ACTUATOR, "autopilot", "plant", "every control period (1 kHz), one per state")
+STATES = Topic("states", Kind.STATES, "plant", "autopilot", "every control period (1 kHz): the fleet's states",
+               fleet=True)
+ACTUATORS = Topic("actuators", Kind.ACTUATORS, "autopilot", "plant",
+                  "every control period (1 kHz), one per STATES: the fleet's commands", fleet=True)
 TELEMETRY = Topic("telemetry", Kind.STATE, "plant", "bridge, tools", "50 Hz (every 20th state)")
 SETPOINT = Topic("setpoint", Kind.SETPOINT, "bridge, API clients", "autopilot", "as sent (offboard: >= 2 Hz)")
 COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on event")
@@ -36,12 +46,12 @@ MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload 
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 
-TOPICS = (STATE, ACTUATOR, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK)
+TOPICS = (STATES, ACTUATORS, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK)
 TELEMETRY_DECIMATION = 20
 
 
 def table_markdown() -> str:
     rows = ["| key | message | publisher | subscribers | rate |", "|---|---|---|---|---|"]
-    rows += [f"| `{PREFIX}/<id>/{t.name}` | {t.kind.name} | {t.publisher} | {t.subscribers} | {t.rate} |"
+    rows += [f"| `{t.pattern()}` | {t.kind.name} | {t.publisher} | {t.subscribers} | {t.rate} |"
              for t in TOPICS]
     return "\n".join(rows)

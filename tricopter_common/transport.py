@@ -110,13 +110,15 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="wait up to S seconds for the Zenoh router at start (0: until it is up; default 30)")
 
 
-def options_from_args(args: argparse.Namespace, vehicle_id: int, role: str) -> ZenohOptions:
-    """Defaults: the autopilot is the router on its vehicle's endpoint; the others connect to it."""
+def options_from_args(args: argparse.Namespace, vehicle_id: int, role: str, count: int = 1) -> ZenohOptions:
+    """Defaults: the autopilot is the router, on the endpoint of every vehicle of its fleet
+    (vehicle_id ... + count: a tool reaches any vehicle at its own endpoint, whichever process
+    layout runs it); the others connect to the fleet's first one."""
     listen = args.zenoh_listen
     connect = args.zenoh_connect
     if listen is None and connect is None:
         if role == "autopilot":
-            listen = [default_endpoint(vehicle_id)]
+            listen = [default_endpoint(v) for v in range(vehicle_id, vehicle_id + count)]
         else:
             connect = [default_endpoint(vehicle_id)]
     mode = args.zenoh_mode or ("router" if role == "autopilot" and not connect else "client")

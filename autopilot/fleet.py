@@ -1,0 +1,68 @@
+"""A fleet's 1 kHz exchange on the autopilot's side: one message of states in, one of commands out.
+
+The plant of a fleet publishes the states of all its vehicles in one STATES message per period;
+each vehicle's :class:`autopilot.node.AutopilotNode` computes its command, and one ACTUATORS
+message answers them all (same sequence number), so the plant can run in lockstep with one round
+trip per period whatever the fleet's size. A vehicle whose record is refused (a non-finite state)
+gets no command (``NO_COMMAND``: the plant stops its rotors) and the others are not affected.
+The publisher and the wall clock are injected; :mod:`autopilot.process` wires them to Zenoh.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+
+from autopilot.node import AutopilotNode
+from tricopter_common import messages as msg
+from tricopter_common import topics
+from tricopter_common.messages import Kind
+
+
+class FleetExchange:
+    """States of vehicles ``first`` ... in, commands out, through the vehicles' nodes (in id order)."""
+
+    def __init__(self, first: int, nodes: Sequence[AutopilotNode], publish: Callable[[bytes], None],
+                 log: logging.Logger) -> None:
+        self.first = first
+        self.nodes = list(nodes)
+        self.publish = publish
+        self.drops = msg.DropCounter(log)
+        for node in self.nodes:  # a refused STATES message counts in every vehicle's status
+            node.fleet_drops = self.drops
+        self.enc = msg.BatchEncoder(Kind.ACTUATORS, first, len(self.nodes))
+        self.skipped = 0  # stale STATES not answered because a newer one was waiting
+        self.answered = 0
+
+    def on_states(self, batch: list[tuple[float, bytes]]) -> None:
+        """STATES messages received since the last call, oldest first, with their receive times
+        (wall): each is checked (a malformed one counted), only the newest valid one is answered."""
+        got = None
+        n = len(self.nodes)
+        for t_rx, b in batch:
+            try:
+                h, recs, ok = msg.decode_batch(b, Kind.STATES)
+                if h.vehicle != self.first or h.count != n:
+                    raise msg.MessageError("wrong_fleet", f"vehicles {h.vehicle}+{h.count}, this autopilot has "
+                                                          f"{self.first}+{n}")
+            except msg.MessageError as exc:
+                self.drops.drop(topics.STATES.name, exc)
+                continue
+            if got is not None:
+                self.skipped += 1
+            got = (t_rx, h, recs, ok)
+        if got is None:
+            return
+        t_rx, h, recs, ok = got
+        out = self.enc.rec
+        for i, node in enumerate(self.nodes):
+            if ok[i]:
+                out[i]["u"] = node.on_state(t_rx, h.seq, h.t_ns, recs[i]["y"])
+                out[i]["state_seq"] = h.seq
+                out[i]["armed"] = int(node.ap.fm.armed)
+            else:
+                node.on_bad_state(msg.MessageError("non_finite", f"vehicle {node.vid}'s state"))
+                out[i]["u"] = 0.0
+                out[i]["state_seq"] = msg.NO_COMMAND
+        self.publish(self.enc.pack(h.seq, h.t_ns))
+        self.answered += 1

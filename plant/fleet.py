@@ -1,0 +1,120 @@
+"""The plant's stepping core for a fleet of vehicles on one clock: states, integer time, one control
+period per step. No transport (plant/process.py is the wiring).
+
+Every vehicle has its own state row and command row; the physics is the same
+(:func:`plant.integrator.advance_fleet`: each row steps exactly as it would alone). A vehicle
+without a command this period has its rotors stopped (gimbal servos hold the VAs, propellers
+braked, as servos and ESCs do on signal loss); the others are not affected.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant.dynamics import pack_plant
+from plant.integrator import advance_fleet, new_work, steps_per_period
+from plant.kernels import PLANT
+from tricopter_common import jit, so3
+from tricopter_common.layout import N_STATE, N_VA, STATE, va_q, va_w
+from tricopter_common.params import PlantConfig
+
+N_U = 9  # VA torques: (gimbal x, gimbal y, spin) per VA
+
+
+class FleetSim:
+    """N vehicles with one configuration and one clock; ``Y`` (N, 34) and ``U`` (N, 9) are theirs."""
+
+    def __init__(self, cfg: PlantConfig, Y0: NDArray[np.float64], rate_hz: float) -> None:
+        self.steps = steps_per_period(rate_hz, cfg.step_s)
+        jit.load(PLANT)  # a no-op once loaded (the process loads them first, showing progress)
+        self.cfg = cfg
+        self.P = pack_plant(cfg)
+        self.dt = 1.0 / rate_hz
+        self.dt_ns = int(round(1e9 / rate_hz))
+        self.Y = np.array(np.atleast_2d(Y0), dtype=float, order="C")
+        if self.Y.shape[1] != N_STATE:
+            raise ValueError(f"states of {self.Y.shape[1]} floats, expected {N_STATE}")
+        self.n = self.Y.shape[0]
+        self.U = np.zeros((self.n, N_U))  # what was applied in the last period
+        self.k = 0
+        self.work = new_work()
+        self._hold: list[NDArray[np.float64] | None] = [None] * self.n  # VA attitudes held, rotors stopped
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt  # the same expression as the one-process runner
+
+    @property
+    def t_ns(self) -> int:
+        return self.k * self.dt_ns
+
+    def step(self, U: NDArray[np.float64], stopped: NDArray[np.bool_] | None = None) -> None:
+        """One period with commands U (N, 9); vehicles where ``stopped`` is set have their rotors
+        stopped instead (their rows of U are ignored)."""
+        self.U[:] = U
+        for i in range(self.n):
+            if stopped is not None and stopped[i]:
+                if self._hold[i] is None:
+                    self._hold[i] = np.stack([so3.quat_to_rot(self.Y[i, va_q(j)]) for j in range(N_VA)])
+                self.U[i] = stopped_torque(self.cfg, self.Y[i], self._hold[i])
+            else:
+                self._hold[i] = None
+        advance_fleet(self.t, self.Y, self.U, self.P, self.cfg.step_s, self.steps, self.work)
+        self.k += 1
+
+
+def stopped_torque(cfg: PlantConfig, y: NDArray[np.float64], hold_R_bi: NDArray[np.float64]) -> NDArray[np.float64]:
+    """VA torques with the rotors stopped: each gimbal's servo holds its VA at hold_R_bi[i] (a PD
+    loop at 5 Hz, damping 0.8), and the propeller is braked (50 ms time constant)."""
+    u = np.zeros(N_U)
+    Jp = cfg.vehicle.J_p
+    d, mp = cfg.vehicle.d, cfg.vehicle.m_p
+    j_eff = Jp[0, 0] + mp * d * d
+    kp, kd = j_eff * (2 * math.pi * 5.0) ** 2, 2 * 0.8 * j_eff * (2 * math.pi * 5.0)
+    w_b = y[STATE.W]
+    lim = cfg.limits
+    for i in range(N_VA):
+        Qi = so3.quat_to_rot(y[va_q(i)])
+        wi = y[va_w(i)]
+        e = so3.vee(hold_R_bi[i].T @ Qi - Qi.T @ hold_R_bi[i])
+        w_rel = wi - Qi.T @ w_b
+        tau = -kp * e - kd * w_rel
+        brake = -Jp[2, 2] / 0.05 * wi[2]
+        if lim.enabled:
+            brake = max(-lim.spin_torque_max_nm, min(lim.spin_torque_max_nm, brake))
+        u[3 * i:3 * i + 3] = (tau[0], tau[1], brake)
+    return u
+
+
+class PlantSim:
+    """One vehicle alone: a fleet of one (the tests' and tools' stepping core)."""
+
+    def __init__(self, cfg: PlantConfig, y0: NDArray[np.float64], rate_hz: float) -> None:
+        self.fleet = FleetSim(cfg, np.asarray(y0, dtype=float)[None, :], rate_hz)
+        self.cfg, self.P, self.dt, self.dt_ns, self.steps = cfg, self.fleet.P, self.fleet.dt, self.fleet.dt_ns, \
+            self.fleet.steps
+        self.y = self.fleet.Y[0]  # views: they follow the fleet's rows
+        self.u_applied = self.fleet.U[0]
+        self._stopped = np.ones(1, dtype=bool)
+
+    @property
+    def k(self) -> int:
+        return self.fleet.k
+
+    @property
+    def t(self) -> float:
+        return self.fleet.t
+
+    @property
+    def t_ns(self) -> int:
+        return self.fleet.t_ns
+
+    def step(self, u: NDArray[np.float64]) -> None:
+        self.fleet.step(np.asarray(u, dtype=float)[None, :])
+
+    def step_stopped(self) -> None:
+        """One period with the rotors stopped: gimbal servos hold the VAs, propellers braked."""
+        self.fleet.step(self.fleet.U, self._stopped)
