@@ -37,6 +37,7 @@ class StateLayout:
     W = slice(10, 13)
     VA0 = 13  # the first VA's block
     VA_STRIDE = 7  # q (4) then omega (3) per VA
+    VA_W = 4  # omega's offset in a VA block (after its quaternion)
     SIZE = 34
 
     def va(self, i: int) -> int:
@@ -70,7 +71,7 @@ def va_q(i: int) -> slice:
 
 def va_w(i: int) -> slice:
     """VA i's absolute angular velocity omega_m (in I_i) in y."""
-    o = STATE.va(i) + 4
+    o = STATE.va(i) + STATE.VA_W
     return slice(o, o + 3)
 
 
@@ -80,3 +81,6 @@ assert STATE.va(N_VA) == STATE.SIZE
 # The same offsets as plain ints, for numba kernels (which index with at3/at4(a, offset)):
 Y_X, Y_Q, Y_V, Y_W = STATE.X.start, STATE.Q.start, STATE.V.start, STATE.W.start
 R_X, R_V, R_A, R_Q, R_W, R_W_DOT = REF.X.start, REF.V.start, REF.A.start, REF.Q.start, REF.W.start, REF.W_DOT.start
+# VA i's block starts at Y_VA0 + Y_VA_STRIDE * i, its omega Y_VA_W into it (a kernel cannot call STATE.va)
+Y_VA0, Y_VA_STRIDE, Y_VA_W = STATE.VA0, STATE.VA_STRIDE, STATE.VA_W
+Y_QUATS = tuple(sl.start for sl in QUAT_SLICES)  # where the four quaternions start (a constant tuple in numba)
