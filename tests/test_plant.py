@@ -24,9 +24,10 @@ from scipy.spatial.transform import Rotation
 from plant import diagnostics as dg
 from plant.dynamics import derivative, mass_matrix, pack_plant, saturate_input
 from plant.integrator import advance, new_work, rk4_step
-from plant.state import N_STATE, QUAT_SLICES, make_state, unpack, va_q, va_w
+from plant.state import make_state, unpack
 from plant.wind import wind_velocity_w
 from tricopter_common import jit, so3
+from tricopter_common.layout import N_STATE, QUAT_SLICES, va_q, va_w
 from tricopter_common.params import ActuatorLimits, GroundContact, PlantConfig, WindParams, paper_vehicle
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
