@@ -23,6 +23,22 @@ from autopilot.pose import attitude_errors, h_base, h_va, reference_acceleration
 from autopilot.vectoring import va_alpha, va_hold_step, vectoring_torque
 from tricopter_common import jit
 from tricopter_common import vec3 as v3
+from tricopter_common.layout import (
+    R_A,
+    R_Q,
+    R_V,
+    R_W,
+    R_W_DOT,
+    R_X,
+    REF_SIZE,  # noqa: F401  (re-exported: the length of ref)
+    Y_Q,
+    Y_V,
+    Y_VA0,
+    Y_VA_STRIDE,
+    Y_VA_W,
+    Y_W,
+    Y_X,
+)
 from tricopter_common.params import VehicleParams
 
 # Layout of the controller memory (between updates).
@@ -31,30 +47,29 @@ MEM_SIZE = 34
 # Layout of the diagnostic output: desired thrusts F_i,d (I_b), spin commands, q_i,d, Psi, |e_x|.
 AUX_F, AUX_WD, AUX_QD, AUX_PSI, AUX_EX = 0, 9, 12, 21, 22
 AUX_SIZE = 23
-# Layout of one reference sample (autopilot/trajectories.py).
-from autopilot.trajectories import REF_SIZE  # noqa: E402,F401  (one definition)
 
 
 @jit.kernel("(f8[::1], f8[::1], C, f8[::1], f8, f8[::1], f8[::1])", types={"C": kernel_type}, entry=True)
 def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
     """One controller update: state y (34), reference ref (19) -> VA torques u (9) in place."""
-    x = v3.at3(y, 0)
-    Q = v3.quat_to_rot(v3.at4(y, 3))
-    v = v3.at3(y, 7)
-    w = v3.at3(y, 10)
-    Qd = v3.quat_to_rot(v3.at4(ref, 9))
-    wd = v3.at3(ref, 13)
+    x = v3.at3(y, Y_X)
+    Q = v3.quat_to_rot(v3.at4(y, Y_Q))
+    v = v3.at3(y, Y_V)
+    w = v3.at3(y, Y_W)
+    Qd = v3.quat_to_rot(v3.at4(ref, R_Q))
+    wd = v3.at3(ref, R_W)
     eQ, ew, psi, E = attitude_errors(Q, Qd, w, wd)  # (6)-(7)
-    ex = v3.sub(x, v3.at3(ref, 0))
-    ev = v3.sub(v, v3.at3(ref, 3))
-    vr, wr = reference_accelerations(ex, ev, v3.at3(ref, 6), eQ, ew, C)  # (9)
+    ex = v3.sub(x, v3.at3(ref, R_X))
+    ev = v3.sub(v, v3.at3(ref, R_V))
+    vr, wr = reference_accelerations(ex, ev, v3.at3(ref, R_A), eQ, ew, C)  # (9)
     J = v3.m3(C.J)
     Jp = v3.m3(C.J_p)
     p = (0.0, 0.0, C.d)
     Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))  # Q^T g_p
-    H = h_base(w, E, wd, v3.at3(ref, 16), J)  # (10)
-    Qis = (v3.quat_to_rot(v3.at4(y, 13)), v3.quat_to_rot(v3.at4(y, 20)), v3.quat_to_rot(v3.at4(y, 27)))
-    wis = (v3.at3(y, 17), v3.at3(y, 24), v3.at3(y, 31))
+    H = h_base(w, E, wd, v3.at3(ref, R_W_DOT), J)  # (10)
+    o1, o2, o3 = Y_VA0, Y_VA0 + Y_VA_STRIDE, Y_VA0 + 2 * Y_VA_STRIDE  # the VA blocks
+    Qis = (v3.quat_to_rot(v3.at4(y, o1)), v3.quat_to_rot(v3.at4(y, o2)), v3.quat_to_rot(v3.at4(y, o3)))
+    wis = (v3.at3(y, o1 + Y_VA_W), v3.at3(y, o2 + Y_VA_W), v3.at3(y, o3 + Y_VA_W))
     A1 = v3.add(v3.mv(Qis[0], p), (C.b_p[0, 0], C.b_p[0, 1], C.b_p[0, 2]))
     A2 = v3.add(v3.mv(Qis[1], p), (C.b_p[1, 0], C.b_p[1, 1], C.b_p[1, 2]))
     A3 = v3.add(v3.mv(Qis[2], p), (C.b_p[2, 0], C.b_p[2, 1], C.b_p[2, 2]))

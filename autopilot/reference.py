@@ -1,7 +1,7 @@
 """Smooth, limited pose references from setpoint steps (C^3 in time).
 
 :class:`SmoothReference` turns pose setpoints (a position and an arbitrary attitude, e.g. rolled
-90 deg or upside down) into the 19-float reference of :mod:`autopilot.trajectories`, with bounded
+90 deg or upside down) into the 19-float reference r (:mod:`tricopter_common.layout`), with bounded
 velocity, acceleration and jerk of the position and bounded body rate and body angular
 acceleration of the attitude. Every plan starts from the reference's own state (value and first
 three derivatives), so a new setpoint mid-flight never makes the reference jump in velocity,
@@ -101,8 +101,8 @@ import numpy as np
 from numpy.polynomial import polynomial as npoly
 from numpy.typing import ArrayLike, NDArray
 
-from autopilot.trajectories import REF_SIZE
 from tricopter_common import jit, so3
+from tricopter_common.layout import R_A, R_Q, R_V, R_W, R_W_DOT, R_X, REF, REF_SIZE
 from tricopter_common.vec3 import add, cross, dot, norm, scale, sub
 
 Array = NDArray[np.float64]
@@ -199,7 +199,11 @@ _BLOCK = _B_DC + _PMAX * 4 * _NC * 3
 _S_TMIN, _S_T0, _S_X, _S_VFF, _S_AFF, _S_QC, _S_POS = 0, 1, 2, 5, 8, 11, 15
 _S_ATT = _S_POS + _BLOCK
 _S_SIZE = _S_ATT + _BLOCK
-_STATE_SIZE = REF_SIZE + 6  # sample layout, then the position jerk and w''
+# The reference's full state at an instant (_eval_into): the sample layout (REF), then the
+# position jerk and w''.
+_ST_JERK = REF_SIZE
+_ST_W_DDOT = REF_SIZE + 3
+_STATE_SIZE = REF_SIZE + 6
 
 
 class _Plan:
@@ -1126,9 +1130,9 @@ def _eval_into(S, t, out):
         x0, x1, x2, x3 = (S[o + _B_END], S[o + _B_END + 1], S[o + _B_END + 2]), z, z, z
     for c in range(3):
         vf, af = S[_S_VFF + c], S[_S_AFF + c]
-        out[c] = x0[c] + (S[_S_X + c] + vf * tau + 0.5 * af * tau * tau)
-        out[3 + c] = x1[c] + (vf + af * tau)
-        out[6 + c] = x2[c] + af
+        out[R_X + c] = x0[c] + (S[_S_X + c] + vf * tau + 0.5 * af * tau * tau)
+        out[R_V + c] = x1[c] + (vf + af * tau)
+        out[R_A + c] = x2[c] + af
     o = _S_ATT
     p, s = _locate(S, o, tau)
     if p >= 0:
@@ -1146,14 +1150,14 @@ def _eval_into(S, t, out):
     qy = cw * e2 - cx * e3 + cy * e0 + cz * e1
     qz = cw * e3 + cx * e2 - cy * e1 + cz * e0
     qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    out[9], out[10], out[11], out[12] = qw / qn, qx / qn, qy / qn, qz / qn
+    out[R_Q], out[R_Q + 1], out[R_Q + 2], out[R_Q + 3] = qw / qn, qx / qn, qy / qn, qz / qn
     for c in range(3):
-        out[13 + c] = w[c]
-        out[16 + c] = wd[c]
+        out[R_W + c] = w[c]
+        out[R_W_DOT + c] = wd[c]
     if out.size >= _STATE_SIZE:
         for c in range(3):
-            out[19 + c] = x3[c]
-            out[22 + c] = wdd[c]
+            out[_ST_JERK + c] = x3[c]
+            out[_ST_W_DDOT + c] = wdd[c]
 
 
 @_kernel("(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])", entry=True)
@@ -1163,20 +1167,20 @@ def _start_states(state, x1, vff, aff, q1, rel, att, phi):
     coordinates, att (4, 3): (0, w, w', w'' + w x w' / 2); and their target, phi = log(q^-1 q1) as
     scipy's Rotation.from_quat(...).as_rotvec() computes it (principal, |phi| <= pi)."""
     for c in range(3):
-        rel[0, c] = state[c] - x1[c]
-        rel[1, c] = state[3 + c] - vff[c]
-        rel[2, c] = state[6 + c] - aff[c]
-        rel[3, c] = state[19 + c]
+        rel[0, c] = state[R_X + c] - x1[c]
+        rel[1, c] = state[R_V + c] - vff[c]
+        rel[2, c] = state[R_A + c] - aff[c]
+        rel[3, c] = state[_ST_JERK + c]
         att[0, c] = 0.0
-        att[1, c] = state[13 + c]
-        att[2, c] = state[16 + c]
-    w = (state[13], state[14], state[15])
-    wd = (state[16], state[17], state[18])
+        att[1, c] = state[R_W + c]
+        att[2, c] = state[R_W_DOT + c]
+    w = (state[R_W], state[R_W + 1], state[R_W + 2])
+    wd = (state[R_W_DOT], state[R_W_DOT + 1], state[R_W_DOT + 2])
     wxwd = cross(w, wd)
     for c in range(3):
-        att[3, c] = state[22 + c] + 0.5 * wxwd[c]
+        att[3, c] = state[_ST_W_DDOT + c] + 0.5 * wxwd[c]
     # q^-1 q1 (Hamilton product, (w, x, y, z))
-    pw, px, py, pz = state[9], -state[10], -state[11], -state[12]
+    pw, px, py, pz = state[R_Q], -state[R_Q + 1], -state[R_Q + 2], -state[R_Q + 3]
     qw, qx, qy, qz = q1[0], q1[1], q1[2], q1[3]
     rw = pw * qw - (px * qx + py * qy + pz * qz)
     rx = pw * qx + qw * px + (py * qz - pz * qy)
@@ -1350,7 +1354,7 @@ class SmoothReference:
         S[_S_X:_S_X + 3] = x1
         S[_S_VFF:_S_VFF + 3] = vff
         S[_S_AFF:_S_AFF + 3] = aff
-        S[_S_QC:_S_QC + 4] = state[9:13]
+        S[_S_QC:_S_QC + 4] = state[REF.Q]
         self._commit(S, x1, R1, vff, aff)
 
     def _same_target(self, t: float, x1: Array, R1: Array, vff: Array, aff: Array) -> bool:
@@ -1381,7 +1385,7 @@ class SmoothReference:
         """(3,) position jerk (world)."""
         out = np.empty(_STATE_SIZE)
         _eval_into(self._S, _time(t), out)
-        return out[19:22].copy()
+        return out[_ST_JERK:_ST_JERK + 3].copy()
 
     def settled(self, t: float) -> bool:
         """True once both the position and the attitude plan have finished."""

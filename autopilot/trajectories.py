@@ -1,6 +1,6 @@
 """Reference pose trajectories with analytic derivatives.
 
-A sample is the 19-float reference of :mod:`autopilot.controller`:
+A sample is the 19-float reference r of :mod:`tricopter_common.layout` (REF):
 x_d (3), v_d (3), a_d (3) in I_R; q_d (4, w x y z, Q_d base -> world); b_omega_d (3) and
 b_omega_d' (3) in the desired body frame (dQ_d/dt = Q_d S(b_omega_d)).
 (9) needs x_d to its second derivative and Q_d to its second.
@@ -15,21 +15,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from tricopter_common import so3
+from tricopter_common.layout import REF, REF_SIZE
 
-REF_SIZE = 19
 
-
-def pack_reference(x_d, v_d, a_d, R_d, w_d, w_dot_d) -> NDArray[np.float64]:
-    """Stack samples into an (n, 19) reference array."""
+def pack_reference(x_d: ArrayLike, v_d: ArrayLike, a_d: ArrayLike, R_d: ArrayLike, w_d: ArrayLike,
+                   w_dot_d: ArrayLike) -> NDArray[np.float64]:
+    """Stack samples into an (n, 19) reference array (x_d (n, 3); the others broadcast to n)."""
     x_d = np.atleast_2d(x_d)
     n = x_d.shape[0]
     out = np.empty((n, REF_SIZE))
-    out[:, 0:3] = x_d
-    out[:, 3:6] = np.broadcast_to(v_d, (n, 3))
-    out[:, 6:9] = np.broadcast_to(a_d, (n, 3))
-    out[:, 9:13] = so3.rot_to_quat(np.broadcast_to(R_d, (n, 3, 3)))
-    out[:, 13:16] = np.broadcast_to(w_d, (n, 3))
-    out[:, 16:19] = np.broadcast_to(w_dot_d, (n, 3))
+    out[:, REF.X] = x_d
+    out[:, REF.V] = np.broadcast_to(v_d, (n, 3))
+    out[:, REF.A] = np.broadcast_to(a_d, (n, 3))
+    out[:, REF.Q] = so3.rot_to_quat(np.broadcast_to(R_d, (n, 3, 3)))
+    out[:, REF.W] = np.broadcast_to(w_d, (n, 3))
+    out[:, REF.W_DOT] = np.broadcast_to(w_dot_d, (n, 3))
     return out
 
 

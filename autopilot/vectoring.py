@@ -10,6 +10,7 @@ from __future__ import annotations
 from autopilot.config import ControllerKernel, kernel_type
 from tricopter_common import vec3 as v3
 from tricopter_common.jit import kernel
+from tricopter_common.layout import Y_Q, Y_VA0, Y_VA_STRIDE, Y_VA_W, Y_W
 
 
 @kernel("(M3, V3, V3, V3, V3)")
@@ -59,16 +60,16 @@ def va_hold_step(y, C: ControllerKernel, spin, u):
     """Vectoring only, for the ground: every VA points along the body's +e3 and spins at `spin`
     (rad/s, signed; 0 brakes the propellers). Used while disarmed (gimbals hold, rotors stopped)
     and armed idle (rotors at idle speed); no pose control."""
-    Q = v3.quat_to_rot(v3.at4(y, 3))
-    w = v3.at3(y, 10)
+    Q = v3.quat_to_rot(v3.at4(y, Y_Q))
+    w = v3.at3(y, Y_W)
     Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))
     p = (0.0, 0.0, C.d)
     qd = (0.0, 0.0, 1.0)
     bwd = v3.scale(spin, qd)
     for i in range(3):
-        o = 13 + 7 * i
+        o = Y_VA0 + Y_VA_STRIDE * i
         Qi = v3.quat_to_rot(v3.at4(y, o))
-        wi = v3.at3(y, o + 4)
+        wi = v3.at3(y, o + Y_VA_W)
         bp = (C.b_p[i, 0], C.b_p[i, 1], C.b_p[i, 2])
         a_hat = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))
         ui, _ = vectoring_torque(Qi, wi, w, qd, bwd, (0.0, 0.0, 0.0), a_hat, Qt_gp, C)
