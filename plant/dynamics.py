@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from plant.wind import WindTable, build_wind_table, wind_velocity_w
 from tricopter_common import vec3 as v3
 from tricopter_common.jit import kernel
+from tricopter_common.layout import Y_Q, Y_V, Y_VA0, Y_VA_STRIDE, Y_VA_W, Y_W, Y_X
 from tricopter_common.params import PlantConfig
 
 
@@ -95,7 +96,7 @@ def saturate_va(i, u, y, lim_on, tau_gimbal, tau_spin, w_max):
         u0 = min(max(u0, -tau_gimbal), tau_gimbal)
         u1 = min(max(u1, -tau_gimbal), tau_gimbal)
         u2 = min(max(u2, -tau_spin), tau_spin)
-        w3 = y[19 + 7 * i]
+        w3 = y[Y_VA0 + Y_VA_STRIDE * i + Y_VA_W + 2]  # the spin, m_omega_i . e3
         if abs(w3) >= w_max and u2 * w3 > 0.0:  # the motor cannot drive past its top speed
             u2 = 0.0
     return (u0, u1, u2)
@@ -150,17 +151,17 @@ def contact_loads(x, Q, v, w_b, P: PlantKernel):
 
 @kernel("(f8[::1], f8[::1], P, V3, f8[::1])", types={"P": kernel_type})
 def derivative_w(y, u, P: PlantKernel, wind_w, dy):
-    """dy/dt of the plant state (plant/state.py) for VA torques u (9,) and wind velocity wind_w.
+    """dy/dt of the plant state (tricopter_common/layout.py) for VA torques u (9,) and wind velocity wind_w.
 
     Implements (1a)-(4c) through the generalised-speed form of docs/model.md: translational and
     rotational Newton-Euler of the base and each VA with the pivot constraint F_c,i (3a)
     eliminated, thrust f_i = b_F (m_omega_i . e3)^2 along e_i3 (Table I), propeller torque
     b_T F_p,i (2), wind wrench on the base and optional ground contact.
     """
-    x = v3.at3(y, 0)
-    qb = v3.at4(y, 3)
-    v = v3.at3(y, 7)
-    w = v3.at3(y, 10)
+    x = v3.at3(y, Y_X)
+    qb = v3.at4(y, Y_Q)
+    v = v3.at3(y, Y_V)
+    w = v3.at3(y, Y_W)
     Q = v3.quat_to_rot(qb)
     J = v3.m3(P.J)
     Jp = v3.m3(P.J_p)
@@ -192,9 +193,9 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
     Tst = np.empty((3, 3, 3))  # T_i = -m_p R_i S(p) per VA (world), for back-substitution
     Wst = np.empty((3, 3, 3))  # W_i = -m_p S(b_p_i) Q_i S(p)
     for i in range(3):
-        o = 13 + 7 * i
+        o = Y_VA0 + Y_VA_STRIDE * i
         Qi = v3.quat_to_rot(v3.at4(y, o))
-        wi = v3.at3(y, o + 4)
+        wi = v3.at3(y, o + Y_VA_W)
         bp = v3.row(P.b_p, i)
         ui = saturate_va(i, u, y, P.lim_on, P.tau_gimbal, P.tau_spin, P.w_max)
         sum_bp = v3.add(sum_bp, bp)
@@ -245,7 +246,7 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
     vdot = (rhs[0], rhs[1], rhs[2])
     wdot = (rhs[3], rhs[4], rhs[5])
     for i in range(3):
-        o = 13 + 7 * i
+        o = Y_VA0 + Y_VA_STRIDE * i + Y_VA_W
         ri = (r_va[i, 0] - (Tst[i, 0, 0] * vdot[0] + Tst[i, 1, 0] * vdot[1] + Tst[i, 2, 0] * vdot[2])
               - (Wst[i, 0, 0] * wdot[0] + Wst[i, 1, 0] * wdot[1] + Wst[i, 2, 0] * wdot[2]),
               r_va[i, 1] - (Tst[i, 0, 1] * vdot[0] + Tst[i, 1, 1] * vdot[1] + Tst[i, 2, 1] * vdot[2])
@@ -253,18 +254,18 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
               r_va[i, 2] - (Tst[i, 0, 2] * vdot[0] + Tst[i, 1, 2] * vdot[1] + Tst[i, 2, 2] * vdot[2])
               - (Wst[i, 0, 2] * wdot[0] + Wst[i, 1, 2] * wdot[1] + Wst[i, 2, 2] * wdot[2]))
         wid = v3.mv(N, ri)
-        dy[o + 4] = wid[0]
-        dy[o + 5] = wid[1]
-        dy[o + 6] = wid[2]
-    dy[0] = v[0]
-    dy[1] = v[1]
-    dy[2] = v[2]
+        dy[o] = wid[0]
+        dy[o + 1] = wid[1]
+        dy[o + 2] = wid[2]
+    dy[Y_X] = v[0]
+    dy[Y_X + 1] = v[1]
+    dy[Y_X + 2] = v[2]
     qd = v3.quat_rate_right(qb, w)  # (4c)
     for a in range(4):
-        dy[3 + a] = qd[a]
+        dy[Y_Q + a] = qd[a]
     for a in range(3):
-        dy[7 + a] = vdot[a]
-        dy[10 + a] = wdot[a]
+        dy[Y_V + a] = vdot[a]
+        dy[Y_W + a] = wdot[a]
 
 
 @kernel("(f8, f8[::1], f8[::1], P, f8[::1])", types={"P": kernel_type}, lazy=True)

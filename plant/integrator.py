@@ -13,6 +13,7 @@ import numpy as np
 from plant.dynamics import PlantKernel, derivative_w, kernel_type
 from plant.wind import wind_velocity_w
 from tricopter_common.jit import kernel
+from tricopter_common.layout import N_STATE, Y_QUATS
 from tricopter_common.params import ParameterError
 
 _P = {"P": kernel_type}
@@ -20,7 +21,7 @@ _P = {"P": kernel_type}
 
 @kernel("(f8[::1],)")
 def normalize_quaternions(y):
-    for o in (3, 13, 20, 27):
+    for o in Y_QUATS:
         n = math.sqrt(y[o] ** 2 + y[o + 1] ** 2 + y[o + 2] ** 2 + y[o + 3] ** 2)
         for a in range(4):
             y[o + a] /= n
@@ -28,7 +29,7 @@ def normalize_quaternions(y):
 
 @kernel("(f8[::1], f8[::1], P, f8, f8[:, ::1], V3, V3)", types=_P)
 def rk4_step_w(y, u, P: PlantKernel, h, work, wind0, wind1):
-    """One classical RK4 step of size h in place on y; work is a (5, 34) scratch array.
+    """One classical RK4 step of size h in place on y; work is a (5, N_STATE) scratch array.
 
     The wind velocity is given at the step's ends and interpolated linearly for the midpoint
     stages: its gusts reach 20 rad/s, so at h = 0.5 ms the interpolation error is ~1e-5 of the
@@ -85,4 +86,4 @@ def steps_per_period(rate_hz: float, step_s: float) -> int:
 
 
 def new_work() -> np.ndarray:
-    return np.zeros((5, 34))
+    return np.zeros((5, N_STATE))

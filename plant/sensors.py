@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from tricopter_common.layout import N_VA, STATE, va_q, va_w
 from tricopter_common.params import SensorNoise
 
 
@@ -27,12 +28,11 @@ class Sensors:
     def measure(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
         p, r = self.p, self.rng
         m = y.copy()
-        m[0:3] += r.normal(0.0, p.pos_std_m, 3)
-        m[3:7] = self._rot(y[3:7], p.att_std_rad)
-        m[7:10] += r.normal(0.0, p.vel_std_m_s, 3)
-        m[10:13] += r.normal(0.0, p.rate_std_rad_s, 3)
-        for i in range(3):
-            o = 13 + 7 * i
-            m[o:o + 4] = self._rot(y[o:o + 4], p.va_att_std_rad)
-            m[o + 4:o + 7] += r.normal(0.0, p.va_rate_std_rad_s, 3)
+        m[STATE.X] += r.normal(0.0, p.pos_std_m, 3)
+        m[STATE.Q] = self._rot(y[STATE.Q], p.att_std_rad)
+        m[STATE.V] += r.normal(0.0, p.vel_std_m_s, 3)
+        m[STATE.W] += r.normal(0.0, p.rate_std_rad_s, 3)
+        for i in range(N_VA):
+            m[va_q(i)] = self._rot(y[va_q(i)], p.va_att_std_rad)
+            m[va_w(i)] += r.normal(0.0, p.va_rate_std_rad_s, 3)
         return m
