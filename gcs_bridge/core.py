@@ -41,6 +41,7 @@ from gcs_bridge.link import Addr, Link
 from gcs_bridge.mission import MissionServer
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
+from tricopter_common.layout import N_STATE, STATE
 from tricopter_common.messages import Command, Kernels, Result, Severity
 from tricopter_common.params import HomePosition
 
@@ -378,7 +379,7 @@ class Bridge:
 
     def _on_telemetry(self, b: bytes) -> None:
         h = msg.decode_header(b, msg.Kind.STATE)
-        self.y = np.array(msg.floats(b, msg.Kind.STATE)[:34])
+        self.y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
         self.t_ns = h.t_ns
 
     def _on_status(self, b: bytes) -> None:
@@ -600,10 +601,10 @@ class Bridge:
             if arr is not None and not np.all(np.isfinite(arr)):
                 self.counters["non_finite"] += 1
                 return self.statustext(A.MAV_SEVERITY_WARNING, "setpoint rejected: not finite", to)
-        yaw_now = ned.euler_ned_frd(ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[3:7])))[2]
+        yaw_now = ned.euler_ned_frd(ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[STATE.Q])))[2]
         try:  # the frame rules (LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED) live in ned.py
             p_ned, v_ned, a_ned = ned.position_target_to_local_ned(
-                m.coordinate_frame, p if pos_ok else None, vel, acc, ned.enu_to_ned(y[0:3]), yaw_now)
+                m.coordinate_frame, p if pos_ok else None, vel, acc, ned.enu_to_ned(y[STATE.X]), yaw_now)
         except ValueError as exc:
             self.counters["unsupported_frame"] += 1
             return self.statustext(A.MAV_SEVERITY_WARNING, str(exc)[:50], to)

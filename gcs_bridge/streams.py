@@ -26,6 +26,7 @@ from gcs_bridge import ned
 from gcs_bridge.link import RawMessage
 from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
 from tricopter_common import so3
+from tricopter_common.layout import STATE
 from tricopter_common.messages import FlightMode, LandedState
 from tricopter_common.params import HomePosition
 
@@ -183,7 +184,8 @@ def protocol_version(v: View, _arg: float = 0.0) -> list:
 def _pose(v: View):
     """(x ENU, v ENU, R NED/FRD, w FRD) of the plant state."""
     y = v.y
-    return y[0:3], y[7:10], ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[3:7])), ned.flu_to_frd(y[10:13])
+    return (y[STATE.X], y[STATE.V], ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[STATE.Q])),
+            ned.flu_to_frd(y[STATE.W]))
 
 
 def attitude(v: View, _arg: float = 0.0) -> list:
@@ -197,14 +199,14 @@ def attitude(v: View, _arg: float = 0.0) -> list:
 def attitude_quaternion(v: View, _arg: float = 0.0) -> list:
     if v.y is None:
         return []
-    q = ned.quat_enu_flu_to_ned_frd(v.y[3:7])
-    return [E.attitude_quaternion_encode(v.t_boot_ms, *q, *ned.flu_to_frd(v.y[10:13]))]
+    q = ned.quat_enu_flu_to_ned_frd(v.y[STATE.Q])
+    return [E.attitude_quaternion_encode(v.t_boot_ms, *q, *ned.flu_to_frd(v.y[STATE.W]))]
 
 
 def local_position_ned(v: View, _arg: float = 0.0) -> list:
     if v.y is None:
         return []
-    return [E.local_position_ned_encode(v.t_boot_ms, *ned.enu_to_ned(v.y[0:3]), *ned.enu_to_ned(v.y[7:10]))]
+    return [E.local_position_ned_encode(v.t_boot_ms, *ned.enu_to_ned(v.y[STATE.X]), *ned.enu_to_ned(v.y[STATE.V]))]
 
 
 def global_position_int(v: View, _arg: float = 0.0) -> list:
@@ -221,8 +223,8 @@ def global_position_int(v: View, _arg: float = 0.0) -> list:
 def gps_raw_int(v: View, _arg: float = 0.0) -> list:
     if v.y is None:
         return []
-    lat, lon, alt = ned.local_enu_to_global(v.y[0:3], v.home)
-    v_ned = ned.enu_to_ned(v.y[7:10])
+    lat, lon, alt = ned.local_enu_to_global(v.y[STATE.X], v.home)
+    v_ned = ned.enu_to_ned(v.y[STATE.V])
     return [E.gps_raw_int_encode(int(v.t_sim_s * 1e6), A.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7),
                                  int(alt * 1000), 80, 120, int(np.hypot(v_ned[0], v_ned[1]) * 100), 65535, 16)]
 

@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
+from tricopter_common.layout import N_STATE
 from tricopter_common.messages import Command, FlightMode, Result, SetpointMask
 from tricopter_common.transport import ZenohOptions, default_endpoint, open_session
 
@@ -81,7 +82,7 @@ class VehicleClient:
     def _on_telemetry(self, sample) -> None:
         try:
             h = msg.decode_header(sample.payload.to_bytes(), msg.Kind.STATE)
-            y = np.array(msg.floats(sample.payload.to_bytes(), msg.Kind.STATE)[:34])
+            y = np.array(msg.floats(sample.payload.to_bytes(), msg.Kind.STATE)[:N_STATE])
         except msg.MessageError:
             return
         with self._lock:

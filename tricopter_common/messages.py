@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from tricopter_common.layout import N_STATE
+
 MAGIC = 0x5443  # "TC"
 VERSION = 3  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS
 
@@ -154,7 +156,7 @@ class LandedState(enum.IntEnum):
 
 
 PAYLOADS: dict[Kind, np.dtype] = {
-    Kind.STATE: np.dtype([("y", "<f8", (34,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
+    Kind.STATE: np.dtype([("y", "<f8", (N_STATE,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
                           ("plant_mode", "u1"), ("pad", "u1", (7,))]),
     Kind.ACTUATOR: np.dtype([("u", "<f8", (9,)), ("state_seq", "<u4"), ("armed", "u1"), ("pad", "u1", (3,))]),
     Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_ff", "<f8", (3,)),
