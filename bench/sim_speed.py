@@ -68,6 +68,7 @@ def main() -> None:
     from autopilot.trajectories import Figure8Roll
     from plant.dynamics import derivative, pack_plant
     from sitl.scenario import PaperRun, initial_state, run_paper
+    from tricopter_common.layout import N_STATE
     from tricopter_common.params import paper_plant
 
     run_paper(PaperRun(duration_s=0.5), progress=False)  # compile / load cache
@@ -84,7 +85,7 @@ def main() -> None:
     P = pack_plant(paper_plant(wind=True))
     y = initial_state()
     u = np.zeros(9)
-    dy = np.zeros(34)
+    dy = np.zeros(N_STATE)
     derivative(0.0, y, u, P, dy)
     n = 200000
     t0 = time.perf_counter()

@@ -8,8 +8,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common import so3
+from tricopter_common.layout import N_VA, REF, STATE, va_q, va_w
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
+SPINS = [va_w(i).start + 2 for i in range(N_VA)]  # where y has each propeller's spin, m_omega_i . e3
 
 
 def settle_time(t: NDArray[np.float64], err: NDArray[np.float64], threshold: float) -> float:
@@ -24,12 +26,12 @@ def settle_time(t: NDArray[np.float64], err: NDArray[np.float64], threshold: flo
 def series(t: NDArray[np.float64], y: NDArray[np.float64], refs: NDArray[np.float64],
            b_F: float) -> dict[str, NDArray[np.float64]]:
     """Derived series: position error, Psi (A1), pairwise VA differences, thrusts, spins."""
-    R = so3.quat_to_rot(y[:, 3:7])
-    R_d = so3.quat_to_rot(refs[:, 9:13])
-    q_b = np.stack([so3.quat_to_rot(y[:, 13 + 7 * i:17 + 7 * i])[:, :, 2] for i in range(3)], axis=1)
-    spin = y[:, [19, 26, 33]]
+    R = so3.quat_to_rot(y[:, STATE.Q])
+    R_d = so3.quat_to_rot(refs[:, REF.Q])
+    q_b = np.stack([so3.quat_to_rot(y[:, va_q(i)])[:, :, 2] for i in range(N_VA)], axis=1)
+    spin = y[:, SPINS]
     out = {
-        "pos_err_m": np.linalg.norm(y[:, 0:3] - refs[:, 0:3], axis=1),
+        "pos_err_m": np.linalg.norm(y[:, STATE.X] - refs[:, REF.X], axis=1),
         "psi": so3.psi(R_d, R),
         "thrust_n": b_F * spin ** 2,
         "spin_rad_s": spin,

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sitl.metrics import PAIRS  # noqa: E402
+from tricopter_common.layout import REF, STATE  # noqa: E402
 
 
 def _thin(t: np.ndarray, dense_until_s: float = 5.0, every: int = 10) -> np.ndarray:
@@ -58,8 +59,9 @@ def plot_fig2(res, path: Path) -> None:
 
     ax = fig.add_subplot(gs[1, 1], projection="3d")
     ax.set_title("(c) track: desired (blue), actual (black)", fontsize=10)
-    ax.plot(res.refs[ix, 0], res.refs[ix, 1], res.refs[ix, 2], "b", lw=1.0)
-    ax.plot(res.y[ix, 0], res.y[ix, 1], res.y[ix, 2], "k", lw=0.6)
+    x_d, x = res.refs[ix, REF.X], res.y[ix, STATE.X]
+    ax.plot(x_d[:, 0], x_d[:, 1], x_d[:, 2], "b", lw=1.0)
+    ax.plot(x[:, 0], x[:, 1], x[:, 2], "k", lw=0.6)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")

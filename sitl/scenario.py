@@ -30,6 +30,7 @@ from plant.state import make_state
 from sitl.closed_loop import run_periods
 from sitl.metrics import PAIRS, paper_metrics, series
 from tricopter_common import jit, so3
+from tricopter_common.layout import N_STATE, REF
 from tricopter_common.params import ParameterError, PlantConfig, paper_plant
 
 
@@ -88,7 +89,7 @@ def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory
     n = t.size
     refs = trajectory.sample(t)
     y = np.array(y0, dtype=float)
-    log_y = np.zeros((n, 34))
+    log_y = np.zeros((n, N_STATE))
     log_u = np.zeros((n, 9))
     log_aux = np.zeros((n, AUX_SIZE))
     work, u, aux = new_work(), np.zeros(9), np.zeros(AUX_SIZE)
@@ -170,7 +171,7 @@ def write_outputs(res: RunResult, out: Path, log_rate_hz: float = 100.0, figure:
     every = max(1, int(round((1.0 / log_rate_hz) / dt)))
     idx = np.arange(0, res.t.size, every)
     s = res.series
-    cols = [res.t[idx, None], res.y[idx], res.refs[idx, 0:3], res.refs[idx, 9:13], res.u[idx], res.aux[idx, 0:9],
+    cols = [res.t[idx, None], res.y[idx], res.refs[idx, REF.X], res.refs[idx, REF.Q], res.u[idx], res.aux[idx, 0:9],
             s["pos_err_m"][idx, None], s["psi"][idx, None]]
     cols += [s[f"va_pair_psi_{i + 1}{j + 1}"][idx, None] for i, j in PAIRS]
     cols += [s["thrust_n"][idx], s["spin_rad_s"][idx]]

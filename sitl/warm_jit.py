@@ -25,6 +25,7 @@ def fly() -> dict[str, float]:
     from plant.process import PlantSim, rest_height
     from plant.state import make_state
     from tricopter_common import so3
+    from tricopter_common.layout import STATE
     from tricopter_common.messages import Command, FlightMode, SetpointMask
     from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle
 
@@ -51,9 +52,9 @@ def fly() -> dict[str, float]:
     cmd(Command.ARM, 0.0)
     cmd(Command.TAKEOFF, 1.5)
     run(10.0, until=lambda: ap.fm.mode == FlightMode.HOLD)
-    out["takeoff_height_m"] = float(sim.y[2])
-    x = sim.y[0:3].copy()
-    q_roll = so3.rot_to_quat(so3.quat_to_rot(sim.y[3:7]) @ so3.rot_x(math.pi / 2))
+    out["takeoff_height_m"] = float(sim.y[STATE.X][2])
+    x = sim.y[STATE.X].copy()
+    q_roll = so3.rot_to_quat(so3.quat_to_rot(sim.y[STATE.Q]) @ so3.rot_x(math.pi / 2))
 
     def setpoint() -> None:
         ap.fm.setpoint(int(SetpointMask.POSITION | SetpointMask.ATTITUDE), x, q_roll, np.zeros(3), np.zeros(3),
@@ -62,7 +63,7 @@ def fly() -> dict[str, float]:
     run(1.2, each=setpoint)
     cmd(Command.SET_MODE, float(FlightMode.OFFBOARD))
     run(4.0, each=setpoint)
-    R = so3.quat_to_rot(sim.y[3:7])
+    R = so3.quat_to_rot(sim.y[STATE.Q])
     out["roll_deg"] = math.degrees(math.atan2(R[2, 1], R[2, 2]))
     cmd(Command.LAND)
     run(20.0, until=lambda: not ap.fm.armed)
