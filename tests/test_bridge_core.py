@@ -19,6 +19,7 @@ from gcs_bridge.core import HELD_MAX, NOT_READY_TEXT, Bridge, BridgeConfig
 from gcs_bridge.link import PEER_TIMEOUT_S, Link
 from tricopter_common import messages as msg
 from tricopter_common import so3
+from tricopter_common.layout import N_STATE, STATE
 from tricopter_common.messages import Command, FlightMode, Kernels, Result, Severity
 from tricopter_common.params import HomePosition
 
@@ -134,8 +135,8 @@ class Rig:
 
     def state(self, t_s: float | None = None, x_enu=(0.0, 0.0, 0.15), q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> None:
         self.t_sim = self.t_sim if t_s is None else t_s
-        y = np.zeros(34)
-        y[0:3], y[3:7] = x_enu, q_wxyz
+        y = np.zeros(N_STATE)
+        y[STATE.X], y[STATE.Q] = x_enu, q_wxyz
         self.bridge.on_zenoh("telemetry", msg.encode(msg.Kind.STATE, {"y": y}, seq=0,
                                                      t_ns=int(round(self.t_sim * 1e9)), vehicle=VID))
 

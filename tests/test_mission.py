@@ -16,6 +16,7 @@ from autopilot.mission import MissionItem, MissionStore
 from autopilot.params import ParamStore
 from plant.process import PlantSim, rest_height
 from plant.state import make_state
+from tricopter_common.layout import STATE
 from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, MissionState, Result
 from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle
 
@@ -115,7 +116,7 @@ def test_mission_from_the_ground_four_waypoints_then_land():
         if fm.mission.reached_n != n:
             n = fm.mission.reached_n
             reached.append(fm.mission.reached)
-            positions[fm.mission.reached] = L.sim.y[0:3].copy()
+            positions[fm.mission.reached] = L.sim.y[STATE.X].copy()
         return not fm.armed
 
     assert L.run_until(progress, 120.0), f"mission did not end; reached {reached}, mode {fm.mode.name}"
@@ -124,7 +125,7 @@ def test_mission_from_the_ground_four_waypoints_then_land():
         assert np.linalg.norm(positions[i + 1] - p) <= 0.2 + 1e-9
     assert fm.mission.state == MissionState.COMPLETE
     assert fm.landed == LandedState.ON_GROUND and fm.mode == FlightMode.IDLE
-    assert abs(L.sim.y[2] - L.z0) < 0.05 and np.linalg.norm(L.sim.y[0:2]) < 0.3
+    assert abs(L.sim.y[STATE.X][2] - L.z0) < 0.05 and np.linalg.norm(L.sim.y[STATE.X][:2]) < 0.3
     assert any("mission: takeoff" in e for e, _ in fm.events)
 
 
@@ -144,15 +145,15 @@ def test_pause_resume_set_current_and_the_heading_item():
     L.cmd(Command.SET_MODE, FlightMode.HOLD)
     L.step(100)
     assert fm.mission.state == MissionState.PAUSED
-    x_hold = L.sim.y[0:3].copy()
+    x_hold = L.sim.y[STATE.X].copy()
     L.step(3000)
-    assert np.linalg.norm(L.sim.y[0:3] - x_hold) < 0.5
+    assert np.linalg.norm(L.sim.y[STATE.X] - x_hold) < 0.5
     # resume: item 1 (no autocontinue) is reached and held, with its heading (ENU yaw 90 deg: body x north)
     L.cmd(Command.SET_MODE, FlightMode.MISSION)
     assert L.run_until(lambda: fm.mission.reached == 1, 30.0)
     L.step(5000)
     assert fm.mission.current == 1 and fm.mission.state == MissionState.ACTIVE
-    R = L.sim.y[3:7]
+    R = L.sim.y[STATE.Q]
     from tricopter_common import so3
 
     bx = so3.quat_to_rot(R)[:, 0]
@@ -161,7 +162,7 @@ def test_pause_resume_set_current_and_the_heading_item():
     assert L.cmd(Command.MISSION_CURRENT, 2.0)[0] == Result.ACCEPTED
     assert L.run_until(lambda: fm.mission.state == MissionState.COMPLETE, 30.0)
     assert fm.mode == FlightMode.MISSION and fm.armed
-    assert np.linalg.norm(L.sim.y[0:3] - (0.0, 0.0, z)) < 0.15
+    assert np.linalg.norm(L.sim.y[STATE.X] - (0.0, 0.0, z)) < 0.15
     assert L.cmd(Command.MISSION_CURRENT, 5.0)[0] == Result.DENIED
 
 
@@ -190,7 +191,7 @@ def test_return_item_ends_the_mission_in_return_mode():
     assert L.run_until(lambda: fm.mode == FlightMode.RETURN, 60.0)
     assert fm.mission.state == MissionState.COMPLETE and fm.mission.reached == 2
     assert L.run_until(lambda: not fm.armed, 60.0)
-    assert np.linalg.norm(L.sim.y[0:2]) < 0.3
+    assert np.linalg.norm(L.sim.y[STATE.X][:2]) < 0.3
 
 
 def test_hold_from_full_speed_brakes_to_a_stop_without_coming_back():
@@ -199,17 +200,17 @@ def test_hold_from_full_speed_brakes_to_a_stop_without_coming_back():
     L.upload([MissionItem(MissionAction.SPEED, speed_m_s=1.5), MissionItem(WP, (8.0, 0.0, z))])
     L.cmd(Command.ARM, 0.0)
     L.cmd(Command.MISSION_START, 0.0)
-    assert L.run_until(lambda: L.sim.y[7] > 1.45, 40.0)  # cruising east at 1.5 m/s
-    x_switch = L.sim.y[0]
+    assert L.run_until(lambda: L.sim.y[STATE.V][0] > 1.45, 40.0)  # cruising east at 1.5 m/s
+    x_switch = L.sim.y[STATE.X][0]
     assert L.cmd(Command.SET_MODE, FlightMode.HOLD)[0] == Result.ACCEPTED
     xs = []
     for _ in range(60):  # 6 s
         L.step(100)
-        xs.append(L.sim.y[0])
+        xs.append(L.sim.y[STATE.X][0])
     xs = np.array(xs)
     assert xs[-1] > x_switch + 0.3  # it braked ahead, as a vehicle does
     assert xs.max() - xs[-1] < 0.02, (xs.max(), xs[-1])  # and did not overshoot and come back
-    assert np.linalg.norm(L.sim.y[7:10]) < 0.02
+    assert np.linalg.norm(L.sim.y[STATE.V]) < 0.02
 
 
 def test_mission_start_with_first_and_last_items():
@@ -234,4 +235,4 @@ def test_mission_start_with_first_and_last_items():
     assert L.run_until(progress, 60.0)
     assert reached == [1, 2]
     L.step(2000)
-    assert np.linalg.norm(L.sim.y[0:3] - pts[2]) < 0.15 and fm.mode == FlightMode.MISSION
+    assert np.linalg.norm(L.sim.y[STATE.X] - pts[2]) < 0.15 and fm.mode == FlightMode.MISSION

@@ -27,7 +27,7 @@ from plant.integrator import advance, new_work, rk4_step
 from plant.state import make_state, unpack
 from plant.wind import wind_velocity_w
 from tricopter_common import jit, so3
-from tricopter_common.layout import N_STATE, QUAT_SLICES, va_q, va_w
+from tricopter_common.layout import N_STATE, QUAT_SLICES, STATE, va_q, va_w
 from tricopter_common.params import ActuatorLimits, GroundContact, PlantConfig, WindParams, paper_vehicle
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
@@ -64,7 +64,7 @@ def deriv(y, u, P, t=0.0):
 
 
 def nu_of(y):
-    return np.r_[y[7:10], y[10:13], y[17:20], y[24:27], y[31:34]]
+    return np.r_[y[STATE.V], y[STATE.W], y[va_w(0)], y[va_w(1)], y[va_w(2)]]
 
 
 def directional(f, y, dy, eps=1e-5):
@@ -146,8 +146,8 @@ def test_kinematic_rates(seed):
     y = random_state(np.random.default_rng(seed))
     dy = deriv(y, np.zeros(9), P)
     s = unpack(y)
-    np.testing.assert_array_equal(dy[0:3], y[7:10])
-    dQ = directional(lambda z: so3.quat_to_rot(z[3:7]), y, dy)
+    np.testing.assert_array_equal(dy[STATE.X], y[STATE.V])
+    dQ = directional(lambda z: so3.quat_to_rot(z[STATE.Q]), y, dy)
     np.testing.assert_allclose(dQ, s["R_wb"] @ so3.hat(s["omega_b"]), atol=1e-9)
     for i in range(3):
         Ri, wi = s["R_bi"][i], s["omega_m"][i]
@@ -156,7 +156,7 @@ def test_kinematic_rates(seed):
         expect = Ri @ so3.hat(wi) - so3.hat(s["omega_b"]) @ Ri
         np.testing.assert_allclose(dRi, expect, atol=1e-8, err_msg=f"VA {i} kinematics (E1)")
         # the world attitude of the VA turns at its absolute rate: (Q Q_i)' = Q Q_i S(w_i)
-        dRw = directional(lambda z, sl=sl: so3.quat_to_rot(z[3:7]) @ so3.quat_to_rot(z[sl]), y, dy)
+        dRw = directional(lambda z, sl=sl: so3.quat_to_rot(z[STATE.Q]) @ so3.quat_to_rot(z[sl]), y, dy)
         np.testing.assert_allclose(dRw, s["R_wb"] @ Ri @ so3.hat(wi), atol=1e-8)
 
 
@@ -172,7 +172,7 @@ def test_va_locked_to_base_keeps_q_i_constant(seed):
     for i in range(3):
         np.testing.assert_allclose(dy[va_q(i)], 0.0, atol=1e-14,
                                    err_msg="a VA turning with the base must have dQ_i/dt = 0 (E1)")
-    assert np.max(np.abs(dy[3:7])) > 0.1  # while the base itself turns
+    assert np.max(np.abs(dy[STATE.Q])) > 0.1  # while the base itself turns
 
 
 @SETTINGS
@@ -417,7 +417,7 @@ def test_rotations_stay_orthonormal_over_210_s():
         t = advance(t, y, u, P, H, chunk, work)
         if k % 40 == 0:
             worst = max(worst, *(so3.orthonormality_error(so3.quat_to_rot(y[sl])) for sl in QUAT_SLICES))
-            wmax = max(wmax, float(np.max(np.abs(y[10:34]))))
+            wmax = max(wmax, float(np.max(np.abs(y[STATE.W.start:]))))
     assert t == pytest.approx(210.0)
     assert np.all(np.isfinite(y))
     worst = max(worst, *(so3.orthonormality_error(so3.quat_to_rot(y[sl])) for sl in QUAT_SLICES))
@@ -447,8 +447,8 @@ def _run_contact(cfg, y, seconds):
     feet = np.asarray(cfg.contact.feet_b)
     for _ in range(int(seconds * 1000)):
         t = advance(t, y, _hold_vas(y), P, H, 2, work)
-        Q = so3.quat_to_rot(y[3:7])
-        zmin = min(zmin, float(np.min(y[2] + feet @ Q[2])))
+        Q = so3.quat_to_rot(y[STATE.Q])
+        zmin = min(zmin, float(np.min(y[STATE.X][2] + feet @ Q[2])))
     return y, zmin
 
 
@@ -459,10 +459,11 @@ def test_ground_contact_holds_resting_vehicle():
     y, zmin = _run_contact(cfg, y, 2.0)
     assert np.all(np.isfinite(y))
     sag = vp.m_total * vp.g / (3 * cfg.contact.stiffness_n_m)  # static penetration ~0.19 mm
-    assert y[2] == pytest.approx(0.15 - sag, abs=2e-5), f"z = {y[2]:.6f}, expected {0.15 - sag:.6f}"
-    assert np.linalg.norm(y[7:10]) < 1e-4
+    z = y[STATE.X][2]
+    assert z == pytest.approx(0.15 - sag, abs=2e-5), f"z = {z:.6f}, expected {0.15 - sag:.6f}"
+    assert np.linalg.norm(y[STATE.V]) < 1e-4
     assert zmin > -5e-3, f"a foot sank {-zmin * 1e3:.2f} mm into the ground"
-    np.testing.assert_allclose(so3.quat_to_rot(y[3:7]), np.eye(3), atol=1e-6)
+    np.testing.assert_allclose(so3.quat_to_rot(y[STATE.Q]), np.eye(3), atol=1e-6)
 
 
 def test_ground_contact_drop_tilted_and_sliding():
@@ -474,16 +475,17 @@ def test_ground_contact_drop_tilted_and_sliding():
     y, zmin = _run_contact(cfg, y, 3.0)
     assert np.all(np.isfinite(y))
     assert zmin > -0.02, f"a foot sank {-zmin * 1e3:.1f} mm into the ground"
-    assert 0.148 < y[2] < 0.151, f"did not settle on its feet: z = {y[2]}"
-    assert np.linalg.norm(y[7:10]) < 1e-3 and np.linalg.norm(y[10:13]) < 1e-2
-    np.testing.assert_allclose(so3.quat_to_rot(y[3:7])[:, 2], E3, atol=1e-3)  # flat on three feet
+    z = y[STATE.X][2]
+    assert 0.148 < z < 0.151, f"did not settle on its feet: z = {z}"
+    assert np.linalg.norm(y[STATE.V]) < 1e-3 and np.linalg.norm(y[STATE.W]) < 1e-2
+    np.testing.assert_allclose(so3.quat_to_rot(y[STATE.Q])[:, 2], E3, atol=1e-3)  # flat on three feet
 
 
 def test_without_contact_the_vehicle_falls_through():
     cfg = make_cfg()
     y = make_state(x=(0.0, 0.0, 0.16))
     y, zmin = _run_contact(cfg, y, 0.5)
-    assert y[2] < -0.5 and zmin < -0.5
+    assert y[STATE.X][2] < -0.5 and zmin < -0.5
 
 
 # --- actuator limits -----------------------------------------------------------------------------

@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 
 from sitl.client import VehicleClient
+from sitl.metrics import SPINS
 from sitl.scenario import PaperRun, run_paper
 from tests.procs import ROOT, Vehicle, wait
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
+from tricopter_common.layout import N_STATE, STATE
 from tricopter_common.messages import FlightMode, PlantMode, Result
 
 
@@ -61,7 +63,7 @@ def _stream(c: VehicleClient, x, R, seconds: float, period: float = 0.05) -> Non
 
 
 def _att_err(c: VehicleClient, R) -> float:
-    return float(so3.psi(R, so3.quat_to_rot(c.y[3:7])))
+    return float(so3.psi(R, so3.quat_to_rot(c.y[STATE.Q])))
 
 
 @pytest.mark.scenario
@@ -90,22 +92,22 @@ def test_takeoff_roll_flip_land_with_contact_and_limits(vehicle_factory):
     v, c = vehicle_factory(11)  # sitl preset: ground contact, actuator limits, lockstep
     assert c.status["mode"] == FlightMode.IDLE and not c.status["armed"]
     _takeoff(c, 2.0)
-    assert abs(c.y[2] - 2.15) < 0.05  # base CM 0.15 m above the feet
+    assert abs(c.y[STATE.X][2] - 2.15) < 0.05  # base CM 0.15 m above the feet
     x = np.array([0.0, 0.0, 2.15])
     R90 = so3.rot_x(math.pi / 2)
     _stream(c, x, R90, 1.2)
     assert c.set_mode(FlightMode.OFFBOARD).result == Result.ACCEPTED
     _stream(c, x, R90, 6.0)
     assert _att_err(c, R90) < 1e-4, c.texts
-    assert np.linalg.norm(c.y[0:3] - x) < 0.02
+    assert np.linalg.norm(c.y[STATE.X] - x) < 0.02
     # a 180 deg yaw-pitch step: body rotated by pi about (0, 1, 1)/sqrt(2) from the 90 deg roll
     R180 = so3.expm_so3(math.pi * np.array([0.0, 1.0, 1.0]) / math.sqrt(2)) @ R90
     _stream(c, x, R180, 10.0)
     assert _att_err(c, R180) < 1e-4, c.texts
-    assert np.linalg.norm(c.y[0:3] - x) < 0.05
+    assert np.linalg.norm(c.y[STATE.X] - x) < 0.05
     assert c.land().result == Result.ACCEPTED
     assert c.wait_for(lambda c: not c.status["armed"], 120), c.texts
-    assert abs(c.y[2] - 0.15) < 0.01
+    assert abs(c.y[STATE.X][2] - 0.15) < 0.01
     assert c.status["landed"] == msg.LandedState.ON_GROUND
     assert v.plant.alive() and v.ap.alive()
 
@@ -151,7 +153,7 @@ def test_parameters_are_range_checked_and_applied_live(vehicle_factory):
 def test_bad_messages_on_every_topic_are_dropped_and_counted(vehicle_factory):
     v, c = vehicle_factory(14)
     _takeoff(c, 1.0)
-    good_state = msg.encode(msg.Kind.STATE, {"y": np.zeros(34)}, seq=1, t_ns=0, vehicle=14)
+    good_state = msg.encode(msg.Kind.STATE, {"y": np.zeros(N_STATE)}, seq=1, t_ns=0, vehicle=14)
     good_act = msg.encode(msg.Kind.ACTUATOR, {"u": np.zeros(9)}, seq=1, t_ns=0, vehicle=14)
     good_cmd = msg.encode(msg.Kind.COMMAND, {"command": 1}, seq=1, t_ns=0, vehicle=14)
     good_sp = msg.encode(msg.Kind.SETPOINT, {"q_wb": (1, 0, 0, 0), "mask": 1}, seq=1, t_ns=0, vehicle=14)
@@ -169,11 +171,11 @@ def test_bad_messages_on_every_topic_are_dropped_and_counted(vehicle_factory):
     assert c.wait_for(lambda c: c.status["dropped"] >= 4 and c.plant_status and c.plant_status["dropped"] >= 3, 10), \
         (c.status, c.plant_status)
     assert v.plant.alive() and v.ap.alive()
-    z0 = c.y[2]
+    z0 = c.y[STATE.X][2]
     assert c.wait_for(lambda c: c.t_ns > 0, 1)
     t0 = c.t_ns
     assert c.wait_for(lambda c: c.t_ns - t0 > 2e9, 30)
-    assert abs(c.y[2] - z0) < 0.02 and c.status["mode"] == FlightMode.HOLD  # still flying
+    assert abs(c.y[STATE.X][2] - z0) < 0.02 and c.status["mode"] == FlightMode.HOLD  # still flying
     assert "dropped a message on state" in v.ap.log() and "dropped a message on actuator" in v.plant.log()
 
 
@@ -191,8 +193,8 @@ def test_killing_the_autopilot_stops_the_rotors_and_it_restarts_cleanly(vehicle_
     assert "lockstep" in v.plant.log().split("free-running")[-1]
     t0 = c.t_ns
     assert c.wait_for(lambda c: c.t_ns > t0, 10)
-    assert c.y[2] < 0.2, c.y[:3]  # it fell to the ground while the autopilot was dead
-    assert np.all(np.abs(c.y[[19, 26, 33]]) < 5.0)  # propellers braked
+    assert c.y[STATE.X][2] < 0.2, c.y[STATE.X]  # it fell to the ground while the autopilot was dead
+    assert np.all(np.abs(c.y[SPINS]) < 5.0)  # propellers braked
     assert c.status["mode"] == FlightMode.IDLE and not c.status["armed"]
     assert c.arm().result in (Result.ACCEPTED, Result.DENIED)  # answers again
     assert v.plant.alive()

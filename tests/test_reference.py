@@ -13,17 +13,24 @@ from scipy.spatial.transform import Rotation
 from autopilot import reference as refmod
 from autopilot.reference import ReferenceLimits, SmoothReference
 from tricopter_common import so3
+from tricopter_common.layout import REF
 
 LIM = ReferenceLimits()
 TOL = 1.01  # limits are checked on samples with 1 % slack
 I3 = np.eye(3)
+# runs of r's parts (tricopter_common.layout), and the tail of the reference's extended state
+XVA = slice(REF.X.start, REF.A.stop)  # x_d, v_d, a_d
+V_A = slice(REF.V.start, REF.A.stop)  # v_d, a_d
+RATES = slice(REF.W.start, REF.W_DOT.stop)  # w_d, w_d'
+JERK = slice(refmod._ST_JERK, refmod._ST_JERK + 3)
+W_DDOT = slice(refmod._ST_W_DDOT, refmod._ST_W_DDOT + 3)
 
 
 # --- helpers -------------------------------------------------------------------------------------
 
 
 def rot(sample: np.ndarray) -> np.ndarray:
-    return so3.quat_to_rot(sample[9:13])
+    return so3.quat_to_rot(sample[REF.Q])
 
 
 def psi(R_d: np.ndarray, R: np.ndarray) -> float:
@@ -57,11 +64,11 @@ def norms(a: np.ndarray) -> np.ndarray:
 
 
 def assert_within_limits(S: np.ndarray, J: np.ndarray, lim: ReferenceLimits = LIM) -> None:
-    assert norms(S[:, 3:6]).max() <= lim.v_max_m_s * TOL
-    assert norms(S[:, 6:9]).max() <= lim.a_max_m_s2 * TOL
+    assert norms(S[:, REF.V]).max() <= lim.v_max_m_s * TOL
+    assert norms(S[:, REF.A]).max() <= lim.a_max_m_s2 * TOL
     assert norms(J).max() <= lim.j_max_m_s3 * TOL
-    assert norms(S[:, 13:16]).max() <= lim.w_max_rad_s * TOL
-    assert norms(S[:, 16:19]).max() <= lim.wdot_max_rad_s2 * TOL
+    assert norms(S[:, REF.W]).max() <= lim.w_max_rad_s * TOL
+    assert norms(S[:, REF.W_DOT]).max() <= lim.wdot_max_rad_s2 * TOL
 
 
 def rotvec(v) -> np.ndarray:
@@ -93,11 +100,11 @@ def test_at_rest_initially_samples_the_pose_with_zero_derivatives():
     for t in (4.0, 5.0, 6.0, 1000.0):  # 4.0 is before the start: clamped
         s = ref.sample(t)
         assert s.shape == (19,)
-        np.testing.assert_array_equal(s[0:3], x0)
-        np.testing.assert_array_equal(s[3:9], 0.0)
+        np.testing.assert_array_equal(s[REF.X], x0)
+        np.testing.assert_array_equal(s[V_A], 0.0)
         np.testing.assert_allclose(rot(s), R0, atol=1e-12)
-        assert abs(np.linalg.norm(s[9:13]) - 1.0) < 1e-15
-        np.testing.assert_array_equal(s[13:19], 0.0)
+        assert abs(np.linalg.norm(s[REF.Q]) - 1.0) < 1e-15
+        np.testing.assert_array_equal(s[RATES], 0.0)
         np.testing.assert_array_equal(ref.jerk(t), 0.0)
         assert ref.settled(t)
     x, R = ref.target
@@ -119,8 +126,8 @@ def test_reset_jumps_to_the_pose_at_rest():
     ref.set_target(0.0, [10.0, 0.0, 0.0], so3.rot_x(math.pi))
     ref.reset(2.0, [5.0, 5.0, 5.0], so3.rot_z(1.0))
     s = ref.sample(2.0)
-    np.testing.assert_array_equal(s[0:3], [5.0, 5.0, 5.0])
-    np.testing.assert_array_equal(s[3:9], 0.0)
+    np.testing.assert_array_equal(s[REF.X], [5.0, 5.0, 5.0])
+    np.testing.assert_array_equal(s[V_A], 0.0)
     np.testing.assert_allclose(rot(s), so3.rot_z(1.0), atol=1e-12)
     assert ref.settled(2.0)
 
@@ -140,23 +147,23 @@ def test_10m_step_reaches_target_within_limits_monotonically():
     assert 6.25 <= T_end - t0 <= 7.0
     ts, S, J = dense(ref, t0, T_end + 0.5, 8001)
     assert_within_limits(S, J)
-    assert norms(S[:, 3:6]).max() >= 0.99 * LIM.v_max_m_s  # and it does use them
-    assert norms(S[:, 6:9]).max() >= 0.99 * LIM.a_max_m_s2
+    assert norms(S[:, REF.V]).max() >= 0.99 * LIM.v_max_m_s  # and it does use them
+    assert norms(S[:, REF.A]).max() >= 0.99 * LIM.a_max_m_s2
     # along the straight line, never backwards
-    s = (S[:, 0:3] - x0) @ u
+    s = (S[:, REF.X] - x0) @ u
     assert np.all(np.diff(s) >= -1e-12)
-    np.testing.assert_allclose(S[:, 0:3] - x0 - np.outer(s, u), 0.0, atol=1e-9)
+    np.testing.assert_allclose(S[:, REF.X] - x0 - np.outer(s, u), 0.0, atol=1e-9)
     # attitude untouched
-    np.testing.assert_allclose(S[:, 9:13], np.tile([1.0, 0.0, 0.0, 0.0], (ts.size, 1)), atol=1e-15)
+    np.testing.assert_allclose(S[:, REF.Q], np.tile([1.0, 0.0, 0.0, 0.0], (ts.size, 1)), atol=1e-15)
     # settled exactly when at rest at the target
     moving = ts < T_end - 1e-6
-    assert np.all(norms(S[moving, 0:3] - x1) + norms(S[moving, 3:6]) > 0.0)
+    assert np.all(norms(S[moving, REF.X] - x1) + norms(S[moving, REF.V]) > 0.0)
     assert not any(ref.settled(t) for t in (t0, t0 + 3.0, T_end - 1e-3))
     assert all(ref.settled(t) for t in (T_end, T_end + 1e-3, T_end + 100.0))
     for t in (T_end, T_end + 0.25, T_end + 100.0):
         sm = ref.sample(t)
-        np.testing.assert_allclose(sm[0:3], x1, atol=1e-12)
-        np.testing.assert_array_equal(sm[3:9], 0.0)
+        np.testing.assert_allclose(sm[REF.X], x1, atol=1e-12)
+        np.testing.assert_array_equal(sm[V_A], 0.0)
         np.testing.assert_array_equal(ref.jerk(t), 0.0)
     np.testing.assert_allclose(ref.sample(t0 - 1.0), ref.sample(t0), atol=0.0)  # clamped
 
@@ -168,7 +175,7 @@ def test_short_step_is_limited_too():
     assert 0.1 < T_end < 1.0
     _, S, J = dense(ref, 0.0, T_end, 2001)
     assert_within_limits(S, J)
-    np.testing.assert_allclose(ref.sample(T_end)[0:3], [0.0, 0.05, -0.02], atol=1e-15)
+    np.testing.assert_allclose(ref.sample(T_end)[REF.X], [0.0, 0.05, -0.02], atol=1e-15)
 
 
 # --- attitude step -------------------------------------------------------------------------------
@@ -198,21 +205,21 @@ def test_attitude_step_reaches_target_within_limits_with_consistent_rates(case):
     assert np.linalg.norm(Rotation.from_matrix(R1.T @ rot(ref.sample(T_end - 0.1))).as_rotvec()) > 1e-5
     ts, S, J = dense(ref, t0, T_end, 4001)
     assert_within_limits(S, J)
-    np.testing.assert_array_equal(S[:, 0:9], np.tile(np.r_[x, np.zeros(6)], (ts.size, 1)))
-    assert np.all(np.sum(S[1:, 9:13] * S[:-1, 9:13], axis=1) > 0.0)  # quaternion sign continuous
+    np.testing.assert_array_equal(S[:, XVA], np.tile(np.r_[x, np.zeros(6)], (ts.size, 1)))
+    assert np.all(np.sum(S[1:, REF.Q] * S[:-1, REF.Q], axis=1) > 0.0)  # quaternion sign continuous
     # body rate: dR/dt = R S(w), checked by finite differences of the attitude
     h = 1e-4
     for t in np.linspace(t0 + 2 * h, T_end - 2 * h, 41):
         s = ref.sample(t)
-        R, w = rot(s), s[13:16]
+        R, w = rot(s), s[REF.W]
         Rp, Rm = rot(ref.sample(t + h)), rot(ref.sample(t - h))
         assert np.max(np.abs(Rp - R @ so3.expm_so3(w * h))) < 1e-6
         w_fd = Rotation.from_matrix(Rm.T @ Rp).as_rotvec() / (2 * h)
         np.testing.assert_allclose(w_fd, w, atol=1e-6)
         # angular acceleration: finite difference of the body rate
         hw = 1e-5
-        wd_fd = (ref.sample(t + hw)[13:16] - ref.sample(t - hw)[13:16]) / (2 * hw)
-        np.testing.assert_allclose(wd_fd, s[16:19], atol=1e-6)
+        wd_fd = (ref.sample(t + hw)[REF.W] - ref.sample(t - hw)[REF.W]) / (2 * hw)
+        np.testing.assert_allclose(wd_fd, s[REF.W_DOT], atol=1e-6)
 
 
 def test_180_deg_roll_duration_and_peaks():
@@ -221,8 +228,8 @@ def test_180_deg_roll_duration_and_peaks():
     T_end = settle_time(ref, 0.0)
     assert T_end == pytest.approx(math.pi + 1.875 * LIM.w_max_rad_s / LIM.wdot_max_rad_s2, rel=1e-4)
     _, S, _ = dense(ref, 0.0, T_end, 4001)
-    assert norms(S[:, 13:16]).max() == pytest.approx(LIM.w_max_rad_s, rel=1e-3)
-    assert norms(S[:, 16:19]).max() == pytest.approx(LIM.wdot_max_rad_s2, rel=1e-3)
+    assert norms(S[:, REF.W]).max() == pytest.approx(LIM.w_max_rad_s, rel=1e-3)
+    assert norms(S[:, REF.W_DOT]).max() == pytest.approx(LIM.wdot_max_rad_s2, rel=1e-3)
     np.testing.assert_allclose(S[:, [13, 14, 15]][:, 1:], 0.0, atol=1e-12)  # about x only
 
 
@@ -243,20 +250,20 @@ def _replanned(t_r: float):
 def test_replanning_mid_motion_is_continuous(t_r):
     old, new = _replanned(t_r)
     a, b = old.sample(t_r), new.sample(t_r)
-    assert np.linalg.norm(a[6:9]) > 0.1 or t_r == 3.0  # really mid-motion
-    np.testing.assert_allclose(b[0:9], a[0:9], rtol=0, atol=1e-9)  # x, v, a
+    assert np.linalg.norm(a[REF.A]) > 0.1 or t_r == 3.0  # really mid-motion
+    np.testing.assert_allclose(b[XVA], a[XVA], rtol=0, atol=1e-9)  # x, v, a
     np.testing.assert_allclose(rot(b), rot(a), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(b[13:19], a[13:19], rtol=0, atol=1e-9)  # w, w'
+    np.testing.assert_allclose(b[RATES], a[RATES], rtol=0, atol=1e-9)  # w, w'
     np.testing.assert_allclose(new.jerk(t_r), old.jerk(t_r), rtol=0, atol=1e-9)
     # the derivative of w' too: one-sided second-order differences, old from the left, new from the right
     h = 1e-5
-    wd = lambda r, t: r.sample(t)[16:19]  # noqa: E731
+    wd = lambda r, t: r.sample(t)[REF.W_DOT]  # noqa: E731
     left = (3 * wd(old, t_r) - 4 * wd(old, t_r - h) + wd(old, t_r - 2 * h)) / (2 * h)
     right = (-3 * wd(new, t_r) + 4 * wd(new, t_r + h) - wd(new, t_r + 2 * h)) / (2 * h)
     np.testing.assert_allclose(right, left, rtol=0, atol=1e-5)
     # and it does go elsewhere, within the limits
     T_end = settle_time(new, t_r)
-    np.testing.assert_allclose(new.sample(T_end)[0:3], [-3.0, 4.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(new.sample(T_end)[REF.X], [-3.0, 4.0, 1.0], atol=1e-12)
     assert psi(rotvec([0.5, -1.2, 2.0]), rot(new.sample(T_end))) < 1e-9
     _, S, J = dense(new, t_r, T_end, 3001)
     assert_within_limits(S, J)
@@ -269,12 +276,12 @@ def test_replanning_on_a_curved_attitude_path_keeps_all_derivatives_continuous()
     again = _replanned(t_r1)[1]
     again.set_target(t_r2, [2.0, 2.0, 2.0], so3.rot_y(-2.0) @ so3.rot_z(1.0))
     a, b = ref.sample(t_r2), again.sample(t_r2)
-    assert np.linalg.norm(np.cross(a[13:16], a[16:19])) > 0.01  # really curved there
-    np.testing.assert_allclose(b[0:9], a[0:9], rtol=0, atol=1e-9)
+    assert np.linalg.norm(np.cross(a[REF.W], a[REF.W_DOT])) > 0.01  # really curved there
+    np.testing.assert_allclose(b[XVA], a[XVA], rtol=0, atol=1e-9)
     np.testing.assert_allclose(rot(b), rot(a), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(b[13:19], a[13:19], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b[RATES], a[RATES], rtol=0, atol=1e-9)
     h = 1e-5
-    wd = lambda r, t: r.sample(t)[16:19]  # noqa: E731
+    wd = lambda r, t: r.sample(t)[REF.W_DOT]  # noqa: E731
     left = (3 * wd(ref, t_r2) - 4 * wd(ref, t_r2 - h) + wd(ref, t_r2 - 2 * h)) / (2 * h)
     right = (-3 * wd(again, t_r2) + 4 * wd(again, t_r2 + h) - wd(again, t_r2 + 2 * h)) / (2 * h)
     np.testing.assert_allclose(right, left, rtol=0, atol=1e-5)
@@ -292,7 +299,7 @@ def test_third_derivative_exists_and_is_continuous_across_replanning():
     ts = np.r_[np.linspace(0.05, t_r - 3 * h, 60), np.linspace(t_r + 3 * h, 9.0, 240)]
     for t in ts:
         _, j = state(t)
-        a_fd = (state(t + h)[0][6:9] - state(t - h)[0][6:9]) / (2 * h)
+        a_fd = (state(t + h)[0][REF.A] - state(t - h)[0][REF.A]) / (2 * h)
         np.testing.assert_allclose(a_fd, j, rtol=0, atol=1e-5)
     # bounded snap: no jerk jump larger than 1000 m/s^4 * 1 ms anywhere
     grid = np.linspace(0.0, 9.0, 9001)
@@ -307,9 +314,9 @@ def test_third_derivative_exists_and_is_continuous_across_replanning():
         for knot in np.r_[r._pos.starts[1:], r._att.starts[1:], r._pos.duration, r._att.duration]:
             t = t_plan + knot
             a, b = r.sample(t - eps), r.sample(t + eps)
-            np.testing.assert_allclose(b[0:9], a[0:9], rtol=0, atol=1e-6)
+            np.testing.assert_allclose(b[XVA], a[XVA], rtol=0, atol=1e-6)
             np.testing.assert_allclose(r.jerk(t + eps), r.jerk(t - eps), rtol=0, atol=1e-6)
-            np.testing.assert_allclose(b[13:19], a[13:19], rtol=0, atol=1e-6)
+            np.testing.assert_allclose(b[RATES], a[RATES], rtol=0, atol=1e-6)
 
 
 # --- feed-forward --------------------------------------------------------------------------------
@@ -320,14 +327,14 @@ def test_feed_forward_target_moves_and_reference_joins_it():
     x1, vff, aff = np.array([5.0, 0.0, 1.0]), np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, 0.1])
     ref.set_target(1.0, x1, I3, v_ff=vff, a_ff=aff)
     s = ref.sample(1.0)
-    np.testing.assert_allclose(s[0:9], 0.0, atol=1e-12)  # continuous at the set time
+    np.testing.assert_allclose(s[XVA], 0.0, atol=1e-12)  # continuous at the set time
     T_end = settle_time(ref, 1.0)
     for t in (T_end, T_end + 2.0):
         tau = t - 1.0
         s = ref.sample(t)
-        np.testing.assert_allclose(s[0:3], x1 + vff * tau + aff * tau**2 / 2, atol=1e-9)
-        np.testing.assert_allclose(s[3:6], vff + aff * tau, atol=1e-9)
-        np.testing.assert_allclose(s[6:9], aff, atol=1e-9)
+        np.testing.assert_allclose(s[REF.X], x1 + vff * tau + aff * tau**2 / 2, atol=1e-9)
+        np.testing.assert_allclose(s[REF.V], vff + aff * tau, atol=1e-9)
+        np.testing.assert_allclose(s[REF.A], aff, atol=1e-9)
     x, _ = ref.target
     np.testing.assert_array_equal(x, x1)
 
@@ -381,7 +388,7 @@ def test_bad_pose_in_constructor_and_reset():
     ref = SmoothReference(LIM, 0.0, [1.0, 0.0, 0.0], I3)
     with pytest.raises(ValueError):
         ref.reset(0.0, [0.0, 0.0, 0.0], np.diag([-1.0, 1.0, 1.0]))
-    np.testing.assert_array_equal(ref.sample(0.0)[0:3], [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(ref.sample(0.0)[REF.X], [1.0, 0.0, 0.0])
 
 
 def test_nearly_orthonormal_rotation_is_accepted_and_projected():
@@ -431,8 +438,8 @@ def test_random_steps_respect_limits_and_reach_target(dir_seed, length, seed0, s
     _, S, J = dense(ref, 0.0, T_end, 1500)
     assert_within_limits(S, J)
     end = ref.sample(T_end)
-    np.testing.assert_allclose(end[0:3], x1, atol=1e-9)
-    np.testing.assert_array_equal(end[3:9], 0.0)
+    np.testing.assert_allclose(end[REF.X], x1, atol=1e-9)
+    np.testing.assert_array_equal(end[V_A], 0.0)
     assert psi(R1, rot(end)) < 1e-9
 
 
@@ -448,14 +455,14 @@ def test_random_replans_mid_flight_are_continuous_within_limits(seed, t_r, seed_
     before, jerk_before = ref.sample(t_r), ref.jerk(t_r)
     ref.set_target(t_r, x2, R2)
     after = ref.sample(t_r)
-    np.testing.assert_allclose(after[0:9], before[0:9], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(after[XVA], before[XVA], rtol=0, atol=1e-9)
     np.testing.assert_allclose(rot(after), rot(before), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(after[13:19], before[13:19], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(after[RATES], before[RATES], rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.jerk(t_r), jerk_before, rtol=0, atol=1e-9)
     T_end = settle_time(ref, t_r)
     _, S, J = dense(ref, t_r, T_end, 1500)
     assert_within_limits(S, J)
-    np.testing.assert_allclose(ref.sample(T_end)[0:3], x2, atol=1e-9)
+    np.testing.assert_allclose(ref.sample(T_end)[REF.X], x2, atol=1e-9)
     assert psi(R2, rot(ref.sample(T_end))) < 1e-9
 
 
@@ -522,9 +529,9 @@ def test_streamed_small_moves_stay_continuous_within_limits_and_arrive():
     for _, t, x, R in _small_move_stream(ref, 60):  # noqa: B007  (x, R: the last target, checked after)
         if prev is not None:  # the state at t of the plan before, and of the one after
             b = ref.sample(t)
-            np.testing.assert_allclose(b[0:9], prev[0][0:9], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b[XVA], prev[0][XVA], rtol=0, atol=1e-9)
             np.testing.assert_allclose(rot(b), rot(prev[0]), rtol=0, atol=1e-9)
-            np.testing.assert_allclose(b[13:19], prev[0][13:19], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b[RATES], prev[0][RATES], rtol=0, atol=1e-9)
             np.testing.assert_allclose(ref.jerk(t), prev[1], rtol=0, atol=1e-9)
         _, S, J = dense(ref, t, t + 0.02, 41)
         assert_within_limits(S, J)
@@ -532,7 +539,7 @@ def test_streamed_small_moves_stay_continuous_within_limits_and_arrive():
     T_end = settle_time(ref, t)
     _, S, J = dense(ref, t, T_end, 1500)
     assert_within_limits(S, J)
-    np.testing.assert_allclose(ref.sample(T_end)[0:3], x, atol=1e-9)
+    np.testing.assert_allclose(ref.sample(T_end)[REF.X], x, atol=1e-9)
     assert psi(R, rot(ref.sample(T_end))) < 1e-9
 
 
@@ -552,7 +559,7 @@ def test_re_sent_target_keeps_the_plan():
     # a new target replans (still continuous)
     ref.set_target(2.0, x + 1e-6, R)
     assert not np.array_equal(ref.sample(4.0), before[6])
-    np.testing.assert_allclose(ref.sample(2.0)[0:9], before[2][0:9], atol=1e-9)
+    np.testing.assert_allclose(ref.sample(2.0)[XVA], before[2][XVA], atol=1e-9)
 
 
 def test_re_sent_target_with_feed_forward_or_new_limits_replans():
@@ -570,7 +577,7 @@ def test_re_sent_target_with_feed_forward_or_new_limits_replans():
     assert ref._t0 == 0.5
     T_end = settle_time(ref, 0.5)
     _, S, J = dense(ref, 0.5, T_end, 3000)
-    assert norms(S[:, 3:6]).max() <= max(0.5, norms(S[:1, 3:6]).max()) * TOL
+    assert norms(S[:, REF.V]).max() <= max(0.5, norms(S[:1, REF.V]).max()) * TOL
 
 
 def test_limits_apply_from_the_next_plan():
@@ -644,7 +651,7 @@ def test_angular_acceleration_check_on_a_curved_path_finds_the_peak():
     ref.set_target(1.3, [2.0, 2.0, 2.0], so3.rot_y(-2.0) @ so3.rot_z(1.0))
     block = ref._att.block.copy()
     ts = np.linspace(1.3, 1.3 + ref._att.duration, 20001)
-    peak = norms(np.array([ref.sample(t)[16:19] for t in ts])).max()  # |w'| as sample() computes it
+    peak = norms(np.array([ref.sample(t)[REF.W_DOT] for t in ts])).max()  # |w'| as sample() computes it
     big = 1e30
     r = refmod._exact_ratio(block, big, big, big, False, 1.0)
     assert peak * (1.0 - 1e-6) <= r <= peak * (1.0 + 1e-6)
@@ -654,7 +661,8 @@ def test_angular_acceleration_check_on_a_curved_path_finds_the_peak():
     sv = np.clip((tau - ref._att.starts[i]) / ref._att.durations[i], 0.0, 1.0)
     vals = [np.einsum("nm,nmc->nc", sv[:, None] ** np.arange(8.0), ref._att.dc[i, k]) for k in range(3)]
     wd = norms(refmod._body_rates(*vals)[1])
-    np.testing.assert_allclose(wd, norms(np.array([ref.sample(t)[16:19] for t in ts[::100]])), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(wd, norms(np.array([ref.sample(t)[REF.W_DOT] for t in ts[::100]])),
+                               rtol=1e-9, atol=1e-12)
 
 
 def test_start_state_kernel_matches_numpy_and_scipy():
@@ -665,13 +673,13 @@ def test_start_state_kernel_matches_numpy_and_scipy():
     for i, q1 in enumerate(quats):
         q_now = quats[(i * 7 + 3) % len(quats)]
         state = rng.normal(size=refmod._STATE_SIZE)
-        state[9:13] = q_now
+        state[REF.Q] = q_now
         x1, vff, aff = rng.normal(size=(3, 3))
         rel, att, phi = np.empty((4, 3)), np.empty((4, 3)), np.empty(3)
         refmod._start_states(state, x1, vff, aff, q1, rel, att, phi)
-        np.testing.assert_array_equal(rel, np.stack([state[0:3] - x1, state[3:6] - vff, state[6:9] - aff,
-                                                     state[19:22]]))
-        w, wd, wdd = state[13:16], state[16:19], state[22:25]
+        np.testing.assert_array_equal(rel, np.stack([state[REF.X] - x1, state[REF.V] - vff, state[REF.A] - aff,
+                                                     state[JERK]]))
+        w, wd, wdd = state[REF.W], state[REF.W_DOT], state[W_DDOT]
         np.testing.assert_allclose(att, np.stack([np.zeros(3), w, wd, wdd + 0.5 * np.cross(w, wd)]),
                                    rtol=1e-15, atol=1e-15)
         rel_q = so3.to_scipy(np.r_[q_now[0] * q1[0] + q_now[1:] @ q1[1:],
@@ -690,4 +698,4 @@ def test_geomspace_kernel_matches_numpy():
 def test_warm_up_compiles_everything_and_leaves_no_state():
     refmod.warm_up()
     ref = SmoothReference(LIM, 0.0, [0.0, 0.0, 0.0], I3)
-    np.testing.assert_array_equal(ref.sample(0.0)[0:9], 0.0)
+    np.testing.assert_array_equal(ref.sample(0.0)[XVA], 0.0)

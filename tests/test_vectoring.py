@@ -23,6 +23,7 @@ from plant.dynamics import pack_plant
 from plant.integrator import advance, new_work
 from plant.state import make_state, unpack
 from tricopter_common import jit, so3, vec3
+from tricopter_common.layout import STATE
 from tricopter_common.params import GroundContact, PlantConfig, paper_model_errors, paper_vehicle
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
@@ -67,7 +68,8 @@ def run_vas(qds, w_ds, seconds, C=C_TRUE, g=1e-12, q0=None, compensate_gravity=T
         t = advance(t, y, u, P, 0.0005, 2, work)
     assert np.all(np.isfinite(y)), "closed loop produced NaN"
     if g > 1.0:
-        assert abs(y[2] - z0) < 1e-6 and np.linalg.norm(y[7:13]) < 1e-6, "the base was not held"
+        held = abs(y[STATE.X][2] - z0) < 1e-6 and np.linalg.norm(np.r_[y[STATE.V], y[STATE.W]]) < 1e-6
+        assert held, "the base was not held"
     s = unpack(y)
     point = np.array([1.0 - s["R_bi"][i][:, 2] @ qds[i] for i in range(3)])
     spin = np.array([s["omega_m"][i][2] - w_ds[i] for i in range(3)])
