@@ -30,6 +30,7 @@ from autopilot.mission import item_from_record
 from autopilot.params import SPECS
 from tricopter_common import messages as msg
 from tricopter_common import topics
+from tricopter_common.layout import REF
 from tricopter_common.messages import Command, Kernels, Result, Severity
 
 MISSION_ITEMS_WAIT_S = 0.5
@@ -275,8 +276,8 @@ class AutopilotNode:
         self.out.status(msg.encode(msg.Kind.STATUS, {
             "mode": int(fm.mode), "armed": int(fm.armed), "landed": int(fm.landed),
             "failsafe": int(ap.failsafes.active),
-            "x_ref": ref[0:3] if ref is not None else np.full(3, np.nan),
-            "q_ref": ref[9:13] if ref is not None else np.full(4, np.nan),
+            "x_ref": ref[REF.X] if ref is not None else np.full(3, np.nan),
+            "q_ref": ref[REF.Q] if ref is not None else np.full(4, np.nan),
             "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
             "loop_max_us": float(lu.max()), "state_age_s": math.inf if age is None else age,
             "dropped": self.drops.total + (self.fleet_drops.total if self.fleet_drops else 0),
