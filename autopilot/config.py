@@ -16,12 +16,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common.params import (
-    ParameterError,
     VehicleParams,
-    _arr,
-    _num,
     _set,
     _Validated,
+    check_array,
+    check_nonnegative,
+    check_positive,
     paper_model_errors,
     paper_vehicle,
 )
@@ -46,14 +46,12 @@ class ControllerGains(_Validated):
     def __post_init__(self) -> None:
         n = "ControllerGains"
         for k in ("K_Q", "K_omega"):
-            a = _arr(f"{n}.{k}", getattr(self, k), (3,))
-            if np.any(a <= 0):
-                raise ParameterError(f"{n}.{k}: must be > 0, got {a.tolist()}")
-            _set(self, k, a)
+            _set(self, k, check_array(f"{n}.{k}", getattr(self, k), (3,), lo=0.0, lo_open=True))
         for f in fields(self):
-            if f.name not in ("K_Q", "K_omega"):
-                lo_open = f.name != "spin_filter_tau_s"
-                _set(self, f.name, _num(f"{n}.{f.name}", getattr(self, f.name), lo=0.0, lo_open=lo_open))
+            if f.name == "spin_filter_tau_s":  # 0: no filter
+                _set(self, f.name, check_nonnegative(f"{n}.{f.name}", self.spin_filter_tau_s))
+            elif f.name not in ("K_Q", "K_omega"):
+                _set(self, f.name, check_positive(f"{n}.{f.name}", getattr(self, f.name)))
 
 
 class ControllerKernel(NamedTuple):

@@ -30,7 +30,7 @@ from plant.state import make_state
 from sitl.closed_loop import run_periods
 from sitl.metrics import PAIRS, paper_metrics, series
 from tricopter_common import jit, so3
-from tricopter_common.params import ParameterError, PlantConfig, paper_plant
+from tricopter_common.params import ParameterError, PlantConfig, check_positive, paper_plant
 
 
 @dataclass
@@ -45,10 +45,8 @@ class PaperRun:
     model_errors: bool = True
 
     def steps_per_period(self) -> int:
-        if not (math.isfinite(self.control_rate_hz) and self.control_rate_hz > 0):
-            raise ParameterError(f"control_rate_hz: must be finite and > 0, got {self.control_rate_hz}")
-        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ParameterError(f"duration_s: must be finite and > 0, got {self.duration_s}")
+        check_positive("PaperRun.control_rate_hz", self.control_rate_hz, "Hz")
+        check_positive("PaperRun.duration_s", self.duration_s, "s")
         ratio = (1.0 / self.control_rate_hz) / self.step_s
         n = round(ratio)
         if n < 1 or abs(ratio - n) > 1e-6 * ratio:

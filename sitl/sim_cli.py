@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from tricopter_common.params import ParameterError
+from tricopter_common.params import ParameterError, check_positive
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,8 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                    duration_s=args.duration, spin_sign=args.spin_sign, model_errors=not args.no_model_errors)
     try:
         cfg.steps_per_period()
-        if not args.log_rate > 0:
-            raise ParameterError(f"--log-rate: must be > 0, got {args.log_rate}")
+        check_positive("--log-rate", args.log_rate, "Hz")
     except ParameterError as exc:
         print(f"tricopter-sim: error: {exc}", file=sys.stderr)
         return 2

@@ -6,13 +6,20 @@ errors applied, see :meth:`VehicleParams.with_errors`).
 
 Every dataclass validates itself on construction and raises :class:`ParameterError` naming the
 offending field, so a bad preset or file fails at load time, never mid-flight.
+
+The checks themselves (``check_number``, ``check_range``, ``check_positive``, ``check_int``, ...)
+are the project's only parameter checks: the dataclasses here and the autopilot's run-time
+parameters (``autopilot.params``) both use them, so a value is refused for the same reasons and
+with the same text wherever it is set.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
+from collections.abc import Collection
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -22,43 +29,167 @@ from numpy.typing import NDArray
 
 
 class ParameterError(ValueError):
-    """A parameter is missing, of the wrong shape, non-finite or out of range."""
+    """A parameter is unknown, missing, of the wrong type or shape, non-finite or out of range.
+
+    The one error of every parameter check: the plant and autopilot configuration dataclasses
+    here, and the autopilot's run-time parameters (``autopilot.params.ParamStore``). Its text
+    names the parameter, the refused value and what was expected (the range), so a bad preset,
+    file or PARAM_SET can be fixed from the message alone.
+    """
 
 
-def _arr(name: str, value: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+# --- the checks --------------------------------------------------------------------------------
+# Every parameter check of the project is one of these, so all of them refuse the same things
+# (bools as numbers, NaN, inf, values out of range) with the same texts:
+#   "<name>: <value> outside <range>"  and  "<name>: <value> is not <what>, range <range>".
+
+
+def fmt_value(x: float) -> str:
+    """x as short as it reads back exactly: %g (1e+09, 0.5) unless that rounds it (1000.0000001),
+    so a message never shows a refused value equal to its bound."""
+    s = f"{x:g}"
+    return s if float(s) == x or not math.isfinite(x) else repr(float(x))
+
+
+def fmt_range(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+              hi_open: bool = False, unit: str = "") -> str:
+    """The interval in the usual notation, "[0.1, 1000] 1/s^2", "(0, inf)"; "" if unbounded."""
+    if lo is None and hi is None:
+        return ""
+    a = "(-inf" if lo is None else ("(" if lo_open else "[") + fmt_value(lo)
+    b = "inf)" if hi is None else fmt_value(hi) + (")" if hi_open else "]")
+    return f"{a}, {b}" + (f" {unit}" if unit and unit != "-" else "")
+
+
+def _short(value: Any) -> str:
+    r = repr(value)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def _refuse(name: str, shown: str, what: str, rng: str) -> ParameterError:
+    return ParameterError(f"{name}: {shown} {what}" + (f", range {rng}" if rng else ""))
+
+
+def check_number(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
+                 lo_open: bool = False, hi_open: bool = False, integer: bool = False, unit: str = "") -> float:
+    """value as a float if it is a finite number in the range (and a whole one if ``integer``).
+
+    ``lo``/``hi`` None: unbounded on that side; ``lo_open``/``hi_open``: the bound itself is
+    refused. Only numbers are numbers here: a bool, a string or an array is refused, so that a
+    typo in a file (``m_b = "1.0"``, ``true``) is an error, not a silent conversion; text from a
+    command line goes through :func:`parse_number` first. ``integer`` accepts integral floats
+    (1.0), since MAVLink carries every parameter as a float.
+    """
+    rng = fmt_range(lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit)
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise _refuse(name, _short(value), "is not a number", rng)
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond the float range (a JSON or TOML 1000-digit literal)
+        raise ParameterError(f"{name}: {_short(value)} outside {rng or '(-inf, inf)'}") from None
+    if not math.isfinite(v):
+        raise _refuse(name, fmt_value(v), "is not finite", rng)
+    if (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and (v >= hi if hi_open else v > hi)):
+        raise ParameterError(f"{name}: {fmt_value(v)} outside {rng}")
+    if integer and v != math.floor(v):
+        raise _refuse(name, fmt_value(v), "is not an integer", rng)
+    return v
+
+
+def check_finite(name: str, value: Any, unit: str = "") -> float:
+    """Any finite number."""
+    return check_number(name, value, unit=unit)
+
+
+def check_range(name: str, value: Any, lo: float, hi: float, unit: str = "", integer: bool = False) -> float:
+    """A finite number in the closed interval [lo, hi]."""
+    return check_number(name, value, lo=lo, hi=hi, unit=unit, integer=integer)
+
+
+def check_positive(name: str, value: Any, unit: str = "") -> float:
+    """A finite number > 0."""
+    return check_number(name, value, lo=0.0, lo_open=True, unit=unit)
+
+
+def check_nonnegative(name: str, value: Any, unit: str = "") -> float:
+    """A finite number >= 0."""
+    return check_number(name, value, lo=0.0, unit=unit)
+
+
+def check_int(name: str, value: Any, *, lo: int | None = None, hi: int | None = None) -> int:
+    """An int (not a bool, not 1.0: seeds and counts are written as ints) in [lo, hi]."""
+    rng = fmt_range(lo, hi)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise _refuse(name, _short(value), "is not an int", rng)
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ParameterError(f"{name}: {value} outside {rng}")
+    return int(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """True or False, not 0/1: a switch written as a number is more likely a misplaced value."""
+    if not isinstance(value, bool):
+        raise ParameterError(f"{name}: {_short(value)} is not a bool (true or false)")
+    return value
+
+
+def check_choice(name: str, value: Any, choices: tuple[Any, ...]) -> Any:
+    """One of ``choices``."""
+    try:
+        ok = value in choices
+    except (TypeError, ValueError):  # an array compares elementwise: its truth value is ambiguous
+        ok = False
+    if not ok:
+        raise ParameterError(f"{name}: {_short(value)} is not one of {', '.join(map(repr, choices))}")
+    return value
+
+
+def check_array(name: str, value: Any, shape: tuple[int, ...], *, lo: float | None = None,
+                lo_open: bool = False) -> NDArray[np.float64]:
+    """A read-only float array of this shape, every element finite (and in [lo, inf) or (lo, inf))."""
     try:
         a = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name}: not numeric ({value!r})") from exc
+    except (TypeError, ValueError) as exc:  # non-numeric, or ragged nested lists
+        raise ParameterError(f"{name}: {_short(value)} is not an array of numbers of shape {shape}") from exc
     if a.shape != shape:
         raise ParameterError(f"{name}: expected shape {shape}, got {a.shape}")
+    rng = fmt_range(lo, lo_open=lo_open)
     if not np.all(np.isfinite(a)):
-        raise ParameterError(f"{name}: must be finite, got {a.tolist()}")
+        raise _refuse(name, _short(a.tolist()), "has non-finite elements", rng)
+    if lo is not None and np.any(a <= lo if lo_open else a < lo):
+        raise ParameterError(f"{name}: {_short(a.tolist())} has elements outside {rng}")
     a.setflags(write=False)
     return a
 
 
-def _num(name: str, value: Any, *, lo: float | None = None, lo_open: bool = True,
-         hi: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ParameterError(f"{name}: must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(f"{name}: must be finite, got {v}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ParameterError(f"{name}: must be {'>' if lo_open else '>='} {lo}, got {v}")
-    if hi is not None and v > hi:
-        raise ParameterError(f"{name}: must be <= {hi}, got {v}")
-    return v
-
-
-def _spd(name: str, value: Any) -> NDArray[np.float64]:
-    a = _arr(name, value, (3, 3))
+def check_spd(name: str, value: Any) -> NDArray[np.float64]:
+    """A symmetric positive definite 3x3 matrix (an inertia)."""
+    a = check_array(name, value, (3, 3))
     if not np.allclose(a, a.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
         raise ParameterError(f"{name}: inertia matrix must be symmetric, got {a.tolist()}")
     if np.min(np.linalg.eigvalsh(a)) <= 0.0:
         raise ParameterError(f"{name}: inertia matrix must be positive definite, got {a.tolist()}")
     return a
+
+
+def check_name(name: str, known: Collection[str], what: str = "parameter") -> str:
+    """``name`` if it is one of ``known``; else the error, with the closest names as a hint."""
+    if name in known:
+        return name
+    close = difflib.get_close_matches(str(name), list(known), n=2)
+    hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+    raise ParameterError(f"unknown {what} {_short(name)}{hint}")
+
+
+def parse_number(name: str, text: str, **limits: Any) -> float:
+    """A number from text (a command line's NAME=VALUE), checked by :func:`check_number` with ``limits``."""
+    try:
+        v = float(text)
+    except ValueError:
+        rng = fmt_range(limits.get("lo"), limits.get("hi"), lo_open=limits.get("lo_open", False),
+                        hi_open=limits.get("hi_open", False), unit=limits.get("unit", ""))
+        raise _refuse(name, _short(text), "is not a number", rng) from None
+    return check_number(name, v, **limits)
 
 
 class _Validated:
@@ -123,14 +254,13 @@ class VehicleParams(_Validated):
 
     def __post_init__(self) -> None:
         n = "VehicleParams"
-        _set(self, "b_p", _arr(f"{n}.b_p", self.b_p, (3, 3)))
+        _set(self, "b_p", check_array(f"{n}.b_p", self.b_p, (3, 3)))
         for k in ("b_F", "b_T", "d", "m_b", "m_p", "g"):
-            _set(self, k, _num(f"{n}.{k}", getattr(self, k), lo=0.0))
-        _set(self, "rho", _num(f"{n}.rho", self.rho, lo=0.0, lo_open=False))
-        _set(self, "J", _spd(f"{n}.J", self.J))
-        _set(self, "J_p", _spd(f"{n}.J_p", self.J_p))
-        if self.spin_sign not in (-1, 1):
-            raise ParameterError(f"{n}.spin_sign: must be -1 or +1, got {self.spin_sign!r}")
+            _set(self, k, check_positive(f"{n}.{k}", getattr(self, k)))
+        _set(self, "rho", check_nonnegative(f"{n}.rho", self.rho))  # 0: no air, no drag
+        _set(self, "J", check_spd(f"{n}.J", self.J))
+        _set(self, "J_p", check_spd(f"{n}.J_p", self.J_p))
+        check_choice(f"{n}.spin_sign", self.spin_sign, (-1, 1))
 
     @property
     def m_total(self) -> float:
@@ -164,7 +294,9 @@ class ModelErrors(_Validated):
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            _set(self, f.name, _num(f"ModelErrors.{f.name}", getattr(self, f.name), lo=-1.0, hi=10.0))
+            # > -1: an error of -100 % would make the model's mass or inertia zero
+            _set(self, f.name, check_number(f"ModelErrors.{f.name}", getattr(self, f.name), lo=-1.0, lo_open=True,
+                                            hi=10.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,10 +310,9 @@ class ActuatorLimits(_Validated):
     rotor_speed_max_rad_s: float = 170.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ParameterError(f"ActuatorLimits.enabled: must be a bool, got {self.enabled!r}")
+        check_bool("ActuatorLimits.enabled", self.enabled)
         for k in ("gimbal_torque_max_nm", "spin_torque_max_nm", "rotor_speed_max_rad_s"):
-            _set(self, k, _num(f"ActuatorLimits.{k}", getattr(self, k), lo=0.0))
+            _set(self, k, check_positive(f"ActuatorLimits.{k}", getattr(self, k)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,19 +336,18 @@ class GroundContact(_Validated):
     ground_z_m: float = 0.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ParameterError(f"GroundContact.enabled: must be a bool, got {self.enabled!r}")
+        check_bool("GroundContact.enabled", self.enabled)
         try:
             feet = np.array(self.feet_b, dtype=float)
         except (TypeError, ValueError) as exc:
             raise ParameterError(f"GroundContact.feet_b: expected (n, 3) numbers, got {self.feet_b!r}") from exc
         if feet.ndim != 2 or feet.shape[1] != 3 or not 1 <= feet.shape[0] <= 6:
             raise ParameterError(f"GroundContact.feet_b: expected (n, 3) with 1 <= n <= 6, got {feet.shape}")
-        _set(self, "feet_b", _arr("GroundContact.feet_b", feet, feet.shape))
+        _set(self, "feet_b", check_array("GroundContact.feet_b", feet, feet.shape))
         for k in ("stiffness_n_m", "damping_n_s_m", "v_eps_m_s"):
-            _set(self, k, _num(f"GroundContact.{k}", getattr(self, k), lo=0.0))
-        _set(self, "friction_mu", _num("GroundContact.friction_mu", self.friction_mu, lo=0.0, lo_open=False))
-        _set(self, "ground_z_m", _num("GroundContact.ground_z_m", self.ground_z_m))
+            _set(self, k, check_positive(f"GroundContact.{k}", getattr(self, k)))
+        _set(self, "friction_mu", check_nonnegative("GroundContact.friction_mu", self.friction_mu))
+        _set(self, "ground_z_m", check_finite("GroundContact.ground_z_m", self.ground_z_m))
 
     @property
     def rest_height_m(self) -> float:
@@ -239,13 +369,11 @@ class SensorNoise(_Validated):
     seed: int = 1
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ParameterError(f"SensorNoise.enabled: must be a bool, got {self.enabled!r}")
+        check_bool("SensorNoise.enabled", self.enabled)
         for f in fields(self):
             if f.name.endswith(("_m", "_s", "_rad")):
-                _set(self, f.name, _num(f"SensorNoise.{f.name}", getattr(self, f.name), lo=0.0, lo_open=False))
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ParameterError(f"SensorNoise.seed: must be an int, got {self.seed!r}")
+                _set(self, f.name, check_nonnegative(f"SensorNoise.{f.name}", getattr(self, f.name)))
+        check_int("SensorNoise.seed", self.seed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,26 +397,20 @@ class WindParams(_Validated):
 
     def __post_init__(self) -> None:
         n = "WindParams"
-        if self.kind not in ("fresh_breeze", "calm"):
-            raise ParameterError(f"{n}.kind: must be 'fresh_breeze' or 'calm', got {self.kind!r}")
-        _set(self, "mean_speed_m_s", _num(f"{n}.mean_speed_m_s", self.mean_speed_m_s, lo=0.0, lo_open=False))
-        _set(self, "toward_heading_rad", _num(f"{n}.toward_heading_rad", self.toward_heading_rad))
+        check_choice(f"{n}.kind", self.kind, ("fresh_breeze", "calm"))
+        _set(self, "mean_speed_m_s", check_nonnegative(f"{n}.mean_speed_m_s", self.mean_speed_m_s))
+        _set(self, "toward_heading_rad", check_finite(f"{n}.toward_heading_rad", self.toward_heading_rad))
         for k in ("gust_bound_m_s", "cda_m2"):
-            a = _arr(f"{n}.{k}", getattr(self, k), (3,))
-            if np.any(a < 0):
-                raise ParameterError(f"{n}.{k}: must be >= 0, got {a.tolist()}")
-            _set(self, k, a)
-        a = _arr(f"{n}.scale_length_m", self.scale_length_m, (3,))
-        if np.any(a <= 0):
-            raise ParameterError(f"{n}.scale_length_m: must be > 0, got {a.tolist()}")
-        _set(self, "scale_length_m", a)
-        _set(self, "r_cp_b_m", _arr(f"{n}.r_cp_b_m", self.r_cp_b_m, (3,)))
-        if not isinstance(self.n_freq, int) or isinstance(self.n_freq, bool) or not 1 <= self.n_freq <= 200:
-            raise ParameterError(f"{n}.n_freq: must be an int in [1, 200], got {self.n_freq!r}")
-        _set(self, "freq_min_rad_s", _num(f"{n}.freq_min_rad_s", self.freq_min_rad_s, lo=0.0))
-        _set(self, "freq_max_rad_s", _num(f"{n}.freq_max_rad_s", self.freq_max_rad_s, lo=self.freq_min_rad_s))
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ParameterError(f"{n}.seed: must be an int, got {self.seed!r}")
+            _set(self, k, check_array(f"{n}.{k}", getattr(self, k), (3,), lo=0.0))
+        _set(self, "scale_length_m", check_array(f"{n}.scale_length_m", self.scale_length_m, (3,), lo=0.0,
+                                                 lo_open=True))
+        _set(self, "r_cp_b_m", check_array(f"{n}.r_cp_b_m", self.r_cp_b_m, (3,)))
+        check_int(f"{n}.n_freq", self.n_freq, lo=1, hi=200)
+        _set(self, "freq_min_rad_s", check_positive(f"{n}.freq_min_rad_s", self.freq_min_rad_s))
+        # above freq_min_rad_s: the band's lower edge is the range's
+        _set(self, "freq_max_rad_s", check_number(f"{n}.freq_max_rad_s", self.freq_max_rad_s, lo=self.freq_min_rad_s,
+                                                  lo_open=True))
+        check_int(f"{n}.seed", self.seed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,9 +422,10 @@ class HomePosition(_Validated):
     alt_m: float = 488.0  # AMSL of the ground at the world origin
 
     def __post_init__(self) -> None:
-        _set(self, "lat_deg", _num("HomePosition.lat_deg", self.lat_deg, lo=-90.0, lo_open=False, hi=90.0))
-        _set(self, "lon_deg", _num("HomePosition.lon_deg", self.lon_deg, lo=-180.0, lo_open=False, hi=180.0))
-        _set(self, "alt_m", _num("HomePosition.alt_m", self.alt_m, lo=-500.0, hi=9000.0))
+        _set(self, "lat_deg", check_range("HomePosition.lat_deg", self.lat_deg, -90.0, 90.0, "deg"))
+        _set(self, "lon_deg", check_range("HomePosition.lon_deg", self.lon_deg, -180.0, 180.0, "deg"))
+        _set(self, "alt_m", check_number("HomePosition.alt_m", self.alt_m, lo=-500.0, lo_open=True, hi=9000.0,
+                                         unit="m"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,7 +448,7 @@ class PlantConfig(_Validated):
                      ("noise", SensorNoise), ("wind", WindParams), ("home", HomePosition)):
             if not isinstance(getattr(self, k), t):
                 raise ParameterError(f"PlantConfig.{k}: expected {t.__name__}, got {type(getattr(self, k)).__name__}")
-        _set(self, "step_s", _num("PlantConfig.step_s", self.step_s, lo=0.0, hi=0.01))
+        _set(self, "step_s", check_number("PlantConfig.step_s", self.step_s, lo=0.0, lo_open=True, hi=0.01, unit="s"))
 
 
 _NESTED: dict[tuple[str, str], type[_Validated]] = {
