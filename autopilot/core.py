@@ -16,9 +16,9 @@ from autopilot.config import ControllerGains
 from autopilot.controller import TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
 from autopilot.modes import FlightManager
-from autopilot.params import SPECS, ParamError, ParamStore
+from autopilot.params import SPECS, ParamStore
 from tricopter_common.messages import Command, LandedState, Result, Severity
-from tricopter_common.params import VehicleParams
+from tricopter_common.params import ParameterError, VehicleParams
 
 
 def gains_from(params: ParamStore) -> ControllerGains:
@@ -95,12 +95,13 @@ class Autopilot:
             try:
                 v = self.params.set(name, p[0])
                 return Result.ACCEPTED, name, v
-            except ParamError as exc:
+            except ParameterError as exc:
                 return Result.DENIED, str(exc), self.params.values.get(name, math.nan)
         if cmd == Command.PARAM_GET:
-            if name not in self.params.values:
-                return Result.DENIED, f"unknown parameter {name!r}", math.nan
-            return Result.ACCEPTED, name, self.params[name]
+            try:
+                return Result.ACCEPTED, name, self.params.get(name)
+            except ParameterError as exc:
+                return Result.DENIED, str(exc), math.nan
         if cmd == Command.PARAM_LIST:
             return Result.ACCEPTED, f"{len(SPECS)} parameters", float(len(SPECS))
         if self.y is None and cmd == Command.MISSION_SET:  # an upload needs no vehicle state

@@ -3,20 +3,40 @@
 One registry (name <= 16 characters, the MAVLink limit), range-checked sets that leave the old
 value in place and say why, and atomic persistence (write a temp file, fsync, rename), so a crash
 never leaves a half-written file.
+
+The checks are tricopter_common.params' (:func:`check_number`), the same as the vehicle's and
+the plant's configuration, and so is the error, :class:`ParameterError`; SPECS stays here, as it
+is the autopilot's own list.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from tricopter_common.params import (
+    ParameterError,
+    check_finite,
+    check_name,
+    check_number,
+    fmt_value,
+    parse_number,
+)
+
+# ParameterError is re-exported: the callers of ParamStore catch what it raises from one import.
+__all__ = ["BY_NAME", "SPECS", "ParamSpec", "ParamStore", "ParameterError"]
+
+MAVLINK_NAME_MAX = 16  # PARAM_VALUE.param_id is char[16]
 
 
 @dataclass(frozen=True)
 class ParamSpec:
+    """One MAVLink-visible parameter: its range [lo, hi] (closed), unit and meaning."""
+
     name: str
     default: float
     lo: float
@@ -24,6 +44,26 @@ class ParamSpec:
     unit: str
     doc: str
     integer: bool = False
+
+    def __post_init__(self) -> None:
+        # a bad entry in SPECS fails at import, not at the first PARAM_SET (and not only without -O)
+        if not 0 < len(self.name) <= MAVLINK_NAME_MAX:
+            raise ParameterError(f"{self.name!r}: a MAVLink parameter name has 1 to {MAVLINK_NAME_MAX} characters")
+        check_number(f"{self.name}.hi", self.hi, lo=check_finite(f"{self.name}.lo", self.lo))
+        self.check(self.default)
+
+    def check(self, value: Any) -> float:
+        """value as a float if it is valid for this parameter; else ParameterError saying why."""
+        return check_number(self.name, value, **self.limits)
+
+    def parse(self, text: str) -> float:
+        """:meth:`check` for a value given as text (``--param NAME=VALUE``)."""
+        return parse_number(self.name, text, **self.limits)
+
+    @property
+    def limits(self) -> dict[str, Any]:
+        """The keyword arguments of tricopter_common.params.check_number for this parameter."""
+        return {"lo": self.lo, "hi": self.hi, "integer": self.integer, "unit": self.unit}
 
 
 SPECS: tuple[ParamSpec, ...] = (
@@ -63,68 +103,103 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DL_ACT", 2, 0, 2, "-", "GCS link loss action: 0 hold, 1 land, 2 return", True),
 )
 BY_NAME = {s.name: s for s in SPECS}
-assert all(len(s.name) <= 16 for s in SPECS)
 
 
-class ParamError(ValueError):
-    pass
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    # json keeps the last of two equal keys silently; in a hand-edited file either may be the meant one
+    seen: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in seen:
+            raise ValueError(f"{k!r} appears twice")
+        seen[k] = v
+    return seen
 
 
 class ParamStore:
-    """Current values, range-checked, optionally persisted to a JSON file."""
+    """Current values, range-checked, optionally persisted to a JSON file.
+
+    Every way in checks through the same :meth:`ParamSpec.check`: :meth:`set` (PARAM_SET,
+    ``--param``) and the file read at start. A refused value changes nothing, in memory or on
+    disk; a file with anything wrong in it is refused whole, with every problem and its path in
+    the error, and left as it is, so that a mistyped edit is neither half-applied nor, at the next
+    save, overwritten.
+    """
 
     def __init__(self, path: str | Path | None = None) -> None:
         self.values: dict[str, float] = {s.name: float(s.default) for s in SPECS}
         self.path = Path(path) if path else None
         self.version = 0  # bumped on every accepted change
-        if self.path and self.path.exists():
-            self._load()
+        if self.path:
+            self.values.update(self._read(self.path))
 
-    def _load(self) -> None:
+    @staticmethod
+    def _read(path: Path) -> dict[str, float]:
+        """The valid values in the file ({} if there is no file yet); else ParameterError."""
         try:
-            data = json.loads(self.path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ParamError(f"parameter file {self.path}: unreadable ({exc})") from exc
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            return {}
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ParameterError(f"parameter file {path}: unreadable ({exc})") from exc
+        try:
+            data = json.loads(text, object_pairs_hook=_no_duplicates)
+        except (ValueError, RecursionError) as exc:  # JSONDecodeError, a duplicate, absurd nesting
+            raise ParameterError(f"parameter file {path}: not valid JSON ({exc})") from exc
+        if not isinstance(data, dict):
+            raise ParameterError(f"parameter file {path}: expected a JSON object of NAME: value, "
+                                 f"got {type(data).__name__}")
+        values, problems = {}, []
         for name, value in data.items():
-            if name in BY_NAME:
-                self.check(name, value)
-                self.values[name] = float(value)
+            try:
+                values[name] = BY_NAME[check_name(name, BY_NAME)].check(value)
+            except ParameterError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise ParameterError(f"parameter file {path}: {'; '.join(problems)} "
+                                 "(nothing loaded; the file is left as it is)")
+        return values
 
-    def check(self, name: str, value: float) -> float:
-        spec = BY_NAME.get(name)
-        if spec is None:
-            raise ParamError(f"unknown parameter {name!r}")
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ParamError(f"{name}: not a number ({value!r})") from None
-        if not math.isfinite(v):
-            raise ParamError(f"{name}: must be finite, got {v}")
-        if not spec.lo <= v <= spec.hi:
-            raise ParamError(f"{name}: {v:g} outside [{spec.lo:g}, {spec.hi:g}] {spec.unit}")
-        if spec.integer and v != round(v):
-            raise ParamError(f"{name}: must be an integer, got {v:g}")
-        return v
+    def spec(self, name: str) -> ParamSpec:
+        """The parameter's spec; ParameterError if there is none of that name."""
+        return BY_NAME[check_name(name, BY_NAME)]
 
-    def set(self, name: str, value: float) -> float:
-        """Set and persist; on error raises ParamError and leaves everything unchanged."""
+    def check(self, name: str, value: float | str) -> float:
+        """The value set would store, or ParameterError; text (``--param NAME=VALUE``) is parsed first."""
+        spec = self.spec(name)
+        return spec.parse(value) if isinstance(value, str) else spec.check(value)
+
+    def set(self, name: str, value: float | str) -> float:
+        """Set and persist; on error raises ParameterError and leaves everything unchanged."""
         v = self.check(name, value)
+        if self.path:  # saved first: a value the file cannot keep is refused, not lost at the next start
+            old = self.values[name]
+            try:
+                self._write({**self.values, name: v})
+            except OSError as exc:
+                raise ParameterError(f"{name}: not saved to {self.path} ({exc}); it stays {fmt_value(old)}") from exc
         self.values[name] = v
         self.version += 1
-        if self.path:
-            self.save()
         return v
+
+    def get(self, name: str) -> float:
+        """The current value; ParameterError for an unknown name."""
+        return self.values[self.spec(name).name]
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
 
     def save(self) -> None:
+        """Write the current values to the file (atomically)."""
+        assert self.path is not None
+        self._write(self.values)
+
+    def _write(self, values: dict[str, float]) -> None:
         assert self.path is not None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".params-", dir=self.path.parent)
         try:
             with os.fdopen(fd, "w") as fh:
-                json.dump(self.values, fh, indent=1, sort_keys=True)
+                json.dump(values, fh, indent=1, sort_keys=True, allow_nan=False)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, self.path)

@@ -25,7 +25,7 @@ import threading
 import time
 
 from autopilot.kernels import FLIGHT, HOLD
-from autopilot.params import ParamError, ParamStore
+from autopilot.params import ParameterError, ParamStore
 from tricopter_common.runtime import StopFlag, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
@@ -132,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         for item in args.param:
             name, sep, value = item.partition("=")
             if not sep:
-                raise ParamError(f"--param {item!r}: expected NAME=VALUE")
+                raise ParameterError(f"--param {item!r}: expected NAME=VALUE")
             params.set(name.strip(), value.strip())
-    except ParamError as exc:
+    except ParameterError as exc:
         log.error("%s", exc)
         return 2
     stop = StopFlag()
