@@ -1,15 +1,23 @@
-"""tricopter_common.params: Section V presets, Section V parameter errors and validation."""
+"""tricopter_common.params: Section V presets, Section V parameter errors and validation; the common
+checks, and the autopilot's parameter store (autopilot.params), which validates through them."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from autopilot.params import BY_NAME, SPECS, ParamSpec, ParamStore
 from tricopter_common.params import (
     ActuatorLimits,
     GroundContact,
@@ -18,6 +26,11 @@ from tricopter_common.params import (
     PlantConfig,
     VehicleParams,
     WindParams,
+    check_array,
+    check_int,
+    check_number,
+    fmt_range,
+    fmt_value,
     load_plant_config,
     paper_model_errors,
     paper_plant,
@@ -360,3 +373,310 @@ def test_missing_field_in_from_dict_raises_parameter_error():
                     "naming VehicleParams.b_F")
     else:
         pytest.fail("a missing required field was accepted")
+
+
+# --- the common checks ---------------------------------------------------------------------------
+
+NAME = "Thing.value"
+finite = st.floats(allow_nan=False, allow_infinity=False)
+non_finite = st.sampled_from([math.nan, math.inf, -math.inf])
+not_numbers = st.one_of(st.booleans(), st.text(max_size=8), st.none(), st.lists(finite, max_size=3),
+                        st.dictionaries(st.text(max_size=3), finite, max_size=2))
+
+
+def _same(a: float, b: float) -> bool:
+    """Equal including the sign of zero: "unchanged" means bit for bit."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@st.composite
+def ranges(draw):
+    lo, hi = sorted((draw(st.floats(-1e300, 1e300)), draw(st.floats(-1e300, 1e300))))
+    return lo, hi
+
+
+@settings(max_examples=300, deadline=None)
+@given(ranges(), st.data())
+def test_any_finite_value_in_range_is_accepted_unchanged(rng, data):
+    lo, hi = rng
+    v = data.draw(st.floats(min_value=lo, max_value=hi))
+    out = check_number(NAME, v, lo=lo, hi=hi)
+    assert type(out) is float and _same(out, v)
+    assert _same(check_number(NAME, v), v)  # unbounded: any finite number
+    if lo < v < hi:  # open ends refuse only the ends
+        assert _same(check_number(NAME, v, lo=lo, hi=hi, lo_open=True, hi_open=True), v)
+
+
+@settings(max_examples=300, deadline=None)
+@given(ranges(), st.data())
+def test_anything_out_of_range_or_non_finite_is_refused_naming_it(rng, data):
+    lo, hi = rng
+    # nextafter, not exclude_max: that lets -0.0 through for a bound of 0.0, which it equals
+    v = data.draw(st.one_of(st.floats(max_value=math.nextafter(lo, -math.inf)),
+                            st.floats(min_value=math.nextafter(hi, math.inf)), non_finite))
+    with pytest.raises(ParameterError) as e:
+        check_number(NAME, v, lo=lo, hi=hi, unit="m")
+    text = str(e.value)
+    assert text.startswith(f"{NAME}: {fmt_value(v)} ") and fmt_range(lo, hi, unit="m") in text, text
+    assert float(fmt_value(v)) == v or math.isnan(v)  # the value shown is the value refused
+    if math.isfinite(v):
+        assert "outside" in text
+    # the bounds themselves, when open
+    for end in (lo, hi):
+        with pytest.raises(ParameterError, match="outside"):
+            check_number(NAME, end, lo=lo, hi=hi, lo_open=end == lo, hi_open=end == hi)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.one_of(non_finite, not_numbers), st.one_of(st.none(), finite))
+def test_non_finite_and_non_numbers_are_refused_whatever_the_range(v, lo):
+    with pytest.raises(ParameterError, match=rf"(?s)^{NAME}: .* is not (finite|a number)"):
+        check_number(NAME, v, lo=lo)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(-2**53, 2**53), st.integers(-2**53, 2**53), st.data())
+def test_integers_in_range_are_accepted_and_fractions_refused(a, b, data):
+    lo, hi = sorted((a, b))
+    n = data.draw(st.integers(lo, hi))
+    assert check_number(NAME, n, lo=lo, hi=hi, integer=True) == n
+    assert check_number(NAME, float(n), lo=lo, hi=hi, integer=True) == n  # MAVLink's 1.0 is an integer
+    assert check_int(NAME, n, lo=lo, hi=hi) == n
+    if lo < hi and abs(n) < 2**40:
+        f = n + 0.5 if n < hi else n - 0.5
+        with pytest.raises(ParameterError, match="is not an integer"):
+            check_number(NAME, f, lo=lo, hi=hi, integer=True)
+        with pytest.raises(ParameterError, match="is not an int"):
+            check_int(NAME, f, lo=lo, hi=hi)
+    for out in (lo - 1, hi + 1):
+        with pytest.raises(ParameterError, match="outside"):
+            check_int(NAME, out, lo=lo, hi=hi)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(min_value=0.0, allow_infinity=False), min_size=3, max_size=3), st.integers(0, 2),
+       st.one_of(st.floats(max_value=-5e-324), non_finite))
+def test_arrays_are_checked_elementwise(elems, i, bad):
+    a = check_array(NAME, elems, (3,), lo=0.0)
+    assert a.tolist() == elems and not a.flags.writeable
+    elems[i] = bad
+    with pytest.raises(ParameterError, match=rf"^{NAME}: .*(outside \[0, inf\)|non-finite)"):
+        check_array(NAME, elems, (3,), lo=0.0)
+
+
+def test_a_huge_integer_is_out_of_range_not_an_overflow():
+    with pytest.raises(ParameterError, match="outside"):
+        check_number(NAME, 10**400, hi=1.0)
+
+
+# --- the autopilot's parameter store -------------------------------------------------------------
+
+
+def _valid(spec: ParamSpec, value) -> bool:
+    """The oracle: what the store must accept, written independently of the checks."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        v = float(value)
+    except OverflowError:
+        return False
+    return math.isfinite(v) and spec.lo <= v <= spec.hi and (not spec.integer or v == int(v))
+
+
+def _parses(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _file_state(path: Path) -> bytes | None:
+    return path.read_bytes() if path.exists() else None
+
+
+@st.composite
+def spec_and_value(draw):
+    spec = draw(st.sampled_from(SPECS))
+    value = draw(st.one_of(st.floats(spec.lo, spec.hi), st.floats(),
+                           st.integers(int(spec.lo) - 2, int(spec.hi) + 2), st.integers(-10**30, 10**30),
+                           not_numbers))
+    return spec, value
+
+
+@settings(max_examples=150, deadline=None)
+@given(spec_and_value(), st.booleans())
+def test_param_store_set_accepts_exactly_the_valid_values_and_a_refused_set_changes_nothing(sv, as_text):
+    spec, value = sv
+    if as_text and isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = repr(value)  # what --param NAME=VALUE gives: parsed, then checked the same way
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "params.json"
+        store = ParamStore(path)
+        store.set("POS_KV", 30.0)  # a file with something in it
+        before, version, on_disk = dict(store.values), store.version, _file_state(path)
+        expect = _parses(value) and _valid(spec, float(value)) if isinstance(value, str) else _valid(spec, value)
+        try:
+            out = store.set(spec.name, value)
+        except ParameterError as exc:
+            assert not expect, f"{value!r} refused: {exc}"
+            assert str(exc).startswith(f"{spec.name}: "), exc
+            assert store.values == before and store.version == version and _file_state(path) == on_disk
+        else:
+            assert expect, f"{value!r} accepted for {spec}"
+            assert _same(out, float(value)) and store[spec.name] == out and store.version == version + 1
+            assert {k: v for k, v in store.values.items() if k != spec.name} == \
+                {k: v for k, v in before.items() if k != spec.name}
+            assert ParamStore(path).values == store.values  # persisted
+        assert sorted(os.listdir(d)) == ["params.json"]  # no temporary file left behind
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.text(min_size=1, max_size=20).filter(lambda n: n not in BY_NAME), finite)
+def test_an_unknown_name_is_refused_and_changes_nothing(name, value):
+    store = ParamStore(None)
+    before = dict(store.values)
+    with pytest.raises(ParameterError, match="unknown parameter"):
+        store.set(name, value)
+    with pytest.raises(ParameterError, match="unknown parameter"):
+        store.get(name)
+    assert store.values == before and store.version == 0
+
+
+def test_refusal_texts_name_the_parameter_the_value_and_the_range():
+    store = ParamStore(None)
+    cases = [("POS_KX", 1e9, "POS_KX: 1e+09 outside [0.1, 1000] 1/s^2"),
+             ("POS_KX", 1000.0000001, "POS_KX: 1000.0000001 outside [0.1, 1000] 1/s^2"),
+             ("POS_KX", math.nan, "POS_KX: nan is not finite, range [0.1, 1000] 1/s^2"),
+             ("POS_KX", "abc", "POS_KX: 'abc' is not a number, range [0.1, 1000] 1/s^2"),
+             ("POS_KX", True, "POS_KX: True is not a number, range [0.1, 1000] 1/s^2"),
+             ("COM_OBL_ACT", 1.5, "COM_OBL_ACT: 1.5 is not an integer, range [0, 2]"),
+             ("COM_OBL_ACT", 3, "COM_OBL_ACT: 3 outside [0, 2]"),
+             ("POS_KXX", 1.0, "unknown parameter 'POS_KXX' (did you mean POS_KX")]
+    for name, value, text in cases:
+        with pytest.raises(ParameterError) as e:
+            store.set(name, value)
+        assert str(e.value).startswith(text), (str(e.value), text)
+    assert store.set("COM_OBL_ACT", 1.0) == 1.0 and store.set("POS_KX", " 90 ") == 90.0
+
+
+def test_a_bad_spec_fails_at_definition():
+    with pytest.raises(ParameterError, match="X: 5 outside"):
+        ParamSpec("X", 5.0, 0.0, 1.0, "-", "default out of its own range")
+    with pytest.raises(ParameterError, match="1 to 16 characters"):
+        ParamSpec("A_NAME_TOO_LONG_X", 0.0, 0.0, 1.0, "-", "17 characters")
+    with pytest.raises(ParameterError, match=r"X\.hi"):
+        ParamSpec("X", 0.0, 1.0, 0.0, "-", "empty range")
+
+
+def test_a_set_that_cannot_be_saved_is_refused_and_changes_nothing(tmp_path, monkeypatch):
+    path = tmp_path / "params.json"
+    store = ParamStore(path)
+    store.set("POS_KX", 90.0)
+    on_disk = path.read_bytes()
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(ParameterError, match=rf"POS_KX: not saved to {path} .*No space left.*stays 90"):
+        store.set("POS_KX", 80.0)
+    assert store["POS_KX"] == 90.0 and store.version == 1 and path.read_bytes() == on_disk
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params.json"]
+
+
+def test_a_missing_file_is_an_empty_one(tmp_path):
+    store = ParamStore(tmp_path / "new" / "params.json")  # the launcher's --params-dir need not exist yet
+    assert store.values == {s.name: float(s.default) for s in SPECS}
+    store.set("POS_KX", 90.0)
+    assert ParamStore(tmp_path / "new" / "params.json")["POS_KX"] == 90.0
+
+
+BAD_FILES = {
+    "not JSON": (b'{"POS_KX": 90,', "not valid JSON"),
+    "empty": (b"", "not valid JSON"),
+    "not UTF-8": (b'{"POS_KX": \xff}', "unreadable"),
+    "a list": (b"[90]", "expected a JSON object"),
+    "a duplicate": (b'{"POS_KX": 90, "POS_KX": 80}', "'POS_KX' appears twice"),
+    "an unknown name": (b'{"POS_KX": 90, "POS_KXX": 80}', "unknown parameter 'POS_KXX'"),
+    "out of range": (b'{"POS_KX": 1e9}', "POS_KX: 1e+09 outside [0.1, 1000]"),
+    "NaN": (b'{"POS_KX": NaN}', "POS_KX: nan is not finite"),
+    "a string": (b'{"POS_KX": "90"}', "POS_KX: '90' is not a number"),
+    "a bool": (b'{"COM_DL_ACT": true}', "COM_DL_ACT: True is not a number"),
+    "a fraction": (b'{"COM_DL_ACT": 0.5}', "COM_DL_ACT: 0.5 is not an integer"),
+    "deep nesting": (b"[" * 100_000 + b"]" * 100_000, "not valid JSON"),
+}
+
+
+@pytest.mark.parametrize("content, why", list(BAD_FILES.values()), ids=list(BAD_FILES))
+def test_a_bad_parameter_file_is_refused_whole_with_its_path_and_left_as_it_is(tmp_path, content, why):
+    path = tmp_path / "params.json"
+    path.write_bytes(content)
+    with pytest.raises(ParameterError) as e:
+        ParamStore(path)
+    assert str(e.value).startswith(f"parameter file {path}: ") and why in str(e.value), str(e.value)
+    assert path.read_bytes() == content
+
+
+def test_a_directory_as_parameter_file_is_unreadable(tmp_path):
+    with pytest.raises(ParameterError, match=rf"parameter file {tmp_path}: unreadable"):
+        ParamStore(tmp_path)
+
+
+def test_every_problem_in_a_file_is_reported_at_once(tmp_path):
+    path = tmp_path / "params.json"
+    path.write_text('{"POS_KX": 1e9, "NAV_ACC_RADD": 1, "POS_KV": 30, "COM_OBL_ACT": 0.5}')
+    with pytest.raises(ParameterError) as e:
+        ParamStore(path)
+    text = str(e.value)
+    assert "POS_KX: 1e+09 outside" in text and "unknown parameter 'NAV_ACC_RADD' (did you mean NAV_ACC_RAD?)" in text
+    assert "COM_OBL_ACT: 0.5 is not an integer" in text and "POS_KV" not in text  # the good one is not a problem
+
+
+file_values = st.one_of(st.floats(), st.floats(0.1, 1000.0), st.integers(-3, 3), st.integers(-10**30, 10**30),
+                        not_numbers)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.dictionaries(st.sampled_from([*BY_NAME, "POS_KXX", "pos_kx", ""]), file_values, max_size=6))
+def test_a_parameter_file_loads_exactly_when_every_entry_is_valid_and_is_never_changed(entries):
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "params.json"
+        path.write_text(json.dumps(entries))
+        content = path.read_bytes()
+        bad = [n for n, v in entries.items() if n not in BY_NAME or not _valid(BY_NAME[n], v)]
+        try:
+            store = ParamStore(path)
+        except ParameterError as exc:
+            assert bad, f"{entries} refused: {exc}"
+            assert str(exc).startswith(f"parameter file {path}: ")
+            assert all(repr(n) in str(exc) or f"{n}: " in str(exc) for n in bad), (bad, str(exc))
+        else:
+            assert not bad, f"{entries} loaded"
+            for s in SPECS:
+                assert _same(store[s.name], float(entries.get(s.name, s.default)))
+            assert store.version == 0
+        assert path.read_bytes() == content
+
+
+def test_the_autopilot_refuses_a_bad_parameter_file_at_start_without_a_traceback(tmp_path):
+    """It reports the file and the problem and exits 2 before it opens its Zenoh session, as the
+    bridge does for a bad key file; the file stays as the operator wrote it."""
+    path = tmp_path / "params-0.json"
+    content = '{"POS_KX": 90, "POS_KV": 1e9}\n'
+    path.write_text(content)
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    for extra in ([], ["--param", "POS_KX=abc"]):
+        args = ["--params", str(path)] if not extra else extra
+        r = subprocess.run([sys.executable, "-m", "autopilot.process", "--vehicle-id", "93", *args],
+                           capture_output=True, text=True, timeout=120, cwd=str(root), env=env,
+                           stdin=subprocess.DEVNULL)
+        out = r.stdout + r.stderr
+        assert r.returncode == 2, (r.returncode, out[-2000:])
+        assert "Traceback" not in out, out[-2000:]
+        if extra:
+            assert "POS_KX: 'abc' is not a number" in out, out[-2000:]
+        else:
+            assert f"parameter file {path}: POS_KV: 1e+09 outside [0.1, 200]" in out, out[-2000:]
+    assert path.read_text() == content
