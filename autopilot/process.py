@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from autopilot.kernels import FLIGHT, HOLD
-from autopilot.params import ParamError, ParamStore
+from autopilot.params import ParameterError, ParamStore
 from tricopter_common.runtime import StopFlag, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
@@ -135,7 +135,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def load_params(args: argparse.Namespace, ids: list[int]) -> list[ParamStore]:
     """Each vehicle's parameters: its file (--params for one vehicle, --params-dir/params-<id>.json
-    for a fleet), then the --param settings, checked like a PARAM_SET. Raises ParamError."""
+    for a fleet), then the --param settings, checked like a PARAM_SET. Raises ParameterError."""
     stores = []
     for v in ids:
         path = args.params if args.params else (
@@ -144,7 +144,7 @@ def load_params(args: argparse.Namespace, ids: list[int]) -> list[ParamStore]:
         for item in args.param:
             name, sep, value = item.partition("=")
             if not sep:
-                raise ParamError(f"--param {item!r}: expected NAME=VALUE")
+                raise ParameterError(f"--param {item!r}: expected NAME=VALUE")
             params.set(name.strip(), value.strip())
         stores.append(params)
     return stores
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     log = setup_logging(f"autopilot[{first}]" if n == 1 else f"autopilot[{first}-{ids[-1]}]", args.log_level)
     try:
         stores = load_params(args, ids)
-    except ParamError as exc:
+    except ParameterError as exc:
         log.error("%s", exc)
         return 2
     stop = StopFlag()
