@@ -21,6 +21,7 @@ from tricopter_common.layout import STATE
 from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, MissionState, Result
 from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle
 
+pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py: the flying tests need them loaded
 WP = MissionAction.WAYPOINT
 
 
