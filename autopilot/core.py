@@ -78,12 +78,14 @@ class Autopilot:
         self._failsafes({Failsafe.STATE_LOSS: age_wall_s})
 
     def _failsafes(self, ages: dict[Failsafe, float | None]) -> None:
+        if self.failsafes.quiet(ages):  # the usual case, every period: nothing can change
+            return
         fm = self.fm
         s = Situation(fm.armed, fm.landed not in (LandedState.ON_GROUND, LandedState.UNDEFINED), fm.mode, ages)
         fired, cleared = self.failsafes.update(s)
         for d in fired:
             fm.apply_failsafe(d)
-        for f in Failsafe:
+        for f in Failsafe if cleared else ():
             if cleared & f:
                 fm.event(f"failsafe cleared: {f.name.lower().replace('_', ' ')} over", Severity.NOTICE)
 

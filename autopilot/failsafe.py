@@ -75,6 +75,9 @@ RULES: tuple[Rule, ...] = (
 )
 
 
+_TIMEOUT = {r.failsafe: r.timeout_param for r in RULES}
+
+
 @dataclass(frozen=True)
 class Decision:
     """A failsafe that has just fired."""
@@ -91,6 +94,18 @@ class FailsafeMonitor:
     def __init__(self, params: ParamStore) -> None:
         self.params = params
         self.active = Failsafe(0)
+
+    def quiet(self, ages: Mapping[Failsafe, float | None]) -> bool:
+        """True when nothing is active and every age in ``ages`` is within its timeout: then
+        :meth:`update` would neither fire nor clear anything. The 1 kHz path asks this first (the
+        full evaluation, with its enum flags and its Situation, costs ~15 us per vehicle)."""
+        if self.active:
+            return False
+        p = self.params
+        for f, age in ages.items():
+            if age is not None and age > p[_TIMEOUT[f]]:
+                return False
+        return True
 
     def update(self, s: Situation, wall_clock: bool | None = None) -> tuple[list[Decision], Failsafe]:
         """The rules whose input is in ``s.ages`` (only the wall-clock or the simulated-time ones if

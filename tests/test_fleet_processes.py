@@ -67,23 +67,24 @@ def test_a_fleet_is_one_process_each_and_every_vehicle_keeps_its_ids_and_paramet
         hb = c.recv("HEARTBEAT", 10)
         assert hb is not None and hb.get_srcSystem() == v + 1
         assert all(m.get_srcSystem() == v + 1 for m in c.backlog if m.get_type() != "BAD_DATA")
-    # a parameter set on vehicle 105 is its own: persisted in its file only, the others keep theirs
+    # a parameter set on vehicle 105 is its own: persisted in its file only, the others keep theirs (a
+    # failsafe timeout, which changes nothing for the flights of the next test)
     c = clients[105]
-    c.send(c.mav.param_set_encode(106, 1, b"POS_KX", 33.0, A.MAV_PARAM_TYPE_REAL32))
-    m = c.recv("PARAM_VALUE", 10, cond=lambda m: m.param_id == "POS_KX")
-    assert m is not None and m.param_value == pytest.approx(33.0)
-    c.send(c.mav.param_set_encode(106, 1, b"POS_KX", 1e9, A.MAV_PARAM_TYPE_REAL32))  # refused: out of range
-    m = c.recv("PARAM_VALUE", 10, cond=lambda m: m.param_id == "POS_KX")
-    assert m is not None and m.param_value == pytest.approx(33.0)
+    c.send(c.mav.param_set_encode(106, 1, b"COM_OF_LOSS_T", 3.0, A.MAV_PARAM_TYPE_REAL32))
+    m = c.recv("PARAM_VALUE", 10, cond=lambda m: m.param_id == "COM_OF_LOSS_T")
+    assert m is not None and m.param_value == pytest.approx(3.0)
+    c.send(c.mav.param_set_encode(106, 1, b"COM_OF_LOSS_T", 1e9, A.MAV_PARAM_TYPE_REAL32))  # refused: out of range
+    m = c.recv("PARAM_VALUE", 10, cond=lambda m: m.param_id == "COM_OF_LOSS_T")
+    assert m is not None and m.param_value == pytest.approx(3.0)
     saved = json.loads((d / "params" / "params-105.json").read_text())
-    assert saved["POS_KX"] == pytest.approx(33.0)
+    assert saved["COM_OF_LOSS_T"] == pytest.approx(3.0)
     for v in (104, 106):
         o = clients[v]
-        o.send(o.mav.param_request_read_encode(v + 1, 1, b"POS_KX", -1))
-        m = o.recv("PARAM_VALUE", 10, cond=lambda m: m.param_id == "POS_KX")
-        assert m is not None and m.param_value != pytest.approx(33.0)
+        o.send(o.mav.param_request_read_encode(v + 1, 1, b"COM_OF_LOSS_T", -1))
+        m = o.recv("PARAM_VALUE", 10, cond=lambda m: m.param_id == "COM_OF_LOSS_T")
+        assert m is not None and m.param_value == pytest.approx(1.0)  # the default
         f = d / "params" / f"params-{v}.json"
-        assert not f.exists() or "POS_KX" not in json.loads(f.read_text())
+        assert not f.exists() or "COM_OF_LOSS_T" not in json.loads(f.read_text())
 
 
 def test_three_vehicles_fly_three_different_missions_at_once(fleet):
@@ -98,6 +99,9 @@ def test_three_vehicles_fly_three_different_missions_at_once(fleet):
         ack = c.upload(s, items)
         assert ack is not None and ack.type == A.MAV_MISSION_ACCEPTED, (v, ack)
     for v, c in clients.items():
+        # unread meanwhile (a mission start waits IN_PROGRESS while a first start compiles its flight
+        # kernels): a full socket buffer would drop the answer
+        c.drain()
         assert c.command(v + 1, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
         assert c.command(v + 1, A.MAV_CMD_MISSION_START, 0, 3).result == A.MAV_RESULT_ACCEPTED
     reached = {v: [] for v in clients}
