@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common import so3
+from tricopter_common.layout import REF, STATE
 from tricopter_common.messages import FlightMode, LandedState, MissionAction, MissionState, Result, Severity
 
 if TYPE_CHECKING:  # the runner drives the flight manager's primitives
@@ -223,7 +224,7 @@ class MissionRunner:
             fm._event(f"mission: takeoff to {h:.2f} m")
         if self._phase == "climb":
             ref = fm.ref.sample(t)
-            if fm.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.15:
+            if fm.ref.settled(t) and np.linalg.norm(y[STATE.X] - ref[REF.X]) < 0.15:
                 fm.landed = LandedState.IN_AIR
                 self._phase = "enter"
             else:
@@ -238,7 +239,8 @@ class MissionRunner:
         item = self.items[self.current] if self.current < len(self.items) else None
         if self._phase == "go" and item is not None:
             acc = item.accept_m if (math.isfinite(item.accept_m) and item.accept_m > 0) else p["NAV_ACC_RAD"]
-            if np.linalg.norm(y[0:3] - self._target) <= acc and np.linalg.norm(ref[0:3] - self._target) <= acc:
+            if (np.linalg.norm(y[STATE.X] - self._target) <= acc
+                    and np.linalg.norm(ref[REF.X] - self._target) <= acc):
                 if fm.landed == LandedState.TAKEOFF:
                     fm.landed = LandedState.IN_AIR
                 if item.action == MissionAction.LAND:
@@ -281,9 +283,9 @@ class MissionRunner:
         x, R = fm._ref_pose()
         tgt = np.array([item.x_w[i] if math.isfinite(item.x_w[i]) else x[i] for i in range(3)])
         if a == MissionAction.TAKEOFF:
-            tgt[0:2] = x[0:2]
+            tgt[0:2] = x[0:2]  # straight up
         elif a == MissionAction.LAND:
-            tgt[2] = x[2]
+            tgt[2] = x[2]  # to the landing point at the current height
         why = fm._envelope(tgt)
         if why:
             fm._event(f"mission item {self.current}: {why}: hold", Severity.WARNING)

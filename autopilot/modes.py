@@ -24,6 +24,7 @@ from autopilot.mission import MissionRunner
 from autopilot.params import ParamStore
 from autopilot.reference import ReferenceLimits, SmoothReference, stop_distance
 from tricopter_common import so3
+from tricopter_common.layout import REF, STATE
 from tricopter_common.messages import Command, FlightMode, LandedState, Result, SetpointMask, Severity
 
 log = logging.getLogger("autopilot.modes")
@@ -104,18 +105,18 @@ class FlightManager:
 
     def _pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         y = self._y
-        return y[0:3].copy(), so3.quat_to_rot(y[3:7])
+        return y[STATE.X].copy(), so3.quat_to_rot(y[STATE.Q])
 
     def _ref_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         r = self.ref.sample(self._t)
-        return r[0:3].copy(), so3.quat_to_rot(r[9:13])
+        return r[REF.X].copy(), so3.quat_to_rot(r[REF.Q])
 
     def _stop_point(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Where a hold should stop: ahead of the reference by the planner's own stopping distance,
         so a vehicle switched to hold while moving brakes to a stop instead of overshooting the
         point of the switch and coming back (0.32 m at 1.5 m/s before)."""
         r = self.ref.sample(self._t)
-        x, v, R = r[0:3].copy(), r[3:6], so3.quat_to_rot(r[9:13])
+        x, v, R = r[REF.X].copy(), r[REF.V], so3.quat_to_rot(r[REF.Q])
         speed = float(np.linalg.norm(v))
         if speed > 1e-3:
             x += v / speed * stop_distance(speed, self.limits())
@@ -134,8 +135,8 @@ class FlightManager:
     def on_ground(self) -> bool:
         y = self._y
         ground = self.home[2] + self.rest_height
-        return (y[2] - ground < 0.05 and float(np.linalg.norm(y[7:10])) < 0.2
-                and float(np.linalg.norm(y[10:13])) < 0.5)
+        return (y[STATE.X][2] - ground < 0.05 and float(np.linalg.norm(y[STATE.V])) < 0.2
+                and float(np.linalg.norm(y[STATE.W])) < 0.5)
 
     # --- commands -----------------------------------------------------------------------------
     def command(self, cmd: int, params: tuple[float, ...], t: float, y: NDArray[np.float64]) -> tuple[Result, str]:
@@ -181,7 +182,7 @@ class FlightManager:
                 return Result.DENIED, "arming refused: state not finite"
             if not self.on_ground():
                 return Result.DENIED, "arming refused: not on the ground"
-            tilt = tilt_deg(so3.quat_to_rot(self._y[3:7]))
+            tilt = tilt_deg(so3.quat_to_rot(self._y[STATE.Q]))
             if tilt > self.p["ARM_TILT_MAX"]:
                 return Result.DENIED, f"arming refused: tilted {tilt:.0f} deg > ARM_TILT_MAX"
         self.armed = True
@@ -402,14 +403,14 @@ class FlightManager:
             return Output("fly", ref=ref)
         ref = self.ref.sample(t)
         if m == FlightMode.TAKEOFF:
-            if self.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.15:
+            if self.ref.settled(t) and np.linalg.norm(y[STATE.X] - ref[REF.X]) < 0.15:
                 self.landed = LandedState.IN_AIR
                 self.mode = FlightMode.HOLD
                 self._event("takeoff complete: hold")
-            elif y[2] - self.home[2] - self.rest_height > 0.1:
+            elif y[STATE.X][2] - self.home[2] - self.rest_height > 0.1:
                 self.landed = LandedState.TAKEOFF
         elif m == FlightMode.RETURN:
-            if self.ref.settled(t) and np.linalg.norm(y[0:3] - ref[0:3]) < 0.3:
+            if self.ref.settled(t) and np.linalg.norm(y[STATE.X] - ref[REF.X]) < 0.3:
                 self._land()
                 ref = self.ref.sample(t)
         elif m == FlightMode.LAND:
