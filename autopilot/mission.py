@@ -16,25 +16,80 @@ Semantics (PX4's where it has them, docs/mavlink.md "Missions"):
 - Started on the ground (armed), the vehicle first takes off to the first item's height (or
   TKO_HEIGHT), as PX4 does. After the last item it holds there, in MISSION mode, COMPLETE.
 - Leaving MISSION mode pauses the mission; coming back resumes the current item.
+
+The runner flies the vehicle through :class:`Vehicle`, the flight manager's public interface; it
+does not import autopilot/modes.py (which owns it), so the dependency goes one way.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from tricopter_common import so3
 from tricopter_common.layout import REF, STATE
 from tricopter_common.messages import FlightMode, LandedState, MissionAction, MissionState, Result, Severity
 
-if TYPE_CHECKING:  # the runner drives the flight manager's primitives
-    from autopilot.modes import FlightManager
+if TYPE_CHECKING:
+    from autopilot.params import ParamStore
 
 MAX_ITEMS = 1000
+MIN_TAKEOFF_M = 0.3  # an implicit takeoff to a lower item height goes to TKO_HEIGHT (its range's floor)
+TAKEOFF_DONE_M = 0.15  # the implicit takeoff is over within this of its settled reference (as TAKEOFF mode)
+
+
+class Vehicle(Protocol):
+    """What the runner needs of the flight manager (:class:`autopilot.modes.FlightManager`).
+
+    Everything is at the time and state of the command or update being handled."""
+
+    @property
+    def p(self) -> ParamStore: ...
+    @property
+    def mode(self) -> FlightMode: ...
+    @property
+    def armed(self) -> bool: ...
+    @property
+    def landed(self) -> LandedState: ...
+    @property
+    def rest_z(self) -> float:
+        """The base CM's world height when landed at home [m]."""
+
+    def event(self, msg: str, severity: Severity = Severity.INFO) -> None:
+        """Report something that happened (the status text)."""
+
+    def has_reference(self) -> bool:
+        """Is there a flight reference (none before a takeoff and after a disarm)?"""
+
+    def reference(self) -> NDArray[np.float64]:
+        """The reference r now (tricopter_common.layout.REF)."""
+
+    def reached(self, tol_m: float) -> bool:
+        """Has the reference settled, with the vehicle within tol_m of it?"""
+
+    def take_off_to(self, z_w: float, v_max: float | None = None) -> NDArray[np.float64]:
+        """Climb (from the vehicle's pose) to world height z_w, level; landed state TAKEOFF. The target."""
+
+    def mark_in_air(self) -> None:
+        """A takeoff is over: landed state IN_AIR."""
+
+    def go_to(self, x_w: NDArray[np.float64], yaw_rad: float, v_max: float | None) -> str:
+        """Fly to x_w, level, heading yaw_rad (NaN: keep); '' or why not (outside the envelope: no move)."""
+
+    def start_landing(self) -> None:
+        """Level, then descend and land here (:meth:`landing_step` each period)."""
+
+    def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Advance a landing (touchdown disarms); the reference this period."""
+
+    def hold(self) -> tuple[Result, str]:
+        """Switch to HOLD, as SET_MODE HOLD does."""
+
+    def return_home(self) -> tuple[Result, str]:
+        """Switch to RETURN, as the RETURN command does."""
 
 
 @dataclass(frozen=True)
@@ -125,20 +180,22 @@ class MissionRunner:
         return self.store.items
 
     # --- commands ----------------------------------------------------------------------------
-    def commit(self, fm: FlightManager, mission_id: int, count: int) -> tuple[Result, str]:
+    def commit(self, fm: Vehicle, mission_id: int, count: int) -> tuple[Result, str]:
+        """MISSION_SET: replace the mission by the staged items (count 0 clears)."""
         r, why = self.store.commit(mission_id, count)
         if r != Result.ACCEPTED:
             return r, why
         self.current, self.reached, self.speed, self.last = 0, -1, None, len(self.items) - 1
         self.state = MissionState.NOT_STARTED if self.items else MissionState.NO_MISSION
         if fm.mode == FlightMode.MISSION:  # the mission changed under the vehicle: stop and hold
-            fm.set_mode(FlightMode.HOLD)
-            fm._event("mission changed: hold")
+            fm.hold()
+            fm.event("mission changed: hold")
         else:
-            fm._event(f"mission of {count} items" if count else "mission cleared")
+            fm.event(f"mission of {count} items" if count else "mission cleared")
         return Result.ACCEPTED, ""
 
-    def set_current(self, fm: FlightManager, seq: int) -> tuple[Result, str]:
+    def set_current(self, fm: Vehicle, seq: int) -> tuple[Result, str]:
+        """MISSION_CURRENT: the item to fly next."""
         if not self.items:
             return Result.DENIED, "no mission"
         if not 0 <= seq < len(self.items):
@@ -151,25 +208,33 @@ class MissionRunner:
             self._phase = "enter"
         elif self.state == MissionState.COMPLETE:
             self.state = MissionState.PAUSED
-        fm._event(f"mission: next item {seq}")
+        fm.event(f"mission: next item {seq}")
         return Result.ACCEPTED, ""
 
-    def start(self, fm: FlightManager, first: float = math.nan, last: float = math.nan) -> tuple[Result, str]:
-        """Enter MISSION mode (fm.set_mode(MISSION) and MISSION_START come here). ``last``: the
-        mission is complete after that item (MISSION_START's p2; NaN: the whole mission)."""
-        if not self.items:
-            return Result.DENIED, "mission refused: no mission uploaded"
-        if not fm.armed:
-            return Result.TEMPORARILY_REJECTED, "mission refused: not armed"
+    def _first(self, first: float) -> int:
+        """The item a start begins with: ``first``, else the current one (0 after a completed mission)."""
         if math.isfinite(first):
-            if not 0 <= int(first) < len(self.items):
-                return Result.DENIED, f"mission refused: item {int(first)} outside 0..{len(self.items) - 1}"
-            self.current = int(first)
-        elif self.state == MissionState.COMPLETE:
-            self.current = 0
-        if math.isfinite(last) and not self.current <= int(last) < len(self.items):
-            return Result.DENIED, (f"mission refused: last item {int(last)} outside "
-                                   f"{self.current}..{len(self.items) - 1}")
+            return int(first)
+        return 0 if self.state == MissionState.COMPLETE else self.current
+
+    def check_start(self, first: float, last: float) -> str:
+        """'' if a start from item ``first`` to item ``last`` (NaN: see :meth:`start`) can be flown,
+        else why not (the flight manager checks this before entering MISSION mode)."""
+        n = len(self.items)
+        if math.isfinite(first) and not 0 <= int(first) < n:
+            return f"item {int(first)} outside 0..{n - 1}"
+        current = self._first(first)
+        if math.isfinite(last) and not current <= int(last) < n:
+            # As the runner always did: the first item is selected even though the start is refused.
+            self.current = current
+            return f"last item {int(last)} outside {current}..{n - 1}"
+        return ""
+
+    def start(self, fm: Vehicle, first: float = math.nan, last: float = math.nan) -> None:
+        """Fly from item ``first`` (NaN: the current one) to ``last`` (MISSION_START's p2; NaN: the
+        end), taking off first from the ground. Checked by :meth:`check_start`; the flight manager
+        calls it on entering MISSION mode, with ``fm.mode`` still the old mode."""
+        self.current = self._first(first)
         self.last = int(last) if math.isfinite(last) else len(self.items) - 1
         self.state = MissionState.ACTIVE
         if fm.mode == FlightMode.IDLE:  # on the ground: take off first (unless the item is a takeoff)
@@ -177,9 +242,7 @@ class MissionRunner:
             self._phase = "enter" if item.action == MissionAction.TAKEOFF else "takeoff"
         else:
             self._phase = "enter"
-        fm.mode = FlightMode.MISSION
-        fm._event(f"mission: item {self.current} of {len(self.items)}")
-        return Result.ACCEPTED, ""
+        fm.event(f"mission: item {self.current} of {len(self.items)}")
 
     def pause(self) -> None:
         if self.state == MissionState.ACTIVE:
@@ -192,64 +255,53 @@ class MissionRunner:
         self._hold_until = t + (hold_s if math.isfinite(hold_s) else 0.0)
         self._phase = "hold"
 
-    def _advance(self, fm: FlightManager) -> None:
+    def _advance(self, fm: Vehicle) -> None:
         if self.current + 1 >= len(self.items) or self.current >= self.last:
             self.state = MissionState.COMPLETE
             self._phase = "done"
-            fm._event("mission complete: hold")
+            fm.event("mission complete: hold")
         else:
             self.current += 1
             self._phase = "enter"
 
-    def _takeoff_to(self, fm: FlightManager, z_w: float) -> None:
-        x, R = fm._pose()
-        fm._start_ref_from_vehicle(self.speed)
-        from autopilot.modes import level_with_yaw
-
-        self._target = np.array([x[0], x[1], z_w])
-        fm.ref.set_target(fm._t, self._target, level_with_yaw(R))
-        fm.landed = LandedState.TAKEOFF
-
-    def update(self, fm: FlightManager, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The reference this period; advances through the items."""
-        from autopilot.modes import level_with_yaw
-
+    def update(self, fm: Vehicle, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The reference this period (at time t, plant state y); advances through the items."""
         p = fm.p
         if self._phase == "takeoff":  # implicit takeoff from the ground
             item = self.items[self.current]
-            h = item.x_w[2] - fm.home[2] - fm.rest_height if math.isfinite(item.x_w[2]) else math.nan
-            h = h if math.isfinite(h) and h >= 0.3 else p["TKO_HEIGHT"]
-            self._takeoff_to(fm, fm.home[2] + fm.rest_height + h)
+            h = item.x_w[2] - fm.rest_z if math.isfinite(item.x_w[2]) else math.nan
+            h = h if math.isfinite(h) and h >= MIN_TAKEOFF_M else p["TKO_HEIGHT"]
+            self._target = fm.take_off_to(fm.rest_z + h, self.speed)
             self._phase = "climb"
-            fm._event(f"mission: takeoff to {h:.2f} m")
+            fm.event(f"mission: takeoff to {h:.2f} m")
         if self._phase == "climb":
-            ref = fm.ref.sample(t)
-            if fm.ref.settled(t) and np.linalg.norm(y[STATE.X] - ref[REF.X]) < 0.15:
-                fm.landed = LandedState.IN_AIR
+            ref = fm.reference()
+            if fm.reached(TAKEOFF_DONE_M):
+                fm.mark_in_air()
                 self._phase = "enter"
             else:
                 return ref
         if self.state != MissionState.ACTIVE:
-            return fm.ref.sample(t)
+            return fm.reference()
         for _ in range(len(self.items) + 1):  # items that finish at once (SPEED) do not take a period each
             if self._phase != "enter":
                 break
-            self._enter(fm, t, level_with_yaw)
-        ref = fm.ref.sample(t)
+            self._enter(fm, t)
+        ref = fm.reference()
         item = self.items[self.current] if self.current < len(self.items) else None
         if self._phase == "go" and item is not None:
             acc = item.accept_m if (math.isfinite(item.accept_m) and item.accept_m > 0) else p["NAV_ACC_RAD"]
             if (np.linalg.norm(y[STATE.X] - self._target) <= acc
                     and np.linalg.norm(ref[REF.X] - self._target) <= acc):
                 if fm.landed == LandedState.TAKEOFF:
-                    fm.landed = LandedState.IN_AIR
+                    fm.mark_in_air()
                 if item.action == MissionAction.LAND:
-                    fm._start_landing()
+                    fm.start_landing()
                     self._phase = "land"
                 else:
                     self._reach(t, item.hold_s)
         if self._phase == "land":
-            ref = fm._update_land(t, y, ref)
+            ref = fm.landing_step(ref)
             if not fm.armed:  # touched down and disarmed
                 self.reached, self.reached_n = self.current, self.reached_n + 1
                 self.state = MissionState.COMPLETE
@@ -258,14 +310,14 @@ class MissionRunner:
             self._advance(fm)
         return ref
 
-    def _enter(self, fm: FlightManager, t: float, level_with_yaw) -> None:
+    def _enter(self, fm: Vehicle, t: float) -> None:
         item = self.items[self.current]
         a = item.action
         if a == MissionAction.SPEED:
             if math.isfinite(item.speed_m_s):  # NaN: no change; <= 0: back to the default
                 self.speed = item.speed_m_s if item.speed_m_s > 0 else None
             if self.speed is not None and self.speed > fm.p["REF_V_MAX"]:
-                fm._event(f"mission: speed {self.speed:g} m/s limited to REF_V_MAX", Severity.NOTICE)
+                fm.event(f"mission: speed {self.speed:g} m/s limited to REF_V_MAX", Severity.NOTICE)
                 self.speed = fm.p["REF_V_MAX"]
             self._reach(t, 0.0)
             self._advance(fm)
@@ -274,27 +326,25 @@ class MissionRunner:
             self._reach(t, 0.0)
             self.state = MissionState.COMPLETE
             self._phase = "done"
-            fm._return()
+            fm.return_home()
             return
-        if a == MissionAction.TAKEOFF and (fm.ref is None or fm.landed == LandedState.ON_GROUND):
-            self._takeoff_to(fm, item.x_w[2])  # from the ground
+        if a == MissionAction.TAKEOFF and (not fm.has_reference() or fm.landed == LandedState.ON_GROUND):
+            self._target = fm.take_off_to(item.x_w[2], self.speed)  # from the ground
             self._phase = "go"
             return
-        x, R = fm._ref_pose()
+        x = fm.reference()[REF.X]
         tgt = np.array([item.x_w[i] if math.isfinite(item.x_w[i]) else x[i] for i in range(3)])
         if a == MissionAction.TAKEOFF:
             tgt[0:2] = x[0:2]  # straight up
         elif a == MissionAction.LAND:
             tgt[2] = x[2]  # to the landing point at the current height
-        why = fm._envelope(tgt)
+        why = fm.go_to(tgt, item.yaw_rad, self.speed)
         if why:
-            fm._event(f"mission item {self.current}: {why}: hold", Severity.WARNING)
+            fm.event(f"mission item {self.current}: {why}: hold", Severity.WARNING)
             self.state = MissionState.PAUSED
-            fm.set_mode(FlightMode.HOLD)
+            fm.hold()
             return
-        heading = level_with_yaw(R) if not math.isfinite(item.yaw_rad) else so3.rot_z(item.yaw_rad)
         self._target = tgt
-        fm._retarget(tgt, heading, v_max=self.speed)
         self._phase = "go"
 
 

@@ -55,7 +55,12 @@ def tilt_deg(R_wb: NDArray[np.float64]) -> float:
 
 
 class FlightManager:
-    """Modes and transitions of one vehicle. ``rest_height_m``: base CM height when landed."""
+    """Modes and transitions of one vehicle. ``rest_height_m``: base CM height when landed.
+
+    Public to the mission runner (autopilot/mission.py ``Vehicle``): ``p``, ``mode``, ``armed``,
+    ``landed``, :attr:`rest_z`, :meth:`event`, :meth:`has_reference`, :meth:`reference`,
+    :meth:`reached`, :meth:`take_off_to`, :meth:`mark_in_air`, :meth:`go_to`,
+    :meth:`start_landing`, :meth:`landing_step`, :meth:`hold`, :meth:`return_home`."""
 
     def __init__(self, params: ParamStore, spin_sign: int, rest_height_m: float,
                  home_w: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
@@ -133,10 +138,93 @@ class FlightManager:
         self.ref.set_target(self._t, x, R, v_ff=v_ff, a_ff=a_ff)
 
     def on_ground(self) -> bool:
+        """Is the vehicle at rest on the ground (at home's height)?"""
         y = self._y
-        ground = self.home[2] + self.rest_height
-        return (y[STATE.X][2] - ground < 0.05 and float(np.linalg.norm(y[STATE.V])) < 0.2
+        return (y[STATE.X][2] - self.rest_z < 0.05 and float(np.linalg.norm(y[STATE.V])) < 0.2
                 and float(np.linalg.norm(y[STATE.W])) < 0.5)
+
+    # --- the interface of the mission runner (autopilot/mission.py Vehicle) -------------------------
+    @property
+    def rest_z(self) -> float:
+        """The base CM's world height when landed at home [m]."""
+        return self.home[2] + self.rest_height
+
+    def has_reference(self) -> bool:
+        """Is there a flight reference (none before a takeoff and after a disarm)?"""
+        return self.ref is not None
+
+    def reference(self) -> NDArray[np.float64]:
+        """The reference r now (tricopter_common.layout.REF)."""
+        return self.ref.sample(self._t)
+
+    def reached(self, tol_m: float) -> bool:
+        """Has the reference settled, with the vehicle within tol_m of it?"""
+        r = self.ref.sample(self._t)
+        return bool(self.ref.settled(self._t) and np.linalg.norm(self._y[STATE.X] - r[REF.X]) < tol_m)
+
+    def take_off_to(self, z_w: float, v_max: float | None = None) -> NDArray[np.float64]:
+        """Climb (from the vehicle's pose) to world height z_w, level; landed state TAKEOFF. The target."""
+        x, R = self._pose()
+        self._start_ref_from_vehicle(v_max)
+        target = np.array([x[0], x[1], z_w])
+        self.ref.set_target(self._t, target, level_with_yaw(R))
+        self.landed = LandedState.TAKEOFF
+        return target
+
+    def mark_in_air(self) -> None:
+        """A takeoff is over: landed state IN_AIR."""
+        self.landed = LandedState.IN_AIR
+
+    def go_to(self, x_w: NDArray[np.float64], yaw_rad: float, v_max: float | None) -> str:
+        """Fly to x_w, level, heading yaw_rad (NaN: keep); '' or why not (outside the envelope: no move)."""
+        why = self._envelope(x_w)
+        if why:
+            return why
+        _, R = self._ref_pose()
+        heading = level_with_yaw(R) if not math.isfinite(yaw_rad) else so3.rot_z(yaw_rad)
+        self._retarget(x_w, heading, v_max=v_max)
+        return ""
+
+    def start_landing(self) -> None:
+        """Level first (keeping heading and position), then descend at LND_SPEED (:meth:`landing_step`)."""
+        x, R = self._ref_pose()
+        self._land_xy = x[:2].copy()
+        self._retarget(x, level_with_yaw(R))
+        self.landed = LandedState.LANDING
+        self._landing_descent = False
+        self._on_ground_since = None
+        self._event("landing")
+
+    def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Advance a landing: once level, descend; LND_DET_T at rest on the ground is a touchdown,
+        which disarms. ``ref``: the reference now; returns this period's."""
+        t = self._t
+        if not self._landing_descent and self.ref.settled(t):
+            # level: now descend below the ground so touchdown is certain; the reference's speed
+            # limit is the landing speed
+            x, R = self._ref_pose()
+            below = self.rest_z - 0.5
+            self._retarget(np.array([x[0], x[1], below]), R, v_max=self.p["LND_SPEED"])
+            self._landing_descent = True
+            ref = self.ref.sample(t)
+        if self._landing_descent and self.on_ground():
+            if self._on_ground_since is None:
+                self._on_ground_since = t
+            elif t - self._on_ground_since >= self.p["LND_DET_T"]:
+                self._on_ground_since = None
+                self.landed = LandedState.ON_GROUND
+                self._do_disarm("landed: disarmed")
+        else:
+            self._on_ground_since = None
+        return ref
+
+    def hold(self) -> tuple[Result, str]:
+        """Switch to HOLD (SET_MODE HOLD)."""
+        return self.set_mode(FlightMode.HOLD)
+
+    def return_home(self) -> tuple[Result, str]:
+        """Switch to RETURN (the RETURN command)."""
+        return self._return()
 
     # --- commands -----------------------------------------------------------------------------
     def command(self, cmd: int, params: tuple[float, ...], t: float, y: NDArray[np.float64]) -> tuple[Result, str]:
@@ -171,7 +259,7 @@ class FlightManager:
         if c == Command.MISSION_START:
             if self.mode == FlightMode.MISSION and not math.isfinite(params[0]) and not math.isfinite(params[1]):
                 return Result.ACCEPTED, ""
-            return self.mission.start(self, params[0], params[1])
+            return self._start_mission(params[0], params[1])
         return Result.UNSUPPORTED, f"{c.name} is not a flight command"
 
     def _arm(self, force: bool) -> tuple[Result, str]:
@@ -213,12 +301,8 @@ class FlightManager:
         h = height if (math.isfinite(height) and height > 0) else self.p["TKO_HEIGHT"]
         if h > 100.0:
             return Result.DENIED, f"takeoff refused: height {h:g} m > 100 m"
-        x, R = self._pose()
-        self._start_ref_from_vehicle()
-        target = np.array([x[0], x[1], self.home[2] + self.rest_height + h])
-        self.ref.set_target(self._t, target, level_with_yaw(R))
+        self.take_off_to(self.rest_z + h)
         self.mode = FlightMode.TAKEOFF
-        self.landed = LandedState.TAKEOFF
         self._event(f"takeoff to {h:.2f} m")
         return Result.ACCEPTED, ""
 
@@ -233,26 +317,16 @@ class FlightManager:
         why = self._in_air_check()
         if why:
             return Result.TEMPORARILY_REJECTED, f"land refused: {why}"
-        self._start_landing()
+        self.start_landing()
         self.mode = FlightMode.LAND
         return Result.ACCEPTED, ""
-
-    def _start_landing(self) -> None:
-        """Level first (keeping heading and position), then descend at LND_SPEED (_update_land)."""
-        x, R = self._ref_pose()
-        self._land_xy = x[:2].copy()
-        self._retarget(x, level_with_yaw(R))
-        self.landed = LandedState.LANDING
-        self._landing_descent = False
-        self._on_ground_since = None
-        self._event("landing")
 
     def _return(self) -> tuple[Result, str]:
         why = self._in_air_check()
         if why:
             return Result.TEMPORARILY_REJECTED, f"return refused: {why}"
         x, R = self._ref_pose()
-        z = max(x[2], self.home[2] + self.rest_height + self.p["TKO_HEIGHT"])
+        z = max(x[2], self.rest_z + self.p["TKO_HEIGHT"])
         self._retarget(np.array([self.home[0], self.home[1], z]), level_with_yaw(R))
         self.mode = FlightMode.RETURN
         self._event("returning home")
@@ -274,6 +348,18 @@ class FlightManager:
         self._event("reposition")
         return Result.ACCEPTED, ""
 
+    def _start_mission(self, first: float, last: float) -> tuple[Result, str]:
+        if not self.mission.items:
+            return Result.DENIED, "mission refused: no mission uploaded"
+        if not self.armed:
+            return Result.TEMPORARILY_REJECTED, "mission refused: not armed"
+        why = self.mission.check_start(first, last)
+        if why:
+            return Result.DENIED, f"mission refused: {why}"
+        self.mission.start(self, first, last)
+        self.mode = FlightMode.MISSION
+        return Result.ACCEPTED, ""
+
     def set_mode(self, mode: int) -> tuple[Result, str]:
         try:
             m = FlightMode(mode)
@@ -288,7 +374,7 @@ class FlightManager:
         if m == FlightMode.RETURN:
             return self._return()
         if m == FlightMode.MISSION:
-            return self.mission.start(self)
+            return self._start_mission(math.nan, math.nan)
         if m == FlightMode.HOLD:
             why = self._in_air_check()
             if why:
@@ -414,32 +500,12 @@ class FlightManager:
                 self._land()
                 ref = self.ref.sample(t)
         elif m == FlightMode.LAND:
-            ref = self._update_land(t, y, ref)
+            ref = self.landing_step(ref)
             if not self.armed:
                 return Output("hold", spin_rad_s=0.0)
         if m in (FlightMode.HOLD, FlightMode.OFFBOARD, FlightMode.RETURN):
             self.landed = LandedState.IN_AIR
         return Output("fly", ref=ref)
-
-    def _update_land(self, t: float, y: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
-        if not self._landing_descent and self.ref.settled(t):
-            # level: now descend below the ground so touchdown is certain; the reference's speed
-            # limit is the landing speed
-            x, R = self._ref_pose()
-            below = self.home[2] + self.rest_height - 0.5
-            self._retarget(np.array([x[0], x[1], below]), R, v_max=self.p["LND_SPEED"])
-            self._landing_descent = True
-            ref = self.ref.sample(t)
-        if self._landing_descent and self.on_ground():
-            if self._on_ground_since is None:
-                self._on_ground_since = t
-            elif t - self._on_ground_since >= self.p["LND_DET_T"]:
-                self._on_ground_since = None
-                self.landed = LandedState.ON_GROUND
-                self._do_disarm("landed: disarmed")
-        else:
-            self._on_ground_since = None
-        return ref
 
     def apply_failsafe(self, d: Decision) -> None:
         """Take a failsafe's action (autopilot/failsafe.py), unless the vehicle already does as much."""
