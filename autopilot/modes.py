@@ -5,15 +5,22 @@ controllers should do (hold the VAs on the ground, or fly a reference). No clock
 
 Modes (messages.FlightMode): IDLE (on the ground; disarmed: gimbals hold, rotors stopped; armed:
 rotors at idle), TAKEOFF, HOLD, OFFBOARD, LAND, RETURN, MISSION (autopilot/mission.py), TRAJECTORY
-(a scripted reference). As in
-PX4: offboard is entered only after setpoints arrived at >= 2 Hz for 1 s; when they stop, the
-offboard-loss failsafe (autopilot/failsafe.py) applies COM_OBL_ACT through :meth:`apply_failsafe`.
+(a scripted reference, entered only at start: autopilot/process.py). As in PX4: offboard is entered
+only after setpoints arrived at >= 2 Hz for 1 s; when they stop, the offboard-loss failsafe
+(autopilot/failsafe.py) applies COM_OBL_ACT through :meth:`FlightManager.apply_failsafe`.
+
+Every change of mode is a row of :data:`TRANSITIONS`: its :class:`Trigger` (a command, SET_MODE to
+a mode, a failsafe or an event of flight), the modes it may be taken from, the mode it ends in, its
+guards (:class:`Guard`) in the order they are checked (the first that fails answers the command)
+and its action. docs/sitl.md shows the table (:func:`transitions_markdown`).
 """
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +37,9 @@ from tricopter_common.messages import Command, FlightMode, LandedState, Result, 
 log = logging.getLogger("autopilot.modes")
 
 AUTO_DISARM_IDLE_S = 10.0  # armed on the ground without taking off: disarm (PX4 COM_DISARM_PRFLT)
+TAKEOFF_MAX_M = 100.0  # the highest takeoff a command may ask for, above home
+TAKEOFF_DONE_M = 0.15  # TAKEOFF ends within this of its settled reference
+HOME_REACHED_M = 0.3  # RETURN lands within this of home (its settled reference)
 
 
 @dataclass
@@ -51,7 +61,86 @@ def level_with_yaw(R_wb: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def tilt_deg(R_wb: NDArray[np.float64]) -> float:
+    """The angle between the body z axis and the vertical [deg]."""
     return math.degrees(math.acos(max(-1.0, min(1.0, R_wb[2, 2]))))
+
+
+# --- the transition table's vocabulary ---------------------------------------------------------------
+class Trigger(enum.Enum):
+    """What may change the mode. The value says when it fires, for the docs."""
+
+    ARM = "ARM"
+    DISARM = "DISARM"
+    TAKEOFF = "TAKEOFF, SET_MODE TAKEOFF"
+    LAND = "LAND, SET_MODE LAND; failsafe land"
+    RETURN = "RETURN, SET_MODE RETURN; failsafe return; a mission's RETURN item"
+    REPOSITION = "REPOSITION"
+    HOLD = "SET_MODE HOLD; failsafe hold; a mission changed or an item outside the envelope"
+    OFFBOARD = "SET_MODE OFFBOARD"
+    MISSION = "MISSION_START, SET_MODE MISSION"
+    IDLE = "SET_MODE IDLE"
+    TAKEOFF_DONE = f"the takeoff reference settled, the vehicle within {TAKEOFF_DONE_M:g} m of it"
+    HOME_REACHED = f"the return reference settled, the vehicle within {HOME_REACHED_M:g} m of it"
+    TOUCHDOWN = "at rest on the ground for LND_DET_T while descending"
+    IDLE_TIMEOUT = f"armed in IDLE for {AUTO_DISARM_IDLE_S:g} s without a takeoff"
+    FAILSAFE_DISARM = "failsafe disarm (plant state lost)"
+
+
+class Guard(enum.Enum):
+    """A condition of a transition, with the result a command gets when it fails (ACCEPTED: there
+    is nothing to do). SOURCE is "the mode is one of the row's sources", answered with the row's
+    ``not_from``."""
+
+    NOT_YET_ARMED = ("disarmed", Result.ACCEPTED)
+    NOT_YET_DISARMED = ("armed", Result.ACCEPTED)
+    PRE_ARM = ("unless forced: state finite, on the ground, tilt <= ARM_TILT_MAX", Result.DENIED)
+    DISARM_SAFE = ("unless forced: on the ground", Result.DENIED)
+    ARMED = ("armed", Result.TEMPORARILY_REJECTED)
+    SOURCE = ("a source mode", Result.TEMPORARILY_REJECTED)
+    NOT_FLYING = ("not flying (IDLE, or landed state on the ground)", Result.TEMPORARILY_REJECTED)
+    TAKEOFF_HEIGHT = (f"height <= {TAKEOFF_MAX_M:g} m", Result.DENIED)
+    IN_ENVELOPE = ("target within SP_POS_MAX, SP_ALT_MIN", Result.DENIED)
+    SETPOINT_STREAM = ("setpoints at >= 2 Hz for 1 s", Result.TEMPORARILY_REJECTED)
+    MISSION_LOADED = ("a mission uploaded", Result.DENIED)
+    MISSION_ITEMS = ("first and last items in the mission", Result.DENIED)
+
+    def __init__(self, doc: str, result: Result) -> None:
+        self.doc = doc
+        self.result = result
+
+
+@dataclass(frozen=True)
+class Args:
+    """What a trigger carries: a command's parameters (messages.Command), a failsafe's text."""
+
+    force: bool = False  # ARM, DISARM
+    height_m: float = math.nan  # TAKEOFF (NaN or <= 0: TKO_HEIGHT)
+    target: tuple[float, ...] = (math.nan,) * 4  # REPOSITION: x, y, z (world), yaw; NaN: keep
+    first: float = math.nan  # MISSION: the first item (NaN: the current one)
+    last: float = math.nan  # MISSION: the last item (NaN: the end)
+    text: str = ""  # FAILSAFE_DISARM: the status text
+
+
+NO_ARGS = Args()
+ANY_MODE = frozenset(FlightMode)
+AIRBORNE = ANY_MODE - {FlightMode.IDLE}  # armed in IDLE the vehicle is still on the ground
+ON_THE_GROUND = (Result.TEMPORARILY_REJECTED, "on the ground: take off first")  # from IDLE, to an AIRBORNE-only row
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One row of the mode table: on ``trigger``, from a mode in ``sources``, if every guard holds
+    (checked in order), run ``action`` and end in ``target``. The action's docstring is the docs'
+    description of what it does."""
+
+    trigger: Trigger
+    sources: frozenset[FlightMode]
+    target: FlightMode
+    guards: tuple[Guard, ...]
+    action: Callable[[FlightManager, Args], None]
+    refused: str = ""  # how a refusal's text begins ("land refused: ")
+    # the answer from a mode not in sources (the events are fired only from their sources)
+    not_from: tuple[Result, str] = (Result.TEMPORARILY_REJECTED, "not from this mode")
 
 
 class FlightManager:
@@ -103,6 +192,7 @@ class FlightManager:
         self._event(msg, severity)
 
     def limits(self, v_max: float | None = None) -> ReferenceLimits:
+        """The reference limits of the parameters, with speed limit ``v_max`` (None: REF_V_MAX)."""
         p = self.p
         return ReferenceLimits(v_max_m_s=v_max or p["REF_V_MAX"], a_max_m_s2=p["REF_A_MAX"],
                                j_max_m_s3=p["REF_J_MAX"], w_max_rad_s=p["REF_W_MAX"],
@@ -197,7 +287,7 @@ class FlightManager:
 
     def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
         """Advance a landing: once level, descend; LND_DET_T at rest on the ground is a touchdown,
-        which disarms. ``ref``: the reference now; returns this period's."""
+        which disarms (Trigger.TOUCHDOWN). ``ref``: the reference now; returns this period's."""
         t = self._t
         if not self._landing_descent and self.ref.settled(t):
             # level: now descend below the ground so touchdown is certain; the reference's speed
@@ -212,8 +302,7 @@ class FlightManager:
                 self._on_ground_since = t
             elif t - self._on_ground_since >= self.p["LND_DET_T"]:
                 self._on_ground_since = None
-                self.landed = LandedState.ON_GROUND
-                self._do_disarm("landed: disarmed")
+                self._fire(Trigger.TOUCHDOWN)
         else:
             self._on_ground_since = None
         return ref
@@ -224,7 +313,153 @@ class FlightManager:
 
     def return_home(self) -> tuple[Result, str]:
         """Switch to RETURN (the RETURN command)."""
-        return self._return()
+        return self._fire(Trigger.RETURN)
+
+    # --- the transition table's guards and actions (rows: TRANSITIONS) -----------------------------------
+    def _fire(self, trigger: Trigger, args: Args = NO_ARGS) -> tuple[Result, str]:
+        """Take the transition of ``trigger`` if its guards let it; its result and reason."""
+        row = TRANSITION_OF[trigger]
+        for g in row.guards:
+            if g is Guard.SOURCE:
+                result, why = (Result.ACCEPTED, "") if self.mode in row.sources else row.not_from
+            else:
+                why = GUARD_CHECKS[g](self, args)
+                result = g.result
+            if why:  # a refusal says what was refused; "nothing to do" (ACCEPTED) just says why
+                return result, why if result == Result.ACCEPTED else row.refused + why
+        row.action(self, args)
+        self.mode = row.target
+        return Result.ACCEPTED, ""
+
+    def _check_not_yet_armed(self, a: Args) -> str:
+        return "already armed" if self.armed else ""
+
+    def _check_not_yet_disarmed(self, a: Args) -> str:
+        return "" if self.armed else "already disarmed"
+
+    def _check_pre_arm(self, a: Args) -> str:
+        if a.force:
+            return ""
+        if not np.all(np.isfinite(self._y)):
+            return "state not finite"
+        if not self.on_ground():
+            return "not on the ground"
+        tilt = tilt_deg(so3.quat_to_rot(self._y[STATE.Q]))
+        if tilt > self.p["ARM_TILT_MAX"]:
+            return f"tilted {tilt:.0f} deg > ARM_TILT_MAX"
+        return ""
+
+    def _check_disarm_safe(self, a: Args) -> str:
+        if self.landed != LandedState.ON_GROUND and not self.on_ground() and not a.force:
+            return "in the air (use force to kill)"
+        return ""
+
+    def _check_armed(self, a: Args) -> str:
+        return "" if self.armed else "not armed"
+
+    def _check_not_flying(self, a: Args) -> str:
+        return "already flying" if self.landed != LandedState.ON_GROUND and self.mode != FlightMode.IDLE else ""
+
+    def _takeoff_height(self, a: Args) -> float:
+        h = a.height_m
+        return h if (math.isfinite(h) and h > 0) else self.p["TKO_HEIGHT"]
+
+    def _check_takeoff_height(self, a: Args) -> str:
+        h = self._takeoff_height(a)
+        return f"height {h:g} m > {TAKEOFF_MAX_M:g} m" if h > TAKEOFF_MAX_M else ""
+
+    def _reposition_target(self, a: Args) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x, R = self._ref_pose()
+        tgt = np.array([a.target[i] if math.isfinite(a.target[i]) else x[i] for i in range(3)])
+        return tgt, R
+
+    def _check_in_envelope(self, a: Args) -> str:
+        return self._envelope(self._reposition_target(a)[0])
+
+    def _check_setpoint_stream(self, a: Args) -> str:
+        return "" if self.offboard_stream_ok() else "no setpoint stream (>= 2 Hz for 1 s)"
+
+    def _check_mission_loaded(self, a: Args) -> str:
+        return "" if self.mission.items else "no mission uploaded"
+
+    def _check_mission_items(self, a: Args) -> str:
+        return self.mission.check_start(a.first, a.last)
+
+    def _arm(self, a: Args) -> None:
+        """arm; the auto-disarm timer starts"""
+        self.armed = True
+        self._armed_idle_since = self._t
+        self._event("armed" + (" (forced)" if a.force else ""))
+
+    def _do_disarm(self, why: str, severity: Severity = Severity.INFO) -> None:
+        self.armed = False
+        self.mode = FlightMode.IDLE
+        self.ref = None
+        self._event(why, severity)
+
+    def _disarm(self, a: Args) -> None:
+        """disarm"""
+        self._do_disarm("disarmed" + (" (forced)" if a.force else ""))
+
+    def _takeoff(self, a: Args) -> None:
+        """climb at the current x, y to TKO_HEIGHT (or the command's height) above home, level"""
+        h = self._takeoff_height(a)
+        self.take_off_to(self.rest_z + h)
+        self._event(f"takeoff to {h:.2f} m")
+
+    def _land(self, a: Args) -> None:
+        """level, then descend at LND_SPEED; touchdown disarms"""
+        self.start_landing()
+
+    def _return(self, a: Args) -> None:
+        """fly home at (at least) TKO_HEIGHT, level"""
+        x, R = self._ref_pose()
+        z = max(x[2], self.rest_z + self.p["TKO_HEIGHT"])
+        self._retarget(np.array([self.home[0], self.home[1], z]), level_with_yaw(R))
+        self._event("returning home")
+
+    def _reposition(self, a: Args) -> None:
+        """fly to the position (NaN: keep) with the yaw (NaN: keep)"""
+        tgt, R = self._reposition_target(a)
+        if math.isfinite(a.target[3]):
+            R = so3.rot_z(a.target[3]) @ level_with_yaw(R).T @ R
+        self._retarget(tgt, R)
+        self._event("reposition")
+
+    def _hold(self, a: Args) -> None:
+        """stop at the reference's stopping distance"""
+        x, R = self._stop_point()
+        self._retarget(x, R)
+        self._event("hold")
+
+    def _offboard(self, a: Args) -> None:
+        """follow the offboard setpoints"""
+        self._event("offboard")
+
+    def _mission(self, a: Args) -> None:
+        """fly the mission from the first item (from the ground: take off first)"""
+        self.mission.start(self, a.first, a.last)
+
+    def _idle(self, a: Args) -> None:
+        """never taken: land or disarm instead"""
+
+    def _takeoff_done(self, a: Args) -> None:
+        """landed state IN_AIR"""
+        self.landed = LandedState.IN_AIR
+        self._event("takeoff complete: hold")
+
+    def _touchdown(self, a: Args) -> None:
+        """landed state ON_GROUND; disarm"""
+        self.landed = LandedState.ON_GROUND
+        self._do_disarm("landed: disarmed")
+
+    def _idle_timeout(self, a: Args) -> None:
+        """disarm"""
+        self._do_disarm(f"auto-disarmed: idle {AUTO_DISARM_IDLE_S:g} s without takeoff", Severity.NOTICE)
+
+    def _failsafe_disarm(self, a: Args) -> None:
+        """disarm (CRITICAL status text)"""
+        self._do_disarm(a.text, Severity.CRITICAL)
 
     # --- commands -----------------------------------------------------------------------------
     def command(self, cmd: int, params: tuple[float, ...], t: float, y: NDArray[np.float64]) -> tuple[Result, str]:
@@ -234,18 +469,6 @@ class FlightManager:
             c = Command(cmd)
         except ValueError:
             return Result.UNSUPPORTED, f"unknown command {cmd}"
-        if c == Command.ARM:
-            return self._arm(force=params[0] == 1.0)
-        if c == Command.DISARM:
-            return self._disarm(force=params[0] == 1.0)
-        if c == Command.TAKEOFF:
-            return self._takeoff(params[0])
-        if c == Command.LAND:
-            return self._land()
-        if c == Command.RETURN:
-            return self._return()
-        if c == Command.REPOSITION:
-            return self._reposition(params)
         if c == Command.SET_MODE:
             return self.set_mode(int(params[0]))
         if c == Command.MISSION_SET:
@@ -256,146 +479,26 @@ class FlightManager:
             if not math.isfinite(params[0]):
                 return Result.DENIED, "mission current: no item"
             return self.mission.set_current(self, int(params[0]))
-        if c == Command.MISSION_START:
-            if self.mode == FlightMode.MISSION and not math.isfinite(params[0]) and not math.isfinite(params[1]):
-                return Result.ACCEPTED, ""
-            return self._start_mission(params[0], params[1])
-        return Result.UNSUPPORTED, f"{c.name} is not a flight command"
-
-    def _arm(self, force: bool) -> tuple[Result, str]:
-        if self.armed:
-            return Result.ACCEPTED, "already armed"
-        if not force:
-            if not np.all(np.isfinite(self._y)):
-                return Result.DENIED, "arming refused: state not finite"
-            if not self.on_ground():
-                return Result.DENIED, "arming refused: not on the ground"
-            tilt = tilt_deg(so3.quat_to_rot(self._y[STATE.Q]))
-            if tilt > self.p["ARM_TILT_MAX"]:
-                return Result.DENIED, f"arming refused: tilted {tilt:.0f} deg > ARM_TILT_MAX"
-        self.armed = True
-        self.mode = FlightMode.IDLE
-        self._armed_idle_since = self._t
-        self._event("armed" + (" (forced)" if force else ""))
-        return Result.ACCEPTED, ""
-
-    def _disarm(self, force: bool) -> tuple[Result, str]:
-        if not self.armed:
-            return Result.ACCEPTED, "already disarmed"
-        if self.landed != LandedState.ON_GROUND and not self.on_ground() and not force:
-            return Result.DENIED, "disarm refused: in the air (use force to kill)"
-        self._do_disarm("disarmed" + (" (forced)" if force else ""))
-        return Result.ACCEPTED, ""
-
-    def _do_disarm(self, why: str, severity: Severity = Severity.INFO) -> None:
-        self.armed = False
-        self.mode = FlightMode.IDLE
-        self.ref = None
-        self._event(why, severity)
-
-    def _takeoff(self, height: float) -> tuple[Result, str]:
-        if not self.armed:
-            return Result.TEMPORARILY_REJECTED, "takeoff refused: not armed"
-        if self.landed != LandedState.ON_GROUND and self.mode != FlightMode.IDLE:
-            return Result.TEMPORARILY_REJECTED, "takeoff refused: already flying"
-        h = height if (math.isfinite(height) and height > 0) else self.p["TKO_HEIGHT"]
-        if h > 100.0:
-            return Result.DENIED, f"takeoff refused: height {h:g} m > 100 m"
-        self.take_off_to(self.rest_z + h)
-        self.mode = FlightMode.TAKEOFF
-        self._event(f"takeoff to {h:.2f} m")
-        return Result.ACCEPTED, ""
-
-    def _in_air_check(self) -> str:
-        if not self.armed:
-            return "not armed"
-        if self.mode == FlightMode.IDLE:
-            return "on the ground: take off first"
-        return ""
-
-    def _land(self) -> tuple[Result, str]:
-        why = self._in_air_check()
-        if why:
-            return Result.TEMPORARILY_REJECTED, f"land refused: {why}"
-        self.start_landing()
-        self.mode = FlightMode.LAND
-        return Result.ACCEPTED, ""
-
-    def _return(self) -> tuple[Result, str]:
-        why = self._in_air_check()
-        if why:
-            return Result.TEMPORARILY_REJECTED, f"return refused: {why}"
-        x, R = self._ref_pose()
-        z = max(x[2], self.rest_z + self.p["TKO_HEIGHT"])
-        self._retarget(np.array([self.home[0], self.home[1], z]), level_with_yaw(R))
-        self.mode = FlightMode.RETURN
-        self._event("returning home")
-        return Result.ACCEPTED, ""
-
-    def _reposition(self, params: tuple[float, ...]) -> tuple[Result, str]:
-        why = self._in_air_check()
-        if why:
-            return Result.TEMPORARILY_REJECTED, f"reposition refused: {why}"
-        x, R = self._ref_pose()
-        tgt = np.array([params[i] if math.isfinite(params[i]) else x[i] for i in range(3)])
-        why = self._envelope(tgt)
-        if why:
-            return Result.DENIED, f"reposition refused: {why}"
-        if math.isfinite(params[3]):
-            R = so3.rot_z(params[3]) @ level_with_yaw(R).T @ R
-        self._retarget(tgt, R)
-        self.mode = FlightMode.HOLD
-        self._event("reposition")
-        return Result.ACCEPTED, ""
-
-    def _start_mission(self, first: float, last: float) -> tuple[Result, str]:
-        if not self.mission.items:
-            return Result.DENIED, "mission refused: no mission uploaded"
-        if not self.armed:
-            return Result.TEMPORARILY_REJECTED, "mission refused: not armed"
-        why = self.mission.check_start(first, last)
-        if why:
-            return Result.DENIED, f"mission refused: {why}"
-        self.mission.start(self, first, last)
-        self.mode = FlightMode.MISSION
-        return Result.ACCEPTED, ""
+        if c == Command.MISSION_START and self.mode == FlightMode.MISSION and not math.isfinite(params[0]) \
+                and not math.isfinite(params[1]):
+            return Result.ACCEPTED, ""  # flying the mission already, and no items given: nothing to restart
+        trigger = COMMAND_TRIGGERS.get(c)
+        if trigger is None:
+            return Result.UNSUPPORTED, f"{c.name} is not a flight command"
+        return self._fire(trigger, command_args(c, params))
 
     def set_mode(self, mode: int) -> tuple[Result, str]:
+        """SET_MODE: switch to a mode through the table (the current mode: accepted, nothing done)."""
         try:
             m = FlightMode(mode)
         except ValueError:
             return Result.UNSUPPORTED, f"unknown mode {mode}"
         if m == self.mode:
             return Result.ACCEPTED, ""
-        if m == FlightMode.TAKEOFF:
-            return self._takeoff(float("nan"))
-        if m == FlightMode.LAND:
-            return self._land()
-        if m == FlightMode.RETURN:
-            return self._return()
-        if m == FlightMode.MISSION:
-            return self._start_mission(math.nan, math.nan)
-        if m == FlightMode.HOLD:
-            why = self._in_air_check()
-            if why:
-                return Result.TEMPORARILY_REJECTED, f"hold refused: {why}"
-            x, R = self._stop_point()
-            self._retarget(x, R)
-            self.mode = FlightMode.HOLD
-            self._event("hold")
-            return Result.ACCEPTED, ""
-        if m == FlightMode.OFFBOARD:
-            why = self._in_air_check()
-            if why:
-                return Result.TEMPORARILY_REJECTED, f"offboard refused: {why}"
-            if not self.offboard_stream_ok():
-                return Result.TEMPORARILY_REJECTED, "offboard refused: no setpoint stream (>= 2 Hz for 1 s)"
-            self.mode = FlightMode.OFFBOARD
-            self._event("offboard")
-            return Result.ACCEPTED, ""
-        if m == FlightMode.IDLE:
-            return Result.DENIED, "use land or disarm"
-        return Result.UNSUPPORTED, f"mode {m.name} not supported"
+        trigger = MODE_TRIGGERS.get(m)
+        if trigger is None:
+            return Result.UNSUPPORTED, f"mode {m.name} not supported"
+        return self._fire(trigger)
 
     # --- setpoints ----------------------------------------------------------------------------
     def offboard_stream_ok(self) -> bool:
@@ -478,7 +581,7 @@ class FlightManager:
             return Output("fly", ref=tr.at(t) if hasattr(tr, "at") else tr.sample(t)[0])
         if m == FlightMode.IDLE or not self.armed:
             if self.armed and t - self._armed_idle_since > AUTO_DISARM_IDLE_S:
-                self._do_disarm(f"auto-disarmed: idle {AUTO_DISARM_IDLE_S:g} s without takeoff", Severity.NOTICE)
+                self._fire(Trigger.IDLE_TIMEOUT)
             self.landed = LandedState.ON_GROUND
             spin = self.spin_sign * self.p["IDLE_SPIN"] if self.armed else 0.0
             return Output("hold", spin_rad_s=spin)
@@ -489,15 +592,13 @@ class FlightManager:
             return Output("fly", ref=ref)
         ref = self.ref.sample(t)
         if m == FlightMode.TAKEOFF:
-            if self.ref.settled(t) and np.linalg.norm(y[STATE.X] - ref[REF.X]) < 0.15:
-                self.landed = LandedState.IN_AIR
-                self.mode = FlightMode.HOLD
-                self._event("takeoff complete: hold")
+            if self.reached(TAKEOFF_DONE_M):
+                self._fire(Trigger.TAKEOFF_DONE)
             elif y[STATE.X][2] - self.home[2] - self.rest_height > 0.1:
                 self.landed = LandedState.TAKEOFF
         elif m == FlightMode.RETURN:
-            if self.ref.settled(t) and np.linalg.norm(y[STATE.X] - ref[REF.X]) < 0.3:
-                self._land()
+            if self.reached(HOME_REACHED_M):
+                self._fire(Trigger.HOME_REACHED)
                 ref = self.ref.sample(t)
         elif m == FlightMode.LAND:
             ref = self.landing_step(ref)
@@ -513,12 +614,9 @@ class FlightManager:
             doing = f": already {self.mode.name.lower()}" if self.armed else ""
             self._event(f"failsafe: {d.text}{doing}", Severity.CRITICAL)
             return
-        if d.action == Action.DISARM:
-            self._do_disarm(f"failsafe: {d.text}", Severity.CRITICAL)
-            return
-        self._event(f"failsafe: {d.text}", Severity.CRITICAL)
-        {Action.HOLD: lambda: self.set_mode(FlightMode.HOLD), Action.LAND: self._land,
-         Action.RETURN: self._return}[d.action]()
+        if d.action != Action.DISARM:  # a disarm's own status text is the failsafe's
+            self._event(f"failsafe: {d.text}", Severity.CRITICAL)
+        self._fire(FAILSAFE_TRIGGERS[d.action], Args(text=f"failsafe: {d.text}"))
 
     def takeoff_pending(self, t: float) -> None:
         """A takeoff was asked for and waits (the flight kernels of a first start): armed on the ground,
@@ -529,3 +627,99 @@ class FlightManager:
     def setpoint_age(self, t: float) -> float | None:
         """Simulated seconds since the last offboard setpoint (None: none yet)."""
         return t - self._last_sp_t if math.isfinite(self._last_sp_t) else None
+
+
+# --- the table -------------------------------------------------------------------------------------
+# (short names, so that each row reads on one line)
+_F = FlightManager
+_M = FlightMode
+_G = Guard
+_T = Trigger
+
+TRANSITIONS: tuple[Transition, ...] = (
+    # commands (and SET_MODE; the failsafes' actions): refused ones are answered with the first failed guard
+    Transition(_T.ARM, ANY_MODE, _M.IDLE, (_G.NOT_YET_ARMED, _G.PRE_ARM), _F._arm, "arming refused: "),
+    Transition(_T.DISARM, ANY_MODE, _M.IDLE, (_G.NOT_YET_DISARMED, _G.DISARM_SAFE), _F._disarm, "disarm refused: "),
+    Transition(_T.TAKEOFF, ANY_MODE, _M.TAKEOFF, (_G.ARMED, _G.NOT_FLYING, _G.TAKEOFF_HEIGHT), _F._takeoff,
+               "takeoff refused: "),
+    Transition(_T.LAND, AIRBORNE, _M.LAND, (_G.ARMED, _G.SOURCE), _F._land, "land refused: ", ON_THE_GROUND),
+    Transition(_T.RETURN, AIRBORNE, _M.RETURN, (_G.ARMED, _G.SOURCE), _F._return, "return refused: ", ON_THE_GROUND),
+    Transition(_T.REPOSITION, AIRBORNE, _M.HOLD, (_G.ARMED, _G.SOURCE, _G.IN_ENVELOPE), _F._reposition,
+               "reposition refused: ", ON_THE_GROUND),
+    Transition(_T.HOLD, AIRBORNE, _M.HOLD, (_G.ARMED, _G.SOURCE), _F._hold, "hold refused: ", ON_THE_GROUND),
+    Transition(_T.OFFBOARD, AIRBORNE, _M.OFFBOARD, (_G.ARMED, _G.SOURCE, _G.SETPOINT_STREAM), _F._offboard,
+               "offboard refused: ", ON_THE_GROUND),
+    Transition(_T.MISSION, ANY_MODE, _M.MISSION, (_G.MISSION_LOADED, _G.ARMED, _G.MISSION_ITEMS), _F._mission,
+               "mission refused: "),
+    # SET_MODE IDLE in IDLE is accepted (nothing to do); from any other mode it is refused
+    Transition(_T.IDLE, frozenset(), _M.IDLE, (_G.SOURCE,), _F._idle, "", (Result.DENIED, "use land or disarm")),
+    # events of flight
+    Transition(_T.TAKEOFF_DONE, frozenset({_M.TAKEOFF}), _M.HOLD, (_G.SOURCE,), _F._takeoff_done),
+    Transition(_T.HOME_REACHED, frozenset({_M.RETURN}), _M.LAND, (_G.SOURCE,), _F._land),
+    Transition(_T.TOUCHDOWN, frozenset({_M.LAND, _M.MISSION}), _M.IDLE, (_G.SOURCE,), _F._touchdown),
+    Transition(_T.IDLE_TIMEOUT, frozenset({_M.IDLE}), _M.IDLE, (_G.SOURCE,), _F._idle_timeout),
+    Transition(_T.FAILSAFE_DISARM, ANY_MODE, _M.IDLE, (), _F._failsafe_disarm),
+)
+TRANSITION_OF: dict[Trigger, Transition] = {row.trigger: row for row in TRANSITIONS}
+assert len(TRANSITION_OF) == len(TRANSITIONS) == len(Trigger), "one row per trigger"
+
+GUARD_CHECKS: dict[Guard, Callable[[FlightManager, Args], str]] = {
+    _G.NOT_YET_ARMED: _F._check_not_yet_armed, _G.NOT_YET_DISARMED: _F._check_not_yet_disarmed,
+    _G.PRE_ARM: _F._check_pre_arm, _G.DISARM_SAFE: _F._check_disarm_safe, _G.ARMED: _F._check_armed,
+    _G.NOT_FLYING: _F._check_not_flying, _G.TAKEOFF_HEIGHT: _F._check_takeoff_height,
+    _G.IN_ENVELOPE: _F._check_in_envelope, _G.SETPOINT_STREAM: _F._check_setpoint_stream,
+    _G.MISSION_LOADED: _F._check_mission_loaded, _G.MISSION_ITEMS: _F._check_mission_items,
+}  # SOURCE is the row's own: FlightManager._fire
+assert set(GUARD_CHECKS) == set(Guard) - {Guard.SOURCE}
+
+COMMAND_TRIGGERS: dict[Command, Trigger] = {
+    Command.ARM: _T.ARM, Command.DISARM: _T.DISARM, Command.TAKEOFF: _T.TAKEOFF, Command.LAND: _T.LAND,
+    Command.RETURN: _T.RETURN, Command.REPOSITION: _T.REPOSITION, Command.MISSION_START: _T.MISSION,
+}
+MODE_TRIGGERS: dict[FlightMode, Trigger] = {  # SET_MODE; TRAJECTORY is not one (UNSUPPORTED)
+    _M.IDLE: _T.IDLE, _M.TAKEOFF: _T.TAKEOFF, _M.HOLD: _T.HOLD, _M.OFFBOARD: _T.OFFBOARD, _M.LAND: _T.LAND,
+    _M.RETURN: _T.RETURN, _M.MISSION: _T.MISSION,
+}
+FAILSAFE_TRIGGERS: dict[Action, Trigger] = {
+    Action.HOLD: _T.HOLD, Action.LAND: _T.LAND, Action.RETURN: _T.RETURN, Action.DISARM: _T.FAILSAFE_DISARM,
+}
+
+
+def command_args(c: Command, params: tuple[float, ...]) -> Args:
+    """What a flight command's parameters (messages.Command) mean to its trigger."""
+    if c in (Command.ARM, Command.DISARM):
+        return Args(force=params[0] == 1.0)
+    if c == Command.TAKEOFF:
+        return Args(height_m=params[0])
+    if c == Command.REPOSITION:
+        return Args(target=tuple(params[:4]))
+    if c == Command.MISSION_START:
+        return Args(first=params[0], last=params[1])
+    return NO_ARGS
+
+
+def _modes(ms: frozenset[FlightMode]) -> str:
+    if ms == ANY_MODE:
+        return "any"
+    if ms == AIRBORNE:
+        return "any but IDLE"
+    return ", ".join(m.name for m in FlightMode if m in ms) or "none"
+
+
+def _checks(row: Transition) -> str:
+    parts = []
+    for g in row.guards:
+        if g is Guard.SOURCE:  # the row's own answer, whose text is fixed
+            parts.append(f"{g.doc} ({row.not_from[0].name}: {row.refused}{row.not_from[1]})")
+        else:
+            parts.append(f"{g.doc} ({'else nothing to do' if g.result == Result.ACCEPTED else g.result.name})")
+    return "; ".join(parts) or "-"
+
+
+def transitions_markdown() -> str:
+    """:data:`TRANSITIONS` as the markdown table of docs/sitl.md."""
+    rows = ["| trigger | fired by | from | to | checks, in order (else the result) | then |",
+            "|---|---|---|---|---|---|"]
+    rows += [f"| {r.trigger.name} | {r.trigger.value} | {_modes(r.sources)} | {r.target.name} | {_checks(r)} "
+             f"| {r.action.__doc__} |" for r in TRANSITIONS]
+    return "\n".join(rows)
