@@ -1,0 +1,177 @@
+"""The flight manager's transition table, unit-tested on made-up states (no plant, no processes).
+
+The closed-loop flights of the modes are in tests/test_mission.py and the process tests.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from autopilot.mission import MissionItem, Vehicle
+from autopilot.modes import (
+    COMMAND_TRIGGERS,
+    FAILSAFE_TRIGGERS,
+    GUARD_CHECKS,
+    MODE_TRIGGERS,
+    TRANSITION_OF,
+    TRANSITIONS,
+    FlightManager,
+    Guard,
+    Trigger,
+)
+from autopilot.params import ParamStore
+from plant.state import make_state
+from tricopter_common import so3
+from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, Result
+
+REST = 0.15  # base CM height when landed [m]
+GROUND = make_state(x=(0.0, 0.0, REST))
+AIR = make_state(x=(1.0, 2.0, 3.0))
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def p7(*p: float) -> tuple[float, ...]:
+    return tuple(float(v) for v in p) + (math.nan,) * (7 - len(p))
+
+
+# --- the table itself (no kernels) -------------------------------------------------------------------
+def test_one_row_per_trigger_and_a_check_for_every_guard():
+    assert {r.trigger for r in TRANSITIONS} == set(Trigger) and len(TRANSITIONS) == len(Trigger)
+    assert set(GUARD_CHECKS) == set(Guard) - {Guard.SOURCE}
+    for r in TRANSITIONS:  # a row restricted to some modes says so by checking its source
+        assert (Guard.SOURCE in r.guards) == (r.sources != frozenset(FlightMode)), r.trigger
+    fired = set(COMMAND_TRIGGERS.values()) | set(MODE_TRIGGERS.values()) | set(FAILSAFE_TRIGGERS.values())
+    events = {Trigger.TAKEOFF_DONE, Trigger.HOME_REACHED, Trigger.TOUCHDOWN, Trigger.IDLE_TIMEOUT}
+    assert fired | events == set(Trigger)
+
+
+def test_set_mode_reaches_each_mode_it_names():
+    for mode, trigger in MODE_TRIGGERS.items():
+        assert TRANSITION_OF[trigger].target == mode
+    assert FlightMode.TRAJECTORY not in MODE_TRIGGERS  # entered only at start
+
+
+def test_mission_py_does_not_import_modes_py():
+    code = "import sys, autopilot.mission; sys.exit('autopilot.modes' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+    tree = ast.parse((ROOT / "autopilot" / "mission.py").read_text())  # nor later, inside a function
+    imported = [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    imported += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    assert "autopilot.modes" not in imported
+
+
+def test_the_runner_uses_only_the_public_interface():
+    tree = ast.parse((ROOT / "autopilot" / "mission.py").read_text())
+    private = [n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+               and n.value.id == "fm" and n.attr.startswith("_")]
+    assert private == []
+    fm = FlightManager(ParamStore(None), 1, REST)
+    members = [k for k in vars(Vehicle) if not k.startswith("_")]
+    assert "go_to" in members and [k for k in members if not hasattr(fm, k)] == []
+
+
+# --- refusals and transitions (the reference planner's kernels) ---------------------------------------------
+@pytest.fixture
+def fm(kernels) -> FlightManager:
+    return FlightManager(ParamStore(None), 1, REST)
+
+
+def armed_in(fm: FlightManager, mode: FlightMode) -> FlightManager:
+    """Force-armed in the air, taken off, and put in ``mode``."""
+    fm.command(Command.ARM, p7(1), 0.0, AIR)
+    assert fm.command(Command.TAKEOFF, p7(2.0), 0.0, AIR) == (Result.ACCEPTED, "")
+    fm.mode, fm.landed = mode, LandedState.IN_AIR
+    return fm
+
+
+def test_disarmed_on_the_ground(fm):
+    cases = [((Command.TAKEOFF,), Result.TEMPORARILY_REJECTED, "takeoff refused: not armed"),
+             ((Command.LAND,), Result.TEMPORARILY_REJECTED, "land refused: not armed"),
+             ((Command.RETURN,), Result.TEMPORARILY_REJECTED, "return refused: not armed"),
+             ((Command.SET_MODE, FlightMode.HOLD), Result.TEMPORARILY_REJECTED, "hold refused: not armed"),
+             ((Command.SET_MODE, FlightMode.OFFBOARD), Result.TEMPORARILY_REJECTED, "offboard refused: not armed"),
+             ((Command.MISSION_START,), Result.DENIED, "mission refused: no mission uploaded"),  # before armed
+             ((Command.SET_MODE, FlightMode.TRAJECTORY), Result.UNSUPPORTED, "mode TRAJECTORY not supported"),
+             ((Command.SET_MODE, FlightMode.IDLE), Result.ACCEPTED, ""),  # there already
+             ((Command.SET_MODE, 42), Result.UNSUPPORTED, "unknown mode 42"),
+             ((Command.DISARM,), Result.ACCEPTED, "already disarmed"),
+             ((Command.PARAM_GET,), Result.UNSUPPORTED, "PARAM_GET is not a flight command")]
+    for (c, *p), result, text in cases:
+        assert fm.command(c, p7(*p), 0.0, GROUND) == (result, text), c
+        assert fm.mode == FlightMode.IDLE and not fm.armed
+
+
+def test_arming_checks(fm):
+    tilted = make_state(x=(0.0, 0.0, REST), R_wb=so3.rot_x(math.pi / 2))
+    assert fm.command(Command.ARM, p7(0), 0.0, AIR) == (Result.DENIED, "arming refused: not on the ground")
+    assert fm.command(Command.ARM, p7(0), 0.0, tilted) == (Result.DENIED,
+                                                           "arming refused: tilted 90 deg > ARM_TILT_MAX")
+    assert fm.command(Command.ARM, p7(0), 0.0, GROUND) == (Result.ACCEPTED, "")
+    assert fm.armed and fm.events[-1][0] == "armed"
+    assert fm.command(Command.ARM, p7(0), 0.0, GROUND) == (Result.ACCEPTED, "already armed")
+
+
+def test_armed_on_the_ground(fm):
+    fm.command(Command.ARM, p7(0), 0.0, GROUND)
+    for c, *p in [(Command.LAND,), (Command.RETURN,), (Command.REPOSITION, 1.0, 0.0, 2.0),
+                  (Command.SET_MODE, FlightMode.HOLD), (Command.SET_MODE, FlightMode.OFFBOARD)]:
+        r, text = fm.command(c, p7(*p), 0.0, GROUND)
+        assert r == Result.TEMPORARILY_REJECTED and text.endswith(" refused: on the ground: take off first"), text
+    assert fm.command(Command.TAKEOFF, p7(150), 0.0, GROUND) == (Result.DENIED, "takeoff refused: height 150 m > 100 m")
+    assert fm.command(Command.TAKEOFF, p7(), 0.0, GROUND) == (Result.ACCEPTED, "")  # TKO_HEIGHT
+    assert fm.mode == FlightMode.TAKEOFF and fm.landed == LandedState.TAKEOFF
+    assert fm.events[-1][0] == "takeoff to 2.00 m" and fm.ref.target[0][2] == pytest.approx(REST + 2.0)
+
+
+def test_in_the_air(fm):
+    armed_in(fm, FlightMode.HOLD)
+    cases = [((Command.TAKEOFF,), Result.TEMPORARILY_REJECTED, "takeoff refused: already flying"),
+             ((Command.SET_MODE, FlightMode.IDLE), Result.DENIED, "use land or disarm"),
+             ((Command.SET_MODE, FlightMode.OFFBOARD), Result.TEMPORARILY_REJECTED,
+              "offboard refused: no setpoint stream (>= 2 Hz for 1 s)"),
+             ((Command.REPOSITION, 5000.0, 0.0, 2.0), Result.DENIED,
+              "reposition refused: 5000 m from home > SP_POS_MAX"),
+             ((Command.DISARM,), Result.DENIED, "disarm refused: in the air (use force to kill)"),
+             ((Command.SET_MODE, FlightMode.HOLD), Result.ACCEPTED, "")]  # there already
+    for (c, *p), result, text in cases:
+        assert fm.command(c, p7(*p), 0.1, AIR) == (result, text), c
+        assert fm.mode == FlightMode.HOLD and fm.armed
+    assert fm.command(Command.REPOSITION, p7(4.0, math.nan, 5.0), 0.1, AIR) == (Result.ACCEPTED, "")
+    assert fm.mode == FlightMode.HOLD and fm.ref.target[0].tolist() == pytest.approx([4.0, 2.0, 5.0])
+    assert fm.command(Command.RETURN, p7(), 0.2, AIR) == (Result.ACCEPTED, "") and fm.mode == FlightMode.RETURN
+    assert fm.command(Command.LAND, p7(), 0.3, AIR) == (Result.ACCEPTED, "") and fm.mode == FlightMode.LAND
+    assert fm.landed == LandedState.LANDING and [e for e, _ in fm.events[-3:]] == ["reposition", "returning home",
+                                                                                     "landing"]
+    assert fm.command(Command.DISARM, p7(1), 0.4, AIR) == (Result.ACCEPTED, "")
+    assert fm.mode == FlightMode.IDLE and not fm.armed and fm.events[-1][0] == "disarmed (forced)"
+
+
+def test_mission_start_guards_in_order(fm):
+    items = [MissionItem(MissionAction.WAYPOINT, (1.0, 0.0, 2.0)), MissionItem(MissionAction.WAYPOINT, (0.0, 0.0, 2.0))]
+    for seq, it in enumerate(items):
+        assert fm.mission.store.stage(1, seq, len(items), it) == ""
+    assert fm.command(Command.MISSION_SET, p7(1, 2), 0.0, GROUND) == (Result.ACCEPTED, "")
+    assert fm.command(Command.MISSION_START, p7(5), 0.0, GROUND) == (Result.TEMPORARILY_REJECTED,
+                                                                     "mission refused: not armed")
+    fm.command(Command.ARM, p7(0), 0.0, GROUND)
+    assert fm.command(Command.MISSION_START, p7(5), 0.0, GROUND) == (Result.DENIED,
+                                                                     "mission refused: item 5 outside 0..1")
+    assert fm.command(Command.MISSION_START, p7(1, 0), 0.0, GROUND) == (Result.DENIED,
+                                                                        "mission refused: last item 0 outside 1..1")
+    assert fm.mode == FlightMode.IDLE
+    assert fm.command(Command.SET_MODE, p7(FlightMode.MISSION), 0.0, GROUND) == (Result.ACCEPTED, "")
+    assert fm.mode == FlightMode.MISSION and fm.events[-1][0].startswith("mission: item")
+    assert fm.command(Command.MISSION_START, p7(), 0.0, GROUND) == (Result.ACCEPTED, "")  # flying it already
+
+
+def test_idle_timeout_disarms(fm):
+    fm.command(Command.ARM, p7(0), 0.0, GROUND)
+    assert fm.update(9.9, GROUND).kind == "hold" and fm.armed
+    fm.update(10.1, GROUND)
+    assert not fm.armed and fm.events[-1][0] == "auto-disarmed: idle 10 s without takeoff"
