@@ -20,6 +20,9 @@ from tricopter_common.messages import Command, FlightMode, LandedState, MissionA
 from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle
 
 WP = MissionAction.WAYPOINT
+# The closed loop calls the kernels, which only jit.load provides (tests/conftest.py); without this
+# the file passed only after another test had loaded them.
+pytestmark = pytest.mark.usefixtures("kernels")
 
 
 # --- the store -----------------------------------------------------------------------------------
