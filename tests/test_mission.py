@@ -23,6 +23,9 @@ from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py: the flying tests need them loaded
 WP = MissionAction.WAYPOINT
+# The closed loop calls the kernels, which only jit.load provides (tests/conftest.py); without this
+# the file passed only after another test had loaded them.
+pytestmark = pytest.mark.usefixtures("kernels")
 
 
 # --- the store -----------------------------------------------------------------------------------
