@@ -237,7 +237,9 @@ class MissionRunner:
         self.current = self._first(first)
         self.last = int(last) if math.isfinite(last) else len(self.items) - 1
         self.state = MissionState.ACTIVE
-        if fm.mode == FlightMode.IDLE:  # on the ground: take off first (unless the item is a takeoff)
+        # on the ground (or started there and not yet climbing: no reference): take off first, unless
+        # the item is a takeoff
+        if fm.mode == FlightMode.IDLE or not fm.has_reference():
             item = self.items[self.current]
             self._phase = "enter" if item.action == MissionAction.TAKEOFF else "takeoff"
         else:

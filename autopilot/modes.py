@@ -203,6 +203,8 @@ class FlightManager:
         return y[STATE.X].copy(), so3.quat_to_rot(y[STATE.Q])
 
     def _ref_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if self.ref is None:  # a mission started on the ground has none until its first update
+            return self._pose()
         r = self.ref.sample(self._t)
         return r[REF.X].copy(), so3.quat_to_rot(r[REF.Q])
 
@@ -210,6 +212,8 @@ class FlightManager:
         """Where a hold should stop: ahead of the reference by the planner's own stopping distance,
         so a vehicle switched to hold while moving brakes to a stop instead of overshooting the
         point of the switch and coming back (0.32 m at 1.5 m/s before)."""
+        if self.ref is None:  # a mission started on the ground has none until its first update
+            return self._pose()
         r = self.ref.sample(self._t)
         x, v, R = r[REF.X].copy(), r[REF.V], so3.quat_to_rot(r[REF.Q])
         speed = float(np.linalg.norm(v))
@@ -244,11 +248,15 @@ class FlightManager:
         return self.ref is not None
 
     def reference(self) -> NDArray[np.float64]:
-        """The reference r now (tricopter_common.layout.REF)."""
+        """The reference r now (tricopter_common.layout.REF); from the vehicle's pose if it had none."""
+        if self.ref is None:
+            self._start_ref_from_vehicle()
         return self.ref.sample(self._t)
 
     def reached(self, tol_m: float) -> bool:
-        """Has the reference settled, with the vehicle within tol_m of it?"""
+        """Has the reference settled, with the vehicle within tol_m of it? (No reference: no.)"""
+        if self.ref is None:
+            return False
         r = self.ref.sample(self._t)
         return bool(self.ref.settled(self._t) and np.linalg.norm(self._y[STATE.X] - r[REF.X]) < tol_m)
 

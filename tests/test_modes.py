@@ -175,3 +175,20 @@ def test_idle_timeout_disarms(fm):
     assert fm.update(9.9, GROUND).kind == "hold" and fm.armed
     fm.update(10.1, GROUND)
     assert not fm.armed and fm.events[-1][0] == "auto-disarmed: idle 10 s without takeoff"
+
+
+@pytest.mark.parametrize("cmd, p", [(Command.LAND, ()), (Command.RETURN, ()), (Command.REPOSITION, (1.0, 0.0, 2.0)),
+                                    (Command.SET_MODE, (FlightMode.HOLD,)), (Command.MISSION_START, (1,))])
+def test_a_command_right_after_a_mission_start_on_the_ground_does_not_crash(fm, cmd, p):
+    """Between a mission started on the ground and the next update there is no reference yet."""
+    items = [MissionItem(MissionAction.WAYPOINT, (1.0, 0.0, 2.0)), MissionItem(MissionAction.WAYPOINT, (0.0, 0.0, 2.0))]
+    for seq, it in enumerate(items):
+        assert fm.mission.store.stage(1, seq, len(items), it) == ""
+    assert fm.command(Command.MISSION_SET, p7(1, 2), 0.0, GROUND) == (Result.ACCEPTED, "")
+    fm.command(Command.ARM, p7(0), 0.0, GROUND)
+    assert fm.command(Command.MISSION_START, p7(), 0.0, GROUND) == (Result.ACCEPTED, "")
+    r, text = fm.command(cmd, p7(*p), 0.0, GROUND)
+    assert r in (Result.ACCEPTED, Result.DENIED, Result.TEMPORARILY_REJECTED), text
+    for k in range(1, 50):  # and it flies on from there
+        out = fm.update(0.001 * k, GROUND)
+        assert out.kind in ("hold", "fly")
