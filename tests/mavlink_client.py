@@ -24,6 +24,7 @@ class Client:
 
     def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # a fast simulation streams a lot
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.2)
         self.mav = common.MAVLink(None, sysid, compid)
@@ -44,16 +45,23 @@ class Client:
 
     def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
         """The oldest matching message received (the backlog first, even with timeout 0), waiting up
-        to timeout [s of wall time]; None if none."""
+        to timeout [s of wall time]; None if none. Each message is looked at once per call, so a
+        long backlog does not slow the reading down (a slow reader loses datagrams to a full socket
+        buffer when the simulation runs fast)."""
         types = (mtype,) if isinstance(mtype, str) else mtype
         deadline = time.monotonic() + timeout
+        for i, m in enumerate(self.backlog):
+            if m.get_type() in types and (cond is None or cond(m)):
+                return self.backlog.pop(i)
         for _ in range(1_000_000):  # bounded; the deadline ends it first
-            for i, m in enumerate(self.backlog):
-                if m.get_type() in types and (cond is None or cond(m)):
-                    return self.backlog.pop(i)
             if time.monotonic() >= deadline:
                 return None
-            self.backlog = self.backlog[-2000:] + self._read()
+            new = self._read()
+            for i, m in enumerate(new):
+                if m.get_type() in types and (cond is None or cond(m)):
+                    self.backlog = self.backlog[-2000:] + new[:i] + new[i + 1:]
+                    return m
+            self.backlog = self.backlog[-2000:] + new
         return None
 
     def drain(self) -> None:
