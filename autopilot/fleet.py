@@ -13,6 +13,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 
+import numpy as np
+
 from autopilot.node import AutopilotNode
 from tricopter_common import messages as msg
 from tricopter_common import topics
@@ -31,6 +33,8 @@ class FleetExchange:
         for node in self.nodes:  # a refused STATES message counts in every vehicle's status
             node.fleet_drops = self.drops
         self.enc = msg.BatchEncoder(Kind.ACTUATORS, first, len(self.nodes))
+        self._u = np.zeros((len(self.nodes), 9))
+        self._armed = np.zeros(len(self.nodes), dtype=np.uint8)
         self.skipped = 0  # stale STATES not answered because a newer one was waiting
         self.answered = 0
 
@@ -54,15 +58,19 @@ class FleetExchange:
         if got is None:
             return
         t_rx, h, recs, ok = got
+        Y = recs["y"]  # (N, 34) views of the message
         out = self.enc.rec
+        U, armed = self._u, self._armed
         for i, node in enumerate(self.nodes):
             if ok[i]:
-                out[i]["u"] = node.on_state(t_rx, h.seq, h.t_ns, recs[i]["y"])
-                out[i]["state_seq"] = h.seq
-                out[i]["armed"] = int(node.ap.fm.armed)
+                U[i] = node.on_state(t_rx, h.seq, h.t_ns, Y[i])
+                armed[i] = node.ap.fm.armed
             else:
                 node.on_bad_state(msg.MessageError("non_finite", f"vehicle {node.vid}'s state"))
-                out[i]["u"] = 0.0
-                out[i]["state_seq"] = msg.NO_COMMAND
+                U[i] = 0.0
+                armed[i] = False
+        out["u"] = U  # one copy each into the message, not one per vehicle
+        out["armed"] = armed
+        out["state_seq"] = np.where(ok, h.seq & 0xFFFFFFFF, msg.NO_COMMAND)
         self.publish(self.enc.pack(h.seq, h.t_ns))
         self.answered += 1
