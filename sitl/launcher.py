@@ -99,6 +99,12 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
     (the default layout; with --process-per-vehicle, each vehicle is a fleet of one)."""
     name = (lambda role: f"{role}-{first}") if args.process_per_vehicle else (lambda role: role)
     ap = _common(args, first, count)
+    if args.zenoh_listen or args.zenoh_connect:  # the fleet's router also reaches other hosts' routers
+        ap += ["--zenoh-mode", "router"]
+        for ep in [default_endpoint(v) for v in range(first, first + count)] + (args.zenoh_listen or []):
+            ap += ["--zenoh-listen", ep]
+        for ep in args.zenoh_connect or []:
+            ap += ["--zenoh-connect", ep]
     if args.params_dir:
         ap += ["--params-dir", str(args.params_dir)]
     group.start(name("autopilot"), "autopilot.process", ap)
@@ -252,8 +258,8 @@ def run_sitl(args: argparse.Namespace) -> int:
         if rc or not ok:
             return rc or 1
         pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
-        layout = "three processes per vehicle" if args.process_per_vehicle else \
-            "one plant, autopilot and bridge process for all"
+        procs = "plant, autopilot" + ("" if args.no_bridge else " and bridge")
+        layout = f"a {procs} process per vehicle" if args.process_per_vehicle else f"one {procs} process for all"
         logs = "; logs in " + args.log_dir if args.log_dir else ""
         print(f"{len(ids)} vehicle(s) running at {pace}, {layout}{logs}. "
               "Ctrl-C stops them.", flush=True)
@@ -371,6 +377,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing: vehicle N's key is DIR/vehicle-N.key (signing is on where it exists)")
     p.add_argument("--trusted-link", action="append", choices=("gcs", "api"), default=None,
                    help="a link whose SETUP_SIGNING is accepted (repeatable; default none)")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="the fleet's router also listens here (repeatable), e.g. tcp/0.0.0.0:7447 for other hosts")
+    p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
+                   help="the fleet's router connects to another host's router (repeatable)")
     p.add_argument("--log-level", default=env("LOG_LEVEL", "INFO"))
     sub = p.add_subparsers(dest="command")
     sc = sub.add_parser("scenario", help="run a scenario across the processes")
