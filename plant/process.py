@@ -239,12 +239,12 @@ def main(argv: list[str] | None = None) -> int:
             except msg.MessageError as exc:
                 drops.drop(topics.ACTUATORS.name, exc)
                 continue
+            if not ok.all():  # counted whatever period it answers; those vehicles' rotors stop
+                drops.drop(topics.ACTUATORS.name, msg.MessageError(
+                    "non_finite", f"vehicles {[ids[i] for i in np.flatnonzero(~ok)]}: rotors stopped"))
             if h.seq != want_seq:
                 continue  # a command for an older state (after a free-run): stale, drop it silently
             stopped = ~ok | (recs["state_seq"] != want_seq)
-            if not ok.all():
-                drops.drop(topics.ACTUATORS.name, msg.MessageError(
-                    "non_finite", f"vehicles {[ids[i] for i in np.flatnonzero(~ok)]}: rotors stopped"))
             return recs["u"], (stopped if stopped.any() else None)
 
     def do_step(cmd: tuple[NDArray, NDArray | None] | None) -> None:
