@@ -28,7 +28,7 @@ from pathlib import Path
 
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.params import ParameterError, ParamStore
-from tricopter_common.runtime import StopFlag, setup_logging
+from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 # Everything else (numpy, numba, scipy, the core: ~0.8 s of imports) is imported in main() once the
@@ -104,8 +104,7 @@ class FlightKernelLoader:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-autopilot", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
-    p.add_argument("--count", type=int, default=1, help="vehicles in this autopilot: ids vehicle-id ... (default 1)")
+    add_fleet_args(p, "in this autopilot")
     p.add_argument("--preset", choices=("sitl", "paper"), default="sitl",
                    help="the autopilot's model: sitl (dissipative propellers) or paper (Section V, +1 spin)")
     p.add_argument("--model-errors", action="store_true",
@@ -126,8 +125,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if not (math.isfinite(args.rate) and args.rate > 0):
         p.error(f"--rate must be finite and > 0, got {args.rate}")
-    if not 1 <= args.count <= 1024 or args.vehicle_id < 0:
-        p.error("--count must be in [1, 1024] and --vehicle-id >= 0")
+    args.ids = fleet_ids(p, args)
     if args.params and args.count > 1:
         p.error("--params is one vehicle's file: a fleet takes --params-dir")
     return args
@@ -152,9 +150,9 @@ def load_params(args: argparse.Namespace, ids: list[int]) -> list[ParamStore]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    first, n = args.vehicle_id, args.count
-    ids = list(range(first, first + n))
-    log = setup_logging(f"autopilot[{first}]" if n == 1 else f"autopilot[{first}-{ids[-1]}]", args.log_level)
+    ids = args.ids
+    first, n = ids[0], len(ids)
+    log = setup_logging(fleet_name("autopilot", ids), args.log_level)
     try:
         stores = load_params(args, ids)
     except ParameterError as exc:

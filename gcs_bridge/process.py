@@ -35,7 +35,7 @@ from gcs_bridge.core import Bridge, BridgeConfig
 from gcs_bridge.link import Addr, Link, Tlog, UdpEndpoint
 from tricopter_common import topics
 from tricopter_common.params import HomePosition
-from tricopter_common.runtime import StopFlag, setup_logging
+from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 ZENOH_PER_LOOP = 512  # Zenoh messages handled per loop, so a burst cannot starve the sockets
@@ -45,8 +45,7 @@ SELECT_S = 0.005  # the loop's wait for a datagram; streams are due at most ever
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-bridge", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
-    p.add_argument("--count", type=int, default=1, help="vehicles served: ids vehicle-id ... (default 1)")
+    add_fleet_args(p, "served")
     p.add_argument("--gcs-host", default="127.0.0.1", help="where the GCS link sends (default 127.0.0.1)")
     p.add_argument("--gcs-port", type=int, default=14550)
     p.add_argument("--gcs-local-port", type=int, default=18570, help="local GCS-link port base (+ vehicle id)")
@@ -69,8 +68,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     args = p.parse_args(argv)
-    if not 1 <= args.count <= 1024 or args.vehicle_id < 0:
-        p.error("--count must be in [1, 1024] and --vehicle-id >= 0")
+    args.ids = fleet_ids(p, args)
     if args.count > 1 and (args.tlog or args.signing_key_file):
         p.error("--tlog and --signing-key-file are one vehicle's: a fleet takes --tlog-dir and --signing-key-dir")
     return args
@@ -155,9 +153,9 @@ class VehicleLinks:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    first, n = args.vehicle_id, args.count
-    ids = list(range(first, first + n))
-    log = setup_logging(f"bridge[{first}]" if n == 1 else f"bridge[{first}-{ids[-1]}]", args.log_level)
+    ids = args.ids
+    first, n = ids[0], len(ids)
+    log = setup_logging(fleet_name("bridge", ids), args.log_level)
     stop = StopFlag()
     vehicles: list[VehicleLinks] = []
     try:

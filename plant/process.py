@@ -48,7 +48,16 @@ from tricopter_common.params import (
     paper_plant,
     sitl_plant,
 )
-from tricopter_common.runtime import StopFlag, quiet_gc, setup_logging, sleep_until, write_npz
+from tricopter_common.runtime import (
+    StopFlag,
+    add_fleet_args,
+    fleet_ids,
+    fleet_name,
+    quiet_gc,
+    setup_logging,
+    sleep_until,
+    write_npz,
+)
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 
@@ -105,8 +114,7 @@ def build_config(args: argparse.Namespace) -> tuple[PlantConfig, NDArray[np.floa
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-plant", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
-    p.add_argument("--count", type=int, default=1, help="vehicles in this plant: ids vehicle-id ... (default 1)")
+    add_fleet_args(p, "in this plant")
     p.add_argument("--preset", choices=("sitl", "paper"), default="sitl",
                    help="sitl: ground contact and actuator limits on; paper: Section V")
     p.add_argument("--config", default=None, metavar="TOML", help="a PlantConfig file instead of a preset")
@@ -148,16 +156,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         p.error(f"--speed must be finite and >= 0, got {args.speed}")
     if not (math.isfinite(args.duration) and args.duration >= 0):
         p.error(f"--duration must be finite and >= 0, got {args.duration}")
-    if not 1 <= args.count <= msg.MAX_BATCH or args.vehicle_id < 0:
-        p.error(f"--count must be in [1, {msg.MAX_BATCH}] and --vehicle-id >= 0")
+    args.ids = fleet_ids(p, args)
     return args
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    first, n = args.vehicle_id, args.count
-    ids = list(range(first, first + n))
-    log = setup_logging(f"plant[{first}]" if n == 1 else f"plant[{first}-{ids[-1]}]", args.log_level)
+    ids = args.ids
+    first, n = ids[0], len(ids)
+    log = setup_logging(fleet_name("plant", ids), args.log_level)
     try:
         cfg, y0 = build_config(args)
         steps_per_period(args.rate, cfg.step_s)

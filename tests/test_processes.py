@@ -215,9 +215,11 @@ def test_killing_the_plant_is_a_failsafe_and_it_restarts_cleanly(vehicle_factory
     assert v.ap.alive()
 
 
-def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path):
+@pytest.mark.parametrize("layout", ["fleet", "process-per-vehicle"])
+def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path, layout):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "--count", "2", "--vehicle-id", "30",
+    extra = ["--process-per-vehicle"] if layout == "process-per-vehicle" else []
+    p = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "--count", "2", "--vehicle-id", "30", *extra,
                           "--speed", "1", "--log-dir", str(tmp_path), "--ready-timeout", "120"], cwd=ROOT, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
@@ -225,9 +227,14 @@ def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path):
         for line in read_lines(p, 240, until=lambda ls: sum("ready to arm" in ln for ln in ls) == 2):
             lines.append(line)
         assert sum("ready to arm" in ln for ln in lines) == 2, "".join(lines)
-        children = [int(x) for x in subprocess.run(["pgrep", "-f", "--", "--vehicle-id 3[01]"], capture_output=True,
-                                                   text=True).stdout.split()]
-        assert len(children) >= 6  # two vehicles of three processes
+        # the launcher's children: "--vehicle-id N --count C" (the launcher's own order is the other one)
+        children = [int(x) for x in subprocess.run(["pgrep", "-f", "--", "--vehicle-id 3[01] --count"],
+                                                   capture_output=True, text=True).stdout.split()]
+        # one plant, autopilot and bridge for both, or three per vehicle (and no more: a compile child is gone)
+        assert len(children) == (6 if extra else 3), children
+        logs = sorted(f.name for f in tmp_path.glob("*.log"))
+        assert logs == (["autopilot-30.log", "autopilot-31.log", "bridge-30.log", "bridge-31.log", "plant-30.log",
+                         "plant-31.log"] if extra else ["autopilot.log", "bridge.log", "plant.log"]), logs
         with VehicleClient(31) as c:
             assert c.wait_for(lambda c: c.status is not None, 10)
             assert c.arm().result == Result.ACCEPTED

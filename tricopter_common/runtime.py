@@ -67,3 +67,24 @@ def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+MAX_FLEET = 1024  # vehicles per process (messages.MAX_BATCH records per exchange)
+
+
+def add_fleet_args(p, what: str) -> None:
+    """--vehicle-id and --count: the vehicles a process serves (a fleet; one by default)."""
+    p.add_argument("--vehicle-id", type=int, default=0, help="the (first) vehicle's id")
+    p.add_argument("--count", type=int, default=1, help=f"vehicles {what}: ids vehicle-id ... (default 1)")
+
+
+def fleet_ids(p, args) -> list[int]:
+    """The fleet's vehicle ids, checked (argparse error otherwise)."""
+    if not 1 <= args.count <= MAX_FLEET or args.vehicle_id < 0:
+        p.error(f"--count must be in [1, {MAX_FLEET}] and --vehicle-id >= 0")
+    return list(range(args.vehicle_id, args.vehicle_id + args.count))
+
+
+def fleet_name(role: str, ids: list[int]) -> str:
+    """How a process names itself in its log: plant[0], autopilot[3-5]."""
+    return f"{role}[{ids[0]}]" if len(ids) == 1 else f"{role}[{ids[0]}-{ids[-1]}]"
