@@ -28,7 +28,7 @@ from pathlib import Path
 
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.params import ParameterError, ParamStore
-from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
+from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging, vehicle_log
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 # Everything else (numpy, numba, scipy, the core: ~0.8 s of imports) is imported in main() once the
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.fm.armed = True
         pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
         nodes.append(AutopilotNode(v, ap, Outputs(*(p.put for p in pubs)), time.perf_counter,
-                                   log.getChild(str(v)) if n > 1 else log, record=bool(args.record), kernels=k))
+                                   vehicle_log(log, v, n), record=bool(args.record), kernels=k))
     pub_act = session.declare_publisher(topics.ACTUATORS.key(first), express=True)
     fleet = FleetExchange(first, nodes, pub_act.put, log)
 

@@ -35,7 +35,7 @@ from gcs_bridge.core import Bridge, BridgeConfig
 from gcs_bridge.link import Addr, Link, Tlog, UdpEndpoint
 from tricopter_common import topics
 from tricopter_common.params import HomePosition
-from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
+from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging, vehicle_log
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 ZENOH_PER_LOOP = 512  # Zenoh messages handled per loop, so a burst cannot starve the sockets
@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicles: list[VehicleLinks] = []
     try:
         for i, v in enumerate(ids):
-            vehicles.append(VehicleLinks(args, v, i, log.getChild(str(v)) if n > 1 else log))
+            vehicles.append(VehicleLinks(args, v, i, vehicle_log(log, v, n)))
     except (signing.SigningError, OSError) as exc:
         log.error("%s", exc)
         for vl in vehicles:
@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     subs = []
     endpoints = {}
     for i, vl in enumerate(vehicles):
-        vl.start(args, session, log.getChild(str(vl.vid)) if n > 1 else log)
+        vl.start(args, session, vehicle_log(log, vl.vid, n))
         subs += [session.declare_subscriber(t.key(vl.vid), queue_for(i, t.name))
                  for t in (topics.TELEMETRY, topics.STATUS, topics.REPLY, topics.PARAM)]
         endpoints[vl.gcs_ep.sock] = (vl.gcs_ep, vl.links[0], vl.bridge)

@@ -88,3 +88,13 @@ def fleet_ids(p, args) -> list[int]:
 def fleet_name(role: str, ids: list[int]) -> str:
     """How a process names itself in its log: plant[0], autopilot[3-5]."""
     return f"{role}[{ids[0]}]" if len(ids) == 1 else f"{role}[{ids[0]}-{ids[-1]}]"
+
+
+class _VehicleLog(logging.LoggerAdapter):
+    def process(self, msg, kwargs):
+        return f"vehicle {self.extra['vehicle']}: {msg}", kwargs
+
+
+def vehicle_log(log: logging.Logger, vehicle_id: int, fleet_size: int) -> logging.Logger | logging.LoggerAdapter:
+    """The logger of one vehicle of a fleet: its lines say which vehicle (alone: the process's own)."""
+    return log if fleet_size == 1 else _VehicleLog(log, {"vehicle": vehicle_id})
