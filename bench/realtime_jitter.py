@@ -27,26 +27,29 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--vehicle-id", type=int, default=40)
+    ap.add_argument("--count", type=int, default=1, help="a fleet of N vehicles (one plant, one autopilot)")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from sitl.client import VehicleClient
     from tricopter_common.messages import Command
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    vid = str(args.vehicle_id)
+    fleet = ["--vehicle-id", str(args.vehicle_id), "--count", str(args.count)]
     with tempfile.TemporaryDirectory() as d:
         timing = Path(d) / "timing.npz"
-        procs = [subprocess.Popen([sys.executable, "-m", "autopilot.process", "--vehicle-id", vid, "--log-level",
+        procs = [subprocess.Popen([sys.executable, "-m", "autopilot.process", *fleet, "--log-level",
                                    "WARNING"], env=env, start_new_session=True),
-                 subprocess.Popen([sys.executable, "-m", "plant.process", "--vehicle-id", vid, "--speed", "1",
+                 subprocess.Popen([sys.executable, "-m", "plant.process", *fleet, "--speed", "1",
                                    "--duration", str(args.duration), "--timing", str(timing), "--log-level", "WARNING"],
                                   env=env, start_new_session=True)]
         try:
-            with VehicleClient(args.vehicle_id) as c:
-                c.wait_for(lambda c: c.status is not None and c.y is not None and c.status["state_age_s"] < 0.2, 60)
-                print("arm:", c.command(Command.ARM, [0.0], timeout=15).result.name,
-                      "takeoff:", c.takeoff(2.0).result.name)
-                procs[1].wait(timeout=args.duration + 120)
+            for v in range(args.vehicle_id, args.vehicle_id + args.count):
+                with VehicleClient(v) as c:
+                    c.wait_for(lambda c: c.status is not None and c.y is not None and c.status["state_age_s"] < 0.2,
+                               60)
+                    print(f"vehicle {v}: arm:", c.command(Command.ARM, [0.0], timeout=15).result.name,
+                          "takeoff:", c.takeoff(2.0).result.name)
+            procs[1].wait(timeout=args.duration + 120)
         finally:
             for p in procs:
                 try:
@@ -62,7 +65,7 @@ def main() -> None:
     per_err = np.abs(np.diff(start) - period)
     missed_start = int(np.count_nonzero(lag > 0.5 * period))
     missed_cmd = int(np.count_nonzero(late))
-    print(f"{start.size} periods at 1 kHz, real time ({start.size * period:.0f} s)")
+    print(f"{start.size} periods at 1 kHz, real time ({start.size * period:.0f} s), {args.count} vehicle(s)")
     print(f"period error |T_k - 1 ms|: p50 {np.percentile(per_err, 50) * 1e3:.3f} ms, "
           f"p99 {np.percentile(per_err, 99) * 1e3:.3f} ms, max {per_err.max() * 1e3:.3f} ms "
           f"(goal p99 < 0.3 ms: {'met' if np.percentile(per_err, 99) < 3e-4 else 'NOT met'}; "
