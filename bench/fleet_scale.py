@@ -52,13 +52,15 @@ class FleetWatch:
     t_ns: dict[int, int] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def open(self, routers: list[int]) -> None:
-        self.sessions = [open_session(ZenohOptions(connect=[default_endpoint(r)], router_wait_s=60.0))
-                         for r in routers]
-        s = self.sessions[0]
-        self.subs = [s.declare_subscriber(topics.STATUS.key(v), self._on_status) for v in self.ids]
-        self.subs += [s.declare_subscriber(topics.TELEMETRY.key(v), self._on_tel) for v in self.ids]
-        self.pubs = {v: s.declare_publisher(topics.COMMAND.key(v)) for v in self.ids}
+    def open(self, fleets: list[list[int]]) -> None:
+        """One session per router (a fleet's first vehicle's endpoint), for that fleet's vehicles."""
+        self.sessions, self.subs, self.pubs = [], [], {}
+        for f in fleets:
+            s = open_session(ZenohOptions(connect=[default_endpoint(f[0])], router_wait_s=60.0))
+            self.sessions.append(s)
+            self.subs += [s.declare_subscriber(topics.STATUS.key(v), self._on_status) for v in f]
+            self.subs += [s.declare_subscriber(topics.TELEMETRY.key(v), self._on_tel) for v in f]
+            self.pubs.update({v: s.declare_publisher(topics.COMMAND.key(v)) for v in f})
         self.rid = int(time.time()) % 100000 * 1000
 
     def _on_status(self, sample) -> None:
@@ -145,7 +147,7 @@ def run(n: int, speed: float, window_s: float, per_vehicle: bool, d: Path) -> di
         start("gcs_bridge.process", common)
     w = FleetWatch(ids)
     try:
-        w.open([f[0] for f in fleets])
+        w.open(fleets)
         ok = w.wait(lambda s: s["kernels"] & Kernels.FLIGHT and s["state_age_s"] < 0.5, 300)
         if not ok:
             raise RuntimeError(f"N={n}: not every vehicle came up")
