@@ -1,7 +1,15 @@
-"""A small Zenoh client of one vehicle: commands with replies, pose setpoints, status, telemetry.
+"""A small Zenoh client of one vehicle: commands with replies, pose setpoints, status, telemetry;
+and a swarm of them over one session.
 
 For scripts, tests and benchmarks that talk to the processes directly (the MAVLink bridge is the
-way for ground stations). Every wait is bounded by a timeout.
+way for ground stations). Every wait is bounded by a timeout. As a command, a swarm script that
+reads every vehicle's status and commands any of them, from this host or another one:
+
+    python -m sitl.client --vehicles 0-5 status
+    python -m sitl.client --connect tls/10.0.0.1:7447 --tls certs --tls-name ground --vehicles 0-5 status
+    python -m sitl.client --vehicles 4 arm    (also: disarm, takeoff [HEIGHT_M], land, hold)
+
+Across hosts it connects to any fleet's router, which reaches the other hosts' vehicles.
 """
 
 from __future__ import annotations
@@ -29,9 +37,13 @@ class Reply:
 
 
 class VehicleClient:
-    def __init__(self, vehicle_id: int = 0, options: ZenohOptions | None = None) -> None:
+    """One vehicle's topics, over its own session or over one it is given (``session``, which it
+    then leaves open on :meth:`close`)."""
+
+    def __init__(self, vehicle_id: int = 0, options: ZenohOptions | None = None, session=None) -> None:
         self.vid = vehicle_id
-        self.session = open_session(options or ZenohOptions(connect=[default_endpoint(vehicle_id)]))
+        self._own_session = session is None
+        self.session = session or open_session(options or ZenohOptions(connect=[default_endpoint(vehicle_id)]))
         self._cmd = self.session.declare_publisher(topics.COMMAND.key(vehicle_id))
         self._sp = self.session.declare_publisher(topics.SETPOINT.key(vehicle_id))
         self._lock = threading.Lock()
@@ -171,6 +183,11 @@ class VehicleClient:
         """Publish arbitrary bytes on one of this vehicle's topics (for fault injection)."""
         self.session.put(topic.key(self.vid), payload)
 
+    def snapshot(self) -> tuple[dict | None, NDArray[np.float64] | None]:
+        """The latest status and telemetry state (None before the first)."""
+        with self._lock:
+            return self.status, self.y
+
     def wait_for(self, pred, timeout: float, poll_s: float = 0.02) -> bool:
         """Poll pred(client) until true or timeout (wall seconds)."""
         deadline = time.monotonic() + timeout
@@ -185,10 +202,126 @@ class VehicleClient:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
-        self.session.close()
+        self._cmd.undeclare()
+        self._sp.undeclare()
+        if self._own_session:
+            self.session.close()
 
     def __enter__(self) -> VehicleClient:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class Swarm:
+    """Clients of several vehicles over one Zenoh session (wherever their fleets run: the router
+    it connects to reaches the others)."""
+
+    def __init__(self, vehicle_ids: list[int], options: ZenohOptions | None = None) -> None:
+        self.session = open_session(options or ZenohOptions(connect=[default_endpoint(vehicle_ids[0])]))
+        self.vehicles = {v: VehicleClient(v, session=self.session) for v in vehicle_ids}
+
+    def __getitem__(self, vehicle_id: int) -> VehicleClient:
+        return self.vehicles[vehicle_id]
+
+    def statuses(self) -> dict[int, dict | None]:
+        return {v: c.status for v, c in self.vehicles.items()}
+
+    def wait_status(self, timeout: float) -> bool:
+        """Wait until every vehicle has sent a status and a telemetry state (wall seconds)."""
+        deadline = time.monotonic() + timeout
+        return all(c.wait_for(lambda c: c.status is not None and c.y is not None,
+                              max(0.0, deadline - time.monotonic()))
+                   for c in self.vehicles.values())
+
+    def close(self) -> None:
+        for c in self.vehicles.values():
+            c.close()
+        self.session.close()
+
+    def __enter__(self) -> Swarm:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def parse_ids(spec: str) -> list[int]:
+    """``0-5``, ``1,3,7`` or ``2``."""
+    ids: list[int] = []
+    for part in spec.split(","):
+        a, _, b = part.partition("-")
+        ids += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    if not ids or min(ids) < 0 or len(set(ids)) != len(ids):
+        raise ValueError(f"not a list of distinct vehicle ids: {spec!r}")
+    return ids
+
+
+def status_line(v: int, st: dict | None, y: NDArray[np.float64] | None) -> str:
+    if st is None:
+        return f"vehicle {v}: no status"
+    pos = "" if y is None else " position_m " + " ".join(f"{p:+.2f}" for p in y[:3])
+    return (f"vehicle {v}: {st['mode'].name} {'armed' if st['armed'] else 'disarmed'}"
+            f"{' failsafe' if st['failsafe'] else ''}{pos}" + (f" \"{st['text']}\"" if st["text"] else ""))
+
+
+ACTIONS = {  # the swarm command's actions on one vehicle's client (status: every vehicle's)
+    "status": None,
+    "arm": lambda c, a: c.arm(),
+    "disarm": lambda c, a: c.disarm(),
+    "takeoff": lambda c, a: c.takeoff(float(a) if a is not None else float("nan")),
+    "land": lambda c, a: c.land(),
+    "hold": lambda c, a: c.set_mode(FlightMode.HOLD),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+
+    from tricopter_common.transport import tls_from_args
+
+    p = argparse.ArgumentParser(prog="python -m sitl.client", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--vehicles", default="0", help="vehicle ids: 0-5, 1,3 or 2 (default 0)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="a fleet's router (default: the first vehicle's, tcp/127.0.0.1:7450+id)")
+    p.add_argument("--zenoh-tls", "--tls", dest="zenoh_tls", default=None, metavar="DIR",
+                   help="the certificates of `tricopter-sitl certs`")
+    p.add_argument("--zenoh-tls-name", "--tls-name", dest="zenoh_tls_name", default=None, metavar="NAME",
+                   help="this client's certificate (a ground name)")
+    p.add_argument("--timeout", type=float, default=10.0, help="wall seconds to wait for statuses or a reply")
+    p.add_argument("action", choices=tuple(ACTIONS), nargs="?", default="status")
+    p.add_argument("arg", nargs="?", default=None, help="takeoff: the height in m")
+    args = p.parse_args(argv)
+    try:
+        ids = parse_ids(args.vehicles)
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.action != "status" and len(ids) != 1:
+        p.error(f"{args.action} takes one vehicle (--vehicles N)")
+    opts = ZenohOptions(connect=args.connect or [default_endpoint(ids[0])], router_wait_s=args.timeout,
+                        connect_timeout_ms=int(args.timeout * 1000), tls=tls_from_args(args))
+    try:
+        swarm = Swarm(ids, opts)
+    except Exception as exc:  # zenoh.ZError: no router, or refused (TLS)
+        print(f"cannot join the vehicles' Zenoh network at {', '.join(opts.connect)}: {exc}", file=sys.stderr)
+        return 1
+    with swarm:
+        if args.action == "status":
+            ok = swarm.wait_status(args.timeout)
+            for v, c in swarm.vehicles.items():
+                print(status_line(v, *c.snapshot()), flush=True)
+            return 0 if ok else 1
+        try:
+            r = ACTIONS[args.action](swarm[ids[0]], args.arg)
+        except TimeoutError as exc:
+            print(f"vehicle {ids[0]}: {exc}", file=sys.stderr)
+            return 1
+        print(f"vehicle {ids[0]}: {args.action}: {r.result.name}{' ' + r.text if r.text else ''}", flush=True)
+        return 0 if r.result == Result.ACCEPTED else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -105,6 +105,8 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
             ap += ["--zenoh-listen", ep]
         for ep in args.zenoh_connect or []:
             ap += ["--zenoh-connect", ep]
+    if args.zenoh_tls:  # across hosts: the router's TLS identity and access control (tricopter_common.security)
+        ap += ["--zenoh-tls", str(args.zenoh_tls), "--zenoh-tls-name", args.zenoh_tls_name]
     if args.params_dir:
         ap += ["--params-dir", str(args.params_dir)]
     group.start(name("autopilot"), "autopilot.process", ap)
@@ -381,6 +383,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the fleet's router also listens here (repeatable), e.g. tcp/0.0.0.0:7447 for other hosts")
     p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
                    help="the fleet's router connects to another host's router (repeatable)")
+    p.add_argument("--zenoh-tls", default=None, metavar="DIR",
+                   help="across hosts: the routers talk mutual TLS with the certificates of `tricopter-sitl certs` "
+                        "in DIR, and enforce the access control of DIR/roles.json")
+    p.add_argument("--zenoh-tls-name", default=None, metavar="NAME",
+                   help="with --zenoh-tls: this host's certificate name (DIR/NAME.pem, DIR/NAME.key)")
     p.add_argument("--log-level", default=env("LOG_LEVEL", "INFO"))
     sub = p.add_subparsers(dest="command")
     sc = sub.add_parser("scenario", help="run a scenario across the processes")
@@ -389,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--no-wind", action="store_true")
     sc.add_argument("--duration", type=float, default=210.0)
     sc.add_argument("--no-figure", action="store_true")
+    from sitl import certs
+
+    certs.build_parser(sub.add_parser("certs", help="make the TLS certificates of a deployment over several hosts",
+                                      description=certs.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter))
     return p
 
 
@@ -400,8 +411,20 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.speed) and args.speed >= 0):
         print(f"tricopter-sitl: error: --speed must be >= 0, got {args.speed}", file=sys.stderr)
         return 2
+    if args.command == "certs":
+        from sitl import certs
+
+        return certs.run(args)
     if args.command == "scenario":
         return run_scenario(args)
+    if args.zenoh_tls or args.zenoh_tls_name:
+        from tricopter_common.transport import tls_from_args
+
+        tls_from_args(args)  # a clear error now, not in the autopilot's log
+        if not (args.zenoh_listen or args.zenoh_connect):
+            print("tricopter-sitl: error: --zenoh-tls is for routers across hosts: add --zenoh-listen "
+                  "tls/ADDR:PORT and/or --zenoh-connect tls/OTHER:PORT", file=sys.stderr)
+            return 2
     return run_sitl(args)
 
 

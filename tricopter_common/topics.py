@@ -23,6 +23,7 @@ class Topic:
     rate: str
 
     fleet: bool = False  # keyed by the fleet's first vehicle id
+    ground: bool = False  # a ground station may publish it (the routers' access control across hosts)
 
     def key(self, vehicle_id: int) -> str:
         """The key of vehicle ``vehicle_id`` (a fleet topic: of the fleet whose first vehicle it is)."""
@@ -37,12 +38,14 @@ STATES = Topic("states", Kind.STATES, "plant", "autopilot", "every control perio
 ACTUATORS = Topic("actuators", Kind.ACTUATORS, "autopilot", "plant",
                   "every control period (1 kHz), one per STATES: the fleet's commands", fleet=True)
 TELEMETRY = Topic("telemetry", Kind.STATE, "plant", "bridge, tools", "50 Hz (every 20th state)")
-SETPOINT = Topic("setpoint", Kind.SETPOINT, "bridge, API clients", "autopilot", "as sent (offboard: >= 2 Hz)")
-COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on event")
+SETPOINT = Topic("setpoint", Kind.SETPOINT, "bridge, API clients", "autopilot", "as sent (offboard: >= 2 Hz)",
+                 ground=True)
+COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on event", ground=True)
 REPLY = Topic("reply", Kind.REPLY, "autopilot", "bridge, CLI, tests", "one per command")
 STATUS = Topic("status", Kind.STATUS, "autopilot", "bridge, plant, tools", "10 Hz and on change")
 PARAM = Topic("param", Kind.PARAM, "autopilot", "bridge, tools", "on PARAM_GET/SET/LIST")
-MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload (then a MISSION_SET command)")
+MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload (then a MISSION_SET command)",
+                ground=True)
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 
@@ -51,7 +54,8 @@ TELEMETRY_DECIMATION = 20
 
 
 def table_markdown() -> str:
-    rows = ["| key | message | publisher | subscribers | rate |", "|---|---|---|---|---|"]
-    rows += [f"| `{t.pattern()}` | {t.kind.name} | {t.publisher} | {t.subscribers} | {t.rate} |"
-             for t in TOPICS]
+    rows = ["| key | message | publisher | subscribers | rate | a ground client may publish |",
+            "|---|---|---|---|---|---|"]
+    rows += [f"| `{t.pattern()}` | {t.kind.name} | {t.publisher} | {t.subscribers} | {t.rate} | "
+             f"{'yes' if t.ground else 'no'} |" for t in TOPICS]
     return "\n".join(rows)

@@ -26,6 +26,11 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where used: the launcher imports this module before numpy (the topic table)
+    from tricopter_common.security import TlsIdentity
 
 BASE_PORT = 7450
 ATTEMPT_MS = 1000  # one attempt to reach the router; open_session() repeats them
@@ -45,6 +50,8 @@ class ZenohOptions:
     config_file: str | None = None
     connect_timeout_ms: int = 30000  # one zenoh.open; open_session() makes short attempts instead
     router_wait_s: float = 30.0  # open_session: how long to wait for the router (inf: until it is up)
+    tls: TlsIdentity | None = None  # across hosts: mutual TLS with the deployment's certificates
+    acl: bool = False  # a router across hosts: its access control, from the certificates' roles.json
 
     def build(self):
         import zenoh
@@ -66,6 +73,12 @@ class ZenohOptions:
                               json.dumps({"router": -1, "peer": -1, "client": self.connect_timeout_ms}))
             conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 500,
                                                            "period_increase_factor": 1.5}))
+        if self.tls is not None:
+            from tricopter_common.security import access_control, tls_config
+
+            conf.insert_json5("transport/link/tls", json.dumps(tls_config(self.tls)))
+            if self.acl:
+                conf.insert_json5("access_control", json.dumps(access_control(self.tls.roles())))
         if self.lowlatency:
             conf.insert_json5("transport/unicast/lowlatency", "true")
             conf.insert_json5("transport/unicast/qos/enabled", "false")
@@ -106,6 +119,11 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                    help="connect endpoint (repeatable), e.g. a zenohd router; others default to the autopilot's")
     g.add_argument("--zenoh-no-lowlatency", action="store_true", help="use the default (QoS) transport")
     g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh JSON5 config (overrides the rest)")
+    g.add_argument("--zenoh-tls", default=None, metavar="DIR",
+                   help="across hosts: mutual TLS with the certificates of `tricopter-sitl certs` in DIR "
+                        "(a router also enforces the access control of DIR/roles.json)")
+    g.add_argument("--zenoh-tls-name", default=None, metavar="NAME",
+                   help="with --zenoh-tls: whose certificate this is (DIR/NAME.pem and DIR/NAME.key)")
     g.add_argument("--router-wait", type=float, default=30.0, metavar="S",
                    help="wait up to S seconds for the Zenoh router at start (0: until it is up; default 30)")
 
@@ -123,6 +141,26 @@ def options_from_args(args: argparse.Namespace, vehicle_id: int, role: str, coun
             connect = [default_endpoint(vehicle_id)]
     mode = args.zenoh_mode or ("router" if role == "autopilot" and not connect else "client")
     wait = getattr(args, "router_wait", 30.0)
+    tls = tls_from_args(args)
     return ZenohOptions(mode=mode, listen=listen or [], connect=connect or [],
                         lowlatency=not args.zenoh_no_lowlatency, config_file=args.zenoh_config,
-                        router_wait_s=math.inf if wait <= 0 else wait)
+                        router_wait_s=math.inf if wait <= 0 else wait, tls=tls,
+                        acl=tls is not None and mode == "router")
+
+
+def tls_from_args(args: argparse.Namespace) -> TlsIdentity | None:
+    """--zenoh-tls DIR --zenoh-tls-name NAME, checked (files present, roles readable) before Zenoh sees them."""
+    d, name = getattr(args, "zenoh_tls", None), getattr(args, "zenoh_tls_name", None)
+    if d is None and name is None:
+        return None
+    if d is None or name is None:
+        raise SystemExit("error: --zenoh-tls and --zenoh-tls-name go together")
+    from tricopter_common.security import SecurityError, TlsIdentity
+
+    ident = TlsIdentity(Path(d), name)
+    try:
+        ident.check()
+        ident.roles()
+    except SecurityError as exc:
+        raise SystemExit(f"error: {exc}") from exc
+    return ident
