@@ -417,6 +417,11 @@ def main(argv: list[str] | None = None) -> int:
         return certs.run(args)
     if args.command == "scenario":
         return run_scenario(args)
+    open_eps = [ep for ep in (args.zenoh_listen or []) + (args.zenoh_connect or []) if not ep.startswith("tls/")]
+    if open_eps and not args.zenoh_tls:
+        print(f"tricopter-sitl: warning: {', '.join(open_eps)} without TLS: any process that reaches it joins the "
+              "vehicles' bus and may publish anything (across hosts, use tls/ endpoints with --zenoh-tls; "
+              "docs/sitl.md)", file=sys.stderr)
     if args.zenoh_tls or args.zenoh_tls_name:
         from tricopter_common.transport import tls_from_args
 
