@@ -224,9 +224,7 @@ class MissionRunner:
         if math.isfinite(first) and not 0 <= int(first) < n:
             return f"item {int(first)} outside 0..{n - 1}"
         current = self._first(first)
-        if math.isfinite(last) and not current <= int(last) < n:
-            # As the runner always did: the first item is selected even though the start is refused.
-            self.current = current
+        if math.isfinite(last) and not current <= int(last) < n:  # refused: nothing changes (the current item stays)
             return f"last item {int(last)} outside {current}..{n - 1}"
         return ""
 

@@ -164,7 +164,7 @@ def test_mission_start_guards_in_order(fm):
                                                                      "mission refused: item 5 outside 0..1")
     assert fm.command(Command.MISSION_START, p7(1, 0), 0.0, GROUND) == (Result.DENIED,
                                                                         "mission refused: last item 0 outside 1..1")
-    assert fm.mode == FlightMode.IDLE
+    assert fm.mode == FlightMode.IDLE and fm.mission.current == 0  # a refused start changes nothing
     assert fm.command(Command.SET_MODE, p7(FlightMode.MISSION), 0.0, GROUND) == (Result.ACCEPTED, "")
     assert fm.mode == FlightMode.MISSION and fm.events[-1][0].startswith("mission: item")
     assert fm.command(Command.MISSION_START, p7(), 0.0, GROUND) == (Result.ACCEPTED, "")  # flying it already
