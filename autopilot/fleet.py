@@ -13,8 +13,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 
-import numpy as np
-
 from autopilot.node import AutopilotNode
 from tricopter_common import messages as msg
 from tricopter_common import topics
@@ -32,9 +30,15 @@ class FleetExchange:
         self.drops = msg.DropCounter(log)
         for node in self.nodes:  # a refused STATES message counts in every vehicle's status
             node.fleet_drops = self.drops
-        self.enc = msg.BatchEncoder(Kind.ACTUATORS, first, len(self.nodes))
-        self._u = np.zeros((len(self.nodes), 9))
-        self._armed = np.zeros(len(self.nodes), dtype=np.uint8)
+        n = len(self.nodes)
+        # Preallocated both ways (no allocation per period): the states are decoded in place into
+        # ``dec`` and each vehicle's command is written straight into the ACTUATORS buffer.
+        self.dec = msg.BatchDecoder(Kind.STATES, first, n)
+        self._y = self.dec.field("y")  # (N, 34) views of the latest valid STATES message
+        self.enc = msg.BatchEncoder(Kind.ACTUATORS, first, n)
+        self._out_u = self.enc.rec["u"]
+        self._out_armed = self.enc.rec["armed"]
+        self._out_seq = self.enc.rec["state_seq"]
         self.skipped = 0  # stale STATES not answered because a newer one was waiting
         self.answered = 0
 
@@ -42,35 +46,30 @@ class FleetExchange:
         """STATES messages received since the last call, oldest first, with their receive times
         (wall): each is checked (a malformed one counted), only the newest valid one is answered."""
         got = None
-        n = len(self.nodes)
+        dec = self.dec
         for t_rx, b in batch:
             try:
-                h, recs, ok = msg.decode_batch(b, Kind.STATES)
-                if h.vehicle != self.first or h.count != n:
-                    raise msg.MessageError("wrong_fleet", f"vehicles {h.vehicle}+{h.count}, this autopilot has "
-                                                          f"{self.first}+{n}")
+                seq_t = dec.decode(b)  # a refused message leaves the last valid one in place
             except msg.MessageError as exc:
                 self.drops.drop(topics.STATES.name, exc)
                 continue
             if got is not None:
                 self.skipped += 1
-            got = (t_rx, h, recs, ok)
+            got = (t_rx, seq_t)
         if got is None:
             return
-        t_rx, h, recs, ok = got
-        Y = recs["y"]  # (N, 34) views of the message
-        out = self.enc.rec
-        U, armed = self._u, self._armed
+        t_rx, (seq, t_ns) = got
+        Y, ok = self._y, dec.ok
+        out_u, out_armed, out_seq = self._out_u, self._out_armed, self._out_seq
         for i, node in enumerate(self.nodes):
             if ok[i]:
-                U[i] = node.on_state(t_rx, h.seq, h.t_ns, Y[i])
-                armed[i] = node.ap.fm.armed
+                out_u[i] = node.on_state(t_rx, seq, t_ns, Y[i])
+                out_armed[i] = node.ap.fm.armed
+                out_seq[i] = seq
             else:
                 node.on_bad_state(msg.MessageError("non_finite", f"vehicle {node.vid}'s state"))
-                U[i] = 0.0
-                armed[i] = False
-        out["u"] = U  # one copy each into the message, not one per vehicle
-        out["armed"] = armed
-        out["state_seq"] = np.where(ok, h.seq & 0xFFFFFFFF, msg.NO_COMMAND)
-        self.publish(self.enc.pack(h.seq, h.t_ns))
+                out_u[i] = 0.0
+                out_armed[i] = False
+                out_seq[i] = msg.NO_COMMAND
+        self.publish(self.enc.pack(seq, t_ns))
         self.answered += 1

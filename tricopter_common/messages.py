@@ -334,6 +334,61 @@ def decode_batch(buf: bytes | bytearray | memoryview, expect: Kind) -> tuple[Hea
     return h, recs, np.isfinite(f).all(axis=1)
 
 
+class BatchDecoder:
+    """Preallocated decoding of the batch messages of one fleet (``kind``, vehicles ``first`` ...
+    ``first + count - 1``), for the 1 kHz exchange: :meth:`decode` copies a message into its own
+    buffer and checks it in place, so a period allocates nothing. ``rec`` (one row per vehicle),
+    its field views (``field(name)``) and ``ok`` (the records whose floats are all finite) then
+    hold that message until the next call.
+
+    It refuses exactly what :func:`decode_batch` refuses, with the same reasons, and a message of
+    another fleet (``wrong_fleet``); the fast path only compares the header's fixed bytes and
+    falls back to :func:`decode_header` to say what is wrong."""
+
+    def __init__(self, kind: Kind, first: int, count: int) -> None:
+        if not 1 <= count <= MAX_BATCH:
+            raise ValueError(f"a batch of {count} records (1 to {MAX_BATCH})")
+        self.kind, self.first, self.count = kind, first, count
+        rec_dtype = PAYLOADS[BATCH_OF[kind]]
+        self.size = HEADER.itemsize + count * rec_dtype.itemsize
+        self.buf = bytearray(self.size)
+        self._mv = memoryview(self.buf)
+        self.rec = np.frombuffer(self.buf, dtype=rec_dtype, count=count, offset=HEADER.itemsize)
+        nf = _N_FLOATS[BATCH_OF[kind]]
+        self._floats = np.ndarray((count, nf), dtype="<f8", buffer=self.buf, offset=HEADER.itemsize,
+                                  strides=(rec_dtype.itemsize, 8))
+        # np.isfinite into a preallocated mask (it raises no floating-point flags, unlike arithmetic
+        # on an inf), compared as bytes with the all-finite mask: ~1 us per message; per-row only
+        # when something is not finite
+        self._finite = np.ones((count, nf), dtype=bool)
+        self._all_finite = self._finite.tobytes()
+        self.ok = np.ones(count, dtype=bool)
+        self.all_ok = True  # every record of the last message is
+        # magic, version, kind, vehicle (bytes 0-6) and count (12-16) are the same in every message
+        fixed = _HDR.pack(MAGIC, VERSION, int(kind), first, 0, 0, count, 0)
+        self._fixed_id, self._fixed_count = fixed[0:6], fixed[12:16]
+        self._seq_t = struct.Struct("<I4xq")  # seq and t_ns, from byte 8
+
+    def field(self, name: str) -> np.ndarray:
+        """A view of one field of ``rec`` (made once; it follows every decode)."""
+        return self.rec[name]
+
+    def decode(self, buf: bytes | bytearray | memoryview) -> tuple[int, int]:
+        """(seq, t_ns) of a message of this fleet, copied into ``rec`` with ``ok`` set; raises
+        MessageError (and keeps the previous message) for anything malformed or another fleet's."""
+        if len(buf) != self.size or buf[0:6] != self._fixed_id or buf[12:16] != self._fixed_count:
+            h = decode_header(buf, self.kind)  # raises for what decode_batch refuses
+            raise MessageError("wrong_fleet", f"vehicles {h.vehicle}+{h.count}, expected {self.first}+{self.count}")
+        self._mv[:] = buf
+        np.isfinite(self._floats, out=self._finite)
+        self.all_ok = self._finite.tobytes() == self._all_finite
+        if self.all_ok:
+            self.ok.fill(True)
+        else:
+            np.all(self._finite, axis=1, out=self.ok)
+        return self._seq_t.unpack_from(self.buf, 8)
+
+
 class BatchEncoder:
     """Preallocated buffer of a batch message for ``count`` vehicles from ``first``: write the
     records in place (``rec``: a structured array, one row per vehicle), then :meth:`pack`."""
