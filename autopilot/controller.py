@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from autopilot.allocation import allocate, va_command
 from autopilot.config import ControllerGains, ControllerKernel, kernel_type, pack_controller
+from autopilot.kernels import FLIGHT, HOLD
 from autopilot.pose import attitude_errors, h_base, h_va, reference_accelerations
 from autopilot.vectoring import va_alpha, va_hold_step, vectoring_torque
 from tricopter_common import jit
@@ -135,6 +136,7 @@ class TricopterController:
         self.mem = np.zeros(MEM_SIZE)
         self.aux = np.zeros(AUX_SIZE)
         self.u = np.zeros(9)
+        self._step = self._hold = None  # the kernels' entry points, once loaded (jit.entry)
 
     def reset(self) -> None:
         self.mem[:] = 0.0
@@ -152,13 +154,31 @@ class TricopterController:
 
     def update(self, y: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
         """VA torques (9,) for state y (34,) and reference ref (19,). Returns an internal buffer."""
-        control_step(y, ref, self.kernel, self.mem, self.dt, self.u, self.aux)
+        if self._step is None and jit.loaded(FLIGHT):
+            self._step = jit.entry(control_step)
+        if self._step is not None and _is_vector(y) and _is_vector(ref):  # the declared types: no dispatch
+            self._step(y, ref, self.kernel, self.mem, self.dt, self.u, self.aux)
+        else:  # numba's dispatch: it refuses other types (and kernels not loaded yet)
+            control_step(y, ref, self.kernel, self.mem, self.dt, self.u, self.aux)
         return self.u
 
     def hold_vas(self, y: NDArray[np.float64], spin_rad_s: float) -> NDArray[np.float64]:
         """Ground use: VAs held along body +e3, propellers at spin_rad_s (signed). Resets the
         pose loop's memory, so the next update() starts afresh."""
         self.mem[:] = 0.0
-        va_hold_step(y, self.kernel, spin_rad_s, self.u)
+        if self._hold is None and jit.loaded(HOLD):
+            self._hold = jit.entry(va_hold_step)
+        if self._hold is not None and _is_vector(y) and type(spin_rad_s) is float:
+            self._hold(y, self.kernel, spin_rad_s, self.u)
+        else:
+            va_hold_step(y, self.kernel, spin_rad_s, self.u)
         return self.u
+
+
+_F8 = np.dtype(np.float64)
+
+
+def _is_vector(a: object) -> bool:
+    """Is ``a`` of the kernels' f8[::1] type (a writable, C-contiguous float64 vector)?"""
+    return type(a) is np.ndarray and a.dtype == _F8 and a.ndim == 1 and a.flags.c_contiguous and a.flags.writeable
 

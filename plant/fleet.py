@@ -42,6 +42,9 @@ class FleetSim:
         self.k = 0
         self.work = new_work()
         self._hold: list[NDArray[np.float64] | None] = [None] * self.n  # VA attitudes held, rotors stopped
+        self._holding = False  # any of them
+        self._h = float(cfg.step_s)
+        self._advance = jit.entry(advance_fleet)  # no dispatch: its arguments are all this object's own
 
     @property
     def t(self) -> float:
@@ -55,14 +58,16 @@ class FleetSim:
         """One period with commands U (N, 9); vehicles where ``stopped`` is set have their rotors
         stopped instead (their rows of U are ignored)."""
         self.U[:] = U
-        for i in range(self.n):
-            if stopped is not None and stopped[i]:
-                if self._hold[i] is None:
-                    self._hold[i] = np.stack([so3.quat_to_rot(self.Y[i, va_q(j)]) for j in range(N_VA)])
-                self.U[i] = stopped_torque(self.cfg, self.Y[i], self._hold[i])
-            else:
-                self._hold[i] = None
-        advance_fleet(self.t, self.Y, self.U, self.P, self.cfg.step_s, self.steps, self.work)
+        if stopped is not None or self._holding:
+            for i in range(self.n):
+                if stopped is not None and stopped[i]:
+                    if self._hold[i] is None:
+                        self._hold[i] = np.stack([so3.quat_to_rot(self.Y[i, va_q(j)]) for j in range(N_VA)])
+                    self.U[i] = stopped_torque(self.cfg, self.Y[i], self._hold[i])
+                else:
+                    self._hold[i] = None
+            self._holding = stopped is not None and bool(stopped.any())
+        self._advance(self.k * self.dt, self.Y, self.U, self.P, self._h, self.steps, self.work)
         self.k += 1
 
 

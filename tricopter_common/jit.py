@@ -181,6 +181,18 @@ def loaded(modules: Iterable[str]) -> bool:
     return all(m in _LOADED for m in modules)
 
 
+def entry(k) -> Callable:
+    """The compiled entry point of a loaded entry kernel with one specialisation: a call without
+    numba's dispatch, which types every argument on every call (for a NamedTuple of 20 fields,
+    such as a controller or plant configuration, 4-8 us, more than some kernels take).
+
+    It does not check the arguments: the 1 kHz paths pass it only buffers they own, of exactly
+    the declared types (a wrong dtype or layout would be read as if it were right)."""
+    if len(k.overloads) != 1:
+        raise RuntimeError(f"{k.__name__}: {len(k.overloads)} specialisations loaded, expected 1 (jit.load first)")
+    return next(iter(k.overloads.values())).entry_point
+
+
 _SHIMS: dict[int, Callable] = {}
 
 
