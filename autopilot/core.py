@@ -62,8 +62,11 @@ class Autopilot:
         if self.params.version != self._pver:
             self._pver = self.params.version
             self.ctl.set_gains(gains_from(self.params))
-        self._failsafes({Failsafe.OFFBOARD_LOSS: self.fm.setpoint_age(t),
-                         Failsafe.DATALINK_LOSS: self.link.age_at(t) if self.link else None})
+        sp_age = self.fm.setpoint_age(t)
+        dl_age = self.link.age_at(t) if self.link else None
+        # nothing active and neither input ever heard (a scripted flight): nothing can fire or clear
+        if self.failsafes.active or sp_age is not None or dl_age is not None:
+            self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age})
         out = self.fm.update(t, y)
         if out.kind == "hold":
             return self.ctl.hold_vas(y, out.spin_rad_s)

@@ -19,11 +19,12 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.controller import AUX_SIZE
 from autopilot.core import Autopilot
 from autopilot.failsafe import Failsafe
 from autopilot.mission import item_from_record
@@ -32,12 +33,14 @@ from tricopter_common import messages as msg
 from tricopter_common import topics
 from tricopter_common.layout import REF
 from tricopter_common.messages import Command, Kernels, Result, Severity
+from tricopter_common.runtime import Recorder
 
 MISSION_ITEMS_WAIT_S = 0.5
 PROGRESS_EVERY_S = 1.0
 FLIGHT_WAIT_S = 600.0  # a flight command waits this long for the flight kernels, then FAILED
 STATUS_EVERY_S = 0.1  # wall clock, while states come; 0.5 s without them
 REPLY_CACHE = 64
+LOOP_RING = 1000  # state-to-command latencies kept for the status percentiles
 # commands that plan a reference or fly: they need the flight kernels (autopilot/kernels.py)
 NEEDS_FLIGHT = frozenset({Command.TAKEOFF, Command.LAND, Command.RETURN, Command.REPOSITION, Command.SET_MODE,
                           Command.MISSION_START})
@@ -71,13 +74,6 @@ class Held:
     last_progress: float = -math.inf
 
 
-@dataclass
-class Recording:
-    t: list[float] = field(default_factory=list)
-    u: list[NDArray] = field(default_factory=list)
-    aux: list[NDArray] = field(default_factory=list)
-
-
 class AutopilotNode:
     def __init__(self, vid: int, ap: Autopilot, out: Outputs, wall: Callable[[], float], log: logging.Logger,
                  record: bool = False, kernels: KernelState | None = None) -> None:
@@ -91,9 +87,9 @@ class AutopilotNode:
         self.fleet_drops: msg.DropCounter | None = None  # the fleet exchange's (messages of every vehicle)
         self.replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
         self.held: dict[int, Held] = {}  # request id -> a command waiting (items, or flight kernels)
-        self.loop_us = np.zeros(1000)  # ring buffer of the last 1000 state-to-command latencies
+        self.loop_us = np.zeros(LOOP_RING)  # ring buffer of the last state-to-command latencies [us]
         self.n_loop = 0
-        self.rec = Recording() if record else None
+        self.rec = Recorder(t=(), u=(9,), aux=(AUX_SIZE,)) if record else None  # --record
         self.last_state_wall: float | None = None
         self.last_seq = -1
         self.last_status_wall = -math.inf
@@ -106,21 +102,21 @@ class AutopilotNode:
         received at wall time ``t_rx``)."""
         ap = self.ap
         now = self.wall()
-        if seq < self.last_seq or Failsafe.STATE_LOSS in ap.failsafes.active:
+        active = ap.failsafes.active
+        if seq < self.last_seq or (active and Failsafe.STATE_LOSS in active):
             # the plant came back (or restarted): start afresh from what it says now
             self.log.info("plant state back at t=%.3f s (seq %d)", t_ns * 1e-9, seq)
             ap.ctl.reset()
         self.last_state_wall = now
         self.last_seq = seq
-        ap.state_age(0.0)
+        if active:  # a fresh state (age 0) can only clear a failsafe: with none active it changes nothing
+            ap.state_age(0.0)
         t = t_ns * 1e-9
         u = ap.on_state(t, np.array(y))  # a copy of its own: the core keeps it as the latest state
-        self.loop_us[self.n_loop % self.loop_us.size] = (self.wall() - t_rx) * 1e6
+        self.loop_us[self.n_loop % LOOP_RING] = (self.wall() - t_rx) * 1e6
         self.n_loop += 1
         if self.rec is not None:
-            self.rec.t.append(t)
-            self.rec.u.append(u.copy())
-            self.rec.aux.append(ap.ctl.aux.copy())
+            self.rec.append(t, u, ap.ctl.aux)
         fm = ap.fm
         if now - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
@@ -138,8 +134,9 @@ class AutopilotNode:
     # --- periodic ----------------------------------------------------------------------------------
     def tick(self) -> None:
         """Between states: held commands, the state-loss failsafe, the status when it is due."""
-        for rid, hd in list(self.held.items()):
-            self._retry(rid, hd)
+        if self.held:
+            for rid, hd in list(self.held.items()):
+                self._retry(rid, hd)
         age = self.state_age()
         was = self.ap.failsafes.active
         self.ap.state_age(age)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.params import ParameterError, ParamStore
+from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging, vehicle_log
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
@@ -193,8 +194,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # Commands, setpoints, mission items and the link status queue up from now on (a request sent
     # while the kernels load is answered once they are in); the states only once the ground kernels
-    # are in, since the plant starts its clock when the autopilot subscribes to them.
-    q_state: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+    # are in, since the plant starts its clock when the autopilot subscribes to them. The states are
+    # read on the loop's thread (tricopter_common/receiver.py): no thread hand-off per period.
     q_events: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
 
     def to_queue(i: int, kind: str):
@@ -236,53 +237,55 @@ def main(argv: list[str] | None = None) -> int:
         loader.start()
     publish_status()
 
-    subs.append(session.declare_subscriber(topics.STATES.key(first),
-                                           lambda s: q_state.put((time.perf_counter(), s.payload.to_bytes()))))
+    rx = LoopReceiver(session, topics.STATES.key(first))
     handlers = {"command": AutopilotNode.on_command, "mission": AutopilotNode.on_mission_item,
                 "link": AutopilotNode.on_link}
     log.info("vehicle%s %s: %s model%s, %g Hz; waiting for states on %s", "s" if n > 1 else "",
              f"{first}-{ids[-1]}" if n > 1 else first, args.preset,
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATES.key(first))
     quiet_gc()
+    cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
     try:
         while not stop:
-            batch: list[tuple[float, bytes]] = []
-            try:
-                batch.append(q_state.get(timeout=0.02))
-            except queue.Empty:
-                pass
+            b = rx.recv(0.02)
+            t_rx = time.perf_counter()
             # Commands (in order) and setpoints (only the newest of those queued per vehicle: a stream
             # of setpoints must never back up behind the control loop), before the next update.
-            sps: dict[int, list[bytes]] = {}
-            for _ in range(256 * n):  # bounded per period
-                try:
-                    i, kind, payload = q_events.get_nowait()
-                except queue.Empty:
-                    break
-                if kind == "setpoint":
-                    sps.setdefault(i, []).append(payload)
-                else:
-                    handlers[kind](nodes[i], payload)
-            for i, queued in sps.items():  # every one checked, the newest applied
-                for j, payload in enumerate(queued):
-                    nodes[i].on_setpoint(payload, apply=j == len(queued) - 1)
-            if batch:  # behind (paced plant, busy machine)? every queued message is checked, the newest answered
-                for _ in range(1000):
+            if not q_events.empty():
+                sps: dict[int, list[bytes]] = {}
+                for _ in range(256 * n):  # bounded per period
                     try:
-                        batch.append(q_state.get_nowait())
+                        i, kind, payload = q_events.get_nowait()
                     except queue.Empty:
                         break
+                    if kind == "setpoint":
+                        sps.setdefault(i, []).append(payload)
+                    else:
+                        handlers[kind](nodes[i], payload)
+                for i, queued in sps.items():  # every one checked, the newest applied
+                    for j, payload in enumerate(queued):
+                        nodes[i].on_setpoint(payload, apply=j == len(queued) - 1)
+            if b is not None:  # behind (paced plant, busy machine)? each queued message is checked, the newest answered
+                batch = [(t_rx, b)]
+                for _ in range(1000):
+                    b = rx.poll()
+                    if b is None:
+                        break
+                    batch.append((time.perf_counter(), b))
                 fleet.on_states(batch)
             for node in nodes:
                 node.tick()
     finally:
+        cpu_s = time.process_time() - cpu0
         log.info("stopping; %d messages dropped, %d stale states skipped", fleet.drops.total +
                  sum(nd.drops.total for nd in nodes), fleet.skipped)
         if loader is not None:
             loader.stop()
         if args.record:  # u (periods, vehicles, 9), aux (periods, vehicles, ...)
-            write_npz(args.record, t=np.array(nodes[0].rec.t), u=np.stack([np.array(nd.rec.u) for nd in nodes], 1),
-                      aux=np.stack([np.array(nd.rec.aux) for nd in nodes], 1), vehicle_ids=np.array(ids))
+            write_npz(args.record, t=nodes[0].rec.array("t"), u=np.stack([nd.rec.array("u") for nd in nodes], 1),
+                      aux=np.stack([nd.rec.array("aux") for nd in nodes], 1), vehicle_ids=np.array(ids),
+                      cpu_s=cpu_s)
+        rx.close()
         for s in subs:
             s.undeclare()
         session.close()

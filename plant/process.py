@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import queue
 import sys
 import time
 
@@ -37,6 +36,7 @@ from plant.sensors import Sensors
 from plant.state import make_state
 from tricopter_common import jit, topics
 from tricopter_common import messages as msg
+from tricopter_common.layout import N_STATE
 from tricopter_common.params import (
     GroundContact,
     HomePosition,
@@ -48,7 +48,9 @@ from tricopter_common.params import (
     paper_plant,
     sitl_plant,
 )
+from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import (
+    Recorder,
     StopFlag,
     add_fleet_args,
     fleet_ids,
@@ -188,16 +190,22 @@ def main(argv: list[str] | None = None) -> int:
     sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate)
     pub_states = session.declare_publisher(topics.STATES.key(first), express=True)
     pub_tel = [session.declare_publisher(topics.TELEMETRY.key(v)) for v in ids]
-    q_act: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    sub = session.declare_subscriber(topics.ACTUATORS.key(first), lambda s: q_act.put(s.payload.to_bytes()))
+    # the commands are read on this thread (tricopter_common/receiver.py) and decoded in place
+    rx = LoopReceiver(session, topics.ACTUATORS.key(first))
+    dec_act = msg.BatchDecoder(msg.Kind.ACTUATORS, first, n)
+    act_u, act_seq = dec_act.field("u"), dec_act.field("state_seq")
+    seq_ok = np.zeros(n, dtype=bool)
+    all_ok = seq_ok.copy()
+    all_ok[:] = True
+    all_ok_bytes = all_ok.tobytes()
     drops = msg.DropCounter(log)
-    rec_t: list[float] = []
-    rec_y: list[NDArray] = []
-    rec_u: list[NDArray] = []
+    rec = Recorder(t=(), y=(n, N_STATE), u=(n, 9)) if args.record else None
     mode = msg.PlantMode.PACED if args.speed > 0 else msg.PlantMode.LOCKSTEP
     timeouts = 0
     n_stop = int(round(args.duration * args.rate)) if args.duration > 0 else -1
     enc_states = msg.BatchEncoder(msg.Kind.STATES, first, n)
+    st_y, st_u, st_mode = enc_states.rec["y"], enc_states.rec["u_applied"], enc_states.rec["plant_mode"]
+    sent_mode = [None]  # the plant_mode in the STATES buffer
     enc_tel = [msg.FastEncoder(msg.Kind.STATE, v) for v in ids]
     log.info("vehicle%s %s: %s, %s wind, %s; listening for actuator commands on %s", "s" if n > 1 else "",
              f"{first}-{ids[-1]}" if n > 1 else first, args.config or args.preset,
@@ -207,13 +215,14 @@ def main(argv: list[str] | None = None) -> int:
     # one noise generator per vehicle, each seeded alike: a vehicle's noise does not depend on the fleet
     noise = [Sensors(cfg.noise) for _ in ids] if cfg.noise.enabled else None
     no_stop = np.zeros(n, dtype=bool)
+    rec_y_before = np.empty((n, N_STATE))  # --record: the state before each step
 
     def publish_states() -> None:
         Y = sim.Y if noise is None else np.array([s.measure(y) for s, y in zip(noise, sim.Y, strict=True)])
-        rec = enc_states.rec
-        rec["y"] = Y
-        rec["u_applied"] = sim.U
-        rec["plant_mode"] = int(mode)
+        st_y[:] = Y  # into the preallocated message
+        st_u[:] = sim.U
+        if mode != sent_mode[0]:
+            st_mode[:] = sent_mode[0] = int(mode)
         pub_states.put(enc_states.pack(sim.k, sim.t_ns))
         if sim.k % topics.TELEMETRY_DECIMATION == 0:
             for i, (enc, pub) in enumerate(zip(enc_tel, pub_tel, strict=True)):
@@ -232,40 +241,37 @@ def main(argv: list[str] | None = None) -> int:
         """The commands answering states want_seq, (U, stopped), waiting up to timeout (wall s);
         None if none came."""
         deadline = time.perf_counter() + timeout
+        ok = dec_act.ok
         while True:
-            left = deadline - time.perf_counter()
-            try:
-                b = q_act.get(timeout=left) if left > 0 else q_act.get_nowait()
-            except queue.Empty:
+            b = rx.recv(deadline - time.perf_counter())
+            if b is None:
                 return None
             try:
-                h, recs, ok = msg.decode_batch(b, msg.Kind.ACTUATORS)
-                if h.vehicle != first or h.count != n:
-                    raise msg.MessageError("wrong_fleet", f"vehicles {h.vehicle}+{h.count}, this plant has "
-                                                          f"{first}+{n}")
+                seq, _ = dec_act.decode(b)  # in place: act_u, act_seq, ok
             except msg.MessageError as exc:
                 drops.drop(topics.ACTUATORS.name, exc)
                 continue
-            if not ok.all():  # counted whatever period it answers; those vehicles' rotors stop
+            if not dec_act.all_ok:  # counted whatever period it answers; those vehicles' rotors stop
                 drops.drop(topics.ACTUATORS.name, msg.MessageError(
                     "non_finite", f"vehicles {[ids[i] for i in np.flatnonzero(~ok)]}: rotors stopped"))
-            if h.seq != want_seq:
+            if seq != want_seq:
                 continue  # a command for an older state (after a free-run): stale, drop it silently
-            stopped = ~ok | (recs["state_seq"] != want_seq)
-            return recs["u"], (stopped if stopped.any() else None)
+            np.equal(act_seq, want_seq, out=seq_ok)
+            if dec_act.all_ok and seq_ok.tobytes() == all_ok_bytes:
+                return act_u, None  # the decoder's buffer: used (or copied) before the next decode
+            return act_u, ~ok | ~seq_ok
 
     def do_step(cmd: tuple[NDArray, NDArray | None] | None) -> None:
         """Advance one period with the commands (None: every rotor stopped), recording what was applied."""
-        y_before = sim.Y.copy() if args.record else None
-        t_before_ns = sim.t_ns
+        if rec is not None:
+            t_before, y_before = sim.t_ns * 1e-9, rec_y_before
+            y_before[:] = sim.Y
         if cmd is None:
             sim.step(sim.U, ~no_stop)
         else:
             sim.step(*cmd)
-        if args.record:
-            rec_t.append(t_before_ns * 1e-9)
-            rec_y.append(y_before)
-            rec_u.append(sim.U.copy())
+        if rec is not None:
+            rec.append(t_before, y_before, sim.U)
 
     # start the clock once the autopilot listens (or after --wait-peer)
     t_wait = time.perf_counter()
@@ -276,11 +282,13 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("no autopilot subscribed after %.1f s: starting anyway", args.wait_peer)
     quiet_gc()
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
     tim_start: list[float] = []
     tim_late: list[bool] = []
     last_status = -1.0
     last_cmd_t = 0.0  # the actuator timeout counts from the start
-    cmd_hold: tuple[NDArray, NDArray | None] = (np.zeros((n, 9)), None)
+    hold_u = np.zeros((n, 9))  # paced: the last command, held when one is late
+    cmd_hold: tuple[NDArray, NDArray | None] = (hold_u, None)
     try:
         while not stop and sim.k != n_stop:
             publish_states()
@@ -299,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
                 grace = args.catch_up if mode != msg.PlantMode.ACTUATOR_TIMEOUT else 0.0
                 cmd = take_command(sim.k, max(0.0, deadline - time.perf_counter()) + grace)
                 if cmd is not None:
-                    cmd_hold, last_cmd_t = (cmd[0].copy(), cmd[1]), sim.t
+                    hold_u[:] = cmd[0]  # a copy: cmd[0] is the decoder's buffer
+                    cmd_hold, last_cmd_t = (hold_u, cmd[1]), sim.t
                     if mode == msg.PlantMode.ACTUATOR_TIMEOUT:
                         mode = msg.PlantMode.PACED
                         log.info("t=%.3f s: actuator commands back", sim.t)
@@ -337,23 +346,22 @@ def main(argv: list[str] | None = None) -> int:
                     do_step(None)
         if sim.k == n_stop:
             publish_states()
-            if args.record:
-                rec_t.append(sim.t_ns * 1e-9)
-                rec_y.append(sim.Y.copy())
-                rec_u.append(np.full((n, 9), np.nan))
+            if rec is not None:
+                rec.append(sim.t_ns * 1e-9, sim.Y, np.full((n, 9), np.nan))
     finally:
         publish_status("stopping")
         wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0
         log.info("stopped at t=%.3f s after %.2f s wall (%.1fx real time); %d dropped, %d timeouts",
                  sim.t, wall, sim.t / max(wall, 1e-9), drops.total, timeouts)
         if args.timing:
             write_npz(args.timing, start_s=np.array(tim_start), late=np.array(tim_late),
                       period_s=sim.dt / max(args.speed, 1e-9))
-        if args.record:  # y (periods, vehicles, 34), u (periods, vehicles, 9)
-            write_npz(args.record, t=np.array(rec_t), y=np.array(rec_y), u=np.array(rec_u), wall_s=wall,
+        if rec is not None:  # y (periods, vehicles, 34), u (periods, vehicles, 9)
+            write_npz(args.record, t=rec.array("t"), y=rec.array("y"), u=rec.array("u"), wall_s=wall, cpu_s=cpu,
                       vehicle_ids=np.array(ids))
-            log.info("recorded %d periods to %s", len(rec_t), args.record)
-        sub.undeclare()
+            log.info("recorded %d periods to %s", rec.n, args.record)
+        rx.close()
         session.close()
     return 0
 

@@ -69,6 +69,42 @@ def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
             os.unlink(tmp)
 
 
+class Recorder:
+    """A --record of the 1 kHz loops: one row per period, its fields of fixed shapes (``name=shape``),
+    written in place into preallocated blocks. No allocation per period (a block every BLOCK
+    periods), and nothing per period for the collector to walk."""
+
+    BLOCK = 16384  # periods per block (16 s at 1 kHz)
+
+    def __init__(self, block: int = BLOCK, **shapes: tuple[int, ...]) -> None:
+        self.block = block
+        self.shapes = shapes
+        self._blocks: dict[str, list[np.ndarray]] = {k: [] for k in shapes}
+        self._rows: tuple[np.ndarray, ...] = ()
+        self._row = block  # the current block is full: the first append makes one
+        self.n = 0
+
+    def append(self, *values) -> None:
+        """One period's values, in the order of the fields (copied: the caller may reuse its buffers)."""
+        if self._row == self.block:
+            for k, shape in self.shapes.items():
+                self._blocks[k].append(np.empty((self.block, *shape)))
+            self._rows = tuple(b[-1] for b in self._blocks.values())
+            self._row = 0
+        r = self._row
+        for block, v in zip(self._rows, values, strict=True):
+            block[r] = v
+        self._row = r + 1
+        self.n += 1
+
+    def array(self, name: str) -> np.ndarray:
+        """Every period's values of one field, (periods, *shape)."""
+        blocks = self._blocks[name]
+        if not blocks:
+            return np.empty((0, *self.shapes[name]))
+        return np.concatenate(blocks)[:self.n]
+
+
 MAX_FLEET = 1024  # vehicles per process (messages.MAX_BATCH records per exchange)
 
 
