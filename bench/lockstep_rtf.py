@@ -42,11 +42,17 @@ s.close()
 """
 
 
-def bare_rtt(n: int, pin: bool) -> dict[str, list[float]]:
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (every thread), from /proc."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bare_rtt(n: int, pin: bool) -> tuple[dict[str, list[float]], dict[str, float]]:
     """Round trips of n pings in each receive style, interleaved in rounds: "queue" (a callback
     feeding a SimpleQueue, as the processes did before), "fifo" (a FifoChannel read by recv() on
     the loop's thread, the best style in bench/zenoh_exchange.py) and "loop" (LoopReceiver, as the
-    processes do now)."""
+    processes do now). Also the CPU per round trip of both sides together (us), per style."""
     import queue
 
     import zenoh
@@ -64,6 +70,7 @@ def bare_rtt(n: int, pin: bool) -> dict[str, list[float]]:
         pub = s.declare_publisher("bench/ping", express=True)
         payload = bytes(400)
         out: dict[str, list[float]] = {"queue": [], "fifo": [], "loop": []}
+        cpu = dict.fromkeys(out, 0.0)
         for _ in range(5):  # rounds, so that the host's drift hits both styles alike
             for style in out:
                 if style == "queue":
@@ -84,14 +91,16 @@ def bare_rtt(n: int, pin: bool) -> dict[str, list[float]]:
                 while not pub.matching_status.matching and time.monotonic() - t0 < 10:
                     time.sleep(0.01)
                 time.sleep(0.2)
+                c0 = time.process_time() + _cpu_s(echo.pid)
                 for _ in range(n // 5):
                     a = time.perf_counter()
                     pub.put(payload)
                     get()
                     out[style].append(time.perf_counter() - a)
+                cpu[style] += time.process_time() + _cpu_s(echo.pid) - c0
                 sub.close() if style == "loop" else sub.undeclare()
         s.close()
-        return out
+        return out, {k: v / len(out[k]) * 1e6 for k, v in cpu.items()}
     finally:
         echo.terminate()
         echo.wait(10)
@@ -129,21 +138,22 @@ def main() -> None:
     for r in range(args.repeat):
         if args.repeat > 1:
             print(f"--- run {r + 1}/{args.repeat} (load average {os.getloadavg()[0]:.2f})")
-        rtts = bare_rtt(6000, args.pin)
+        rtts, cpus = bare_rtt(6000, args.pin)
         meds = {}
         for style, rtt in rtts.items():
             rtt = sorted(rtt)
             meds[style] = statistics.median(rtt)
             print(f"bare Zenoh round trip, {style} receive (400 B / 104 B, same transport options): median "
                   f"{meds[style] * 1e6:.0f} us, p99 {rtt[int(0.99 * len(rtt))] * 1e6:.0f} us -> lockstep limit at "
-                  f"1 kHz: {1e-3 / meds[style]:.1f}x real time")
+                  f"1 kHz: {1e-3 / meds[style]:.1f}x real time; CPU {cpus[style]:.0f} us per round trip (both sides)")
         best = min(meds.values())
         limit = 1e-3 / best
         m = lockstep(args.duration, args.pin)
         rtf = m["rtf"]
         print(f"lockstep paper-fig2 over Zenoh, {m['sim_s']:.0f} s simulated: {rtf:.2f}x real time "
               f"({1e6 / (rtf * 1000):.0f} us per 1 kHz period; CPU per period: plant {m['plant_cpu_us']:.0f} us, "
-              f"autopilot {m['autopilot_cpu_us']:.0f} us)")
+              f"autopilot {m['autopilot_cpu_us']:.0f} us, together {m['plant_cpu_us'] + m['autopilot_cpu_us']:.0f} us "
+              f"= {(m['plant_cpu_us'] + m['autopilot_cpu_us']) / cpus['loop']:.2f}x the bare loop round trip's)")
         print(f"ratio to the best bare round-trip limit: {rtf / limit:.2f} (goal >= 0.7); to the processes' style "
               f"(loop): {rtf * meds['loop'] / 1e-3:.2f}; to the old style (queue): {rtf * meds['queue'] / 1e-3:.2f}")
 
