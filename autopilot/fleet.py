@@ -73,3 +73,6 @@ class FleetExchange:
                 out_seq[i] = msg.NO_COMMAND
         self.publish(self.enc.pack(seq, t_ns))
         self.answered += 1
+        for i, node in enumerate(self.nodes):  # the rest once the commands are out: the plant is stepping
+            if ok[i]:
+                node.after_state()

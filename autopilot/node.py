@@ -95,11 +95,12 @@ class AutopilotNode:
         self.last_status_wall = -math.inf
         self.events_sent = 0
         self.reached_sent = 0
+        self._t_state, self._u_state = 0.0, np.zeros(9)  # the last state's time and command (after_state)
 
     # --- states ------------------------------------------------------------------------------------
     def on_state(self, t_rx: float, seq: int, t_ns: int, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """The actuator torques (9,) answering plant state ``seq`` (``y``: a checked-finite state,
-        received at wall time ``t_rx``)."""
+        received at wall time ``t_rx``). Call :meth:`after_state` once they are sent."""
         ap = self.ap
         now = self.wall()
         active = ap.failsafes.active
@@ -115,14 +116,19 @@ class AutopilotNode:
         u = ap.on_state(t, np.array(y))  # a copy of its own: the core keeps it as the latest state
         self.loop_us[self.n_loop % LOOP_RING] = (self.wall() - t_rx) * 1e6
         self.n_loop += 1
+        self._t_state, self._u_state = t, u
+        return u
+
+    def after_state(self) -> None:
+        """After the command answering a state is sent, off the round trip: its --record row and
+        the status, when one is due (periodic, an event, a mission item reached)."""
         if self.rec is not None:
-            self.rec.append(t, u, ap.ctl.aux)
-        fm = ap.fm
-        if now - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
+            self.rec.append(self._t_state, self._u_state, self.ap.ctl.aux)  # the controller's buffers: until the next
+        fm = self.ap.fm
+        if self.wall() - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
             self.reached_sent = fm.mission.reached_n
             self.publish_status()
-        return u
 
     def on_bad_state(self, err: msg.MessageError) -> None:
         """This vehicle's record of the fleet's states was refused (counted; no command for it)."""

@@ -261,17 +261,30 @@ def main(argv: list[str] | None = None) -> int:
                 return act_u, None  # the decoder's buffer: used (or copied) before the next decode
             return act_u, ~ok | ~seq_ok
 
+    # --record: a step's row (time and state before it, what it applied) is written after the next
+    # states are sent, while the autopilot computes, not between a command and the next states
+    rec_t_before = [0.0]
+    rec_pending = [False]
+
+    def flush_record() -> None:
+        if rec is not None and rec_pending[0]:
+            rec.append(rec_t_before[0], rec_y_before, sim.U)
+            rec_pending[0] = False
+
+    def before_step() -> None:
+        """Once the states are out: the last step's record, and this state for the next one."""
+        if rec is not None:
+            flush_record()
+            rec_t_before[0] = sim.t_ns * 1e-9
+            rec_y_before[:] = sim.Y
+
     def do_step(cmd: tuple[NDArray, NDArray | None] | None) -> None:
         """Advance one period with the commands (None: every rotor stopped), recording what was applied."""
-        if rec is not None:
-            t_before, y_before = sim.t_ns * 1e-9, rec_y_before
-            y_before[:] = sim.Y
         if cmd is None:
             sim.step(sim.U, ~no_stop)
         else:
             sim.step(*cmd)
-        if rec is not None:
-            rec.append(t_before, y_before, sim.U)
+        rec_pending[0] = rec is not None
 
     # start the clock once the autopilot listens (or after --wait-peer)
     t_wait = time.perf_counter()
@@ -292,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while not stop and sim.k != n_stop:
             publish_states()
+            before_step()
             if sim.t - last_status >= 0.5:
                 publish_status()
                 last_status = sim.t
@@ -346,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
                     do_step(None)
         if sim.k == n_stop:
             publish_states()
+            flush_record()
             if rec is not None:
                 rec.append(sim.t_ns * 1e-9, sim.Y, np.full((n, 9), np.nan))
     finally:
@@ -358,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
             write_npz(args.timing, start_s=np.array(tim_start), late=np.array(tim_late),
                       period_s=sim.dt / max(args.speed, 1e-9))
         if rec is not None:  # y (periods, vehicles, 34), u (periods, vehicles, 9)
+            flush_record()  # stopped after a step
             write_npz(args.record, t=rec.array("t"), y=rec.array("y"), u=rec.array("u"), wall_s=wall, cpu_s=cpu,
                       vehicle_ids=np.array(ids))
             log.info("recorded %d periods to %s", rec.n, args.record)
