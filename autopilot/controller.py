@@ -176,9 +176,11 @@ class TricopterController:
 
 
 _F8 = np.dtype(np.float64)
+_STRIDES = (8,)
 
 
 def _is_vector(a: object) -> bool:
     """Is ``a`` of the kernels' f8[::1] type (a writable, C-contiguous float64 vector)?"""
-    return type(a) is np.ndarray and a.dtype == _F8 and a.ndim == 1 and a.flags.c_contiguous and a.flags.writeable
+    # strides (8,): one dimension, contiguous; the dtype singleton is what every float64 array carries
+    return type(a) is np.ndarray and a.strides == _STRIDES and a.dtype is _F8 and a.flags.writeable
 

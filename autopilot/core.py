@@ -78,6 +78,8 @@ class Autopilot:
 
     def state_age(self, age_wall_s: float | None) -> None:
         """Wall seconds since the last plant state (None: none yet); the state-loss failsafe."""
+        if not self.failsafes.active and (age_wall_s is None or not age_wall_s > self.params["COM_STATE_TO"]):
+            return  # FailsafeMonitor.quiet() of this one age, without its dict: called every loop
         self._failsafes({Failsafe.STATE_LOSS: age_wall_s})
 
     def _failsafes(self, ages: dict[Failsafe, float | None]) -> None:

@@ -381,11 +381,12 @@ class BatchDecoder:
             raise MessageError("wrong_fleet", f"vehicles {h.vehicle}+{h.count}, expected {self.first}+{self.count}")
         self._mv[:] = buf
         np.isfinite(self._floats, out=self._finite)
+        was = self.all_ok
         self.all_ok = self._finite.tobytes() == self._all_finite
-        if self.all_ok:
-            self.ok.fill(True)
-        else:
+        if not self.all_ok:
             np.all(self._finite, axis=1, out=self.ok)
+        elif not was:
+            self.ok.fill(True)
         return self._seq_t.unpack_from(self.buf, 8)
 
 
