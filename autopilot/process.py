@@ -29,7 +29,17 @@ from pathlib import Path
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.params import ParameterError, ParamStore
 from tricopter_common.receiver import LoopReceiver
-from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging, vehicle_log
+from tricopter_common.runtime import (
+    RT_PRIORITY,
+    StopFlag,
+    add_fleet_args,
+    add_realtime_arg,
+    fleet_ids,
+    fleet_name,
+    realtime_thread,
+    setup_logging,
+    vehicle_log,
+)
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 # Everything else (numpy, numba, scipy, the core: ~0.8 s of imports) is imported in main() once the
@@ -123,6 +133,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--record", default=None, metavar="NPZ", help="write t, u, diagnostics of every update at exit")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
+    add_realtime_arg(p)
     args = p.parse_args(argv)
     if not (math.isfinite(args.rate) and args.rate > 0):
         p.error(f"--rate must be finite and > 0, got {args.rate}")
@@ -160,7 +171,13 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     stop = StopFlag()
+    why = realtime_thread(True) if args.realtime else ""  # before Zenoh starts its threads: they inherit it
+    if why:
+        log.warning("--realtime: %s; the loop runs under the normal scheduler", why)
+    rt = args.realtime and not why
     session = open_session(options_from_args(args, first, "autopilot", count=n), log, stop=lambda: bool(stop))
+    if rt:
+        realtime_thread(False)  # the kernels load (a first start compiles them) at normal priority
     if session is None:
         return 0
     import numpy as np
@@ -244,6 +261,9 @@ def main(argv: list[str] | None = None) -> int:
              f"{first}-{ids[-1]}" if n > 1 else first, args.preset,
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATES.key(first))
     quiet_gc()
+    if rt:
+        realtime_thread(True)
+        log.info("--realtime: the loop and Zenoh's threads run under SCHED_FIFO, priority %d", RT_PRIORITY)
     cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
     try:
         while not stop:

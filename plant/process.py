@@ -50,12 +50,15 @@ from tricopter_common.params import (
 )
 from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import (
+    RT_PRIORITY,
     Recorder,
     StopFlag,
     add_fleet_args,
+    add_realtime_arg,
     fleet_ids,
     fleet_name,
     quiet_gc,
+    realtime_thread,
     setup_logging,
     sleep_until,
     write_npz,
@@ -145,6 +148,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "default 30)")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
+    add_realtime_arg(p)
     args = p.parse_args(argv)
     if not (math.isfinite(args.catch_up) and args.catch_up >= 0):
         p.error(f"--catch-up must be finite and >= 0, got {args.catch_up}")
@@ -175,7 +179,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = StopFlag()
     # The session first, then the kernels: the launcher sees the progress of a first start's compile.
+    rt = args.realtime and args.speed > 0
+    if args.realtime and not rt:
+        log.warning("--realtime is for paced runs (--speed > 0): a lockstep loop runs flat out, and at real-time "
+                    "priority it would starve every other process; ignored")
+    why = realtime_thread(True) if rt else ""  # before Zenoh starts its threads: they inherit it
+    if why:
+        log.warning("--realtime: %s; the loop runs under the normal scheduler", why)
+        rt = False
     session = open_session(options_from_args(args, first, "plant"), log, stop=lambda: bool(stop))
+    if rt:
+        realtime_thread(False)  # the kernels load (a first start compiles them) at normal priority
     if session is None:
         return 0
     pub_status = [session.declare_publisher(topics.PLANT_STATUS.key(v)) for v in ids]
@@ -294,10 +308,15 @@ def main(argv: list[str] | None = None) -> int:
     if not pub_states.matching_status.matching:
         log.warning("no autopilot subscribed after %.1f s: starting anyway", args.wait_peer)
     quiet_gc()
+    if rt:
+        realtime_thread(True)
+        log.info("--realtime: the loop and Zenoh's threads run under SCHED_FIFO, priority %d", RT_PRIORITY)
     wall0 = time.perf_counter()
     cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
-    tim_start: list[float] = []
+    tim_start: list[float] = []  # --timing (bench/realtime_jitter.py): per paced period, wall s since wall0
     tim_late: list[bool] = []
+    tim_pub: list[float] = []  # the states sent
+    tim_cmd: list[float] = []  # the commands in (or the wait over)
     last_status = -1.0
     last_cmd_t = 0.0  # the actuator timeout counts from the start
     hold_u = np.zeros((n, 9))  # paced: the last command, held when one is late
@@ -305,6 +324,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while not stop and sim.k != n_stop:
             publish_states()
+            if args.timing:
+                tim_pub.append(time.perf_counter() - wall0)
             before_step()
             if sim.t - last_status >= 0.5:
                 publish_status()
@@ -320,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
                 # (seen here at 1.9x). Once the actuator timeout has fired (autopilot gone), no wait.
                 grace = args.catch_up if mode != msg.PlantMode.ACTUATOR_TIMEOUT else 0.0
                 cmd = take_command(sim.k, max(0.0, deadline - time.perf_counter()) + grace)
+                if args.timing:
+                    tim_cmd.append(time.perf_counter() - wall0)
                 if cmd is not None:
                     hold_u[:] = cmd[0]  # a copy: cmd[0] is the decoder's buffer
                     cmd_hold, last_cmd_t = (hold_u, cmd[1]), sim.t
@@ -370,8 +393,9 @@ def main(argv: list[str] | None = None) -> int:
         log.info("stopped at t=%.3f s after %.2f s wall (%.1fx real time); %d dropped, %d timeouts",
                  sim.t, wall, sim.t / max(wall, 1e-9), drops.total, timeouts)
         if args.timing:
+            m = len(tim_start)
             write_npz(args.timing, start_s=np.array(tim_start), late=np.array(tim_late),
-                      period_s=sim.dt / max(args.speed, 1e-9))
+                      pub_s=np.array(tim_pub[:m]), cmd_s=np.array(tim_cmd[:m]), period_s=sim.dt / max(args.speed, 1e-9))
         if rec is not None:  # y (periods, vehicles, 34), u (periods, vehicles, 9)
             flush_record()  # stopped after a step
             write_npz(args.record, t=rec.array("t"), y=rec.array("y"), u=rec.array("u"), wall_s=wall, cpu_s=cpu,

@@ -109,8 +109,10 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
         ap += ["--zenoh-tls", str(args.zenoh_tls), "--zenoh-tls-name", args.zenoh_tls_name]
     if args.params_dir:
         ap += ["--params-dir", str(args.params_dir)]
+    rt = ["--realtime"] if args.realtime and args.speed > 0 else []  # the 1 kHz loops of both, at real-time priority
+    ap += rt
     group.start(name("autopilot"), "autopilot.process", ap)
-    pl = _common(args, first, count) + ["--speed", str(args.speed), "--wait-peer", "0"]
+    pl = _common(args, first, count) + ["--speed", str(args.speed), "--wait-peer", "0"] + rt
     if args.wind:
         pl.append("--wind")
     group.start(name("plant"), "plant.process", pl)
@@ -362,6 +364,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=env("SIM_SPEED", "1"),  # argparse converts (and checks) it
                    help="simulation speed, x real time (default 1, or $SIM_SPEED; 0: lockstep as fast as possible)")
     p.add_argument("--wind", action="store_true", help="fresh-breeze wind")
+    p.add_argument("--realtime", action="store_true",
+                   help="paced runs: the plant's and the autopilot's 1 kHz loops (and their Zenoh threads) under "
+                        "SCHED_FIFO, where permitted (root, CAP_SYS_NICE or an rtprio limit): no scheduler stalls")
     p.add_argument("--log-dir", default=None, help="write each process's log there (default: to this terminal)")
     p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
     p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
@@ -417,6 +422,10 @@ def main(argv: list[str] | None = None) -> int:
         return certs.run(args)
     if args.command == "scenario":
         return run_scenario(args)
+    if args.realtime and args.speed == 0:
+        print("tricopter-sitl: error: --realtime is for paced runs (--speed > 0): a lockstep run goes flat out, "
+              "and at real-time priority it would starve every other process", file=sys.stderr)
+        return 2
     open_eps = [ep for ep in (args.zenoh_listen or []) + (args.zenoh_connect or []) if not ep.startswith("tls/")]
     if open_eps and not args.zenoh_tls:
         print(f"tricopter-sitl: warning: {', '.join(open_eps)} without TLS: any process that reaches it joins the "

@@ -45,6 +45,35 @@ def quiet_gc() -> None:
     gc.set_threshold(50_000, 50, 100)
 
 
+RT_PRIORITY = 10  # SCHED_FIFO priority of the 1 kHz loops (1 lowest .. 99; the kernel's own threads are 50)
+
+
+def add_realtime_arg(p) -> None:
+    p.add_argument("--realtime", action="store_true",
+                   help="paced runs: the 1 kHz loop and Zenoh's threads under SCHED_FIFO (needs root, CAP_SYS_NICE "
+                        "or an rtprio limit); without it, the scheduler's latency is most of the loop's jitter")
+
+
+def realtime_thread(on: bool) -> str:
+    """The calling thread under SCHED_FIFO at RT_PRIORITY (on) or the normal scheduler (off); ''
+    if done, else why not. Linux applies it to this thread alone, and threads it starts later
+    inherit it: the processes turn it on before they open Zenoh (so that Zenoh's network threads
+    run at real-time priority too), off while their kernels load (a first start's compile at
+    real-time priority would starve the other processes' start, and the threads started then,
+    such as the one that starts the flight kernels' compiler, stay normal), and on for the loop.
+    Measured (bench/realtime_jitter.py): the late wake-ups and late commands behind the p99 were
+    the normal scheduler's latency on a busy 2-core machine."""
+    try:
+        if on:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as exc:
+        return (f"SCHED_FIFO not permitted ({exc}): run as root, grant CAP_SYS_NICE, or raise the rtprio limit "
+                "(/etc/security/limits.conf)")
+    return ""
+
+
 def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
     """Sleep to `deadline` (perf_counter seconds): coarse sleep, then a short spin for accuracy."""
     while True:
