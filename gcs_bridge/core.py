@@ -484,6 +484,8 @@ class Bridge:
         if result != Result.ACCEPTED and (text or set_current):
             self.statustext(severity, text or "set current refused", p.to)
         if set_current:  # emitted whether or not the item changed (the spec); refused: what is current still
+            if result == Result.ACCEPTED:  # a download right after it marks it, before the next status says so
+                self.missions.current = fwd.mission_current
             self._send_mission_current(p.to, fwd.mission_current if result == Result.ACCEPTED else None)
 
     def _expire_pending(self) -> None:
@@ -653,6 +655,7 @@ class Bridge:
             if result != Result.ACCEPTED:
                 self.statustext(A.MAV_SEVERITY_WARNING, text or "set current refused", to)
                 return self._send_mission_current(to)  # says what is current still
+            self.missions.current = seq  # a download right after it marks it, before the next status says so
             self._send_mission_current(to, seq)  # emitted whether or not the item changed (the spec)
         self._request(Command.MISSION_CURRENT, (float(seq),), kind=PendingKind.CALLBACK, on_reply=done)
 

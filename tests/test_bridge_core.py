@@ -672,6 +672,44 @@ def test_mission_upload_is_wired_to_the_autopilot_and_answered_to_the_uploader(r
     assert c.got("MISSION_COUNT")[-1].count == 1
 
 
+def _upload(ready: Rig, c: Client, n: int) -> None:
+    c.send(c.mav.mission_count_encode(SYSID, 1, n, 0))
+    for seq in range(n):
+        c.send(c.mav.mission_item_int_encode(SYSID, 1, seq, A.MAV_FRAME_LOCAL_ENU, A.MAV_CMD_NAV_WAYPOINT,
+                                             0, 1, 0, 0, 0, math.nan, seq, 0, 2.0))
+    ready.reply(ready.commands()[-1][0], Result.ACCEPTED)
+    assert c.got("MISSION_ACK")[-1].type == A.MAV_MISSION_ACCEPTED
+
+
+def _current_in_download(c: Client) -> list[int]:
+    c.send(c.mav.mission_request_list_encode(SYSID, 1, 0))
+    out = []
+    for seq in range(c.got("MISSION_COUNT")[-1].count):
+        c.send(c.mav.mission_request_int_encode(SYSID, 1, seq, 0))
+        out.append(c.got("MISSION_ITEM_INT")[-1].current)
+    c.send(c.mav.mission_ack_encode(SYSID, 1, A.MAV_MISSION_ACCEPTED, 0))
+    return out
+
+
+@pytest.mark.parametrize("how", ["message", "command"])
+def test_a_download_right_after_an_accepted_set_current_marks_the_new_item(ready, how):
+    """Before the vehicle's next status says so (a race the process test met under load)."""
+    c = Client(ready, "gcs", ("127.0.0.1", 40001))
+    _upload(ready, c, 4)
+    if how == "message":
+        c.send(c.mav.mission_set_current_encode(SYSID, 1, 2))
+    else:
+        c.command(A.MAV_CMD_DO_SET_MISSION_CURRENT, 2)
+    rid, cmd, p, _ = ready.commands()[-1]
+    assert cmd == Command.MISSION_CURRENT and p[0] == 2.0
+    ready.reply(rid, Result.ACCEPTED)
+    assert c.got("MISSION_CURRENT")[-1].seq == 2
+    assert _current_in_download(c) == [0, 0, 1, 0]
+    c.send(c.mav.mission_set_current_encode(SYSID, 1, 9))  # refused: what is current stays
+    ready.reply(ready.commands()[-1][0], Result.DENIED, text="item 9 outside 0..3")
+    assert _current_in_download(c) == [0, 0, 1, 0]
+
+
 def test_a_second_client_with_the_same_ids_cannot_take_over_an_upload(ready):
     a = Client(ready, "api", ("127.0.0.1", 40100))
     b = Client(ready, "gcs", ("127.0.0.1", 40001))  # also 245/190, as two MAVSDK instances are
