@@ -30,17 +30,17 @@ from autopilot.kernels import FLIGHT, HOLD
 from autopilot.params import ParameterError, ParamStore
 from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import (
-    RT_PRIORITY,
     StopFlag,
     add_fleet_args,
     add_realtime_arg,
     fleet_ids,
     fleet_name,
-    realtime_thread,
+    open_session_realtime,
+    realtime_loop,
     setup_logging,
     vehicle_log,
 )
-from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
+from tricopter_common.transport import add_zenoh_args, options_from_args
 
 # Everything else (numpy, numba, scipy, the core: ~0.8 s of imports) is imported in main() once the
 # Zenoh session is open, so that the vehicle's router is up at once for the plant, the bridge and
@@ -171,13 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     stop = StopFlag()
-    why = realtime_thread(True) if args.realtime else ""  # before Zenoh starts its threads: they inherit it
-    if why:
-        log.warning("--realtime: %s; the loop runs under the normal scheduler", why)
-    rt = args.realtime and not why
-    session = open_session(options_from_args(args, first, "autopilot", count=n), log, stop=lambda: bool(stop))
-    if rt:
-        realtime_thread(False)  # the kernels load (a first start compiles them) at normal priority
+    session, rt = open_session_realtime(options_from_args(args, first, "autopilot", count=n), log,
+                                        lambda: bool(stop), args.realtime)
     if session is None:
         return 0
     import numpy as np
@@ -262,8 +257,7 @@ def main(argv: list[str] | None = None) -> int:
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATES.key(first))
     quiet_gc()
     if rt:
-        realtime_thread(True)
-        log.info("--realtime: the loop and Zenoh's threads run under SCHED_FIFO, priority %d", RT_PRIORITY)
+        realtime_loop(log)
     cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
     try:
         while not stop:

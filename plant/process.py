@@ -50,20 +50,20 @@ from tricopter_common.params import (
 )
 from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import (
-    RT_PRIORITY,
     Recorder,
     StopFlag,
     add_fleet_args,
     add_realtime_arg,
     fleet_ids,
     fleet_name,
+    open_session_realtime,
     quiet_gc,
-    realtime_thread,
+    realtime_loop,
     setup_logging,
     sleep_until,
     write_npz,
 )
-from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
+from tricopter_common.transport import add_zenoh_args, options_from_args
 
 
 def rest_height(contact: GroundContact) -> float:
@@ -183,13 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.realtime and not rt:
         log.warning("--realtime is for paced runs (--speed > 0): a lockstep loop runs flat out, and at real-time "
                     "priority it would starve every other process; ignored")
-    why = realtime_thread(True) if rt else ""  # before Zenoh starts its threads: they inherit it
-    if why:
-        log.warning("--realtime: %s; the loop runs under the normal scheduler", why)
-        rt = False
-    session = open_session(options_from_args(args, first, "plant"), log, stop=lambda: bool(stop))
-    if rt:
-        realtime_thread(False)  # the kernels load (a first start compiles them) at normal priority
+    session, rt = open_session_realtime(options_from_args(args, first, "plant"), log, lambda: bool(stop), rt)
     if session is None:
         return 0
     pub_status = [session.declare_publisher(topics.PLANT_STATUS.key(v)) for v in ids]
@@ -309,8 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("no autopilot subscribed after %.1f s: starting anyway", args.wait_peer)
     quiet_gc()
     if rt:
-        realtime_thread(True)
-        log.info("--realtime: the loop and Zenoh's threads run under SCHED_FIFO, priority %d", RT_PRIORITY)
+        realtime_loop(log)
     wall0 = time.perf_counter()
     cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
     tim_start: list[float] = []  # --timing (bench/realtime_jitter.py): per paced period, wall s since wall0

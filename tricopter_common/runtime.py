@@ -74,6 +74,29 @@ def realtime_thread(on: bool) -> str:
     return ""
 
 
+def open_session_realtime(opts, log, stop, realtime: bool):
+    """``transport.open_session``, and with ``realtime`` the calling thread under SCHED_FIFO while
+    Zenoh starts its threads, which inherit it, then back to normal while the caller loads its
+    kernels (:func:`realtime_thread`). Returns (the session or None, whether real time took);
+    start the loop with :func:`realtime_loop`."""
+    from tricopter_common.transport import open_session
+
+    why = realtime_thread(True) if realtime else ""
+    if why:
+        log.warning("--realtime: %s; the loop runs under the normal scheduler", why)
+    try:
+        return open_session(opts, log, stop=stop), realtime and not why
+    finally:
+        if realtime and not why:
+            realtime_thread(False)
+
+
+def realtime_loop(log) -> None:
+    """The loop's thread back under SCHED_FIFO (after :func:`open_session_realtime` took)."""
+    realtime_thread(True)
+    log.info("--realtime: the loop and Zenoh's threads run under SCHED_FIFO, priority %d", RT_PRIORITY)
+
+
 def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
     """Sleep to `deadline` (perf_counter seconds): coarse sleep, then a short spin for accuracy."""
     while True:
