@@ -76,3 +76,30 @@ class FleetExchange:
         for i, node in enumerate(self.nodes):  # the rest once the commands are out: the plant is stepping
             if ok[i]:
                 node.after_state()
+
+
+EVENT_HANDLERS = {"command": "on_command", "mission": "on_mission_item", "link": "on_link"}  # AutopilotNode's
+
+
+def deliver_events(nodes: Sequence[AutopilotNode], events: Sequence[tuple[int, str, bytes]]) -> None:
+    """The messages that came since the last period, ``(vehicle index, kind, payload)`` in arrival
+    order: each command (or mission item, link status) after the setpoints that came before it,
+    so that OFFBOARD sees the setpoint sent just before it (MAVSDK sends one, then starts
+    offboard); of a run of setpoints, every one is checked and the newest applied, so a stream of
+    setpoints never backs up behind the control loop."""
+    pending: dict[int, list[bytes]] = {}
+
+    def flush(i: int) -> None:
+        queued = pending.pop(i, None)
+        if queued:
+            for j, payload in enumerate(queued):
+                nodes[i].on_setpoint(payload, apply=j == len(queued) - 1)
+
+    for i, kind, payload in events:
+        if kind == "setpoint":
+            pending.setdefault(i, []).append(payload)
+        else:
+            flush(i)
+            getattr(nodes[i], EVENT_HANDLERS[kind])(payload)
+    for i in list(pending):
+        flush(i)

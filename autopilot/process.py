@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from autopilot.core import Autopilot
-    from autopilot.fleet import FleetExchange
+    from autopilot.fleet import FleetExchange, deliver_events
     from autopilot.node import AutopilotNode, KernelState, Outputs
     from tricopter_common import jit, topics
     from tricopter_common.messages import FlightMode, Kernels
@@ -250,8 +250,6 @@ def main(argv: list[str] | None = None) -> int:
     publish_status()
 
     rx = LoopReceiver(session, topics.STATES.key(first))
-    handlers = {"command": AutopilotNode.on_command, "mission": AutopilotNode.on_mission_item,
-                "link": AutopilotNode.on_link}
     log.info("vehicle%s %s: %s model%s, %g Hz; waiting for states on %s", "s" if n > 1 else "",
              f"{first}-{ids[-1]}" if n > 1 else first, args.preset,
              " with Section V's errors" if args.model_errors else "", args.rate, topics.STATES.key(first))
@@ -263,22 +261,15 @@ def main(argv: list[str] | None = None) -> int:
         while not stop:
             b = rx.recv(0.02)
             t_rx = time.perf_counter()
-            # Commands (in order) and setpoints (only the newest of those queued per vehicle: a stream
-            # of setpoints must never back up behind the control loop), before the next update.
+            # What came since the last period, in arrival order, before the next update (deliver_events)
             if not q_events.empty():
-                sps: dict[int, list[bytes]] = {}
+                events = []
                 for _ in range(256 * n):  # bounded per period
                     try:
-                        i, kind, payload = q_events.get_nowait()
+                        events.append(q_events.get_nowait())
                     except queue.Empty:
                         break
-                    if kind == "setpoint":
-                        sps.setdefault(i, []).append(payload)
-                    else:
-                        handlers[kind](nodes[i], payload)
-                for i, queued in sps.items():  # every one checked, the newest applied
-                    for j, payload in enumerate(queued):
-                        nodes[i].on_setpoint(payload, apply=j == len(queued) - 1)
+                deliver_events(nodes, events)
             if b is not None:  # behind (paced plant, busy machine)? each queued message is checked, the newest answered
                 batch = [(t_rx, b)]
                 for _ in range(1000):
