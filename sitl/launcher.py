@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tricopter_common.lifetime import child_env, exit_with_parent
 from tricopter_common.transport import default_endpoint
 
 # numpy, zenoh and the message schema are imported where they are used, after the children are
@@ -58,7 +59,7 @@ class ProcessGroup:
             c.log_path = self.log_dir / f"{name}.log"
             out = open(c.log_path, "ab")
         c.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT if out else None,
-                                  start_new_session=True, env=env)
+                                  start_new_session=True, env=child_env(env))
         if out:
             out.close()
         self.children.append(c)
@@ -227,6 +228,7 @@ def run_sitl(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    exit_with_parent()  # a parent that asked (a test): its death stops the SITL like a SIGTERM
     t0 = time.perf_counter()
     rc = 0
     watch = None

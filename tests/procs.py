@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from tricopter_common.lifetime import child_env
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -16,7 +18,7 @@ class Proc:
     def __init__(self, name: str, module: str, args: list[str], log_dir: Path) -> None:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        env = child_env(dict(os.environ, PYTHONPATH=str(ROOT)))  # ends with pytest, even if pytest aborts
         self.p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
                                   stdout=open(self.log_path, "ab"), stderr=subprocess.STDOUT,
                                   start_new_session=True, env=env, cwd=str(ROOT))

@@ -222,8 +222,16 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
     with pytest.raises(OffboardError) as exc:
         d.offboard.start()
     assert exc.value.result == OffboardResult.COMMAND_DENIED
-    wait_sim(d, 1.5)  # >= 1 s of the vehicle's (simulated) time of MAVSDK's 20 Hz stream
-    d.offboard.start()
+    # After >= 1 s of the vehicle's (simulated) time of MAVSDK's 20 Hz stream it is accepted. The
+    # telemetry that tells the simulated time can lag the vehicle on a loaded single core, and
+    # MAVSDK's stream can stall there too, so a refusal is retried a few times, each after more of it.
+    for attempt in range(6):
+        wait_sim(d, 1.5)
+        try:
+            d.offboard.start()
+            break
+        except OffboardError as err:
+            assert err.result == OffboardResult.COMMAND_DENIED and attempt < 5, (err, d.texts[-5:], sitl.logs())
     assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 15)
     assert d.offboard.is_active()
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tricopter_common.lifetime import exit_with_parent
+
 
 def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
@@ -26,6 +28,7 @@ class StopFlag:
         self.event = threading.Event()
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, self._handler)
+        exit_with_parent()  # a parent that asked (tricopter_common/lifetime.py): its death is a SIGTERM
 
     def _handler(self, signum, frame) -> None:  # noqa: ARG002
         self.event.set()
