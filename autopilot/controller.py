@@ -102,6 +102,10 @@ def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
         a_hat = v3.add(vr_b, v3.add(v3.cross(w, v3.cross(w, bp)),
                                     v3.mv(Qis[i], v3.cross(wis[i], v3.cross(wis[i], p)))))
         ui, _ = vectoring_torque(Qis[i], wis[i], w, qd, bwd, bwd_dot, a_hat, Qt_gp, C)
+        # about the gimbal frame's axes, what the VA's motors apply: the input's spin phase drops
+        # out (docs/model.md 2.8), so a state rebuilt from the encoders gives the same torque
+        c_phi, s_phi = v3.spin_phase(Qis[i])
+        ui = v3.to_gimbal(c_phi, s_phi, ui)
         for a in range(3):
             u[3 * i + a] = ui[a]
             mem[MEM_BWD + 3 * i + a] = bwd[a]

@@ -73,6 +73,8 @@ def va_hold_step(y, C: ControllerKernel, spin, u):
         bp = (C.b_p[i, 0], C.b_p[i, 1], C.b_p[i, 2])
         a_hat = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))
         ui, _ = vectoring_torque(Qi, wi, w, qd, bwd, (0.0, 0.0, 0.0), a_hat, Qt_gp, C)
+        c_phi, s_phi = v3.spin_phase(Qi)
+        ui = v3.to_gimbal(c_phi, s_phi, ui)  # about the gimbal frame's axes (docs/model.md 2.8)
         u[3 * i] = ui[0]
         u[3 * i + 1] = ui[1]
         u[3 * i + 2] = ui[2]

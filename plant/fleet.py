@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from plant.dynamics import pack_plant
 from plant.integrator import advance_fleet, new_work, steps_per_period
 from plant.kernels import PLANT
-from tricopter_common import jit, so3
+from tricopter_common import gimbal, jit, so3
 from tricopter_common.layout import N_STATE, N_VA, STATE, va_q, va_w
 from tricopter_common.params import PlantConfig
 
@@ -90,7 +90,8 @@ def stopped_torque(cfg: PlantConfig, y: NDArray[np.float64], hold_R_bi: NDArray[
         brake = -Jp[2, 2] / 0.05 * wi[2]
         if lim.enabled:
             brake = max(-lim.spin_torque_max_nm, min(lim.spin_torque_max_nm, brake))
-        u[3 * i:3 * i + 3] = (tau[0], tau[1], brake)
+        # the servos' torques about the gimbal frame's axes, as the actuator input is (docs/model.md 2.8)
+        u[3 * i:3 * i + 3] = so3.rot_z(gimbal.joint_angles(Qi)[2]) @ (tau[0], tau[1], brake)
     return u
 
 

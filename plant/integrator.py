@@ -12,8 +12,9 @@ import numpy as np
 
 from plant.dynamics import PlantKernel, derivative_w, kernel_type
 from plant.wind import wind_velocity_w
+from tricopter_common import vec3 as v3
 from tricopter_common.jit import kernel
-from tricopter_common.layout import N_STATE, Y_QUATS
+from tricopter_common.layout import N_STATE, Y_QUATS, Y_VA0, Y_VA_STRIDE
 from tricopter_common.params import ParameterError
 
 _P = {"P": kernel_type}
@@ -29,7 +30,8 @@ def normalize_quaternions(y):
 
 @kernel("(f8[::1], f8[::1], P, f8, f8[:, ::1], V3, V3)", types=_P)
 def rk4_step_w(y, u, P: PlantKernel, h, work, wind0, wind1):
-    """One classical RK4 step of size h in place on y; work is a (5, N_STATE) scratch array.
+    """One classical RK4 step of size h in place on y, u in the VA frames I_i; work is new_work()'s
+    scratch (rows 0-4).
 
     The wind velocity is given at the step's ends and interpolated linearly for the midpoint
     stages: its gusts reach 20 rad/s, so at h = 0.5 ms the interpolation error is ~1e-5 of the
@@ -61,17 +63,34 @@ def rk4_step_w(y, u, P: PlantKernel, h, work, wind0, wind1):
 
 @kernel("(f8, f8[::1], f8[::1], P, f8, f8[:, ::1])", types=_P, lazy=True)
 def rk4_step(t, y, u, P: PlantKernel, h, work):
-    """One RK4 step from time t (wind evaluated at t and t + h)."""
+    """One RK4 step from time t (wind evaluated at t and t + h); u in the VA frames I_i."""
     rk4_step_w(y, u, P, h, work, wind_velocity_w(t, P.wind), wind_velocity_w(t + h, P.wind))
+
+
+@kernel("(f8[::1], f8[::1], f8[::1])")
+def gimbal_to_va(y, u_g, u_va):
+    """The VA torques u_g, about each gimbal frame's axes (the actuator command, docs/model.md
+    2.8), in the VA frames I_i of state y: u_va = R_z(phi_i)^T u_g,i with each VA's spin phase."""
+    for i in range(3):
+        o = Y_VA0 + Y_VA_STRIDE * i
+        c, s = v3.spin_phase(v3.quat_to_rot(v3.at4(y, o)))
+        a = v3.from_gimbal(c, s, (u_g[3 * i], u_g[3 * i + 1], u_g[3 * i + 2]))
+        u_va[3 * i] = a[0]
+        u_va[3 * i + 1] = a[1]
+        u_va[3 * i + 2] = a[2]
 
 
 @kernel("(f8, f8[::1], f8[::1], P, f8, i8, f8[:, ::1])", types=_P, entry=True)
 def advance(t0, y, u, P: PlantKernel, h, n_steps, work):
-    """n_steps RK4 steps from t0 in place; returns the new time t0 + n_steps h."""
+    """n_steps RK4 steps from t0 in place, with the VA torques u (about the gimbal frames' axes)
+    turned into the VA frames at t0 and held there, as the paper's u_i in I_i (zero-order hold);
+    returns the new time t0 + n_steps h."""
+    u_va = work[WORK_U]
+    gimbal_to_va(y, u, u_va)
     w0 = wind_velocity_w(t0, P.wind)
     for k in range(n_steps):
         w1 = wind_velocity_w(t0 + (k + 1) * h, P.wind)
-        rk4_step_w(y, u, P, h, work, w0, w1)
+        rk4_step_w(y, u_va, P, h, work, w0, w1)
         w0 = w1
     return t0 + n_steps * h
 
@@ -85,8 +104,12 @@ def steps_per_period(rate_hz: float, step_s: float) -> int:
     return steps
 
 
+WORK_U = 5  # the row of the work array that holds the period's torques in the VA frames
+
+
 def new_work() -> np.ndarray:
-    return np.zeros((5, N_STATE))
+    """The integrator's scratch: RK4's stages (rows 0-4) and the period's VA-frame torques."""
+    return np.zeros((WORK_U + 1, N_STATE))
 
 
 @kernel("(f8, f8[:, ::1], f8[:, ::1], P, f8, i8, f8[:, ::1])", types=_P, entry=True)

@@ -15,10 +15,11 @@ from autopilot.controller import TricopterController
 from autopilot.trajectories import Figure8Roll
 from plant.fleet import PlantSim
 from sitl.scenario import initial_state
-from tricopter_common import gimbal, so3
+from tricopter_common import gimbal, jit, so3, vec3
 from tricopter_common.layout import N_VA, STATE, va_q, va_w
 from tricopter_common.params import paper_plant
 
+V3 = jit.FromPython(vec3)  # the helper kernels, called from Python
 angle = st.floats(-math.pi, math.pi)
 off_lock = st.floats(-1.4, 1.4)  # theta_2 within 80 deg of the lock
 rate = st.floats(-200.0, 200.0)
@@ -44,30 +45,42 @@ def test_measured_rates_rebuild_the_va_state_up_to_its_phase(th1, th2, phi, m_om
     assert np.allclose(w_g, so3.rot_z(phi) @ m_omega, atol=1e-6 * (1 + np.abs(m_omega).max()))
 
 
-def test_the_lock_is_along_the_base_x_axis():
+def test_the_lock_is_along_the_outer_axis():
     assert gimbal.lock_margin_deg(gimbal.gimbal_frame(0.3, math.pi / 2)) == pytest.approx(0.0, abs=1e-6)
-    assert gimbal.lock_margin_deg(gimbal.gimbal_frame(math.pi / 2, 0.0)) == pytest.approx(90.0)  # rolled 90
-    assert gimbal.lock_margin_deg(gimbal.gimbal_frame(math.pi, 0.0)) == pytest.approx(90.0)  # upside down
+    assert gimbal.lock_margin_deg(gimbal.gimbal_frame(0.3, -math.pi / 2)) == pytest.approx(0.0, abs=1e-6)
+    assert gimbal.gimbal_frame(0.3, math.pi / 2)[:, 2] == pytest.approx(gimbal.A_OUTER)
+    assert gimbal.lock_margin_deg(np.eye(3)) == pytest.approx(90.0)  # hover
+    assert gimbal.lock_margin_deg(so3.rot_x(math.pi)) == pytest.approx(90.0)  # upside down
 
 
-def _gimbal_view(y: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+@given(angle, off_lock, angle)
+def test_the_kernels_spin_phase_is_the_gimbals(kernels, th1, th2, phi):
+    """vec3's kernels (the plant's and the controller's) and gimbal.py (numpy) agree."""
+    R = gimbal.gimbal_frame(th1, th2) @ so3.rot_z(phi)
+    c, s = V3.spin_phase(tuple(tuple(float(a) for a in row) for row in R))
+    assert (c, s) == pytest.approx((math.cos(phi), math.sin(phi)), abs=1e-9)
+    u = (0.3, -0.2, 0.1)
+    assert V3.from_gimbal(c, s, V3.to_gimbal(c, s, u)) == pytest.approx(u, abs=1e-12)
+    assert np.allclose(V3.from_gimbal(c, s, u), R.T @ gimbal.gimbal_frame(th1, th2) @ u, atol=1e-9)
+
+
+def _gimbal_view(y: np.ndarray) -> np.ndarray:
     """The state as the encoders, ESC and gyro give it: each VA as its gimbal frame (no spin phase)
     and its angular velocity in that frame, rebuilt from the joint angles and rates alone."""
     yg = y.copy()
-    frames = []
     for i in range(N_VA):
         R = so3.quat_to_rot(y[va_q(i)])
         th1, th2, _ = gimbal.joint_angles(R)
         rates = gimbal.joint_rates(R, y[va_w(i)], y[STATE.W])
         yg[va_q(i)], yg[va_w(i)] = gimbal.va_from_joints(th1, th2, *rates, y[STATE.W])
-        frames.append(gimbal.gimbal_frame(th1, th2))
-    return yg, frames
+    return yg
 
 
 @settings(max_examples=30)
 @given(st.lists(angle, min_size=3, max_size=3), st.integers(0, 2**31))
 def test_the_controller_is_equivariant_under_the_spin_phase(phases, seed):
-    """Q_i R_z(a), R_z(-a) m_omega_i in: R_z(-a) u_i out, the same physical torque (docs/model.md 2.8)."""
+    """Q_i R_z(a), R_z(-a) m_omega_i in: the same torques about the gimbal frame's axes out, so
+    the same physical torques (docs/model.md 2.8)."""
     rng = np.random.default_rng(seed)
     TricopterController.warm_up()
     y = initial_state()
@@ -83,15 +96,15 @@ def test_the_controller_is_equivariant_under_the_spin_phase(phases, seed):
     c1, c2 = TricopterController(paper_controller_model()), TricopterController(paper_controller_model())
     for _ in range(3):  # the memory (previous q_i,d, spin commands) is phase-free too
         u1, u2 = c1.update(y, ref).copy(), c2.update(ys, ref).copy()
-        for i, a in enumerate(phases):
-            assert np.allclose(so3.rot_z(a) @ u2[3 * i:3 * i + 3], u1[3 * i:3 * i + 3], rtol=1e-9, atol=1e-12)
+        assert np.allclose(u2, u1, rtol=1e-9, atol=1e-12)
+        assert np.abs(u1).max() > 1e-3  # torques that matter
 
 
 def test_the_paper_flight_on_the_encoders_is_the_flight_on_the_true_va_state():
     """Section V's start (upside down, wind, the paper's model errors) for 3 s: once fed the true VA
-    attitudes, once only the gimbal frames and rates rebuilt from the joints, with the torques
-    turned into each VA's frame by the plant (gimbal.torque_to_va). The trajectories agree to
-    rounding: the spin phase, which nothing measures, is not needed."""
+    attitudes (spin phase included), once only the gimbal frames and rates rebuilt from the
+    joints. The trajectories agree to rounding: the spin phase, which nothing measures, is not
+    needed."""
     TricopterController.warm_up()
     cfg = paper_plant(wind=True)
     ref = Figure8Roll().sample(np.arange(3000) * 1e-3)
@@ -101,18 +114,12 @@ def test_the_paper_flight_on_the_encoders_is_the_flight_on_the_true_va_state():
         ctl = TricopterController(paper_controller_model())
         ys = []
         for k in range(ref.shape[0]):
-            if via_joints:
-                yg, frames = _gimbal_view(sim.y)
-                u_g = ctl.update(yg, ref[k])
-                u = np.concatenate([gimbal.torque_to_va(so3.quat_to_rot(sim.y[va_q(i)]), frames[i],
-                                                        u_g[3 * i:3 * i + 3]) for i in range(N_VA)])
-            else:
-                u = ctl.update(sim.y.copy(), ref[k]).copy()
-            sim.step(u)
+            sim.step(ctl.update(_gimbal_view(sim.y) if via_joints else sim.y.copy(), ref[k]))
             ys.append(sim.y.copy())
         runs.append(np.array(ys))
     truth, joints = runs
     assert np.abs(truth[:, STATE.X] - joints[:, STATE.X]).max() < 1e-8
     assert np.abs(truth[:, STATE.Q] - joints[:, STATE.Q]).max() < 1e-8
-    # and it flew: from upside down (Q(0) = Q_r(0, 179 deg, 0)) towards the reference
+    # the phases differed (the rotors spun), and it flew: from upside down towards the reference
+    assert abs(gimbal.joint_angles(so3.quat_to_rot(truth[-1, va_q(0)]))[2]) > 1e-3
     assert np.isfinite(joints).all() and not np.allclose(joints[-1, STATE.X], joints[0, STATE.X])

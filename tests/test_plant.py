@@ -23,10 +23,10 @@ from scipy.spatial.transform import Rotation
 
 from plant import diagnostics as dg
 from plant.dynamics import derivative, mass_matrix, pack_plant, saturate_input
-from plant.integrator import advance, new_work, rk4_step
+from plant.integrator import advance, gimbal_to_va, new_work, rk4_step
 from plant.state import make_state, unpack
 from plant.wind import wind_velocity_w
-from tricopter_common import jit, so3
+from tricopter_common import gimbal, jit, so3
 from tricopter_common.layout import N_STATE, QUAT_SLICES, STATE, va_q, va_w
 from tricopter_common.params import ActuatorLimits, GroundContact, PlantConfig, WindParams, paper_vehicle
 
@@ -386,8 +386,11 @@ def test_advance_equals_repeated_rk4_steps():
     a, b = y0.copy(), y0.copy()
     t = advance(1.0, a, u, P, H, 7, new_work())
     w = new_work()
+    u_va = np.empty(9)  # advance holds u (about the gimbal frames' axes) in the VA frames of its start
+    jit.from_python(gimbal_to_va)(b, u, u_va)
+    assert not np.allclose(u_va, u)  # the random state's VAs have spin phases
     for k in range(7):
-        rk4_step(1.0 + k * H, b, u, P, H, w)
+        rk4_step(1.0 + k * H, b, u_va, P, H, w)
     assert t == pytest.approx(1.0 + 7 * H)
     np.testing.assert_array_equal(a, b)
     for sl in QUAT_SLICES:
@@ -436,7 +439,8 @@ def _hold_vas(y, kp=0.1, kd=2e-3):
         Ri = s["R_bi"][i]
         e = so3.vee(0.5 * (Ri - Ri.T))
         w_rel = s["omega_m"][i] - Ri.T @ s["omega_b"]
-        u[3 * i:3 * i + 3] = -kp * e - kd * w_rel
+        # in the VA frame, turned into the gimbal frame's axes, as advance() takes them
+        u[3 * i:3 * i + 3] = so3.rot_z(gimbal.joint_angles(Ri)[2]) @ (-kp * e - kd * w_rel)
     return u
 
 

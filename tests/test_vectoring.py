@@ -64,7 +64,7 @@ def run_vas(qds, w_ds, seconds, C=C_TRUE, g=1e-12, q0=None, compensate_gravity=T
             a_hat = v3.mv(Qi, v3.cross(wi, v3.cross(wi, p)))
             ui, _ = vectoring_torque(Qi, wi, w_b, t3(qds[i]), t3(w_ds[i] * np.asarray(qds[i])), ZERO,
                                      a_hat, Qt_gp, C)
-            u[3 * i:3 * i + 3] = ui
+            u[3 * i:3 * i + 3] = v3.to_gimbal(*v3.spin_phase(Qi), ui)  # advance() takes the gimbal frame's
         t = advance(t, y, u, P, 0.0005, 2, work)
     assert np.all(np.isfinite(y)), "closed loop produced NaN"
     if g > 1.0:

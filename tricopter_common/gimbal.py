@@ -3,23 +3,24 @@
 The paper models each VA as a rigid body rotating freely relative to the base: ``Q_i`` (VA ->
 base) includes the rotor's spin phase. A real VA is a gimbal with two joints and a motor, so
 
-    Q_i = R_x(theta_1) R_y(theta_2) R_z(phi)
+    Q_i = M R_x(theta_1) R_y(theta_2) R_z(phi),    M = R_z(GIMBAL_MOUNT_RAD)
 
-- the outer joint turns about the base's x axis (theta_1, encoder 1);
+- the outer joint turns about the axis a = M e_x in the base plane (theta_1, encoder 1);
 - the inner joint about the outer frame's y axis (theta_2, encoder 2);
 - the rotor spins about the inner frame's z axis (phi; the ESC measures its rate, not phi).
 
-``G_i = R_x(theta_1) R_y(theta_2)`` is the gimbal frame: the VA's frame without the spin phase,
-which is what the joint encoders give. Its third axis is the thrust direction q_i = Q_i e3.
-The gimbal locks at theta_2 = +-90 deg (the thrust along the base's +-x axis, where the outer
-joint's axis and the spin axis coincide). The vehicle rolls about x freely (theta_1 alone turns
-the rotors) and the lock is where it would pitch a thrust axis by 90 deg.
+``G_i = M R_x(theta_1) R_y(theta_2)`` is the gimbal frame: the VA's frame without the spin
+phase, which is what the joint encoders give. Its third axis is the thrust direction
+q_i = Q_i e3. The gimbal locks at theta_2 = +-90 deg (the thrust along +-a, where the outer
+joint's axis and the spin axis coincide).
 
 The controller of Section III is equivariant under the spin phase (docs/model.md, 2.8): given
 ``Q_i R_z(a)`` and ``R_z(-a) m_omega_i`` for any ``a``, it returns ``R_z(-a) u_i``, the same
 physical torque. So it runs on ``G_i`` and the VA's angular velocity in ``G_i`` (measurable:
-encoders, their rates, the ESC and the gyro), and its torques are about the gimbal frame's
-axes; the plant turns them into its own VA frame with :func:`torque_to_va`.
+encoders, their rates, the ESC and the gyro). Its torques are about the gimbal frame's axes
+(what the gimbal's motors apply): the controller turns its own into that frame, and the plant
+turns them into its VA frame at every derivative evaluation (``vec3.spin_phase``, ``to_gimbal``,
+``from_gimbal``: the kernels of the same geometry).
 
 Numpy level, for the plant's sensor models, the estimator's set-up and the tests.
 """
@@ -32,21 +33,23 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common import so3
+from tricopter_common.vec3 import GIMBAL_MOUNT_RAD, OUTER_AXIS
 
 Array = NDArray[np.float64]
-E_X = np.array([1.0, 0.0, 0.0])
+MOUNT = so3.rot_z(GIMBAL_MOUNT_RAD)  # M: the gimbal's mount frame (its x axis: the outer joint's)
+A_OUTER = np.array(OUTER_AXIS)
 
 
 def gimbal_frame(theta_1: float, theta_2: float) -> Array:
-    """G_i = R_x(theta_1) R_y(theta_2): the gimbal frame -> base."""
-    return so3.rot_x(theta_1) @ so3.rot_y(theta_2)
+    """G_i = M R_x(theta_1) R_y(theta_2): the gimbal frame -> base."""
+    return MOUNT @ so3.rot_x(theta_1) @ so3.rot_y(theta_2)
 
 
 def joint_angles(R_bi: Array) -> tuple[float, float, float]:
     """(theta_1, theta_2, phi) [rad] of a VA attitude R_bi = Q_i (VA -> base): the two encoder
-    angles and the spin phase. At the lock (q_i = +-e_x) theta_1 is undefined: 0 then, and phi
+    angles and the spin phase. At the lock (q_i = +-a) theta_1 is undefined: 0 then, and phi
     takes the whole rotation about the spin axis."""
-    q = R_bi[:, 2]
+    q = MOUNT.T @ R_bi[:, 2]  # in the mount frame: (sin t2, -sin t1 cos t2, cos t1 cos t2)
     theta_2 = math.asin(max(-1.0, min(1.0, float(q[0]))))
     theta_1 = math.atan2(-float(q[1]), float(q[2])) if math.hypot(q[1], q[2]) > 1e-12 else 0.0
     Rz = gimbal_frame(theta_1, theta_2).T @ R_bi
@@ -77,12 +80,6 @@ def va_from_joints(theta_1: float, theta_2: float, theta_1_dot: float, theta_2_d
     return so3.rot_to_quat(G), G.T @ np.asarray(omega_b, dtype=float) + w_rel
 
 
-def torque_to_va(R_bi: Array, R_bg: Array, u_g: Array) -> Array:
-    """A VA torque about the axes of frame R_bg (the gimbal frame the controller used) expressed
-    in the VA frame R_bi: Q_i^T G_i u (the same physical torque)."""
-    return R_bi.T @ (R_bg @ np.asarray(u_g, dtype=float))
-
-
 def lock_margin_deg(R_bi: Array) -> float:
-    """How far the thrust axis is from the gimbal lock (the base's +-x axis) [deg]."""
-    return 90.0 - math.degrees(abs(math.asin(max(-1.0, min(1.0, float(R_bi[0, 2]))))))
+    """How far the thrust axis is from the gimbal lock (+-a, the outer joint's axis) [deg]."""
+    return math.degrees(math.acos(min(1.0, abs(float(A_OUTER @ R_bi[:, 2])))))

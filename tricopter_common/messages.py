@@ -22,8 +22,9 @@ import numpy as np
 from tricopter_common.layout import N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 4  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
-# 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles)
+VERSION = 5  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+# 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
+# 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8)
 
 
 class ParamType(enum.IntEnum):
@@ -168,6 +169,7 @@ class LandedState(enum.IntEnum):
 PAYLOADS: dict[Kind, np.dtype] = {
     Kind.STATE: np.dtype([("y", "<f8", (N_STATE,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
                           ("plant_mode", "u1"), ("pad", "u1", (7,))]),
+    # u: per VA, the torques about its gimbal frame's axes (docs/model.md 2.8); u_applied alike
     Kind.ACTUATOR: np.dtype([("u", "<f8", (9,)), ("state_seq", "<u4"), ("armed", "u1"), ("pad", "u1", (3,))]),
     Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_ff", "<f8", (3,)),
                              ("a_ff", "<f8", (3,)), ("mask", "<u4"), ("source", "u1"), ("pad", "u1", (3,))]),

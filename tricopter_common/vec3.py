@@ -207,3 +207,41 @@ def chol_solve6(K, b):
         for k in range(i + 1, n):
             s -= K[k, i] * b[k]
         b[i] = s / K[i, i]
+
+
+# --- the VA as a gimbal (docs/model.md 2.8, tricopter_common/gimbal.py) ---------------------------
+
+# The gimbal's outer joint axis in the base frame: in the base plane, GIMBAL_MOUNT_RAD from x. Over
+# Section V (its recovery from upside down sweeps the thrust axes far) this keeps every thrust axis
+# at least 24 deg from the lock; along x they pass through it (docs/model.md 2.8).
+GIMBAL_MOUNT_RAD = math.radians(75.0)
+OUTER_AXIS = (math.cos(GIMBAL_MOUNT_RAD), math.sin(GIMBAL_MOUNT_RAD), 0.0)
+
+
+@kernel("(M3,)")
+def spin_phase(Ri):
+    """(cos phi, sin phi) of a VA attitude Q_i = G_i R_z(phi): its spin phase relative to its
+    gimbal frame G_i = M R_x(theta_1) R_y(theta_2), whose axes are y_G = q_i x a / |q_i x a| and
+    x_G = y_G x q_i (q_i = Q_i e3, a = OUTER_AXIS = M e_x). At the gimbal lock (q_i = +-a) G_i is
+    taken as Q_i itself."""
+    q = (Ri[0][2], Ri[1][2], Ri[2][2])
+    yg = cross(q, OUTER_AXIS)
+    n = norm(yg)
+    if n < 1e-9:
+        return 1.0, 0.0
+    yg = scale(1.0 / n, yg)
+    xg = cross(yg, q)
+    c0 = (Ri[0][0], Ri[1][0], Ri[2][0])
+    return dot(xg, c0), dot(yg, c0)
+
+
+@kernel("(f8, f8, V3)")
+def to_gimbal(c, s, a):
+    """R_z(phi) a: a vector of the VA frame I_i in its gimbal frame G_i (c, s: spin_phase)."""
+    return (c * a[0] - s * a[1], s * a[0] + c * a[1], a[2])
+
+
+@kernel("(f8, f8, V3)")
+def from_gimbal(c, s, a):
+    """R_z(phi)^T a: a vector of the gimbal frame G_i in the VA frame I_i (c, s: spin_phase)."""
+    return (c * a[0] + s * a[1], -s * a[0] + c * a[1], a[2])
