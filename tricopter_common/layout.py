@@ -84,3 +84,36 @@ R_X, R_V, R_A, R_Q, R_W, R_W_DOT = REF.X.start, REF.V.start, REF.A.start, REF.Q.
 # VA i's block starts at Y_VA0 + Y_VA_STRIDE * i, its omega Y_VA_W into it (a kernel cannot call STATE.va)
 Y_VA0, Y_VA_STRIDE, Y_VA_W = STATE.VA0, STATE.VA_STRIDE, STATE.VA_W
 Y_QUATS = tuple(sl.start for sl in QUAT_SLICES)  # where the four quaternions start (a constant tuple in numba)
+
+
+class ReadingLayout:
+    """Names of one period's sensor readings r_s (``READING``; plant/sensors.py writes them,
+    autopilot/estimator.py reads them). Frames: I_b for the IMU, the joints of docs/model.md 2.8,
+    the world for vision.
+
+        GYRO      [0:3]    rad/s, the base's mean rate over the last period (delta angle / dt)
+        ACCEL     [3:6]    m/s^2, specific force at the IMU (delta velocity / dt), I_b
+        ENC       [6:12]   rad, (theta_1, theta_2) of VA 0, 1, 2
+        ESC       [12:15]  rad/s, each rotor's spin rate relative to its gimbal (signed)
+        VIS_NEW   [15]     1.0 if a vision sample arrived this period, else 0.0
+        VIS_T     [16]     s, the time it was captured (simulated)
+        VIS_X     [17:20]  m, base CM position, world
+        VIS_Q     [20:24]  base attitude (w, x, y, z)
+    """
+
+    GYRO = slice(0, 3)
+    ACCEL = slice(3, 6)
+    ENC = slice(6, 12)
+    ESC = slice(12, 15)
+    VIS_NEW = 15
+    VIS_T = 16
+    VIS_X = slice(17, 20)
+    VIS_Q = slice(20, 24)
+    SIZE = 24
+
+
+READING = ReadingLayout()
+N_READING = READING.SIZE
+# plain ints for kernels
+S_GYRO, S_ACCEL, S_ENC, S_ESC = READING.GYRO.start, READING.ACCEL.start, READING.ENC.start, READING.ESC.start
+S_VIS_NEW, S_VIS_T, S_VIS_X, S_VIS_Q = READING.VIS_NEW, READING.VIS_T, READING.VIS_X.start, READING.VIS_Q.start

@@ -145,18 +145,19 @@ def check_choice(name: str, value: Any, choices: tuple[Any, ...]) -> Any:
 
 
 def check_array(name: str, value: Any, shape: tuple[int, ...], *, lo: float | None = None,
-                lo_open: bool = False) -> NDArray[np.float64]:
-    """A read-only float array of this shape, every element finite (and in [lo, inf) or (lo, inf))."""
+                lo_open: bool = False, hi: float | None = None) -> NDArray[np.float64]:
+    """A read-only float array of this shape, every element finite (and in [lo, inf) or (lo, inf),
+    and at most hi)."""
     try:
         a = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:  # non-numeric, or ragged nested lists
         raise ParameterError(f"{name}: {_short(value)} is not an array of numbers of shape {shape}") from exc
     if a.shape != shape:
         raise ParameterError(f"{name}: expected shape {shape}, got {a.shape}")
-    rng = fmt_range(lo, lo_open=lo_open)
+    rng = fmt_range(lo, hi, lo_open=lo_open)
     if not np.all(np.isfinite(a)):
         raise _refuse(name, _short(a.tolist()), "has non-finite elements", rng)
-    if lo is not None and np.any(a <= lo if lo_open else a < lo):
+    if (lo is not None and np.any(a <= lo if lo_open else a < lo)) or (hi is not None and np.any(a > hi)):
         raise ParameterError(f"{name}: {_short(a.tolist())} has elements outside {rng}")
     a.setflags(write=False)
     return a

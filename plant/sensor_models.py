@@ -1,0 +1,253 @@
+"""The vehicle's sensors, modelled from the plant's true state once per control period.
+
+The readings (layout ``READING`` of tricopter_common/layout.py), from the parameters of
+tricopter_common/sensor_params.py (docs/sensors.md):
+
+- IMU on the base at ``lever_arm_b_m`` from the CM. The gyroscope gives the base's mean rate over
+  the last period (its delta angle over dt), the accelerometer the mean specific force at the
+  IMU's own point (its delta velocity over dt, in I_b). Both: turn-on bias, bias random walk,
+  scale error, white noise (noise density / sqrt(dt)), 16-bit quantization and saturation.
+- Joint encoders: (theta_1, theta_2) of each gimbal (docs/model.md 2.8), white noise, then
+  quantized to 2 pi / 2^bits.
+- ESC: each rotor's spin rate relative to its gimbal (phi'), white noise.
+- Vision: the base CM's position and attitude captured every 1/rate_hz, with white noise,
+  delivered latency_s later (a queue in the sensors' memory).
+
+Pure and seeded: :func:`sense` is a kernel on its inputs (state, its time, the packed
+parameters, the sensors' memory, one row of standard normal draws); :class:`SensorModels` draws
+the normals from its own generator, so a vehicle's readings depend on its seed alone.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tricopter_common import vec3 as v3
+from tricopter_common.jit import kernel
+from tricopter_common.layout import (
+    N_READING,
+    S_ACCEL,
+    S_ENC,
+    S_ESC,
+    S_GYRO,
+    S_VIS_NEW,
+    S_VIS_Q,
+    S_VIS_T,
+    S_VIS_X,
+    Y_Q,
+    Y_V,
+    Y_VA0,
+    Y_VA_STRIDE,
+    Y_VA_W,
+    Y_W,
+    Y_X,
+)
+from tricopter_common.sensor_params import SensorSuite
+
+N_NOISE = 27  # standard normals per period: gyro 3, its bias 3, accel 3, its bias 3, encoders 6, ESC 3, vision 6
+VIS_SLOTS = 8  # vision samples in flight (latency up to 8 capture periods)
+VIS_REC = 10  # a queued sample: valid, capture time, delivery step, x (3), q (4)
+M_BG, M_BA, M_SG, M_SA, M_QPREV, M_VPREV, M_INIT, M_VIS = 0, 3, 6, 9, 12, 16, 19, 20
+MEM_SIZE = M_VIS + VIS_SLOTS * VIS_REC
+
+
+class SensorKernel(NamedTuple):
+    """The sensors' parameters per period, for the kernel (sigmas of one sample)."""
+
+    dt: float
+    g: float
+    r_imu: tuple  # lever arm, I_b
+    gyro_sigma: float
+    gyro_bias_step: float
+    gyro_lsb: float
+    gyro_range: float
+    accel_sigma: float
+    accel_bias_step: float
+    accel_lsb: float
+    accel_range: float
+    enc_sigma: float
+    enc_lsb: float
+    esc_sigma: float
+    vis_every: int  # periods between captures
+    vis_delay: int  # periods from capture to delivery
+    vis_pos_sigma: float
+    vis_att_sigma: float
+
+
+def pack_sensors(s: SensorSuite, rate_hz: float, g: float) -> SensorKernel:
+    """The kernel's parameters for control rate ``rate_hz``; vision's rate and latency must be
+    whole numbers of periods (ParameterError otherwise)."""
+    from tricopter_common.params import ParameterError
+
+    dt = 1.0 / rate_hz
+    every = rate_hz / s.vision.rate_hz
+    delay = s.vision.latency_s * rate_hz
+    if abs(every - round(every)) > 1e-9 or round(every) < 1:
+        raise ParameterError(f"VisionParams.rate_hz: {s.vision.rate_hz:g} Hz must divide the control rate "
+                             f"{rate_hz:g} Hz")
+    if abs(delay - round(delay)) > 1e-6:
+        raise ParameterError(f"VisionParams.latency_s: {s.vision.latency_s:g} s must be a whole number of "
+                             f"control periods ({dt:g} s)")
+    if round(delay) >= VIS_SLOTS * round(every):
+        raise ParameterError(f"VisionParams.latency_s: {s.vision.latency_s:g} s, at most "
+                             f"{(VIS_SLOTS * round(every) - 1) * dt:g} s at {s.vision.rate_hz:g} Hz")
+    im, en = s.imu, s.encoders
+    return SensorKernel(
+        dt=dt, g=float(g), r_imu=tuple(float(a) for a in im.lever_arm_b_m),
+        gyro_sigma=im.gyro_noise_density / math.sqrt(dt), gyro_bias_step=im.gyro_bias_rw * math.sqrt(dt),
+        gyro_lsb=im.gyro_lsb, gyro_range=im.gyro_range,
+        accel_sigma=im.accel_noise_density / math.sqrt(dt), accel_bias_step=im.accel_bias_rw * math.sqrt(dt),
+        accel_lsb=im.accel_lsb, accel_range=im.accel_range,
+        enc_sigma=en.noise_rad, enc_lsb=en.lsb_rad, esc_sigma=s.esc.noise_rad_s,
+        vis_every=int(round(every)), vis_delay=int(round(delay)),
+        vis_pos_sigma=s.vision.pos_noise_m, vis_att_sigma=s.vision.att_noise_rad)
+
+
+@kernel(lazy=True)
+def _quantize(x, lsb, rng):
+    return min(max(lsb * math.floor(x / lsb + 0.5), -rng), rng)
+
+
+@kernel(lazy=True)
+def _log_so3(R):
+    """The rotation vector of R (|angle| < pi)."""
+    c = min(1.0, max(-1.0, 0.5 * (R[0][0] + R[1][1] + R[2][2] - 1.0)))
+    th = math.acos(c)
+    v = (R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1])
+    k = 0.5 if th < 1e-7 else 0.5 * th / math.sin(th)
+    return (k * v[0], k * v[1], k * v[2])
+
+
+@kernel(lazy=True)
+def joint_readings(y, i):
+    """(theta_1, theta_2, phi') of VA i in state y (docs/model.md 2.8): the truth the encoders and
+    the ESC measure."""
+    o = Y_VA0 + Y_VA_STRIDE * i
+    Ri = v3.quat_to_rot(v3.at4(y, o))
+    cm, sm = math.cos(v3.GIMBAL_MOUNT_RAD), math.sin(v3.GIMBAL_MOUNT_RAD)
+    q = (Ri[0][2], Ri[1][2], Ri[2][2])
+    qm = (cm * q[0] + sm * q[1], -sm * q[0] + cm * q[1], q[2])  # M^T q
+    th2 = math.asin(min(1.0, max(-1.0, qm[0])))
+    th1 = math.atan2(-qm[1], qm[2]) if qm[1] * qm[1] + qm[2] * qm[2] > 1e-24 else 0.0
+    c, s = v3.spin_phase(Ri)
+    # the VA's rate relative to the base in G_i: (cos t2 t1', t2', sin t2 t1' + phi')
+    w_g = v3.to_gimbal(c, s, v3.at3(y, o + Y_VA_W))
+    # G_i^T omega_b: G_i = M R_x(t1) R_y(t2)
+    wb = v3.at3(y, Y_W)
+    wm = (cm * wb[0] + sm * wb[1], -sm * wb[0] + cm * wb[1], wb[2])
+    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+    wx = (wm[0], c1 * wm[1] + s1 * wm[2], -s1 * wm[1] + c1 * wm[2])  # R_x(t1)^T
+    wg_b = (c2 * wx[0] - s2 * wx[2], wx[1], s2 * wx[0] + c2 * wx[2])  # R_y(t2)^T
+    rel = v3.sub(w_g, wg_b)
+    th1_dot = rel[0] / c2 if abs(c2) > 1e-6 else 0.0
+    return th1, th2, rel[2] - th1_dot * s2
+
+
+@kernel(lazy=True)
+def sense(y, k, S, mem, z, out):
+    """The readings of period k (time k dt) from the true state y into out (N_READING); mem:
+    the sensors' memory (biases, scale factors, the last period's attitude and IMU velocity,
+    vision in flight); z: N_NOISE standard normals for this period."""
+    R = v3.quat_to_rot(v3.at4(y, Y_Q))
+    w_b = v3.at3(y, Y_W)
+    v_imu = v3.add(v3.at3(y, Y_V), v3.mv(R, v3.cross(w_b, S.r_imu)))
+    gvec = (0.0, 0.0, -S.g)
+    if mem[M_INIT] == 0.0:  # the first period: at rest as far as the IMU knows
+        gyro_t = w_b
+        a_mean = (0.0, 0.0, 0.0)
+        f_t = v3.mtv(R, v3.sub(a_mean, gvec))
+        mem[M_INIT] = 1.0
+    else:
+        Rp = v3.quat_to_rot(v3.at4(mem, M_QPREV))
+        gyro_t = v3.scale(1.0 / S.dt, _log_so3(v3.mtm(Rp, R)))
+        a_mean = v3.scale(1.0 / S.dt, v3.sub(v_imu, v3.at3(mem, M_VPREV)))
+        sf = v3.sub(a_mean, gvec)
+        f_t = v3.scale(0.5, v3.add(v3.mtv(Rp, sf), v3.mtv(R, sf)))
+    for a in range(4):
+        mem[M_QPREV + a] = y[Y_Q + a]
+    for a in range(3):
+        mem[M_VPREV + a] = v_imu[a]
+    for a in range(3):
+        g_m = mem[M_SG + a] * gyro_t[a] + mem[M_BG + a] + S.gyro_sigma * z[a]
+        out[S_GYRO + a] = _quantize(g_m, S.gyro_lsb, S.gyro_range)
+        mem[M_BG + a] += S.gyro_bias_step * z[3 + a]
+        a_m = mem[M_SA + a] * f_t[a] + mem[M_BA + a] + S.accel_sigma * z[6 + a]
+        out[S_ACCEL + a] = _quantize(a_m, S.accel_lsb, S.accel_range)
+        mem[M_BA + a] += S.accel_bias_step * z[9 + a]
+    for i in range(3):
+        th1, th2, spin = joint_readings(y, i)
+        for j, th in ((0, th1), (1, th2)):
+            m = th + S.enc_sigma * z[12 + 2 * i + j]
+            m = S.enc_lsb * math.floor(m / S.enc_lsb + 0.5)
+            out[S_ENC + 2 * i + j] = math.atan2(math.sin(m), math.cos(m))  # wrapped to (-pi, pi]
+        out[S_ESC + i] = spin + S.esc_sigma * z[18 + i]
+    # vision: capture on its grid, deliver the oldest sample that is due
+    if k % S.vis_every == 0:
+        for j in range(VIS_SLOTS):
+            o = M_VIS + VIS_REC * j
+            if mem[o] == 0.0:
+                mem[o] = 1.0
+                mem[o + 1] = k * S.dt
+                mem[o + 2] = k + S.vis_delay
+                for a in range(3):
+                    mem[o + 3 + a] = y[Y_X + a] + S.vis_pos_sigma * z[21 + a]
+                e = (S.vis_att_sigma * z[24], S.vis_att_sigma * z[25], S.vis_att_sigma * z[26])
+                th = v3.norm(e)
+                sh = 0.5 if th < 1e-12 else math.sin(0.5 * th) / th
+                qe = (math.cos(0.5 * th), sh * e[0], sh * e[1], sh * e[2])
+                qm = v3.quat_mul(v3.at4(y, Y_Q), qe)  # noise on the right: about the body's axes
+                for a in range(4):
+                    mem[o + 6 + a] = qm[a]
+                break
+    out[S_VIS_NEW] = 0.0
+    best = -1
+    for j in range(VIS_SLOTS):
+        o = M_VIS + VIS_REC * j
+        if mem[o] != 0.0 and mem[o + 2] <= k and (best < 0 or mem[o + 1] < mem[M_VIS + VIS_REC * best + 1]):
+            best = j
+    if best >= 0:
+        o = M_VIS + VIS_REC * best
+        out[S_VIS_NEW] = 1.0
+        out[S_VIS_T] = mem[o + 1]
+        for a in range(3):
+            out[S_VIS_X + a] = mem[o + 3 + a]
+        for a in range(4):
+            out[S_VIS_Q + a] = mem[o + 6 + a]
+        mem[o] = 0.0
+
+
+class SensorModels:
+    """One vehicle's sensors: packed parameters, memory and its own noise generator."""
+
+    def __init__(self, suite: SensorSuite, rate_hz: float, g: float) -> None:
+        self.suite = suite
+        self.S = pack_sensors(suite, rate_hz, g)
+        self.rng = np.random.default_rng(suite.seed)
+        self.mem = np.zeros(MEM_SIZE)
+        im = suite.imu
+        self.mem[M_BG:M_BG + 3] = self.rng.normal(0.0, im.gyro_turn_on_bias, 3)
+        self.mem[M_BA:M_BA + 3] = self.rng.normal(0.0, im.accel_turn_on_bias, 3)
+        self.mem[M_SG:M_SG + 3] = 1.0 + self.rng.normal(0.0, im.gyro_scale_error, 3)
+        self.mem[M_SA:M_SA + 3] = 1.0 + self.rng.normal(0.0, im.accel_scale_error, 3)
+        self.out = np.zeros(N_READING)
+
+    def normals(self, n: int) -> NDArray[np.float64]:
+        """The next n periods' standard normal draws (n, N_NOISE)."""
+        return self.rng.standard_normal((n, N_NOISE))
+
+    def read(self, y: NDArray[np.float64], k: int, z: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Period k's readings from true state y (an internal buffer)."""
+        sense(y, k, self.S, self.mem, self.normals(1)[0] if z is None else z, self.out)
+        return self.out
+
+    @property
+    def gyro_bias(self) -> NDArray[np.float64]:
+        return self.mem[M_BG:M_BG + 3].copy()
+
+    @property
+    def accel_bias(self) -> NDArray[np.float64]:
+        return self.mem[M_BA:M_BA + 3].copy()

@@ -1,0 +1,79 @@
+"""The closed loop in one process flown on sensors: plant -> sensor models -> estimator ->
+controller, once per control period (Python loop around the kernels; sitl/closed_loop.py is the
+truth path's JIT loop).
+
+Order per period k: readings r_k from y(t_k) (plant/sensor_models.py), estimate y^_k from r_k and
+the torques of the last period (autopilot/estimator.py), u_k = controller(y^_k, ref_k), then
+y(t_{k+1}) = plant(y(t_k), u_k). Until the estimator has its first vision sample the VAs get no
+torque. ``faults`` changes the readings between the sensors and the estimator (vision dropped,
+offset): the tests' seam for sensor faults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autopilot.controller import TricopterController
+from autopilot.estimator import E_SIZE, X_SIZE, Estimator
+from plant.fleet import PlantSim
+from plant.sensor_models import SensorModels
+from tricopter_common.layout import N_READING, N_STATE
+from tricopter_common.params import PlantConfig, VehicleParams
+from tricopter_common.sensor_params import SensorSuite
+
+Fault = Callable[[int, NDArray[np.float64]], None]  # (k, readings) -> None, changes readings in place
+
+
+@dataclass
+class SensedRun:
+    t: NDArray[np.float64]  # (n,) s
+    y: NDArray[np.float64]  # (n, N_STATE) the truth at t_k
+    y_hat: NDArray[np.float64]  # (n, N_STATE) the estimate at t_k (NaN until valid)
+    x_est: NDArray[np.float64]  # (n, X_SIZE) the filter's nominal state
+    p_diag: NDArray[np.float64]  # (n, E_SIZE) its covariance's diagonal
+    u: NDArray[np.float64]  # (n, 9)
+    readings: NDArray[np.float64]  # (n, N_READING) as the estimator got them
+    bias_true: NDArray[np.float64]  # (n, 6) the IMU's gyro and accelerometer biases at t_k
+    sensors: SensorModels
+    estimator: Estimator
+
+
+def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y0: NDArray[np.float64],
+                   refs: NDArray[np.float64], rate_hz: float = 1000.0, delayed: bool = True,
+                   faults: Fault | None = None) -> SensedRun:
+    """Fly the references refs (n, 19), one per period, from the true state y0."""
+    TricopterController.warm_up()
+    n = refs.shape[0]
+    sim = PlantSim(cfg, y0, rate_hz)
+    ctl = TricopterController(model, rate_hz=rate_hz)
+    sens = SensorModels(suite, rate_hz, cfg.vehicle.g)
+    est = Estimator(suite, rate_hz, model.g, model.J_p, delayed=delayed)
+    Z = sens.normals(n)
+    out = SensedRun(t=np.arange(n) / rate_hz, y=np.zeros((n, N_STATE)), y_hat=np.full((n, N_STATE), np.nan),
+                    x_est=np.full((n, X_SIZE), np.nan), p_diag=np.full((n, E_SIZE), np.nan), u=np.zeros((n, 9)),
+                    readings=np.zeros((n, N_READING)), bias_true=np.zeros((n, 6)), sensors=sens, estimator=est)
+    u = np.zeros(9)
+    for k in range(n):
+        out.y[k] = sim.y
+        out.bias_true[k, 0:3], out.bias_true[k, 3:6] = sens.gyro_bias, sens.accel_bias  # the ones of period k
+        rd = sens.read(sim.y, k, Z[k])
+        if faults is not None:
+            faults(k, rd)
+        out.readings[k] = rd
+        y_hat = est.update(rd, k, u)
+        if y_hat is None:
+            u = np.zeros(9)
+        else:
+            out.y_hat[k] = y_hat
+            out.x_est[k] = est.x
+            out.p_diag[k] = np.diag(est.P)
+            u = ctl.update(y_hat.copy(), refs[k]).copy()
+        out.u[k] = u
+        sim.step(u)
+        if not np.all(np.isfinite(sim.y)):
+            raise FloatingPointError(f"the state stopped being finite at t = {(k + 1) / rate_hz:.3f} s")
+    return out

@@ -1,0 +1,104 @@
+"""The estimator (autopilot/estimator.py) in the closed loop on the indoor sensors (sitl/sensed_loop.py).
+
+The vehicle is the paper's, with its model errors, hovering at 2 m or flying a fast figure 8
+(0.5 m/s); errors are against the plant's truth. (Section V's recovery from upside down on
+sensors is not in here yet: docs/estimator.md, "Open".)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autopilot.config import paper_controller_model
+from autopilot.estimator import E_BA, E_BG, X_BA, X_BG
+from autopilot.trajectories import Figure8Roll, HoverPose
+from plant.state import make_state
+from sitl.sensed_loop import SensedRun, fly_on_sensors
+from tricopter_common.layout import READING, STATE
+from tricopter_common.params import paper_plant
+from tricopter_common.sensor_params import SensorSuite, VisionParams
+
+RATE = 1000.0
+
+
+def _hover(seconds: float, suite: SensorSuite | None = None, faults=None, wind: bool = False) -> SensedRun:
+    refs = HoverPose().sample(np.arange(int(seconds * RATE)) / RATE)
+    return fly_on_sensors(paper_plant(wind=wind), paper_controller_model(), suite or SensorSuite(),
+                          make_state(x=(0.0, 0.0, 2.0)), refs, faults=faults)
+
+
+def _pos_err(run: SensedRun) -> np.ndarray:
+    return np.linalg.norm(run.y_hat[:, STATE.X] - run.y[:, STATE.X], axis=1)
+
+
+@pytest.fixture(scope="module")
+def hover20() -> SensedRun:
+    return _hover(20.0, wind=True)
+
+
+def test_it_hovers_on_the_indoor_sensors(hover20):
+    run = hover20
+    last = run.t >= 10.0
+    e_x = np.linalg.norm(run.y[:, STATE.X] - (0.0, 0.0, 2.0), axis=1)
+    assert e_x[last].max() < 0.02  # the paper's bound, in a fresh breeze, against the truth
+    assert np.median(_pos_err(run)[last]) < 0.5e-3  # vision 0.5 mm
+    q_err = np.abs(np.sum(run.y_hat[last][:, STATE.Q] * run.y[last][:, STATE.Q], axis=1))
+    assert np.degrees(2 * np.arccos(np.minimum(1.0, q_err))).max() < 0.1
+    est = run.estimator
+    assert est.fused > 1900 and est.rejected < 0.01 * est.fused
+
+
+def test_the_biases_converge_within_3_sigma_in_10_s(hover20):
+    """Gyro biases against their truth; accelerometer biases against what is observable of them in
+    a hover: the bias plus the scale error times the specific force it holds (docs/estimator.md)."""
+    run = hover20
+    k = int(10.0 * RATE)
+    s = run.sensors
+    sig = np.sqrt(run.p_diag[k])
+    b_g, b_a = run.bias_true[k, 0:3], run.bias_true[k, 3:6]
+    assert np.all(np.abs(run.x_est[k, X_BG:X_BG + 3] - b_g) < 3 * sig[E_BG:E_BG + 3])
+    f_hold = np.array([0.0, 0.0, 9.81])
+    observable = b_a + (s.mem[9:12] - 1.0) * f_hold
+    assert np.all(np.abs(run.x_est[k, X_BA:X_BA + 3] - observable) < 3 * sig[E_BA:E_BA + 3])
+
+
+def test_delayed_fusion_halves_the_error_of_fusing_on_arrival():
+    """20 ms of vision latency on a figure 8 at 0.5 m/s: fusing each sample at its capture time
+    against fusing it when it arrives."""
+    suite = SensorSuite(vision=VisionParams(latency_s=0.020))
+    traj = Figure8Roll(a_x=0.5, a_y=0.25, w_x=1.0, w_y=2.0)
+    refs = traj.sample(np.arange(int(8.0 * RATE)) / RATE)
+    y0 = make_state(x=refs[0, 0:3], v=refs[0, 3:6])
+    errs = {}
+    for delayed in (True, False):
+        run = fly_on_sensors(paper_plant(), paper_controller_model(), suite, y0, refs, delayed=delayed)
+        errs[delayed] = np.sqrt(np.mean(_pos_err(run)[run.t >= 3.0] ** 2))
+    assert errs[True] <= 0.5 * errs[False], errs
+
+
+def test_vision_lost_for_one_second_in_a_hover():
+    lost = (int(10.0 * RATE), int(11.0 * RATE))
+
+    def drop(k, rd):
+        if lost[0] <= k < lost[1]:
+            rd[READING.VIS_NEW] = 0.0
+
+    run = _hover(13.0, faults=drop)
+    e = _pos_err(run)
+    assert e[lost[0]:lost[1]].max() < 0.05  # dead reckoning on the IMU for 1 s
+    back = lost[1] + int(1.0 * RATE)
+    assert e[back:].max() < 2e-3  # and back under 2 mm within 1 s of vision returning
+    assert run.estimator.fused >= 1200 - 100 - 5
+
+
+def test_a_vision_jump_is_rejected_by_the_gate_and_counted():
+    jump = (int(8.0 * RATE), int(8.5 * RATE))
+
+    def shift(k, rd):
+        if jump[0] <= k < jump[1] and rd[READING.VIS_NEW]:
+            rd[READING.VIS_X] += (10.0, 0.0, 0.0)
+
+    run = _hover(10.0, faults=shift)
+    assert run.estimator.rejected >= 49  # each of the 50 samples of the jump
+    assert np.nanmax(_pos_err(run)) < 5e-3  # the estimate did not follow it (NaN: before the first vision)
