@@ -57,6 +57,8 @@ X_P, X_V, X_Q, X_BG, X_BA, X_SIZE = 0, 3, 6, 10, 13, 16
 E_P, E_V, E_TH, E_BG, E_BA, E_SIZE = 0, 3, 6, 9, 12, 15
 HIST = 64  # periods of history for delayed fusion (64 ms at 1 kHz)
 GATE_CHI2 = 22.46  # chi-square, 6 dof, p = 0.999
+# va_mem: each VA's last gimbal frame (quaternion), and whether they are set
+VA_G, VA_SET, VA_MEM_SIZE = 0, 12, 13
 # counters
 C_INIT, C_FUSED, C_REJECTED, C_LATE, C_LAST_CHI2, C_SIZE = 0, 1, 2, 3, 4, 5
 
@@ -277,7 +279,7 @@ def estimate(rd, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, K
     VAs in their gimbal frames, docs/model.md 2.8) out; returns whether it is valid (False until
     the first vision sample). u_prev: the VA torques applied over the last period (gimbal frames).
     x, P: the filter; hx, hP, himu, hk: its history ring (HIST); cnt: counters (C_*); va_mem: the
-    last encoder angles (6) and whether they are set ([6])."""
+    VAs' last gimbal frames (VA_*)."""
     slot = k % HIST
     for a in range(6):
         himu[slot, a] = rd[S_GYRO + a]
@@ -323,37 +325,37 @@ def estimate(rd, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, K
                 propagate(x, P, himu[sj, 0:3], himu[sj, 3:6], E, F, tmp)
                 hx[sj, :] = x
                 hP[sj, :, :] = P
-    # the VAs, from the encoders, the ESC and the gyro (docs/model.md 2.8)
+    # the VAs, from the encoders, the ESC and the gyro (docs/model.md 2.8, docs/estimator.md)
     w = (rd[S_GYRO] - x[X_BG], rd[S_GYRO + 1] - x[X_BG + 1], rd[S_GYRO + 2] - x[X_BG + 2])
+    q_base = _exp_quat(v3.scale(E.dt, w))  # the base's rotation over the last period, R_{k-1}^T R_k
     cm, sm = math.cos(0.5 * v3.GIMBAL_MOUNT_RAD), math.sin(0.5 * v3.GIMBAL_MOUNT_RAD)
     for i in range(3):
         th1, th2 = rd[S_ENC + 2 * i], rd[S_ENC + 2 * i + 1]
-        if va_mem[6] == 0.0:
-            d1, d2 = 0.0, 0.0
-        else:
-            d1 = th1 - va_mem[2 * i]
-            d2 = th2 - va_mem[2 * i + 1]
-            d1 = math.atan2(math.sin(d1), math.cos(d1)) / E.dt
-            d2 = math.atan2(math.sin(d2), math.cos(d2)) / E.dt
-        va_mem[2 * i], va_mem[2 * i + 1] = th1, th2
         # G = M R_x(t1) R_y(t2) as a quaternion
         qg = v3.quat_mul(v3.quat_mul((cm, 0.0, 0.0, sm), (math.cos(0.5 * th1), math.sin(0.5 * th1), 0.0, 0.0)),
                          (math.cos(0.5 * th2), 0.0, math.sin(0.5 * th2), 0.0))
-        G = v3.quat_to_rot(qg)
-        c2, s2 = math.cos(th2), math.sin(th2)
-        wg = v3.add(v3.mtv(G, w), (c2 * d1, d2, s2 * d1 + rd[S_ESC + i]))
-        # the encoders' differences give the mean rate over the last period; the torque applied
-        # over it moves the rate by J_p^-1 u dt, half of which lies after the mean's midpoint
-        if va_mem[6] != 0.0:
+        if va_mem[VA_SET] == 0.0:
+            wg = v3.add(v3.mtv(v3.quat_to_rot(qg), w), (0.0, 0.0, rd[S_ESC + i]))
+        else:
+            # The VA's rotation over the period, in its gimbal frame at its end:
+            # R_z(dphi) G_{k-1}^T (R_{k-1}^T R_k) G_k, with dphi the ESC's spin over the period;
+            # its rotation vector / dt is the mean angular velocity, exact for any angle turned.
+            o_prev = VA_G + 4 * i
+            qgp = (va_mem[o_prev], -va_mem[o_prev + 1], -va_mem[o_prev + 2], -va_mem[o_prev + 3])
+            half = 0.5 * rd[S_ESC + i] * E.dt
+            qrel = v3.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), v3.quat_mul(v3.quat_mul(qgp, q_base), qg))
+            wg = v3.scale(1.0 / E.dt, _log_quat(qrel))
+            # the mean lies mid-period: the torque applied over it adds J_p^-1 u dt/2 by its end
             h = 0.5 * E.dt
-            wg = (wg[0] + h * E.jp_inv[0] * u_prev[3 * i], wg[1] + h * E.jp_inv[1] * u_prev[3 * i + 1],
-                  wg[2])
+            wg = (wg[0] + h * E.jp_inv[0] * u_prev[3 * i], wg[1] + h * E.jp_inv[1] * u_prev[3 * i + 1], wg[2])
+        for a in range(4):
+            va_mem[VA_G + 4 * i + a] = qg[a]
         o = Y_VA0 + Y_VA_STRIDE * i
         for a in range(4):
             y_hat[o + a] = qg[a]
         for a in range(3):
             y_hat[o + Y_VA_W + a] = wg[a]
-    va_mem[6] = 1.0
+    va_mem[VA_SET] = 1.0
     if cnt[C_INIT] == 0.0:
         return False
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
@@ -383,7 +385,7 @@ class Estimator:
         self.himu = np.zeros((HIST, 6))
         self.hk = np.full(HIST, -1, dtype=np.int64)
         self.cnt = np.zeros(C_SIZE)
-        self.va_mem = np.zeros(7)
+        self.va_mem = np.zeros(VA_MEM_SIZE)
         self._F, self._tmp = np.zeros((E_SIZE, E_SIZE)), np.zeros((E_SIZE, E_SIZE))
         self._H, self._K, self._S = np.zeros((6, E_SIZE)), np.zeros((E_SIZE, 6)), np.zeros((6, 6))
         self.y_hat = np.zeros(N_STATE)

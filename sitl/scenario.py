@@ -30,8 +30,9 @@ from plant.state import make_state
 from sitl.closed_loop import run_periods
 from sitl.metrics import PAIRS, paper_metrics, series
 from tricopter_common import jit, so3
-from tricopter_common.layout import N_STATE, REF
+from tricopter_common.layout import N_STATE, REF, STATE
 from tricopter_common.params import ParameterError, PlantConfig, check_positive, paper_plant
+from tricopter_common.sensor_params import SensorProfile
 
 
 @dataclass
@@ -44,6 +45,14 @@ class PaperRun:
     duration_s: float = 210.0
     spin_sign: int = 1  # the printed model; see docs/model.md "Spin sign"
     model_errors: bool = True
+    sensors: str = "truth"  # SensorProfile: the paper's full state (Section III), or what a vehicle measures
+    sensor_seed: int = 1
+
+    def sensor_suite(self):
+        """The sensors of a run on sensors (ParameterError for an unknown or unbuilt profile)."""
+        from tricopter_common.sensor_params import SensorSuite
+
+        return SensorSuite(profile=self.sensors, seed=self.sensor_seed)
 
     def steps_per_period(self) -> int:
         check_positive("PaperRun.control_rate_hz", self.control_rate_hz, "Hz")
@@ -122,6 +131,35 @@ def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory
     return RunResult(t, log_y, log_u, log_aux, refs, s), timing
 
 
+def run_on_sensors(plant_cfg: PlantConfig, ctl: TricopterController, suite, trajectory, y0: NDArray[np.float64],
+                   duration_s: float, progress: bool = False) -> tuple[RunResult, dict[str, object], dict[str, object]]:
+    """:func:`run_closed_loop` flown on sensors through the estimator (sitl/sensed_loop.py):
+    the run (the truth's), its timing, and the estimator's metrics against the truth."""
+    from sitl.sensed_loop import fly_on_sensors
+
+    _, t = Tabulated.grid(duration_s, ctl.rate_hz)
+    refs = trajectory.sample(t)
+    t_wall = time.perf_counter()
+    run = fly_on_sensors(plant_cfg, ctl.model, suite, y0, refs, rate_hz=ctl.rate_hz, progress=progress,
+                         gains=ctl.gains)
+    wall = time.perf_counter() - t_wall
+    n = run.t.size
+    refs = refs[:n]
+    res = RunResult(t=run.t, y=run.y, u=run.u, aux=run.aux, refs=refs,
+                    series=series(run.t, run.y, refs, plant_cfg.vehicle.b_F))
+    timing: dict[str, object] = {"sim_time_s": float(run.t[-1]), "wall_time_s": wall,
+                                 "realtime_factor": float(run.t[-1]) / wall if wall > 0 else None, "jit_load_s": 0.0,
+                                 "diverged_at_s": run.diverged_at_s}
+    last = run.t >= run.t[-1] - 50.0
+    e_pos = np.linalg.norm(run.y_hat[:, STATE.X] - run.y[:, STATE.X], axis=1)
+    dots = np.minimum(1.0, np.abs(np.sum(run.y_hat[:, STATE.Q] * run.y[:, STATE.Q], axis=1)))
+    e_att = np.degrees(2.0 * np.arccos(dots))
+    est = {"est_pos_err_max_m_last50": float(np.nanmax(e_pos[last])),
+           "est_att_err_max_deg_last50": float(np.nanmax(e_att[last])),
+           "est_vision_fused": run.estimator.fused, "est_vision_rejected": run.estimator.rejected}
+    return res, timing, est
+
+
 def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> RunResult:
     """Run Section V; stops early (metrics 'diverged_at_s') if the state stops being finite."""
     cfg.steps_per_period()
@@ -130,12 +168,20 @@ def run_paper(cfg: PaperRun, progress: bool = True, chunk_s: float = 1.0) -> Run
     model = paper_controller_model() if cfg.model_errors else plant_cfg.vehicle
     ctl = TricopterController(model.replace(spin_sign=cfg.spin_sign), ControllerGains(),
                               rate_hz=cfg.control_rate_hz)
-    res, timing = run_closed_loop(plant_cfg, ctl, Figure8Roll(), initial_state(), cfg.duration_s,
-                                  progress=progress, chunk_s=chunk_s, desc="paper-fig2")
+    suite = cfg.sensor_suite()
+    if suite.kind == SensorProfile.TRUTH:
+        res, timing = run_closed_loop(plant_cfg, ctl, Figure8Roll(), initial_state(), cfg.duration_s,
+                                      progress=progress, chunk_s=chunk_s, desc="paper-fig2")
+        est_metrics: dict[str, object] = {}
+    else:
+        res, timing, est_metrics = run_on_sensors(plant_cfg, ctl, suite, Figure8Roll(), initial_state(),
+                                                  cfg.duration_s, progress=progress)
     metrics: dict[str, object] = {"scenario": "paper-fig2", **timing,
                                   "control_rate_hz": cfg.control_rate_hz, "plant_step_s": cfg.step_s,
-                                  "wind": cfg.wind, "spin_sign": cfg.spin_sign, "model_errors": cfg.model_errors}
+                                  "wind": cfg.wind, "spin_sign": cfg.spin_sign, "model_errors": cfg.model_errors,
+                                  "sensors": suite.profile}
     metrics.update(paper_metrics(res.t, res.series))
+    metrics.update(est_metrics)
     res.metrics = metrics
     return res
 
@@ -144,7 +190,8 @@ LOG_COLUMNS_DOC = """\
 log.csv columns (SI units, world frame z up, quaternions w x y z):
   t_s; x_m y_m z_m; qw qx qy qz (base -> world); vx vy vz; wx wy wz (base rate, base frame);
   per VA i=1..3: va{i}_qw..qz (VA -> base), va{i}_wx..wz (absolute VA rate in the VA frame);
-  xd_m yd_m zd_m; qd_w..qd_z (desired attitude); u{i}_x u{i}_y u{i}_z (VA torques, VA frame);
+  xd_m yd_m zd_m; qd_w..qd_z (desired attitude); u{i}_x u{i}_y u{i}_z (VA torques about the gimbal
+  frame's axes, docs/model.md 2.8);
   F{i}d_x..z (desired thrust vectors, base frame); pos_err_m; psi; va_pair_psi_12 13 23;
   thrust{i}_n; spin{i}_rad_s.
 """

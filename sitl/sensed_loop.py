@@ -17,7 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from autopilot.controller import TricopterController
+from tqdm import tqdm
+
+from autopilot.config import ControllerGains
+from autopilot.controller import AUX_SIZE, TricopterController
 from autopilot.estimator import E_SIZE, X_SIZE, Estimator
 from plant.fleet import PlantSim
 from plant.sensor_models import SensorModels
@@ -38,25 +41,30 @@ class SensedRun:
     u: NDArray[np.float64]  # (n, 9)
     readings: NDArray[np.float64]  # (n, N_READING) as the estimator got them
     bias_true: NDArray[np.float64]  # (n, 6) the IMU's gyro and accelerometer biases at t_k
+    aux: NDArray[np.float64]  # (n, AUX_SIZE) the controller's diagnostics
     sensors: SensorModels
     estimator: Estimator
+    diverged_at_s: float | None = None  # the run stopped there: the state stopped being finite
 
 
 def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y0: NDArray[np.float64],
                    refs: NDArray[np.float64], rate_hz: float = 1000.0, delayed: bool = True,
-                   faults: Fault | None = None) -> SensedRun:
-    """Fly the references refs (n, 19), one per period, from the true state y0."""
+                   faults: Fault | None = None, progress: bool = False, gains: ControllerGains | None = None) -> SensedRun:
+    """Fly the references refs (n, 19), one per period, from the true state y0. Stops early
+    (``diverged_at_s``, the arrays cut there) if the state stops being finite."""
     TricopterController.warm_up()
     n = refs.shape[0]
     sim = PlantSim(cfg, y0, rate_hz)
-    ctl = TricopterController(model, rate_hz=rate_hz)
+    ctl = TricopterController(model, gains, rate_hz=rate_hz)
     sens = SensorModels(suite, rate_hz, cfg.vehicle.g)
     est = Estimator(suite, rate_hz, model.g, model.J_p, delayed=delayed)
     Z = sens.normals(n)
     out = SensedRun(t=np.arange(n) / rate_hz, y=np.zeros((n, N_STATE)), y_hat=np.full((n, N_STATE), np.nan),
                     x_est=np.full((n, X_SIZE), np.nan), p_diag=np.full((n, E_SIZE), np.nan), u=np.zeros((n, 9)),
-                    readings=np.zeros((n, N_READING)), bias_true=np.zeros((n, 6)), sensors=sens, estimator=est)
+                    readings=np.zeros((n, N_READING)), bias_true=np.zeros((n, 6)), aux=np.zeros((n, AUX_SIZE)),
+                    sensors=sens, estimator=est)
     u = np.zeros(9)
+    bar = tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2", mininterval=0.5)
     for k in range(n):
         out.y[k] = sim.y
         out.bias_true[k, 0:3], out.bias_true[k, 3:6] = sens.gyro_bias, sens.accel_bias  # the ones of period k
@@ -72,8 +80,15 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
             out.x_est[k] = est.x
             out.p_diag[k] = np.diag(est.P)
             u = ctl.update(y_hat.copy(), refs[k]).copy()
+            out.aux[k] = ctl.aux
         out.u[k] = u
         sim.step(u)
+        if k % 1000 == 999:
+            bar.update(1000)
         if not np.all(np.isfinite(sim.y)):
-            raise FloatingPointError(f"the state stopped being finite at t = {(k + 1) / rate_hz:.3f} s")
+            out.diverged_at_s = (k + 1) / rate_hz
+            for f in ("t", "y", "y_hat", "x_est", "p_diag", "u", "readings", "bias_true", "aux"):
+                setattr(out, f, getattr(out, f)[:k + 1])
+            break
+    bar.close()
     return out

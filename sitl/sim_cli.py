@@ -24,6 +24,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--spin-sign", type=int, choices=(-1, 1), default=1,
                    help="propeller spin sign (+1 the printed model, -1 dissipative; docs/model.md)")
     f.add_argument("--no-model-errors", action="store_true", help="controller model = truth")
+    f.add_argument("--sensors", choices=("truth", "indoor", "outdoor"), default="truth",
+                   help="what the autopilot flies on: the true state (the paper's assumption, default), or the "
+                        "indoor sensors (IMU, motion capture, joint encoders, ESC) through the estimator "
+                        "(docs/estimator.md); outdoor is not built yet")
+    f.add_argument("--sensor-seed", type=int, default=1, help="the sensors' noise seed (default 1)")
     f.add_argument("--no-figure", action="store_true", help="skip fig2.png")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -34,9 +39,11 @@ def main(argv: list[str] | None = None) -> int:
     from sitl.scenario import PaperRun, run_paper, write_outputs
 
     cfg = PaperRun(wind=not args.no_wind, control_rate_hz=args.control_rate, step_s=args.step,
-                   duration_s=args.duration, spin_sign=args.spin_sign, model_errors=not args.no_model_errors)
+                   duration_s=args.duration, spin_sign=args.spin_sign, model_errors=not args.no_model_errors,
+                   sensors=args.sensors, sensor_seed=args.sensor_seed)
     try:
         cfg.steps_per_period()
+        cfg.sensor_suite()
         check_positive("--log-rate", args.log_rate, "Hz")
     except ParameterError as exc:
         print(f"tricopter-sim: error: {exc}", file=sys.stderr)
@@ -45,8 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     write_outputs(res, args.out, log_rate_hz=args.log_rate, figure=not args.no_figure)
     m = res.metrics
     keys = ("sim_time_s", "wall_time_s", "realtime_factor", "pos_err_max_last50_m", "att_psi_max_last50",
-            "va_pair_psi_max_last50", "t_pos_settle_s", "t_att_settle_s")
-    print(json.dumps({k: m[k] for k in keys}, indent=2))
+            "va_pair_psi_max_last50", "t_pos_settle_s", "t_att_settle_s", "sensors", "est_pos_err_max_m_last50",
+            "est_att_err_max_deg_last50")
+    print(json.dumps({k: m[k] for k in keys if k in m}, indent=2))
     print(f"wrote {args.out}/metrics.json, log.csv" + ("" if args.no_figure else ", fig2.png"))
     if m.get("diverged_at_s") is not None:
         print(f"tricopter-sim: the run diverged at t = {m['diverged_at_s']:.3f} s", file=sys.stderr)

@@ -1,8 +1,8 @@
 """The estimator (autopilot/estimator.py) in the closed loop on the indoor sensors (sitl/sensed_loop.py).
 
 The vehicle is the paper's, with its model errors, hovering at 2 m or flying a fast figure 8
-(0.5 m/s); errors are against the plant's truth. (Section V's recovery from upside down on
-sensors is not in here yet: docs/estimator.md, "Open".)
+(0.5 m/s); errors are against the plant's truth. Section V on these sensors is in
+tests/test_scenario.py.
 """
 
 from __future__ import annotations

@@ -118,3 +118,25 @@ def test_a_diverging_run_stops_and_says_so(tmp_path, capsys):
     write_outputs(res, tmp_path / "d", figure=False)
     m = json.loads((tmp_path / "d" / "metrics.json").read_text())
     assert m["diverged_at_s"] is not None
+
+
+@pytest.mark.scenario
+def test_paper_fig2_on_the_indoor_sensors_meets_section_v_bounds_against_the_truth():
+    """Issue 12: the same run flown on the IMU, motion capture, encoders and ESC through the
+    estimator, with wind and the paper's parameter errors; every error is the truth's."""
+    m = run_paper(PaperRun(wind=True, sensors="indoor"), progress=False).metrics
+    assert m["sensors"] == "indoor" and m["diverged_at_s"] is None
+    assert m["sim_time_s"] == pytest.approx(210.0)
+    assert m["t_pos_settle_s"] < 1.0 and m["t_att_settle_s"] < 2.0  # it recovers from upside down
+    assert m["pos_err_max_last50_m"] < 0.02
+    assert m["att_psi_max_last50"] < 1e-4
+    assert m["va_pair_psi_max_last50"] < 0.006
+    assert m["est_pos_err_max_m_last50"] < 0.002 and m["est_att_err_max_deg_last50"] < 0.1
+    assert m["est_vision_fused"] > 20000 and m["est_vision_rejected"] < 0.01 * m["est_vision_fused"]
+
+
+def test_the_cli_refuses_a_sensor_profile_that_is_not_built(tmp_path, capsys):
+    rc = sim_main(["paper-fig2", "--out", str(tmp_path / "o"), "--sensors", "outdoor", "--no-progress"])
+    assert rc == 2
+    assert "outdoor" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
