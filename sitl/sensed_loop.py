@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
 from tqdm import tqdm
 
 from autopilot.config import ControllerGains
@@ -49,7 +48,8 @@ class SensedRun:
 
 def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y0: NDArray[np.float64],
                    refs: NDArray[np.float64], rate_hz: float = 1000.0, delayed: bool = True,
-                   faults: Fault | None = None, progress: bool = False, gains: ControllerGains | None = None) -> SensedRun:
+                   faults: Fault | None = None, progress: bool = False,
+                   gains: ControllerGains | None = None) -> SensedRun:
     """Fly the references refs (n, 19), one per period, from the true state y0. Stops early
     (``diverged_at_s``, the arrays cut there) if the state stops being finite."""
     TricopterController.warm_up()
