@@ -23,6 +23,7 @@ object around them.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -104,20 +105,28 @@ def pack_estimator(s: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool 
         jp_inv=tuple(1.0 / float(np.asarray(J_p)[i, i]) for i in range(3)))
 
 
-@kernel(lazy=True)
+@functools.cache
+def estimator_kernel_type():
+    """The numba type of an EstimatorKernel (the kernels' signatures)."""
+    import numba
+
+    return numba.typeof(pack_estimator(SensorSuite(), 1000.0, 9.81, np.diag([1e-5, 1e-5, 1e-5])))
+
+
+@kernel("(V3,)")
 def _exp_quat(e):
     th = v3.norm(e)
     sh = 0.5 - th * th / 48.0 if th < 1e-6 else math.sin(0.5 * th) / th
     return (math.cos(0.5 * th), sh * e[0], sh * e[1], sh * e[2])
 
 
-@kernel(lazy=True)
+@kernel("(Q4,)")
 def _quat_normalize(q):
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
-@kernel(lazy=True)
+@kernel("(Q4,)")
 def _log_quat(q):
     """The rotation vector of unit quaternion q (shortest: w >= 0)."""
     w, x, y, z = q
@@ -128,7 +137,11 @@ def _log_quat(q):
     return (k * x, k * y, k * z)
 
 
-@kernel(lazy=True)
+_E = {"E": lambda: estimator_kernel_type()}
+_M = "f8[:, ::1]"
+
+
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, {_M}, {_M})", types=_E)
 def propagate(x, P, gyro, accel, E, F, tmp):
     """One IMU period: the nominal state through the IMU's mean rate and specific force, the
     covariance through the error dynamics (F, tmp: 15x15 scratch)."""
@@ -182,7 +195,7 @@ def propagate(x, P, gyro, accel, E, F, tmp):
         P[E_BA + i, E_BA + i] += E.q_ba
 
 
-@kernel(lazy=True)
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, f8, f8, {_M}, {_M}, {_M}, {_M}, f8)", types=_E)
 def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
     """Vision: the CM's position zx (world) and attitude zq, with noise variances r_pos, r_att;
     returns the innovation's chi-square (the update is skipped when it exceeds ``gate``).
@@ -251,7 +264,7 @@ def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
     return chi2
 
 
-@kernel(lazy=True)
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E)", types=_E)
 def _init_from_vision(x, P, zx, zq, E):
     R = v3.quat_to_rot((zq[0], zq[1], zq[2], zq[3]))
     Rr = v3.mv(R, E.r_imu)
@@ -273,7 +286,8 @@ def _init_from_vision(x, P, zx, zq, E):
         P[E_BA + i, E_BA + i] = E.p0_ba
 
 
-@kernel(lazy=True)
+@kernel(f"(f8[::1], f8[::1], i8, E, f8[::1], {_M}, {_M}, f8[:, :, ::1], {_M}, i8[::1], f8[::1], f8[::1], "
+        f"{_M}, {_M}, {_M}, {_M}, {_M}, f8[::1])", types=_E, entry=True)
 def estimate(rd, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, K, S, y_hat):
     """Period k's readings rd in, the state estimate y_hat (N_STATE, the plant's layout with the
     VAs in their gimbal frames, docs/model.md 2.8) out; returns whether it is valid (False until
@@ -376,6 +390,10 @@ class Estimator:
     first vision sample has initialised the filter)."""
 
     def __init__(self, suite: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool = True) -> None:
+        from autopilot.kernels import ESTIMATOR
+        from tricopter_common import jit
+
+        jit.load(ESTIMATOR)  # a no-op once loaded
         self.E = pack_estimator(suite, rate_hz, g, J_p, delayed)
         self.x = np.zeros(X_SIZE)
         self.x[X_Q] = 1.0

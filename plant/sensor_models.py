@@ -20,6 +20,7 @@ the normals from its own generator, so a vehicle's readings depend on its seed a
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -107,12 +108,20 @@ def pack_sensors(s: SensorSuite, rate_hz: float, g: float) -> SensorKernel:
         vis_pos_sigma=s.vision.pos_noise_m, vis_att_sigma=s.vision.att_noise_rad)
 
 
-@kernel(lazy=True)
+@functools.cache
+def sensor_kernel_type():
+    """The numba type of a SensorKernel (the kernels' signatures)."""
+    import numba
+
+    return numba.typeof(pack_sensors(SensorSuite(), 1000.0, 9.81))
+
+
+@kernel("(f8, f8, f8)")
 def _quantize(x, lsb, rng):
     return min(max(lsb * math.floor(x / lsb + 0.5), -rng), rng)
 
 
-@kernel(lazy=True)
+@kernel("(M3,)")
 def _log_so3(R):
     """The rotation vector of R (|angle| < pi)."""
     c = min(1.0, max(-1.0, 0.5 * (R[0][0] + R[1][1] + R[2][2] - 1.0)))
@@ -122,7 +131,7 @@ def _log_so3(R):
     return (k * v[0], k * v[1], k * v[2])
 
 
-@kernel(lazy=True)
+@kernel("(f8[::1], i8)")
 def joint_readings(y, i):
     """(theta_1, theta_2, phi') of VA i in state y (docs/model.md 2.8): the truth the encoders and
     the ESC measure."""
@@ -147,7 +156,7 @@ def joint_readings(y, i):
     return th1, th2, rel[2] - th1_dot * s2
 
 
-@kernel(lazy=True)
+@kernel("(f8[::1], i8, S, f8[::1], f8[::1], f8[::1])", types={"S": lambda: sensor_kernel_type()}, entry=True)
 def sense(y, k, S, mem, z, out):
     """The readings of period k (time k dt) from the true state y into out (N_READING); mem:
     the sensors' memory (biases, scale factors, the last period's attitude and IMU velocity,
@@ -224,6 +233,10 @@ class SensorModels:
     """One vehicle's sensors: packed parameters, memory and its own noise generator."""
 
     def __init__(self, suite: SensorSuite, rate_hz: float, g: float) -> None:
+        from plant.kernels import SENSORS
+        from tricopter_common import jit
+
+        jit.load(SENSORS)  # a no-op once loaded
         self.suite = suite
         self.S = pack_sensors(suite, rate_hz, g)
         self.rng = np.random.default_rng(suite.seed)
@@ -241,7 +254,8 @@ class SensorModels:
 
     def read(self, y: NDArray[np.float64], k: int, z: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Period k's readings from true state y (an internal buffer)."""
-        sense(y, k, self.S, self.mem, self.normals(1)[0] if z is None else z, self.out)
+        z = self.normals(1)[0] if z is None else np.ascontiguousarray(z, dtype=float)
+        sense(y, k, self.S, self.mem, z, self.out)
         return self.out
 
     @property
