@@ -9,7 +9,8 @@ error-state Kalman filter", 2017):
   accelerometer bias. Filtering the IMU's point makes its specific force exact kinematics
   (a_imu = R f + g), with no lever-arm terms and no angular acceleration to differentiate; the
   CM's position and velocity follow from it and the gyro (x = p - R r, v = v_p - R (w x r));
-- error state (15): dp, dv, dtheta (right perturbation, R = R^ Exp(dtheta)), db_g, db_a;
+- error state (18): dp, dv, dtheta (right perturbation, R = R^ Exp(dtheta)), db_g, db_a, and
+  the accelerometer's scale errors ds_a (f = (1 + s_a) f_true + b_a, per axis);
 - vision (position of the CM, attitude) fused at its capture time: the filter keeps the last
   HIST periods of its state, covariance and IMU samples, and a delayed sample is fused into the
   state of its capture period, after which the periods since are propagated again with their
@@ -53,15 +54,16 @@ from tricopter_common.layout import (
 from tricopter_common.sensor_params import SensorSuite
 
 # nominal state x
-X_P, X_V, X_Q, X_BG, X_BA, X_SIZE = 0, 3, 6, 10, 13, 16
+X_P, X_V, X_Q, X_BG, X_BA, X_SA, X_SIZE = 0, 3, 6, 10, 13, 16, 19
 # error state (covariance P) offsets
-E_P, E_V, E_TH, E_BG, E_BA, E_SIZE = 0, 3, 6, 9, 12, 15
+E_P, E_V, E_TH, E_BG, E_BA, E_SA, E_SIZE = 0, 3, 6, 9, 12, 15, 18
 HIST = 64  # periods of history for delayed fusion (64 ms at 1 kHz)
 GATE_CHI2 = 22.46  # chi-square, 6 dof, p = 0.999
 # va_mem: each VA's last gimbal frame (quaternion), and whether they are set
 VA_G, VA_SET, VA_MEM_SIZE = 0, 12, 13
 # counters
-C_INIT, C_FUSED, C_REJECTED, C_LATE, C_LAST_CHI2, C_SIZE = 0, 1, 2, 3, 4, 5
+C_INIT, C_FUSED, C_REJECTED, C_LATE, C_LAST_CHI2, C_IN_A_ROW, C_RESETS, C_RES_POS, C_RES_ATT, C_SIZE = range(10)
+RESET_AFTER = 100  # vision samples rejected in a row (1 s at 100 Hz): reset to vision, as EKF2 does after a timeout
 
 
 class EstimatorKernel(NamedTuple):
@@ -69,7 +71,8 @@ class EstimatorKernel(NamedTuple):
     g: float
     r_imu: tuple
     q_theta: float  # gyro white noise variance per step of the attitude error [rad^2]
-    q_theta_scale: float  # gyro scale error (1 sigma), times |w| dt, added to q_theta
+    q_theta_scale: float  # gyro scale error (1 sigma): the effective gyro bias walks by it times the rate's change
+    var_gyro: float  # one sample's noise variance, per axis [(rad/s)^2]
     q_vel: float  # accel white noise variance per step of the velocity error [(m/s)^2]
     q_bg: float  # gyro bias random walk variance per step
     q_ba: float
@@ -78,17 +81,22 @@ class EstimatorKernel(NamedTuple):
     p0_att: float
     p0_bg: float
     p0_ba: float
+    p0_sa: float
     r_pos: float  # vision noise variances
     r_att: float
     delayed: bool
     accel_range: float  # a reading at the range is clipped: its error is unknown
     clip_var: float  # velocity variance added per step and clipped axis [(m/s)^2]
+    gyro_range: float
+    gyro_clip_var: float  # attitude variance added per step with a clipped gyro axis [rad^2]
     jp_inv: tuple  # the model's 1 / J_p (transverse, transverse, spin) [1/(kg m^2)]
+    tau_gimbal: float  # the gimbal motors' torque limit (inf: none): what the last command applied
 
 
-def pack_estimator(s: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool = True) -> EstimatorKernel:
-    """The filter's model from the sensors' parameters (the same numbers the plant's models use)
-    and the autopilot's rotor inertia J_p (3x3, diagonal)."""
+def pack_estimator(s: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool = True,
+                   torque_limit_nm: float = math.inf) -> EstimatorKernel:
+    """The filter's model from the sensors' parameters (the same numbers the plant's models use),
+    the autopilot's rotor inertia J_p (3x3, diagonal) and the gimbal motors' torque limit."""
     dt = 1.0 / rate_hz
     im = s.imu
     # white noise of one sample (density^2 / dt) and its quantization (lsb^2 / 12), over dt
@@ -96,13 +104,16 @@ def pack_estimator(s: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool 
     var_a = im.accel_noise_density ** 2 / dt + im.accel_lsb ** 2 / 12.0
     return EstimatorKernel(
         dt=dt, g=float(g), r_imu=tuple(float(a) for a in im.lever_arm_b_m),
-        q_theta=var_g * dt * dt, q_theta_scale=im.gyro_scale_error, q_vel=var_a * dt * dt,
+        q_theta=var_g * dt * dt, q_theta_scale=im.gyro_scale_error,
+        q_vel=var_a * dt * dt, var_gyro=var_g,
         q_bg=im.gyro_bias_rw ** 2 * dt, q_ba=im.accel_bias_rw ** 2 * dt,
         p0_pos=(3 * s.vision.pos_noise_m) ** 2, p0_vel=1.0, p0_att=(3 * s.vision.att_noise_rad) ** 2,
         p0_bg=(3 * im.gyro_turn_on_bias) ** 2, p0_ba=(3 * im.accel_turn_on_bias) ** 2,
+        p0_sa=(3 * im.accel_scale_error) ** 2,
         r_pos=s.vision.pos_noise_m ** 2, r_att=s.vision.att_noise_rad ** 2, delayed=bool(delayed),
         accel_range=im.accel_range * (1.0 - 1e-9), clip_var=(im.accel_range * dt) ** 2,
-        jp_inv=tuple(1.0 / float(np.asarray(J_p)[i, i]) for i in range(3)))
+        gyro_range=im.gyro_range * (1.0 - 1e-9), gyro_clip_var=(im.gyro_range * dt) ** 2,
+        jp_inv=tuple(1.0 / float(np.asarray(J_p)[i, i]) for i in range(3)), tau_gimbal=float(torque_limit_nm))
 
 
 @functools.cache
@@ -141,15 +152,17 @@ _E = {"E": lambda: estimator_kernel_type()}
 _M = "f8[:, ::1]"
 
 
-@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, {_M}, {_M})", types=_E)
-def propagate(x, P, gyro, accel, E, F, tmp):
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], f8[::1], E, {_M}, {_M})", types=_E)
+def propagate(x, P, gyro, accel, prev, E, F, tmp):
     """One IMU period: the nominal state through the IMU's mean rate and specific force, the
-    covariance through the error dynamics (F, tmp: 15x15 scratch)."""
+    covariance through the error dynamics (F, tmp: E_SIZE x E_SIZE scratch); prev: the last period's
+    (gyro, accel) sample, for the scale errors."""
     dt = E.dt
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
     R = v3.quat_to_rot(q)
     w = (gyro[0] - x[X_BG], gyro[1] - x[X_BG + 1], gyro[2] - x[X_BG + 2])
-    f = (accel[0] - x[X_BA], accel[1] - x[X_BA + 1], accel[2] - x[X_BA + 2])
+    f = ((accel[0] - x[X_BA]) / (1.0 + x[X_SA]), (accel[1] - x[X_BA + 1]) / (1.0 + x[X_SA + 1]),
+         (accel[2] - x[X_BA + 2]) / (1.0 + x[X_SA + 2]))
     qn = _quat_normalize(v3.quat_mul(q, _exp_quat(v3.scale(dt, w))))
     Rn = v3.quat_to_rot(qn)
     a = v3.add(v3.scale(0.5, v3.add(v3.mv(R, f), v3.mv(Rn, f))), (0.0, 0.0, -E.g))
@@ -159,8 +172,8 @@ def propagate(x, P, gyro, accel, E, F, tmp):
     for i in range(4):
         x[X_Q + i] = qn[i]
     # F = I + A dt: dp' = dv; dv' = -R [f]x dth - R dba; dth' = -[w]x dth - dbg
-    for i in range(15):
-        for j in range(15):
+    for i in range(E_SIZE):
+        for j in range(E_SIZE):
             F[i, j] = 1.0 if i == j else 0.0
     Sf = v3.hat(f)
     RSf = v3.mm(R, Sf)
@@ -170,36 +183,46 @@ def propagate(x, P, gyro, accel, E, F, tmp):
         for j in range(3):
             F[E_V + i, E_TH + j] = -RSf[i][j] * dt
             F[E_V + i, E_BA + j] = -R[i][j] * dt
+            F[E_V + i, E_SA + j] = -R[i][j] * f[j] * dt  # df = -ds f (per axis)
             F[E_TH + i, E_TH + j] -= Sw[i][j] * dt
         F[E_TH + i, E_BG + i] = -dt
     # P = F P F^T + Q
-    for i in range(15):
-        for j in range(15):
+    for i in range(E_SIZE):
+        for j in range(E_SIZE):
             s = 0.0
-            for m in range(15):
+            for m in range(E_SIZE):
                 s += F[i, m] * P[m, j]
             tmp[i, j] = s
-    for i in range(15):
-        for j in range(15):
+    for i in range(E_SIZE):
+        for j in range(E_SIZE):
             s = 0.0
-            for m in range(15):
+            for m in range(E_SIZE):
                 s += tmp[i, m] * F[j, m]
             P[i, j] = s
-    wn = v3.norm(w)
-    qth = E.q_theta + (E.q_theta_scale * wn * dt) ** 2
+    # The gyro's scale errors S_g are not states: its bias is the effective one, b_g + S_g w, which
+    # a steady rate cannot tell from a bias; it moves when w moves, by S_g (w_k - w_{k-1}), a random
+    # walk of that size per step (docs/estimator.md). The accelerometer's are states (ds_a): gravity
+    # turns with the vehicle, and as a bias walk a 90 deg roll left a 0.06 m/s^2 bias error the
+    # filter was sure of, and the gate locked vision out.
+    dg2 = (gyro[0] - prev[0]) ** 2 + (gyro[1] - prev[1]) ** 2 + (gyro[2] - prev[2]) ** 2
+    # (less what the samples' own noise adds to the difference, 2 var per axis: that is no change)
+    qbg = E.q_bg + E.q_theta_scale ** 2 * max(0.0, dg2 - 6.0 * E.var_gyro)
+    qba = E.q_ba
+    qth = E.q_theta
     clipped = abs(accel[0]) >= E.accel_range or abs(accel[1]) >= E.accel_range or abs(accel[2]) >= E.accel_range
+    g_clipped = abs(gyro[0]) >= E.gyro_range or abs(gyro[1]) >= E.gyro_range or abs(gyro[2]) >= E.gyro_range
     for i in range(3):
         P[E_V + i, E_V + i] += E.q_vel + (E.clip_var if clipped else 0.0)
-        P[E_TH + i, E_TH + i] += qth
-        P[E_BG + i, E_BG + i] += E.q_bg
-        P[E_BA + i, E_BA + i] += E.q_ba
+        P[E_TH + i, E_TH + i] += qth + (E.gyro_clip_var if g_clipped else 0.0)
+        P[E_BG + i, E_BG + i] += qbg
+        P[E_BA + i, E_BA + i] += qba
 
 
-@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, f8, f8, {_M}, {_M}, {_M}, {_M}, f8)", types=_E)
-def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, f8, f8, {_M}, {_M}, {_M}, {_M}, f8, f8[::1])", types=_E)
+def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate, cnt):
     """Vision: the CM's position zx (world) and attitude zq, with noise variances r_pos, r_att;
     returns the innovation's chi-square (the update is skipped when it exceeds ``gate``).
-    H (6, 15), K (15, 6), S (6, 6), tmp (15, 15)."""
+    H (6, E_SIZE), K (E_SIZE, 6), S (6, 6), tmp (E_SIZE, E_SIZE)."""
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
     R = v3.quat_to_rot(q)
     r = E.r_imu
@@ -211,9 +234,11 @@ def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
     rth = _log_quat(qe)
     for i in range(3):
         res[3 + i] = rth[i]
+    cnt[C_RES_POS] = math.sqrt(res[0] * res[0] + res[1] * res[1] + res[2] * res[2])  # the last innovation's sizes
+    cnt[C_RES_ATT] = v3.norm(rth)
     # H: position rows [I, 0, R [r]x, 0, 0], attitude rows [0, 0, I, 0, 0]
     for i in range(6):
-        for j in range(15):
+        for j in range(E_SIZE):
             H[i, j] = 0.0
     RSr = v3.mm(R, v3.hat(r))
     for i in range(3):
@@ -221,17 +246,17 @@ def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
         H[3 + i, E_TH + i] = 1.0
         for j in range(3):
             H[i, E_TH + j] = RSr[i][j]
-    # S = H P H^T + R_m;  PHt = P H^T (15x6) kept in K
-    for i in range(15):
+    # S = H P H^T + R_m;  PHt = P H^T (E_SIZE x 6) kept in K
+    for i in range(E_SIZE):
         for j in range(6):
             s = 0.0
-            for m in range(15):
+            for m in range(E_SIZE):
                 s += P[i, m] * H[j, m]
             K[i, j] = s
     for i in range(6):
         for j in range(6):
             s = 0.0
-            for m in range(15):
+            for m in range(E_SIZE):
                 s += H[i, m] * K[m, j]
             S[i, j] = s
         S[i, i] += r_pos if i < 3 else r_att
@@ -242,13 +267,13 @@ def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
             chi2 += res[i] * Si[i, j] * res[j]
     if chi2 > gate:
         return chi2
-    Kg = K @ Si  # 15x6
+    Kg = K @ Si  # E_SIZE x 6
     dx = Kg @ res
     # Joseph form: P = (I - K H) P (I - K H)^T + K R K^T
-    IKH = np.eye(15) - Kg @ H
+    IKH = np.eye(E_SIZE) - Kg @ H
     Pn = IKH @ P @ IKH.T
-    for i in range(15):
-        for j in range(15):
+    for i in range(E_SIZE):
+        for j in range(E_SIZE):
             s = 0.0
             for m in range(6):
                 s += Kg[i, m] * Kg[j, m] * (r_pos if m < 3 else r_att)
@@ -258,25 +283,30 @@ def fuse_pose(x, P, zx, zq, E, r_pos, r_att, H, K, S, tmp, gate):
         x[X_V + i] += dx[E_V + i]
         x[X_BG + i] += dx[E_BG + i]
         x[X_BA + i] += dx[E_BA + i]
+        x[X_SA + i] += dx[E_SA + i]
     qn = _quat_normalize(v3.quat_mul(q, _exp_quat((dx[E_TH], dx[E_TH + 1], dx[E_TH + 2]))))
     for i in range(4):
         x[X_Q + i] = qn[i]
     return chi2
 
 
-@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E)", types=_E)
-def _init_from_vision(x, P, zx, zq, E):
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, b1)", types=_E)
+def _init_from_vision(x, P, zx, zq, E, keep_biases):
+    """The filter from a vision sample: its pose, velocity 0 with a wide variance, the biases 0
+    (or kept: a reset), the initial variances."""
     R = v3.quat_to_rot((zq[0], zq[1], zq[2], zq[3]))
     Rr = v3.mv(R, E.r_imu)
     for i in range(3):
         x[X_P + i] = zx[i] + Rr[i]
         x[X_V + i] = 0.0
-        x[X_BG + i] = 0.0
-        x[X_BA + i] = 0.0
+        if not keep_biases:
+            x[X_BG + i] = 0.0
+            x[X_BA + i] = 0.0
+            x[X_SA + i] = 0.0
     for i in range(4):
         x[X_Q + i] = zq[i]
-    for i in range(15):
-        for j in range(15):
+    for i in range(E_SIZE):
+        for j in range(E_SIZE):
             P[i, j] = 0.0
     for i in range(3):
         P[E_P + i, E_P + i] = E.p0_pos
@@ -284,6 +314,7 @@ def _init_from_vision(x, P, zx, zq, E):
         P[E_TH + i, E_TH + i] = E.p0_att
         P[E_BG + i, E_BG + i] = E.p0_bg
         P[E_BA + i, E_BA + i] = E.p0_ba
+        P[E_SA + i, E_SA + i] = E.p0_sa
 
 
 @kernel(f"(f8[::1], f8[::1], i8, E, f8[::1], {_M}, {_M}, f8[:, :, ::1], {_M}, i8[::1], f8[::1], f8[::1], "
@@ -299,7 +330,7 @@ def estimate(rd, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, K
         himu[slot, a] = rd[S_GYRO + a]
     hk[slot] = k
     if cnt[C_INIT] != 0.0:
-        propagate(x, P, rd[S_GYRO:S_GYRO + 3], rd[S_ACCEL:S_ACCEL + 3], E, F, tmp)
+        propagate(x, P, rd[S_GYRO:S_GYRO + 3], rd[S_ACCEL:S_ACCEL + 3], himu[(k - 1) % HIST], E, F, tmp)
     hx[slot, :] = x
     hP[slot, :, :] = P
     if rd[S_VIS_NEW] != 0.0:
@@ -322,31 +353,38 @@ def estimate(rd, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, K
             x[:] = hx[cs]
             P[:, :] = hP[cs]
             if cnt[C_INIT] == 0.0:
-                _init_from_vision(x, P, rd[S_VIS_X:S_VIS_X + 3], rd[S_VIS_Q:S_VIS_Q + 4], E)
+                _init_from_vision(x, P, rd[S_VIS_X:S_VIS_X + 3], rd[S_VIS_Q:S_VIS_Q + 4], E, False)
                 cnt[C_INIT] = 1.0
             else:
                 chi2 = fuse_pose(x, P, rd[S_VIS_X:S_VIS_X + 3], rd[S_VIS_Q:S_VIS_Q + 4], E, r_pos, r_att, H, K, S,
-                                 tmp, GATE_CHI2)
+                                 tmp, GATE_CHI2, cnt)
                 cnt[C_LAST_CHI2] = chi2
                 if chi2 > GATE_CHI2:
                     cnt[C_REJECTED] += 1.0
+                    cnt[C_IN_A_ROW] += 1.0
+                    # Rejected again and again: the estimate, not vision, has gone wrong (else
+                    # the gate locks it out for good). Reset the pose to vision, keep the biases.
+                    if cnt[C_IN_A_ROW] >= RESET_AFTER:
+                        _init_from_vision(x, P, rd[S_VIS_X:S_VIS_X + 3], rd[S_VIS_Q:S_VIS_Q + 4], E, True)
+                        cnt[C_RESETS] += 1.0
+                        cnt[C_IN_A_ROW] = 0.0
                 else:
                     cnt[C_FUSED] += 1.0
+                    cnt[C_IN_A_ROW] = 0.0
             hx[cs, :] = x
             hP[cs, :, :] = P
             for j in range(kc + 1, k + 1):  # again through the periods since, with their IMU samples
                 sj = j % HIST
-                propagate(x, P, himu[sj, 0:3], himu[sj, 3:6], E, F, tmp)
+                propagate(x, P, himu[sj, 0:3], himu[sj, 3:6], himu[(j - 1) % HIST], E, F, tmp)
                 hx[sj, :] = x
                 hP[sj, :, :] = P
     # the VAs, from the encoders, the ESC and the gyro (docs/model.md 2.8, docs/estimator.md)
     w = (rd[S_GYRO] - x[X_BG], rd[S_GYRO + 1] - x[X_BG + 1], rd[S_GYRO + 2] - x[X_BG + 2])
     q_base = _exp_quat(v3.scale(E.dt, w))  # the base's rotation over the last period, R_{k-1}^T R_k
-    cm, sm = math.cos(0.5 * v3.GIMBAL_MOUNT_RAD), math.sin(0.5 * v3.GIMBAL_MOUNT_RAD)
     for i in range(3):
         th1, th2 = rd[S_ENC + 2 * i], rd[S_ENC + 2 * i + 1]
         # G = M R_x(t1) R_y(t2) as a quaternion
-        qg = v3.quat_mul(v3.quat_mul((cm, 0.0, 0.0, sm), (math.cos(0.5 * th1), math.sin(0.5 * th1), 0.0, 0.0)),
+        qg = v3.quat_mul(v3.quat_mul(v3.GIMBAL_MOUNT_Q, (math.cos(0.5 * th1), math.sin(0.5 * th1), 0.0, 0.0)),
                          (math.cos(0.5 * th2), 0.0, math.sin(0.5 * th2), 0.0))
         if va_mem[VA_SET] == 0.0:
             wg = v3.add(v3.mtv(v3.quat_to_rot(qg), w), (0.0, 0.0, rd[S_ESC + i]))
@@ -360,8 +398,12 @@ def estimate(rd, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, K
             qrel = v3.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), v3.quat_mul(v3.quat_mul(qgp, q_base), qg))
             wg = v3.scale(1.0 / E.dt, _log_quat(qrel))
             # the mean lies mid-period: the torque applied over it adds J_p^-1 u dt/2 by its end
+            # (the torque the motors applied: the command limited as the plant limits it, about the
+            # gimbal axes; an unlimited one here drove the VA loop unstable in a 90 deg roll)
             h = 0.5 * E.dt
-            wg = (wg[0] + h * E.jp_inv[0] * u_prev[3 * i], wg[1] + h * E.jp_inv[1] * u_prev[3 * i + 1], wg[2])
+            ux = min(max(u_prev[3 * i], -E.tau_gimbal), E.tau_gimbal)
+            uy = min(max(u_prev[3 * i + 1], -E.tau_gimbal), E.tau_gimbal)
+            wg = (wg[0] + h * E.jp_inv[0] * ux, wg[1] + h * E.jp_inv[1] * uy, wg[2])
         for a in range(4):
             va_mem[VA_G + 4 * i + a] = qg[a]
         o = Y_VA0 + Y_VA_STRIDE * i
@@ -389,12 +431,13 @@ class Estimator:
     """The estimator of one vehicle: ``update(readings, k) -> y_hat or None`` (None until the
     first vision sample has initialised the filter)."""
 
-    def __init__(self, suite: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool = True) -> None:
+    def __init__(self, suite: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool = True,
+                 torque_limit_nm: float = math.inf) -> None:
         from autopilot.kernels import ESTIMATOR
         from tricopter_common import jit
 
         jit.load(ESTIMATOR)  # a no-op once loaded
-        self.E = pack_estimator(suite, rate_hz, g, J_p, delayed)
+        self.E = pack_estimator(suite, rate_hz, g, J_p, delayed, torque_limit_nm)
         self.x = np.zeros(X_SIZE)
         self.x[X_Q] = 1.0
         self.P = np.zeros((E_SIZE, E_SIZE))
@@ -407,11 +450,14 @@ class Estimator:
         self._F, self._tmp = np.zeros((E_SIZE, E_SIZE)), np.zeros((E_SIZE, E_SIZE))
         self._H, self._K, self._S = np.zeros((6, E_SIZE)), np.zeros((E_SIZE, 6)), np.zeros((6, 6))
         self.y_hat = np.zeros(N_STATE)
+        self._estimate = jit.entry(estimate)  # no numba dispatch per call: the buffers are this object's
 
     def update(self, readings: NDArray[np.float64], k: int, u_prev: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """The estimate of period k from its readings and the torques applied over the last period."""
-        ok = estimate(readings, u_prev, k, self.E, self.x, self.P, self.hx, self.hP, self.himu, self.hk, self.cnt,
-                      self.va_mem, self._F, self._tmp, self._H, self._K, self._S, self.y_hat)
+        rd = np.ascontiguousarray(readings, dtype=np.float64)  # the entry point checks no types: these do
+        u = np.ascontiguousarray(u_prev, dtype=np.float64)
+        ok = self._estimate(rd, u, int(k), self.E, self.x, self.P, self.hx, self.hP, self.himu, self.hk, self.cnt,
+                            self.va_mem, self._F, self._tmp, self._H, self._K, self._S, self.y_hat)
         return self.y_hat if ok else None
 
     @property
@@ -421,3 +467,8 @@ class Estimator:
     @property
     def rejected(self) -> int:
         return int(self.cnt[C_REJECTED])
+
+    @property
+    def resets(self) -> int:
+        """Resets to vision after RESET_AFTER samples rejected in a row."""
+        return int(self.cnt[C_RESETS])

@@ -23,7 +23,7 @@ class FleetExchange:
     """States of vehicles ``first`` ... in, commands out, through the vehicles' nodes (in id order)."""
 
     def __init__(self, first: int, nodes: Sequence[AutopilotNode], publish: Callable[[bytes], None],
-                 log: logging.Logger) -> None:
+                 log: logging.Logger, readings: bool = False) -> None:
         self.first = first
         self.nodes = list(nodes)
         self.publish = publish
@@ -33,8 +33,11 @@ class FleetExchange:
         n = len(self.nodes)
         # Preallocated both ways (no allocation per period): the states are decoded in place into
         # ``dec`` and each vehicle's command is written straight into the ACTUATORS buffer.
-        self.dec = msg.BatchDecoder(Kind.STATES, first, n)
-        self._y = self.dec.field("y")  # (N, 34) views of the latest valid STATES message
+        # flying on sensors, READINGS come instead of STATES: each node's estimator makes its state
+        self.readings = readings
+        self.topic = topics.SENSORS if readings else topics.STATES
+        self.dec = msg.BatchDecoder(Kind.READINGS if readings else Kind.STATES, first, n)
+        self._y = self.dec.field("r" if readings else "y")  # (N, 34) states or (N, 24) readings, in place
         self.enc = msg.BatchEncoder(Kind.ACTUATORS, first, n)
         self._out_u = self.enc.rec["u"]
         self._out_armed = self.enc.rec["armed"]
@@ -51,30 +54,41 @@ class FleetExchange:
             try:
                 seq_t = dec.decode(b)  # a refused message leaves the last valid one in place
             except msg.MessageError as exc:
-                self.drops.drop(topics.STATES.name, exc)
+                self.drops.drop(self.topic.name, exc)
                 continue
             if got is not None:
                 self.skipped += 1
             got = (t_rx, seq_t)
+            if self.readings:  # every period's readings into the estimators, answered or not
+                for i, node in enumerate(self.nodes):
+                    if dec.ok[i]:
+                        node.estimate(seq_t[0], self._y[i])
         if got is None:
             return
         t_rx, (seq, t_ns) = got
         Y, ok = self._y, dec.ok
         out_u, out_armed, out_seq = self._out_u, self._out_armed, self._out_seq
         for i, node in enumerate(self.nodes):
+            u = None
             if ok[i]:
-                out_u[i] = node.on_state(t_rx, seq, t_ns, Y[i])
+                u = node.on_readings(t_rx, seq, t_ns) if self.readings else node.on_state(t_rx, seq, t_ns, Y[i])
+            if u is not None:
+                out_u[i] = u
                 out_armed[i] = node.ap.fm.armed
                 out_seq[i] = seq
+            elif ok[i]:  # no estimate yet (before the first vision sample): no command, rotors stopped
+                out_u[i] = 0.0
+                out_armed[i] = False
+                out_seq[i] = msg.NO_COMMAND
             else:
-                node.on_bad_state(msg.MessageError("non_finite", f"vehicle {node.vid}'s state"))
+                node.on_bad_state(msg.MessageError("non_finite", f"vehicle {node.vid}'s record"))
                 out_u[i] = 0.0
                 out_armed[i] = False
                 out_seq[i] = msg.NO_COMMAND
         self.publish(self.enc.pack(seq, t_ns))
         self.answered += 1
         for i, node in enumerate(self.nodes):  # the rest once the commands are out: the plant is stepping
-            if ok[i]:
+            if ok[i] and out_seq[i] == seq:
                 node.after_state()
 
 

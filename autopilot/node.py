@@ -54,6 +54,7 @@ class Outputs:
     status: Callable[[bytes], None]
     reply: Callable[[bytes], None]
     param: Callable[[bytes], None]
+    estimate: Callable[[bytes], None] | None = None  # flying on sensors: the state estimate, 50 Hz
 
 
 @dataclass
@@ -96,6 +97,37 @@ class AutopilotNode:
         self.events_sent = 0
         self.reached_sent = 0
         self._t_state, self._u_state = 0.0, np.zeros(9)  # the last state's time and command (after_state)
+        self._t_ns_state = 0
+        self.estimator = None  # flying on sensors: an autopilot.estimator.Estimator (on_readings)
+        self._u_applied = np.zeros(9)  # the command of the last period, which the estimator takes
+        self._enc_est = msg.FastEncoder(msg.Kind.STATE, vid)  # plant_mode 0, wind 0: an estimate
+        self._y_hat: NDArray[np.float64] | None = None
+        self._rejected_logged = -math.inf
+
+    def estimate(self, seq: int, r: NDArray[np.float64]) -> bool:
+        """Flying on sensors: period ``seq``'s readings ``r`` (checked finite) into the estimator,
+        every period's, also those not answered (each carries an IMU sample). Whether there is an
+        estimate (none before the first vision sample)."""
+        est = self.estimator
+        rejected = est.rejected
+        self._y_hat = est.update(r, seq, self._u_applied)
+        if est.rejected != rejected and self.wall() - self._rejected_logged > 1.0:
+            self._rejected_logged = self.wall()
+            self.log.warning("t=%.3f s: vision rejected by the gate (chi2 %.1f, innovation %.1f mm, %.2f deg; "
+                             "%d rejected, %d fused, %d resets so far)", seq * est.E.dt, est.cnt[4], est.cnt[7] * 1e3,
+                             math.degrees(est.cnt[8]), est.rejected, est.fused, est.resets)
+        if self._y_hat is None:
+            self._u_applied[:] = 0.0  # no command goes out: the plant stops the rotors
+        return self._y_hat is not None
+
+    def on_readings(self, t_rx: float, seq: int, t_ns: int) -> NDArray[np.float64] | None:
+        """The torques answering the last readings given to :meth:`estimate` (period ``seq``),
+        computed on the estimate; None if there is none yet."""
+        if self._y_hat is None:
+            return None
+        u = self.on_state(t_rx, seq, t_ns, self._y_hat)
+        self._u_applied[:] = u
+        return u
 
     # --- states ------------------------------------------------------------------------------------
     def on_state(self, t_rx: float, seq: int, t_ns: int, y: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -116,7 +148,7 @@ class AutopilotNode:
         u = ap.on_state(t, np.array(y))  # a copy of its own: the core keeps it as the latest state
         self.loop_us[self.n_loop % LOOP_RING] = (self.wall() - t_rx) * 1e6
         self.n_loop += 1
-        self._t_state, self._u_state = t, u
+        self._t_state, self._u_state, self._t_ns_state = t, u, t_ns
         return u
 
     def after_state(self) -> None:
@@ -124,6 +156,9 @@ class AutopilotNode:
         the status, when one is due (periodic, an event, a mission item reached)."""
         if self.rec is not None:
             self.rec.append(self._t_state, self._u_state, self.ap.ctl.aux)  # the controller's buffers: until the next
+        if self.out.estimate is not None and self._y_hat is not None and \
+                self.last_seq % topics.TELEMETRY_DECIMATION == 0:
+            self.out.estimate(self._enc_est.pack(self.last_seq, self._t_ns_state, self._y_hat, self._u_state))
         fm = self.ap.fm
         if self.wall() - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens

@@ -26,7 +26,7 @@ import threading
 import time
 from pathlib import Path
 
-from autopilot.kernels import FLIGHT, HOLD
+from autopilot.kernels import ESTIMATOR, FLIGHT, HOLD
 from autopilot.params import ParameterError, ParamStore
 from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import (
@@ -40,6 +40,7 @@ from tricopter_common.runtime import (
     setup_logging,
     vehicle_log,
 )
+from tricopter_common.sensor_profile import add_sensor_args
 from tricopter_common.transport import add_zenoh_args, options_from_args
 
 # Everything else (numpy, numba, scipy, the core: ~0.8 s of imports) is imported in main() once the
@@ -132,6 +133,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--duration", type=float, default=210.0, help="length of the --trajectory [s]")
     p.add_argument("--record", default=None, metavar="NPZ", help="write t, u, diagnostics of every update at exit")
     p.add_argument("--log-level", default="INFO")
+    add_sensor_args(p)
     add_zenoh_args(p)
     add_realtime_arg(p)
     args = p.parse_args(argv)
@@ -167,9 +169,13 @@ def main(argv: list[str] | None = None) -> int:
     log = setup_logging(fleet_name("autopilot", ids), args.log_level)
     try:
         stores = load_params(args, ids)
+        from tricopter_common.sensor_params import SensorProfile, suite_from_args
+
+        suite = suite_from_args(args)
     except ParameterError as exc:
         log.error("%s", exc)
         return 2
+    on_sensors = suite.kind != SensorProfile.TRUTH
     stop = StopFlag()
     session, rt = open_session_realtime(options_from_args(args, first, "autopilot", count=n), log,
                                         lambda: bool(stop), args.realtime)
@@ -202,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         nodes.append(AutopilotNode(v, ap, Outputs(*(p.put for p in pubs)), time.perf_counter,
                                    vehicle_log(log, v, n), record=bool(args.record), kernels=k))
     pub_act = session.declare_publisher(topics.ACTUATORS.key(first), express=True)
-    fleet = FleetExchange(first, nodes, pub_act.put, log)
+    fleet = FleetExchange(first, nodes, pub_act.put, log, readings=on_sensors)
 
     # Commands, setpoints, mission items and the link status queue up from now on (a request sent
     # while the kernels load is answered once they are in); the states only once the ground kernels
@@ -237,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
             last[0] = time.perf_counter()
             publish_status()
 
-    p = jit.load(HOLD + FLIGHT if args.trajectory else HOLD, progress=progress)
+    ground = HOLD + (ESTIMATOR if on_sensors else ())  # on sensors, the estimator answers the first reading
+    p = jit.load(ground + FLIGHT if args.trajectory else ground, progress=progress)
     k.compiling = False
     if p.compiled:
         log.info("compiled %d of %d kernels in %.1f s (first start only; later starts load them)", p.compiled,
@@ -249,10 +256,21 @@ def main(argv: list[str] | None = None) -> int:
         loader.start()
     publish_status()
 
-    rx = LoopReceiver(session, topics.STATES.key(first))
-    log.info("vehicle%s %s: %s model%s, %g Hz; waiting for states on %s", "s" if n > 1 else "",
+    if on_sensors:  # each vehicle's estimator, and its estimate for the bridge; the truth is never read
+        from autopilot.estimator import Estimator
+        from tricopter_common.params import sitl_plant
+
+        lim = sitl_plant().limits  # the SITL vehicle's gimbal motors (the paper's are unlimited)
+        tau = lim.gimbal_torque_max_nm if args.preset == "sitl" and lim.enabled else float("inf")
+        for node, v in zip(nodes, ids, strict=True):
+            node.estimator = Estimator(suite, args.rate, model.g, model.J_p, torque_limit_nm=tau)
+            node.out.estimate = session.declare_publisher(topics.ESTIMATE.key(v)).put
+    x_key = (topics.SENSORS if on_sensors else topics.STATES).key(first)
+    rx = LoopReceiver(session, x_key)
+    log.info("vehicle%s %s: %s model%s, %g Hz; waiting for %s on %s", "s" if n > 1 else "",
              f"{first}-{ids[-1]}" if n > 1 else first, args.preset,
-             " with Section V's errors" if args.model_errors else "", args.rate, topics.STATES.key(first))
+             " with Section V's errors" if args.model_errors else "", args.rate,
+             f"{suite.profile} sensor readings" if on_sensors else "states", x_key)
     quiet_gc()
     if rt:
         realtime_loop(log)

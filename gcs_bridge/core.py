@@ -54,6 +54,7 @@ LINK_STATUS_PERIOD_S = 0.1  # the link topic, simulated time
 PARAM_LIST_RETRY_S = 1.0  # ask the autopilot for its parameters again until the list is whole (wall)
 ATT_TARGET_FRESH_S = 1.0  # an attitude target this recent (simulated) sets the attitude of position targets
 HELD_MAX = 64  # messages held before ready; further ones are dropped and counted
+ESTIMATE_STALE_S = 0.5  # no estimate for this long (wall): the autopilot flies on the truth, show that
 # HEARTBEAT goes out at its rate of simulated time, and at least this often in wall time: it is the
 # liveness signal, and clients time it out on their wall clock (MAVSDK after 3 s, QGroundControl
 # ~3.5 s), also when the simulation runs slower than real time (--speed 0.3, a slow machine)
@@ -151,7 +152,9 @@ class Bridge:
         self.heartbeat_wall = {lk.name: -math.inf for lk in self.links}  # when each link's last one went
         self.link_schedule = streams.Schedule()
         # the vehicle, from Zenoh
-        self.y: NDArray[np.float64] | None = None
+        self.y: NDArray[np.float64] | None = None  # the vehicle's state as MAVLink shows it
+        self.truth: NDArray[np.float64] | None = None  # the plant's (for SIM_STATE)
+        self.est_wall: float | None = None  # when the autopilot's last estimate came
         self.t_ns = -1
         self.status: dict | None = None
         self.status_wall = -math.inf
@@ -211,6 +214,7 @@ class Bridge:
         }
         self.zenoh_handlers: dict[str, Callable[[bytes], None]] = {
             topics.TELEMETRY.name: self._on_telemetry,
+            topics.ESTIMATE.name: self._on_estimate,
             topics.STATUS.name: self._on_status,
             topics.PARAM.name: self._on_param,
             topics.REPLY.name: self._on_reply_msg,
@@ -378,9 +382,19 @@ class Bridge:
             self.drops.drop(topic_name, exc)
 
     def _on_telemetry(self, b: bytes) -> None:
+        """The plant's truth: the vehicle's state unless the autopilot flies on sensors and sends
+        its estimate (then the truth is kept for SIM_STATE only)."""
         h = msg.decode_header(b, msg.Kind.STATE)
-        self.y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
+        self.truth = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
         self.t_ns = h.t_ns
+        if self.est_wall is None or self.cfg.wall() - self.est_wall > ESTIMATE_STALE_S:
+            self.y = self.truth
+
+    def _on_estimate(self, b: bytes) -> None:
+        """The autopilot's state estimate (flying on sensors): what MAVLink's state streams carry, as PX4's."""
+        msg.decode_header(b, msg.Kind.STATE)
+        self.y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
+        self.est_wall = self.cfg.wall()
 
     def _on_status(self, b: bytes) -> None:
         _, r = msg.decode(b, msg.Kind.STATUS)

@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, vl in enumerate(vehicles):
         vl.start(args, session, vehicle_log(log, vl.vid, n))
         subs += [session.declare_subscriber(t.key(vl.vid), queue_for(i, t.name))
-                 for t in (topics.TELEMETRY, topics.STATUS, topics.REPLY, topics.PARAM)]
+                 for t in (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.REPLY, topics.PARAM)]
         endpoints[vl.gcs_ep.sock] = (vl.gcs_ep, vl.links[0], vl.bridge)
         endpoints[vl.api_ep.sock] = (vl.api_ep, vl.links[1], vl.bridge)
         log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", vl.vid, vl.vid + 1,

@@ -102,6 +102,17 @@ def saturate_va(i, u, y, lim_on, tau_gimbal, tau_spin, w_max):
     return (u0, u1, u2)
 
 
+@kernel("(i8, f8, f8[::1], b1, f8)")
+def spin_cutoff(i, u2, y, lim_on, w_max):
+    """VA i's spin torque u2 with the motor's top speed: a drive torque that would spin the rotor
+    up past w_max is cut (evaluated at every derivative, as the speed changes within a period)."""
+    if lim_on:
+        w3 = y[Y_VA0 + Y_VA_STRIDE * i + Y_VA_W + 2]
+        if abs(w3) >= w_max and u2 * w3 > 0.0:
+            return 0.0
+    return u2
+
+
 @kernel("(f8[::1], f8[::1], P, f8[::1])", types={"P": kernel_type}, lazy=True)
 def saturate_input(u, y, P: PlantKernel, out):
     """Actuator limits applied to all nine commanded VA torques, into out."""
@@ -197,7 +208,9 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
         Qi = v3.quat_to_rot(v3.at4(y, o))
         wi = v3.at3(y, o + Y_VA_W)
         bp = v3.row(P.b_p, i)
-        ui = saturate_va(i, u, y, P.lim_on, P.tau_gimbal, P.tau_spin, P.w_max)
+        # u: the period's torques, limited about the gimbal axes and turned into I_i at its start
+        # (integrator.gimbal_to_va); here only the motor's top speed, which changes within it
+        ui = (u[3 * i], u[3 * i + 1], spin_cutoff(i, u[3 * i + 2], y, P.lim_on, P.w_max))
         sum_bp = v3.add(sum_bp, bp)
         Sb = v3.hat(bp)
         Sigma_Sbp2 = v3.madd(Sigma_Sbp2, v3.mm(Sb, Sb))

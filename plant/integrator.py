@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from plant.dynamics import PlantKernel, derivative_w, kernel_type
+from plant.dynamics import PlantKernel, derivative_w, kernel_type, saturate_va
 from plant.wind import wind_velocity_w
 from tricopter_common import vec3 as v3
 from tricopter_common.jit import kernel
@@ -67,14 +67,15 @@ def rk4_step(t, y, u, P: PlantKernel, h, work):
     rk4_step_w(y, u, P, h, work, wind_velocity_w(t, P.wind), wind_velocity_w(t + h, P.wind))
 
 
-@kernel("(f8[::1], f8[::1], f8[::1])")
-def gimbal_to_va(y, u_g, u_va):
+@kernel("(f8[::1], f8[::1], P, f8[::1])", types=_P)
+def gimbal_to_va(y, u_g, P: PlantKernel, u_va):
     """The VA torques u_g, about each gimbal frame's axes (the actuator command, docs/model.md
-    2.8), in the VA frames I_i of state y: u_va = R_z(phi_i)^T u_g,i with each VA's spin phase."""
+    2.8), limited there (the motors' limits, ActuatorLimits) and turned into the VA frames I_i of
+    state y: u_va = R_z(phi_i)^T sat(u_g,i) with each VA's spin phase."""
     for i in range(3):
         o = Y_VA0 + Y_VA_STRIDE * i
         c, s = v3.spin_phase(v3.quat_to_rot(v3.at4(y, o)))
-        a = v3.from_gimbal(c, s, (u_g[3 * i], u_g[3 * i + 1], u_g[3 * i + 2]))
+        a = v3.from_gimbal(c, s, saturate_va(i, u_g, y, P.lim_on, P.tau_gimbal, P.tau_spin, P.w_max))
         u_va[3 * i] = a[0]
         u_va[3 * i + 1] = a[1]
         u_va[3 * i + 2] = a[2]
@@ -86,7 +87,7 @@ def advance(t0, y, u, P: PlantKernel, h, n_steps, work):
     turned into the VA frames at t0 and held there, as the paper's u_i in I_i (zero-order hold);
     returns the new time t0 + n_steps h."""
     u_va = work[WORK_U]
-    gimbal_to_va(y, u, u_va)
+    gimbal_to_va(y, u, P, u_va)
     w0 = wind_velocity_w(t0, P.wind)
     for k in range(n_steps):
         w1 = wind_velocity_w(t0 + (k + 1) * h, P.wind)

@@ -2,7 +2,9 @@
 
 Each control period it publishes the states of all its vehicles in one message (stamped with the
 simulated time in ns and the period number as sequence) and applies the autopilot's one message of
-commands answering it (plant/fleet.py steps them). Each vehicle's telemetry and plant status go to
+commands answering it (plant/fleet.py steps them). With --sensors indoor it publishes the
+vehicles' sensor readings instead (plant/sensor_models.py, topic SENSORS), and the truth only on
+TELEMETRY, which the autopilot does not read. Each vehicle's telemetry and plant status go to
 its own keys. A vehicle the autopilot has no command for (its state was refused) has its rotors
 stopped; the others fly on.
 
@@ -31,7 +33,7 @@ from numpy.typing import NDArray
 
 from plant.fleet import FleetSim
 from plant.integrator import steps_per_period
-from plant.kernels import PLANT
+from plant.kernels import PLANT, SENSORS
 from plant.sensors import Sensors
 from plant.state import make_state
 from tricopter_common import jit, topics
@@ -63,6 +65,8 @@ from tricopter_common.runtime import (
     sleep_until,
     write_npz,
 )
+from tricopter_common.sensor_params import SensorProfile, suite_from_args
+from tricopter_common.sensor_profile import add_sensor_args
 from tricopter_common.transport import add_zenoh_args, options_from_args
 
 
@@ -71,7 +75,7 @@ def rest_height(contact: GroundContact) -> float:
     return contact.rest_height_m
 
 
-def load_kernels(log, report) -> int:
+def load_kernels(log, report, sensors: bool = False) -> int:
     """Load the plant's kernels, compiling them on a first start; ``report(progress, text)`` at most
     every 0.25 s and at the end. Returns how many are loaded."""
     last = [-1.0]
@@ -82,7 +86,7 @@ def load_kernels(log, report) -> int:
             last[0] = now
             report(p, "compiling kernels (first start only)" if p.compiled else "loading kernels")
 
-    p = jit.load(PLANT, progress=on_progress)
+    p = jit.load(PLANT + (SENSORS if sensors else ()), progress=on_progress)
     if p.compiled:
         log.info("compiled %d of %d kernels in %.1f s (first start only; later starts load them)",
                  p.compiled, p.total, p.seconds)
@@ -126,7 +130,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--wind", action="store_true", help="the fresh-breeze wind (default calm)")
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                    help="where the world origin is on Earth (default PX4 SITL's 47.397742,8.545594,488)")
-    p.add_argument("--noise", action="store_true", help="add the preset's sensor noise to the published state")
+    p.add_argument("--noise", action="store_true", help="add the preset's sensor noise to the published state "
+                   "(truth only; --sensors indoor models the sensors instead)")
+    add_sensor_args(p)
     p.add_argument("--initial", choices=("ground", "paper"), default="ground",
                    help="ground: resting at the origin; paper: Section V's upside-down start")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
@@ -174,6 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, y0 = build_config(args)
         steps_per_period(args.rate, cfg.step_s)
+        suite = suite_from_args(args)
+        on_sensors = suite.kind != SensorProfile.TRUTH
+        if on_sensors:
+            from plant.sensor_models import pack_sensors
+
+            pack_sensors(suite, args.rate, cfg.vehicle.g)  # vision's rate and latency against the period
     except (ParameterError, OSError) as exc:
         log.error("bad configuration: %s", exc)
         return 2
@@ -194,9 +206,19 @@ def main(argv: list[str] | None = None) -> int:
                 "mode": int(msg.PlantMode.BOOTING), "kernels_done": p.done, "kernels_total": p.total,
                 "speed": args.speed, "text": text}, seq=0, t_ns=0, vehicle=v))
 
-    kernels_loaded = load_kernels(log, booting)
+    kernels_loaded = load_kernels(log, booting, on_sensors)
     sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate)
-    pub_states = session.declare_publisher(topics.STATES.key(first), express=True)
+    # the exchange: the true states, or (on sensors) only the readings: the truth then goes to
+    # TELEMETRY alone, which the autopilot never reads
+    pub_states = session.declare_publisher((topics.SENSORS if on_sensors else topics.STATES).key(first), express=True)
+    sensors = None
+    if on_sensors:
+        from plant.sensor_models import SensorModels
+
+        # vehicle v's sensors are seeded with seed + v: its readings do not depend on the fleet
+        sensors = [SensorModels(suite.replace(seed=suite.seed + v), args.rate, cfg.vehicle.g) for v in ids]
+        enc_read = msg.BatchEncoder(msg.Kind.READINGS, first, n)
+        rd_r, rd_mode = enc_read.rec["r"], enc_read.rec["plant_mode"]
     pub_tel = [session.declare_publisher(topics.TELEMETRY.key(v)) for v in ids]
     # the commands are read on this thread (tricopter_common/receiver.py) and decoded in place
     rx = LoopReceiver(session, topics.ACTUATORS.key(first))
@@ -227,11 +249,18 @@ def main(argv: list[str] | None = None) -> int:
 
     def publish_states() -> None:
         Y = sim.Y if noise is None else np.array([s.measure(y) for s, y in zip(noise, sim.Y, strict=True)])
-        st_y[:] = Y  # into the preallocated message
-        st_u[:] = sim.U
-        if mode != sent_mode[0]:
-            st_mode[:] = sent_mode[0] = int(mode)
-        pub_states.put(enc_states.pack(sim.k, sim.t_ns))
+        if sensors is not None:
+            for i, sm in enumerate(sensors):
+                rd_r[i] = sm.read(sim.Y[i], sim.k)
+            if mode != sent_mode[0]:
+                rd_mode[:] = sent_mode[0] = int(mode)
+            pub_states.put(enc_read.pack(sim.k, sim.t_ns))
+        else:
+            st_y[:] = Y  # into the preallocated message
+            st_u[:] = sim.U
+            if mode != sent_mode[0]:
+                st_mode[:] = sent_mode[0] = int(mode)
+            pub_states.put(enc_states.pack(sim.k, sim.t_ns))
         if sim.k % topics.TELEMETRY_DECIMATION == 0:
             for i, (enc, pub) in enumerate(zip(enc_tel, pub_tel, strict=True)):
                 enc.set("plant_mode", int(mode))

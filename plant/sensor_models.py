@@ -137,17 +137,15 @@ def joint_readings(y, i):
     the ESC measure."""
     o = Y_VA0 + Y_VA_STRIDE * i
     Ri = v3.quat_to_rot(v3.at4(y, o))
-    cm, sm = math.cos(v3.GIMBAL_MOUNT_RAD), math.sin(v3.GIMBAL_MOUNT_RAD)
-    q = (Ri[0][2], Ri[1][2], Ri[2][2])
-    qm = (cm * q[0] + sm * q[1], -sm * q[0] + cm * q[1], q[2])  # M^T q
+    M = v3.quat_to_rot(v3.GIMBAL_MOUNT_Q)
+    qm = v3.mtv(M, (Ri[0][2], Ri[1][2], Ri[2][2]))  # M^T q
     th2 = math.asin(min(1.0, max(-1.0, qm[0])))
     th1 = math.atan2(-qm[1], qm[2]) if qm[1] * qm[1] + qm[2] * qm[2] > 1e-24 else 0.0
     c, s = v3.spin_phase(Ri)
     # the VA's rate relative to the base in G_i: (cos t2 t1', t2', sin t2 t1' + phi')
     w_g = v3.to_gimbal(c, s, v3.at3(y, o + Y_VA_W))
     # G_i^T omega_b: G_i = M R_x(t1) R_y(t2)
-    wb = v3.at3(y, Y_W)
-    wm = (cm * wb[0] + sm * wb[1], -sm * wb[0] + cm * wb[1], wb[2])
+    wm = v3.mtv(M, v3.at3(y, Y_W))  # M^T omega_b
     c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
     wx = (wm[0], c1 * wm[1] + s1 * wm[2], -s1 * wm[1] + c1 * wm[2])  # R_x(t1)^T
     wg_b = (c2 * wx[0] - s2 * wx[2], wx[1], s2 * wx[0] + c2 * wx[2])  # R_y(t2)^T
@@ -247,6 +245,9 @@ class SensorModels:
         self.mem[M_SG:M_SG + 3] = 1.0 + self.rng.normal(0.0, im.gyro_scale_error, 3)
         self.mem[M_SA:M_SA + 3] = 1.0 + self.rng.normal(0.0, im.accel_scale_error, 3)
         self.out = np.zeros(N_READING)
+        self._sense = jit.entry(sense)  # no numba dispatch per call
+        self._block = np.zeros((0, N_NOISE))  # pre-drawn normals for read() without z
+        self._next = 0
 
     def normals(self, n: int) -> NDArray[np.float64]:
         """The next n periods' standard normal draws (n, N_NOISE)."""
@@ -254,8 +255,14 @@ class SensorModels:
 
     def read(self, y: NDArray[np.float64], k: int, z: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Period k's readings from true state y (an internal buffer)."""
-        z = self.normals(1)[0] if z is None else np.ascontiguousarray(z, dtype=float)
-        sense(y, k, self.S, self.mem, z, self.out)
+        if z is None:  # from a block drawn 1000 periods at a time (one draw costs more than the models)
+            if self._next >= self._block.shape[0]:
+                self._block, self._next = self.normals(1000), 0
+            z = self._block[self._next]
+            self._next += 1
+        else:
+            z = np.ascontiguousarray(z, dtype=float)
+        self._sense(np.ascontiguousarray(y, dtype=np.float64), int(k), self.S, self.mem, z, self.out)
         return self.out
 
     @property

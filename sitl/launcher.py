@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tricopter_common.lifetime import child_env, exit_with_parent
+from tricopter_common.sensor_profile import SensorProfile, add_sensor_args
 from tricopter_common.transport import default_endpoint
 
 # numpy, zenoh and the message schema are imported where they are used, after the children are
@@ -111,9 +112,10 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
     if args.params_dir:
         ap += ["--params-dir", str(args.params_dir)]
     rt = ["--realtime"] if args.realtime and args.speed > 0 else []  # the 1 kHz loops of both, at real-time priority
-    ap += rt
+    sensors = ["--sensors", args.sensors, "--sensor-seed", str(args.sensor_seed)]  # the plant's and the autopilot's
+    ap += rt + sensors
     group.start(name("autopilot"), "autopilot.process", ap)
-    pl = _common(args, first, count) + ["--speed", str(args.speed), "--wait-peer", "0"] + rt
+    pl = _common(args, first, count) + ["--speed", str(args.speed), "--wait-peer", "0"] + rt + sensors
     if args.wind:
         pl.append("--wind")
     group.start(name("plant"), "plant.process", pl)
@@ -366,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=env("SIM_SPEED", "1"),  # argparse converts (and checks) it
                    help="simulation speed, x real time (default 1, or $SIM_SPEED; 0: lockstep as fast as possible)")
     p.add_argument("--wind", action="store_true", help="fresh-breeze wind")
+    add_sensor_args(p, default=env("SENSORS", SensorProfile.INDOOR.value))
     p.add_argument("--realtime", action="store_true",
                    help="paced runs: the plant's and the autopilot's 1 kHz loops (and their Zenoh threads) under "
                         "SCHED_FIFO, where permitted (root, CAP_SYS_NICE or an rtprio limit): no scheduler stalls")

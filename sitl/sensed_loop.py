@@ -37,6 +37,7 @@ class SensedRun:
     y_hat: NDArray[np.float64]  # (n, N_STATE) the estimate at t_k (NaN until valid)
     x_est: NDArray[np.float64]  # (n, X_SIZE) the filter's nominal state
     p_diag: NDArray[np.float64]  # (n, E_SIZE) its covariance's diagonal
+    estimator_p: NDArray[np.float64]  # (n, E_SIZE, E_SIZE) its covariance, every 1000th period (others 0)
     u: NDArray[np.float64]  # (n, 9)
     readings: NDArray[np.float64]  # (n, N_READING) as the estimator got them
     bias_true: NDArray[np.float64]  # (n, 6) the IMU's gyro and accelerometer biases at t_k
@@ -57,10 +58,12 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
     sim = PlantSim(cfg, y0, rate_hz)
     ctl = TricopterController(model, gains, rate_hz=rate_hz)
     sens = SensorModels(suite, rate_hz, cfg.vehicle.g)
-    est = Estimator(suite, rate_hz, model.g, model.J_p, delayed=delayed)
+    lim = cfg.limits.gimbal_torque_max_nm if cfg.limits.enabled else float("inf")
+    est = Estimator(suite, rate_hz, model.g, model.J_p, delayed=delayed, torque_limit_nm=lim)
     Z = sens.normals(n)
     out = SensedRun(t=np.arange(n) / rate_hz, y=np.zeros((n, N_STATE)), y_hat=np.full((n, N_STATE), np.nan),
-                    x_est=np.full((n, X_SIZE), np.nan), p_diag=np.full((n, E_SIZE), np.nan), u=np.zeros((n, 9)),
+                    x_est=np.full((n, X_SIZE), np.nan), p_diag=np.full((n, E_SIZE), np.nan),
+                    estimator_p=np.zeros((n, E_SIZE, E_SIZE)), u=np.zeros((n, 9)),
                     readings=np.zeros((n, N_READING)), bias_true=np.zeros((n, 6)), aux=np.zeros((n, AUX_SIZE)),
                     sensors=sens, estimator=est)
     u = np.zeros(9)
@@ -79,6 +82,8 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
             out.y_hat[k] = y_hat
             out.x_est[k] = est.x
             out.p_diag[k] = np.diag(est.P)
+            if k % 1000 == 0:
+                out.estimator_p[k] = est.P
             u = ctl.update(y_hat.copy(), refs[k]).copy()
             out.aux[k] = ctl.aux
         out.u[k] = u
@@ -87,7 +92,7 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
             bar.update(1000)
         if not np.all(np.isfinite(sim.y)):
             out.diverged_at_s = (k + 1) / rate_hz
-            for f in ("t", "y", "y_hat", "x_est", "p_diag", "u", "readings", "bias_true", "aux"):
+            for f in ("t", "y", "y_hat", "x_est", "p_diag", "estimator_p", "u", "readings", "bias_true", "aux"):
                 setattr(out, f, getattr(out, f)[:k + 1])
             break
     bar.close()

@@ -73,12 +73,12 @@ def fly() -> dict[str, float]:
 
 
 def main() -> int:
-    from autopilot.kernels import ALL
-    from plant.kernels import PLANT
+    from autopilot.kernels import ALL, ESTIMATOR
+    from plant.kernels import PLANT, SENSORS
     from tricopter_common import jit
 
     t0 = time.perf_counter()
-    p = jit.load(PLANT + ALL)
+    p = jit.load(PLANT + SENSORS + ALL + ESTIMATOR)  # the sensors and the estimator: tricopter-sitl's default
     t1 = time.perf_counter()
     reached = fly()
     t2 = time.perf_counter()

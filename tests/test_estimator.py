@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from autopilot.config import paper_controller_model
-from autopilot.estimator import E_BA, E_BG, X_BA, X_BG
+from autopilot.estimator import E_BA, E_BG, E_SA, X_BA, X_BG, X_SA
 from autopilot.trajectories import Figure8Roll, HoverPose
 from plant.state import make_state
 from sitl.sensed_loop import SensedRun, fly_on_sensors
@@ -58,9 +58,15 @@ def test_the_biases_converge_within_3_sigma_in_10_s(hover20):
     sig = np.sqrt(run.p_diag[k])
     b_g, b_a = run.bias_true[k, 0:3], run.bias_true[k, 3:6]
     assert np.all(np.abs(run.x_est[k, X_BG:X_BG + 3] - b_g) < 3 * sig[E_BG:E_BG + 3])
+    # the accelerometer: bias and scale error are states, but a hover's constant specific force
+    # observes only their combination on each axis, b + s f (the effective bias)
     f_hold = np.array([0.0, 0.0, 9.81])
-    observable = b_a + (s.mem[9:12] - 1.0) * f_hold
-    assert np.all(np.abs(run.x_est[k, X_BA:X_BA + 3] - observable) < 3 * sig[E_BA:E_BA + 3])
+    true_eff = b_a + (s.mem[9:12] - 1.0) * f_hold
+    est_eff = run.x_est[k, X_BA:X_BA + 3] + run.x_est[k, X_SA:X_SA + 3] * f_hold
+    P = run.estimator_p[k]
+    var_eff = np.array([P[E_BA + a, E_BA + a] + f_hold[a] ** 2 * P[E_SA + a, E_SA + a]
+                        + 2 * f_hold[a] * P[E_BA + a, E_SA + a] for a in range(3)])
+    assert np.all(np.abs(est_eff - true_eff) < 3 * np.sqrt(var_eff))
 
 
 def test_delayed_fusion_halves_the_error_of_fusing_on_arrival():

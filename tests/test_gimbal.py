@@ -49,8 +49,12 @@ def test_the_lock_is_along_the_outer_axis():
     assert gimbal.lock_margin_deg(gimbal.gimbal_frame(0.3, math.pi / 2)) == pytest.approx(0.0, abs=1e-6)
     assert gimbal.lock_margin_deg(gimbal.gimbal_frame(0.3, -math.pi / 2)) == pytest.approx(0.0, abs=1e-6)
     assert gimbal.gimbal_frame(0.3, math.pi / 2)[:, 2] == pytest.approx(gimbal.A_OUTER)
-    assert gimbal.lock_margin_deg(np.eye(3)) == pytest.approx(90.0)  # hover
-    assert gimbal.lock_margin_deg(so3.rot_x(math.pi)) == pytest.approx(90.0)  # upside down
+    # the attitudes the vehicle flies keep away from it: thrust along body z (upright, upside
+    # down), along +-y (rolled 90 deg about x), along +-x (pitched 90 deg)
+    assert gimbal.lock_margin_deg(np.eye(3)) == pytest.approx(45.0)
+    assert gimbal.lock_margin_deg(so3.rot_x(math.pi)) == pytest.approx(45.0)
+    assert gimbal.lock_margin_deg(so3.rot_x(-math.pi / 2)) == pytest.approx(69.3, abs=0.1)
+    assert gimbal.lock_margin_deg(so3.rot_y(math.pi / 2)) == pytest.approx(52.2, abs=0.1)
 
 
 @given(angle, off_lock, angle)

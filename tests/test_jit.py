@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from autopilot.kernels import ALL as AUTOPILOT
-from plant.kernels import PLANT
+from autopilot.kernels import ALL, ESTIMATOR
+from plant.kernels import PLANT, SENSORS
 from tests.procs import ROOT
 from tricopter_common import jit
 
@@ -42,7 +42,7 @@ def test_one_specialisation_per_declared_type_even_after_a_flight():
 
     reached = fly()
     assert abs(reached["roll_deg"] - 90.0) < 1.0 and reached["landed_armed"] == 0.0
-    for k in jit.kernels_of(PLANT + AUTOPILOT):
+    for k in jit.kernels_of(PLANT + ALL):
         assert len(k.dispatcher.overloads) == len(k.signatures), f"{k.module}.{k.name}: {k.dispatcher.signatures}"
 
 
@@ -60,4 +60,5 @@ def test_a_call_with_other_types_is_an_error_not_a_compile():
 
 def test_every_product_kernel_module_is_in_a_kernel_set():
     declared = set(jit._REGISTRY)
-    assert declared <= set(PLANT) | set(AUTOPILOT), declared - set(PLANT) - set(AUTOPILOT)
+    sets = set(PLANT) | set(SENSORS) | set(ALL) | set(ESTIMATOR)
+    assert declared <= sets, declared - sets

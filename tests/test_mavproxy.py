@@ -77,8 +77,9 @@ def sitl(tmp_path, monkeypatch):
     started: list = []
 
     def make(vid: int, speed: str):
-        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
-              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed], tmp_path),
+        indoor = ["--sensors", "indoor"]  # as tricopter-sitl flies by default (the autopilot on its estimate)
+        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid), *indoor], tmp_path),
+              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed, *indoor], tmp_path),
               Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid), "--tlog", str(tmp_path / "v.tlog")],
                    tmp_path)]
         started.extend(ps)

@@ -28,6 +28,7 @@ from tests.procs import Proc
 from tricopter_common.params import HomePosition
 
 HOME = (47.397742, 8.545594, 488.0)
+INDOOR = ["--sensors", "indoor"]
 Z0 = 0.15  # height of the body origin above the ground when landed [m]
 
 
@@ -108,8 +109,9 @@ def sitl(tmp_path):
         first, n = fleet or (vid, 1)
         ids = ["--vehicle-id", str(first), "--count", str(n)]
         tlog = ["--tlog-dir", str(tmp_path)] if fleet else ["--tlog", str(tmp_path / "v.tlog")]
-        procs.extend([Proc(f"ap{first}", "autopilot.process", ids, tmp_path),
-                      Proc(f"pl{first}", "plant.process", [*ids, "--speed", "1"], tmp_path),
+        # on the indoor sensors, as tricopter-sitl flies by default (the autopilot on its estimate)
+        procs.extend([Proc(f"ap{first}", "autopilot.process", [*ids, *INDOOR], tmp_path),
+                      Proc(f"pl{first}", "plant.process", [*ids, "--speed", "1", *INDOOR], tmp_path),
                       Proc(f"br{first}", "gcs_bridge.process", [*ids, *tlog], tmp_path)])
         d = Drone(vid)
         drones.append(d)

@@ -387,7 +387,7 @@ def test_advance_equals_repeated_rk4_steps():
     t = advance(1.0, a, u, P, H, 7, new_work())
     w = new_work()
     u_va = np.empty(9)  # advance holds u (about the gimbal frames' axes) in the VA frames of its start
-    jit.from_python(gimbal_to_va)(b, u, u_va)
+    jit.from_python(gimbal_to_va)(b, u, P, u_va)
     assert not np.allclose(u_va, u)  # the random state's VAs have spin phases
     for k in range(7):
         rk4_step(1.0 + k * H, b, u_va, P, H, w)
@@ -415,8 +415,9 @@ def test_rotations_stay_orthonormal_over_210_s():
         s = unpack(y)
         for i in range(3):
             w_rel = s["omega_m"][i] - s["R_bi"][i].T @ s["omega_b"]
-            u[3 * i:3 * i + 2] = u_rand[i] - 5e-4 * w_rel[:2]  # bounded gimbal torque, damped
-            u[3 * i + 2] = np.clip(2e-4 * (w_tgt[i] - s["omega_m"][i][2]), -0.2, 0.2)
+            u_va = np.r_[u_rand[i] - 5e-4 * w_rel[:2],  # bounded gimbal torque, damped, in I_i
+                         np.clip(2e-4 * (w_tgt[i] - s["omega_m"][i][2]), -0.2, 0.2)]
+            u[3 * i:3 * i + 3] = so3.rot_z(gimbal.joint_angles(s["R_bi"][i])[2]) @ u_va  # advance() takes G_i's axes
         t = advance(t, y, u, P, H, chunk, work)
         if k % 40 == 0:
             worst = max(worst, *(so3.orthonormality_error(so3.quat_to_rot(y[sl])) for sl in QUAT_SLICES))
@@ -523,9 +524,11 @@ def test_motor_cannot_drive_past_top_speed(w3):
     assert out[2] == -push, "braking above the top speed must stay allowed"
 
 
-def test_derivative_applies_the_limits():
+def test_advance_limits_the_torques_about_the_gimbal_axes():
+    """The motors' limits apply to the command (about the gimbal frames' axes) at the period's
+    start; within it, only the top speed cuts the spin torque (docs/model.md 2.8)."""
     lim = ActuatorLimits(enabled=True, gimbal_torque_max_nm=0.5, spin_torque_max_nm=0.15,
-                         rotor_speed_max_rad_s=150.0)
+                         rotor_speed_max_rad_s=1e6)
     P_lim = pack_plant(make_cfg(limits=lim))
     P_off = pack_plant(make_cfg())
     y = random_state(np.random.default_rng(31), spin=200.0)
@@ -533,5 +536,9 @@ def test_derivative_applies_the_limits():
     u_clip = np.zeros(9)
     saturate_input(u_big, y, P_lim, u_clip)
     assert np.max(np.abs(u_clip)) <= 0.5
-    np.testing.assert_array_equal(deriv(y, u_big, P_lim), deriv(y, u_clip, P_off))
-    assert np.max(np.abs(deriv(y, u_big, P_off) - deriv(y, u_clip, P_off))) > 1.0
+    a, b, c = y.copy(), y.copy(), y.copy()
+    advance(0.0, a, u_big, P_lim, H, 2, new_work())
+    advance(0.0, b, u_clip, P_off, H, 2, new_work())
+    advance(0.0, c, u_big, P_off, H, 2, new_work())
+    np.testing.assert_array_equal(a, b)
+    assert np.max(np.abs(a - c)) > 1e-3

@@ -19,12 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from tricopter_common.layout import N_STATE
+from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 5  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 6  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
-# 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8)
+# 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
+# 6: READING, READINGS (flying on sensors)
 
 
 class ParamType(enum.IntEnum):
@@ -45,11 +46,13 @@ class Kind(enum.IntEnum):
     LINK_STATUS = 10
     STATES = 11  # a fleet's states of one period: ``count`` STATE records, vehicles ``vehicle`` ...
     ACTUATORS = 12  # the answer: ``count`` ACTUATOR records, in the same order
+    READING = 13  # one vehicle's sensor readings of one period (layout READING)
+    READINGS = 14  # a fleet's readings of one period (instead of STATES when flying on sensors)
 
 
 # A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
 # others): the plant and the autopilot of a fleet exchange one message per period, whatever N.
-BATCH_OF = {Kind.STATES: Kind.STATE, Kind.ACTUATORS: Kind.ACTUATOR}
+BATCH_OF = {Kind.STATES: Kind.STATE, Kind.ACTUATORS: Kind.ACTUATOR, Kind.READINGS: Kind.READING}
 MAX_BATCH = 1024
 NO_COMMAND = 0xFFFFFFFF  # an ACTUATORS record's state_seq when the autopilot has no command for that vehicle
 
@@ -171,6 +174,7 @@ PAYLOADS: dict[Kind, np.dtype] = {
                           ("plant_mode", "u1"), ("pad", "u1", (7,))]),
     # u: per VA, the torques about its gimbal frame's axes (docs/model.md 2.8); u_applied alike
     Kind.ACTUATOR: np.dtype([("u", "<f8", (9,)), ("state_seq", "<u4"), ("armed", "u1"), ("pad", "u1", (3,))]),
+    Kind.READING: np.dtype([("r", "<f8", (N_READING,)), ("plant_mode", "u1"), ("pad", "u1", (7,))]),
     Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_ff", "<f8", (3,)),
                              ("a_ff", "<f8", (3,)), ("mask", "<u4"), ("source", "u1"), ("pad", "u1", (3,))]),
     Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),
@@ -204,7 +208,7 @@ PAYLOADS: dict[Kind, np.dtype] = {
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.
-FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT}
+FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING}
 SIZES = {k: HEADER.itemsize + d.itemsize for k, d in PAYLOADS.items()}
 _N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in PAYLOADS[k].names
                     if PAYLOADS[k][n].base.kind == "f") for k in FINITE_REQUIRED}

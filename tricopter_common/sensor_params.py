@@ -12,7 +12,6 @@ barometer, magnetometer instead of vision) is declared and refused until its mod
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field, fields
 
@@ -26,17 +25,10 @@ from tricopter_common.params import (
     check_number,
     check_positive,
 )
+from tricopter_common.sensor_profile import SensorProfile, add_sensor_args  # noqa: F401  (re-exported)
 
 DEG = math.pi / 180.0
 G0 = 9.80665  # m/s^2 per g, for datasheet figures in g
-
-
-class SensorProfile(enum.Enum):
-    """Which sensors the autopilot flies on."""
-
-    TRUTH = "truth"
-    INDOOR = "indoor"
-    OUTDOOR = "outdoor"
 
 
 def _check_all_nonnegative(obj, prefix: str, skip: tuple[str, ...] = ()) -> None:
@@ -158,3 +150,8 @@ class SensorSuite(_Validated):
     @property
     def kind(self) -> SensorProfile:
         return SensorProfile(self.profile)
+
+
+def suite_from_args(args) -> SensorSuite:
+    """The SensorSuite the options name (ParameterError for a profile not built or a bad seed)."""
+    return SensorSuite(profile=args.sensors, seed=args.sensor_seed)

@@ -35,9 +35,15 @@ class Topic:
 
 STATES = Topic("states", Kind.STATES, "plant", "autopilot", "every control period (1 kHz): the fleet's states",
                fleet=True)
+SENSORS = Topic("sensors", Kind.READINGS, "plant", "autopilot",
+                "every control period (1 kHz), instead of STATES when flying on sensors: the fleet's readings",
+                fleet=True)
 ACTUATORS = Topic("actuators", Kind.ACTUATORS, "autopilot", "plant",
-                  "every control period (1 kHz), one per STATES: the fleet's commands", fleet=True)
-TELEMETRY = Topic("telemetry", Kind.STATE, "plant", "bridge, tools", "50 Hz (every 20th state)")
+                  "every control period (1 kHz), one per STATES or SENSORS: the fleet's commands", fleet=True)
+TELEMETRY = Topic("telemetry", Kind.STATE, "plant", "bridge, tools (never the autopilot)",
+                  "50 Hz (every 20th state): the truth")
+ESTIMATE = Topic("estimate", Kind.STATE, "autopilot", "bridge, tools",
+                 "50 Hz when flying on sensors: the autopilot's state estimate")
 SETPOINT = Topic("setpoint", Kind.SETPOINT, "bridge, API clients", "autopilot", "as sent (offboard: >= 2 Hz)",
                  ground=True)
 COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on event", ground=True)
@@ -49,7 +55,8 @@ MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload 
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 
-TOPICS = (STATES, ACTUATORS, TELEMETRY, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK)
+TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION,
+          PLANT_STATUS, LINK)
 TELEMETRY_DECIMATION = 20
 
 

@@ -211,11 +211,18 @@ def chol_solve6(K, b):
 
 # --- the VA as a gimbal (docs/model.md 2.8, tricopter_common/gimbal.py) ---------------------------
 
-# The gimbal's outer joint axis in the base frame: in the base plane, GIMBAL_MOUNT_RAD from x. Over
-# Section V (its recovery from upside down sweeps the thrust axes far) this keeps every thrust axis
-# at least 24 deg from the lock; along x they pass through it (docs/model.md 2.8).
-GIMBAL_MOUNT_RAD = math.radians(75.0)
-OUTER_AXIS = (math.cos(GIMBAL_MOUNT_RAD), math.sin(GIMBAL_MOUNT_RAD), 0.0)
+# The gimbal's mount M = R_z(az) R_y(-el): its outer joint's axis a = M e_x, at azimuth az and
+# elevation el in the base frame, chosen so that no thrust direction the vehicle flies comes near
+# the lock (docs/model.md 2.8): 69 deg from +-y (rolled 90 deg), 52 from +-x, 45 from +-z
+# (upright, upside down), and >= 12.7 deg over all of Section V's recovery.
+GIMBAL_AZ_RAD = math.radians(30.0)
+GIMBAL_EL_RAD = math.radians(45.0)
+OUTER_AXIS = (math.cos(GIMBAL_EL_RAD) * math.cos(GIMBAL_AZ_RAD), math.cos(GIMBAL_EL_RAD) * math.sin(GIMBAL_AZ_RAD),
+              math.sin(GIMBAL_EL_RAD))
+# M as a quaternion: (cos az/2, 0, 0, sin az/2) (x) (cos el/2, 0, -sin el/2, 0)
+_ca, _sa, _ce, _se = (math.cos(0.5 * GIMBAL_AZ_RAD), math.sin(0.5 * GIMBAL_AZ_RAD), math.cos(0.5 * GIMBAL_EL_RAD),
+                      math.sin(0.5 * GIMBAL_EL_RAD))
+GIMBAL_MOUNT_Q = (_ca * _ce, _sa * _se, -_ca * _se, _sa * _ce)
 
 
 @kernel("(M3,)")
