@@ -155,7 +155,7 @@ def test_torque_at_equilibrium_only_cancels_propeller_and_gravity(seed, w3):
     qi = Qi_np[:, 2]
     Qt_gp = np.random.default_rng(seed).normal(size=3) * C_TRUE.m_p * 9.81
     u, psi = vectoring_torque(Qi, (0.0, 0.0, w3), ZERO, t3(qi), t3(w3 * qi), ZERO, ZERO, t3(Qt_gp), C_TRUE)
-    assert psi == pytest.approx(0.0, abs=1e-15)
+    assert psi == pytest.approx(0.0, abs=1e-14)  # 1 - q.q of a unit vector: a few ulps of 1
     Mp = C_TRUE.b_T * C_TRUE.b_F * w3 * w3 * qi
     grav = np.cross(C_TRUE.d * qi, Qt_gp)  # moment of Q^T g_p at the CM about the pivot
     np.testing.assert_allclose(u, -Qi_np.T @ (Mp + grav), rtol=1e-9, atol=1e-12)
