@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from autopilot.controller import AUX_SIZE
 from autopilot.core import Autopilot
+from autopilot.estimator import C_IN_A_ROW, C_LAST_CHI2, C_RES_ATT, C_RES_POS
 from autopilot.failsafe import Failsafe
 from autopilot.mission import item_from_record
 from autopilot.params import SPECS
@@ -40,6 +41,7 @@ PROGRESS_EVERY_S = 1.0
 FLIGHT_WAIT_S = 600.0  # a flight command waits this long for the flight kernels, then FAILED
 STATUS_EVERY_S = 0.1  # wall clock, while states come; 0.5 s without them
 REPLY_CACHE = 64
+WARN_IN_A_ROW = 5  # vision samples rejected in a row before the autopilot warns
 LOOP_RING = 1000  # state-to-command latencies kept for the status percentiles
 # commands that plan a reference or fly: they need the flight kernels (autopilot/kernels.py)
 NEEDS_FLIGHT = frozenset({Command.TAKEOFF, Command.LAND, Command.RETURN, Command.REPOSITION, Command.SET_MODE,
@@ -111,11 +113,15 @@ class AutopilotNode:
         est = self.estimator
         rejected = est.rejected
         self._y_hat = est.update(r, seq, self._u_applied)
-        if est.rejected != rejected and self.wall() - self._rejected_logged > 1.0:
+        # single rejections are the gate's expected false alarms (1 in 1000 at p = 0.999, one per
+        # 10 s of 100 Hz vision): only a run of them is worth a warning
+        if est.rejected != rejected and est.cnt[C_IN_A_ROW] >= WARN_IN_A_ROW and \
+                self.wall() - self._rejected_logged > 1.0:
             self._rejected_logged = self.wall()
-            self.log.warning("t=%.3f s: vision rejected by the gate (chi2 %.1f, innovation %.1f mm, %.2f deg; "
-                             "%d rejected, %d fused, %d resets so far)", seq * est.E.dt, est.cnt[4], est.cnt[7] * 1e3,
-                             math.degrees(est.cnt[8]), est.rejected, est.fused, est.resets)
+            self.log.warning("t=%.3f s: vision rejected by the gate %d times in a row (chi2 %.1f, innovation "
+                             "%.1f mm, %.2f deg; %d rejected, %d fused, %d resets so far)", seq * est.E.dt,
+                             int(est.cnt[C_IN_A_ROW]), est.cnt[C_LAST_CHI2], est.cnt[C_RES_POS] * 1e3,
+                             math.degrees(est.cnt[C_RES_ATT]), est.rejected, est.fused, est.resets)
         if self._y_hat is None:
             self._u_applied[:] = 0.0  # no command goes out: the plant stops the rotors
         return self._y_hat is not None
