@@ -128,7 +128,7 @@ def rss_mb(pids: list[int]) -> float:
     return total / 2**20
 
 
-def run(n: int, speed: float, window_s: float, per_vehicle: bool, d: Path) -> dict:
+def run(n: int, speed: float, window_s: float, per_vehicle: bool, d: Path, sensors: str = "indoor") -> dict:
     ids = list(range(FIRST, FIRST + n))
     fleets = [[v] for v in ids] if per_vehicle else [ids]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -142,8 +142,9 @@ def run(n: int, speed: float, window_s: float, per_vehicle: bool, d: Path) -> di
 
     for f, tim in zip(fleets, timing, strict=True):
         common = ["--vehicle-id", str(f[0]), "--count", str(len(f)), "--router-wait", "0"]
-        start("autopilot.process", common)
-        start("plant.process", common + ["--speed", str(speed), "--wait-peer", "0", "--timing", str(tim)])
+        sens = ["--sensors", sensors]  # the plant's and the autopilot's (the bridge has none)
+        start("autopilot.process", common + sens)
+        start("plant.process", common + sens + ["--speed", str(speed), "--wait-peer", "0", "--timing", str(tim)])
         start("gcs_bridge.process", common)
     w = FleetWatch(ids)
     try:
@@ -194,17 +195,21 @@ def main() -> None:
     ap.add_argument("--window", type=float, default=15.0, help="wall seconds measured per run (default 15)")
     ap.add_argument("--process-per-vehicle", action="store_true", help="three processes per vehicle instead")
     ap.add_argument("--no-lockstep", action="store_true", help="skip the --speed 0 runs")
+    ap.add_argument("--sensors", choices=("indoor", "truth"), default="indoor",
+                    help="what the autopilots fly on (default indoor, tricopter-sitl's default)")
     args = ap.parse_args()
     counts = [int(c) for c in args.counts.split(",")]
     layout = "three processes per vehicle" if args.process_per_vehicle else "one plant, autopilot, bridge process"
-    print(f"fleet scale, {layout}, {os.cpu_count()} CPUs, window {args.window:g} s of wall time per run")
+    print(f"fleet scale, {layout}, {os.cpu_count()} CPUs, window {args.window:g} s of wall time per run, "
+          f"on the {args.sensors} sensors")
     print(f"{'N':>3} {'sim s/wall s':>13} {'ratio to N=1':>13} {'missed':>7} {'lockstep RTF':>13} "
           f"{'CPU/vehicle':>12} {'MB/vehicle':>11}")
     base = None
     with tempfile.TemporaryDirectory() as d:
         for n in counts:
-            r = run(n, 1.0, args.window, args.process_per_vehicle, Path(d))
-            ls = math.nan if args.no_lockstep else run(n, 0.0, args.window, args.process_per_vehicle, Path(d))["rate"]
+            r = run(n, 1.0, args.window, args.process_per_vehicle, Path(d), args.sensors)
+            ls = math.nan if args.no_lockstep else run(n, 0.0, args.window, args.process_per_vehicle, Path(d),
+                                                       args.sensors)["rate"]
             base = r["rate"] if base is None and n == counts[0] else base
             print(f"{n:>3} {r['rate']:>13.3f} {r['rate'] / base:>13.3f} {r['missed']:>7d} {ls:>12.2f}x "
                   f"{r['cpu_per_vehicle']:>11.1%} {r['mem_per_vehicle_mb']:>11.0f}", flush=True)
