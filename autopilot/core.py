@@ -56,6 +56,9 @@ class Autopilot:
         self._pver = params.version
         self.t = 0.0
         self.y: NDArray[np.float64] | None = None
+        # flying on sensors: simulated seconds since the estimator last fused an aiding sample (or
+        # started), set by the node before each state; None flying on the truth (no such failsafe)
+        self.aid_age_s: float | None = None
 
     def on_state(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         self.t, self.y = t, y
@@ -64,9 +67,11 @@ class Autopilot:
             self.ctl.set_gains(gains_from(self.params))
         sp_age = self.fm.setpoint_age(t)
         dl_age = self.link.age_at(t) if self.link else None
-        # nothing active and neither input ever heard (a scripted flight): nothing can fire or clear
-        if self.failsafes.active or sp_age is not None or dl_age is not None:
-            self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age})
+        ekf_age = self.aid_age_s
+        # nothing active and no input ever heard (a scripted flight on the truth): nothing can fire or clear
+        if self.failsafes.active or sp_age is not None or dl_age is not None or ekf_age is not None:
+            self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age,
+                             Failsafe.ESTIMATOR: ekf_age})
         out = self.fm.update(t, y)
         if out.kind == "hold":
             return self.ctl.hold_vas(y, out.spin_rad_s)

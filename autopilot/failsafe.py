@@ -5,6 +5,7 @@
 | STATE_LOSS | plant states | wall clock (no state: no time) | COM_STATE_TO | disarm | always |
 | OFFBOARD_LOSS | offboard setpoints | simulated time | COM_OF_LOSS_T | COM_OBL_ACT | in OFFBOARD |
 | DATALINK_LOSS | GCS heartbeats (bridge link status) | simulated time | COM_DL_LOSS_T | COM_DL_ACT | in the air |
+| ESTIMATOR | aiding samples fused (on sensors) | simulated time | COM_EKF_TO | COM_EKF_ACT | in the air |
 
 An input that was never heard (no GCS yet) cannot fire. A failsafe fires once, when its input's
 age passes the timeout while it can fire; it stays *active* (STATUS ``failsafe`` bits, heartbeat
@@ -23,7 +24,7 @@ from tricopter_common.messages import FlightMode
 
 
 class Action(enum.IntEnum):
-    """What a failsafe does; HOLD, LAND and RETURN are the values of COM_OBL_ACT and COM_DL_ACT."""
+    """What a failsafe does; the values of COM_OBL_ACT, COM_DL_ACT (HOLD, LAND, RETURN) and COM_EKF_ACT."""
 
     HOLD = 0
     LAND = 1
@@ -37,6 +38,7 @@ class Failsafe(enum.IntFlag):
     STATE_LOSS = 1
     OFFBOARD_LOSS = 2
     DATALINK_LOSS = 4
+    ESTIMATOR = 8  # the estimate unaided: no aiding sample fused (vision rejected, or gone)
 
 
 # How far each action goes; the action of a failsafe is taken only if it goes further than what
@@ -71,6 +73,11 @@ RULES: tuple[Rule, ...] = (
     Rule(Failsafe.OFFBOARD_LOSS, "offboard lost", "COM_OF_LOSS_T", "COM_OBL_ACT", None, False,
          lambda s: s.mode == FlightMode.OFFBOARD),
     Rule(Failsafe.DATALINK_LOSS, "GCS link lost", "COM_DL_LOSS_T", "COM_DL_ACT", None, False,
+         lambda s: s.armed and s.in_air),
+    # the estimator's input is the age of its last fused aiding sample (autopilot/node.py): a run of
+    # rejections (the estimate has diverged from vision, or vision jumped) or vision gone; it clears
+    # when a sample is fused again, or the estimator resets to vision (RESET_AFTER rejections in a row)
+    Rule(Failsafe.ESTIMATOR, "estimate unaided", "COM_EKF_TO", "COM_EKF_ACT", None, False,
          lambda s: s.armed and s.in_air),
 )
 

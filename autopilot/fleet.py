@@ -92,7 +92,8 @@ class FleetExchange:
                 node.after_state()
 
 
-EVENT_HANDLERS = {"command": "on_command", "mission": "on_mission_item", "link": "on_link"}  # AutopilotNode's
+EVENT_HANDLERS = {"command": "on_command", "mission": "on_mission_item", "link": "on_link",
+                  "ext_vision": "on_ext_vision"}  # AutopilotNode's
 
 
 def deliver_events(nodes: Sequence[AutopilotNode], events: Sequence[tuple[int, str, bytes]]) -> None:

@@ -6,6 +6,11 @@ sends the fleet's commands), runs commands once each (a resend is answered from 
 holds back what cannot run yet, and publishes the status and the parameters. The publishers and
 the wall clock are injected; :mod:`autopilot.process` wires them to Zenoh.
 
+Flying on sensors, it runs the vehicle's estimator on every period's readings (:meth:`estimate`),
+publishes the estimate and the estimator's status (EST_STATUS) with the telemetry's decimation,
+hands external vision from MAVLink (EXT_VISION) to the estimator as EKF_EV_SRC says, and gives
+the core the age of the last fused aiding sample for the estimator failsafe.
+
 Held-back commands:
 - a MISSION_SET whose items are still on their way (Zenoh orders messages per key, not across
   keys): retried for up to MISSION_ITEMS_WAIT_S;
@@ -26,14 +31,26 @@ from numpy.typing import NDArray
 
 from autopilot.controller import AUX_SIZE
 from autopilot.core import Autopilot
-from autopilot.estimator import C_IN_A_ROW, C_LAST_CHI2, C_RES_ATT, C_RES_POS
+from autopilot.estimator import (
+    C_FUSED,
+    C_IN_A_ROW,
+    C_LAST_CHI2,
+    C_REJECTED,
+    C_RES_ATT,
+    C_RES_POS,
+    C_RESETS,
+    E_P,
+    E_TH,
+    E_V,
+    GATE_CHI2,
+)
 from autopilot.failsafe import Failsafe
 from autopilot.mission import item_from_record
-from autopilot.params import SPECS
+from autopilot.params import SPECS, EvSrc
 from tricopter_common import messages as msg
 from tricopter_common import topics
-from tricopter_common.layout import REF
-from tricopter_common.messages import Command, Kernels, Result, Severity
+from tricopter_common.layout import READING, REF
+from tricopter_common.messages import Command, EstFlags, Kernels, Result, Severity
 from tricopter_common.runtime import Recorder
 
 MISSION_ITEMS_WAIT_S = 0.5
@@ -57,6 +74,7 @@ class Outputs:
     reply: Callable[[bytes], None]
     param: Callable[[bytes], None]
     estimate: Callable[[bytes], None] | None = None  # flying on sensors: the state estimate, 50 Hz
+    est_status: Callable[[bytes], None] | None = None  # flying on sensors: the estimator's status, with it
 
 
 @dataclass
@@ -105,14 +123,36 @@ class AutopilotNode:
         self._enc_est = msg.FastEncoder(msg.Kind.STATE, vid)  # plant_mode 0, wind 0: an estimate
         self._y_hat: NDArray[np.float64] | None = None
         self._rejected_logged = -math.inf
+        self._enc_est_status = msg.FastEncoder(msg.Kind.EST_STATUS, vid)
+        self._est_floats = np.zeros(self._enc_est_status.floats.size)  # its leading floats, gyro_b to aid_age_s
+        self._imu = np.zeros(6)  # the last period's gyro [rad/s] and accelerometer [m/s^2] sample, body FLU
+        self._r_no_sim_vision: NDArray[np.float64] | None = None  # EKF_EV_SRC 1: the readings without VIS_NEW
+        # the estimator failsafe's input: when (simulated s) an aiding sample was last fused, or the
+        # filter (re)started; the fused and reset counts it was seen at
+        self._t_aided: float | None = None
+        self._fused_seen = self._resets_seen = -1.0
+        self.ev_ignored = 0  # EXT_VISION messages not used (EKF_EV_SRC 0, or flying on the truth)
+        self._ev_ignored_logged = -math.inf
+
+    def ev_source(self) -> EvSrc:
+        return EvSrc(int(self.ap.params["EKF_EV_SRC"]))
 
     def estimate(self, seq: int, r: NDArray[np.float64]) -> bool:
         """Flying on sensors: period ``seq``'s readings ``r`` (checked finite) into the estimator,
         every period's, also those not answered (each carries an IMU sample). Whether there is an
         estimate (none before the first vision sample)."""
         est = self.estimator
+        if self.ev_source() == EvSrc.MAVLINK:  # MAVLink only: the simulated vision must not reach the filter
+            if self._r_no_sim_vision is None or self._r_no_sim_vision.shape != r.shape:
+                self._r_no_sim_vision = np.empty_like(r)
+            np.copyto(self._r_no_sim_vision, r)  # a copy: r is the fleet decoder's buffer
+            self._r_no_sim_vision[READING.VIS_NEW] = 0.0
+            r = self._r_no_sim_vision
+        self._imu[0:3] = r[READING.GYRO]
+        self._imu[3:6] = r[READING.ACCEL]
         rejected = est.rejected
         self._y_hat = est.update(r, seq, self._u_applied)
+        self._aiding_age(seq * est.E.dt)
         # single rejections are the gate's expected false alarms (1 in 1000 at p = 0.999, one per
         # 10 s of 100 Hz vision): only a run of them is worth a warning
         if est.rejected != rejected and est.cnt[C_IN_A_ROW] >= WARN_IN_A_ROW and \
@@ -126,6 +166,52 @@ class AutopilotNode:
             self._u_applied[:] = 0.0  # no command goes out: the plant stops the rotors
         return self._y_hat is not None
 
+    def _aiding_age(self, t: float) -> None:
+        """The estimator failsafe's input at simulated time t: the age of the last fused aiding sample.
+        A reset to vision (after RESET_AFTER rejections in a row) restarts the filter on a sample, as
+        its initialisation does: fresh too. None (no failsafe) while there is no estimate."""
+        if self._y_hat is None:
+            self.ap.aid_age_s = None
+            return
+        cnt = self.estimator.cnt
+        fused, resets = float(cnt[C_FUSED]), float(cnt[C_RESETS])
+        if self._t_aided is None or fused != self._fused_seen or resets != self._resets_seen:
+            self._t_aided = t
+            self._fused_seen, self._resets_seen = fused, resets
+        self.ap.aid_age_s = t - self._t_aided
+
+    def est_status(self) -> bytes | None:
+        """The EST_STATUS of the last period (None without an estimate, or if something is not finite)."""
+        est = self.estimator
+        if est is None or self._y_hat is None or self.ap.aid_age_s is None:
+            return None
+        cnt, d = est.cnt, np.diagonal(est.P)  # P may hold more than the 18 base states: only the E_* blocks
+        f = self._est_floats
+        f[0:6] = self._imu
+        f[6:9] = d[E_P:E_P + 3]
+        f[9:12] = d[E_V:E_V + 3]
+        f[12:15] = d[E_TH:E_TH + 3]
+        np.sqrt(np.maximum(f[6:15], 0.0), out=f[6:15])
+        f[15] = cnt[C_LAST_CHI2]
+        f[16] = cnt[C_LAST_CHI2] / GATE_CHI2
+        f[17] = self.ap.aid_age_s
+        if not np.isfinite(f).all():
+            return None
+        src = self.ev_source()
+        flags = EstFlags.INITIALISED
+        if self.ap.aid_age_s <= self.ap.params["COM_EKF_TO"]:
+            flags |= EstFlags.AIDED
+        if cnt[C_IN_A_ROW] > 0:
+            flags |= EstFlags.REJECTING
+        if src in (EvSrc.SIMULATED, EvSrc.BOTH):
+            flags |= EstFlags.SIM_VISION
+        if src in (EvSrc.MAVLINK, EvSrc.BOTH):
+            flags |= EstFlags.MAVLINK_VISION
+        enc = self._enc_est_status
+        for name, c in (("fused", C_FUSED), ("rejected", C_REJECTED), ("in_a_row", C_IN_A_ROW), ("resets", C_RESETS)):
+            enc.set(name, min(int(cnt[c]), 0xFFFFFFFF))
+        enc.set("flags", int(flags))
+        return enc.pack(self.last_seq, self._t_ns_state, f)
     def on_readings(self, t_rx: float, seq: int, t_ns: int) -> NDArray[np.float64] | None:
         """The torques answering the last readings given to :meth:`estimate` (period ``seq``),
         computed on the estimate; None if there is none yet."""
@@ -165,6 +251,9 @@ class AutopilotNode:
         if self.out.estimate is not None and self._y_hat is not None and \
                 self.last_seq % topics.TELEMETRY_DECIMATION == 0:
             self.out.estimate(self._enc_est.pack(self.last_seq, self._t_ns_state, self._y_hat, self._u_state))
+            st = self.est_status() if self.out.est_status is not None else None
+            if st is not None:
+                self.out.est_status(st)
         fm = self.ap.fm
         if self.wall() - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
@@ -284,6 +373,30 @@ class AutopilotNode:
             why = str(exc)
         if why:  # the commit will then find the item missing and say so
             self.log.warning("mission item refused: %s", why)
+
+    def on_ext_vision(self, b: bytes) -> None:
+        """An external pose from MAVLink (the bridge validated and converted it): to the estimator
+        when EKF_EV_SRC takes MAVLink vision; else counted as ignored (logged at most every 10 s)."""
+        try:
+            h, rec = msg.decode(b, msg.Kind.EXT_VISION)
+        except msg.MessageError as exc:
+            self.drops.drop(topics.EXT_VISION.name, exc)
+            return
+        src = self.ev_source()
+        if self.estimator is None or src == EvSrc.SIMULATED:
+            self.ev_ignored += 1
+            if self.wall() - self._ev_ignored_logged > 10.0:
+                self._ev_ignored_logged = self.wall()
+                why = "flying on the truth" if self.estimator is None else "EKF_EV_SRC is 0 (simulated vision only)"
+                self.log.info("external vision from MAVLink ignored: %s (%d so far)", why, self.ev_ignored)
+            return
+        pos_sigma, att_sigma = float(rec["pos_sigma_m"]), float(rec["att_sigma_rad"])
+        ok = self.estimator.add_external_pose(
+            h.t_ns * 1e-9, np.array(rec["pos_w"]), np.array(rec["q_wb"]),
+            pos_sigma if math.isfinite(pos_sigma) else None, att_sigma if math.isfinite(att_sigma) else None)
+        if not ok:
+            self.drops.drop(topics.EXT_VISION.name, msg.MessageError(
+                "refused_by_estimator", f"capture t={h.t_ns * 1e-9:.3f} s: not finite or badly normalised"))
 
     def on_link(self, b: bytes) -> None:
         try:

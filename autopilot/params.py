@@ -11,6 +11,7 @@ is the autopilot's own list.
 
 from __future__ import annotations
 
+import enum
 import json
 import os
 import tempfile
@@ -28,9 +29,17 @@ from tricopter_common.params import (
 )
 
 # ParameterError is re-exported: the callers of ParamStore catch what it raises from one import.
-__all__ = ["BY_NAME", "SPECS", "ParamSpec", "ParamStore", "ParameterError"]
+__all__ = ["BY_NAME", "SPECS", "EvSrc", "ParamSpec", "ParamStore", "ParameterError"]
 
 MAVLINK_NAME_MAX = 16  # PARAM_VALUE.param_id is char[16]
+
+
+class EvSrc(enum.IntEnum):
+    """EKF_EV_SRC: where the estimator's external vision comes from (PX4's EV fusion)."""
+
+    SIMULATED = 0  # the plant's simulated motion capture (the READING's VIS_* fields)
+    MAVLINK = 1  # VISION_POSITION_ESTIMATE / ODOMETRY from a GCS or companion (the ext_vision topic)
+    BOTH = 2
 
 
 @dataclass(frozen=True)
@@ -101,6 +110,10 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_OBL_ACT", 0, 0, 2, "-", "offboard loss action: 0 hold, 1 land, 2 return", True),
     ParamSpec("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS link loss timeout (used by the bridge)"),
     ParamSpec("COM_DL_ACT", 2, 0, 2, "-", "GCS link loss action: 0 hold, 1 land, 2 return", True),
+    ParamSpec("COM_EKF_TO", 0.5, 0.05, 10.0, "s", "estimator failsafe: timeout without a fused aiding sample"),
+    ParamSpec("COM_EKF_ACT", 1, 0, 3, "-", "estimator failsafe action: 0 hold, 1 land, 2 return, 3 disarm", True),
+    # the estimator (flying on sensors)
+    ParamSpec("EKF_EV_SRC", 0, 0, 2, "-", "external vision source: 0 simulated, 1 MAVLink, 2 both", True),
 )
 BY_NAME = {s.name: s for s in SPECS}
 

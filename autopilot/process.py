@@ -227,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
             # mission items go through the same queue as the command that commits them, so they arrive first
             session.declare_subscriber(topics.MISSION.key(v), to_queue(i, "mission")),
             session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link")),
+            session.declare_subscriber(topics.EXT_VISION.key(v), to_queue(i, "ext_vision")),
         ]
 
     def publish_status() -> None:
@@ -265,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         for node, v in zip(nodes, ids, strict=True):
             node.estimator = Estimator(suite, args.rate, model.g, model.J_p, torque_limit_nm=tau)
             node.out.estimate = session.declare_publisher(topics.ESTIMATE.key(v)).put
+            node.out.est_status = session.declare_publisher(topics.EST_STATUS.key(v)).put
     x_key = (topics.SENSORS if on_sensors else topics.STATES).key(first)
     rx = LoopReceiver(session, x_key)
     log.info("vehicle%s %s: %s model%s, %g Hz; waiting for %s on %s", "s" if n > 1 else "",

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs_bridge import commands, ned, streams
+from gcs_bridge import commands, ext_vision, ned, streams
 from gcs_bridge.link import Addr, Link
 from gcs_bridge.mission import MissionServer
 from tricopter_common import messages as msg
@@ -62,6 +62,9 @@ HEARTBEAT_WALL_S = 1.0
 TEXTS_HELD_MAX = 16  # status texts held before ready (the newest)
 NOT_READY_TEXT = "not ready when sent: send it again"
 SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+EXT_VISION = tuple(ext_vision.DECODERS)  # VISION_POSITION_ESTIMATE, ODOMETRY
+STREAMED_IN = SETPOINTS + EXT_VISION  # dropped before ready, not held: a stream resends them, fresh
+EV_LOG_EVERY_S = 10.0  # a refused external pose is logged at once for a new reason, else this often (wall)
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
 YAW_IGNORE = 0b100_0000_0000  # SET_POSITION_TARGET_LOCAL_NED type_mask
 ATTITUDE_IGNORE = 128  # SET_ATTITUDE_TARGET type_mask
@@ -155,6 +158,11 @@ class Bridge:
         self.y: NDArray[np.float64] | None = None  # the vehicle's state as MAVLink shows it
         self.truth: NDArray[np.float64] | None = None  # the plant's (for SIM_STATE)
         self.est_wall: float | None = None  # when the autopilot's last estimate came
+        self.est: dict | None = None  # the autopilot's last EST_STATUS (fields, and t_s)
+        self.est_status_wall = -math.inf
+        self.ev_seq = 0
+        self.ev_refused: dict[str, int] = {}  # external poses refused, per reason
+        self.ev_logged = -math.inf
         self.t_ns = -1
         self.status: dict | None = None
         self.status_wall = -math.inf
@@ -183,7 +191,7 @@ class Bridge:
         self.link_seq = 0
         self.drops = msg.DropCounter(self.log)
         self.counters = {"wrong_target": 0, "non_finite": 0, "unsupported_msg": 0, "setup_signing_refused": 0,
-                         "unsupported_frame": 0, "not_ready": 0, "held_dropped": 0}
+                         "unsupported_frame": 0, "not_ready": 0, "held_dropped": 0, "ev_refused": 0}
         self.missions = MissionServer(
             cfg.home, publish_item=self._publish_mission_item,
             commit=lambda mid, n, done: self._request(Command.MISSION_SET, (mid, n), kind=PendingKind.CALLBACK,
@@ -203,6 +211,8 @@ class Bridge:
             "PING": self.on_ping,
             "SETUP_SIGNING": self.on_setup_signing,
             "FILE_TRANSFER_PROTOCOL": self.on_ftp,
+            "VISION_POSITION_ESTIMATE": self.on_ext_vision,
+            "ODOMETRY": self.on_ext_vision,
         }
         # held requests that would act on the vehicle: refused once ready (commands: in on_command)
         self.refuse_held: dict[str, Callable[[Requester, Any], None]] = {
@@ -215,6 +225,7 @@ class Bridge:
         self.zenoh_handlers: dict[str, Callable[[bytes], None]] = {
             topics.TELEMETRY.name: self._on_telemetry,
             topics.ESTIMATE.name: self._on_estimate,
+            topics.EST_STATUS.name: self._on_est_status,
             topics.STATUS.name: self._on_status,
             topics.PARAM.name: self._on_param,
             topics.REPLY.name: self._on_reply_msg,
@@ -262,9 +273,10 @@ class Bridge:
         return self.drops.total + sum(self.counters.values()) + sum(lk.rx_refused for lk in self.links)
 
     def view(self, now: float | None = None) -> streams.View:
+        fresh = self.cfg.wall() - self.est_status_wall <= ESTIMATE_STALE_S  # else: on the truth, or it stopped
         return streams.View(self.vid, self.cfg.home, self.now() if now is None else now, self.cfg.unix(), self.y,
                             self.status, self.autopilot_silent(), self.errors_comm(), self.pos_target_enu,
-                            self.att_target_R)
+                            self.att_target_R, self.est if fresh else None, self.truth)
 
     # --- sending -------------------------------------------------------------------------------
     def broadcast(self, m) -> None:
@@ -396,6 +408,14 @@ class Bridge:
         self.y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
         self.est_wall = self.cfg.wall()
 
+    def _on_est_status(self, b: bytes) -> None:
+        """The estimator's status (with each estimate): what the estimator streams carry."""
+        h, r = msg.decode(b, msg.Kind.EST_STATUS)
+        st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item()) for n in r.dtype.names if n != "pad"}
+        st["t_s"] = h.t_ns * 1e-9
+        self.est = st
+        self.est_status_wall = self.cfg.wall()
+
     def _on_status(self, b: bytes) -> None:
         _, r = msg.decode(b, msg.Kind.STATUS)
         try:
@@ -519,7 +539,7 @@ class Bridge:
                 self.gcs_hb_t = self.now()
             return
         if not self.ready:
-            if t in SETPOINTS:  # no vehicle state to fly them from yet; a stream resends them anyway
+            if t in STREAMED_IN:  # no vehicle state to use them on yet; a stream resends them anyway
                 self.counters["not_ready"] += 1
             elif len(self.held) >= HELD_MAX:
                 self.counters["held_dropped"] += 1
@@ -646,6 +666,28 @@ class Bridge:
         self.att_target_R = so3.quat_to_rot(ned.quat_ned_frd_to_enu_flu(q / np.linalg.norm(q)))
         self.att_target_t = self.now()
         self._publish_setpoint(self.pos_target_enu, self.att_target_R, None, None)
+
+    def on_ext_vision(self, to: Requester, m) -> None:
+        """VISION_POSITION_ESTIMATE or ODOMETRY from a motion-capture bridge: checked, converted
+        (gcs_bridge/ext_vision.py) and published for the autopilot's estimator; a refused one is
+        counted (errors_comm) and logged, never acted on."""
+        try:
+            pose = ext_vision.DECODERS[m.get_type()](m, self.now())
+        except ext_vision.EvRefused as exc:
+            return self._ev_refused(m, exc)
+        self.ev_seq += 1
+        self.cfg.publish(topics.EXT_VISION, msg.encode(msg.Kind.EXT_VISION, pose.record(), seq=self.ev_seq,
+                                                       t_ns=int(round(pose.t_capture_s * 1e9)), vehicle=self.vid))
+
+    def _ev_refused(self, m, exc: ext_vision.EvRefused) -> None:
+        self.counters["ev_refused"] += 1
+        n = self.ev_refused.get(exc.reason, 0) + 1
+        self.ev_refused[exc.reason] = n
+        w = self.cfg.wall()
+        if n == 1 or w - self.ev_logged > EV_LOG_EVERY_S:  # a 50 Hz stream of bad poses must not flood the log
+            self.ev_logged = w
+            self.log.warning("external vision refused (%s from %d/%d): %s; refused so far %s", m.get_type(),
+                             m.get_srcSystem(), m.get_srcComponent(), exc, self.ev_refused)
 
     def on_timesync(self, to: Requester, m) -> None:
         if m.tc1 == 0:  # a request: our time [ns] and the sender's back

@@ -309,6 +309,61 @@ def global_to_local_enu(lat_deg: ArrayLike, lon_deg: ArrayLike, alt_amsl_m: Arra
     return out
 
 
+# --- covariances ----------------------------------------------------------------------------------
+# MAVLink's 6x6 covariances (ODOMETRY pose_covariance, velocity_covariance; VISION_POSITION_ESTIMATE
+# covariance) travel as the 21 entries of their upper-right triangle, row by row; "unknown" is a NaN
+# first entry. The diagonal's places in those 21:
+URT_DIAGONAL = (0, 6, 11, 15, 18, 20)
+
+
+def urt_from_matrix(m6: ArrayLike) -> list[float]:
+    """A 6x6 (symmetric) covariance as the 21 floats of its upper-right triangle, row by row."""
+    a = np.asarray(m6, dtype=float)
+    if a.shape != (6, 6):
+        raise ValueError(f"covariance: expected shape (6, 6), got {a.shape}")
+    return [float(a[i, j]) for i in range(6) for j in range(i, 6)]
+
+
+def urt_diagonal(urt: ArrayLike) -> Array:
+    """The 6 variances on the diagonal of a 21-float upper-right triangle."""
+    a = np.asarray(urt, dtype=float)
+    if a.shape != (21,):
+        raise ValueError(f"covariance: expected 21 floats (upper-right triangle), got {a.shape}")
+    return a[list(URT_DIAGONAL)]
+
+
+def variances_enu_to_ned(var_enu: ArrayLike) -> Array:
+    """Per-axis variances of a world vector, ENU -> NED (the axes swap; signs do not matter)."""
+    return np.abs(enu_to_ned(var_enu))
+
+
+def variances_ned_to_enu(var_ned: ArrayLike) -> Array:
+    """Per-axis variances of a world vector, NED -> ENU (the same map)."""
+    return variances_enu_to_ned(var_ned)
+
+
+def variances_flu_to_frd(var_flu: ArrayLike) -> Array:
+    """Per-axis variances of a body vector (or small rotation), FLU -> FRD: unchanged, only signs flip."""
+    return np.abs(flu_to_frd(var_flu))
+
+
+def variances_frd_to_flu(var_frd: ArrayLike) -> Array:
+    """Per-axis variances of a body vector (or small rotation), FRD -> FLU (the same map)."""
+    return variances_flu_to_frd(var_frd)
+
+
+def cov_enu_to_body_frd(var_enu: ArrayLike, R_enu_flu: ArrayLike) -> Array:
+    """The 3x3 covariance in body FRD axes of a world vector with per-axis variances var_enu
+    (independent axes in ENU): R_ned_frd^T diag(var_ned) R_ned_frd."""
+    R = R_enu_flu_to_ned_frd(R_enu_flu)
+    return R.T @ np.diag(variances_enu_to_ned(var_enu)) @ R
+
+
+def enu_to_body_frd(v_enu: ArrayLike, R_enu_flu: ArrayLike) -> Array:
+    """A world ENU vector (a velocity) in the body FRD axes of attitude R_enu_flu."""
+    return flu_to_frd(_mat3(R_enu_flu).T @ _vec3(v_enu))
+
+
 # --- body-relative MAVLink frames ----------------------------------------------------------------
 
 

@@ -133,7 +133,7 @@ class VehicleLinks:
     def start(self, args: argparse.Namespace, session, log) -> None:
         vid = self.vid
         pubs = {t.name: session.declare_publisher(t.key(vid))
-                for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION, topics.LINK)}
+                for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION, topics.LINK, topics.EXT_VISION)}
         key_file = self.key_file
         self.bridge = Bridge(BridgeConfig(
             vehicle_id=vid, links=self.links, publish=lambda topic, data: pubs[topic.name].put(data),
@@ -179,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     for i, vl in enumerate(vehicles):
         vl.start(args, session, vehicle_log(log, vl.vid, n))
         subs += [session.declare_subscriber(t.key(vl.vid), queue_for(i, t.name))
-                 for t in (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.REPLY, topics.PARAM)]
+                 for t in (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.REPLY,
+                           topics.PARAM)]
         endpoints[vl.gcs_ep.sock] = (vl.gcs_ep, vl.links[0], vl.bridge)
         endpoints[vl.api_ep.sock] = (vl.api_ep, vl.links[1], vl.bridge)
         log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", vl.vid, vl.vid + 1,

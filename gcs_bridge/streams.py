@@ -27,7 +27,7 @@ from gcs_bridge.link import RawMessage
 from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
 from tricopter_common import so3
 from tricopter_common.layout import STATE
-from tricopter_common.messages import FlightMode, LandedState
+from tricopter_common.messages import EstFlags, FlightMode, LandedState
 from tricopter_common.params import HomePosition
 
 A = mavlink
@@ -48,6 +48,14 @@ SENSORS = (A.MAV_SYS_STATUS_SENSOR_3D_GYRO | A.MAV_SYS_STATUS_SENSOR_3D_ACCEL | 
            | A.MAV_SYS_STATUS_PREARM_CHECK)
 POS_ONLY = 0b0000_1111_1111_1000  # POSITION_TARGET_LOCAL_NED type_mask: position only
 RATES_IGNORED = 0b0000_0111  # ATTITUDE_TARGET type_mask: body rates ignored
+G0 = 9.80665  # standard gravity [m/s^2]: SCALED_IMU's milli-g
+IMU_FIELDS = (A.HIGHRES_IMU_UPDATED_XACC | A.HIGHRES_IMU_UPDATED_YACC | A.HIGHRES_IMU_UPDATED_ZACC
+              | A.HIGHRES_IMU_UPDATED_XGYRO | A.HIGHRES_IMU_UPDATED_YGYRO | A.HIGHRES_IMU_UPDATED_ZGYRO)
+# ESTIMATOR_STATUS flags: attitude once the filter runs; velocity and relative position (vision is
+# a local frame: no absolute horizontal position) while it is aided
+EST_ATTITUDE = A.ESTIMATOR_ATTITUDE
+EST_AIDED = (A.ESTIMATOR_VELOCITY_HORIZ | A.ESTIMATOR_VELOCITY_VERT | A.ESTIMATOR_POS_HORIZ_REL
+             | A.ESTIMATOR_POS_VERT_ABS | A.ESTIMATOR_PRED_POS_HORIZ_REL)
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,10 @@ class View:
     errors_comm: int = 0
     pos_target_enu: NDArray[np.float64] | None = None  # the last offboard position target
     att_target_R_enu_flu: NDArray[np.float64] | None = None  # the last offboard attitude target
+    # flying on sensors: the autopilot's last EST_STATUS (its fields, and t_s: its simulated time),
+    # None flying on the truth or when it is stale: the estimator streams then send nothing
+    est: dict | None = None
+    truth: NDArray[np.float64] | None = None  # the plant's true state (SIM_STATE), None before the first
 
     @property
     def t_boot_ms(self) -> int:
@@ -262,6 +274,84 @@ def attitude_target(v: View, _arg: float = 0.0) -> list:
     return [E.attitude_target_encode(v.t_boot_ms, RATES_IGNORED, list(q), 0, 0, 0, 0.0)]
 
 
+# --- the estimator (flying on sensors) and the truth --------------------------------------------------
+def _t_usec(est: dict) -> int:
+    return int(round(est["t_s"] * 1e6))
+
+
+def highres_imu(v: View, _arg: float = 0.0) -> list:
+    """The IMU sample of the estimate's period, body FRD; only the accelerometer and gyro are set."""
+    est = v.est
+    if est is None:
+        return []
+    a, w = ned.flu_to_frd(est["accel_b"]), ned.flu_to_frd(est["gyro_b"])
+    return [E.highres_imu_encode(_t_usec(est), *a, *w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, IMU_FIELDS, 0)]
+
+
+def _int16(x: float) -> int:
+    return int(max(-32767, min(32767, round(x))))
+
+
+def scaled_imu(v: View, _arg: float = 0.0) -> list:
+    """The same sample in milli-g and mrad/s (int16, saturated), body FRD; no magnetometer, and
+    temperature 0 ("not provided")."""
+    est = v.est
+    if est is None:
+        return []
+    a = ned.flu_to_frd(est["accel_b"]) / G0 * 1000.0
+    w = ned.flu_to_frd(est["gyro_b"]) * 1000.0
+    return [E.scaled_imu_encode(int(est["t_s"] * 1000) & 0xFFFFFFFF, *map(_int16, a), *map(_int16, w), 0, 0, 0, 0)]
+
+
+def odometry(v: View, _arg: float = 0.0) -> list:
+    """The estimate as PX4 sends it: pose in LOCAL_NED, velocity and rates in BODY_FRD, the pose and
+    velocity covariances from the filter's sigmas (rates: unknown, NaN), the resets as reset_counter."""
+    est, y = v.est, v.y
+    if est is None or y is None:
+        return []
+    R = so3.quat_to_rot(y[STATE.Q])
+    pose = np.zeros((6, 6))
+    pose[:3, :3] = np.diag(ned.variances_enu_to_ned(np.square(est["pos_sigma_w"])))
+    pose[3:, 3:] = np.diag(ned.variances_flu_to_frd(np.square(est["att_sigma_b"])))
+    vel = np.zeros((6, 6))
+    vel[:3, :3] = ned.cov_enu_to_body_frd(np.square(est["vel_sigma_w"]), R)
+    vel[3, 3] = vel[4, 4] = vel[5, 5] = math.nan
+    aided = bool(est["flags"] & EstFlags.AIDED)
+    return [E.odometry_encode(_t_usec(est), A.MAV_FRAME_LOCAL_NED, A.MAV_FRAME_BODY_FRD, *ned.enu_to_ned(y[STATE.X]),
+                              list(ned.quat_enu_flu_to_ned_frd(y[STATE.Q])), *ned.enu_to_body_frd(y[STATE.V], R),
+                              *ned.flu_to_frd(y[STATE.W]), ned.urt_from_matrix(pose), ned.urt_from_matrix(vel),
+                              est["resets"] & 0xFF, A.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if aided else 0)]
+
+
+def estimator_status(v: View, _arg: float = 0.0) -> list:
+    """ESTIMATOR_STATUS: the solution flags, the aiding's test ratio (its chi-square over the gate,
+    > 1: rejected; position and height share the one 6-dof innovation), 0 for what is not fused
+    (velocity, magnetometer, height above ground, airspeed), the position's 1-sigma accuracy."""
+    est = v.est
+    if est is None:
+        return []
+    flags = EST_ATTITUDE | (EST_AIDED if est["flags"] & EstFlags.AIDED else 0)
+    sx, sy, sz = est["pos_sigma_w"]
+    r = float(est["test_ratio"])
+    return [E.estimator_status_encode(_t_usec(est), flags, 0.0, r, r, 0.0, 0.0, 0.0, float(math.hypot(sx, sy)),
+                                      float(sz))]
+
+
+def sim_state(v: View, _arg: float = 0.0) -> list:
+    """The plant's truth (for tools that compare it with the estimate): attitude, body rates (FRD),
+    position from the home, NED velocity; the acceleration is not in the plant's state: NaN."""
+    y = v.truth
+    if y is None:
+        return []
+    R_ned = ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[STATE.Q]))
+    q = ned.quat_enu_flu_to_ned_frd(y[STATE.Q])
+    roll, pitch, yaw = ned.euler_ned_frd(R_ned)
+    lat, lon, alt = ned.local_enu_to_global(y[STATE.X], v.home)
+    v_ned = ned.enu_to_ned(y[STATE.V])
+    return [E.sim_state_encode(*q, roll, pitch, yaw, math.nan, math.nan, math.nan, *ned.flu_to_frd(y[STATE.W]),
+                               lat, lon, alt, 0.0, 0.0, *v_ned, int(round(lat * 1e7)), int(round(lon * 1e7)))]
+
+
 def _stream(name: str, rate_hz: float | None, encode: Encoder, msg_id: int | None = None) -> Stream:
     return Stream(name, getattr(A, f"MAVLINK_MSG_ID_{name}") if msg_id is None else msg_id, rate_hz, encode)
 
@@ -282,6 +372,14 @@ REGISTRY: tuple[Stream, ...] = (
     _stream("POSITION_TARGET_LOCAL_NED", 10.0, position_target_local_ned),
     _stream("ATTITUDE_TARGET", 10.0, attitude_target),
     _stream("SYSTEM_TIME", 1.0, system_time),
+    # PX4's rates on its GCS link (normal mode): ESTIMATOR_STATUS 0.5 Hz, the rest on request (its
+    # onboard mode has HIGHRES_IMU 50, ODOMETRY 30, ESTIMATOR_STATUS 1: SET_MESSAGE_INTERVAL).
+    # HIGHRES_IMU before SIM_STATE: at one rate both go out in the same pass, with the same view.
+    _stream("HIGHRES_IMU", 0.0, highres_imu),
+    _stream("SCALED_IMU", 0.0, scaled_imu),
+    _stream("ODOMETRY", 0.0, odometry),
+    _stream("ESTIMATOR_STATUS", 0.5, estimator_status),
+    _stream("SIM_STATE", 0.0, sim_state),
     _stream("MISSION_CURRENT", 1.0, mission_current),
     _stream("CURRENT_MODE", 1.0, current_mode),
     _stream("AVAILABLE_MODES_MONITOR", 0.2, available_modes_monitor),

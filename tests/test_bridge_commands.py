@@ -131,7 +131,10 @@ def test_registry_rates_and_ids():
                      "MISSION_CURRENT": 1.0, "CURRENT_MODE": 1.0, "AVAILABLE_MODES_MONITOR": 0.2,
                      "EXTENDED_SYS_STATE": 2.0, "ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 20.0,
                      "LOCAL_POSITION_NED": 20.0, "GLOBAL_POSITION_INT": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0,
-                     "ATTITUDE_TARGET": 10.0, "GPS_RAW_INT": 5.0, "VFR_HUD": 4.0, "HOME_POSITION": 0.5}
+                     "ATTITUDE_TARGET": 10.0, "GPS_RAW_INT": 5.0, "VFR_HUD": 4.0, "HOME_POSITION": 0.5,
+                     # PX4's GCS-link (normal mode) rates: ESTIMATOR_STATUS only; the rest on request
+                     "ESTIMATOR_STATUS": 0.5, "HIGHRES_IMU": 0.0, "SCALED_IMU": 0.0, "ODOMETRY": 0.0,
+                     "SIM_STATE": 0.0}
     assert streams.REGISTRY[0].name == "HEARTBEAT"
     for s in streams.REGISTRY:
         if s.msg_id != streams.PROTOCOL_VERSION_ID:
@@ -142,15 +145,18 @@ def test_registry_rates_and_ids():
 def test_every_encoder_makes_its_message_and_none_without_data():
     y = np.zeros(34)
     y[3] = 1.0
+    est = {"t_s": 12.34, "gyro_b": np.zeros(3), "accel_b": np.array([0.0, 0.0, 9.81]), "pos_sigma_w": np.ones(3),
+           "vel_sigma_w": np.ones(3), "att_sigma_b": np.ones(3), "test_ratio": 0.1, "resets": 0, "flags": 3}
     full = streams.View(0, HOME, 12.345, 1.7e9, y, None, pos_target_enu=np.array([1.0, 2.0, 3.0]),
-                        att_target_R_enu_flu=np.eye(3))
+                        att_target_R_enu_flu=np.eye(3), est=est, truth=y)
     empty = streams.View(0, HOME, 0.0, 1.7e9)
     for s in streams.REGISTRY:
         out = s.encode(full, 0.0)
         assert out, s.name
         assert all(m.get_type() == s.name for m in out)
         assert all(m.pack(mavlink.MAVLink(None)) for m in out)
-    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED"):
+    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED",
+                 "HIGHRES_IMU", "SCALED_IMU", "ODOMETRY", "ESTIMATOR_STATUS", "SIM_STATE"):
         assert streams.BY_NAME[name].encode(empty, 0.0) == []
     assert streams.attitude(full)[0].time_boot_ms == 12345  # simulated time
     pt = streams.position_target_local_ned(full)[0]

@@ -33,6 +33,7 @@ def test_every_rule_names_real_parameters(params):
     ("offboard_loss", "COM_OF_LOSS_T", FlightMode.OFFBOARD),
     ("datalink_loss", "COM_DL_LOSS_T", FlightMode.MISSION),
     ("state_loss", "COM_STATE_TO", FlightMode.HOLD),
+    ("estimator", "COM_EKF_TO", FlightMode.OFFBOARD),
 ])
 def test_fires_once_after_the_timeout_then_rearms_when_fresh(params, name, timeout_param, mode):
     mon = FailsafeMonitor(params)
@@ -62,9 +63,25 @@ def test_actions_come_from_the_parameters(params):
     assert fired[0].action == Action.DISARM and "plant state lost" in fired[0].text
 
 
+@pytest.mark.parametrize("value, action", [(0, Action.HOLD), (1, Action.LAND), (2, Action.RETURN),
+                                           (3, Action.DISARM)])
+def test_the_estimator_failsafe_takes_com_ekf_act_and_says_the_estimate_is_unaided(params, value, action):
+    params.set("COM_EKF_ACT", value)
+    fired, _ = FailsafeMonitor(params).update(situation(FlightMode.MISSION, estimator=0.75))
+    assert [(d.failsafe, d.action) for d in fired] == [(Failsafe.ESTIMATOR, action)]
+    assert fired[0].text == f"estimate unaided (0.75 s): {action.name.lower()}"
+
+
+def test_the_estimator_failsafe_defaults_to_land_after_half_a_second(params):
+    assert params["COM_EKF_TO"] == 0.5 and Action(int(params["COM_EKF_ACT"])) == Action.LAND
+    assert not FailsafeMonitor(params).update(situation(estimator=0.49))[0]
+    assert FailsafeMonitor(params).update(situation(estimator=0.51))[0][0].action == Action.LAND
+
+
 def test_an_input_never_heard_cannot_fire(params):
     mon = FailsafeMonitor(params)
-    fired, _ = mon.update(situation(FlightMode.OFFBOARD, offboard_loss=None, datalink_loss=None, state_loss=None))
+    fired, _ = mon.update(situation(FlightMode.OFFBOARD, offboard_loss=None, datalink_loss=None, state_loss=None,
+                                    estimator=None))
     assert fired == [] and not mon.active
 
 
@@ -75,6 +92,8 @@ def test_when_each_can_fire(params):
         assert bool(fired) == (mode == FlightMode.OFFBOARD)
     for armed, in_air in ((False, False), (True, False), (True, True)):
         fired, _ = FailsafeMonitor(params).update(situation(armed=armed, in_air=in_air, datalink_loss=99.0))
+        assert bool(fired) == (armed and in_air)
+        fired, _ = FailsafeMonitor(params).update(situation(armed=armed, in_air=in_air, estimator=99.0))
         assert bool(fired) == (armed and in_air)
         fired, _ = FailsafeMonitor(params).update(situation(armed=armed, in_air=in_air, state_loss=99.0))
         assert len(fired) == 1

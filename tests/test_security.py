@@ -33,7 +33,7 @@ def test_a_ground_client_may_publish_exactly_the_ground_topics_and_read_no_fleet
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     published = _policy_keys(acl, "ground", "put", "ingress")
     assert sorted(published) == sorted(f"tricopter/*/{t.name}" for t in (topics.SETPOINT, topics.COMMAND,
-                                                                          topics.MISSION))
+                                                                          topics.MISSION, topics.EXT_VISION))
     assert _policy_keys(acl, "ground", "declare_subscriber", "ingress") == ["tricopter/*/*"]
     assert _policy_keys(acl, "ground", "put", "egress") == ["tricopter/*/*"]
     # the fleet exchange has one more chunk than `tricopter/*/*` matches

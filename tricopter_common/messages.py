@@ -22,10 +22,10 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 6  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 7  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
-# 6: READING, READINGS (flying on sensors)
+# 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor)
 
 
 class ParamType(enum.IntEnum):
@@ -48,6 +48,8 @@ class Kind(enum.IntEnum):
     ACTUATORS = 12  # the answer: ``count`` ACTUATOR records, in the same order
     READING = 13  # one vehicle's sensor readings of one period (layout READING)
     READINGS = 14  # a fleet's readings of one period (instead of STATES when flying on sensors)
+    EST_STATUS = 15  # the estimator's IMU sample, uncertainty, counters and health (with each estimate)
+    EXT_VISION = 16  # an external pose (MAVLink VISION_POSITION_ESTIMATE / ODOMETRY) for the estimator
 
 
 # A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
@@ -76,6 +78,23 @@ class Kernels(enum.IntFlag):
     HOLD = 1  # what answers states on the ground: the vehicle can arm
     FLIGHT = 2  # pose control and the reference planner: the vehicle can take off
     COMPILING = 4  # some are being compiled (a first start), not just loaded from the JIT cache
+
+
+class EstFlags(enum.IntFlag):
+    """EST_STATUS ``flags``: the estimator's health."""
+
+    INITIALISED = 1  # the filter runs (from the first aiding sample; there is no estimate before)
+    AIDED = 2  # an aiding sample was fused within COM_EKF_TO (simulated time): position and velocity hold
+    REJECTING = 4  # the last aiding sample was rejected by the gate (EST_STATUS ``in_a_row`` of them)
+    SIM_VISION = 8  # the plant's simulated vision reaches the estimator (EKF_EV_SRC 0 or 2)
+    MAVLINK_VISION = 16  # external vision from MAVLink reaches the estimator (EKF_EV_SRC 1 or 2)
+
+
+class EvSource(enum.IntEnum):
+    """EXT_VISION ``source``: the MAVLink message it came from."""
+
+    VISION_POSITION_ESTIMATE = 1
+    ODOMETRY = 2
 
 
 class SetpointMask(enum.IntFlag):
@@ -205,10 +224,23 @@ PAYLOADS: dict[Kind, np.dtype] = {
     Kind.LINK_STATUS: np.dtype([("ready", "u1"), ("gcs_heard", "u1"), ("pad", "u1", (2,)), ("peers", "<u2"),
                                 ("peers_dropped", "<u2"), ("errors_comm", "<u4"), ("pad2", "u1", (4,)),
                                 ("gcs_hb_age_s", "<f8")]),
+    # with each estimate (50 Hz, flying on sensors): the period's IMU sample (body FLU), the filter's
+    # 1-sigma (world ENU position and velocity, attitude error about the body FLU axes), its counters,
+    # the chi-square of the last aiding innovation and its ratio to the gate (> 1: rejected), the
+    # simulated time since an aiding sample was last fused (or the filter (re)started), EstFlags
+    Kind.EST_STATUS: np.dtype([("gyro_b", "<f8", (3,)), ("accel_b", "<f8", (3,)), ("pos_sigma_w", "<f8", (3,)),
+                               ("vel_sigma_w", "<f8", (3,)), ("att_sigma_b", "<f8", (3,)), ("last_chi2", "<f8"),
+                               ("test_ratio", "<f8"), ("aid_age_s", "<f8"), ("fused", "<u4"), ("rejected", "<u4"),
+                               ("in_a_row", "<u4"), ("resets", "<u4"), ("flags", "<u2"), ("pad", "u1", (6,))]),
+    # an external pose for the estimator; the header's t_ns is its capture time (the vehicle's
+    # simulated time); pos_w world ENU [m], q_wb (w, x, y, z) body FLU -> world; the 1-sigma NaN
+    # where the sender gave none (the estimator's default then); source: EvSource
+    Kind.EXT_VISION: np.dtype([("pos_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("pos_sigma_m", "<f8"),
+                               ("att_sigma_rad", "<f8"), ("source", "u1"), ("pad", "u1", (7,))]),
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.
-FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING}
+FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING, Kind.EST_STATUS}
 SIZES = {k: HEADER.itemsize + d.itemsize for k, d in PAYLOADS.items()}
 _N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in PAYLOADS[k].names
                     if PAYLOADS[k][n].base.kind == "f") for k in FINITE_REQUIRED}

@@ -44,6 +44,10 @@ TELEMETRY = Topic("telemetry", Kind.STATE, "plant", "bridge, tools (never the au
                   "50 Hz (every 20th state): the truth")
 ESTIMATE = Topic("estimate", Kind.STATE, "autopilot", "bridge, tools",
                  "50 Hz when flying on sensors: the autopilot's state estimate")
+EST_STATUS = Topic("est_status", Kind.EST_STATUS, "autopilot", "bridge, tools",
+                   "50 Hz when flying on sensors, with each estimate: IMU sample, sigmas, counters, health")
+EXT_VISION = Topic("ext_vision", Kind.EXT_VISION, "bridge, API clients", "autopilot",
+                   "as sent (MAVLink VISION_POSITION_ESTIMATE, ODOMETRY): an external pose", ground=True)
 SETPOINT = Topic("setpoint", Kind.SETPOINT, "bridge, API clients", "autopilot", "as sent (offboard: >= 2 Hz)",
                  ground=True)
 COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on event", ground=True)
@@ -55,8 +59,8 @@ MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload 
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 
-TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, SETPOINT, COMMAND, REPLY, STATUS, PARAM, MISSION,
-          PLANT_STATUS, LINK)
+TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, COMMAND, REPLY, STATUS,
+          PARAM, MISSION, PLANT_STATUS, LINK)
 TELEMETRY_DECIMATION = 20
 
 
