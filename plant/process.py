@@ -180,12 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, y0 = build_config(args)
         steps_per_period(args.rate, cfg.step_s)
-        suite = suite_from_args(args)
+        suite = suite_from_args(args, home=cfg.home)  # the magnetic field is the home's
         on_sensors = suite.kind != SensorProfile.TRUTH
         if on_sensors:
             from plant.sensor_models import pack_sensors
 
-            pack_sensors(suite, args.rate, cfg.vehicle.g)  # vision's rate and latency against the period
+            pack_sensors(suite, args.rate, cfg.vehicle.g)  # the sensors' rates and latencies against the period
     except (ParameterError, OSError) as exc:
         log.error("bad configuration: %s", exc)
         return 2

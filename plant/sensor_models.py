@@ -10,8 +10,12 @@ tricopter_common/sensor_params.py (docs/sensors.md):
 - Joint encoders: (theta_1, theta_2) of each gimbal (docs/model.md 2.8), white noise, then
   quantized to 2 pi / 2^bits.
 - ESC: each rotor's spin rate relative to its gimbal (phi'), white noise.
-- Vision: the base CM's position and attitude captured every 1/rate_hz, with white noise,
-  delivered latency_s later (a queue in the sensors' memory).
+- Vision (indoor): the base CM's position and attitude captured every 1/rate_hz, with white
+  noise, delivered latency_s later (a queue in the sensors' memory).
+- GNSS (outdoor): the CM's position and velocity every 1/rate_hz, delivered latency_s later; the
+  position's error a Gauss-Markov walk plus white noise, the velocity's white.
+- Barometer (outdoor): the CM's height plus an offset (turn-on, then a random walk) and noise.
+- Magnetometer (outdoor): the Earth's field at home (WMM) in I_b, with white noise.
 
 Pure and seeded: :func:`sense` is a kernel on its inputs (state, its time, the packed
 parameters, the sensors' memory, one row of standard normal draws); :class:`SensorModels` draws
@@ -32,11 +36,17 @@ from tricopter_common.jit import kernel
 from tricopter_common.layout import (
     N_READING,
     S_ACCEL,
+    S_BARO_H,
+    S_BARO_NEW,
     S_ENC,
     S_ESC,
+    S_GNSS_NEW,
+    S_GNSS_T,
+    S_GNSS_X,
     S_GYRO,
+    S_MAG,
+    S_MAG_NEW,
     S_VIS_NEW,
-    S_VIS_Q,
     S_VIS_T,
     S_VIS_X,
     Y_Q,
@@ -49,11 +59,17 @@ from tricopter_common.layout import (
 )
 from tricopter_common.sensor_params import SensorSuite
 
-N_NOISE = 27  # standard normals per period: gyro 3, its bias 3, accel 3, its bias 3, encoders 6, ESC 3, vision 6
-VIS_SLOTS = 8  # vision samples in flight (latency up to 8 capture periods)
-VIS_REC = 10  # a queued sample: valid, capture time, delivery step, x (3), q (4)
+# standard normals per period: gyro 3, its bias 3, accel 3, its bias 3, encoders 6, ESC 3, vision 6;
+# GNSS position walk 3, its white noise 3, velocity 3; baro offset walk 1, noise 1; magnetometer 3
+N_NOISE = 41
+Z_VIS, Z_GNSS_GM, Z_GNSS_W, Z_GNSS_V, Z_BARO_RW, Z_BARO, Z_MAG = 21, 27, 30, 33, 36, 37, 38
+VIS_SLOTS = 8  # samples in flight per queue (latency up to 8 capture periods)
+VIS_REC = 10  # a queued sample: valid, capture time, delivery step, 7 values (vision x, q; GNSS x, v, -)
 M_BG, M_BA, M_SG, M_SA, M_QPREV, M_VPREV, M_INIT, M_VIS = 0, 3, 6, 9, 12, 16, 19, 20
-MEM_SIZE = M_VIS + VIS_SLOTS * VIS_REC
+M_GNSS = M_VIS + VIS_SLOTS * VIS_REC  # the GNSS queue
+M_GNSS_ERR = M_GNSS + VIS_SLOTS * VIS_REC  # the GNSS position's Gauss-Markov error (3)
+M_BARO_OFF = M_GNSS_ERR + 3  # the barometer's offset
+MEM_SIZE = M_BARO_OFF + 1
 
 
 class SensorKernel(NamedTuple):
@@ -77,25 +93,55 @@ class SensorKernel(NamedTuple):
     vis_delay: int  # periods from capture to delivery
     vis_pos_sigma: float
     vis_att_sigma: float
+    has_vision: bool
+    has_gnss: bool  # GNSS, barometer, magnetometer
+    gnss_every: int
+    gnss_delay: int
+    gnss_gm_a: float  # the walk's factor per period, exp(-dt / tau)
+    gnss_gm_h: float  # its driving noise per period, horizontal and vertical: sigma sqrt(1 - a^2)
+    gnss_gm_v: float
+    gnss_white_h: float
+    gnss_white_v: float
+    gnss_vel_sigma: float
+    baro_every: int
+    baro_sigma: float
+    baro_rw_step: float
+    mag_every: int
+    mag_sigma: float
+    mag_w: tuple  # the Earth's field, world (ENU) [gauss]
+
+
+def _whole_periods(name: str, rate: float, rate_hz: float) -> int:
+    from tricopter_common.params import ParameterError
+
+    every = rate_hz / rate
+    if abs(every - round(every)) > 1e-9 or round(every) < 1:
+        raise ParameterError(f"{name}: {rate:g} Hz must divide the control rate {rate_hz:g} Hz")
+    return int(round(every))
+
+
+def _delay_periods(name: str, latency_s: float, every: int, rate_hz: float) -> int:
+    from tricopter_common.params import ParameterError
+
+    dt = 1.0 / rate_hz
+    delay = latency_s * rate_hz
+    if abs(delay - round(delay)) > 1e-6:
+        raise ParameterError(f"{name}: {latency_s:g} s must be a whole number of control periods ({dt:g} s)")
+    if round(delay) >= VIS_SLOTS * every:
+        raise ParameterError(f"{name}: {latency_s:g} s, at most {(VIS_SLOTS * every - 1) * dt:g} s at this rate")
+    return int(round(delay))
 
 
 def pack_sensors(s: SensorSuite, rate_hz: float, g: float) -> SensorKernel:
     """The kernel's parameters for control rate ``rate_hz``; vision's rate and latency must be
     whole numbers of periods (ParameterError otherwise)."""
-    from tricopter_common.params import ParameterError
-
     dt = 1.0 / rate_hz
-    every = rate_hz / s.vision.rate_hz
-    delay = s.vision.latency_s * rate_hz
-    if abs(every - round(every)) > 1e-9 or round(every) < 1:
-        raise ParameterError(f"VisionParams.rate_hz: {s.vision.rate_hz:g} Hz must divide the control rate "
-                             f"{rate_hz:g} Hz")
-    if abs(delay - round(delay)) > 1e-6:
-        raise ParameterError(f"VisionParams.latency_s: {s.vision.latency_s:g} s must be a whole number of "
-                             f"control periods ({dt:g} s)")
-    if round(delay) >= VIS_SLOTS * round(every):
-        raise ParameterError(f"VisionParams.latency_s: {s.vision.latency_s:g} s, at most "
-                             f"{(VIS_SLOTS * round(every) - 1) * dt:g} s at {s.vision.rate_hz:g} Hz")
+    every = _whole_periods("VisionParams.rate_hz", s.vision.rate_hz, rate_hz)
+    delay = _delay_periods("VisionParams.latency_s", s.vision.latency_s, every, rate_hz)
+    gn = s.gnss
+    g_every = _whole_periods("GnssParams.rate_hz", gn.rate_hz, rate_hz)
+    g_delay = _delay_periods("GnssParams.latency_s", gn.latency_s, g_every, rate_hz)
+    a = math.exp(-dt / gn.pos_gm_tau_s)
     im, en = s.imu, s.encoders
     return SensorKernel(
         dt=dt, g=float(g), r_imu=tuple(float(a) for a in im.lever_arm_b_m),
@@ -104,8 +150,15 @@ def pack_sensors(s: SensorSuite, rate_hz: float, g: float) -> SensorKernel:
         accel_sigma=im.accel_noise_density / math.sqrt(dt), accel_bias_step=im.accel_bias_rw * math.sqrt(dt),
         accel_lsb=im.accel_lsb, accel_range=im.accel_range,
         enc_sigma=en.noise_rad, enc_lsb=en.lsb_rad, esc_sigma=s.esc.noise_rad_s,
-        vis_every=int(round(every)), vis_delay=int(round(delay)),
-        vis_pos_sigma=s.vision.pos_noise_m, vis_att_sigma=s.vision.att_noise_rad)
+        vis_every=every, vis_delay=delay,
+        vis_pos_sigma=s.vision.pos_noise_m, vis_att_sigma=s.vision.att_noise_rad,
+        has_vision=s.has_vision, has_gnss=s.has_gnss, gnss_every=g_every, gnss_delay=g_delay, gnss_gm_a=a,
+        gnss_gm_h=gn.pos_gm_h_m * math.sqrt(1.0 - a * a), gnss_gm_v=gn.pos_gm_v_m * math.sqrt(1.0 - a * a),
+        gnss_white_h=gn.pos_white_h_m, gnss_white_v=gn.pos_white_v_m, gnss_vel_sigma=gn.vel_noise_m_s,
+        baro_every=_whole_periods("BaroParams.rate_hz", s.baro.rate_hz, rate_hz), baro_sigma=s.baro.noise_m,
+        baro_rw_step=s.baro.offset_rw * math.sqrt(dt),
+        mag_every=_whole_periods("MagParams.rate_hz", s.mag.rate_hz, rate_hz), mag_sigma=s.mag.noise_gauss,
+        mag_w=tuple(float(c) for c in s.field_enu_gauss()))
 
 
 @functools.cache
@@ -154,6 +207,38 @@ def joint_readings(y, i):
     return th1, th2, rel[2] - th1_dot * s2
 
 
+@kernel("(f8[::1], i8, f8, f8, UniTuple(f8, 7))")
+def _enqueue(mem, base, t, deliver, vals):
+    """A sample captured at t into the queue at mem[base:] (VIS_SLOTS records), due at step deliver."""
+    for j in range(VIS_SLOTS):
+        o = base + VIS_REC * j
+        if mem[o] == 0.0:
+            mem[o] = 1.0
+            mem[o + 1] = t
+            mem[o + 2] = deliver
+            for a in range(7):
+                mem[o + 3 + a] = vals[a]
+            return
+
+
+@kernel("(f8[::1], i8, i8, f8[::1], i8, i8, i8, i8)")
+def _deliver(mem, base, k, out, o_new, o_t, o_vals, n):
+    """The oldest sample of the queue at mem[base:] that is due at step k into out (its first n
+    values at o_vals), flagged at o_new; none: the flag stays 0."""
+    best = -1
+    for j in range(VIS_SLOTS):
+        o = base + VIS_REC * j
+        if mem[o] != 0.0 and mem[o + 2] <= k and (best < 0 or mem[o + 1] < mem[base + VIS_REC * best + 1]):
+            best = j
+    if best >= 0:
+        o = base + VIS_REC * best
+        out[o_new] = 1.0
+        out[o_t] = mem[o + 1]
+        for a in range(n):
+            out[o_vals + a] = mem[o + 3 + a]
+        mem[o] = 0.0
+
+
 @kernel("(f8[::1], i8, S, f8[::1], f8[::1], f8[::1])", types={"S": lambda: sensor_kernel_type()}, entry=True)
 def sense(y, k, S, mem, z, out):
     """The readings of period k (time k dt) from the true state y into out (N_READING); mem:
@@ -192,39 +277,42 @@ def sense(y, k, S, mem, z, out):
             m = S.enc_lsb * math.floor(m / S.enc_lsb + 0.5)
             out[S_ENC + 2 * i + j] = math.atan2(math.sin(m), math.cos(m))  # wrapped to (-pi, pi]
         out[S_ESC + i] = spin + S.esc_sigma * z[18 + i]
-    # vision: capture on its grid, deliver the oldest sample that is due
-    if k % S.vis_every == 0:
-        for j in range(VIS_SLOTS):
-            o = M_VIS + VIS_REC * j
-            if mem[o] == 0.0:
-                mem[o] = 1.0
-                mem[o + 1] = k * S.dt
-                mem[o + 2] = k + S.vis_delay
-                for a in range(3):
-                    mem[o + 3 + a] = y[Y_X + a] + S.vis_pos_sigma * z[21 + a]
-                e = (S.vis_att_sigma * z[24], S.vis_att_sigma * z[25], S.vis_att_sigma * z[26])
-                th = v3.norm(e)
-                sh = 0.5 if th < 1e-12 else math.sin(0.5 * th) / th
-                qe = (math.cos(0.5 * th), sh * e[0], sh * e[1], sh * e[2])
-                qm = v3.quat_mul(v3.at4(y, Y_Q), qe)  # noise on the right: about the body's axes
-                for a in range(4):
-                    mem[o + 6 + a] = qm[a]
-                break
     out[S_VIS_NEW] = 0.0
-    best = -1
-    for j in range(VIS_SLOTS):
-        o = M_VIS + VIS_REC * j
-        if mem[o] != 0.0 and mem[o + 2] <= k and (best < 0 or mem[o + 1] < mem[M_VIS + VIS_REC * best + 1]):
-            best = j
-    if best >= 0:
-        o = M_VIS + VIS_REC * best
-        out[S_VIS_NEW] = 1.0
-        out[S_VIS_T] = mem[o + 1]
+    out[S_GNSS_NEW] = 0.0
+    out[S_BARO_NEW] = 0.0
+    out[S_MAG_NEW] = 0.0
+    if S.has_vision:  # capture on its grid, deliver the oldest sample that is due
+        if k % S.vis_every == 0:
+            e = (S.vis_att_sigma * z[Z_VIS + 3], S.vis_att_sigma * z[Z_VIS + 4], S.vis_att_sigma * z[Z_VIS + 5])
+            th = v3.norm(e)
+            sh = 0.5 if th < 1e-12 else math.sin(0.5 * th) / th
+            qe = (math.cos(0.5 * th), sh * e[0], sh * e[1], sh * e[2])
+            qm = v3.quat_mul(v3.at4(y, Y_Q), qe)  # noise on the right: about the body's axes
+            _enqueue(mem, M_VIS, k * S.dt, k + S.vis_delay,
+                     (y[Y_X] + S.vis_pos_sigma * z[Z_VIS], y[Y_X + 1] + S.vis_pos_sigma * z[Z_VIS + 1],
+                      y[Y_X + 2] + S.vis_pos_sigma * z[Z_VIS + 2], qm[0], qm[1], qm[2], qm[3]))
+        _deliver(mem, M_VIS, k, out, S_VIS_NEW, S_VIS_T, S_VIS_X, 7)
+    if S.has_gnss:
+        # the position error walks every period (a Gauss-Markov process); a fix samples it
         for a in range(3):
-            out[S_VIS_X + a] = mem[o + 3 + a]
-        for a in range(4):
-            out[S_VIS_Q + a] = mem[o + 6 + a]
-        mem[o] = 0.0
+            drive = S.gnss_gm_v if a == 2 else S.gnss_gm_h
+            mem[M_GNSS_ERR + a] = S.gnss_gm_a * mem[M_GNSS_ERR + a] + drive * z[Z_GNSS_GM + a]
+        mem[M_BARO_OFF] += S.baro_rw_step * z[Z_BARO_RW]
+        if k % S.gnss_every == 0:
+            wh, wv, sv, e = S.gnss_white_h, S.gnss_white_v, S.gnss_vel_sigma, M_GNSS_ERR
+            _enqueue(mem, M_GNSS, k * S.dt, k + S.gnss_delay,
+                     (y[Y_X] + mem[e] + wh * z[Z_GNSS_W], y[Y_X + 1] + mem[e + 1] + wh * z[Z_GNSS_W + 1],
+                      y[Y_X + 2] + mem[e + 2] + wv * z[Z_GNSS_W + 2], y[Y_V] + sv * z[Z_GNSS_V],
+                      y[Y_V + 1] + sv * z[Z_GNSS_V + 1], y[Y_V + 2] + sv * z[Z_GNSS_V + 2], 0.0))
+        _deliver(mem, M_GNSS, k, out, S_GNSS_NEW, S_GNSS_T, S_GNSS_X, 6)
+        if k % S.baro_every == 0:
+            out[S_BARO_NEW] = 1.0
+            out[S_BARO_H] = y[Y_X + 2] + mem[M_BARO_OFF] + S.baro_sigma * z[Z_BARO]
+        if k % S.mag_every == 0:
+            m_b = v3.mtv(R, S.mag_w)
+            out[S_MAG_NEW] = 1.0
+            for a in range(3):
+                out[S_MAG + a] = m_b[a] + S.mag_sigma * z[Z_MAG + a]
 
 
 class SensorModels:
@@ -244,6 +332,10 @@ class SensorModels:
         self.mem[M_BA:M_BA + 3] = self.rng.normal(0.0, im.accel_turn_on_bias, 3)
         self.mem[M_SG:M_SG + 3] = 1.0 + self.rng.normal(0.0, im.gyro_scale_error, 3)
         self.mem[M_SA:M_SA + 3] = 1.0 + self.rng.normal(0.0, im.accel_scale_error, 3)
+        gn = suite.gnss  # the walk and the offset start in their stationary spread
+        self.mem[M_GNSS_ERR:M_GNSS_ERR + 3] = self.rng.normal(0.0, 1.0, 3) * (gn.pos_gm_h_m, gn.pos_gm_h_m,
+                                                                              gn.pos_gm_v_m)
+        self.mem[M_BARO_OFF] = self.rng.normal(0.0, suite.baro.turn_on_offset_m)
         self.out = np.zeros(N_READING)
         self._sense = jit.entry(sense)  # no numba dispatch per call
         self._block = np.zeros((0, N_NOISE))  # pre-drawn normals for read() without z
@@ -272,3 +364,12 @@ class SensorModels:
     @property
     def accel_bias(self) -> NDArray[np.float64]:
         return self.mem[M_BA:M_BA + 3].copy()
+
+    @property
+    def gnss_error(self) -> NDArray[np.float64]:
+        """The GNSS position's slow error now (world) [m]."""
+        return self.mem[M_GNSS_ERR:M_GNSS_ERR + 3].copy()
+
+    @property
+    def baro_offset(self) -> float:
+        return float(self.mem[M_BARO_OFF])

@@ -112,7 +112,8 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
     if args.params_dir:
         ap += ["--params-dir", str(args.params_dir)]
     rt = ["--realtime"] if args.realtime and args.speed > 0 else []  # the 1 kHz loops of both, at real-time priority
-    sensors = ["--sensors", args.sensors, "--sensor-seed", str(args.sensor_seed)]  # the plant's and the autopilot's
+    # the plant's and the autopilot's (they must agree)
+    sensors = ["--sensors", args.sensors, "--sensor-seed", str(args.sensor_seed), "--gnss", args.gnss]
     ap += rt + sensors
     group.start(name("autopilot"), "autopilot.process", ap)
     pl = _common(args, first, count) + ["--speed", str(args.speed), "--wait-peer", "0"] + rt + sensors

@@ -47,12 +47,18 @@ class PaperRun:
     model_errors: bool = True
     sensors: str = "truth"  # SensorProfile: the paper's full state (Section III), or what a vehicle measures
     sensor_seed: int = 1
+    gnss: str = "standard"  # GnssKind (outdoor): standard or rtk
 
     def sensor_suite(self):
-        """The sensors of a run on sensors (ParameterError for an unknown or unbuilt profile)."""
-        from tricopter_common.sensor_params import SensorSuite
+        """The sensors of a run on sensors (ParameterError for an unknown profile)."""
+        from tricopter_common.params import ParameterError
+        from tricopter_common.sensor_params import GNSS_PRESETS, GnssKind, SensorSuite
 
-        return SensorSuite(profile=self.sensors, seed=self.sensor_seed)
+        try:
+            gnss = GNSS_PRESETS[GnssKind(self.gnss)]()
+        except ValueError:
+            raise ParameterError(f"PaperRun.gnss: {self.gnss!r} is not one of {[m.value for m in GnssKind]}") from None
+        return SensorSuite(profile=self.sensors, seed=self.sensor_seed, gnss=gnss)
 
     def steps_per_period(self) -> int:
         check_positive("PaperRun.control_rate_hz", self.control_rate_hz, "Hz")
@@ -157,6 +163,12 @@ def run_on_sensors(plant_cfg: PlantConfig, ctl: TricopterController, suite, traj
     est = {"est_pos_err_max_m_last50": float(np.nanmax(e_pos[last])),
            "est_att_err_max_deg_last50": float(np.nanmax(e_att[last])),
            "est_vision_fused": run.estimator.fused, "est_vision_rejected": run.estimator.rejected}
+    if suite.has_gnss:  # outdoors: the receiver's stated accuracy, which the position bound is taken against
+        from autopilot.estimator import Source
+
+        est.update(gnss_cep_m=suite.gnss.cep_m, gnss_h95_m=suite.gnss.h95_m,
+                   est_gnss_fused=run.estimator.source(Source.GNSS)[0],
+                   est_gnss_rejected=run.estimator.source(Source.GNSS)[1])
     return res, timing, est
 
 

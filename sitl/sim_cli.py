@@ -27,8 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--sensors", choices=("truth", "indoor", "outdoor"), default="truth",
                    help="what the autopilot flies on: the true state (the paper's assumption, default), or the "
                         "indoor sensors (IMU, motion capture, joint encoders, ESC) through the estimator "
-                        "(docs/estimator.md); outdoor is not built yet")
+                        "(docs/estimator.md), or the outdoor ones (IMU, GNSS, barometer, magnetometer, encoders, ESC)")
     f.add_argument("--sensor-seed", type=int, default=1, help="the sensors' noise seed (default 1)")
+    f.add_argument("--gnss", choices=("standard", "rtk"), default="standard",
+                   help="outdoor: the GNSS receiver, standard (u-blox M9N class, 1.5 m CEP) or rtk (ZED-F9P class, "
+                        "1 cm); default standard")
     f.add_argument("--no-figure", action="store_true", help="skip fig2.png")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -40,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = PaperRun(wind=not args.no_wind, control_rate_hz=args.control_rate, step_s=args.step,
                    duration_s=args.duration, spin_sign=args.spin_sign, model_errors=not args.no_model_errors,
-                   sensors=args.sensors, sensor_seed=args.sensor_seed)
+                   sensors=args.sensors, sensor_seed=args.sensor_seed, gnss=args.gnss)
     try:
         cfg.steps_per_period()
         cfg.sensor_suite()
@@ -53,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     m = res.metrics
     keys = ("sim_time_s", "wall_time_s", "realtime_factor", "pos_err_max_last50_m", "att_psi_max_last50",
             "va_pair_psi_max_last50", "t_pos_settle_s", "t_att_settle_s", "sensors", "est_pos_err_max_m_last50",
-            "est_att_err_max_deg_last50")
+            "est_att_err_max_deg_last50", "gnss_h95_m")
     print(json.dumps({k: m[k] for k in keys if k in m}, indent=2))
     print(f"wrote {args.out}/metrics.json, log.csv" + ("" if args.no_figure else ", fig2.png"))
     if m.get("diverged_at_s") is not None:

@@ -135,8 +135,20 @@ def test_paper_fig2_on_the_indoor_sensors_meets_section_v_bounds_against_the_tru
     assert m["est_vision_fused"] > 20000 and m["est_vision_rejected"] < 0.01 * m["est_vision_fused"]
 
 
-def test_the_cli_refuses_a_sensor_profile_that_is_not_built(tmp_path, capsys):
-    rc = sim_main(["paper-fig2", "--out", str(tmp_path / "o"), "--sensors", "outdoor", "--no-progress"])
-    assert rc == 2
-    assert "outdoor" in capsys.readouterr().err
+def test_the_cli_refuses_an_unknown_gnss_receiver(tmp_path, capsys):
+    with pytest.raises(ParameterError, match="PaperRun.gnss"):
+        PaperRun(sensors="outdoor", gnss="glonass").sensor_suite()
+    with pytest.raises(SystemExit):
+        sim_main(["paper-fig2", "--out", str(tmp_path / "o"), "--sensors", "outdoor", "--gnss", "glonass"])
+    assert "glonass" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 12): Section V's recovery on the outdoor sensors diverges "
+                                       "in its first 0.1 s (docs/estimator.md, 'Open')")
+def test_paper_fig2_on_the_outdoor_sensors_recovers():
+    """The issue's outdoor bound: ||e_x|| over the last 50 s within the receiver's stated 95 %
+    accuracy + 0.05 m. Today the run diverges in the recovery: the filter starts 50 ms in (the
+    first fix's latency), 1-3 deg off in attitude, and the VA loop swings through the gimbal lock."""
+    m = run_paper(PaperRun(wind=True, sensors="outdoor", gnss="rtk", duration_s=1.0), progress=False).metrics
+    assert m["diverged_at_s"] is None

@@ -12,7 +12,15 @@ from plant.state import make_state
 from tricopter_common import gimbal, so3
 from tricopter_common.layout import READING, STATE, va_q, va_w
 from tricopter_common.params import ParameterError
-from tricopter_common.sensor_params import EncoderParams, ImuParams, SensorSuite, VisionParams
+from tricopter_common.sensor_params import (
+    BaroParams,
+    EncoderParams,
+    GnssParams,
+    ImuParams,
+    MagParams,
+    SensorSuite,
+    VisionParams,
+)
 
 G = 9.81
 Z0 = np.zeros(N_NOISE)  # no noise draws
@@ -104,8 +112,16 @@ def test_parameters_are_validated():
         ImuParams(gyro_noise_density=float("nan"))
     with pytest.raises(ParameterError, match="profile"):
         SensorSuite(profile="sonar")
-    with pytest.raises(ParameterError, match="outdoor"):
-        SensorSuite(profile="outdoor")
+    with pytest.raises(ParameterError, match="GnssParams.latency_s"):
+        GnssParams(latency_s=0.5)
+    with pytest.raises(ParameterError, match="BaroParams.noise_m"):
+        BaroParams(noise_m=0.0)
+    with pytest.raises(ParameterError, match="MagParams.noise_gauss"):
+        MagParams(noise_gauss=float("inf"))
+    with pytest.raises(ParameterError, match="SensorSuite.gnss"):
+        SensorSuite(gnss=BaroParams())
+    with pytest.raises(ParameterError, match="GnssParams.rate_hz"):
+        pack_sensors(SensorSuite(gnss=GnssParams(rate_hz=3.0)), 1000.0, G)
     with pytest.raises(ParameterError, match="rate_hz"):
         pack_sensors(SensorSuite(vision=VisionParams(rate_hz=300.0)), 1000.0, G)
     with pytest.raises(ParameterError, match="latency_s"):
@@ -120,3 +136,54 @@ def test_the_same_seed_gives_the_same_readings():
     ra = [a.read(y, k).copy() for k in range(20)]
     assert all(np.array_equal(r, b.read(y, k)) for k, r in enumerate(ra))
     assert not all(np.array_equal(r, c.read(y, k)) for k, r in enumerate(ra))
+
+
+def test_outdoor_gnss_baro_and_mag_read_the_truth_with_their_errors():
+    """No noise draws: the fix is the truth plus the walk's error, due its latency after the
+    epoch; the barometer the height plus its offset; the magnetometer the home's field in I_b.
+    Indoors none of them flies, and outdoors no vision."""
+    R = so3.rot_x(math.pi) @ so3.rot_z(0.4)  # upside down, turned
+    y = _still(R)
+    y[STATE.V] = (0.3, -0.2, 0.1)
+    suite = SensorSuite(profile="outdoor", gnss=GnssParams(latency_s=0.05))
+    s = SensorModels(suite, 1000.0, G)
+    err0, off0 = s.gnss_error, s.baro_offset
+    assert np.linalg.norm(err0) > 0.0 and off0 != 0.0
+    fixes = []
+    for k in range(0, 251):
+        r = s.read(y, k, Z0).copy()
+        assert r[READING.VIS_NEW] == 0.0
+        if r[READING.GNSS_NEW]:
+            fixes.append((k, r[READING.GNSS_T], r[READING.GNSS_X].copy(), r[READING.GNSS_V].copy()))
+        assert r[READING.BARO_NEW] == (1.0 if k % 20 == 0 else 0.0)
+        assert r[READING.MAG_NEW] == (1.0 if k % 10 == 0 else 0.0)
+        if k == 0:
+            np.testing.assert_allclose(r[READING.MAG], R.T @ np.array(suite.field_enu_gauss()), atol=1e-12)
+            assert r[READING.BARO_H] == pytest.approx(y[2] + off0)
+    assert [f[0] for f in fixes] == [50, 150, 250]  # 10 Hz, 50 ms late
+    a = math.exp(-1e-3 / suite.gnss.pos_gm_tau_s)
+    for k, t, x, v in fixes:
+        kc = round(t * 1000)
+        assert kc == k - 50
+        np.testing.assert_allclose(x, y[STATE.X] + err0 * a ** (kc + 1), atol=1e-12)  # the walk, undriven
+        np.testing.assert_allclose(v, y[STATE.V], atol=1e-12)
+    indoor = SensorModels(SensorSuite(), 1000.0, G).read(y, 0, Z0)
+    assert indoor[READING.GNSS_NEW] == indoor[READING.BARO_NEW] == indoor[READING.MAG_NEW] == 0.0
+
+
+def test_the_gnss_error_has_its_stated_accuracy():
+    """Over many independent receivers, the horizontal error's 95th percentile is the stated
+    h95 (the walk starts in its stationary spread), for both presets."""
+    y = _still()
+    for gn in (GnssParams.standard(), GnssParams.rtk()):
+        d = []
+        for seed in range(400):
+            s = SensorModels(SensorSuite(profile="outdoor", gnss=gn, seed=seed), 1000.0, G)
+            r = None
+            for k in range(51):
+                r = s.read(y, k)
+            assert r[READING.GNSS_NEW] == 1.0
+            d.append(np.hypot(*(r[READING.GNSS_X][:2] - y[STATE.X][:2])))
+        assert np.percentile(d, 95) == pytest.approx(gn.h95_m, rel=0.15)
+    assert GnssParams.standard().cep_m == pytest.approx(1.5, rel=0.01)  # NEO-M9N: 1.5 m CEP
+    assert GnssParams.rtk().cep_m == pytest.approx(0.011, rel=0.05)  # ZED-F9P: 0.01 m + 1 ppm at 1 km

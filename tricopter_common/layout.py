@@ -99,6 +99,14 @@ class ReadingLayout:
         VIS_T     [16]     s, the time it was captured (simulated)
         VIS_X     [17:20]  m, base CM position, world
         VIS_Q     [20:24]  base attitude (w, x, y, z)
+        GNSS_NEW  [24]     1.0 if a GNSS fix arrived this period (outdoor)
+        GNSS_T    [25]     s, its epoch (simulated)
+        GNSS_X    [26:29]  m, the CM's position, world (the receiver's, mapped to the local frame)
+        GNSS_V    [29:32]  m/s, its velocity, world
+        BARO_NEW  [32]     1.0 if a barometer sample was taken this period
+        BARO_H    [33]     m, height above the world origin
+        MAG_NEW   [34]     1.0 if a magnetometer sample was taken this period
+        MAG       [35:38]  gauss, the field in I_b
     """
 
     GYRO = slice(0, 3)
@@ -109,7 +117,15 @@ class ReadingLayout:
     VIS_T = 16
     VIS_X = slice(17, 20)
     VIS_Q = slice(20, 24)
-    SIZE = 24
+    GNSS_NEW = 24
+    GNSS_T = 25
+    GNSS_X = slice(26, 29)
+    GNSS_V = slice(29, 32)
+    BARO_NEW = 32
+    BARO_H = 33
+    MAG_NEW = 34
+    MAG = slice(35, 38)
+    SIZE = 38
 
 
 READING = ReadingLayout()
@@ -117,3 +133,5 @@ N_READING = READING.SIZE
 # plain ints for kernels
 S_GYRO, S_ACCEL, S_ENC, S_ESC = READING.GYRO.start, READING.ACCEL.start, READING.ENC.start, READING.ESC.start
 S_VIS_NEW, S_VIS_T, S_VIS_X, S_VIS_Q = READING.VIS_NEW, READING.VIS_T, READING.VIS_X.start, READING.VIS_Q.start
+S_GNSS_NEW, S_GNSS_T, S_GNSS_X, S_GNSS_V = READING.GNSS_NEW, READING.GNSS_T, READING.GNSS_X.start, READING.GNSS_V.start
+S_BARO_NEW, S_BARO_H, S_MAG_NEW, S_MAG = READING.BARO_NEW, READING.BARO_H, READING.MAG_NEW, READING.MAG.start

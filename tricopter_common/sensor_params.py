@@ -6,16 +6,19 @@ on construction with the checks of :mod:`tricopter_common.params` (a bad value r
 ParameterError naming it).
 
 Profiles (``--sensors``): ``indoor`` (IMU, motion-capture vision, joint encoders, ESC telemetry),
-``truth`` (the plant's state itself, the paper's assumption of Section III); ``outdoor`` (GNSS,
-barometer, magnetometer instead of vision) is declared and refused until its models exist.
+``outdoor`` (IMU, GNSS, barometer, magnetometer, joint encoders, ESC), ``truth`` (the plant's
+state itself, the paper's assumption of Section III). The GNSS receiver is ``standard``
+(u-blox M9N class, metres) or ``rtk`` (u-blox ZED-F9P class, centimetres): ``--gnss``.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields
 
 from tricopter_common.params import (
+    HomePosition,
     ParameterError,
     _set,
     _Validated,
@@ -25,7 +28,7 @@ from tricopter_common.params import (
     check_number,
     check_positive,
 )
-from tricopter_common.sensor_profile import SensorProfile, add_sensor_args  # noqa: F401  (re-exported)
+from tricopter_common.sensor_profile import GnssKind, SensorProfile, add_sensor_args  # noqa: F401  (re-exported)
 
 DEG = math.pi / 180.0
 G0 = 9.80665  # m/s^2 per g, for datasheet figures in g
@@ -122,6 +125,115 @@ class VisionParams(_Validated):
         _set(self, "att_noise_rad", check_positive(f"{n}.att_noise_rad", self.att_noise_rad))
 
 
+# 2-D Gaussian: CEP (50 % of fixes within) = 1.1774 sigma per axis; 95 % = 2.4477 sigma
+CEP_PER_SIGMA = math.sqrt(2.0 * math.log(2.0))
+R95_PER_SIGMA = math.sqrt(-2.0 * math.log(0.05))
+
+
+@dataclass(frozen=True, eq=False)
+class GnssParams(_Validated):
+    """A GNSS receiver at the base's CM: position and velocity (world) at ``rate_hz``, delivered
+    ``latency_s`` after the epoch. The position error is a slow first-order Gauss-Markov walk
+    (multipath, atmosphere, satellite geometry; 1 sigma ``pos_gm_h_m`` / ``pos_gm_v_m``, correlation
+    time ``pos_gm_tau_s``) plus a white part per epoch; the velocity's is white. Defaults:
+    :meth:`standard` (docs/sensors.md cites the datasheets)."""
+
+    rate_hz: float = 10.0
+    latency_s: float = 0.05
+    pos_gm_h_m: float = 1.26  # Gauss-Markov part, 1 sigma per horizontal axis
+    pos_gm_v_m: float = 1.9
+    pos_gm_tau_s: float = 120.0
+    pos_white_h_m: float = 0.15  # epoch-to-epoch noise, 1 sigma per horizontal axis
+    pos_white_v_m: float = 0.25
+    vel_noise_m_s: float = 0.05  # 1 sigma per axis
+
+    def __post_init__(self) -> None:
+        n = "GnssParams"
+        _set(self, "rate_hz", check_number(f"{n}.rate_hz", self.rate_hz, lo=1.0, hi=50.0, unit="Hz"))
+        _set(self, "latency_s", check_number(f"{n}.latency_s", self.latency_s, lo=0.0, hi=0.12, unit="s"))
+        _set(self, "pos_gm_tau_s", check_number(f"{n}.pos_gm_tau_s", self.pos_gm_tau_s, lo=1.0, hi=1e5, unit="s"))
+        for k in ("pos_gm_h_m", "pos_gm_v_m", "pos_white_h_m", "pos_white_v_m", "vel_noise_m_s"):
+            _set(self, k, check_number(f"{n}.{k}", getattr(self, k), lo=0.0, lo_open=True, hi=100.0))
+
+    @classmethod
+    def standard(cls) -> GnssParams:
+        """u-blox NEO-M9N class: 1.5 m CEP horizontal, 0.05 m/s velocity."""
+        return cls()
+
+    @classmethod
+    def rtk(cls) -> GnssParams:
+        """u-blox ZED-F9P class with RTK corrections: 0.01 m + 1 ppm CEP horizontal (a 1 km baseline),
+        0.01 m + 1 ppm vertical (1 sigma), 0.05 m/s velocity."""
+        return cls(pos_gm_h_m=0.0085, pos_gm_v_m=0.009, pos_gm_tau_s=60.0, pos_white_h_m=0.004,
+                   pos_white_v_m=0.006, vel_noise_m_s=0.05)
+
+    @property
+    def sigma_h_m(self) -> float:
+        """The horizontal position error's 1 sigma per axis (both parts)."""
+        return math.hypot(self.pos_gm_h_m, self.pos_white_h_m)
+
+    @property
+    def sigma_v_m(self) -> float:
+        return math.hypot(self.pos_gm_v_m, self.pos_white_v_m)
+
+    @property
+    def cep_m(self) -> float:
+        return CEP_PER_SIGMA * self.sigma_h_m
+
+    @property
+    def h95_m(self) -> float:
+        """The stated 95 % horizontal accuracy: 95 % of fixes lie within this distance."""
+        return R95_PER_SIGMA * self.sigma_h_m
+
+
+@dataclass(frozen=True, eq=False)
+class BaroParams(_Validated):
+    """A barometer giving the height above the world origin at ``rate_hz``: a turn-on offset
+    (weather, absolute accuracy), a slow random walk of it, white noise. Defaults: Bosch BMP390
+    class (docs/sensors.md)."""
+
+    rate_hz: float = 50.0
+    noise_m: float = 0.10  # 1 sigma: the sensor's RMS noise plus prop wash
+    turn_on_offset_m: float = 4.0  # 1 sigma (+-50 Pa absolute accuracy)
+    offset_rw: float = 0.005  # m/sqrt(s) (a few cm per minute: temperature, weather)
+
+    def __post_init__(self) -> None:
+        n = "BaroParams"
+        _set(self, "rate_hz", check_number(f"{n}.rate_hz", self.rate_hz, lo=1.0, hi=200.0, unit="Hz"))
+        _set(self, "noise_m", check_positive(f"{n}.noise_m", self.noise_m))
+        _set(self, "turn_on_offset_m", check_number(f"{n}.turn_on_offset_m", self.turn_on_offset_m, lo=0.0,
+                                                    hi=1000.0, unit="m"))
+        _set(self, "offset_rw", check_nonnegative(f"{n}.offset_rw", self.offset_rw))
+
+
+@dataclass(frozen=True, eq=False)
+class MagParams(_Validated):
+    """A 3-axis magnetometer on the base, calibrated (hard and soft iron removed), at ``rate_hz``,
+    reading the Earth's field at the home location (World Magnetic Model 2025, pygeomag) in gauss,
+    with white noise. Defaults: ST IIS2MDC class (docs/sensors.md)."""
+
+    rate_hz: float = 100.0
+    noise_gauss: float = 0.003  # 1 sigma per axis (3 mG RMS)
+
+    def __post_init__(self) -> None:
+        _set(self, "rate_hz", check_number("MagParams.rate_hz", self.rate_hz, lo=1.0, hi=1000.0, unit="Hz"))
+        _set(self, "noise_gauss", check_positive("MagParams.noise_gauss", self.noise_gauss))
+
+
+@functools.cache
+def earth_field_enu_gauss(lat_deg: float, lon_deg: float, alt_m: float, year: float) -> tuple[float, float, float]:
+    """The Earth's magnetic field (east, north, up) [gauss] at a place and a decimal year: the World
+    Magnetic Model 2025 (pygeomag, NOAA's coefficients; a dipole is 17 deg off in declination at
+    PX4's Zurich home)."""
+    from pygeomag import GeoMag
+
+    r = GeoMag().calculate(glat=lat_deg, glon=lon_deg, alt=alt_m / 1000.0, time=year)
+    return (r.y * 1e-5, r.x * 1e-5, -r.z * 1e-5)  # nT north/east/down -> gauss ENU
+
+
+WMM_EPOCH_YEAR = 2026.0  # the date of the simulated field (fixed: runs must not depend on the day)
+
+
 @dataclass(frozen=True, eq=False)
 class SensorSuite(_Validated):
     """The vehicle's sensors and which of them fly (``profile``), with the noise seed."""
@@ -131,6 +243,10 @@ class SensorSuite(_Validated):
     encoders: EncoderParams = field(default_factory=EncoderParams)
     esc: EscParams = field(default_factory=EscParams)
     vision: VisionParams = field(default_factory=VisionParams)
+    gnss: GnssParams = field(default_factory=GnssParams)
+    baro: BaroParams = field(default_factory=BaroParams)
+    mag: MagParams = field(default_factory=MagParams)
+    home: HomePosition = field(default_factory=HomePosition)  # where the magnetic field is taken
     seed: int = 1
 
     def __post_init__(self) -> None:
@@ -139,10 +255,9 @@ class SensorSuite(_Validated):
         except ValueError:
             raise ParameterError(f"SensorSuite.profile: {self.profile!r} is not one of "
                                  f"{[m.value for m in SensorProfile]}") from None
-        if p == SensorProfile.OUTDOOR:
-            raise ParameterError("SensorSuite.profile: 'outdoor' (GNSS, barometer, magnetometer) is not built yet; "
-                                 "use 'indoor' or 'truth'")
-        for k, t in (("imu", ImuParams), ("encoders", EncoderParams), ("esc", EscParams), ("vision", VisionParams)):
+        del p
+        for k, t in (("imu", ImuParams), ("encoders", EncoderParams), ("esc", EscParams), ("vision", VisionParams),
+                     ("gnss", GnssParams), ("baro", BaroParams), ("mag", MagParams), ("home", HomePosition)):
             if not isinstance(getattr(self, k), t):
                 raise ParameterError(f"SensorSuite.{k}: expected {t.__name__}, got {type(getattr(self, k)).__name__}")
         check_int("SensorSuite.seed", self.seed, lo=0)
@@ -151,7 +266,24 @@ class SensorSuite(_Validated):
     def kind(self) -> SensorProfile:
         return SensorProfile(self.profile)
 
+    @property
+    def has_vision(self) -> bool:
+        return self.kind == SensorProfile.INDOOR
 
-def suite_from_args(args) -> SensorSuite:
-    """The SensorSuite the options name (ParameterError for a profile not built or a bad seed)."""
-    return SensorSuite(profile=args.sensors, seed=args.sensor_seed)
+    @property
+    def has_gnss(self) -> bool:
+        """GNSS, barometer and magnetometer fly (the outdoor profile)."""
+        return self.kind == SensorProfile.OUTDOOR
+
+    def field_enu_gauss(self) -> tuple[float, float, float]:
+        h = self.home
+        return earth_field_enu_gauss(h.lat_deg, h.lon_deg, h.alt_m, WMM_EPOCH_YEAR)
+
+
+GNSS_PRESETS = {GnssKind.STANDARD: GnssParams.standard, GnssKind.RTK: GnssParams.rtk}
+
+
+def suite_from_args(args, home: HomePosition | None = None) -> SensorSuite:
+    """The SensorSuite the options name (ParameterError for a bad seed)."""
+    gnss = GNSS_PRESETS[GnssKind(getattr(args, "gnss", GnssKind.STANDARD.value))]()
+    return SensorSuite(profile=args.sensors, seed=args.sensor_seed, gnss=gnss, home=home or HomePosition())
