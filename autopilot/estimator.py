@@ -737,28 +737,32 @@ def _va_states(rd, u_prev, x, E, va_mem, y_hat):
         else:
             # The VA's rotation over the period, in its gimbal frame at its end:
             # R_z(dphi) G_{k-1}^T (R_{k-1}^T R_k) G_k, with dphi the ESC's spin over the period;
-            # its rotation vector / dt is the mean angular velocity, exact for any angle turned.
+            # its rotation vector / dt is the mean angular velocity (the VA's body rate, averaged
+            # over the period, in G_k), exact for any angle turned: dphi is the spin phase's turn
+            # over the period, the ESC's mean rate times dt (plant/sensor_models.py).
             o_prev = VA_G + 4 * i
             qgp = (va_mem[o_prev], -va_mem[o_prev + 1], -va_mem[o_prev + 2], -va_mem[o_prev + 3])
             half = 0.5 * rd[S_ESC + i] * E.dt
             qrel = v3.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), v3.quat_mul(v3.quat_mul(qgp, q_base), qg))
             wg = v3.scale(1.0 / E.dt, _log_quat(qrel))
-            # the mean lies mid-period: the torque applied over it adds J_p^-1 u dt/2 by its end
-            # (the torque the motors applied: the command limited as the plant limits it, about the
-            # gimbal axes; an unlimited one here drove the VA loop unstable in a 90 deg roll)
+            # The mean lies mid-period; the controller wants the rate at the period's end, half a
+            # period of Euler's equations later, in the body frame (then in G_k: J commutes with
+            # R_z): J_p^-1 (u - w x J_p w). The torque is the one the motors applied (the command
+            # limited as the plant limits it), given about the gimbal axes at the period's start
+            # and held in the spinning frame, so in G_k it has turned by dphi. The gyroscopic
+            # term takes J_p's ratios alone (the model's J_p errs by a common factor, +33 % in
+            # Section V). Without it and the turn, and with the ESC's rate at the period's end
+            # taken for its mean, the rate was off by 35 % (median) in Section V's recovery and 6
+            # of 8 sensor seeds fed the VA loop into the gimbal lock (docs/estimator.md).
             h = 0.5 * E.dt
             ux = min(max(u_prev[3 * i], -E.tau_gimbal), E.tau_gimbal)
             uy = min(max(u_prev[3 * i + 1], -E.tau_gimbal), E.tau_gimbal)
-            # and the rotor's own dynamics in the (non-spinning) gimbal frame: the gyroscopic
-            # torque -w x J w and the frame's turn phi' e_z x w, which take J's ratios alone (the
-            # model's J_p errs by a common factor, +33 % in Section V). Without them the rate at the
-            # period's end was off by up to 20 % in Section V's recovery, and 6 of 8 seeds fed the VA
-            # loop into the gimbal lock within 45 ms (docs/estimator.md).
+            cd, sd = math.cos(2.0 * half), math.sin(2.0 * half)
+            tx, ty = cd * ux - sd * uy, sd * ux + cd * uy
             jt, js = 1.0 / E.jp_inv[0], 1.0 / E.jp_inv[2]
-            spin = rd[S_ESC + i]
-            gx = -(js - jt) / jt * wg[1] * wg[2] - spin * wg[1]
-            gy = (js - jt) / jt * wg[0] * wg[2] + spin * wg[0]
-            wg = (wg[0] + h * (E.jp_inv[0] * ux + gx), wg[1] + h * (E.jp_inv[1] * uy + gy), wg[2])
+            gx = -(js - jt) / jt * wg[1] * wg[2]
+            gy = (js - jt) / jt * wg[0] * wg[2]
+            wg = (wg[0] + h * (E.jp_inv[0] * tx + gx), wg[1] + h * (E.jp_inv[1] * ty + gy), wg[2])
         for a in range(4):
             va_mem[VA_G + 4 * i + a] = qg[a]
         o = Y_VA0 + Y_VA_STRIDE * i

@@ -9,7 +9,10 @@ tricopter_common/sensor_params.py (docs/sensors.md):
   scale error, white noise (noise density / sqrt(dt)), 16-bit quantization and saturation.
 - Joint encoders: (theta_1, theta_2) of each gimbal (docs/model.md 2.8), white noise, then
   quantized to 2 pi / 2^bits.
-- ESC: each rotor's spin rate relative to its gimbal (phi'), white noise.
+- ESC: each rotor's spin rate relative to its gimbal (phi') as an ESC counts it, the phase's
+  turn over the last period / dt (its mean; the first period: the rate itself), white noise.
+  The estimator needs the turn (docs/estimator.md "The VAs"); in Section V's recovery phi'
+  changes by hundreds of rad/s within a period, so its value at the period's end is not it.
 - Vision (indoor): the base CM's position and attitude captured every 1/rate_hz, with white
   noise, delivered latency_s later (a queue in the sensors' memory).
 - GNSS (outdoor): the CM's position and velocity every 1/rate_hz, delivered latency_s later; the
@@ -69,7 +72,8 @@ M_BG, M_BA, M_SG, M_SA, M_QPREV, M_VPREV, M_INIT, M_VIS = 0, 3, 6, 9, 12, 16, 19
 M_GNSS = M_VIS + VIS_SLOTS * VIS_REC  # the GNSS queue
 M_GNSS_ERR = M_GNSS + VIS_SLOTS * VIS_REC  # the GNSS position's Gauss-Markov error (3)
 M_BARO_OFF = M_GNSS_ERR + 3  # the barometer's offset
-MEM_SIZE = M_BARO_OFF + 1
+M_PHI = M_BARO_OFF + 1  # each VA's spin phase at the last period (the ESC's mean rate)
+MEM_SIZE = M_PHI + 3
 
 
 class SensorKernel(NamedTuple):
@@ -276,7 +280,14 @@ def sense(y, k, S, mem, z, out):
             m = th + S.enc_sigma * z[12 + 2 * i + j]
             m = S.enc_lsb * math.floor(m / S.enc_lsb + 0.5)
             out[S_ENC + 2 * i + j] = math.atan2(math.sin(m), math.cos(m))  # wrapped to (-pi, pi]
+        c, sn = v3.spin_phase(v3.quat_to_rot(v3.at4(y, Y_VA0 + Y_VA_STRIDE * i)))
+        phi = math.atan2(sn, c)
+        if mem[M_INIT] == 2.0:
+            d = phi - mem[M_PHI + i]
+            spin = math.atan2(math.sin(d), math.cos(d)) / S.dt  # the mean (|phi'| < pi / dt: 3142 rad/s at 1 kHz)
+        mem[M_PHI + i] = phi
         out[S_ESC + i] = spin + S.esc_sigma * z[18 + i]
+    mem[M_INIT] = 2.0  # (the ESC's phases are set)
     out[S_VIS_NEW] = 0.0
     out[S_GNSS_NEW] = 0.0
     out[S_BARO_NEW] = 0.0

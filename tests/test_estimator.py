@@ -108,3 +108,44 @@ def test_a_vision_jump_is_rejected_by_the_gate_and_counted():
     run = _hover(10.0, faults=shift)
     assert run.estimator.rejected >= 49  # each of the 50 samples of the jump
     assert np.nanmax(_pos_err(run)) < 5e-3  # the estimate did not follow it (NaN: before the first vision)
+
+
+def test_the_va_rates_at_each_periods_end_follow_section_v_recovery():
+    """Open loop (the controller on the truth, the sensors and the estimator alongside), Section
+    V's first 100 ms, where the VAs turn 0.4-0.9 rad per period: the estimate's transverse rates
+    in each VA's gimbal frame against the truth's. Measured: 16 % median error, 60 rad/s at most
+    (the model's J_p, 33 % off, is what remains); with the ESC's instantaneous rate taken for the
+    period's mean and the gimbal frame's turn counted as a torque, 35 % and 400 rad/s."""
+    from autopilot.controller import TricopterController
+    from autopilot.estimator import Estimator
+    from plant.fleet import PlantSim
+    from plant.sensor_models import SensorModels
+    from sitl.scenario import initial_state
+    from tricopter_common import gimbal, so3
+    from tricopter_common.layout import va_q, va_w
+
+    cfg, model = paper_plant(wind=True), paper_controller_model()
+    n = 100
+    refs = Figure8Roll().sample(np.arange(n) / RATE)
+    TricopterController.warm_up()
+    sim, ctl = PlantSim(cfg, initial_state(), RATE), TricopterController(model, None, rate_hz=RATE)
+    suite = SensorSuite()
+    sens, est = SensorModels(suite, RATE, cfg.vehicle.g), Estimator(suite, RATE, model.g, model.J_p)
+    u, err, size = np.zeros(9), [], []
+    for k in range(n):
+        y = sim.y.copy()
+        y_hat = est.update(sens.read(y, k), k, u)
+        if y_hat is not None and k > 5:
+            for i in range(3):
+                R = so3.quat_to_rot(y[va_q(i)])
+                th1, th2, phi = gimbal.joint_angles(R)
+                w_g = so3.rot_z(phi) @ y[va_w(i)]  # the truth in its gimbal frame
+                w_in_est = so3.quat_to_rot(y_hat[va_q(i)]).T @ gimbal.gimbal_frame(th1, th2) @ w_g
+                err.append(np.linalg.norm((y_hat[va_w(i)] - w_in_est)[:2]))
+                size.append(max(1.0, np.linalg.norm(w_g[:2])))
+        u = ctl.update(y, refs[k]).copy()
+        sim.step(u)
+    err, size = np.array(err), np.array(size)
+    assert len(err) == 3 * (n - 6)
+    assert np.median(err / size) < 0.25
+    assert err.max() < 150.0

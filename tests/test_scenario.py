@@ -144,11 +144,16 @@ def test_the_cli_refuses_an_unknown_gnss_receiver(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 12): Section V's recovery on the outdoor sensors diverges "
-                                       "in its first 0.1 s (docs/estimator.md, 'Open')")
-def test_paper_fig2_on_the_outdoor_sensors_recovers():
-    """The issue's outdoor bound: ||e_x|| over the last 50 s within the receiver's stated 95 %
-    accuracy + 0.05 m. Today the run diverges in the recovery: the filter starts 50 ms in (the
-    first fix's latency), 1-3 deg off in attitude, and the VA loop swings through the gimbal lock."""
-    m = run_paper(PaperRun(wind=True, sensors="outdoor", gnss="rtk", duration_s=1.0), progress=False).metrics
-    assert m["diverged_at_s"] is None
+@pytest.mark.scenario
+def test_paper_fig2_on_the_outdoor_sensors_recovers_within_the_receivers_accuracy():
+    """Issue 12: Section V on the IMU, RTK GNSS, barometer, magnetometer, encoders and ESC: it
+    recovers from upside down (the filter starts 50 ms in, at the first fix's epoch), and over the
+    last 50 s ||e_x|| against the truth stays within the receiver's stated 95 % horizontal accuracy
+    plus 0.05 m."""
+    m = run_paper(PaperRun(wind=True, sensors="outdoor", gnss="rtk"), progress=False).metrics
+    assert m["sensors"] == "outdoor" and m["diverged_at_s"] is None
+    assert m["sim_time_s"] == pytest.approx(210.0)
+    assert m["t_att_settle_s"] < 2.0  # upright again
+    assert m["gnss_h95_m"] == pytest.approx(0.023, abs=0.001)
+    assert m["pos_err_max_last50_m"] < m["gnss_h95_m"] + 0.05
+    assert m["est_gnss_fused"] > 2000 and m["est_gnss_rejected"] < 0.01 * m["est_gnss_fused"]

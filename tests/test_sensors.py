@@ -15,6 +15,7 @@ from tricopter_common.params import ParameterError
 from tricopter_common.sensor_params import (
     BaroParams,
     EncoderParams,
+    EscParams,
     GnssParams,
     ImuParams,
     MagParams,
@@ -187,3 +188,19 @@ def test_the_gnss_error_has_its_stated_accuracy():
         assert np.percentile(d, 95) == pytest.approx(gn.h95_m, rel=0.15)
     assert GnssParams.standard().cep_m == pytest.approx(1.5, rel=0.01)  # NEO-M9N: 1.5 m CEP
     assert GnssParams.rtk().cep_m == pytest.approx(0.011, rel=0.05)  # ZED-F9P: 0.01 m + 1 ppm at 1 km
+
+
+def test_the_esc_gives_the_spins_mean_rate_over_the_period():
+    """As an ESC counts commutations: the spin phase's turn since the last period / dt, whatever
+    the rate at the period's end (the first period: the rate itself)."""
+    s = SensorModels(SensorSuite(esc=EscParams(noise_rad_s=0.0)), 1000.0, G)
+    y0 = _still()
+    r0 = s.read(y0, 0, Z0).copy()
+    y1 = y0.copy()
+    for i, turn in enumerate((0.05, -0.2, 1.0)):
+        y1[va_q(i)] = so3.rot_to_quat(so3.quat_to_rot(y0[va_q(i)]) @ so3.rot_z(turn))
+    r1 = s.read(y1, 1, Z0)
+    np.testing.assert_allclose(r1[READING.ESC], (50.0, -200.0, 1000.0), atol=1e-6)
+    for i in range(3):
+        inst = gimbal.joint_rates(so3.quat_to_rot(y0[va_q(i)]), y0[va_w(i)], y0[STATE.W])[2]
+        assert r0[READING.ESC][i] == pytest.approx(inst, abs=1e-9)
