@@ -63,9 +63,9 @@ from tricopter_common.layout import (
 from tricopter_common.sensor_params import SensorSuite
 
 # nominal state x
-X_P, X_V, X_Q, X_BG, X_BA, X_SA, X_BB, X_GB, X_SIZE = 0, 3, 6, 10, 13, 16, 19, 20, 23
+X_P, X_V, X_Q, X_BG, X_BA, X_SA, X_BB, X_GB, X_SG, X_SIZE = 0, 3, 6, 10, 13, 16, 19, 20, 23, 26
 # error state (covariance P) offsets
-E_P, E_V, E_TH, E_BG, E_BA, E_SA, E_BB, E_GB, E_SIZE = 0, 3, 6, 9, 12, 15, 18, 19, 22
+E_P, E_V, E_TH, E_BG, E_BA, E_SA, E_BB, E_GB, E_SG, E_SIZE = 0, 3, 6, 9, 12, 15, 18, 19, 22, 25
 HIST = 128  # periods of history for delayed fusion (128 ms at 1 kHz: GNSS's latency fits, as EKF2's 110 ms)
 GATE_CHI2 = 22.46  # chi-square, 6 dof, p = 0.999 (vision, GNSS)
 GATE_CHI2_3 = 16.27  # 3 dof (magnetometer)
@@ -106,8 +106,6 @@ class EstimatorKernel(NamedTuple):
     g: float
     r_imu: tuple
     q_theta: float  # gyro white noise variance per step of the attitude error [rad^2]
-    q_theta_scale: float  # gyro scale error (1 sigma): the effective gyro bias walks by it times the rate's change
-    var_gyro: float  # one sample's noise variance, per axis [(rad/s)^2]
     q_vel: float  # accel white noise variance per step of the velocity error [(m/s)^2]
     q_bg: float  # gyro bias random walk variance per step
     q_ba: float
@@ -117,6 +115,7 @@ class EstimatorKernel(NamedTuple):
     p0_bg: float
     p0_ba: float
     p0_sa: float
+    p0_sg: float  # the gyro's scale errors
     r_pos: float  # vision noise variances
     r_att: float
     delayed: bool
@@ -159,8 +158,8 @@ def pack_estimator(s: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool 
     att0 = max(im.accel_turn_on_bias / g, mg.noise_gauss / math.hypot(*m_w))
     return EstimatorKernel(
         dt=dt, g=float(g), r_imu=tuple(float(a) for a in im.lever_arm_b_m),
-        q_theta=var_g * dt * dt, q_theta_scale=im.gyro_scale_error,
-        q_vel=var_a * dt * dt, var_gyro=var_g,
+        q_theta=var_g * dt * dt, p0_sg=im.gyro_scale_error ** 2,
+        q_vel=var_a * dt * dt,
         q_bg=im.gyro_bias_rw ** 2 * dt, q_ba=im.accel_bias_rw ** 2 * dt,
         p0_pos=(3 * s.vision.pos_noise_m) ** 2, p0_vel=1.0, p0_att=(3 * s.vision.att_noise_rad) ** 2,
         # the turn-on biases and scale errors are drawn with these sigmas: what a hover cannot
@@ -214,8 +213,15 @@ _E = {"E": lambda: estimator_kernel_type()}
 _M = "f8[:, ::1]"
 
 
-@kernel(f"({_M}, {_M}, b1, f8, M3, M3, V3, M3, f8)")
-def _f_times(src, dst, tr, dt, R, RSf, f, Sw, a_gb):
+@kernel("(f8[::1], f8[::1])")
+def _rate(gyro, x):
+    """The base's rate from a gyro sample: (gyro - b_g) / (1 + s_g) per axis."""
+    return ((gyro[0] - x[X_BG]) / (1.0 + x[X_SG]), (gyro[1] - x[X_BG + 1]) / (1.0 + x[X_SG + 1]),
+            (gyro[2] - x[X_BG + 2]) / (1.0 + x[X_SG + 2]))
+
+
+@kernel(f"({_M}, {_M}, b1, f8, M3, M3, V3, V3, M3, f8)")
+def _f_times(src, dst, tr, dt, R, RSf, f, w, Sw, a_gb):
     """dst = F src (tr: F src^T), F = I + A dt the error dynamics of :func:`propagate`, from its
     nonzero blocks alone (~30 of 484 entries: a dense product costs 20x more)."""
     for j in range(E_SIZE):
@@ -233,7 +239,9 @@ def _f_times(src, dst, tr, dt, R, RSf, f, Sw, a_gb):
                 rot -= Sw[i][m] * th_m
             dst[E_V + i, j] = sv + dt * acc
             bg = src[j, E_BG + i] if tr else src[E_BG + i, j]
-            dst[E_TH + i, j] = st + dt * (rot - bg)
+            sg = src[j, E_SG + i] if tr else src[E_SG + i, j]
+            dst[E_TH + i, j] = st + dt * (rot - bg - w[i] * sg)
+            dst[E_SG + i, j] = sg
             dst[E_BG + i, j] = bg
             dst[E_BA + i, j] = src[j, E_BA + i] if tr else src[E_BA + i, j]
             dst[E_SA + i, j] = src[j, E_SA + i] if tr else src[E_SA + i, j]
@@ -241,15 +249,14 @@ def _f_times(src, dst, tr, dt, R, RSf, f, Sw, a_gb):
         dst[E_BB, j] = src[j, E_BB] if tr else src[E_BB, j]
 
 
-@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], f8[::1], E, {_M}, {_M})", types=_E)
-def propagate(x, P, gyro, accel, prev, E, F, tmp):
+@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], E, {_M}, {_M})", types=_E)
+def propagate(x, P, gyro, accel, E, F, tmp):
     """One IMU period: the nominal state through the IMU's mean rate and specific force, the
-    covariance through the error dynamics (F, tmp: E_SIZE x E_SIZE scratch); prev: the last period's
-    (gyro, accel) sample, for the scale errors."""
+    covariance through the error dynamics (F, tmp: E_SIZE x E_SIZE scratch)."""
     dt = E.dt
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
     R = v3.quat_to_rot(q)
-    w = (gyro[0] - x[X_BG], gyro[1] - x[X_BG + 1], gyro[2] - x[X_BG + 2])
+    w = _rate(gyro, x)
     f = ((accel[0] - x[X_BA]) / (1.0 + x[X_SA]), (accel[1] - x[X_BA + 1]) / (1.0 + x[X_SA + 1]),
          (accel[2] - x[X_BA + 2]) / (1.0 + x[X_SA + 2]))
     qn = _quat_normalize(v3.quat_mul(q, _exp_quat(v3.scale(dt, w))))
@@ -262,32 +269,27 @@ def propagate(x, P, gyro, accel, prev, E, F, tmp):
     for i in range(4):
         x[X_Q + i] = qn[i]
     # P = F P F^T + Q, F = I + A dt: dp' = dv; dv' = -R [f]x dth - R dba - R diag(f) dsa;
-    # dth' = -[w]x dth - dbg; the GNSS error decays (Gauss-Markov); the rest are walks
+    # dth' = -[w]x dth - dbg - diag(w) dsg; the GNSS error decays (Gauss-Markov); the rest are walks
     RSf = v3.mm(R, v3.hat(f))
     Sw = v3.hat(w)
-    _f_times(P, tmp, False, dt, R, RSf, f, Sw, E.gnss_a)  # tmp = F P
-    _f_times(tmp, F, True, dt, R, RSf, f, Sw, E.gnss_a)  # F <- F (F P)^T = (F P F^T)^T
+    _f_times(P, tmp, False, dt, R, RSf, f, w, Sw, E.gnss_a)  # tmp = F P
+    _f_times(tmp, F, True, dt, R, RSf, f, w, Sw, E.gnss_a)  # F <- F (F P)^T = (F P F^T)^T
     for i in range(E_SIZE):
         for j in range(i, E_SIZE):
             s = 0.5 * (F[i, j] + F[j, i])
             P[i, j] = s
             P[j, i] = s
-    # The gyro's scale errors S_g are not states: its bias is the effective one, b_g + S_g w, which
-    # a steady rate cannot tell from a bias; it moves when w moves, by S_g (w_k - w_{k-1}), a random
-    # walk of that size per step (docs/estimator.md). The accelerometer's are states (ds_a): gravity
-    # turns with the vehicle, and as a bias walk a 90 deg roll left a 0.06 m/s^2 bias error the
-    # filter was sure of, and the gate locked vision out.
-    dg2 = (gyro[0] - prev[0]) ** 2 + (gyro[1] - prev[1]) ** 2 + (gyro[2] - prev[2]) ** 2
-    # (less what the samples' own noise can make of it: dg2 / (2 var) is a chi-square of 3 dof,
-    # and a change under its p = 0.999 quantile, 16.27, is no change; less its mean alone, 3, the
-    # noise's excess charged ~270 times the bias walk q_bg per step, tests/test_estimator_nees.py)
-    qbg = E.q_bg + E.q_theta_scale ** 2 * max(0.0, dg2 - 2.0 * GATE_CHI2_3 * E.var_gyro)
+    # Both sensors' scale errors are states (ds_g, ds_a). The gyro's as a walk of an effective
+    # bias b_g + s_g w: the walk, driven by the rate's change per step, had to be told from the
+    # samples' noise, and either charged the noise's excess (~270 times q_bg per step: a NEES at
+    # 0.6 of its mean) or, thresholded, nothing in a smooth 90 deg roll, where the filter then drifted
+    # 0.35 deg against vision and the gate locked it out for 1 s (tests/test_estimator.py).
     clipped = abs(accel[0]) >= E.accel_range or abs(accel[1]) >= E.accel_range or abs(accel[2]) >= E.accel_range
     g_clipped = abs(gyro[0]) >= E.gyro_range or abs(gyro[1]) >= E.gyro_range or abs(gyro[2]) >= E.gyro_range
     for i in range(3):
         P[E_V + i, E_V + i] += E.q_vel + (E.clip_var if clipped else 0.0)
         P[E_TH + i, E_TH + i] += E.q_theta + (E.gyro_clip_var if g_clipped else 0.0)
-        P[E_BG + i, E_BG + i] += qbg
+        P[E_BG + i, E_BG + i] += E.q_bg
         P[E_BA + i, E_BA + i] += E.q_ba
     if E.outdoor:
         P[E_GB, E_GB] += E.q_gb_h
@@ -377,6 +379,7 @@ def _fuse(x, P, res, H, rvar, m, gate, PHt, S, K):
         x[X_BA + i] += dx[E_BA + i]
         x[X_SA + i] += dx[E_SA + i]
         x[X_GB + i] += dx[E_GB + i]
+        x[X_SG + i] += dx[E_SG + i]
     x[X_BB] += dx[E_BB]
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
     qn = _quat_normalize(v3.quat_mul(q, _exp_quat((dx[E_TH], dx[E_TH + 1], dx[E_TH + 2]))))
@@ -427,7 +430,7 @@ def gnss_rows(x, zx, zv, imu, E, H, res, rvar):
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
     R = v3.quat_to_rot(q)
     r = E.r_imu
-    w = (imu[0] - x[X_BG], imu[1] - x[X_BG + 1], imu[2] - x[X_BG + 2])
+    w = _rate(imu, x)
     Rr = v3.mv(R, r)
     wr = v3.cross(w, r)
     Rwr = v3.mv(R, wr)
@@ -443,6 +446,7 @@ def gnss_rows(x, zx, zv, imu, E, H, res, rvar):
         for j in range(3):
             H[3 + i, E_TH + j] = RSwr[i][j]
             H[3 + i, E_BG + j] = -RSr[i][j]
+            H[3 + i, E_SG + j] = -RSr[i][j] * w[j]  # (w = (g - b) / (1 + s): dw = -db - w ds)
         rvar[i] = E.r_gnss_v if i == 2 else E.r_gnss_h
         rvar[3 + i] = E.r_gnss_vel
     return 6
@@ -493,6 +497,7 @@ def _init_from_vision(x, P, zx, zq, E, keep_biases):
             x[X_BG + i] = 0.0
             x[X_BA + i] = 0.0
             x[X_SA + i] = 0.0
+            x[X_SG + i] = 0.0
     for i in range(4):
         x[X_Q + i] = zq[i]
     P[:, :] = 0.0
@@ -503,6 +508,7 @@ def _init_from_vision(x, P, zx, zq, E, keep_biases):
         P[E_BG + i, E_BG + i] = E.p0_bg
         P[E_BA + i, E_BA + i] = E.p0_ba
         P[E_SA + i, E_SA + i] = E.p0_sa
+        P[E_SG + i, E_SG + i] = E.p0_sg
 
 
 @kernel("(M3,)")
@@ -578,7 +584,9 @@ def _init_from_gnss(x, P, zx, zv, accel, mag, E, keep):
             x[X_BG + i] = 0.0
             x[X_BA + i] = 0.0
             x[X_SA + i] = 0.0
+            x[X_SG + i] = 0.0
             P[E_TH + i, E_TH + i] = E.p0_att_outdoor
+            P[E_SG + i, E_SG + i] = E.p0_sg
             P[E_BG + i, E_BG + i] = E.p0_bg
             P[E_BA + i, E_BA + i] = E.p0_ba
             P[E_SA + i, E_SA + i] = E.p0_sa
@@ -632,8 +640,8 @@ def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar):
                 # now, its noise widened by how far the vehicle moves over its age
                 age = (k - int(round(rd[S_VIS_T] / E.dt))) * E.dt
                 r_pos += (x[X_V] ** 2 + x[X_V + 1] ** 2 + x[X_V + 2] ** 2) * age * age
-                w2 = (rd[S_GYRO] - x[X_BG]) ** 2 + (rd[S_GYRO + 1] - x[X_BG + 1]) ** 2 + \
-                    (rd[S_GYRO + 2] - x[X_BG + 2]) ** 2
+                wn = _rate(rd[S_GYRO:S_GYRO + 3], x)
+                w2 = wn[0] ** 2 + wn[1] ** 2 + wn[2] ** 2
                 r_att += w2 * age * age
             m = pose_rows(x, rd[S_VIS_X:S_VIS_X + 3], rd[S_VIS_Q:S_VIS_Q + 4], E, r_pos, r_att, H, res, rvar)
             gate = GATE_CHI2
@@ -725,7 +733,7 @@ def _history(x, P, hx, hP, slot, save):
 def _va_states(rd, u_prev, x, E, va_mem, y_hat):
     """The VAs' attitudes and angular velocities into y_hat, from the encoders, the ESC and the
     gyro (docs/model.md 2.8, docs/estimator.md)."""
-    w = (rd[S_GYRO] - x[X_BG], rd[S_GYRO + 1] - x[X_BG + 1], rd[S_GYRO + 2] - x[X_BG + 2])
+    w = _rate(rd[S_GYRO:S_GYRO + 3], x)
     q_base = _exp_quat(v3.scale(E.dt, w))  # the base's rotation over the last period, R_{k-1}^T R_k
     for i in range(3):
         th1, th2 = rd[S_ENC + 2 * i], rd[S_ENC + 2 * i + 1]
@@ -841,7 +849,7 @@ def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp,
         for j in range(k0, k + 1):
             sj = j % HIST
             if j > k0 or prop_first:
-                propagate(x, P, himu[sj, 0:3], himu[sj, 3:6], himu[(j - 1) % HIST], E, F, tmp)
+                propagate(x, P, himu[sj, 0:3], himu[sj, 3:6], E, F, tmp)
             for rep in range(2):  # (one call site each: see pose_rows)
                 if start >= 0:  # the start, or a restart from a source rejected too long
                     _start(x, P, start, started, rd, ext, himu[sj, 3:6], va_mem, E)
@@ -855,7 +863,7 @@ def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp,
     _va_states(rd, u_prev, x, E, va_mem, y_hat)
     if cnt[C_INIT] == 0.0:
         return False
-    w = (rd[S_GYRO] - x[X_BG], rd[S_GYRO + 1] - x[X_BG + 1], rd[S_GYRO + 2] - x[X_BG + 2])
+    w = _rate(rd[S_GYRO:S_GYRO + 3], x)
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
     R = v3.quat_to_rot(q)
     Rr = v3.mv(R, E.r_imu)

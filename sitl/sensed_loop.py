@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from autopilot.config import ControllerGains
 from autopilot.controller import AUX_SIZE, TricopterController
-from autopilot.estimator import E_SIZE, X_SIZE, Estimator
+from autopilot.estimator import C_IN_A_ROW, E_SIZE, X_SIZE, Estimator
 from plant.fleet import PlantSim
 from plant.sensor_models import SensorModels
 from tricopter_common.layout import N_READING, N_STATE
@@ -42,6 +42,7 @@ class SensedRun:
     readings: NDArray[np.float64]  # (n, N_READING) as the estimator got them
     bias_true: NDArray[np.float64]  # (n, 6) the IMU's gyro and accelerometer biases at t_k
     aux: NDArray[np.float64]  # (n, AUX_SIZE) the controller's diagnostics
+    in_a_row: NDArray[np.float64]  # (n,) aiding samples rejected in a row after period k's update
     sensors: SensorModels
     estimator: Estimator
     diverged_at_s: float | None = None  # the run stopped there: the state stopped being finite
@@ -65,6 +66,7 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
                     x_est=np.full((n, X_SIZE), np.nan), p_diag=np.full((n, E_SIZE), np.nan),
                     estimator_p=np.zeros((n, E_SIZE, E_SIZE)), u=np.zeros((n, 9)),
                     readings=np.zeros((n, N_READING)), bias_true=np.zeros((n, 6)), aux=np.zeros((n, AUX_SIZE)),
+                    in_a_row=np.zeros(n),
                     sensors=sens, estimator=est)
     u = np.zeros(9)
     bar = tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2", mininterval=0.5)
@@ -76,6 +78,7 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
             faults(k, rd)
         out.readings[k] = rd
         y_hat = est.update(rd, k, u)
+        out.in_a_row[k] = est.cnt[C_IN_A_ROW]
         if y_hat is None:
             u = np.zeros(9)
         else:
@@ -92,7 +95,8 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
             bar.update(1000)
         if not np.all(np.isfinite(sim.y)):
             out.diverged_at_s = (k + 1) / rate_hz
-            for f in ("t", "y", "y_hat", "x_est", "p_diag", "estimator_p", "u", "readings", "bias_true", "aux"):
+            for f in ("t", "y", "y_hat", "x_est", "p_diag", "estimator_p", "u", "readings", "bias_true", "aux",
+                      "in_a_row"):
                 setattr(out, f, getattr(out, f)[:k + 1])
             break
     bar.close()

@@ -149,3 +149,31 @@ def test_the_va_rates_at_each_periods_end_follow_section_v_recovery():
     assert len(err) == 3 * (n - 6)
     assert np.median(err / size) < 0.25
     assert err.max() < 150.0
+
+
+def test_a_90_deg_roll_keeps_vision_fused():
+    """Hover, roll 90 deg in 3 s, hold: gravity moves from the body's z to its y, where the
+    accelerometer's scale errors and the gyro's (states both) show. With the gyro's as a walk of
+    an effective bias, seed 3 drifted 0.35 deg against vision and the gate rejected 100 samples in
+    a row (a reset); the estimator failsafe would have landed it."""
+    from tricopter_common.layout import REF
+
+    n, t0, t1 = int(12.0 * RATE), 4.0, 7.0
+    t = np.arange(n) / RATE
+    tau = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)  # minimum jerk
+    s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    s1 = (30 * tau ** 2 - 60 * tau ** 3 + 30 * tau ** 4) / (t1 - t0)
+    s2 = (60 * tau - 180 * tau ** 2 + 120 * tau ** 3) / (t1 - t0) ** 2
+    refs = np.zeros((n, REF.SIZE))
+    refs[:, REF.X] = (0.0, 0.0, 2.0)
+    half = 0.5 * (np.pi / 2) * s
+    refs[:, REF.Q] = np.column_stack([np.cos(half), np.sin(half), 0 * half, 0 * half])
+    refs[:, REF.W.start] = (np.pi / 2) * s1
+    refs[:, REF.W_DOT.start] = (np.pi / 2) * s2
+    run = fly_on_sensors(paper_plant(wind=False), paper_controller_model(), SensorSuite(seed=3),
+                         make_state(x=(0.0, 0.0, 2.0)), refs)
+    assert run.diverged_at_s is None
+    q_end = run.y[-1, STATE.Q]
+    assert abs(q_end[0]) == pytest.approx(np.cos(np.pi / 4), abs=0.01)  # rolled 90 deg
+    assert run.in_a_row.max() < 5 and run.estimator.resets == 0
+    assert run.estimator.rejected < 0.01 * run.estimator.fused

@@ -4,10 +4,9 @@
 vehicle with its model errors in a fresh breeze, as tests/test_estimator.py flies them. Once a
 second (the covariance SensedRun keeps) the error state is taken against the plant's truth in the
 filter's own conventions (estimator.py): dp, dv of the IMU's point, dtheta on the right
-(R_true = R_hat Exp(dtheta)), db_g of the effective gyro bias b_g + (S_g - 1) w_b (the gyro's
-scale errors are not states), db_a, and ds_a = S_a - 1. Its NEES e^T P^-1 e over the 18 dof,
-averaged over the runs, must lie in the two-sided 95 % band of the mean of 20 chi-square(18)
-variables in at least 90 % of the samples after 10 s.
+(R_true = R_hat Exp(dtheta)), db_g, db_a, and the scale errors ds_a = S_a - 1, ds_g = S_g - 1. Its
+NEES e^T P^-1 e over the 21 dof, averaged over the runs, must lie in the two-sided 95 % band of the
+mean of 20 chi-square(21) variables in at least 90 % of the samples after 10 s.
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from autopilot.config import paper_controller_model
-from autopilot.estimator import E_BA, E_BG, E_P, E_SA, E_TH, E_V, X_BA, X_BG, X_P, X_Q, X_SA, X_V
+from autopilot.estimator import E_BA, E_BG, E_P, E_SA, E_SG, E_TH, E_V, X_BA, X_BG, X_P, X_Q, X_SA, X_SG, X_V
 from autopilot.trajectories import HoverPose
 from plant.sensor_models import M_SA, M_SG
 from plant.state import make_state
@@ -38,8 +37,8 @@ SEEDS = tuple(range(1, 21))  # the sensor seeds: one vehicle each
 SETTLE_S = 10.0  # the samples the band is checked on start here
 P_EVERY = 1000  # fly_on_sensors keeps the full covariance every 1000th period (1 s)
 HOVER_X_M = (0.0, 0.0, 2.0)
-# The base's error states, by the filter's names (more states may follow them: a baro bias).
-BLOCKS = {"p": E_P, "v": E_V, "theta": E_TH, "b_g": E_BG, "b_a": E_BA, "s_a": E_SA}
+# The base's error states, by the filter's names (the barometer's and GNSS's, outdoors, are not in it).
+BLOCKS = {"p": E_P, "v": E_V, "theta": E_TH, "b_g": E_BG, "b_a": E_BA, "s_a": E_SA, "s_g": E_SG}
 IDX = np.array([o + a for o in BLOCKS.values() for a in range(3)])
 NAMES = [f"{n}_{ax}" for n in BLOCKS for ax in "xyz"]
 N_DOF = IDX.size
@@ -78,10 +77,10 @@ def error_state(run: SensedRun, k: NDArray[np.intp]) -> NDArray[np.float64]:
     e[:, col["p"]:col["p"] + 3] = y[:, STATE.X] + R_wb.apply(r_imu_b) - x[:, X_P:X_P + 3]
     e[:, col["v"]:col["v"] + 3] = y[:, STATE.V] + R_wb.apply(np.cross(w_b, r_imu_b)) - x[:, X_V:X_V + 3]
     e[:, col["theta"]:col["theta"] + 3] = (R_wb_hat.inv() * R_wb).as_rotvec()
-    # the filter's gyro bias is the effective one: what a rate w_b reads besides w_b itself
-    e[:, col["b_g"]:col["b_g"] + 3] = run.bias_true[k, 0:3] + s_g * w_b - x[:, X_BG:X_BG + 3]
+    e[:, col["b_g"]:col["b_g"] + 3] = run.bias_true[k, 0:3] - x[:, X_BG:X_BG + 3]
     e[:, col["b_a"]:col["b_a"] + 3] = run.bias_true[k, 3:6] - x[:, X_BA:X_BA + 3]
     e[:, col["s_a"]:col["s_a"] + 3] = s_a - x[:, X_SA:X_SA + 3]
+    e[:, col["s_g"]:col["s_g"] + 3] = s_g - x[:, X_SG:X_SG + 3]
     return e
 
 
