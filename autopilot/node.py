@@ -124,8 +124,11 @@ class AutopilotNode:
         self._y_hat: NDArray[np.float64] | None = None
         self._rejected_logged = -math.inf
         self._enc_est_status = msg.FastEncoder(msg.Kind.EST_STATUS, vid)
-        self._est_floats = np.zeros(self._enc_est_status.floats.size)  # its leading floats, gyro_b to aid_age_s
+        self._est_floats = np.zeros(self._enc_est_status.floats.size)  # its leading floats, gyro_b to baro_h_m
         self._imu = np.zeros(6)  # the last period's gyro [rad/s] and accelerometer [m/s^2] sample, body FLU
+        # outdoors: the last GNSS fix (pos 3, vel 3, epoch, the receiver's sigmas), field (3), height
+        self._outdoor = np.zeros(13)
+        self._outdoor_flags = EstFlags(0)
         self._r_no_sim_vision: NDArray[np.float64] | None = None  # EKF_EV_SRC 1: the readings without VIS_NEW
         # the estimator failsafe's input: when (simulated s) an aiding sample was last fused, or the
         # filter (re)started; the fused and reset counts it was seen at
@@ -150,6 +153,8 @@ class AutopilotNode:
             r = self._r_no_sim_vision
         self._imu[0:3] = r[READING.GYRO]
         self._imu[3:6] = r[READING.ACCEL]
+        if r[READING.GNSS_NEW] or r[READING.MAG_NEW] or r[READING.BARO_NEW]:
+            self._outdoor_reading(r)
         rejected = est.rejected
         self._y_hat = est.update(r, seq, self._u_applied)
         self._aiding_age(seq * est.E.dt)
@@ -180,6 +185,21 @@ class AutopilotNode:
             self._fused_seen, self._resets_seen = fused, resets
         self.ap.aid_age_s = t - self._t_aided
 
+    def _outdoor_reading(self, r: NDArray[np.float64]) -> None:
+        """The outdoor sensors' last readings, for EST_STATUS (GPS_RAW_INT, HIGHRES_IMU)."""
+        o = self._outdoor
+        if r[READING.GNSS_NEW]:
+            o[0:3], o[3:6], o[6] = r[READING.GNSS_X], r[READING.GNSS_V], r[READING.GNSS_T]
+            gn = self.estimator.suite.gnss
+            o[7], o[8] = gn.sigma_h_m, gn.sigma_v_m
+            self._outdoor_flags |= EstFlags.GNSS | (EstFlags.RTK if gn.sigma_h_m < 0.1 else EstFlags(0))
+        if r[READING.MAG_NEW]:
+            o[9:12] = r[READING.MAG]
+            self._outdoor_flags |= EstFlags.MAG
+        if r[READING.BARO_NEW]:
+            o[12] = r[READING.BARO_H]
+            self._outdoor_flags |= EstFlags.BARO
+
     def est_status(self) -> bytes | None:
         """The EST_STATUS of the last period (None without an estimate, or if something is not finite)."""
         est = self.estimator
@@ -195,10 +215,11 @@ class AutopilotNode:
         f[15] = cnt[C_LAST_CHI2]
         f[16] = cnt[C_LAST_CHI2] / GATE_CHI2
         f[17] = self.ap.aid_age_s
+        f[18:31] = self._outdoor
         if not np.isfinite(f).all():
             return None
         src = self.ev_source()
-        flags = EstFlags.INITIALISED
+        flags = EstFlags.INITIALISED | self._outdoor_flags
         if self.ap.aid_age_s <= self.ap.params["COM_EKF_TO"]:
             flags |= EstFlags.AIDED
         if cnt[C_IN_A_ROW] > 0:

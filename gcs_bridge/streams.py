@@ -51,6 +51,9 @@ RATES_IGNORED = 0b0000_0111  # ATTITUDE_TARGET type_mask: body rates ignored
 G0 = 9.80665  # standard gravity [m/s^2]: SCALED_IMU's milli-g
 IMU_FIELDS = (A.HIGHRES_IMU_UPDATED_XACC | A.HIGHRES_IMU_UPDATED_YACC | A.HIGHRES_IMU_UPDATED_ZACC
               | A.HIGHRES_IMU_UPDATED_XGYRO | A.HIGHRES_IMU_UPDATED_YGYRO | A.HIGHRES_IMU_UPDATED_ZGYRO)
+MAG_FIELDS = A.HIGHRES_IMU_UPDATED_XMAG | A.HIGHRES_IMU_UPDATED_YMAG | A.HIGHRES_IMU_UPDATED_ZMAG
+# GPS_RAW_INT of the simulated receiver: a clear sky (HDOP 0.8, VDOP 1.2, 16 satellites)
+GPS_HDOP_X100, GPS_VDOP_X100, GPS_SATELLITES = 80, 120, 16
 # ESTIMATOR_STATUS flags: attitude once the filter runs; velocity and relative position (vision is
 # a local frame: no absolute horizontal position) while it is aided
 EST_ATTITUDE = A.ESTIMATOR_ATTITUDE
@@ -233,6 +236,22 @@ def global_position_int(v: View, _arg: float = 0.0) -> list:
 
 
 def gps_raw_int(v: View, _arg: float = 0.0) -> list:
+    """The GNSS receiver's last fix, as PX4 sends its receiver's: outdoors the simulated one (its
+    epoch, its accuracy; RTK fixed for an RTK receiver); on other sensors no receiver (fix type
+    NO_GPS, the stream kept for the GCS's indicator); on the truth an ideal receiver at the truth."""
+    est = v.est
+    if est is not None:
+        if not est["flags"] & EstFlags.GNSS:
+            return [E.gps_raw_int_encode(_t_usec(est), A.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535, 65535, 65535,
+                                         0)]
+        lat, lon, alt = ned.local_enu_to_global(est["gnss_pos_w"], v.home)
+        v_ned = ned.enu_to_ned(est["gnss_vel_w"])
+        fix = A.GPS_FIX_TYPE_RTK_FIXED if est["flags"] & EstFlags.RTK else A.GPS_FIX_TYPE_3D_FIX
+        h_mm, v_mm = (min(int(s * 1000), 2 ** 32 - 1) for s in (est["gnss_h_sigma_m"], est["gnss_v_sigma_m"]))
+        cog = int(math.degrees(math.atan2(v_ned[1], v_ned[0])) % 360.0 * 100) if np.hypot(*v_ned[:2]) > 0.2 else 65535
+        return [E.gps_raw_int_encode(int(est["gnss_t_s"] * 1e6), fix, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                                     GPS_HDOP_X100, GPS_VDOP_X100, int(np.hypot(v_ned[0], v_ned[1]) * 100), cog,
+                                     GPS_SATELLITES, h_acc=h_mm, v_acc=v_mm)]
     if v.y is None:
         return []
     lat, lon, alt = ned.local_enu_to_global(v.y[STATE.X], v.home)
@@ -280,12 +299,20 @@ def _t_usec(est: dict) -> int:
 
 
 def highres_imu(v: View, _arg: float = 0.0) -> list:
-    """The IMU sample of the estimate's period, body FRD; only the accelerometer and gyro are set."""
+    """The IMU sample of the estimate's period, body FRD; outdoors also the magnetometer's last
+    sample (gauss, FRD) and the barometer's height (pressure_alt, m above the home's ground)."""
     est = v.est
     if est is None:
         return []
     a, w = ned.flu_to_frd(est["accel_b"]), ned.flu_to_frd(est["gyro_b"])
-    return [E.highres_imu_encode(_t_usec(est), *a, *w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, IMU_FIELDS, 0)]
+    fields, m, h = IMU_FIELDS, (0.0, 0.0, 0.0), 0.0
+    if est["flags"] & EstFlags.MAG:
+        m = ned.flu_to_frd(est["mag_b_gauss"])
+        fields |= MAG_FIELDS
+    if est["flags"] & EstFlags.BARO:
+        h = float(est["baro_h_m"])
+        fields |= A.HIGHRES_IMU_UPDATED_PRESSURE_ALT
+    return [E.highres_imu_encode(_t_usec(est), *a, *w, *m, 0.0, 0.0, h, 0.0, fields, 0)]
 
 
 def _int16(x: float) -> int:

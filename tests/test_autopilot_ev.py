@@ -31,6 +31,7 @@ from tricopter_common import messages as msg
 from tricopter_common import topics
 from tricopter_common.layout import N_READING, READING
 from tricopter_common.messages import EstFlags, EvSource, FlightMode
+from tricopter_common.sensor_params import GnssParams, SensorSuite
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
 N_P = 24  # more error states than the base's 18: the node must index P only through the E_* names
@@ -48,6 +49,7 @@ class FakeEstimator:
         self.poses: list[tuple] = []
         self.accept = True
         self.fusing = True  # each update with vision counts one fused sample
+        self.suite = SensorSuite(profile="outdoor", gnss=GnssParams.rtk())  # the receiver EST_STATUS reports
 
     def update(self, r, k, u_prev):
         self.vis_new.append(float(r[READING.VIS_NEW]))
@@ -214,3 +216,25 @@ def test_no_estimator_failsafe_on_the_ground():
     rig.command(msg.Command.ARM, 0.0)
     rig.step(300)
     assert rig.ap.fm.armed and not rig.ap.failsafes.active
+
+
+def test_the_outdoor_sensors_last_readings_go_out_with_the_estimator_status():
+    """GPS_RAW_INT and HIGHRES_IMU's magnetometer and height come from these (the bridge)."""
+    rig = SensedRig()
+    rig.step(40)
+    _, st = rig.est_statuses()[-1]
+    assert not EstFlags(int(st["flags"])) & (EstFlags.GNSS | EstFlags.MAG | EstFlags.BARO)
+    rig.r[READING.GNSS_NEW], rig.r[READING.GNSS_T] = 1.0, 0.037
+    rig.r[READING.GNSS_X], rig.r[READING.GNSS_V] = (1.0, 2.0, 3.0), (0.1, 0.2, 0.3)
+    rig.r[READING.MAG_NEW], rig.r[READING.MAG] = 1.0, (0.2, 0.0, -0.4)
+    rig.r[READING.BARO_NEW], rig.r[READING.BARO_H] = 1.0, 7.5
+    rig.step(1)
+    rig.r[READING.GNSS_NEW] = rig.r[READING.MAG_NEW] = rig.r[READING.BARO_NEW] = 0.0
+    rig.r[READING.GNSS_X] = (9.0, 9.0, 9.0)  # not new: not taken
+    rig.step(39)
+    _, st = rig.est_statuses()[-1]
+    assert EstFlags(int(st["flags"])) & (EstFlags.GNSS | EstFlags.RTK | EstFlags.MAG | EstFlags.BARO) == (
+        EstFlags.GNSS | EstFlags.RTK | EstFlags.MAG | EstFlags.BARO)
+    assert st["gnss_pos_w"].tolist() == [1.0, 2.0, 3.0] and st["gnss_vel_w"].tolist() == [0.1, 0.2, 0.3]
+    assert st["gnss_t_s"] == 0.037 and st["gnss_h_sigma_m"] == pytest.approx(rig.fake.suite.gnss.sigma_h_m)
+    assert st["mag_b_gauss"].tolist() == [0.2, 0.0, -0.4] and st["baro_h_m"] == 7.5

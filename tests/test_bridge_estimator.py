@@ -273,3 +273,39 @@ def test_external_vision_before_ready_is_dropped_not_held():
     c.send(odom())
     r.make_ready()
     assert r.topic("ext_vision", msg.Kind.EXT_VISION) == [] and r.bridge.counters["not_ready"] == 1
+
+
+# --- the outdoor sensors: GPS_RAW_INT from the GNSS model, HIGHRES_IMU's magnetometer and height -----
+def test_gps_raw_int_is_the_simulated_receivers_fix_outdoors(rig):
+    c = Client(rig, "api", API_DEST)
+    ask(c, "GPS_RAW_INT")
+    flags = EstFlags.INITIALISED | EstFlags.AIDED | EstFlags.GNSS
+    run(rig, 0.2, flags=int(flags), gnss_pos_w=(10.0, 20.0, 3.0), gnss_vel_w=(0.0, 1.0, 0.0), gnss_t_s=0.15,
+        gnss_h_sigma_m=1.27, gnss_v_sigma_m=1.92)
+    g = c.got("GPS_RAW_INT")[-1]
+    lat, lon, alt = ned.local_enu_to_global((10.0, 20.0, 3.0), HOME)
+    assert (g.lat, g.lon, g.alt) == (int(lat * 1e7), int(lon * 1e7), int(alt * 1000))  # the fix, not the estimate
+    assert g.fix_type == A.GPS_FIX_TYPE_3D_FIX and g.time_usec == 150000  # its epoch
+    assert (g.h_acc, g.v_acc) == (1270, 1920) and g.vel == 100
+    assert g.cog == pytest.approx(0, abs=1)  # north
+    run(rig, 0.1, flags=int(flags | EstFlags.RTK), gnss_pos_w=(10.0, 20.0, 3.0), gnss_h_sigma_m=0.009)
+    assert c.got("GPS_RAW_INT")[-1].fix_type == A.GPS_FIX_TYPE_RTK_FIXED
+
+
+def test_gps_raw_int_says_no_receiver_on_the_indoor_sensors(rig):
+    c = Client(rig, "api", API_DEST)
+    ask(c, "GPS_RAW_INT")
+    run(rig, 0.2)  # flying on sensors, no GNSS flag: indoors
+    g = c.got("GPS_RAW_INT")[-1]
+    assert g.fix_type == A.GPS_FIX_TYPE_NO_GPS and g.lat == 0 and g.satellites_visible == 0
+
+
+def test_highres_imu_carries_the_magnetometer_and_the_barometer_outdoors(rig):
+    c = Client(rig, "api", API_DEST)
+    ask(c, "HIGHRES_IMU")
+    flags = EstFlags.INITIALISED | EstFlags.MAG | EstFlags.BARO
+    run(rig, 0.1, flags=int(flags), mag_b_gauss=(0.2, 0.01, -0.43), baro_h_m=5.5)
+    h = c.got("HIGHRES_IMU")[-1]
+    assert (h.xmag, h.ymag, h.zmag) == pytest.approx((0.2, -0.01, 0.43))  # FLU -> FRD
+    assert h.pressure_alt == pytest.approx(5.5)
+    assert h.fields_updated == 0b111111 | 0b111000000 | A.HIGHRES_IMU_UPDATED_PRESSURE_ALT

@@ -88,6 +88,10 @@ class EstFlags(enum.IntFlag):
     REJECTING = 4  # the last aiding sample was rejected by the gate (EST_STATUS ``in_a_row`` of them)
     SIM_VISION = 8  # the plant's simulated vision reaches the estimator (EKF_EV_SRC 0 or 2)
     MAVLINK_VISION = 16  # external vision from MAVLink reaches the estimator (EKF_EV_SRC 1 or 2)
+    GNSS = 32  # a GNSS fix has come (outdoor): ``gnss_*`` hold the last one
+    RTK = 64  # the receiver is an RTK one (GPS_RAW_INT's fix type)
+    MAG = 128  # a magnetometer sample has come: ``mag_b_gauss``
+    BARO = 256  # a barometer sample has come: ``baro_h_m``
 
 
 class EvSource(enum.IntEnum):
@@ -230,7 +234,13 @@ PAYLOADS: dict[Kind, np.dtype] = {
     # simulated time since an aiding sample was last fused (or the filter (re)started), EstFlags
     Kind.EST_STATUS: np.dtype([("gyro_b", "<f8", (3,)), ("accel_b", "<f8", (3,)), ("pos_sigma_w", "<f8", (3,)),
                                ("vel_sigma_w", "<f8", (3,)), ("att_sigma_b", "<f8", (3,)), ("last_chi2", "<f8"),
-                               ("test_ratio", "<f8"), ("aid_age_s", "<f8"), ("fused", "<u4"), ("rejected", "<u4"),
+                               ("test_ratio", "<f8"), ("aid_age_s", "<f8"),
+                               # the outdoor sensors' last readings (0 until flags say so): the GNSS
+                               # fix (world ENU, its epoch, the receiver's 1 sigma), the field (body
+                               # FLU), the barometer's height
+                               ("gnss_pos_w", "<f8", (3,)), ("gnss_vel_w", "<f8", (3,)), ("gnss_t_s", "<f8"),
+                               ("gnss_h_sigma_m", "<f8"), ("gnss_v_sigma_m", "<f8"), ("mag_b_gauss", "<f8", (3,)),
+                               ("baro_h_m", "<f8"), ("fused", "<u4"), ("rejected", "<u4"),
                                ("in_a_row", "<u4"), ("resets", "<u4"), ("flags", "<u2"), ("pad", "u1", (6,))]),
     # an external pose for the estimator; the header's t_ns is its capture time (the vehicle's
     # simulated time); pos_w world ENU [m], q_wb (w, x, y, z) body FLU -> world; the 1-sigma NaN
