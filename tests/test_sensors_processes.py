@@ -74,3 +74,29 @@ def test_the_autopilot_reads_the_readings_never_the_truth_and_flies_on_its_estim
         assert c.wait_for(lambda c: not c.status["armed"], 120), c.texts
         sub.undeclare()
     assert indoor.plant.alive() and indoor.ap.alive()
+
+
+def test_outdoors_it_starts_on_the_ground_from_gnss_and_flies_on_its_estimate(tmp_path):
+    """--sensors outdoor --gnss rtk across the processes: the filter starts on the ground (the
+    first fix, TRIAD of the accelerometer and the magnetometer), the vehicle takes off and holds
+    within the receiver's accuracy of the truth (vehicle 124)."""
+    vid, outdoor = 124, ["--sensors", "outdoor", "--gnss", "rtk"]
+    v = Vehicle(vid, tmp_path, outdoor, outdoor)
+    try:
+        with VehicleClient(vid) as c:
+            ready = c.wait_for(lambda c: c.status is not None and c.status["state_age_s"] < 0.3 and c.y is not None,
+                               90)
+            assert ready, v.logs()
+            assert c.arm().result == Result.ACCEPTED
+            assert c.takeoff(1.5).result == Result.ACCEPTED
+            assert c.wait_for(lambda c: c.status["mode"] == FlightMode.HOLD, 60), (c.texts, v.logs())
+            t_hold = c.t_ns
+            assert c.wait_for(lambda c: c.t_ns - t_hold > 2e9, 30)
+            # the truth: at the hold, within the RTK fix's 95 % (2.3 cm) plus the hover's own error
+            assert abs(c.y[STATE.X][2] - 1.65) < 0.06 and np.linalg.norm(c.y[STATE.X][:2]) < 0.06, c.y[STATE.X]
+            assert c.land().result == Result.ACCEPTED
+            assert c.wait_for(lambda c: not c.status["armed"], 120), c.texts
+        assert v.plant.alive() and v.ap.alive()
+    finally:
+        v.stop()
+        assert not v.plant.alive() and not v.ap.alive()
