@@ -1,6 +1,6 @@
 """The closed loop in one process flown on sensors: plant -> sensor models -> estimator ->
-controller, once per control period (Python loop around the kernels; sitl/closed_loop.py is the
-truth path's JIT loop).
+controller, once per control period: one JIT loop (sitl/closed_loop.run_sensed_periods), or,
+with ``faults``, a Python loop around the same kernels (the faults are Python).
 
 Order per period k: readings r_k from y(t_k) (plant/sensor_models.py), estimate y^_k from r_k and
 the torques of the last period (autopilot/estimator.py), u_k = controller(y^_k, ref_k), then
@@ -51,9 +51,10 @@ class SensedRun:
 def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y0: NDArray[np.float64],
                    refs: NDArray[np.float64], rate_hz: float = 1000.0, delayed: bool = True,
                    faults: Fault | None = None, progress: bool = False,
-                   gains: ControllerGains | None = None) -> SensedRun:
+                   gains: ControllerGains | None = None, jit_loop: bool = True) -> SensedRun:
     """Fly the references refs (n, 19), one per period, from the true state y0. Stops early
-    (``diverged_at_s``, the arrays cut there) if the state stops being finite."""
+    (``diverged_at_s``, the arrays cut there) if the state stops being finite. The JIT loop
+    unless ``faults`` are given or ``jit_loop`` is False (the same results: a test checks)."""
     TricopterController.warm_up()
     n = refs.shape[0]
     sim = PlantSim(cfg, y0, rate_hz)
@@ -68,6 +69,8 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
                     readings=np.zeros((n, N_READING)), bias_true=np.zeros((n, 6)), aux=np.zeros((n, AUX_SIZE)),
                     in_a_row=np.zeros(n),
                     sensors=sens, estimator=est)
+    if faults is None and jit_loop:
+        return _fly_jit(cfg, sim, ctl, sens, est, Z, refs, out, progress)
     u = np.zeros(9)
     bar = tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2", mininterval=0.5)
     for k in range(n):
@@ -98,6 +101,47 @@ def fly_on_sensors(cfg: PlantConfig, model: VehicleParams, suite: SensorSuite, y
             for f in ("t", "y", "y_hat", "x_est", "p_diag", "estimator_p", "u", "readings", "bias_true", "aux",
                       "in_a_row"):
                 setattr(out, f, getattr(out, f)[:k + 1])
+            break
+    bar.close()
+    return out
+
+
+CHUNK = 1000  # periods per call of the JIT loop: the progress bar's and the divergence check's step
+
+
+def _fly_jit(cfg: PlantConfig, sim: PlantSim, ctl: TricopterController, sens: SensorModels, est: Estimator,
+             Z: NDArray[np.float64], refs: NDArray[np.float64], out: SensedRun, progress: bool) -> SensedRun:
+    from plant.dynamics import pack_plant
+    from plant.integrator import new_work
+    from sitl.closed_loop import run_sensed_periods
+
+    n = refs.shape[0]
+    y, u, y_ctl, rd = sim.y.copy(), np.zeros(9), np.zeros(N_STATE), np.zeros(N_READING)
+    P, work = pack_plant(cfg), new_work()
+    ext = np.zeros_like(est._ext)  # no external poses in one process
+
+    def call(k0: int, m: int) -> None:
+        run_sensed_periods(y, refs, k0, m, ctl.kernel, ctl.mem, ctl.dt, P, cfg.step_s, sim.steps, work, u, ctl.aux,
+                           sens.S, sens.mem, Z, rd, est.E, ext, est.x, est.P, est.hx, est.hP, est.himu, est.hk,
+                           est.cnt, est.va_mem, est._F, est._tmp, est._H, est._PHt, est._K, est._S, est.y_hat, y_ctl,
+                           out.y, out.y_hat, out.x_est, out.p_diag, out.estimator_p, out.u, out.readings,
+                           out.bias_true, out.aux, out.in_a_row)
+
+    call(0, 0)  # typed and compiled (or loaded) before the loop
+    bar = tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2", mininterval=0.5)
+    k = 0
+    while k < n:
+        m = min(CHUNK, n - k)
+        call(k, m)
+        k += m
+        bar.update(m)
+        if not np.all(np.isfinite(y)):
+            bad = ~np.all(np.isfinite(out.y[k - m:k]), axis=1)
+            end = k - m + int(np.argmax(bad)) if bad.any() else k  # the state of period `end` is the first bad one
+            out.diverged_at_s = end * ctl.dt
+            for f in ("t", "y", "y_hat", "x_est", "p_diag", "estimator_p", "u", "readings", "bias_true", "aux",
+                      "in_a_row"):
+                setattr(out, f, getattr(out, f)[:end])
             break
     bar.close()
     return out

@@ -177,3 +177,19 @@ def test_a_90_deg_roll_keeps_vision_fused():
     assert abs(q_end[0]) == pytest.approx(np.cos(np.pi / 4), abs=0.01)  # rolled 90 deg
     assert run.in_a_row.max() < 5 and run.estimator.resets == 0
     assert run.estimator.rejected < 0.01 * run.estimator.fused
+
+
+@pytest.mark.parametrize("profile", ["indoor", "outdoor"])
+def test_the_jit_loop_flies_exactly_as_the_python_loop(profile):
+    """sitl/closed_loop.run_sensed_periods against the Python loop around the same kernels (the
+    one the faults seam uses): Section V's first 0.3 s, bit for bit."""
+    from sitl.scenario import initial_state
+    from tricopter_common.sensor_params import GnssParams
+
+    refs = Figure8Roll().sample(np.arange(300) / RATE)
+    suite = SensorSuite(profile=profile, gnss=GnssParams.rtk())
+    a, b = (fly_on_sensors(paper_plant(wind=True), paper_controller_model(), suite, initial_state(), refs,
+                           jit_loop=j) for j in (False, True))
+    for f in ("y", "y_hat", "x_est", "p_diag", "estimator_p", "u", "readings", "bias_true", "aux", "in_a_row"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    assert np.isfinite(b.y_hat[-1]).all() and a.diverged_at_s is None and b.diverged_at_s is None
