@@ -145,15 +145,18 @@ def test_the_cli_refuses_an_unknown_gnss_receiver(tmp_path, capsys):
 
 
 @pytest.mark.scenario
-def test_paper_fig2_on_the_outdoor_sensors_recovers_within_the_receivers_accuracy():
-    """Issue 12: Section V on the IMU, RTK GNSS, barometer, magnetometer, encoders and ESC: it
+@pytest.mark.parametrize("gnss, h95_m, att_settle_s", [("rtk", 0.023, 2.0), ("standard", 3.106, None)])
+def test_paper_fig2_on_the_outdoor_sensors_recovers_within_the_receivers_accuracy(gnss, h95_m, att_settle_s):
+    """Issue 12: Section V on the IMU, GNSS, barometer, magnetometer, encoders and ESC: it
     recovers from upside down (the filter starts 50 ms in, at the first fix's epoch), and over the
     last 50 s ||e_x|| against the truth stays within the receiver's stated 95 % horizontal accuracy
-    plus 0.05 m."""
-    m = run_paper(PaperRun(wind=True, sensors="outdoor", gnss="rtk"), progress=False).metrics
+    plus 0.05 m, for both receivers. On the standard one the attitude tracks within 1e-3 (Psi) only
+    late (178 s): the paper's gains on a position jittering with the fixes (docs/estimator.md)."""
+    m = run_paper(PaperRun(wind=True, sensors="outdoor", gnss=gnss), progress=False).metrics
     assert m["sensors"] == "outdoor" and m["diverged_at_s"] is None
     assert m["sim_time_s"] == pytest.approx(210.0)
-    assert m["t_att_settle_s"] < 2.0  # upright again
-    assert m["gnss_h95_m"] == pytest.approx(0.023, abs=0.001)
+    if att_settle_s is not None:
+        assert m["t_att_settle_s"] < att_settle_s  # upright again
+    assert m["gnss_h95_m"] == pytest.approx(h95_m, abs=0.001)
     assert m["pos_err_max_last50_m"] < m["gnss_h95_m"] + 0.05
     assert m["est_gnss_fused"] > 2000 and m["est_gnss_rejected"] < 0.01 * m["est_gnss_fused"]
