@@ -62,3 +62,23 @@ def test_every_product_kernel_module_is_in_a_kernel_set():
     declared = set(jit._REGISTRY)
     sets = set(PLANT) | set(SENSORS) | set(ALL) | set(ESTIMATOR)
     assert declared <= sets, declared - sets
+
+
+def test_two_processes_starting_together_compile_a_module_once(tmp_path):
+    """A cold start's plant and autopilot both need vec3: one compiles it, the other waits for
+    the module's lock and loads it from the cache (each kernel compiled once in all)."""
+    code = ("from tricopter_common import jit; p = jit.load(('tricopter_common.vec3',)); "
+            "print(p.compiled, p.total)")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    try:
+        outs = [p.communicate(timeout=300)[0].split() for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert all(p.returncode == 0 for p in procs)
+    total = jit.count(("tricopter_common.vec3",))
+    assert sorted(int(o[0]) for o in outs) == [0, total] and all(int(o[1]) == total for o in outs)

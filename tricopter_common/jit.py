@@ -152,28 +152,75 @@ def load(modules: Iterable[str], compile: bool = True,
     ks = kernels_of(modules)
     p = Progress(total=sum(len(k.signatures) for k in ks))
     t0 = time.perf_counter()
+    held = _ModuleLock()
     with _LOCK, global_compiler_lock:
-        for k in ks:
-            for args in k.arg_types():
-                p.current = f"{k.module}.{k.name}"
-                d = k.dispatcher
-                if args not in d.overloads and not _from_cache(k, args):
-                    if not compile:
-                        p.missing.append(p.current)
-                        p.seconds = time.perf_counter() - t0
-                        return p
-                    d._can_compile = True
-                    try:
-                        d.compile(args)
-                    finally:
-                        d._can_compile = False
-                    p.compiled += 1
-                p.done += 1
-                p.seconds = time.perf_counter() - t0
-                if progress is not None:
-                    progress(p)
+        try:
+            for k in ks:
+                for args in k.arg_types():
+                    p.current = f"{k.module}.{k.name}"
+                    d = k.dispatcher
+                    if args not in d.overloads and not _from_cache(k, args):
+                        if not compile:
+                            p.missing.append(p.current)
+                            p.seconds = time.perf_counter() - t0
+                            return p
+                        # One process compiles a module at a time: another that started with it
+                        # (the plant and the autopilot share vec3) waits, then loads from the cache.
+                        if held.take(k.module) and _from_cache(k, args):
+                            pass
+                        else:
+                            d._can_compile = True
+                            try:
+                                d.compile(args)
+                            finally:
+                                d._can_compile = False
+                            p.compiled += 1
+                    p.done += 1
+                    p.seconds = time.perf_counter() - t0
+                    if progress is not None:
+                        progress(p)
+        finally:
+            held.release()
         _LOADED.update(modules)
     return p
+
+
+class _ModuleLock:
+    """An advisory file lock (flock) per module being compiled, shared by the processes of one JIT
+    cache: a cold start's plant and autopilot both need vec3, and compiled it twice (1.9 s each,
+    on one core one after the other). Released on exit, and by the kernel if the process dies."""
+
+    def __init__(self) -> None:
+        self.module: str | None = None
+        self.fd: int | None = None
+
+    def take(self, module: str) -> bool:
+        """Hold module's lock (waiting for it); True if it had to wait (the cache may have it now)."""
+        if self.module == module:
+            return False
+        self.release()
+        import fcntl
+
+        # next to the module's cache files: NUMBA_CACHE_DIR, else the module's __pycache__ (numba's)
+        cache = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+            os.path.dirname(os.path.abspath(sys.modules[module].__file__)), "__pycache__")
+        try:
+            os.makedirs(cache, exist_ok=True)
+            self.fd = os.open(os.path.join(cache, f"{module}.jit-lock"), os.O_CREAT | os.O_RDWR, 0o600)
+        except OSError:  # no lock then: at worst both compile, as before
+            return False
+        self.module = module
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return False
+        except OSError:
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+            return True
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # (closing releases the flock)
+        self.fd, self.module = None, None
 
 
 def loaded(modules: Iterable[str]) -> bool:
