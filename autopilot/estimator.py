@@ -5,18 +5,21 @@ The base filter is a multiplicative (error-state) EKF at the IMU rate (one IMU s
 period), as in PX4's EKF2 and the ESKF literature (Sola, "Quaternion kinematics for the
 error-state Kalman filter", 2017):
 
-- nominal state: position and velocity of the IMU's own point (world), attitude R_wb, gyro bias,
-  accelerometer bias. Filtering the IMU's point makes its specific force exact kinematics
-  (a_imu = R f + g), with no lever-arm terms and no angular acceleration to differentiate; the
-  CM's position and velocity follow from it and the gyro (x = p - R r, v = v_p - R (w x r));
-- error state (18): dp, dv, dtheta (right perturbation, R = R^ Exp(dtheta)), db_g, db_a, and
-  the accelerometer's scale errors ds_a (f = (1 + s_a) f_true + b_a, per axis);
-- vision (position of the CM, attitude) fused at its capture time: the filter keeps the last
-  HIST periods of its state, covariance and IMU samples, and a delayed sample is fused into the
-  state of its capture period, after which the periods since are propagated again with their
-  IMU samples (buffer and re-propagation; docs/estimator.md says why, against EKF2's delayed
-  horizon). ``delayed=False`` fuses on arrival instead (for the comparison test);
-- innovations are gated (chi-square, 6 dof) and counted.
+- nominal state (X_*): position and velocity of the IMU's own point (world), attitude R_wb, gyro
+  and accelerometer biases and scale errors, and outdoors the barometer's offset and the GNSS
+  position's Gauss-Markov walk. Filtering the IMU's point makes its specific force exact
+  kinematics (a_imu = R f + g), with no lever-arm terms and no angular acceleration to
+  differentiate; the CM's position and velocity follow from it and the gyro (x = p - R r,
+  v = v_p - R (w x r));
+- error state (E_*, 25): dp, dv, dtheta (right perturbation, R = R^ Exp(dtheta)), db_g, db_a,
+  ds_a (f = (1 + s_a) f_true + b_a, per axis), db_baro, db_gnss, ds_g (g = (1 + s_g) w + b_g);
+- measurements: vision (the plant's, or a user's over MAVLink: add_external_pose), or GNSS,
+  barometer and magnetometer; each fused at its capture period: the filter keeps the last HIST
+  periods of its state, covariance and IMU samples, goes back to the earliest measurement due
+  and propagates the periods since again with their IMU samples, fusing each in its own period
+  (buffer and re-propagation; docs/estimator.md says why, against EKF2's delayed horizon).
+  ``delayed=False`` fuses vision on arrival instead (for the comparison test);
+- innovations are gated (chi-square at p = 0.999 of their dof) and counted per source (Source).
 
 Pure kernels with their memory in arrays (no clock, no transport); :class:`Estimator` is the
 object around them.
