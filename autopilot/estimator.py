@@ -69,7 +69,8 @@ from tricopter_common.sensor_params import SensorSuite
 X_P, X_V, X_Q, X_BG, X_BA, X_SA, X_BB, X_GB, X_SG, X_SIZE = 0, 3, 6, 10, 13, 16, 19, 20, 23, 26
 # error state (covariance P) offsets
 E_P, E_V, E_TH, E_BG, E_BA, E_SA, E_BB, E_GB, E_SG, E_SIZE = 0, 3, 6, 9, 12, 15, 18, 19, 22, 25
-HIST = 128  # periods of history for delayed fusion (128 ms at 1 kHz: GNSS's latency fits, as EKF2's 110 ms)
+HIST = 64  # periods of history for delayed fusion (64 ms at 1 kHz: vision's 5-20 ms, GNSS's 50 ms; 128, for
+# EKF2's 110 ms GNSS delay, would hold 640 kB of covariances per vehicle, beyond a core's cache)
 GATE_CHI2 = 22.46  # chi-square, 6 dof, p = 0.999 (vision, GNSS)
 GATE_CHI2_3 = 16.27  # 3 dof (magnetometer)
 GATE_CHI2_1 = 10.83  # 1 dof (barometer)
@@ -152,6 +153,12 @@ def pack_estimator(s: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool 
     the autopilot's rotor inertia J_p (3x3, diagonal) and the gimbal motors' torque limit."""
     dt = 1.0 / rate_hz
     im, gn, ba, mg = s.imu, s.gnss, s.baro, s.mag
+    for name, lat in (("VisionParams.latency_s", s.vision.latency_s), ("GnssParams.latency_s", gn.latency_s)):
+        if round(lat * rate_hz) >= HIST:
+            from tricopter_common.params import ParameterError
+
+            raise ParameterError(f"{name}: {lat:g} s, beyond the estimator's history of {HIST} periods "
+                                 f"({(HIST - 1) * dt:g} s at {rate_hz:g} Hz)")
     # white noise of one sample (density^2 / dt) and its quantization (lsb^2 / 12), over dt
     var_g = im.gyro_noise_density ** 2 / dt + im.gyro_lsb ** 2 / 12.0
     var_a = im.accel_noise_density ** 2 / dt + im.accel_lsb ** 2 / 12.0

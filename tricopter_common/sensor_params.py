@@ -150,7 +150,7 @@ class GnssParams(_Validated):
     def __post_init__(self) -> None:
         n = "GnssParams"
         _set(self, "rate_hz", check_number(f"{n}.rate_hz", self.rate_hz, lo=1.0, hi=50.0, unit="Hz"))
-        _set(self, "latency_s", check_number(f"{n}.latency_s", self.latency_s, lo=0.0, hi=0.12, unit="s"))
+        _set(self, "latency_s", check_number(f"{n}.latency_s", self.latency_s, lo=0.0, hi=0.06, unit="s"))
         _set(self, "pos_gm_tau_s", check_number(f"{n}.pos_gm_tau_s", self.pos_gm_tau_s, lo=1.0, hi=1e5, unit="s"))
         for k in ("pos_gm_h_m", "pos_gm_v_m", "pos_white_h_m", "pos_white_v_m", "vel_noise_m_s"):
             _set(self, k, check_number(f"{n}.{k}", getattr(self, k), lo=0.0, lo_open=True, hi=100.0))
