@@ -134,11 +134,16 @@ class AutopilotNode:
         # filter (re)started; the fused and reset counts it was seen at
         self._t_aided: float | None = None
         self._fused_seen = self._resets_seen = -1.0
+        self._ev_src, self._ev_src_version = EvSrc.SIMULATED, -1  # ev_source()'s cache
         self.ev_ignored = 0  # EXT_VISION messages not used (EKF_EV_SRC 0, or flying on the truth)
         self._ev_ignored_logged = -math.inf
 
     def ev_source(self) -> EvSrc:
-        return EvSrc(int(self.ap.params["EKF_EV_SRC"]))
+        """EKF_EV_SRC, read again only when a parameter has changed (it is asked every period)."""
+        params = self.ap.params
+        if self._ev_src_version != params.version:
+            self._ev_src, self._ev_src_version = EvSrc(int(params["EKF_EV_SRC"])), params.version
+        return self._ev_src
 
     def estimate(self, seq: int, r: NDArray[np.float64]) -> bool:
         """Flying on sensors: period ``seq``'s readings ``r`` (checked finite) into the estimator,
