@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot import kalman
 from tricopter_common import vec3 as v3
 from tricopter_common.jit import kernel
 from tricopter_common.layout import (
@@ -308,96 +309,6 @@ def propagate(x, P, gyro, accel, E, F, tmp):
         P[E_BB, E_BB] += E.q_bb
 
 
-@kernel(f"(f8[::1], {_M}, f8[::1], {_M}, f8[::1], i8, f8, {_M}, {_M}, {_M})")
-def _fuse(x, P, res, H, rvar, m, gate, PHt, S, K):
-    """The EKF update with the first m rows of innovation res, Jacobian H (M_MAX, E_SIZE) and
-    white noise variances rvar; skipped when the innovation's chi-square exceeds ``gate``;
-    returns the chi-square. PHt, K (E_SIZE, M_MAX), S (M_MAX, M_MAX): scratch. Loops, no
-    LAPACK (a 6x6 Cholesky): it compiles in a fraction of numpy.linalg's time."""
-    n = E_SIZE
-    for i in range(n):
-        for j in range(m):
-            s = 0.0
-            for a in range(n):
-                s += P[i, a] * H[j, a]
-            PHt[i, j] = s
-    for i in range(m):
-        for j in range(m):
-            s = 0.0
-            for a in range(n):
-                s += H[i, a] * PHt[a, j]
-            S[i, j] = s
-        S[i, i] += rvar[i]
-    # S = L L^T in place (the lower triangle)
-    for j in range(m):
-        d = S[j, j]
-        for a in range(j):
-            d -= S[j, a] * S[j, a]
-        if d <= 0.0:
-            return math.inf  # not positive: the update would be garbage
-        d = math.sqrt(d)
-        S[j, j] = d
-        for i in range(j + 1, m):
-            s = S[i, j]
-            for a in range(j):
-                s -= S[i, a] * S[j, a]
-            S[i, j] = s / d
-    u = np.empty(M_MAX)  # L u = res: chi2 = |u|^2
-    chi2 = 0.0
-    for i in range(m):
-        s = res[i]
-        for a in range(i):
-            s -= S[i, a] * u[a]
-        u[i] = s / S[i, i]
-        chi2 += u[i] * u[i]
-    if chi2 > gate:
-        return chi2
-    # K = PHt S^-1: each row k solves S k^T = PHt[row]^T (two triangular solves)
-    for r in range(n):
-        for i in range(m):
-            s = PHt[r, i]
-            for a in range(i):
-                s -= S[i, a] * K[r, a]
-            K[r, i] = s / S[i, i]
-        for i in range(m - 1, -1, -1):
-            s = K[r, i]
-            for a in range(i + 1, m):
-                s -= S[a, i] * K[r, a]
-            K[r, i] = s / S[i, i]
-    # P <- P - K (P H^T)^T, symmetrised; x <- x + K res
-    for i in range(n):
-        for j in range(i, n):
-            s = 0.0
-            for a in range(m):
-                s += K[i, a] * PHt[j, a]
-            s2 = 0.0
-            for a in range(m):
-                s2 += K[j, a] * PHt[i, a]
-            v = 0.5 * (P[i, j] - s + P[j, i] - s2)
-            P[i, j] = v
-            P[j, i] = v
-    dx = np.zeros(n)
-    for i in range(n):
-        s = 0.0
-        for a in range(m):
-            s += K[i, a] * res[a]
-        dx[i] = s
-    for i in range(3):
-        x[X_P + i] += dx[E_P + i]
-        x[X_V + i] += dx[E_V + i]
-        x[X_BG + i] += dx[E_BG + i]
-        x[X_BA + i] += dx[E_BA + i]
-        x[X_SA + i] += dx[E_SA + i]
-        x[X_GB + i] += dx[E_GB + i]
-        x[X_SG + i] += dx[E_SG + i]
-    x[X_BB] += dx[E_BB]
-    q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
-    qn = _quat_normalize(v3.quat_mul(q, _exp_quat((dx[E_TH], dx[E_TH + 1], dx[E_TH + 2]))))
-    for i in range(4):
-        x[X_Q + i] = qn[i]
-    return chi2
-
-
 @kernel(f"({_M}, i8, M3, V3)")
 def _h_cm_position(H, row, R, r):
     """Rows row..row+2 of H: the CM's position p - R r (dp: I; dtheta: R [r]x)."""
@@ -409,7 +320,7 @@ def _h_cm_position(H, row, R, r):
 
 
 # The measurements' models: each fills the innovation res, its Jacobian H and its noise rvar, and
-# returns its size; _fuse_due makes the one update (one call site of _fuse: numba's LLVM inlines
+# returns its size; _fuse_due makes the one update (one call site of the update: numba's LLVM inlines
 # every call, and four copies of it made the estimator's first compile 2.5x longer).
 
 
@@ -433,7 +344,7 @@ def pose_rows(x, zx, zq, E, r_pos, r_att, H, res, rvar):
     return 6
 
 
-@kernel(f"(f8[::1], f8[::1], f8[::1], f8[::1], E, {_M}, f8[::1], f8[::1])", types=_E)
+@kernel(variants={"outdoor": f"(f8[::1], f8[::1], f8[::1], f8[::1], E, {_M}, f8[::1], f8[::1])"}, types=_E)
 def gnss_rows(x, zx, zv, imu, E, H, res, rvar):
     """A GNSS fix at the CM: position zx = p - R r + b_gnss (the Gauss-Markov error is a state)
     and velocity zv = v - R (w x r), w = gyro - b_g (imu: that period's sample)."""
@@ -462,7 +373,7 @@ def gnss_rows(x, zx, zv, imu, E, H, res, rvar):
     return 6
 
 
-@kernel(f"(f8[::1], f8, E, {_M}, f8[::1], f8[::1])", types=_E)
+@kernel(variants={"outdoor": f"(f8[::1], f8, E, {_M}, f8[::1], f8[::1])"}, types=_E)
 def baro_rows(x, z, E, H, res, rvar):
     """A barometer height: the CM's z plus the barometer's offset (a state)."""
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
@@ -478,7 +389,7 @@ def baro_rows(x, z, E, H, res, rvar):
     return 1
 
 
-@kernel(f"(f8[::1], f8[::1], E, {_M}, f8[::1], f8[::1])", types=_E)
+@kernel(variants={"outdoor": f"(f8[::1], f8[::1], E, {_M}, f8[::1], f8[::1])"}, types=_E)
 def mag_rows(x, z, E, H, res, rvar):
     """The magnetometer: the Earth's field in I_b, R^T m_w (dtheta: [R^T m_w]x)."""
     q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
@@ -521,7 +432,7 @@ def _init_from_vision(x, P, zx, zq, E, keep_biases):
         P[E_SG + i, E_SG + i] = E.p0_sg
 
 
-@kernel("(M3,)")
+@kernel(variants={"outdoor": "(M3,)"})
 def _rot_to_quat(R):
     """The unit quaternion (w >= 0) of rotation matrix R (Shepperd: from its largest component)."""
     t = R[0][0] + R[1][1] + R[2][2]
@@ -542,7 +453,7 @@ def _rot_to_quat(R):
     return _quat_normalize(q)
 
 
-@kernel("(V3, V3, V3, V3)")
+@kernel(variants={"outdoor": "(V3, V3, V3, V3)"})
 def _triad(f_b, m_b, f_w, m_w):
     """The rotation (body -> world) taking f_b, m_b to f_w, m_w: the first pair exactly, the
     second as nearly as their angle allows (TRIAD), as a quaternion."""
@@ -564,7 +475,7 @@ def _triad(f_b, m_b, f_w, m_w):
     return _rot_to_quat(R)
 
 
-@kernel(f"(f8[::1], {_M}, f8[::1], f8[::1], f8[::1], f8[::1], E, b1)", types=_E)
+@kernel(variants={"outdoor": f"(f8[::1], {_M}, f8[::1], f8[::1], f8[::1], f8[::1], E, b1)"}, types=_E)
 def _init_from_gnss(x, P, zx, zv, accel, mag, E, keep):
     """Outdoors, in the air or on the ground: the attitude from the accelerometer (gravity, the
     vehicle taken as not accelerating) and the magnetometer (TRIAD), position and velocity from
@@ -610,7 +521,7 @@ def _init_from_gnss(x, P, zx, zv, accel, mag, E, keep):
         P[E_V + i, E_V + i] = E.r_gnss_vel
 
 
-@kernel(f"(f8[::1], {_M}, f8, f8, {_M})")
+@kernel(variants={"outdoor": f"(f8[::1], {_M}, f8, f8, {_M})"})
 def _baro_offset_from(x, P, res, r, H):
     """The barometer's offset from its first sample: x_bb + res, its error -(H_z e) + n where
     H_z is the height's row of H (row 0 without its offset column)."""
@@ -634,12 +545,16 @@ def _baro_offset_from(x, P, res, r, H):
 
 
 @kernel(f"(f8[::1], f8[::1], i8, i8, E, f8[::1], {_M}, f8[::1], f8[::1], f8[::1], "
-        f"{_M}, {_M}, {_M}, {_M}, f8[::1], f8[::1])", types=_E)
-def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar):
+        f"{_M}, {_M}, {_M}, {_M}, f8[::1], f8[::1], none)", types=_E,
+        variants={"outdoor": f"(f8[::1], f8[::1], i8, i8, E, f8[::1], {_M}, f8[::1], f8[::1], f8[::1], "
+                             f"{_M}, {_M}, {_M}, {_M}, f8[::1], f8[::1], b1)"})
+def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar, outdoor):
     """The measurements captured in period j (kc[src] == j) into the filter at j (its state
     there); k: now. Counts them; returns the aiding source to start again from (-1: none), one
-    that has been rejected for RESET_AFTER_S."""
+    that has been rejected for RESET_AFTER_S. outdoor: None compiles no GNSS, barometer or
+    magnetometer code (the indoor variant), True all of it."""
     restart = -1
+    dx = np.zeros(E_SIZE)  # the update's correction (autopilot/kalman.py)
     for src in range(N_SRC):
         if kc[src] != j:
             continue
@@ -659,10 +574,10 @@ def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar):
             m = pose_rows(x, ext[EXT_X:EXT_X + 3], ext[EXT_Q:EXT_Q + 4], E, ext[EXT_RPOS], ext[EXT_RATT], H, res,
                           rvar)
             gate = GATE_CHI2
-        elif src == SRC_GNSS:
+        elif outdoor is not None and src == SRC_GNSS:
             m = gnss_rows(x, rd[S_GNSS_X:S_GNSS_X + 3], rd[S_GNSS_V:S_GNSS_V + 3], himu_j, E, H, res, rvar)
             gate = GATE_CHI2
-        elif src == SRC_BARO:
+        elif outdoor is not None and src == SRC_BARO:
             m = baro_rows(x, rd[S_BARO_H], E, H, res, rvar)
             gate = GATE_CHI2_1
             if cnt[C_SRC + C_STRIDE * SRC_BARO + S_FUSED] == 0.0:
@@ -671,14 +586,29 @@ def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar):
                 _baro_offset_from(x, P, res[0], rvar[0], H)
                 cnt[C_SRC + C_STRIDE * SRC_BARO + S_FUSED] = 1.0
                 continue
-        else:
+        elif outdoor is not None and src == SRC_MAG:
             m = mag_rows(x, rd[S_MAG:S_MAG + 3], E, H, res, rvar)
             gate = GATE_CHI2_3
-        chi2 = _fuse(x, P, res, H, rvar, m, gate, PHt, S, K)
+        else:  # (an outdoor source in the indoor variant: there is none)
+            continue
+        chi2 = kalman.update(P, H, res, rvar, m, gate, PHt, S, K, dx)
         o = C_SRC + C_STRIDE * src
         cnt[o + S_LAST_CHI2] = chi2
         fused = chi2 <= gate
-        if fused:
+        if fused:  # the correction into the nominal state (the attitude's multiplicatively)
+            for i in range(3):
+                x[X_P + i] += dx[E_P + i]
+                x[X_V + i] += dx[E_V + i]
+                x[X_BG + i] += dx[E_BG + i]
+                x[X_BA + i] += dx[E_BA + i]
+                x[X_SA + i] += dx[E_SA + i]
+                x[X_GB + i] += dx[E_GB + i]
+                x[X_SG + i] += dx[E_SG + i]
+            x[X_BB] += dx[E_BB]
+            q = (x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
+            qn = _quat_normalize(v3.quat_mul(q, _exp_quat((dx[E_TH], dx[E_TH + 1], dx[E_TH + 2]))))
+            for i in range(4):
+                x[X_Q + i] = qn[i]
             cnt[o + S_FUSED] += 1.0
             cnt[o + S_IN_A_ROW] = 0.0
         else:
@@ -709,11 +639,13 @@ def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar):
     return restart
 
 
-@kernel(f"(f8[::1], {_M}, i8, b1, f8[::1], f8[::1], f8[::1], f8[::1], E)", types=_E)
-def _start(x, P, src, keep, rd, ext, accel, va_mem, E):
+@kernel(f"(f8[::1], {_M}, i8, b1, f8[::1], f8[::1], f8[::1], f8[::1], E, none)", types=_E,
+        variants={"outdoor": f"(f8[::1], {_M}, i8, b1, f8[::1], f8[::1], f8[::1], f8[::1], E, b1)"})
+def _start(x, P, src, keep, rd, ext, accel, va_mem, E, outdoor):
     """The filter (keep: its pose alone, the biases kept) from a sample of aiding source src:
-    vision, external vision, or GNSS with the magnetometer's last sample and the accelerometer's."""
-    if src == SRC_GNSS:
+    vision, external vision, or (outdoor) GNSS with the magnetometer's last sample and the
+    accelerometer's."""
+    if outdoor is not None and src == SRC_GNSS:
         _init_from_gnss(x, P, rd[S_GNSS_X:S_GNSS_X + 3], rd[S_GNSS_V:S_GNSS_V + 3], accel, va_mem[VA_MAG:VA_MAG + 3],
                         E, keep)
     elif src == SRC_VISION:
@@ -792,14 +724,18 @@ def _va_states(rd, u_prev, x, E, va_mem, y_hat):
 
 
 @kernel(f"(f8[::1], f8[::1], f8[::1], i8, E, f8[::1], {_M}, f8[:, ::1], f8[:, :, ::1], {_M}, i8[::1], f8[::1], "
-        f"f8[::1], {_M}, {_M}, {_M}, {_M}, {_M}, {_M}, f8[::1])", types=_E, entry=True)
-def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, S, y_hat):
+        f"f8[::1], {_M}, {_M}, {_M}, {_M}, {_M}, {_M}, f8[::1], none)", types=_E, entry=True,
+        variants={"outdoor": f"(f8[::1], f8[::1], f8[::1], i8, E, f8[::1], {_M}, f8[:, ::1], f8[:, :, ::1], {_M}, "
+                             f"i8[::1], f8[::1], f8[::1], {_M}, {_M}, {_M}, {_M}, {_M}, {_M}, f8[::1], b1)"})
+def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, S, y_hat, outdoor):
     """Period k's readings rd (and ext, an external pose, EXT_*) in, the state estimate y_hat
     (N_STATE, the plant's layout with the VAs in their gimbal frames, docs/model.md 2.8) out;
     returns whether it is valid (False until the filter has started: vision indoors, GNSS and the
     magnetometer outdoors). u_prev: the VA torques applied over the last period (gimbal frames).
     x, P: the filter; hx, hP, himu, hk: its history ring (HIST); cnt: counters (C_*); va_mem: the
     VAs' last gimbal frames and the last magnetometer sample (VA_*); F, tmp, H, PHt, K, S: scratch.
+    outdoor: None for the indoor variant (no GNSS, barometer or magnetometer code compiled, jit's
+    "autopilot.estimator"), True for the outdoor one ("autopilot.estimator:outdoor").
 
     Each measurement is fused at its capture period: the filter goes back to the earliest one
     due, then forward through the periods since with their IMU samples, fusing each measurement
@@ -862,13 +798,14 @@ def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp,
                 propagate(x, P, himu[sj, 0:3], himu[sj, 3:6], E, F, tmp)
             for rep in range(2):  # (one call site each: see pose_rows)
                 if start >= 0:  # the start, or a restart from a source rejected too long
-                    _start(x, P, start, started, rd, ext, himu[sj, 3:6], va_mem, E)
+                    _start(x, P, start, started, rd, ext, himu[sj, 3:6], va_mem, E, outdoor)
                     cnt[C_INIT] = 1.0
                     cnt[C_AIDED_K] = j
                     started = True
                     start = -1
                 if rep == 0:
-                    start = _fuse_due(rd, ext, j, k, E, x, P, himu[sj], cnt, kc, H, PHt, S, K, res, rvar)
+                    start = _fuse_due(rd, ext, j, k, E, x, P, himu[sj], cnt, kc, H, PHt, S, K, res, rvar,
+                                      outdoor)
             _history(x, P, hx, hP, sj, True)
     _va_states(rd, u_prev, x, E, va_mem, y_hat)
     if cnt[C_INIT] == 0.0:
@@ -893,11 +830,12 @@ class Estimator:
 
     def __init__(self, suite: SensorSuite, rate_hz: float, g: float, J_p, delayed: bool = True,
                  torque_limit_nm: float = math.inf) -> None:
-        from autopilot.kernels import ESTIMATOR
+        from autopilot.kernels import estimator_kernels
         from tricopter_common import jit
 
-        jit.load(ESTIMATOR)  # a no-op once loaded
+        jit.load(estimator_kernels(suite.has_gnss))  # a no-op once loaded
         self.suite = suite
+        self.outdoor = True if suite.has_gnss else None  # estimate()'s variant argument
         self.E = pack_estimator(suite, rate_hz, g, J_p, delayed, torque_limit_nm)
         self.x = np.zeros(X_SIZE)
         self.x[X_Q] = 1.0
@@ -914,7 +852,8 @@ class Estimator:
         self.y_hat = np.zeros(N_STATE)
         self._ext = np.zeros(EXT_SIZE)
         self._ext_queue: collections.deque[np.ndarray] = collections.deque(maxlen=EXT_QUEUE)
-        self._estimate = jit.entry(estimate)  # no numba dispatch per call: the buffers are this object's
+        # no numba dispatch per call: the buffers are this object's
+        self._estimate = jit.entry(estimate, "outdoor" if suite.has_gnss else None)
 
     def update(self, readings: NDArray[np.float64], k: int, u_prev: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """The estimate of period k from its readings and the torques applied over the last period
@@ -927,7 +866,7 @@ class Estimator:
             self._ext[EXT_NEW] = 0.0
         ok = self._estimate(rd, self._ext, u, int(k), self.E, self.x, self.P, self.hx, self.hP, self.himu, self.hk,
                             self.cnt, self.va_mem, self._F, self._tmp, self._H, self._PHt, self._K, self._S,
-                            self.y_hat)
+                            self.y_hat, self.outdoor)
         return self.y_hat if ok else None
 
     def add_external_pose(self, t_capture_s: float, pos_w, q_wb, pos_sigma_m: float | None = None,

@@ -26,7 +26,7 @@ import threading
 import time
 from pathlib import Path
 
-from autopilot.kernels import ESTIMATOR, FLIGHT, HOLD
+from autopilot.kernels import FLIGHT, HOLD, estimator_kernels
 from autopilot.params import ParameterError, ParamStore
 from tricopter_common.receiver import LoopReceiver
 from tricopter_common.runtime import (
@@ -244,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
             last[0] = time.perf_counter()
             publish_status()
 
-    ground = HOLD + (ESTIMATOR if on_sensors else ())  # on sensors, the estimator answers the first reading
+    # on sensors, the estimator answers the first reading (outdoors with its GNSS code)
+    ground = (estimator_kernels(suite.has_gnss) if on_sensors else ()) + HOLD
     p = jit.load(ground + FLIGHT if args.trajectory else ground, progress=progress)
     k.compiling = False
     if p.compiled:

@@ -30,11 +30,12 @@ def run_periods(y, t0, refs, k0, n, C, mem, dt, P, h, steps, work, u, aux, log_y
 @kernel(lazy=True)  # typed at its first call, after the plant, sensor, estimator and autopilot kernels are loaded
 def run_sensed_periods(y, refs, k0, n, C, cmem, dt, P, h, steps, work, u, aux, S, smem, Z, rd, E, ext, x, Pe, hx, hP,
                        himu, hk, cnt, va_mem, F, tmp, H, PHt, K, Sm, y_hat, y_ctl, log_y, log_y_hat, log_x,
-                       log_p_diag, log_P, log_u, log_rd, log_bias, log_aux, log_in_a_row):
+                       log_p_diag, log_P, log_u, log_rd, log_bias, log_aux, log_in_a_row, outdoor):
     """n control periods from index k0 flown on sensors (the order of sitl/sensed_loop.py):
     readings r_k of y(t_k), the estimate from r_k and the last period's torques, u_k from the
     estimate (0 until it is valid), y(t_{k+1}) = plant(y(t_k), u_k); logging every period (the
-    estimate's rows NaN until valid, the covariance every 1000th period)."""
+    estimate's rows NaN until valid, the covariance every 1000th period). outdoor: the estimator's
+    variant (None indoors, True with GNSS: autopilot/estimator.estimate)."""
     for k in range(k0, k0 + n):
         log_y[k, :] = y
         for a in range(3):
@@ -42,7 +43,7 @@ def run_sensed_periods(y, refs, k0, n, C, cmem, dt, P, h, steps, work, u, aux, S
             log_bias[k, 3 + a] = smem[M_BA + a]
         sense(y, k, S, smem, Z[k], rd)
         log_rd[k, :] = rd
-        ok = estimate(rd, ext, u, k, E, x, Pe, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, Sm, y_hat)
+        ok = estimate(rd, ext, u, k, E, x, Pe, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, Sm, y_hat, outdoor)
         log_in_a_row[k] = cnt[C_IN_A_ROW]
         if ok:
             log_y_hat[k, :] = y_hat

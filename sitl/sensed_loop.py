@@ -125,7 +125,7 @@ def _fly_jit(cfg: PlantConfig, sim: PlantSim, ctl: TricopterController, sens: Se
                            sens.S, sens.mem, Z, rd, est.E, ext, est.x, est.P, est.hx, est.hP, est.himu, est.hk,
                            est.cnt, est.va_mem, est._F, est._tmp, est._H, est._PHt, est._K, est._S, est.y_hat, y_ctl,
                            out.y, out.y_hat, out.x_est, out.p_diag, out.estimator_p, out.u, out.readings,
-                           out.bias_true, out.aux, out.in_a_row)
+                           out.bias_true, out.aux, out.in_a_row, est.outdoor)
 
     call(0, 0)  # typed and compiled (or loaded) before the loop
     bar = tqdm(total=n, unit="step", unit_scale=True, disable=not progress, desc="paper-fig2", mininterval=0.5)

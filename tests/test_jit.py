@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from autopilot.kernels import ALL, ESTIMATOR
+from autopilot.kernels import ALL, ESTIMATOR, ESTIMATOR_OUTDOOR
 from plant.kernels import PLANT, SENSORS
 from tests.procs import ROOT
 from tricopter_common import jit
@@ -82,3 +82,31 @@ def test_two_processes_starting_together_compile_a_module_once(tmp_path):
     assert all(p.returncode == 0 for p in procs)
     total = jit.count(("tricopter_common.vec3",))
     assert sorted(int(o[0]) for o in outs) == [0, total] and all(int(o[1]) == total for o in outs)
+
+
+def test_a_variant_is_compiled_only_when_asked_for(tmp_path):
+    """The indoor estimator (ESTIMATOR) compiles none of the outdoor variant's kernels (GNSS,
+    barometer, magnetometer): a fresh process, an empty cache. Then the outdoor variant adds
+    exactly its own signatures, and each entry point is the one of its variant."""
+    code = (
+        "from tricopter_common import jit; from autopilot import estimator as e; "
+        "from autopilot.kernels import ESTIMATOR, ESTIMATOR_OUTDOOR; "
+        "p = jit.load(ESTIMATOR); print(p.total, p.compiled, len(e.gnss_rows.overloads), len(e.estimate.overloads)); "
+        "q = jit.load(ESTIMATOR_OUTDOOR); print(q.total, q.compiled, len(e.gnss_rows.overloads), "
+        "len(e.estimate.overloads)); "
+        "print(jit.entry(e.estimate) is not jit.entry(e.estimate, 'outdoor'))")
+    lines = run(code, tmp_path).split("\n")
+    indoor, outdoor = [int(v) for v in lines[0].split()], [int(v) for v in lines[1].split()]
+    n_in = jit.count(ESTIMATOR)
+    n_out = jit.count(("autopilot.estimator:outdoor",))
+    assert n_out >= 10 and jit.count(ESTIMATOR_OUTDOOR) == n_in + n_out
+    assert indoor == [n_in, n_in, 0, 1]  # gnss_rows: not compiled indoors
+    assert outdoor == [n_out + n_in, n_out, 1, 2]  # (the indoor kernels are loaded: not counted again)
+    assert lines[2] == "True"
+
+
+def test_a_variant_entry_point_must_be_loaded_and_declared():
+    from autopilot import estimator as e
+
+    with pytest.raises(RuntimeError, match="signatures of variant nope"):
+        jit.entry(e.estimate, "nope")

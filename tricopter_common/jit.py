@@ -20,6 +20,12 @@ Why it is done this way, measured on the 2-vCPU machine (docs/sitl.md "Cold star
   sample() 1.4 vs 2.3 us, its replans within noise; the one-process scenario's real-time factor
   within noise) and costs 20-40 % more compile time (the plant's kernels 9.6 vs 6.8 s).
 
+- **A variant is compiled only where it is used.** A kernel may have signatures that belong to a
+  *variant* (``variants={"outdoor": ...}``), loaded only with ``"module:variant"``. A variant's
+  signature passes ``None`` where the default passes a value, or the other way round, and numba
+  prunes a branch on ``arg is None`` before typing: the outdoor estimator's GNSS, barometer and
+  magnetometer code is not compiled for the indoor profile (3 of its 9 s of a first start).
+
 Declaration order is load order: a kernel must be declared after the kernels it calls, in the
 same module or in a module loaded before it (a violation fails the load, it cannot go unseen).
 """
@@ -64,11 +70,16 @@ class Kernel:
     signatures: tuple[str, ...]  # argument tuples, e.g. "(V3, f8[::1], P)"
     types: dict[str, Callable[[], object]]  # names used in them that are known only at load (P: a NamedTuple)
     entry: bool
+    variants: dict[str, tuple[str, ...]] = field(default_factory=dict)  # more signatures, loaded with "module:name"
 
-    def arg_types(self) -> list[tuple]:
+    def signatures_of(self, variant: str | None = None) -> tuple[str, ...]:
+        """The default signatures (variant None), or those of one variant."""
+        return self.signatures if variant is None else self.variants.get(variant, ())
+
+    def arg_types(self, variant: str | None = None) -> list[tuple]:
         names = {**vars(numba.types), **_NAMES, **{k: f() for k, f in self.types.items()}}
         out = []
-        for text in self.signatures:
+        for text in self.signatures_of(variant):
             args, _ = sigutils.normalize_signature(eval(text, {}, names))  # as numba parses signatures
             out.append(tuple(args))
         return out
@@ -78,14 +89,17 @@ _REGISTRY: dict[str, list[Kernel]] = {}
 
 
 def kernel(*signatures: str, entry: bool = False, lazy: bool = False, types: dict | None = None,
-           **options) -> Callable:
+           variants: dict[str, str | tuple[str, ...]] | None = None, **options) -> Callable:
     """Declare a kernel compiled for the given argument types, e.g. ``"(V3, f8[::1], P)"``, with
     ``types={"P": f}`` for names whose numba type is known only at load time (``f()`` returns it).
 
     ``entry``: called from Python (it gets the CPython wrapper). ``lazy``: not loaded by
     :func:`load`, but compiled at its first call, for kernels only tests and tools call (they keep
-    the wrapper). Extra ``options`` go to numba (e.g. ``error_model``)."""
-    if not signatures and not lazy:
+    the wrapper). ``variants``: more signatures by variant name, loaded only with
+    ``load(["module:name"])`` (a kernel may have only those). Extra ``options`` go to numba (e.g.
+    ``error_model``)."""
+    var = {name: (sig,) if isinstance(sig, str) else tuple(sig) for name, sig in (variants or {}).items()}
+    if not (signatures or var) and not lazy:
         raise ValueError("kernel(): give the argument types (one specialisation per kernel)")
 
     def decorate(func):
@@ -94,7 +108,7 @@ def kernel(*signatures: str, entry: bool = False, lazy: bool = False, types: dic
         d = numba.njit(no_cpython_wrapper=not entry, no_cfunc_wrapper=True, **OPTIONS, **options)(func)
         d._can_compile = False  # only load() compiles, and only the declared types (numba's own flag)
         _REGISTRY.setdefault(func.__module__, []).append(
-            Kernel(func.__module__, func.__name__, d, signatures, dict(types or {}), entry))
+            Kernel(func.__module__, func.__name__, d, signatures, dict(types or {}), entry, var))
         return d
 
     return decorate
@@ -112,17 +126,29 @@ class Progress:
     missing: list[str] = field(default_factory=list)  # compile=False: the first kernel not in the cache
 
 
+def _spec(spec: str) -> tuple[str, str | None]:
+    """"module" (its default signatures) or "module:variant" (that variant's)."""
+    module, _, variant = spec.partition(":")
+    return module, variant or None
+
+
 def kernels_of(modules: Iterable[str]) -> list[Kernel]:
-    """The kernels declared in these modules (imported here), in load order."""
-    out: list[Kernel] = []
-    for m in dict.fromkeys(modules):  # each once, in order
+    """The kernels declared in these modules (imported here), in load order; with "module:variant",
+    those that have signatures of that variant."""
+    return [k for k, _ in _with_variants(modules)]
+
+
+def _with_variants(modules: Iterable[str]) -> list[tuple[Kernel, str | None]]:
+    out: list[tuple[Kernel, str | None]] = []
+    for spec in dict.fromkeys(modules):  # each once, in order
+        m, variant = _spec(spec)
         importlib.import_module(m)
-        out += _REGISTRY.get(m, [])
+        out += [(k, variant) for k in _REGISTRY.get(m, []) if k.signatures_of(variant)]
     return out
 
 
 def count(modules: Iterable[str]) -> int:
-    return sum(len(k.signatures) for k in kernels_of(modules))
+    return sum(len(k.signatures_of(v)) for k, v in _with_variants(modules))
 
 
 def _from_cache(k: Kernel, args: tuple) -> bool:
@@ -149,14 +175,14 @@ def load(modules: Iterable[str], compile: bool = True,
     modules = tuple(dict.fromkeys(modules))
     if all(m in _LOADED for m in modules):
         return Progress()
-    ks = kernels_of(modules)
-    p = Progress(total=sum(len(k.signatures) for k in ks))
+    ks = _with_variants(modules)
+    p = Progress(total=sum(len(k.signatures_of(v)) for k, v in ks))
     t0 = time.perf_counter()
     held = _ModuleLock()
     with _LOCK, global_compiler_lock:
         try:
-            for k in ks:
-                for args in k.arg_types():
+            for k, variant in ks:
+                for args in k.arg_types(variant):
                     p.current = f"{k.module}.{k.name}"
                     d = k.dispatcher
                     if args not in d.overloads and not _from_cache(k, args):
@@ -228,16 +254,24 @@ def loaded(modules: Iterable[str]) -> bool:
     return all(m in _LOADED for m in modules)
 
 
-def entry(k) -> Callable:
-    """The compiled entry point of a loaded entry kernel with one specialisation: a call without
-    numba's dispatch, which types every argument on every call (for a NamedTuple of 20 fields,
-    such as a controller or plant configuration, 4-8 us, more than some kernels take).
+def entry(k, variant: str | None = None) -> Callable:
+    """The compiled entry point of a loaded entry kernel with one signature (of its default, or of
+    one variant): a call without numba's dispatch, which types every argument on every call (for
+    a NamedTuple of 20 fields, such as a controller or plant configuration, 4-8 us, more than
+    some kernels take).
 
     It does not check the arguments: the 1 kHz paths pass it only buffers they own, of exactly
     the declared types (a wrong dtype or layout would be read as if it were right)."""
-    if len(k.overloads) != 1:
-        raise RuntimeError(f"{k.__name__}: {len(k.overloads)} specialisations loaded, expected 1 (jit.load first)")
-    return next(iter(k.overloads.values())).entry_point
+    decl = next((d for ks in _REGISTRY.values() for d in ks if d.dispatcher is k), None)
+    if decl is None:
+        raise RuntimeError(f"{k.__name__}: not a declared kernel")
+    want = decl.arg_types(variant)
+    if len(want) != 1:
+        raise RuntimeError(f"{k.__name__}: {len(want)} signatures of variant {variant}, expected 1")
+    cres = k.overloads.get(want[0])
+    if cres is None:
+        raise RuntimeError(f"{k.__name__}{'' if variant is None else ':' + variant}: not loaded (jit.load first)")
+    return cres.entry_point
 
 
 _SHIMS: dict[int, Callable] = {}
