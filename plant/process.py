@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from plant.fleet import FleetSim
 from plant.integrator import steps_per_period
-from plant.kernels import PLANT, SENSORS
+from plant.kernels import PLANT, sensor_kernels
 from plant.sensors import Sensors
 from plant.state import make_state
 from tricopter_common import jit, topics
@@ -75,9 +75,10 @@ def rest_height(contact: GroundContact) -> float:
     return contact.rest_height_m
 
 
-def load_kernels(log, report, sensors: bool = False) -> int:
+def load_kernels(log, report, sensors: tuple[str, ...] = ()) -> int:
     """Load the plant's kernels, compiling them on a first start; ``report(progress, text)`` at most
-    every 0.25 s and at the end. Returns how many are loaded."""
+    every 0.25 s and at the end; ``sensors``: the sensor models' kernel set, if any. Returns how
+    many are loaded."""
     last = [-1.0]
 
     def on_progress(p: jit.Progress) -> None:
@@ -86,7 +87,7 @@ def load_kernels(log, report, sensors: bool = False) -> int:
             last[0] = now
             report(p, "compiling kernels (first start only)" if p.compiled else "loading kernels")
 
-    p = jit.load(PLANT + (SENSORS if sensors else ()), progress=on_progress)
+    p = jit.load(PLANT + sensors, progress=on_progress)
     if p.compiled:
         log.info("compiled %d of %d kernels in %.1f s (first start only; later starts load them)",
                  p.compiled, p.total, p.seconds)
@@ -206,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
                 "mode": int(msg.PlantMode.BOOTING), "kernels_done": p.done, "kernels_total": p.total,
                 "speed": args.speed, "text": text}, seq=0, t_ns=0, vehicle=v))
 
-    kernels_loaded = load_kernels(log, booting, on_sensors)
+    kernels_loaded = load_kernels(log, booting, sensor_kernels(suite.has_gnss) if on_sensors else ())
     sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate)
     # the exchange: the true states, or (on sensors) only the readings: the truth then goes to
     # TELEMETRY alone, which the autopilot never reads

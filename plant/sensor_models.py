@@ -243,11 +243,14 @@ def _deliver(mem, base, k, out, o_new, o_t, o_vals, n):
         mem[o] = 0.0
 
 
-@kernel("(f8[::1], i8, S, f8[::1], f8[::1], f8[::1])", types={"S": lambda: sensor_kernel_type()}, entry=True)
-def sense(y, k, S, mem, z, out):
+@kernel("(f8[::1], i8, S, f8[::1], f8[::1], f8[::1], none)", types={"S": lambda: sensor_kernel_type()}, entry=True,
+        variants={"outdoor": "(f8[::1], i8, S, f8[::1], f8[::1], f8[::1], b1)"})
+def sense(y, k, S, mem, z, out, outdoor):
     """The readings of period k (time k dt) from the true state y into out (N_READING); mem:
     the sensors' memory (biases, scale factors, the last period's attitude and IMU velocity,
-    vision in flight); z: N_NOISE standard normals for this period."""
+    vision in flight); z: N_NOISE standard normals for this period. outdoor: None compiles no
+    GNSS, barometer or magnetometer (the indoor variant, "plant.sensor_models"), True all of it
+    ("plant.sensor_models:outdoor"; S.has_gnss then says whether they read)."""
     R = v3.quat_to_rot(v3.at4(y, Y_Q))
     w_b = v3.at3(y, Y_W)
     v_imu = v3.add(v3.at3(y, Y_V), v3.mv(R, v3.cross(w_b, S.r_imu)))
@@ -303,7 +306,7 @@ def sense(y, k, S, mem, z, out):
                      (y[Y_X] + S.vis_pos_sigma * z[Z_VIS], y[Y_X + 1] + S.vis_pos_sigma * z[Z_VIS + 1],
                       y[Y_X + 2] + S.vis_pos_sigma * z[Z_VIS + 2], qm[0], qm[1], qm[2], qm[3]))
         _deliver(mem, M_VIS, k, out, S_VIS_NEW, S_VIS_T, S_VIS_X, 7)
-    if S.has_gnss:
+    if outdoor is not None and S.has_gnss:
         # the position error walks every period (a Gauss-Markov process); a fix samples it
         for a in range(3):
             drive = S.gnss_gm_v if a == 2 else S.gnss_gm_h
@@ -330,11 +333,12 @@ class SensorModels:
     """One vehicle's sensors: packed parameters, memory and its own noise generator."""
 
     def __init__(self, suite: SensorSuite, rate_hz: float, g: float) -> None:
-        from plant.kernels import SENSORS
+        from plant.kernels import sensor_kernels
         from tricopter_common import jit
 
-        jit.load(SENSORS)  # a no-op once loaded
+        jit.load(sensor_kernels(suite.has_gnss))  # a no-op once loaded
         self.suite = suite
+        self.outdoor = True if suite.has_gnss else None  # sense()'s variant argument
         self.S = pack_sensors(suite, rate_hz, g)
         self.rng = np.random.default_rng(suite.seed)
         self.mem = np.zeros(MEM_SIZE)
@@ -348,7 +352,7 @@ class SensorModels:
                                                                               gn.pos_gm_v_m)
         self.mem[M_BARO_OFF] = self.rng.normal(0.0, suite.baro.turn_on_offset_m)
         self.out = np.zeros(N_READING)
-        self._sense = jit.entry(sense)  # no numba dispatch per call
+        self._sense = jit.entry(sense, "outdoor" if suite.has_gnss else None)  # no numba dispatch per call
         self._block = np.zeros((0, N_NOISE))  # pre-drawn normals for read() without z
         self._next = 0
 
@@ -365,7 +369,7 @@ class SensorModels:
             self._next += 1
         else:
             z = np.ascontiguousarray(z, dtype=float)
-        self._sense(np.ascontiguousarray(y, dtype=np.float64), int(k), self.S, self.mem, z, self.out)
+        self._sense(np.ascontiguousarray(y, dtype=np.float64), int(k), self.S, self.mem, z, self.out, self.outdoor)
         return self.out
 
     @property

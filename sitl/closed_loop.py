@@ -35,13 +35,13 @@ def run_sensed_periods(y, refs, k0, n, C, cmem, dt, P, h, steps, work, u, aux, S
     readings r_k of y(t_k), the estimate from r_k and the last period's torques, u_k from the
     estimate (0 until it is valid), y(t_{k+1}) = plant(y(t_k), u_k); logging every period (the
     estimate's rows NaN until valid, the covariance every 1000th period). outdoor: the estimator's
-    variant (None indoors, True with GNSS: autopilot/estimator.estimate)."""
+    and the sensors' variant (None indoors, True with GNSS: autopilot/estimator.estimate)."""
     for k in range(k0, k0 + n):
         log_y[k, :] = y
         for a in range(3):
             log_bias[k, a] = smem[M_BG + a]
             log_bias[k, 3 + a] = smem[M_BA + a]
-        sense(y, k, S, smem, Z[k], rd)
+        sense(y, k, S, smem, Z[k], rd, outdoor)
         log_rd[k, :] = rd
         ok = estimate(rd, ext, u, k, E, x, Pe, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, Sm, y_hat, outdoor)
         log_in_a_row[k] = cnt[C_IN_A_ROW]

@@ -74,11 +74,11 @@ def fly() -> dict[str, float]:
 
 def main() -> int:
     from autopilot.kernels import ALL, ESTIMATOR_OUTDOOR
-    from plant.kernels import PLANT, SENSORS
+    from plant.kernels import PLANT, SENSORS_OUTDOOR
     from tricopter_common import jit
 
     t0 = time.perf_counter()
-    p = jit.load(PLANT + SENSORS + ALL + ESTIMATOR_OUTDOOR)  # the sensors and the estimator, both profiles
+    p = jit.load(PLANT + SENSORS_OUTDOOR + ALL + ESTIMATOR_OUTDOOR)  # the sensors and the estimator, both profiles
     t1 = time.perf_counter()
     reached = fly()
     t2 = time.perf_counter()
