@@ -93,7 +93,10 @@ def test_outdoors_it_starts_on_the_ground_from_gnss_and_flies_on_its_estimate(tm
             t_hold = c.t_ns
             assert c.wait_for(lambda c: c.t_ns - t_hold > 2e9, 30)
             # the truth: at the hold, within the RTK fix's 95 % (2.3 cm) plus the hover's own error
-            assert abs(c.y[STATE.X][2] - 1.65) < 0.06 and np.linalg.norm(c.y[STATE.X][:2]) < 0.06, c.y[STATE.X]
+            # (the logs say whether lockstep was lost, or the estimator reset: it failed once in CI,
+            # 6.3 cm low, and 20 runs since have stayed within 1.4 cm)
+            assert abs(c.y[STATE.X][2] - 1.65) < 0.06 and np.linalg.norm(c.y[STATE.X][:2]) < 0.06, \
+                (c.y[STATE.X], c.texts, c.plant_status, v.logs())
             assert c.land().result == Result.ACCEPTED
             assert c.wait_for(lambda c: not c.status["armed"], 120), c.texts
         assert v.plant.alive() and v.ap.alive()
