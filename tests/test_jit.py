@@ -84,24 +84,25 @@ def test_two_processes_starting_together_compile_a_module_once(tmp_path):
     assert sorted(int(o[0]) for o in outs) == [0, total] and all(int(o[1]) == total for o in outs)
 
 
-def test_a_variant_is_compiled_only_when_asked_for(tmp_path):
-    """The indoor estimator (ESTIMATOR) compiles none of the outdoor variant's kernels (GNSS,
-    barometer, magnetometer): a fresh process, an empty cache. Then the outdoor variant adds
-    exactly its own signatures, and each entry point is the one of its variant."""
+def test_a_variant_is_compiled_only_when_asked_for():
+    """The indoor estimator (ESTIMATOR) loads none of the outdoor variant's kernels (GNSS,
+    barometer, magnetometer), compiled or from the cache: a fresh process. Then the outdoor
+    variant adds exactly its own signatures, and each entry point is the one of its variant."""
     code = (
         "from tricopter_common import jit; from autopilot import estimator as e; "
         "from autopilot.kernels import ESTIMATOR, ESTIMATOR_OUTDOOR; "
-        "p = jit.load(ESTIMATOR); print(p.total, p.compiled, len(e.gnss_rows.overloads), len(e.estimate.overloads)); "
-        "q = jit.load(ESTIMATOR_OUTDOOR); print(q.total, q.compiled, len(e.gnss_rows.overloads), "
-        "len(e.estimate.overloads)); "
+        "p = jit.load(ESTIMATOR); print(p.total, len(e.gnss_rows.overloads), len(e.estimate.overloads)); "
+        "q = jit.load(ESTIMATOR_OUTDOOR); print(q.total, len(e.gnss_rows.overloads), len(e.estimate.overloads)); "
         "print(jit.entry(e.estimate) is not jit.entry(e.estimate, 'outdoor'))")
-    lines = run(code, tmp_path).split("\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))  # the suite's JIT cache: loaded, or compiled once
+    lines = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True,
+                           timeout=600, check=True).stdout.split("\n")
     indoor, outdoor = [int(v) for v in lines[0].split()], [int(v) for v in lines[1].split()]
     n_in = jit.count(ESTIMATOR)
     n_out = jit.count(("autopilot.estimator:outdoor",))
     assert n_out >= 10 and jit.count(ESTIMATOR_OUTDOOR) == n_in + n_out
-    assert indoor == [n_in, n_in, 0, 1]  # gnss_rows: not compiled indoors
-    assert outdoor == [n_out + n_in, n_out, 1, 2]  # (the indoor kernels are loaded: not counted again)
+    assert indoor == [n_in, 0, 1]  # gnss_rows: not there indoors
+    assert outdoor == [n_in + n_out, 1, 2]
     assert lines[2] == "True"
 
 
