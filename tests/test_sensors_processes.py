@@ -87,14 +87,18 @@ def test_outdoors_it_starts_on_the_ground_from_gnss_and_flies_on_its_estimate(tm
             ready = c.wait_for(lambda c: c.status is not None and c.status["state_age_s"] < 0.3 and c.y is not None,
                                90)
             assert ready, v.logs()
+            t_ready = c.t_ns
+            # 3 s of simulated time on the ground first, as a pilot waits for the estimator: a takeoff
+            # within ~1 s of the filter's start held 4-7.6 cm low (CI twice; locally at --speed 1.3),
+            # with the wait 0.1 cm at any speed. The autopilot has no arming check on the estimate's
+            # convergence yet (PX4's EKF pre-arm checks): docs/estimator.md "Open".
+            assert c.wait_for(lambda c: c.t_ns - t_ready > 3e9, 60)
             assert c.arm().result == Result.ACCEPTED
             assert c.takeoff(1.5).result == Result.ACCEPTED
             assert c.wait_for(lambda c: c.status["mode"] == FlightMode.HOLD, 60), (c.texts, v.logs())
             t_hold = c.t_ns
             assert c.wait_for(lambda c: c.t_ns - t_hold > 2e9, 30)
             # the truth: at the hold, within the RTK fix's 95 % (2.3 cm) plus the hover's own error
-            # (the logs say whether lockstep was lost, or the estimator reset: it failed once in CI,
-            # 6.3 cm low, and 20 runs since have stayed within 1.4 cm)
             assert abs(c.y[STATE.X][2] - 1.65) < 0.06 and np.linalg.norm(c.y[STATE.X][:2]) < 0.06, \
                 (c.y[STATE.X], c.texts, c.plant_status, v.logs())
             assert c.land().result == Result.ACCEPTED
