@@ -170,6 +170,16 @@ def reposition(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.REPOSITION, (float(x[0]), float(x[1]), float(x[2]), yaw))
 
 
+GIMBAL_NOT_POINTABLE = "gimbal {}: a rotor axis, not pointable"  # STATUSTEXT (<= 50 chars)
+
+
+def gimbal_manager_refused(ctx: Context, p: Params) -> Outcome:
+    """DO_GIMBAL_MANAGER_PITCHYAW / _CONFIGURE (param7: the device, 0 all): the VAs are pointed
+    by the vectoring controller alone (docs/mavlink.md "The VAs as gimbals")."""
+    dev = int(p[6]) if _finite(p[6]) and 1 <= p[6] <= 3 else "1-3"
+    return Ack(A.MAV_RESULT_DENIED, GIMBAL_NOT_POINTABLE.format(dev))
+
+
 TABLE: dict[int, Handler] = {
     A.MAV_CMD_REQUEST_MESSAGE: request_message,
     A.MAV_CMD_SET_MESSAGE_INTERVAL: set_message_interval,
@@ -185,6 +195,8 @@ TABLE: dict[int, Handler] = {
     A.MAV_CMD_DO_SET_MISSION_CURRENT: set_mission_current,
     A.MAV_CMD_MISSION_START: mission_start,
     A.MAV_CMD_DO_REPOSITION: reposition,
+    A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: gimbal_manager_refused,
+    A.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: gimbal_manager_refused,
 }
 
 

@@ -64,6 +64,8 @@ NOT_READY_TEXT = "not ready when sent: send it again"
 SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 EXT_VISION = tuple(ext_vision.DECODERS)  # VISION_POSITION_ESTIMATE, ODOMETRY
 STREAMED_IN = SETPOINTS + EXT_VISION  # dropped before ready, not held: a stream resends them, fresh
+GIMBAL_TEXT_EVERY_S = 5.0  # a refused gimbal setpoint's STATUSTEXT, at most this often per sender (wall)
+GIMBAL_SETPOINTS = ("GIMBAL_MANAGER_SET_ATTITUDE", "GIMBAL_MANAGER_SET_PITCHYAW", "GIMBAL_MANAGER_SET_MANUAL_CONTROL")
 EV_LOG_EVERY_S = 10.0  # a refused external pose is logged at once for a new reason, else this often (wall)
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
 YAW_IGNORE = 0b100_0000_0000  # SET_POSITION_TARGET_LOCAL_NED type_mask
@@ -163,6 +165,7 @@ class Bridge:
         self.ev_seq = 0
         self.ev_refused: dict[str, int] = {}  # external poses refused, per reason
         self.ev_logged = -math.inf
+        self.gimbal_texted: dict[Addr, float] = {}  # a sender of gimbal setpoints -> when it was last told (wall)
         self.t_ns = -1
         self.status: dict | None = None
         self.status_wall = -math.inf
@@ -191,7 +194,8 @@ class Bridge:
         self.link_seq = 0
         self.drops = msg.DropCounter(self.log)
         self.counters = {"wrong_target": 0, "non_finite": 0, "unsupported_msg": 0, "setup_signing_refused": 0,
-                         "unsupported_frame": 0, "not_ready": 0, "held_dropped": 0, "ev_refused": 0}
+                         "unsupported_frame": 0, "not_ready": 0, "held_dropped": 0, "ev_refused": 0,
+                         "gimbal_refused": 0}
         self.missions = MissionServer(
             cfg.home, publish_item=self._publish_mission_item,
             commit=lambda mid, n, done: self._request(Command.MISSION_SET, (mid, n), kind=PendingKind.CALLBACK,
@@ -213,6 +217,7 @@ class Bridge:
             "FILE_TRANSFER_PROTOCOL": self.on_ftp,
             "VISION_POSITION_ESTIMATE": self.on_ext_vision,
             "ODOMETRY": self.on_ext_vision,
+            **{name: self.on_gimbal_setpoint for name in GIMBAL_SETPOINTS},
         }
         # held requests that would act on the vehicle: refused once ready (commands: in on_command)
         self.refuse_held: dict[str, Callable[[Requester, Any], None]] = {
@@ -678,6 +683,20 @@ class Bridge:
         self.ev_seq += 1
         self.cfg.publish(topics.EXT_VISION, msg.encode(msg.Kind.EXT_VISION, pose.record(), seq=self.ev_seq,
                                                        t_ns=int(round(pose.t_capture_s * 1e9)), vehicle=self.vid))
+
+    def on_gimbal_setpoint(self, to: Requester, m) -> None:
+        """GIMBAL_MANAGER_SET_*: ignored, as the gimbal protocol says of a client not in control
+        (the autopilot is: GIMBAL_MANAGER_STATUS), and counted; the sender is told why with a
+        STATUSTEXT, at most every GIMBAL_TEXT_EVERY_S (QGroundControl repeats its setpoint)."""
+        self.counters["gimbal_refused"] += 1
+        w = self.cfg.wall()
+        if len(self.gimbal_texted) > 64:  # bounded: forget the senders not told for a while
+            self.gimbal_texted = {a: t for a, t in self.gimbal_texted.items() if w - t <= GIMBAL_TEXT_EVERY_S}
+        if w - self.gimbal_texted.get(to.addr, -math.inf) > GIMBAL_TEXT_EVERY_S:
+            self.gimbal_texted[to.addr] = w
+            dev = int(m.gimbal_device_id)
+            self.statustext(A.MAV_SEVERITY_WARNING,
+                            commands.GIMBAL_NOT_POINTABLE.format(dev if 1 <= dev <= 3 else "1-3"), to)
 
     def _ev_refused(self, m, exc: ext_vision.EvRefused) -> None:
         self.counters["ev_refused"] += 1

@@ -265,6 +265,49 @@ def yaw_enu_to_ned(yaw_enu: ArrayLike) -> Any:
     return yaw_ned_to_enu(yaw_enu)
 
 
+# --- a VA as a gimbal device (gimbal protocol v2) -------------------------------------------------
+
+GIMBAL_VERTICAL_EPS = math.sin(math.radians(0.5))  # horizontal part of a rotor axis below which its yaw is 0
+
+
+def gimbal_pointing(R_enu_flu: ArrayLike, axis_flu: ArrayLike) -> tuple[tuple[float, float, float, float],
+                                                                       float, float, float]:
+    """A VA's rotor axis (unit, body FLU) as a MAVLink gimbal device's pointing direction, for
+    GIMBAL_DEVICE_ATTITUDE_STATUS with GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME.
+
+    The message's q is the gimbal's attitude (w, x, y, z) whose FRD x axis points along the
+    rotor axis: roll and pitch relative to the horizon, yaw from the vehicle's heading (docs/
+    mavlink.md "The VAs as gimbals"). Roll is 0, since the rotor is symmetric about its axis.
+    pitch is the axis' elevation (+pi/2: straight up, a level hover), yaw its azimuth from the
+    heading (clockwise seen from above), 0 when the axis is within 0.5 deg of the vertical, where
+    it has none. Returns (q, pitch, yaw, heading), heading being the vehicle's yaw as ATTITUDE
+    reports it (delta_yaw)."""
+    R_nb = R_enu_flu_to_ned_frd(R_enu_flu)
+    d_n = R_nb @ flu_to_frd(_vec3(axis_flu, "axis_flu"))
+    heading = float(euler_ned_frd(R_nb)[2])
+    c, s = math.cos(heading), math.sin(heading)
+    x, y, z = c * d_n[0] + s * d_n[1], -s * d_n[0] + c * d_n[1], float(d_n[2])  # Rz(heading)^T d_n
+    h = math.hypot(x, y)
+    pitch = math.atan2(-z, h)  # NED z down: up is +pi/2
+    yaw = math.atan2(y, x) if h > GIMBAL_VERTICAL_EPS else 0.0
+    return _zy_quat_f32_safe(pitch, yaw), pitch, yaw, heading
+
+
+def _zy_quat_f32_safe(pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Rz(yaw) Ry(pitch) as a quaternion (aerospace ZYX, roll 0) whose float32 rounding, as the
+    message carries it, still decodes: at +-90 deg, 2 (w y - x z) rounds past 1 for about one yaw
+    in 30, and a decoder's asin (QGroundControl's) gives NaN. Such a pitch is pulled towards the
+    horizon by 1e-6 rad steps until it decodes."""
+    for _ in range(8):
+        cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+        q = (cy * cp, -sy * sp, cy * sp, sy * cp)
+        w, x, y, z = np.asarray(q, dtype=np.float32)
+        if abs(np.float32(2.0) * (w * y - x * z)) <= 1.0:
+            break
+        pitch -= math.copysign(1e-6, pitch)
+    return q
+
+
 # --- geodetic ------------------------------------------------------------------------------------
 
 

@@ -26,7 +26,7 @@ from gcs_bridge import ned
 from gcs_bridge.link import RawMessage
 from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
 from tricopter_common import so3
-from tricopter_common.layout import STATE
+from tricopter_common.layout import N_VA, STATE, va_q
 from tricopter_common.messages import EstFlags, FlightMode, LandedState
 from tricopter_common.params import HomePosition
 
@@ -34,7 +34,8 @@ A = mavlink
 E = mavlink.MAVLink(None)  # an encoder only: its *_encode methods build message objects, nothing else
 CAPABILITIES = (A.MAV_PROTOCOL_CAPABILITY_MISSION_INT | A.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | A.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | A.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | A.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | A.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+                | A.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | A.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | A.MAV_PROTOCOL_CAPABILITY_COMPONENT_IMPLEMENTS_GIMBAL_MANAGER)
 # PROTOCOL_VERSION (300) is in the MAVLink spec but in no pymavlink 2.4.50 dialect; QGroundControl
 # asks for it and falls back to MAVLink 1 without it, so it is framed by hand (link.RawMessage).
 PROTOCOL_VERSION_ID = 300
@@ -379,6 +380,54 @@ def sim_state(v: View, _arg: float = 0.0) -> list:
                                lat, lon, alt, 0.0, 0.0, *v_ned, int(round(lat * 1e7)), int(round(lon * 1e7)))]
 
 
+# --- the VAs as gimbal devices 1-3, the autopilot component their manager (docs/mavlink.md) ------
+GIMBAL_FLAGS = A.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME  # roll, pitch: the horizon; yaw: the heading
+GIMBAL_CAP_FLAGS = 0  # no axis a client may command: the vectoring controller points them
+AUTOPILOT_COMPID = 1
+
+
+def _devices(arg: float) -> range:
+    """The gimbal devices a request is for: param2 1..3 one of them, anything else all three."""
+    i = int(arg) if math.isfinite(arg) else 0
+    return range(i, i + 1) if 1 <= i <= N_VA else range(1, N_VA + 1)
+
+
+def gimbal_device_attitude_status(v: View, arg: float = 0.0) -> list:
+    """Each VA's rotor axis as its gimbal's pointing direction (ned.gimbal_pointing), the vehicle's
+    heading as delta_yaw. The angular velocity is NaN: the VA's includes the propeller's spin,
+    which a gimbal does not have, and no ground station reads it."""
+    if v.y is None:
+        return []
+    R_wb = so3.quat_to_rot(v.y[STATE.Q])
+    out, nan = [], math.nan
+    for dev in _devices(arg):
+        q_bi = v.y[va_q(dev - 1)]
+        n = float(np.linalg.norm(q_bi))
+        if not 0.5 < n < 2.0:  # no VA attitude in this state (NaN, or none yet)
+            continue
+        axis_b = so3.quat_to_rot(q_bi / n)[:, 2]  # R_bi e3 (Q_i's or the gimbal frame's): the rotor axis
+        q, _, _, heading = ned.gimbal_pointing(R_wb, axis_b)
+        out.append(E.gimbal_device_attitude_status_encode(0, 0, v.t_boot_ms, GIMBAL_FLAGS, q, nan, nan, nan, 0,
+                                                          delta_yaw=heading, delta_yaw_velocity=nan,
+                                                          gimbal_device_id=dev))
+    return out
+
+
+def gimbal_manager_information(v: View, arg: float = 0.0) -> list:
+    """One per device (REQUEST_MESSAGE param2: its id, 0 all): no capability, since the VAs are
+    not pointed from outside; the whole sphere is reachable."""
+    return [E.gimbal_manager_information_encode(v.t_boot_ms, GIMBAL_CAP_FLAGS, dev, 0.0, 0.0, -math.pi / 2,
+                                                math.pi / 2, -math.pi, math.pi) for dev in _devices(arg)]
+
+
+def gimbal_manager_status(v: View, arg: float = 0.0) -> list:
+    """One per device: the autopilot itself in primary control (QGroundControl then says another
+    component has control, and sends it no setpoints)."""
+    sysid = v.vehicle_id + 1
+    return [E.gimbal_manager_status_encode(v.t_boot_ms, GIMBAL_FLAGS, dev, sysid, AUTOPILOT_COMPID, 0, 0)
+            for dev in _devices(arg)]
+
+
 def _stream(name: str, rate_hz: float | None, encode: Encoder, msg_id: int | None = None) -> Stream:
     return Stream(name, getattr(A, f"MAVLINK_MSG_ID_{name}") if msg_id is None else msg_id, rate_hz, encode)
 
@@ -407,6 +456,11 @@ REGISTRY: tuple[Stream, ...] = (
     _stream("ODOMETRY", 0.0, odometry),
     _stream("ESTIMATOR_STATUS", 0.5, estimator_status),
     _stream("SIM_STATE", 0.0, sim_state),
+    # the VAs as gimbals: PX4's rates (device attitude 5 Hz, manager status 0.5 Hz; information on
+    # request, as QGroundControl asks for it)
+    _stream("GIMBAL_DEVICE_ATTITUDE_STATUS", 5.0, gimbal_device_attitude_status),
+    _stream("GIMBAL_MANAGER_STATUS", 0.5, gimbal_manager_status),
+    _stream("GIMBAL_MANAGER_INFORMATION", None, gimbal_manager_information),
     _stream("MISSION_CURRENT", 1.0, mission_current),
     _stream("CURRENT_MODE", 1.0, current_mode),
     _stream("AVAILABLE_MODES_MONITOR", 0.2, available_modes_monitor),

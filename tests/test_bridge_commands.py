@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import development as mavlink
 from gcs_bridge import commands, ned, streams
 from gcs_bridge.commands import Ack, Context, Forward
 from gcs_bridge.px4_modes import AVAILABLE
+from tricopter_common.layout import va_q
 from tricopter_common.messages import Command, FlightMode
 from tricopter_common.params import HomePosition
 
@@ -44,6 +45,11 @@ SUPPORTED = {
     A.MAV_CMD_DO_SET_MISSION_CURRENT: ((1,), Forward(Command.MISSION_CURRENT, (1.0,), failed_if_denied=True,
                                                      mission_current=1)),
     A.MAV_CMD_MISSION_START: ((0, 3), Forward(Command.MISSION_START, (0.0, 3.0))),
+    # the VAs are gimbals nobody outside points (docs/mavlink.md "The VAs as gimbals")
+    A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: ((10, 20, NAN, NAN, 0, 0, 2),
+                                           Ack(A.MAV_RESULT_DENIED, "gimbal 2: a rotor axis, not pointable")),
+    A.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: ((-1, -1, -1, -1, 0, 0, 0),
+                                            Ack(A.MAV_RESULT_DENIED, "gimbal 1-3: a rotor axis, not pointable")),
 }
 
 
@@ -134,7 +140,9 @@ def test_registry_rates_and_ids():
                      "ATTITUDE_TARGET": 10.0, "GPS_RAW_INT": 5.0, "VFR_HUD": 4.0, "HOME_POSITION": 0.5,
                      # PX4's GCS-link (normal mode) rates: ESTIMATOR_STATUS only; the rest on request
                      "ESTIMATOR_STATUS": 0.5, "HIGHRES_IMU": 0.0, "SCALED_IMU": 0.0, "ODOMETRY": 0.0,
-                     "SIM_STATE": 0.0}
+                     "SIM_STATE": 0.0,
+                     # the VAs as gimbals: PX4's rates
+                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 5.0, "GIMBAL_MANAGER_STATUS": 0.5}
     assert streams.REGISTRY[0].name == "HEARTBEAT"
     for s in streams.REGISTRY:
         if s.msg_id != streams.PROTOCOL_VERSION_ID:
@@ -145,6 +153,8 @@ def test_registry_rates_and_ids():
 def test_every_encoder_makes_its_message_and_none_without_data():
     y = np.zeros(34)
     y[3] = 1.0
+    for i in range(3):
+        y[va_q(i)] = (1.0, 0.0, 0.0, 0.0)
     est = {"t_s": 12.34, "gyro_b": np.zeros(3), "accel_b": np.array([0.0, 0.0, 9.81]), "pos_sigma_w": np.ones(3),
            "vel_sigma_w": np.ones(3), "att_sigma_b": np.ones(3), "test_ratio": 0.1, "resets": 0, "flags": 3}
     full = streams.View(0, HOME, 12.345, 1.7e9, y, None, pos_target_enu=np.array([1.0, 2.0, 3.0]),
@@ -156,7 +166,8 @@ def test_every_encoder_makes_its_message_and_none_without_data():
         assert all(m.get_type() == s.name for m in out)
         assert all(m.pack(mavlink.MAVLink(None)) for m in out)
     for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED",
-                 "HIGHRES_IMU", "SCALED_IMU", "ODOMETRY", "ESTIMATOR_STATUS", "SIM_STATE"):
+                 "HIGHRES_IMU", "SCALED_IMU", "ODOMETRY", "ESTIMATOR_STATUS", "SIM_STATE",
+                 "GIMBAL_DEVICE_ATTITUDE_STATUS"):
         assert streams.BY_NAME[name].encode(empty, 0.0) == []
     assert streams.attitude(full)[0].time_boot_ms == 12345  # simulated time
     pt = streams.position_target_local_ned(full)[0]

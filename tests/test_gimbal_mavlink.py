@@ -1,0 +1,128 @@
+"""The VAs as three gimbal devices, end to end: the real processes on the indoor sensors (the
+default), a pymavlink client on UDP, and the plant's truth over Zenoh. In a level hover, a hover
+rolled 90 deg and an upside-down one, each GIMBAL_DEVICE_ATTITUDE_STATUS points along its VA's
+rotor axis in the plant (vehicle 125)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import development as mavlink
+from pymavlink.quaternion import QuaternionBase
+
+from gcs_bridge import ned
+from gcs_bridge.px4_modes import custom_mode
+from sitl.client import VehicleClient
+from tests.mavlink_client import DevClient
+from tests.procs import Proc
+from tricopter_common import so3
+from tricopter_common.layout import STATE, va_q
+from tricopter_common.messages import FlightMode
+
+A = mavlink
+VID = 125
+TGT = VID + 1
+SENSORS = ["--sensors", "indoor"]
+
+
+def gimbal_axes_ned(c: DevClient, timeout: float = 5.0) -> dict[int, np.ndarray]:
+    """The pointing direction (NED) of each gimbal device, from its next status: Rz(delta_yaw)
+    R(q) e_x, the message's own frames."""
+    out: dict[int, np.ndarray] = {}
+    for _ in range(30):  # bounded: three devices at 5 Hz
+        m = c.recv("GIMBAL_DEVICE_ATTITUDE_STATUS", timeout)
+        assert m is not None, "no GIMBAL_DEVICE_ATTITUDE_STATUS"
+        R = ned.from_euler_ned_frd(0.0, 0.0, m.delta_yaw) @ ned.from_euler_ned_frd(*QuaternionBase(list(m.q)).euler)
+        out[m.gimbal_device_id] = R @ (1.0, 0.0, 0.0)
+        if len(out) == 3:
+            return out
+    raise AssertionError(f"devices seen: {sorted(out)}")
+
+
+def plant_axes_ned(vc: VehicleClient) -> dict[int, np.ndarray]:
+    """Each VA's rotor axis in the plant's true state, NED."""
+    y = vc.y
+    R_wb = so3.quat_to_rot(y[STATE.Q])
+    return {i + 1: ned.enu_to_ned(R_wb @ so3.quat_to_rot(y[va_q(i)])[:, 2]) for i in range(3)}
+
+
+def angles_deg(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> list[float]:
+    return [math.degrees(math.acos(min(1.0, float(np.dot(a[i], b[i]) / np.linalg.norm(a[i]) / np.linalg.norm(b[i])))))
+            for i in (1, 2, 3)]
+
+
+def hold_attitude(c: DevClient, q_ned_frd, roll_want: float, roll_of) -> None:
+    """Offboard at (0, 0, 2 m up), attitude q, until the vehicle's roll (roll_of(ATTITUDE)) is within
+    1 deg of roll_want for 1 s of simulated time; bounded in messages and wall time."""
+    settled_ms = None
+    for _ in range(3000):  # ~20 Hz of simulated time: at most 150 s of it
+        c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                                                          0.0, 0.0, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
+        c.send(c.mav.set_attitude_target_encode(0, TGT, 1, 0b0000_0111, list(q_ned_frd), 0, 0, 0, 0.5))
+        a = c.recv("ATTITUDE", 5)
+        assert a is not None
+        for _ in range(20):  # the next ATTITUDE 50 ms on (the stream is 20 Hz)
+            b = c.recv("ATTITUDE", 5)
+            assert b is not None
+            if b.time_boot_ms - a.time_boot_ms >= 50:
+                break
+        if c.recv("HEARTBEAT", 0.0, cond=lambda m: m.custom_mode == custom_mode(FlightMode.OFFBOARD)) is None:
+            c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+        if abs(roll_of(b) - roll_want) < math.radians(1.0):
+            settled_ms = b.time_boot_ms if settled_ms is None else settled_ms
+            if b.time_boot_ms - settled_ms >= 1000:
+                return
+        else:
+            settled_ms = None
+    raise AssertionError(f"attitude not reached: roll {math.degrees(roll_of(b)):.1f} deg")
+
+
+@pytest.fixture
+def vehicle(tmp_path):
+    ps = [Proc("ap", "autopilot.process", ["--vehicle-id", str(VID), *SENSORS], tmp_path),
+          Proc("pl", "plant.process", ["--vehicle-id", str(VID), *SENSORS], tmp_path),
+          Proc("br", "gcs_bridge.process", ["--vehicle-id", str(VID)], tmp_path)]
+    c = DevClient(14540 + VID)
+    try:
+        hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.system_status != A.MAV_STATE_BOOT)
+        assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
+        with VehicleClient(VID) as vc:
+            yield c, vc, ps
+    finally:
+        c.close()
+        for p in ps:
+            p.stop()
+            assert not p.alive()
+
+
+def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_down(vehicle):
+    c, vc, ps = vehicle
+    c.command(TGT, A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
+    info = [c.recv("GIMBAL_MANAGER_INFORMATION", 5) for _ in range(3)]
+    assert sorted(m.gimbal_device_id for m in info if m) == [1, 2, 3] and all(m.cap_flags == 0 for m in info)
+    assert c.command(TGT, A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, 0, 0, math.nan, math.nan, 0, 0, 1).result == \
+        A.MAV_RESULT_DENIED
+    assert c.command(TGT, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
+    ack = c.command(TGT, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 2.0)
+    assert ack.result == A.MAV_RESULT_ACCEPTED
+    assert c.recv("HEARTBEAT", 60, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD)) is not None
+    s = math.sqrt(0.5)
+    cases = [
+        ("level", (1.0, 0.0, 0.0, 0.0), 0.0, lambda a: a.roll),
+        ("rolled 90 deg", ned.quat_enu_flu_to_ned_frd(np.array([s, s, 0.0, 0.0])), math.pi / 2, lambda a: a.roll),
+        # upside down: |roll| near 180 deg (its sign flips at the wrap)
+        ("upside down", (0.0, 1.0, 0.0, 0.0), math.pi, lambda a: abs(a.roll)),
+    ]
+    for name, q, roll, roll_of in cases:
+        hold_attitude(c, q, roll, roll_of)
+        c.drain()
+        sent = gimbal_axes_ned(c)
+        truth = plant_axes_ned(vc)
+        err = angles_deg(sent, truth)
+        assert max(err) < 0.5, (name, err, sent, truth)  # the estimate's VA attitudes (encoders): 0.07 deg seen
+        # a hover holds its thrust up: every rotor within ~30 deg of straight up, whatever the base does
+        assert all(v[2] < -0.8 for v in truth.values()), (name, truth)
+    assert c.command(TGT, A.MAV_CMD_NAV_LAND).result == A.MAV_RESULT_ACCEPTED
+    assert all(p.alive() for p in ps)
