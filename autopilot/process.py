@@ -58,6 +58,7 @@ class FlightKernelLoader:
     def __init__(self, state, log) -> None:
         self.state, self.log = state, log
         self.child: subprocess.Popen | None = None
+        self.stopping = False  # the process is stopping: a compiler it kills is not a failure
         self.thread = threading.Thread(target=self._run, name="flight-kernels", daemon=True)
 
     def start(self) -> None:
@@ -105,9 +106,13 @@ class FlightKernelLoader:
             self.log.info("flight kernels loaded")
         except Exception as exc:  # reported to every flight command (FAILED) and in the log
             st.failed, st.compiling = str(exc)[:60], False
-            self.log.error("flight kernels: %s", exc)
+            if self.stopping:  # (Ctrl-C during a first start's compile)
+                self.log.info("flight kernels: compile stopped (the next start compiles them)")
+            else:
+                self.log.error("flight kernels: %s", exc)
 
     def stop(self) -> None:
+        self.stopping = True
         if self.child is not None and self.child.poll() is None:
             self.child.kill()
             self.child.wait()
