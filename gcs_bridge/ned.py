@@ -295,17 +295,31 @@ def gimbal_pointing(R_enu_flu: ArrayLike, axis_flu: ArrayLike) -> tuple[tuple[fl
 
 def _zy_quat_f32_safe(pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """Rz(yaw) Ry(pitch) as a quaternion (aerospace ZYX, roll 0) whose float32 rounding, as the
-    message carries it, still decodes: at +-90 deg, 2 (w y - x z) rounds past 1 for about one yaw
-    in 30, and a decoder's asin (QGroundControl's) gives NaN. Such a pitch is pulled towards the
-    horizon by 1e-6 rad steps until it decodes."""
-    for _ in range(8):
-        cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
-        q = (cy * cp, -sy * sp, cy * sp, sy * cp)
-        w, x, y, z = np.asarray(q, dtype=np.float32)
-        if abs(np.float32(2.0) * (w * y - x * z)) <= 1.0:
-            break
-        pitch -= math.copysign(1e-6, pitch)
-    return q
+    message carries it, still decodes: near +-90 deg, 2 (w y - x z) of the rounded q can exceed 1,
+    in float32 or in double arithmetic on the float32 values, and a decoder's asin (QGroundControl's,
+    pymavlink's) gives NaN. Such a pitch is pulled towards the horizon in growing steps until both
+    decode; over every yaw this takes at most 3.9e-4 rad (0.022 deg), and never more than 1e-3."""
+    start, off, step = pitch, 0.0, 1e-6
+    for _ in range(40):
+        q = _zy_quat(pitch, yaw)
+        if _decodes_f32(q):
+            return q
+        off += step
+        step *= 1.5
+        pitch = start - math.copysign(min(off, 1e-3), start)
+    return _zy_quat(start - math.copysign(1e-3, start), yaw)
+
+
+def _zy_quat(pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    return (cy * cp, -sy * sp, cy * sp, sy * cp)
+
+
+def _decodes_f32(q: tuple[float, float, float, float]) -> bool:
+    w, x, y, z = np.asarray(q, dtype=np.float32)
+    s32 = np.float32(2.0) * (w * y - x * z)
+    s64 = 2.0 * (float(w) * float(y) - float(x) * float(z))
+    return bool(abs(s32) <= 1.0 and abs(s64) <= 1.0)
 
 
 # --- geodetic ------------------------------------------------------------------------------------

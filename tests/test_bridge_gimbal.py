@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import development as mavlink
 from pymavlink.quaternion import QuaternionBase
@@ -48,15 +48,31 @@ def test_the_rotor_axis_is_the_pointing_direction(R_wb, axis_b, pitch_deg, yaw_d
     assert heading == pytest.approx(float(ned.euler_ned_frd(ned.R_enu_flu_to_ned_frd(R_wb))[2]))
 
 
+def _decoded_pitch_deg(q) -> float:
+    """The pitch a decoder gets from the message's float32 q, in float32 and in double arithmetic
+    (both must stay within asin's domain)."""
+    w, x, y, z = (np.float32(v) for v in q)
+    s32 = np.float32(2.0) * (w * y - x * z)
+    s64 = 2.0 * (float(w) * float(y) - float(x) * float(z))
+    assert abs(s32) <= 1.0 and abs(s64) <= 1.0
+    return math.degrees(math.asin(float(s32)))
+
+
 @settings(max_examples=300, deadline=None)
 @given(yaw=st.floats(-math.pi, math.pi), down=st.booleans(), off=st.floats(0.0, 1e-6))
+@example(yaw=2.0, down=False, off=0.0)  # once needed more than eight 1e-6 rad steps (CI)
 def test_a_vertical_axis_still_decodes_from_float32(yaw, down, off):
     """Within 1e-6 rad of straight up or down, the float32 q of the message decodes (no NaN from
     asin, as QGroundControl's decoder would give), to within 0.03 deg of the vertical."""
     p = (math.pi / 2 - off) * (-1.0 if down else 1.0)
-    w, x, y, z = (np.float32(v) for v in ned._zy_quat_f32_safe(p, yaw))
-    s = np.float32(2.0) * (w * y - x * z)
-    assert abs(s) <= 1.0 and abs(math.degrees(math.asin(float(s)))) > 89.97
+    assert abs(_decoded_pitch_deg(ned._zy_quat_f32_safe(p, yaw))) > 89.97
+
+
+def test_every_yaw_of_a_vertical_axis_decodes():
+    """A dense sweep of yaws at exactly +-90 deg, where the rounding is worst."""
+    for yaw in np.linspace(-math.pi, math.pi, 20001):
+        for p in (math.pi / 2, -math.pi / 2):
+            assert abs(_decoded_pitch_deg(ned._zy_quat_f32_safe(p, float(yaw)))) > 89.97, yaw
 
 
 def test_the_level_hover_quaternion_is_pitch_up():
