@@ -50,7 +50,7 @@ class Autopilot:
     def __init__(self, model: VehicleParams, params: ParamStore, rate_hz: float, rest_height_m: float) -> None:
         self.params = params
         self.ctl = TricopterController(model, gains_from(params), rate_hz)
-        self.fm = FlightManager(params, model.spin_sign, rest_height_m)
+        self.fm = FlightManager(params, model.spin_sign, rest_height_m, model=model)
         self.failsafes = FailsafeMonitor(params)
         self.link: LinkHealth | None = None
         self._pver = params.version

@@ -27,12 +27,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot.failsafe import Action, Decision, escalates
+from autopilot.feasibility import Feasibility, FeasibilityModel
 from autopilot.mission import MissionRunner
 from autopilot.params import ParamStore
 from autopilot.reference import ReferenceLimits, SmoothReference, stop_distance
 from tricopter_common import so3
 from tricopter_common.layout import REF, STATE
 from tricopter_common.messages import Command, FlightMode, LandedState, Result, SetpointMask, Severity
+from tricopter_common.params import VehicleParams
 
 log = logging.getLogger("autopilot.modes")
 
@@ -100,6 +102,8 @@ class Guard(enum.Enum):
     NOT_FLYING = ("not flying (IDLE, or landed state on the ground)", Result.TEMPORARILY_REJECTED)
     TAKEOFF_HEIGHT = (f"height <= {TAKEOFF_MAX_M:g} m", Result.DENIED)
     IN_ENVELOPE = ("target within SP_POS_MAX, SP_ALT_MIN", Result.DENIED)
+    TARGET_FEASIBLE = ("the target pose held, and flown to at REF_A_MAX, with FEAS_MARGIN", Result.DENIED)
+    CLIMB_FEASIBLE = ("a level hover held, and a climb at REF_A_MAX, with FEAS_MARGIN", Result.DENIED)
     SETPOINT_STREAM = ("setpoints at >= 2 Hz for 1 s", Result.TEMPORARILY_REJECTED)
     MISSION_LOADED = ("a mission uploaded", Result.DENIED)
     MISSION_ITEMS = ("first and last items in the mission", Result.DENIED)
@@ -152,8 +156,12 @@ class FlightManager:
     :meth:`start_landing`, :meth:`landing_step`, :meth:`hold`, :meth:`return_home`."""
 
     def __init__(self, params: ParamStore, spin_sign: int, rest_height_m: float,
-                 home_w: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+                 home_w: tuple[float, float, float] = (0.0, 0.0, 0.0), model: VehicleParams | None = None) -> None:
         self.p = params
+        # the autopilot's model, for the feasibility checks (None: none, every target is feasible)
+        self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
+        self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
+        self._a_max_cache: tuple[bytes, NDArray[np.float64]] | None = None  # margins(): per attitude
         self.spin_sign = spin_sign
         self.rest_height = rest_height_m
         self.home = np.array(home_w, dtype=float)
@@ -278,8 +286,11 @@ class FlightManager:
         why = self._envelope(x_w)
         if why:
             return why
-        _, R = self._ref_pose()
+        x, R = self._ref_pose()
         heading = level_with_yaw(R) if not math.isfinite(yaw_rad) else so3.rot_z(yaw_rad)
+        why = self.infeasible(heading, move_w=np.asarray(x_w, dtype=float) - x)
+        if why:
+            return why
         self._retarget(x_w, heading, v_max=v_max)
         return ""
 
@@ -426,11 +437,15 @@ class FlightManager:
         self._retarget(np.array([self.home[0], self.home[1], z]), level_with_yaw(R))
         self._event("returning home")
 
-    def _reposition(self, a: Args) -> None:
-        """fly to the position (NaN: keep) with the yaw (NaN: keep)"""
+    def _reposition_pose(self, a: Args) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         tgt, R = self._reposition_target(a)
         if math.isfinite(a.target[3]):
             R = so3.rot_z(a.target[3]) @ level_with_yaw(R).T @ R
+        return tgt, R
+
+    def _reposition(self, a: Args) -> None:
+        """fly to the position (NaN: keep) with the yaw (NaN: keep)"""
+        tgt, R = self._reposition_pose(a)
         self._retarget(tgt, R)
         self._event("reposition")
 
@@ -521,6 +536,64 @@ class FlightManager:
             return f"height {x[2] - self.home[2]:.2f} m < SP_ALT_MIN"
         return ""
 
+    # --- feasibility (autopilot/feasibility.py) ------------------------------------------------------
+    def feasibility(self, R_wb: NDArray[np.float64], a_w=(0.0, 0.0, 0.0)) -> Feasibility | None:
+        """The thrusts a hold at R_wb, accelerating at a_w, asks for (None: no model)."""
+        fm = self.feasibility_model
+        if fm is None:
+            return None
+        fm.w_max = self.p["MOT_W_MAX"]
+        return fm.check(R_wb, a_w)
+
+    def infeasible(self, R_wb: NDArray[np.float64], a_w=None, move_w=None) -> str:
+        """'' if the pose R_wb (accelerating at a_w; None: at rest) can be held with FEAS_MARGIN, and
+        the move ``move_w`` (world; None or zero: none) flown at REF_A_MAX both ways; else why not."""
+        fm = self.feasibility_model
+        if fm is None:
+            return ""
+        a = np.zeros(3) if a_w is None else np.asarray(a_w, dtype=float)
+        mv = np.zeros(3) if move_w is None else np.asarray(move_w, dtype=float)
+        key = b"".join(np.ascontiguousarray(v, dtype=float).tobytes() for v in (R_wb, a, mv)) + \
+            np.array([self.p["MOT_W_MAX"], self.p["FEAS_MARGIN"], self.p["REF_A_MAX"]]).tobytes()
+        if self._feasible_cache is not None and self._feasible_cache[0] == key:
+            return self._feasible_cache[1]
+        f = self.feasibility(R_wb, a)
+        why = f.reason()
+        if not why and f.margin < self.p["FEAS_MARGIN"]:
+            why = f"margin {f.margin:.2f} < FEAS_MARGIN"
+        n = float(np.linalg.norm(mv))
+        if not why and n > 1e-6:
+            a_max = min(fm.max_acceleration(R_wb, mv / n), fm.max_acceleration(R_wb, -mv / n))
+            if a_max < self.p["REF_A_MAX"]:
+                why = f"accel {a_max:.1f} m/s^2 < REF_A_MAX"
+        self._feasible_cache = (key, why)
+        return why
+
+    def margins(self) -> tuple[float, NDArray[np.float64]]:
+        """At the reference's attitude and acceleration: the margin and the largest accelerations
+        (feasibility.DIRECTIONS_W); NaN without a reference or a model. Cached on the attitude and
+        the parameters, so a hover costs nothing after its first call."""
+        fm = self.feasibility_model
+        if fm is None or self.ref is None:
+            return math.nan, np.full(6, math.nan)
+        r = self.ref.sample(self._t)
+        R = so3.quat_to_rot(r[REF.Q])
+        fm.w_max = self.p["MOT_W_MAX"]
+        key = R.tobytes() + np.array([fm.w_max]).tobytes()
+        if self._a_max_cache is None or self._a_max_cache[0] != key:
+            self._a_max_cache = (key, fm.max_accelerations(R))
+        return fm.check(R, r[REF.A]).margin, self._a_max_cache[1].copy()
+
+    def _check_target_feasible(self, a: Args) -> str:
+        x, _ = self._ref_pose()
+        tgt, R = self._reposition_pose(a)
+        return self.infeasible(R, move_w=tgt - x)
+
+    def _check_climb_feasible(self, a: Args) -> str:
+        """A takeoff's, or a mission's (its items fly level)."""
+        _, R = self._ref_pose()
+        return self.infeasible(level_with_yaw(R), move_w=(0.0, 0.0, 1.0))
+
     def setpoint(self, mask: int, x_w, q_wb, v_ff, a_ff, t: float, y: NDArray[np.float64],
                  apply: bool = True) -> str:
         """Take an offboard pose setpoint; returns '' or the reason it was rejected.
@@ -538,6 +611,8 @@ class FlightManager:
             why = "setpoint outside the envelope: " + self._envelope(np.asarray(x_w, float))
         elif mask & SetpointMask.ATTITUDE and abs(float(np.linalg.norm(q_wb)) - 1.0) > 1e-3:
             why = f"attitude quaternion norm {float(np.linalg.norm(q_wb)):.4f} != 1"
+        else:
+            why = self._setpoint_infeasible(mask, x_w, q_wb, a_ff)
         if why:
             self.rejected_setpoints += 1
             self._event("setpoint rejected: " + why, Severity.WARNING)
@@ -562,6 +637,18 @@ class FlightManager:
                 self._event(f"setpoint rejected: {exc}", Severity.WARNING)
                 return str(exc)
         return ""
+
+    def _setpoint_infeasible(self, mask: int, x_w, q_wb, a_ff) -> str:
+        """The pose it asks for (what it leaves out: the current target's), its acceleration, and
+        the move to it from the reference."""
+        if self.feasibility_model is None:
+            return ""
+        xr, Rr = self._ref_pose() if self._y is not None else (np.zeros(3), np.eye(3))
+        xt, Rt = self.ref.target if self.ref is not None else (xr, Rr)
+        x = np.asarray(x_w, float) if mask & SetpointMask.POSITION else xt
+        R = so3.quat_to_rot(so3.quat_normalize(q_wb)) if mask & SetpointMask.ATTITUDE else Rt
+        af = np.asarray(a_ff, float) if mask & SetpointMask.ACC_FF else None
+        return self.infeasible(R, af, x - xr)
 
     def _same_target(self, x, R, vf, af) -> bool:
         last = getattr(self, "_last_apply", None)
@@ -648,17 +735,17 @@ TRANSITIONS: tuple[Transition, ...] = (
     # commands (and SET_MODE; the failsafes' actions): refused ones are answered with the first failed guard
     Transition(_T.ARM, ANY_MODE, _M.IDLE, (_G.NOT_YET_ARMED, _G.PRE_ARM), _F._arm, "arming refused: "),
     Transition(_T.DISARM, ANY_MODE, _M.IDLE, (_G.NOT_YET_DISARMED, _G.DISARM_SAFE), _F._disarm, "disarm refused: "),
-    Transition(_T.TAKEOFF, ANY_MODE, _M.TAKEOFF, (_G.ARMED, _G.NOT_FLYING, _G.TAKEOFF_HEIGHT), _F._takeoff,
-               "takeoff refused: "),
+    Transition(_T.TAKEOFF, ANY_MODE, _M.TAKEOFF, (_G.ARMED, _G.NOT_FLYING, _G.TAKEOFF_HEIGHT, _G.CLIMB_FEASIBLE),
+               _F._takeoff, "takeoff refused: "),
     Transition(_T.LAND, AIRBORNE, _M.LAND, (_G.ARMED, _G.SOURCE), _F._land, "land refused: ", ON_THE_GROUND),
     Transition(_T.RETURN, AIRBORNE, _M.RETURN, (_G.ARMED, _G.SOURCE), _F._return, "return refused: ", ON_THE_GROUND),
-    Transition(_T.REPOSITION, AIRBORNE, _M.HOLD, (_G.ARMED, _G.SOURCE, _G.IN_ENVELOPE), _F._reposition,
-               "reposition refused: ", ON_THE_GROUND),
+    Transition(_T.REPOSITION, AIRBORNE, _M.HOLD, (_G.ARMED, _G.SOURCE, _G.IN_ENVELOPE, _G.TARGET_FEASIBLE),
+               _F._reposition, "reposition refused: ", ON_THE_GROUND),
     Transition(_T.HOLD, AIRBORNE, _M.HOLD, (_G.ARMED, _G.SOURCE), _F._hold, "hold refused: ", ON_THE_GROUND),
     Transition(_T.OFFBOARD, AIRBORNE, _M.OFFBOARD, (_G.ARMED, _G.SOURCE, _G.SETPOINT_STREAM), _F._offboard,
                "offboard refused: ", ON_THE_GROUND),
-    Transition(_T.MISSION, ANY_MODE, _M.MISSION, (_G.MISSION_LOADED, _G.ARMED, _G.MISSION_ITEMS), _F._mission,
-               "mission refused: "),
+    Transition(_T.MISSION, ANY_MODE, _M.MISSION, (_G.MISSION_LOADED, _G.ARMED, _G.MISSION_ITEMS,
+                                                  _G.CLIMB_FEASIBLE), _F._mission, "mission refused: "),
     # SET_MODE IDLE in IDLE is accepted (nothing to do); from any other mode it is refused
     Transition(_T.IDLE, frozenset(), _M.IDLE, (_G.SOURCE,), _F._idle, "", (Result.DENIED, "use land or disarm")),
     # events of flight
@@ -677,6 +764,7 @@ GUARD_CHECKS: dict[Guard, Callable[[FlightManager, Args], str]] = {
     _G.NOT_FLYING: _F._check_not_flying, _G.TAKEOFF_HEIGHT: _F._check_takeoff_height,
     _G.IN_ENVELOPE: _F._check_in_envelope, _G.SETPOINT_STREAM: _F._check_setpoint_stream,
     _G.MISSION_LOADED: _F._check_mission_loaded, _G.MISSION_ITEMS: _F._check_mission_items,
+    _G.TARGET_FEASIBLE: _F._check_target_feasible, _G.CLIMB_FEASIBLE: _F._check_climb_feasible,
 }  # SOURCE is the row's own: FlightManager._fire
 assert set(GUARD_CHECKS) == set(Guard) - {Guard.SOURCE}
 

@@ -446,6 +446,7 @@ class AutopilotNode:
         fm = self.ap.fm
         new = min(fm.n_events - self.events_sent, len(fm.events))
         self.events_sent = fm.n_events
+        self._margins = fm.margins()
         for text, severity in fm.events[len(fm.events) - new:-1]:
             self._status(text, severity)
         self._status(fm.text, fm.severity)
@@ -463,6 +464,7 @@ class AutopilotNode:
             "q_ref": ref[REF.Q] if ref is not None else np.full(4, np.nan),
             "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
             "loop_max_us": float(lu.max()), "state_age_s": math.inf if age is None else age,
+            "margin": self._margins[0], "a_max_w": self._margins[1],
             "dropped": self.drops.total + (self.fleet_drops.total if self.fleet_drops else 0),
             "rejected_setpoints": fm.rejected_setpoints, "text": text[:63],
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),

@@ -103,6 +103,9 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ARM_TILT_MAX", 30.0, 5.0, 90.0, "deg", "largest tilt at which arming is allowed"),
     ParamSpec("SP_POS_MAX", 1000.0, 1.0, 1e5, "m", "setpoint envelope: largest distance from home"),
     ParamSpec("SP_ALT_MIN", -1.0, -100.0, 0.0, "m", "setpoint envelope: lowest height above home"),
+    # feasibility (autopilot/feasibility.py, docs/feasibility.md)
+    ParamSpec("MOT_W_MAX", 170.0, 30.0, 1000.0, "rad/s", "rotor spin limit the feasibility check assumes"),
+    ParamSpec("FEAS_MARGIN", 0.05, 0.0, 0.9, "-", "least thrust margin a setpoint must leave (1 - |F_i| / F_max)"),
     ParamSpec("NAV_ACC_RAD", 0.5, 0.05, 100.0, "m", "mission: waypoint acceptance radius when the item gives none"),
     # failsafes and timeouts (simulated time unless noted)
     ParamSpec("COM_STATE_TO", 0.5, 0.05, 10.0, "s", "plant state loss timeout (wall clock)"),

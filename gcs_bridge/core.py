@@ -43,7 +43,7 @@ from tricopter_common import messages as msg
 from tricopter_common import so3, topics
 from tricopter_common.layout import N_STATE, STATE
 from tricopter_common.messages import Command, Kernels, Result, Severity
-from tricopter_common.params import HomePosition
+from tricopter_common.params import ActuatorLimits, HomePosition
 
 A = mavlink
 E = streams.E
@@ -118,6 +118,7 @@ class BridgeConfig:
     links: Sequence[Link]
     publish: Callable[[topics.Topic, bytes], None]  # a message on a Zenoh topic of this vehicle
     home: HomePosition = field(default_factory=HomePosition)
+    limits: ActuatorLimits = field(default_factory=ActuatorLimits)  # SERVO_OUTPUT_RAW's full scale
     wall: Callable[[], float] = time.monotonic  # [s] network timeouts, the stall fallback
     unix: Callable[[], float] = time.time  # [s] SYSTEM_TIME
     signing_key: bytes | None = None  # at start (None: signing off)
@@ -159,6 +160,7 @@ class Bridge:
         # the vehicle, from Zenoh
         self.y: NDArray[np.float64] | None = None  # the vehicle's state as MAVLink shows it
         self.truth: NDArray[np.float64] | None = None  # the plant's (for SIM_STATE)
+        self.u_applied: NDArray[np.float64] | None = None  # the plant's actuator torques (9, N m)
         self.est_wall: float | None = None  # when the autopilot's last estimate came
         self.est: dict | None = None  # the autopilot's last EST_STATUS (fields, and t_s)
         self.est_status_wall = -math.inf
@@ -281,7 +283,8 @@ class Bridge:
         fresh = self.cfg.wall() - self.est_status_wall <= ESTIMATE_STALE_S  # else: on the truth, or it stopped
         return streams.View(self.vid, self.cfg.home, self.now() if now is None else now, self.cfg.unix(), self.y,
                             self.status, self.autopilot_silent(), self.errors_comm(), self.pos_target_enu,
-                            self.att_target_R, self.est if fresh else None, self.truth)
+                            self.att_target_R, self.est if fresh else None, self.truth, self.u_applied,
+                            self.cfg.limits)
 
     # --- sending -------------------------------------------------------------------------------
     def broadcast(self, m) -> None:
@@ -402,7 +405,9 @@ class Bridge:
         """The plant's truth: the vehicle's state unless the autopilot flies on sensors and sends
         its estimate (then the truth is kept for SIM_STATE only)."""
         h = msg.decode_header(b, msg.Kind.STATE)
-        self.truth = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
+        f = msg.floats(b, msg.Kind.STATE)
+        self.truth = np.array(f[:N_STATE])
+        self.u_applied = np.array(f[N_STATE:N_STATE + 9])  # STATE's u_applied follows y
         self.t_ns = h.t_ns
         if self.est_wall is None or self.cfg.wall() - self.est_wall > ESTIMATE_STALE_S:
             self.y = self.truth

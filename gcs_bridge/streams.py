@@ -25,10 +25,10 @@ from pymavlink.dialects.v20 import development as mavlink
 from gcs_bridge import ned
 from gcs_bridge.link import RawMessage
 from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
-from tricopter_common import so3
-from tricopter_common.layout import N_VA, STATE, va_q
+from tricopter_common import gimbal, so3
+from tricopter_common.layout import N_VA, STATE, va_q, va_w
 from tricopter_common.messages import EstFlags, FlightMode, LandedState
-from tricopter_common.params import HomePosition
+from tricopter_common.params import ActuatorLimits, HomePosition
 
 A = mavlink
 E = mavlink.MAVLink(None)  # an encoder only: its *_encode methods build message objects, nothing else
@@ -80,6 +80,8 @@ class View:
     # None flying on the truth or when it is stale: the estimator streams then send nothing
     est: dict | None = None
     truth: NDArray[np.float64] | None = None  # the plant's true state (SIM_STATE), None before the first
+    u_applied: NDArray[np.float64] | None = None  # the torques the plant applies (9, N m), None before the first
+    limits: ActuatorLimits = ActuatorLimits()  # the actuators' full scale (SERVO_OUTPUT_RAW)
 
     @property
     def t_boot_ms(self) -> int:
@@ -428,6 +430,108 @@ def gimbal_manager_status(v: View, arg: float = 0.0) -> list:
             for dev in _devices(arg)]
 
 
+# --- actuators and rotors (docs/mavlink.md "Actuators and rotors") -------------------------------
+# ESC_INFO and ESC_STATUS are in the MAVLink spec (common.xml) but in no pymavlink 2.4.50 dialect:
+# framed by hand, as PROTOCOL_VERSION is (id, CRC extra; their payloads below)
+ESC_INFO_ID, ESC_INFO_CRC_EXTRA = 290, 251
+ESC_STATUS_ID, ESC_STATUS_CRC_EXTRA = 291, 10
+ESC_CONNECTION_TYPE_DSHOT = 5
+INT16_MAX = 32767  # ESC_INFO's temperature: not measured
+N_ACTUATORS = 3 * N_VA  # per VA: the torques about its gimbal frame's x, y (the gimbal) and z (the spin)
+ACTUATORS_ACTIVE = (1 << N_ACTUATORS) - 1
+RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+PWM_MID_US, PWM_HALF_US = 1500, 500  # SERVO_OUTPUT_RAW: 1000 us is -full scale, 2000 us +full scale
+
+
+def _t_sim_usec(v: View) -> int:
+    return int(v.t_sim_s * 1e6)
+
+
+def actuator_output_status(v: View, _arg: float = 0.0) -> list:
+    """The 9 actuator torques [N m] the plant applies, VA by VA: actuator[3 i + k] is VA i's torque
+    about its gimbal frame's axis k (x, y: the gimbal's two torques; z: the motor's spin torque)."""
+    u = v.u_applied
+    if u is None:
+        return []
+    return [E.actuator_output_status_encode(_t_sim_usec(v), ACTUATORS_ACTIVE,
+                                            [float(x) for x in u] + [0.0] * (32 - N_ACTUATORS))]
+
+
+def servo_output_pwm(u: NDArray[np.float64], limits: ActuatorLimits) -> list[int]:
+    """The 9 torques as PWM widths for tools that read SERVO_OUTPUT_RAW: 1500 us is 0, 1000 and
+    2000 us the limits (gimbal_torque_max_nm for x, y; spin_torque_max_nm for z), clamped."""
+    full = np.tile([limits.gimbal_torque_max_nm, limits.gimbal_torque_max_nm, limits.spin_torque_max_nm], N_VA)
+    return [int(round(PWM_MID_US + PWM_HALF_US * x)) for x in np.clip(np.asarray(u, dtype=float) / full, -1.0, 1.0)]
+
+
+def servo_output_raw(v: View, _arg: float = 0.0) -> list:
+    """servo1..9 as :func:`servo_output_pwm`, servo10..16 unused (0)."""
+    if v.u_applied is None:
+        return []
+    pwm = servo_output_pwm(v.u_applied, v.limits) + [0] * (16 - N_ACTUATORS)
+    return [E.servo_output_raw_encode(_t_sim_usec(v) & 0xFFFFFFFF, 0, *pwm)]
+
+
+def rotor_rpm(y: NDArray[np.float64]) -> list[int]:
+    """Each rotor's spin rate relative to its gimbal (what its ESC measures; gimbal.joint_rates), in
+    rpm, signed as the spin about the rotor axis; 0 at the gimbal lock, where it is undefined."""
+    out = []
+    for i in range(N_VA):
+        q = y[va_q(i)]
+        n = float(np.linalg.norm(q))
+        if not 0.5 < n < 2.0:
+            out.append(0)
+            continue
+        R_bi = so3.quat_to_rot(q / n)
+        th1, th2, _ = gimbal.joint_angles(R_bi)
+        if abs(math.cos(th2)) < 1e-6:
+            out.append(0)
+            continue
+        spin = gimbal.joint_rates(R_bi, y[va_w(i)], y[STATE.W])[2]
+        out.append(int(round(spin * RAD_S_TO_RPM)) if math.isfinite(spin) else 0)
+    return out
+
+
+def esc_status(v: View, _arg: float = 0.0) -> list:
+    """ESC 0-2: each rotor's rpm (:func:`rotor_rpm`, from the plant's state: a simulated ESC reports
+    the truth); voltage and current are not simulated (NaN)."""
+    if v.truth is None:
+        return []
+    rpm = rotor_rpm(v.truth) + [0] * (4 - N_VA)
+    nan4 = [math.nan] * 4
+    payload = struct.pack("<Q4i4f4fB", _t_sim_usec(v), *rpm, *nan4, *nan4, 0)
+    return [RawMessage("ESC_STATUS", ESC_STATUS_ID, ESC_STATUS_CRC_EXTRA, payload)]
+
+
+def esc_info(v: View, _arg: float = 0.0) -> list:
+    """The three ESCs: online, no failure, no error, temperature not measured. ``counter``: the
+    commands each has received, one per 1 kHz control period of simulated time."""
+    if v.truth is None:
+        return []
+    payload = struct.pack("<Q4IH4H4h4B", _t_sim_usec(v), 0, 0, 0, 0, v.t_boot_ms & 0xFFFF, 0, 0, 0, 0,
+                          *([INT16_MAX] * N_VA + [0] * (4 - N_VA)), 0, N_VA, ESC_CONNECTION_TYPE_DSHOT,
+                          (1 << N_VA) - 1)
+    return [RawMessage("ESC_INFO", ESC_INFO_ID, ESC_INFO_CRC_EXTRA, payload)]
+
+
+# --- feasibility (docs/feasibility.md) ----------------------------------------------------------
+# STATUS's a_max_w directions (world ENU: up, down, +x east, -x west, +y north, -y south) by name
+A_MAX_NAMES = ("AMAX_UP", "AMAX_DOWN", "AMAX_E", "AMAX_W", "AMAX_N", "AMAX_S")
+MARGIN_NAME = "FEAS_MARG"
+
+
+def named_value_float(v: View, _arg: float = 0.0) -> list:
+    """The autopilot's feasibility at its reference: FEAS_MARG (1 - the largest rotor thrust over
+    the spin limit's; < 0 infeasible) and the largest acceleration each way [m/s^2]; nothing
+    without a reference (on the ground, disarmed)."""
+    st = v.status
+    if st is None or not math.isfinite(st.get("margin", math.nan)):
+        return []
+    vals = [(MARGIN_NAME, st["margin"])] + list(zip(A_MAX_NAMES, st["a_max_w"], strict=True))
+    return [E.named_value_float_encode(v.t_boot_ms, name.encode(), float(x)) for name, x in vals
+            if math.isfinite(x)]
+
+
 def _stream(name: str, rate_hz: float | None, encode: Encoder, msg_id: int | None = None) -> Stream:
     return Stream(name, getattr(A, f"MAVLINK_MSG_ID_{name}") if msg_id is None else msg_id, rate_hz, encode)
 
@@ -456,11 +560,18 @@ REGISTRY: tuple[Stream, ...] = (
     _stream("ODOMETRY", 0.0, odometry),
     _stream("ESTIMATOR_STATUS", 0.5, estimator_status),
     _stream("SIM_STATE", 0.0, sim_state),
-    # the VAs as gimbals: PX4's rates (device attitude 5 Hz, manager status 0.5 Hz; information on
-    # request, as QGroundControl asks for it)
+    # the VAs as gimbals: device attitude 5 Hz (PX4's GCS link: 1 Hz), manager status 0.5 Hz (PX4's);
+    # information on request, as QGroundControl asks for it
     _stream("GIMBAL_DEVICE_ATTITUDE_STATUS", 5.0, gimbal_device_attitude_status),
     _stream("GIMBAL_MANAGER_STATUS", 0.5, gimbal_manager_status),
     _stream("GIMBAL_MANAGER_INFORMATION", None, gimbal_manager_information),
+    # the actuators: PX4's rates on its GCS link (ESC_* 1 Hz, SERVO_OUTPUT_RAW 1 Hz); it sends
+    # ACTUATOR_OUTPUT_STATUS on request only, this vehicle at 5 Hz as its gimbals
+    _stream("ACTUATOR_OUTPUT_STATUS", 5.0, actuator_output_status),
+    _stream("SERVO_OUTPUT_RAW", 1.0, servo_output_raw),
+    _stream("ESC_INFO", 1.0, esc_info, msg_id=ESC_INFO_ID),
+    _stream("ESC_STATUS", 1.0, esc_status, msg_id=ESC_STATUS_ID),
+    _stream("NAMED_VALUE_FLOAT", 1.0, named_value_float),  # PX4's rate
     _stream("MISSION_CURRENT", 1.0, mission_current),
     _stream("CURRENT_MODE", 1.0, current_mode),
     _stream("AVAILABLE_MODES_MONITOR", 0.2, available_modes_monitor),
@@ -478,6 +589,7 @@ DATA_STREAMS: dict[int, tuple[str, ...]] = {
     A.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
     A.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
     A.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    A.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),  # as ArduPilot (no RC here)
     A.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME",),
 }
 DATA_STREAMS[A.MAV_DATA_STREAM_ALL] = tuple(n for names in DATA_STREAMS.values() for n in names)

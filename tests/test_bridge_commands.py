@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import development as mavlink
 from gcs_bridge import commands, ned, streams
 from gcs_bridge.commands import Ack, Context, Forward
 from gcs_bridge.px4_modes import AVAILABLE
+from tricopter_common import messages as msg
 from tricopter_common.layout import va_q
 from tricopter_common.messages import Command, FlightMode
 from tricopter_common.params import HomePosition
@@ -141,11 +142,18 @@ def test_registry_rates_and_ids():
                      # PX4's GCS-link (normal mode) rates: ESTIMATOR_STATUS only; the rest on request
                      "ESTIMATOR_STATUS": 0.5, "HIGHRES_IMU": 0.0, "SCALED_IMU": 0.0, "ODOMETRY": 0.0,
                      "SIM_STATE": 0.0,
-                     # the VAs as gimbals: PX4's rates
-                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 5.0, "GIMBAL_MANAGER_STATUS": 0.5}
+                     # the VAs as gimbals (PX4's GCS link: 1 and 0.5 Hz)
+                     "GIMBAL_DEVICE_ATTITUDE_STATUS": 5.0, "GIMBAL_MANAGER_STATUS": 0.5,
+                     # the actuators: PX4's ESC_* and SERVO_OUTPUT_RAW rates; ACTUATOR_OUTPUT_STATUS as the gimbals
+                     "ACTUATOR_OUTPUT_STATUS": 5.0, "SERVO_OUTPUT_RAW": 1.0, "ESC_INFO": 1.0, "ESC_STATUS": 1.0,
+                     "NAMED_VALUE_FLOAT": 1.0}  # the feasibility
     assert streams.REGISTRY[0].name == "HEARTBEAT"
     for s in streams.REGISTRY:
-        if s.msg_id != streams.PROTOCOL_VERSION_ID:
+        hand_framed = {streams.PROTOCOL_VERSION_ID: "PROTOCOL_VERSION", streams.ESC_INFO_ID: "ESC_INFO",
+                       streams.ESC_STATUS_ID: "ESC_STATUS"}  # in no pymavlink dialect
+        if s.msg_id in hand_framed:
+            assert hand_framed[s.msg_id] == s.name and not hasattr(A, f"MAVLINK_MSG_ID_{s.name}")
+        else:
             assert s.msg_id == getattr(A, f"MAVLINK_MSG_ID_{s.name}")
     assert len(streams.BY_ID) == len(streams.REGISTRY)
 
@@ -157,8 +165,12 @@ def test_every_encoder_makes_its_message_and_none_without_data():
         y[va_q(i)] = (1.0, 0.0, 0.0, 0.0)
     est = {"t_s": 12.34, "gyro_b": np.zeros(3), "accel_b": np.array([0.0, 0.0, 9.81]), "pos_sigma_w": np.ones(3),
            "vel_sigma_w": np.ones(3), "att_sigma_b": np.ones(3), "test_ratio": 0.1, "resets": 0, "flags": 3}
-    full = streams.View(0, HOME, 12.345, 1.7e9, y, None, pos_target_enu=np.array([1.0, 2.0, 3.0]),
-                        att_target_R_enu_flu=np.eye(3), est=est, truth=y)
+    rec = msg.new(msg.Kind.STATUS)
+    rec["margin"], rec["a_max_w"] = 0.6, (18.0, 41.0, 25.5, 26.0, 25.6, 26.0)
+    status = {n: (rec[n].copy() if rec[n].shape else rec[n].item()) for n in rec.dtype.names}
+    status["text"] = ""
+    full = streams.View(0, HOME, 12.345, 1.7e9, y, status, pos_target_enu=np.array([1.0, 2.0, 3.0]),
+                        att_target_R_enu_flu=np.eye(3), est=est, truth=y, u_applied=np.zeros(9))
     empty = streams.View(0, HOME, 0.0, 1.7e9)
     for s in streams.REGISTRY:
         out = s.encode(full, 0.0)
@@ -167,7 +179,8 @@ def test_every_encoder_makes_its_message_and_none_without_data():
         assert all(m.pack(mavlink.MAVLink(None)) for m in out)
     for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED",
                  "HIGHRES_IMU", "SCALED_IMU", "ODOMETRY", "ESTIMATOR_STATUS", "SIM_STATE",
-                 "GIMBAL_DEVICE_ATTITUDE_STATUS"):
+                 "GIMBAL_DEVICE_ATTITUDE_STATUS", "ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW", "ESC_INFO",
+                 "ESC_STATUS", "NAMED_VALUE_FLOAT"):
         assert streams.BY_NAME[name].encode(empty, 0.0) == []
     assert streams.attitude(full)[0].time_boot_ms == 12345  # simulated time
     pt = streams.position_target_local_ned(full)[0]

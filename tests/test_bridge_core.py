@@ -129,7 +129,8 @@ class Rig:
     def status(self, **fields) -> None:
         rec = {"mode": int(FlightMode.IDLE), "kernels": int(Kernels.HOLD | Kernels.FLIGHT),
                "severity": int(Severity.INFO), "x_ref": np.full(3, np.nan), "q_ref": np.full(4, np.nan),
-               "mission_seq": -1, "mission_reached": -1, "landed": 1}
+               "mission_seq": -1, "mission_reached": -1, "landed": 1, "margin": np.nan,
+               "a_max_w": np.full(6, np.nan)}
         rec.update(fields)
         self.bridge.on_zenoh("status", msg.encode(msg.Kind.STATUS, rec, seq=0, t_ns=0, vehicle=VID))
 

@@ -1,25 +1,29 @@
-"""The VAs as three gimbal devices, end to end: the real processes on the indoor sensors (the
-default), a pymavlink client on UDP, and the plant's truth over Zenoh. In a level hover, a hover
-rolled 90 deg and an upside-down one, each GIMBAL_DEVICE_ATTITUDE_STATUS points along its VA's
-rotor axis in the plant (vehicle 125)."""
+"""The VAs as three gimbal devices and their actuators, end to end: the real processes on the
+indoor sensors (the default), a pymavlink client on UDP, and the plant's truth over Zenoh. In a
+level hover, a hover rolled 90 deg and an upside-down one, each GIMBAL_DEVICE_ATTITUDE_STATUS
+points along its VA's rotor axis in the plant; in the level hover the actuator and ESC messages
+come at their rates, and the rotors' rpm hold the vehicle's weight (vehicle 125)."""
 
 from __future__ import annotations
 
 import math
+import statistics
+import struct
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import development as mavlink
 from pymavlink.quaternion import QuaternionBase
 
-from gcs_bridge import ned
+from gcs_bridge import ned, streams
 from gcs_bridge.px4_modes import custom_mode
 from sitl.client import VehicleClient
-from tests.mavlink_client import DevClient
+from tests.mavlink_client import DevClient, SimClock
 from tests.procs import Proc
 from tricopter_common import so3
 from tricopter_common.layout import STATE, va_q
 from tricopter_common.messages import FlightMode
+from tricopter_common.params import sitl_vehicle
 
 A = mavlink
 VID = 125
@@ -79,6 +83,81 @@ def hold_attitude(c: DevClient, q_ned_frd, roll_want: float, roll_of) -> None:
     raise AssertionError(f"attitude not reached: roll {math.degrees(roll_of(b)):.1f} deg")
 
 
+def esc_rpm(m) -> list[int]:
+    """ESC_STATUS (UNKNOWN_291 to pymavlink): the rotors' rpm."""
+    frame = bytes(m.data)
+    return list(struct.unpack("<Q4i4f4fB", frame[10:10 + frame[1]].ljust(57, b"\0"))[1:4])
+
+
+def esc_t_us(m) -> int:
+    frame = bytes(m.data)
+    return struct.unpack("<Q", frame[10:10 + frame[1]].ljust(8, b"\0")[:8])[0]
+
+
+def check_actuators_in_a_level_hover(c: DevClient, vc: VehicleClient) -> None:
+    """ACTUATOR_OUTPUT_STATUS at 5 Hz, ESC_STATUS at 10 Hz (SET_MESSAGE_INTERVAL), SERVO_OUTPUT_RAW
+    and ESC_INFO at 1 Hz, over 3 s of simulated time; the rotors' thrust b_F w^2 along their axes
+    (in the plant) holds m g, and each spin torque balances its propeller's drag b_T b_F w^2."""
+    assert c.command(TGT, A.MAV_CMD_SET_MESSAGE_INTERVAL, streams.ESC_STATUS_ID, 100_000).result == \
+        A.MAV_RESULT_ACCEPTED
+    clock = SimClock(c)
+    clock.poll(5.0)
+    c.drain()
+    aos = clock.collect("ACTUATOR_OUTPUT_STATUS", 3.0)
+    rest = list(c.backlog)
+    axes_up = [v[2] for v in plant_axes_ned(vc).values()]  # NED: -1 straight up
+    esc = [m for m in rest if m.get_type() == "UNKNOWN_291"]
+    got = {"ACTUATOR_OUTPUT_STATUS": len(aos), "ESC_STATUS": len(esc),
+           "SERVO_OUTPUT_RAW": sum(m.get_type() == "SERVO_OUTPUT_RAW" for m in rest),
+           "ESC_INFO": sum(m.get_type() == "UNKNOWN_290" for m in rest)}
+    want = {"ACTUATOR_OUTPUT_STATUS": 15, "ESC_STATUS": 30, "SERVO_OUTPUT_RAW": 3, "ESC_INFO": 3}
+    assert all(abs(got[k] - n) <= max(1, n // 10) for k, n in want.items()), (got, want)  # over 3 s
+    # the stamps: simulated time at the stream's interval
+    assert statistics.median(np.diff([m.time_usec for m in aos])) == pytest.approx(200_000, abs=2_000)
+    assert statistics.median(np.diff([esc_t_us(m) for m in esc])) == pytest.approx(100_000, abs=2_000)
+    veh = sitl_vehicle()
+    rpm = np.array([esc_rpm(m) for m in esc[-5:]], dtype=float).mean(axis=0)
+    w = rpm * 2 * math.pi / 60
+    F = veh.b_F * w * w
+    weight = veh.m_total * veh.g
+    assert float(np.dot(F, -np.array(axes_up))) == pytest.approx(weight, rel=0.03), (rpm, weight)
+    assert all(r < 0 for r in rpm)  # the SITL vehicle's rotors spin negative (spin_sign -1)
+    u = np.array([m.actuator[:9] for m in aos[-5:]]).mean(axis=0)
+    assert np.abs(u[2::3]) == pytest.approx(veh.b_T * F, rel=0.1), (u, veh.b_T * F)
+
+
+def margin(c: DevClient) -> float:
+    m = c.recv("NAMED_VALUE_FLOAT", 10, cond=lambda m: m.name == "FEAS_MARG")  # 1 Hz of simulated time
+    assert m is not None, "no FEAS_MARG"
+    return m.value
+
+
+def set_param(c: DevClient, name: str, value: float) -> None:
+    c.send(c.mav.param_set_encode(TGT, 1, name.encode(), value, A.MAV_PARAM_TYPE_REAL32))
+    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == name)
+    assert pv is not None and pv.param_value == pytest.approx(value)
+
+
+def check_feasibility_in_a_level_hover(c: DevClient) -> None:
+    """The margin arrives; it drops as the spin limit (MOT_W_MAX) comes nearer; an acceleration
+    beyond what is left is refused with the reason; the vehicle keeps hovering."""
+    c.drain()
+    assert margin(c) == pytest.approx(0.608, abs=0.02)  # docs/feasibility.md: a level hover at 170 rad/s
+    set_param(c, "MOT_W_MAX", 120.0)
+    low = margin(c)
+    for _ in range(3):  # the margin of the status after the change
+        low = margin(c)
+    assert low == pytest.approx(1 - 3.861 / (3.409e-4 * 120.0 ** 2), abs=0.02)  # 0.21
+    # 20 m/s^2 up (NED: -z), at the position it holds: at 120 rad/s only 3.1 are left
+    c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1100_0011_1000,
+                                                      0.0, 0.0, -2.15, 0, 0, 0, 0.0, 0.0, -20.0, 0, 0))
+    t = c.text("setpoint rejected: rotor ", 5)
+    assert t is not None and t.text.endswith(" N > 4.91 N"), t
+    set_param(c, "MOT_W_MAX", 170.0)
+    hb = c.recv("HEARTBEAT", 5)
+    assert hb is not None and hb.custom_mode == custom_mode(FlightMode.HOLD)
+
+
 @pytest.fixture
 def vehicle(tmp_path):
     ps = [Proc("ap", "autopilot.process", ["--vehicle-id", str(VID), *SENSORS], tmp_path),
@@ -98,6 +177,7 @@ def vehicle(tmp_path):
 
 
 def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_down(vehicle):
+    """And the actuators' messages and the feasibility margin, in the level hover after the takeoff."""
     c, vc, ps = vehicle
     c.command(TGT, A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
     info = [c.recv("GIMBAL_MANAGER_INFORMATION", 5) for _ in range(3)]
@@ -108,6 +188,8 @@ def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_do
     ack = c.command(TGT, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 2.0)
     assert ack.result == A.MAV_RESULT_ACCEPTED
     assert c.recv("HEARTBEAT", 60, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD)) is not None
+    check_actuators_in_a_level_hover(c, vc)
+    check_feasibility_in_a_level_hover(c)
     s = math.sqrt(0.5)
     cases = [
         ("level", (1.0, 0.0, 0.0, 0.0), 0.0, lambda a: a.roll),

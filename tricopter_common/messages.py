@@ -22,10 +22,11 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 7  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 8  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
-# 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor)
+# 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
+# 8: the feasibility margin and the largest accelerations in STATUS
 
 
 class ParamType(enum.IntEnum):
@@ -207,7 +208,12 @@ PAYLOADS: dict[Kind, np.dtype] = {
     Kind.STATUS: np.dtype([("mode", "u1"), ("armed", "u1"), ("landed", "u1"), ("failsafe", "u1"),
                            ("errors", "<u4"), ("x_ref", "<f8", (3,)), ("q_ref", "<f8", (4,)),
                            ("loop_p50_us", "<f8"), ("loop_p99_us", "<f8"), ("loop_max_us", "<f8"),
-                           ("state_age_s", "<f8"), ("dropped", "<u4"), ("rejected_setpoints", "<u4"),
+                           ("state_age_s", "<f8"),
+                           # at the reference's attitude and acceleration (autopilot/feasibility.py), NaN
+                           # without one: 1 - max |F_i| / F_max, and the largest acceleration up, down,
+                           # +x, -x, +y, -y (world ENU) [m/s^2]
+                           ("margin", "<f8"), ("a_max_w", "<f8", (6,)),
+                           ("dropped", "<u4"), ("rejected_setpoints", "<u4"),
                            ("mission_id", "<u4"), ("mission_count", "<u2"), ("mission_seq", "<i2"),
                            ("mission_reached", "<i2"), ("mission_reached_n", "<u2"), ("mission_state", "u1"),
                            # kernels: Kernels flags, kernels_done of kernels_total JIT kernels loaded (or
