@@ -65,6 +65,12 @@ class FeasibilityModel:
     def f_max_n(self) -> float:
         return self.model.b_F * self.w_max ** 2  # eq. (2)
 
+    @property
+    def force_full_scale_n(self) -> float:
+        """What a force setpoint's 1 is: the three rotors' limits together, 3 b_F w_max^2 (never
+        quite reached: the drag torque takes some of it)."""
+        return 3.0 * self.f_max_n
+
     def _pinv(self, R_wb: NDArray[np.float64], F_guess: NDArray[np.float64] | None) -> NDArray[np.float64]:
         """A^# of (8), A_i = Q_i ^m p + ^b p_i with each VA pointing along its thrust (the guess's;
         at first along the vertical, R_wb^T E3)."""
@@ -81,17 +87,27 @@ class FeasibilityModel:
         m = self.model
         return np.concatenate([R_wb.T @ (m.m_b * a_w + m.m_total * m.g * E3), np.zeros(3)])  # (8), at rest
 
+    def _solve(self, R: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+        F = None
+        for _ in range(2):  # the VAs' offsets d q_i follow the thrusts (a few mm: two passes)
+            F = (self._pinv(R, F) @ w).reshape(3, 3)
+        return F
+
     def thrusts(self, R_wb: ArrayLike, a_w: ArrayLike = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
         """(3, 3): F_i (body) that (8) asks for at rest at R_wb, accelerating at a_w (world)."""
         R = np.asarray(R_wb, dtype=float)
-        a = np.asarray(a_w, dtype=float)
-        F = None
-        for _ in range(2):  # the VAs' offsets d q_i follow the thrusts (a few mm: two passes)
-            F = (self._pinv(R, F) @ self._wrench(R, a)).reshape(3, 3)
-        return F
+        return self._solve(R, self._wrench(R, np.asarray(a_w, dtype=float)))
 
     def check(self, R_wb: ArrayLike, a_w: ArrayLike = (0.0, 0.0, 0.0)) -> Feasibility:
-        F = self.thrusts(R_wb, a_w)
+        """A pose held at R_wb, accelerating at a_w (world)."""
+        return self._result(self.thrusts(R_wb, a_w))
+
+    def check_force(self, R_wb: ArrayLike, f_b: ArrayLike) -> Feasibility:
+        """A body force f_b [N] (the rotors' sum, body frame) at R_wb, no torque: (8) with w = [f_b; 0]."""
+        R = np.asarray(R_wb, dtype=float)
+        return self._result(self._solve(R, np.concatenate([np.asarray(f_b, dtype=float), np.zeros(3)])))
+
+    def _result(self, F: NDArray[np.float64]) -> Feasibility:
         n = np.linalg.norm(F, axis=1)
         fmax = self.f_max_n
         return Feasibility(float(1.0 - n.max() / fmax), (float(n[0]), float(n[1]), float(n[2])), fmax)

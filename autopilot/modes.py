@@ -42,6 +42,8 @@ AUTO_DISARM_IDLE_S = 10.0  # armed on the ground without taking off: disarm (PX4
 TAKEOFF_MAX_M = 100.0  # the highest takeoff a command may ask for, above home
 TAKEOFF_DONE_M = 0.15  # TAKEOFF ends within this of its settled reference
 HOME_REACHED_M = 0.3  # RETURN lands within this of home (its settled reference)
+FORCE_FRESH_S = 0.5  # a force setpoint this recent (simulated) holds the position loop off (PX4's 2 Hz)
+E3 = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass
@@ -162,6 +164,10 @@ class FlightManager:
         self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
         self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
         self._a_max_cache: tuple[bytes, NDArray[np.float64]] | None = None  # margins(): per attitude
+        # offboard force + attitude (docs/mavlink.md "Force + attitude"): the last force setpoint's
+        # time, body force [N] and attitude; the last position setpoint's position and time
+        self._force: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._pos_sp: tuple[float, NDArray[np.float64]] | None = None
         self.spin_sign = spin_sign
         self.rest_height = rest_height_m
         self.home = np.array(home_w, dtype=float)
@@ -582,7 +588,11 @@ class FlightManager:
         key = R.tobytes() + np.array([fm.w_max]).tobytes()
         if self._a_max_cache is None or self._a_max_cache[0] != key:
             self._a_max_cache = (key, fm.max_accelerations(R))
-        return fm.check(R, r[REF.A]).margin, self._a_max_cache[1].copy()
+        if self.mode == FlightMode.OFFBOARD and self.force_fresh():
+            margin = fm.check_force(R, self._force[1]).margin
+        else:
+            margin = fm.check(R, r[REF.A]).margin
+        return margin, self._a_max_cache[1].copy()
 
     def _check_target_feasible(self, a: Args) -> str:
         x, _ = self._ref_pose()
@@ -595,16 +605,20 @@ class FlightManager:
         return self.infeasible(level_with_yaw(R), move_w=(0.0, 0.0, 1.0))
 
     def setpoint(self, mask: int, x_w, q_wb, v_ff, a_ff, t: float, y: NDArray[np.float64],
-                 apply: bool = True) -> str:
-        """Take an offboard pose setpoint; returns '' or the reason it was rejected.
+                 apply: bool = True, f_b=(0.0, 0.0, 0.0)) -> str:
+        """Take an offboard pose setpoint, or (mask FORCE) an attitude and a body force ``f_b`` (a
+        fraction of :attr:`FeasibilityModel.force_full_scale_n`); returns '' or the reason it
+        was rejected.
 
         apply=False checks it and counts it for the stream rule, without replanning (used for all
         but the newest of several queued setpoints)."""
         self._t, self._y = t, y
         why = ""
-        vals = np.concatenate([np.ravel(x_w), np.ravel(q_wb), np.ravel(v_ff), np.ravel(a_ff)])
+        vals = np.concatenate([np.ravel(x_w), np.ravel(q_wb), np.ravel(v_ff), np.ravel(a_ff), np.ravel(f_b)])
         if not np.all(np.isfinite(vals)):
             why = "non-finite setpoint"
+        elif mask & SetpointMask.FORCE:
+            why = self._force_refused(mask, q_wb, f_b)
         elif not mask & (SetpointMask.POSITION | SetpointMask.ATTITUDE):
             why = "setpoint has neither position nor attitude"
         elif mask & SetpointMask.POSITION and self._envelope(np.asarray(x_w, float)):
@@ -620,6 +634,19 @@ class FlightManager:
         if t - self._last_sp_t > 0.5:
             self._stream_start = t
         self._last_sp_t = t
+        if mask & SetpointMask.FORCE:
+            R = so3.quat_to_rot(so3.quat_normalize(q_wb))
+            self._force = (t, np.asarray(f_b, float) * self.feasibility_model.force_full_scale_n, R)
+            if apply and self.mode == FlightMode.OFFBOARD and self.ref is not None:
+                xt, _ = self.ref.target
+                if not self._same_target(xt, R, None, None):  # the attitude only: the position loop is off
+                    self._retarget(xt, R)
+                    self._last_apply = (np.array(xt, float), R.copy(), None, None)
+            return ""
+        if mask & SetpointMask.POSITION:
+            self._pos_sp = (t, np.asarray(x_w, float).copy())
+        if self.force_fresh():  # the force setpoints have precedence; the position waits for their end
+            return ""
         if apply and self.mode == FlightMode.OFFBOARD:
             xt, Rt = self.ref.target if self.ref is not None else self._pose()
             x = np.asarray(x_w, float) if mask & SetpointMask.POSITION else xt
@@ -637,6 +664,60 @@ class FlightManager:
                 self._event(f"setpoint rejected: {exc}", Severity.WARNING)
                 return str(exc)
         return ""
+
+    def force_fresh(self) -> bool:
+        """Is there a force setpoint within FORCE_FRESH_S (the position loop is then off)?"""
+        return self._force is not None and self._t - self._force[0] <= FORCE_FRESH_S
+
+    def _force_refused(self, mask: int, q_wb, f_b) -> str:
+        fm = self.feasibility_model
+        if fm is None:
+            return "force setpoints need the vehicle model"
+        if not mask & SetpointMask.ATTITUDE:
+            return "force setpoint without an attitude"
+        if abs(float(np.linalg.norm(q_wb)) - 1.0) > 1e-3:
+            return f"attitude quaternion norm {float(np.linalg.norm(q_wb)):.4f} != 1"
+        if float(np.max(np.abs(f_b))) > 1.0:
+            return "force outside [-1, 1]"
+        fm.w_max = self.p["MOT_W_MAX"]
+        f = fm.check_force(so3.quat_to_rot(so3.quat_normalize(q_wb)), np.asarray(f_b, float) * fm.force_full_scale_n)
+        why = f.reason()
+        if not why and f.margin < self.p["FEAS_MARGIN"]:
+            why = f"margin {f.margin:.2f} < FEAS_MARGIN"
+        return why
+
+    def _force_output(self, t: float, y: NDArray[np.float64]) -> Output | None:
+        """OFFBOARD with a fresh force setpoint: the reference's attitude, and at the vehicle's own
+        position and velocity (no position error) an acceleration that makes (8) ask for the body
+        force: m_b a + m g E3 = R_wb f_b. When they stop: the position loop again, to the last
+        position setpoint if it is fresh, else where the vehicle is."""
+        if self._force is None:
+            return None
+        t_f, f_b, R_f = self._force
+        if t - t_f <= FORCE_FRESH_S:
+            ref = self.ref.sample(t).copy()
+            mdl = self.feasibility_model.model
+            ref[REF.X], ref[REF.V] = y[STATE.X], y[STATE.V]
+            ref[REF.A] = (so3.quat_to_rot(y[STATE.Q]) @ f_b - mdl.m_total * mdl.g * E3) / mdl.m_b
+            self.landed = LandedState.IN_AIR
+            return Output("fly", ref=ref)
+        self._force = None
+        fresh_pos = self._pos_sp is not None and t - self._pos_sp[0] <= FORCE_FRESH_S
+        # from the vehicle's pose and velocity: it brakes within REF_A_MAX, not with the whole
+        # position loop's gain on its velocity (which flipped the VAs: 26 m/s^2 asked at 1.3 m/s)
+        self._start_ref_from_vehicle()
+        self.ref.set_target(t, self._pos_sp[1] if fresh_pos else self._stop_here(y), R_f, v_start=y[STATE.V])
+        self._last_apply = None
+        self._event("force setpoints stopped: " + ("to the position setpoint" if fresh_pos else "holding here"),
+                    Severity.NOTICE)
+        return None
+
+    def _stop_here(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where a vehicle moving at y's velocity stops, braking within the reference's limits."""
+        v = y[STATE.V]
+        speed = float(np.linalg.norm(v))
+        x = y[STATE.X].copy()
+        return x + v / speed * stop_distance(speed, self.limits()) if speed > 1e-3 else x
 
     def _setpoint_infeasible(self, mask: int, x_w, q_wb, a_ff) -> str:
         """The pose it asks for (what it leaves out: the current target's), its acceleration, and
@@ -685,6 +766,12 @@ class FlightManager:
             if not self.armed:  # the mission landed
                 return Output("hold", spin_rad_s=0.0)
             return Output("fly", ref=ref)
+        if m == FlightMode.OFFBOARD:
+            out = self._force_output(t, y)
+            if out is not None:
+                return out
+        elif self._force is not None:  # left offboard: force setpoints no longer apply
+            self._force = None
         ref = self.ref.sample(t)
         if m == FlightMode.TAKEOFF:
             if self.reached(TAKEOFF_DONE_M):

@@ -384,7 +384,7 @@ class AutopilotNode:
         if self.ap.y is None:
             return
         if fm.setpoint(int(rec["mask"]), rec["x_w"], rec["q_wb"], rec["v_ff"], rec["a_ff"], self.ap.t, self.ap.y,
-                       apply=apply):
+                       apply=apply, f_b=rec["f_b"]):
             self.publish_status()
 
     def on_mission_item(self, b: bytes) -> None:

@@ -1311,23 +1311,31 @@ class SmoothReference:
         self._plan_limits = self._limits
 
     def set_target(self, t: float, x_target: ArrayLike, R_target: ArrayLike,
-                   v_ff: ArrayLike | None = None, a_ff: ArrayLike | None = None) -> None:
+                   v_ff: ArrayLike | None = None, a_ff: ArrayLike | None = None,
+                   v_start: ArrayLike | None = None) -> None:
         """Replan from the reference's state at t (clamped to the last set_target / reset) to the
         target at rest (moving with v_ff, a_ff if given). A target equal to the current one keeps
-        the current plan (see the module docstring). Invalid input raises ValueError and changes
+        the current plan (see the module docstring). ``v_start``: start instead moving at that
+        velocity, with no acceleration or jerk (a handover from a vehicle in motion: it brakes
+        within the limits rather than at once). Invalid input raises ValueError and changes
         nothing."""
         t = _time(t)
         x1 = _vec3(x_target, "x_target")
         R1, q1 = _rotation(R_target, "R_target")
         vff = np.zeros(3) if v_ff is None else _vec3(v_ff, "v_ff")
         aff = np.zeros(3) if a_ff is None else _vec3(a_ff, "a_ff")
+        v0 = None if v_start is None else _vec3(v_start, "v_start")
         t = max(t, self._t_min)
-        if self._same_target(t, x1, R1, vff, aff):
+        if v0 is None and self._same_target(t, x1, R1, vff, aff):
             self._t_min = t
             self._S[_S_TMIN] = t
             return
         state = np.empty(_STATE_SIZE)
         _eval_into(self._S, t, state)
+        if v0 is not None:
+            state[REF.V] = v0
+            state[REF.A] = 0.0
+            state[_ST_JERK:_ST_JERK + 3] = 0.0
         rel, att_state, phi_t = np.empty((4, 3)), np.empty((4, 3)), np.empty(3)
         _start_states(state, x1, vff, aff, q1, rel, att_state, phi_t)
         pos_d, line_d, curved_d = self._designs

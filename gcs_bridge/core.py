@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import commands, ext_vision, ned, streams
-from gcs_bridge.link import Addr, Link
+from gcs_bridge.link import Addr, Link, extension_floats
 from gcs_bridge.mission import MissionServer
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
@@ -70,6 +70,10 @@ EV_LOG_EVERY_S = 10.0  # a refused external pose is logged at once for a new rea
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
 YAW_IGNORE = 0b100_0000_0000  # SET_POSITION_TARGET_LOCAL_NED type_mask
 ATTITUDE_IGNORE = 128  # SET_ATTITUDE_TARGET type_mask
+# ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET and SET_ATTITUDE_TARGET's thrust_body extension (after
+# its 39 bytes of base fields): in the MAVLink spec, not in pymavlink 2.4.50's dialects
+THRUST_BODY_SET = 32
+THRUST_BODY_OFFSET = 39
 
 
 class PendingKind(enum.Enum):
@@ -197,7 +201,7 @@ class Bridge:
         self.drops = msg.DropCounter(self.log)
         self.counters = {"wrong_target": 0, "non_finite": 0, "unsupported_msg": 0, "setup_signing_refused": 0,
                          "unsupported_frame": 0, "not_ready": 0, "held_dropped": 0, "ev_refused": 0,
-                         "gimbal_refused": 0}
+                         "gimbal_refused": 0, "bad_force": 0}
         self.missions = MissionServer(
             cfg.home, publish_item=self._publish_mission_item,
             commit=lambda mid, n, done: self._request(Command.MISSION_SET, (mid, n), kind=PendingKind.CALLBACK,
@@ -356,9 +360,11 @@ class Bridge:
     def _publish_mission_item(self, rec: dict) -> None:
         self.cfg.publish(topics.MISSION, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=self.vid))
 
-    def _publish_setpoint(self, x_enu, R_enu_flu, v_ff_enu, a_ff_enu) -> None:
+    def _publish_setpoint(self, x_enu, R_enu_flu, v_ff_enu, a_ff_enu, f_flu=None) -> None:
         rec = msg.new(msg.Kind.SETPOINT)
         mask = 0
+        if f_flu is not None:
+            rec["f_b"], mask = f_flu, mask | msg.SetpointMask.FORCE
         if x_enu is not None:
             rec["x_w"], mask = x_enu, mask | msg.SetpointMask.POSITION
         rec["q_wb"] = so3.rot_to_quat(R_enu_flu) if R_enu_flu is not None else (1.0, 0.0, 0.0, 0.0)
@@ -667,15 +673,33 @@ class Bridge:
         self._publish_setpoint(self.pos_target_enu if x_enu is not None else None, R, v_ff, a_ff)
 
     def on_attitude_target(self, to: Requester, m) -> None:
+        """An attitude, paired with the last position target (docs/mavlink.md "The full-pose
+        contract"); with THRUST_BODY_SET, an attitude and a body force instead (the position loop
+        off: "Force + attitude")."""
+        force = bool(m.type_mask & THRUST_BODY_SET)
         if m.type_mask & ATTITUDE_IGNORE:
+            if force:
+                self.counters["bad_force"] += 1
+                self.statustext(A.MAV_SEVERITY_WARNING, "force setpoint rejected: no attitude", to)
             return
         q = np.array(m.q, dtype=float)
         if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
             self.counters["non_finite"] += 1
             return self.statustext(A.MAV_SEVERITY_WARNING, "attitude setpoint rejected: bad quaternion", to)
+        f_flu = None
+        if force:
+            tb = extension_floats(m, THRUST_BODY_OFFSET, 3)
+            if tb is None or not all(math.isfinite(v) and abs(v) <= 1.0 for v in tb):
+                self.counters["bad_force"] += 1
+                why = "no thrust_body" if tb is None else "thrust_body > 1 or NaN"
+                return self.statustext(A.MAV_SEVERITY_WARNING, f"force setpoint rejected: {why}", to)
+            f_flu = ned.frd_to_flu(tb)
         self.att_target_R = so3.quat_to_rot(ned.quat_ned_frd_to_enu_flu(q / np.linalg.norm(q)))
         self.att_target_t = self.now()
-        self._publish_setpoint(self.pos_target_enu, self.att_target_R, None, None)
+        if force:
+            self._publish_setpoint(None, self.att_target_R, None, None, f_flu)
+        else:
+            self._publish_setpoint(self.pos_target_enu, self.att_target_R, None, None)
 
     def on_ext_vision(self, to: Requester, m) -> None:
         """VISION_POSITION_ESTIMATE or ODOMETRY from a motion-capture bridge: checked, converted

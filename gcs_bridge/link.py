@@ -78,6 +78,19 @@ class RawMessage:
         return raw_v2_frame(mav, self.msg_id, self.crc_extra, self.payload)
 
 
+def extension_floats(m, offset: int, n: int) -> tuple[float, ...] | None:
+    """``n`` little-endian floats at byte ``offset`` of a received message's payload: a MAVLink 2
+    extension field newer than pymavlink's dialect (which drops it). The payload is zero-padded to
+    its full size, as MAVLink 2 trims trailing zeros; None for a MAVLink 1 frame (no extensions) or
+    a payload that ends before the field (a sender without it, or all of it zero: the two look
+    the same on the wire)."""
+    buf = bytes(m.get_msgbuf() or b"")
+    if len(buf) < 12 or buf[0] != 0xFD or buf[1] <= offset:
+        return None
+    payload = buf[10:10 + buf[1]].ljust(offset + 4 * n, b"\0")
+    return struct.unpack_from(f"<{n}f", payload, offset)
+
+
 class Packable(Protocol):
     def get_type(self) -> str: ...
 

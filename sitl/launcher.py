@@ -132,6 +132,8 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
             host, _, port = args.heartbeat_mirror.rpartition(":")
             br += ["--heartbeat-mirror", f"{host}:{int(port) + first - args.vehicle_id}"]
         group.start(name("bridge"), "gcs_bridge.process", br)
+    if args.log_dir:  # the flight logs: one ULog per vehicle, from the Zenoh topics (sitl/logger.py)
+        group.start(name("logger"), "sitl.logger", _common(args, first, count) + ["--log-dir", str(args.log_dir)])
 
 
 class Watch:
@@ -373,7 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true",
                    help="paced runs: the plant's and the autopilot's 1 kHz loops (and their Zenoh threads) under "
                         "SCHED_FIFO, where permitted (root, CAP_SYS_NICE or an rtprio limit): no scheduler stalls")
-    p.add_argument("--log-dir", default=None, help="write each process's log there (default: to this terminal)")
+    p.add_argument("--log-dir", default=None,
+                   help="write there each process's log, each vehicle's MAVLink tlog and its flight log "
+                        "(vehicle-N.ulg, PX4's ULog; default: the process logs to this terminal, no flight log)")
     p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
     p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
                    help="give up when the start has not moved for S seconds (a compile that advances is waited "

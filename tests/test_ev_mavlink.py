@@ -1,8 +1,8 @@
 """External vision over MAVLink across the real processes (--sensors indoor, EKF_EV_SRC = 1).
 
 A pymavlink client plays a user's motion-capture bridge: from the vehicle's SIM_STATE (the truth)
-it sends VISION_POSITION_ESTIMATE (vehicle 122) or ODOMETRY (vehicle 123) at the 50 Hz of the
-stream, stamped with the vehicle's time (the ATTITUDE that goes out with it, in the same pass).
+it sends VISION_POSITION_ESTIMATE, then ODOMETRY (vehicle 122) at the 50 Hz of the stream,
+stamped with the vehicle's time (the ATTITUDE that goes out with it, in the same pass).
 With EKF_EV_SRC set to MAVLink over MAVLink, the simulated vision no longer reaches the estimator,
 so this vision is what flies the vehicle: it takes off and holds. HIGHRES_IMU, ESTIMATOR_STATUS
 and SIM_STATE arrive. Then the client's vision jumps 10 m: the gate rejects it, nothing is fused,
@@ -167,9 +167,10 @@ def _logs(ps: list[Proc]) -> str:
     return "\n".join(f"--- {p.name}\n{p.log()[-3000:]}" for p in ps)
 
 
-@pytest.mark.parametrize("vid, kind", [(122, "VISION_POSITION_ESTIMATE"), (123, "ODOMETRY")])
-def test_mavlink_vision_flies_the_vehicle_and_a_10_m_jump_fires_the_estimator_failsafe(vehicle, vid, kind):
-    vc, ps = vehicle(vid, kind)
+def test_mavlink_vision_of_either_message_flies_the_vehicle_and_a_10_m_jump_fires_the_estimator_failsafe(vehicle):
+    """VISION_POSITION_ESTIMATE through the takeoff and a hold, then ODOMETRY for a hold and the jump
+    (one vehicle for both messages: the estimator's part is the same)."""
+    vc, ps = vehicle(122, "VISION_POSITION_ESTIMATE")
     for name, hz in (("ATTITUDE", 50.0), ("SIM_STATE", 50.0), ("HIGHRES_IMU", 10.0), ("ESTIMATOR_STATUS", 5.0)):
         vc.interval(name, hz)
     assert vc.pump(30.0, lambda: vc.sent >= 50), f"no SIM_STATE to answer\n{_logs(ps)}"
@@ -182,15 +183,17 @@ def test_mavlink_vision_flies_the_vehicle_and_a_10_m_jump_fires_the_estimator_fa
     hold = custom_mode(FlightMode.HOLD)
     assert vc.pump(300.0, lambda: vc.mode == hold), (vc.texts, _logs(ps))
 
-    # it holds, on the estimate the MAVLink vision makes: 2 s of simulated time
-    t0, x0 = vc.t_sim(), vc.truth_enu.copy()
-    assert vc.pump(120.0, lambda: vc.t_sim() >= t0 + 2.0), "simulated time stalled"
-    x1 = vc.truth_enu
-    assert abs(x1[2] - (TAKEOFF_M + 0.15)) < 0.05, x1  # the takeoff height above the resting CM
-    assert np.linalg.norm(x1 - x0) < 0.05, (x0, x1)
-    lp = vc.seen["LOCAL_POSITION_NED"][-1]
-    assert np.linalg.norm(ned.ned_to_enu([lp.x, lp.y, lp.z]) - x1) < 0.05  # the estimate is the truth's
-    assert vc.mode == hold and not any("failsafe" in t for t in vc.texts), vc.texts
+    # it holds, on the estimate the MAVLink vision makes: 2 s of simulated time on each message
+    for kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
+        vc.kind = kind
+        t0, x0 = vc.t_sim(), vc.truth_enu.copy()
+        assert vc.pump(120.0, lambda t0=t0: vc.t_sim() >= t0 + 2.0), "simulated time stalled"
+        x1 = vc.truth_enu
+        assert abs(x1[2] - (TAKEOFF_M + 0.15)) < 0.05, (kind, x1)  # the takeoff height above the resting CM
+        assert np.linalg.norm(x1 - x0) < 0.05, (kind, x0, x1)
+        lp = vc.seen["LOCAL_POSITION_NED"][-1]
+        assert np.linalg.norm(ned.ned_to_enu([lp.x, lp.y, lp.z]) - x1) < 0.05, kind  # the estimate is the truth's
+        assert vc.mode == hold and not any("failsafe" in t for t in vc.texts), (kind, vc.texts)
 
     imu = vc.seen["HIGHRES_IMU"][-1]
     assert imu.fields_updated & 0b111111 == 0b111111 and -11.0 < imu.zacc < -8.5  # FRD: gravity's reaction, up

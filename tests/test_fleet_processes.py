@@ -61,12 +61,17 @@ def fleet(tmp_path_factory):
 def test_a_fleet_is_one_process_each_and_every_vehicle_keeps_its_ids_and_parameters(fleet):
     d, clients, p = fleet
     logs = sorted(f.name for f in (d / "logs").glob("*.log"))
-    assert logs == ["autopilot.log", "bridge.log", "plant.log"], logs
+    assert logs == ["autopilot.log", "bridge.log", "logger.log", "plant.log"], logs
+    # one flight logger for the fleet: a ULog per vehicle (read back in tests/test_mavsdk.py)
+    assert all((d / "logs" / f"vehicle-{v}.ulg").stat().st_size > 0 for v in IDS)
     for v, c in clients.items():  # each on its own API port, as its own system
         c.backlog.clear()
         hb = c.recv("HEARTBEAT", 10)
         assert hb is not None and hb.get_srcSystem() == v + 1
-        assert all(m.get_srcSystem() == v + 1 for m in c.backlog if m.get_type() != "BAD_DATA")
+        # pymavlink gives a message it has no definition of (ESC_INFO, ESC_STATUS: UNKNOWN_29x) no
+        # header: its system id is the frame's byte 5
+        assert all((bytes(m.data)[5] if m.get_type().startswith("UNKNOWN_") else m.get_srcSystem()) == v + 1
+                   for m in c.backlog if m.get_type() != "BAD_DATA")
     # a parameter set on vehicle 105 is its own: persisted in its file only, the others keep theirs (a
     # failsafe timeout, which changes nothing for the flights of the next test)
     c = clients[105]

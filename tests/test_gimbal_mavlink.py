@@ -18,6 +18,7 @@ from pymavlink.quaternion import QuaternionBase
 from gcs_bridge import ned, streams
 from gcs_bridge.px4_modes import custom_mode
 from sitl.client import VehicleClient
+from sitl.force_setpoint import set_attitude_target_force
 from tests.mavlink_client import DevClient, SimClock
 from tests.procs import Proc
 from tricopter_common import so3
@@ -158,6 +159,53 @@ def check_feasibility_in_a_level_hover(c: DevClient) -> None:
     assert hb is not None and hb.custom_mode == custom_mode(FlightMode.HOLD)
 
 
+def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) -> None:
+    """Offboard on position setpoints, then force setpoints (sitl/force_setpoint.py) of m (g + 1)
+    up next to them: the plant's base accelerates at ~1 m/s^2 up; when the force stops, the
+    position setpoints take over; when they stop too, the offboard-loss failsafe holds."""
+    veh = sitl_vehicle()
+    full = 3 * veh.b_F * 170.0 ** 2
+    f_frd = (0.0, 0.0, -veh.m_total * (veh.g + 1.0) / full)
+
+    def pos():
+        c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                                                          0.0, 0.0, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    for _ in range(400):  # 20 Hz of simulated time (ATTITUDE), into OFFBOARD; bounded
+        pos()
+        assert c.recv("ATTITUDE", 5) is not None
+        if c.recv("HEARTBEAT", 0.0, cond=lambda m: m.custom_mode == custom_mode(FlightMode.OFFBOARD)) is not None:
+            break
+        c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+    else:
+        raise AssertionError("no OFFBOARD")
+    samples = []  # (plant t_ns, v_z) while the force acts
+    for _ in range(400):  # the force for 1.2 s of the plant's time, at ~20 Hz
+        pos()
+        c.send_raw(set_attitude_target_force(c.mav, TGT, (1.0, 0.0, 0.0, 0.0), f_frd))
+        assert c.recv("ATTITUDE", 5) is not None and c.recv("ATTITUDE", 5) is not None
+        samples.append((vc.t_ns, float(vc.y[STATE.V][2])))
+        if samples[-1][0] - samples[0][0] >= 1.2e9:
+            break
+    # after the VAs' transient (0.3 s): the mean acceleration; 1 m/s^2 less the air drag, on sensors
+    t0 = samples[0][0] + 3e8
+    (ta, va), (tb, vb) = next(s_ for s_ in samples if s_[0] >= t0), samples[-1]
+    a_z = (vb - va) / ((tb - ta) * 1e-9)
+    assert a_z == pytest.approx(1.0, abs=0.15), samples
+    assert c.text("force setpoints stopped: to the position setpoint", 0.1) is None
+    for _ in range(40):  # the position setpoints alone, ~2 s of simulated time
+        pos()
+        assert c.recv("ATTITUDE", 5) is not None
+    assert c.text("force setpoints stopped: to the position setpoint", 1) is not None
+    assert c.text("failsafe: offboard", 15) is not None  # then nothing: COM_OF_LOSS_T, hold
+    hb = c.recv("HEARTBEAT", 5, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD))
+    assert hb is not None
+    for _ in range(600):  # settled again (the gimbal checks compare moving VAs otherwise): <= 30 s simulated
+        assert c.recv("ATTITUDE", 5) is not None
+        if np.linalg.norm(vc.y[STATE.V]) < 0.01 and np.linalg.norm(vc.y[STATE.W]) < 0.01:
+            break
+
+
 @pytest.fixture
 def vehicle(tmp_path):
     ps = [Proc("ap", "autopilot.process", ["--vehicle-id", str(VID), *SENSORS], tmp_path),
@@ -177,7 +225,8 @@ def vehicle(tmp_path):
 
 
 def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_down(vehicle):
-    """And the actuators' messages and the feasibility margin, in the level hover after the takeoff."""
+    """And, in the level hover after the takeoff, the actuators' messages, the feasibility margin and
+    force setpoints with their timeouts."""
     c, vc, ps = vehicle
     c.command(TGT, A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION)
     info = [c.recv("GIMBAL_MANAGER_INFORMATION", 5) for _ in range(3)]
@@ -190,6 +239,7 @@ def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_do
     assert c.recv("HEARTBEAT", 60, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD)) is not None
     check_actuators_in_a_level_hover(c, vc)
     check_feasibility_in_a_level_hover(c)
+    check_force_setpoints_and_their_timeouts(c, vc)
     s = math.sqrt(0.5)
     cases = [
         ("level", (1.0, 0.0, 0.0, 0.0), 0.0, lambda a: a.roll),

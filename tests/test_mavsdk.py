@@ -21,11 +21,12 @@ from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, Pos
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
+from pyulog import ULog
 
 from autopilot.params import SPECS
 from gcs_bridge import ned
 from tests.procs import Proc
-from tricopter_common.params import HomePosition
+from tricopter_common.params import HomePosition, sitl_vehicle
 
 HOME = (47.397742, 8.545594, 488.0)
 INDOOR = ["--sensors", "indoor"]
@@ -45,6 +46,9 @@ def until(pred, timeout: float, poll: float = 0.05):
 def sim_time(d: Drone) -> float:
     """The vehicle's simulated time [s]: MAVSDK's ATTITUDE timestamp (time_boot_ms)."""
     return d.telemetry.attitude_euler().timestamp_us * 1e-6
+
+
+FORCE_FULL_SCALE_N = 3 * sitl_vehicle().b_F * 170.0 ** 2  # a force setpoint's 1 (docs/mavlink.md)
 
 
 def wait_sim(d: Drone, sim_s: float, wall_s: float = 60.0) -> None:
@@ -103,9 +107,10 @@ def sitl(tmp_path):
 
     log_subscribe(on_log)
 
-    def make(vid: int, fleet: tuple[int, int] | None = None):
+    def make(vid: int, fleet: tuple[int, int] | None = None, ulog: bool = False):
         """Vehicle vid alone (its tlog: tmp_path/v.tlog), or in a fleet (first id, count) of one plant,
-        autopilot and bridge process (its tlog: tmp_path/vehicle-<vid>.tlog)."""
+        autopilot and bridge process (its tlog: tmp_path/vehicle-<vid>.tlog); ulog: and one flight
+        logger for all of them (tmp_path/ulog/vehicle-<id>.ulg)."""
         first, n = fleet or (vid, 1)
         ids = ["--vehicle-id", str(first), "--count", str(n)]
         tlog = ["--tlog-dir", str(tmp_path)] if fleet else ["--tlog", str(tmp_path / "v.tlog")]
@@ -113,6 +118,8 @@ def sitl(tmp_path):
         procs.extend([Proc(f"ap{first}", "autopilot.process", [*ids, *INDOOR], tmp_path),
                       Proc(f"pl{first}", "plant.process", [*ids, "--speed", "1", *INDOOR], tmp_path),
                       Proc(f"br{first}", "gcs_bridge.process", [*ids, *tlog], tmp_path)])
+        if ulog:
+            procs.append(Proc(f"log{first}", "sitl.logger", [*ids, "--log-dir", str(tmp_path / "ulog")], tmp_path))
         d = Drone(vid)
         drones.append(d)
         # the vehicle is up once telemetry flows (MAVSDK has discovered it at its first HEARTBEAT)
@@ -197,9 +204,63 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
     _fly_offboard_full_pose_and_land(sitl, d, ps, 72, tmp_path / "v.tlog")
 
 
-def test_the_same_flight_for_vehicle_2_of_a_fleet_of_three(sitl, tmp_path):
-    d, ps = sitl(75, fleet=(73, 3))  # vehicles 73-75 in one plant, autopilot and bridge process
-    _fly_offboard_full_pose_and_land(sitl, d, ps, 76, tmp_path / "vehicle-75.tlog")
+def test_the_same_flight_for_vehicle_2_of_a_fleet_of_three_and_its_flight_log(sitl, tmp_path):
+    """Vehicles 73-75 in one plant, autopilot and bridge process, and one flight logger: vehicle 75's
+    ULog (pyulog) has the plant's state as vehicle_local_position_groundtruth and the autopilot's
+    estimate as vehicle_local_position (PX4's topics), each to 1 mm at the same simulated times."""
+    d, ps = sitl(75, fleet=(73, 3), ulog=True)
+    rec = Recorder(75, first=73)
+    try:
+        _fly_offboard_full_pose_and_land(sitl, d, ps, 76, tmp_path / "vehicle-75.tlog")
+    finally:
+        rec.close()
+    ps[3].stop()  # the logger: its logs are complete once it has stopped
+    logs = {v: ULog(str(tmp_path / "ulog" / f"vehicle-{v}.ulg")) for v in (73, 74, 75)}
+    topics = {d_.name: d_.data for d_ in logs[75].data_list}
+    for name, truth in (("vehicle_local_position_groundtruth", rec.truth), ("vehicle_local_position", rec.estimate)):
+        lp = topics[name]
+        n = matched = 0
+        for t_us, x, y, z in zip(lp["timestamp"], lp["x"], lp["y"], lp["z"], strict=True):
+            want = truth.get(int(t_us))
+            n += 1
+            if want is not None:
+                matched += 1
+                assert (x, y, z) == pytest.approx(tuple(ned.enu_to_ned(want)), abs=1e-3), (name, t_us)
+        assert n > 1000 and matched > 0.9 * n, (name, n, matched)  # 50 Hz over the flight
+    vs = topics["vehicle_status"]
+    assert 14 in set(vs["nav_state"]) and 2 in set(vs["arming_state"])  # OFFBOARD, armed
+    assert any("offboard" in m.message for m in logs[75].logged_messages)
+    assert logs[75].msg_info_dict["sys_name"] == "tricopter-sitl"
+    assert all(len(lg.data_list) >= 5 for lg in logs.values())  # the fleet's other two, on the ground
+
+
+class Recorder:
+    """The plant's truth and the autopilot's estimate of one vehicle over Zenoh, by simulated time [us]."""
+
+    def __init__(self, vid: int, first: int) -> None:
+        from tricopter_common import messages as msg
+        from tricopter_common import topics
+        from tricopter_common.layout import N_STATE
+        from tricopter_common.transport import ZenohOptions, default_endpoint, open_session
+
+        self.truth: dict[int, np.ndarray] = {}
+        self.estimate: dict[int, np.ndarray] = {}
+        self.session = open_session(ZenohOptions(connect=[default_endpoint(first)]))
+
+        def into(store):
+            def cb(sample) -> None:
+                b = sample.payload.to_bytes()
+                h = msg.decode_header(b, msg.Kind.STATE)
+                store[h.t_ns // 1000] = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE][0:3])
+            return cb
+
+        self.subs = [self.session.declare_subscriber(topics.TELEMETRY.key(vid), into(self.truth)),
+                     self.session.declare_subscriber(topics.ESTIMATE.key(vid), into(self.estimate))]
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
 
 
 def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int, tlog) -> None:
@@ -246,6 +307,29 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
     d.offboard.set_position_ned(PositionNedYaw(0.5, 1.0, z, 90.0))
     assert until(lambda: at(0.5, 1.0), 60), d.telemetry.position_velocity_ned()
 
+    # force + attitude (docs/mavlink.md): SET_ATTITUDE_TARGET with thrust_body through MavlinkDirect, 1 m/s^2
+    # up (FRD -z), level, heading east, while MAVSDK's position stream goes on; force has precedence, so
+    # the vehicle climbs; when the force stops, the position stream takes over and brings it back
+    f = -sitl_vehicle().m_total * (9.81 + 1.0) / FORCE_FULL_SCALE_N
+    fields = json.dumps({"time_boot_ms": 0, "target_system": sysid, "target_component": 1, "type_mask": 0b10_0111,
+                         "q": [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)], "body_roll_rate": 0.0,
+                         "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": 0.0, "thrust_body": [0.0, 0.0, f]})
+    force_msg = MavlinkMessage(message_name="SET_ATTITUDE_TARGET", system_id=245, component_id=190,
+                               target_system_id=sysid, target_component_id=1, fields_json=fields)
+    t0 = sim_time(d)
+    deadline = time.monotonic() + 60
+    top = z
+    for _ in range(2000):  # 20 Hz for 0.8 s of simulated time, at most 60 s of wall time
+        d.direct.send_message(force_msg)
+        top = min(top, d.telemetry.position_velocity_ned().position.down_m)
+        if sim_time(d) - t0 >= 0.8 or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert z - top > 0.15, (z, top)  # 1 m/s^2 for 0.8 s: 0.32 m, less the telemetry's lag
+    assert until(lambda: "force setpoints stopped: to the position setpoint" in d.texts, 15), d.texts[-5:]
+    assert until(lambda: at(0.5, 1.0), 60), d.telemetry.position_velocity_ned()
+    assert d.telemetry.flight_mode() == FlightMode.OFFBOARD
+
     # full pose: hover rolled 90 deg. MAVSDK has no API for a position with an attitude, so SET_ATTITUDE_TARGET
     # goes through MavlinkDirect next to MAVSDK's own position stream; yaw stays 90 deg (east).
     q = ned.quat_enu_flu_to_ned_frd(np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0]))
@@ -264,7 +348,7 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
             break  # held for 1 s of simulated time
         time.sleep(0.1)
     e = d.telemetry.attitude_euler()
-    assert abs(e.roll_deg - 90.0) < 1.0 and abs(e.pitch_deg) < 1.0 and abs(e.yaw_deg - 90.0) < 1.0, e
+    assert abs(e.roll_deg - 90.0) < 1.0 and abs(e.pitch_deg) < 1.0 and abs(e.yaw_deg - 90.0) < 1.0, (e.yaw_deg, " | ".join(d.texts[-14:]))
     assert at(0.5, 1.0, tol=0.05), d.telemetry.position_velocity_ned()
     assert d.telemetry.flight_mode() == FlightMode.OFFBOARD
 

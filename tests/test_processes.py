@@ -68,19 +68,19 @@ def _att_err(c: VehicleClient, R) -> float:
 
 @pytest.mark.scenario
 def test_paper_scenario_across_processes_matches_one_process(tmp_path):
+    """The first 40 s of Section V's scenario (its settling, the first figure-eight and roll) in
+    the real processes, lockstep, bit for bit as in one process. Its bounds over the whole 210 s
+    are tests/test_scenario.py's, in one process: the same code, 50 s less of the suite."""
     out = tmp_path / "scn"
     r = subprocess.run([sys.executable, "-m", "sitl.launcher", "--vehicle-id", "20", "--log-level", "WARNING",
-                        "scenario", "paper-fig2", "--out", str(out), "--no-figure"],
+                        "scenario", "paper-fig2", "--out", str(out), "--no-figure", "--duration", "40"],
                        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
     m = json.loads((out / "metrics.json").read_text())
-    assert m["sim_time_s"] == pytest.approx(210.0)
-    assert m["pos_err_max_last50_m"] < 0.02
-    assert m["att_psi_max_last50"] < 1e-4
-    assert m["va_pair_psi_max_last50"] < 0.006
+    assert m["sim_time_s"] == pytest.approx(40.0)
     assert m["t_pos_settle_s"] < 1.0 and m["t_att_settle_s"] < 2.0
-    one = run_paper(PaperRun(), progress=False)
+    one = run_paper(PaperRun(duration_s=40.0), progress=False)
     y = np.load(out / "plant.npz")["y"][:, 0]  # (periods, vehicles, 34): a fleet of one
     assert y.shape == one.y.shape
     # same code, same order of operations, through the fleet path: bit for bit

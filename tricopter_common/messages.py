@@ -26,7 +26,7 @@ VERSION = 8  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in S
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
 # 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
-# 8: the feasibility margin and the largest accelerations in STATUS
+# 8: the feasibility margin and the largest accelerations in STATUS; a body force in SETPOINT
 
 
 class ParamType(enum.IntEnum):
@@ -107,6 +107,7 @@ class SetpointMask(enum.IntFlag):
     ATTITUDE = 2
     VEL_FF = 4
     ACC_FF = 8
+    FORCE = 16  # f_b: a body force instead of the position loop (with ATTITUDE; docs/mavlink.md "Force + attitude")
 
 
 class Command(enum.IntEnum):
@@ -199,8 +200,10 @@ PAYLOADS: dict[Kind, np.dtype] = {
     # u: per VA, the torques about its gimbal frame's axes (docs/model.md 2.8); u_applied alike
     Kind.ACTUATOR: np.dtype([("u", "<f8", (9,)), ("state_seq", "<u4"), ("armed", "u1"), ("pad", "u1", (3,))]),
     Kind.READING: np.dtype([("r", "<f8", (N_READING,)), ("plant_mode", "u1"), ("pad", "u1", (7,))]),
+    # f_b: body FLU, a fraction of the rotors' largest total force 3 b_F MOT_W_MAX^2 (each in [-1, 1])
     Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_ff", "<f8", (3,)),
-                             ("a_ff", "<f8", (3,)), ("mask", "<u4"), ("source", "u1"), ("pad", "u1", (3,))]),
+                             ("a_ff", "<f8", (3,)), ("f_b", "<f8", (3,)), ("mask", "<u4"), ("source", "u1"),
+                             ("pad", "u1", (3,))]),
     Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),
                             ("params", "<f8", (7,)), ("name", "S16")]),
     Kind.REPLY: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("result", "u1"), ("pad", "u1"),
