@@ -47,6 +47,7 @@ class FleetLogger:
         vl = VehicleLog(fh, self.home, max(t_ns, 0) // 1000)
         vl.start({"sys_name": "tricopter-sitl", "ver_sw": VERSION, "ver_hw": "SITL", "vehicle_id": vid},
                  [(s.name, s.default, s.integer) for s in SPECS])
+        fh.flush()  # the definitions on disk at once: a log that has begun is a readable one
         self.files[vid], self.logs[vid] = fh, vl
         self.ask_params(vid)
         self.log.info("vehicle %d: logging to %s", vid, path)

@@ -19,3 +19,20 @@ settings.load_profile("tricopter")
 def kernels() -> None:
     """Every kernel loaded (or compiled), for tests that call kernels directly."""
     jit.load(PLANT + AUTOPILOT)
+
+
+# pytest-xdist (pyproject addopts: -n 2 --dist loadgroup): the modules that start processes, bind
+# ports or time a whole SITL run one after another on one worker, as they would alone; every other
+# module runs whole on either worker (its module fixtures once), next to them.
+PROCESS_MODULES = frozenset({
+    "test_cold_start", "test_ev_mavlink", "test_failsafe_speed", "test_fleet_processes", "test_gimbal_mavlink",
+    "test_hosts", "test_jit", "test_lifetime", "test_mavlink", "test_mavlink_links", "test_mavlink_mission",
+    "test_mavlink_modes", "test_mavproxy", "test_mavsdk", "test_processes", "test_sensors_processes",
+    "test_signing",
+})
+
+
+def pytest_collection_modifyitems(config, items) -> None:  # noqa: ARG001
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        item.add_marker(pytest.mark.xdist_group("processes" if module in PROCESS_MODULES else module))

@@ -63,7 +63,12 @@ def test_a_fleet_is_one_process_each_and_every_vehicle_keeps_its_ids_and_paramet
     logs = sorted(f.name for f in (d / "logs").glob("*.log"))
     assert logs == ["autopilot.log", "bridge.log", "logger.log", "plant.log"], logs
     # one flight logger for the fleet: a ULog per vehicle (read back in tests/test_mavsdk.py)
-    assert all((d / "logs" / f"vehicle-{v}.ulg").stat().st_size > 0 for v in IDS)
+    ulgs = [d / "logs" / f"vehicle-{v}.ulg" for v in IDS]
+    for _ in range(100):  # begun at each vehicle's first state; bounded: 10 s
+        if all(f.exists() and f.stat().st_size > 0 for f in ulgs):
+            break
+        time.sleep(0.1)
+    assert all(f.exists() and f.stat().st_size > 0 for f in ulgs), ulgs
     for v, c in clients.items():  # each on its own API port, as its own system
         c.backlog.clear()
         hb = c.recv("HEARTBEAT", 10)

@@ -230,11 +230,13 @@ def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path, layout):
         # the launcher's children: "--vehicle-id N --count C" (the launcher's own order is the other one)
         children = [int(x) for x in subprocess.run(["pgrep", "-f", "--", "--vehicle-id 3[01] --count"],
                                                    capture_output=True, text=True).stdout.split()]
-        # one plant, autopilot and bridge for both, or three per vehicle (and no more: a compile child is gone)
-        assert len(children) == (6 if extra else 3), children
+        # one plant, autopilot, bridge and flight logger (--log-dir) for both, or four per vehicle (and
+        # no more: a compile child is gone)
+        assert len(children) == (8 if extra else 4), children
         logs = sorted(f.name for f in tmp_path.glob("*.log"))
-        assert logs == (["autopilot-30.log", "autopilot-31.log", "bridge-30.log", "bridge-31.log", "plant-30.log",
-                         "plant-31.log"] if extra else ["autopilot.log", "bridge.log", "plant.log"]), logs
+        assert logs == (["autopilot-30.log", "autopilot-31.log", "bridge-30.log", "bridge-31.log", "logger-30.log",
+                         "logger-31.log", "plant-30.log", "plant-31.log"] if extra
+                        else ["autopilot.log", "bridge.log", "logger.log", "plant.log"]), logs
         with VehicleClient(31) as c:
             assert c.wait_for(lambda c: c.status is not None, 10)
             assert c.arm().result == Result.ACCEPTED
