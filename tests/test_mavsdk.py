@@ -348,7 +348,8 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
             break  # held for 1 s of simulated time
         time.sleep(0.1)
     e = d.telemetry.attitude_euler()
-    assert abs(e.roll_deg - 90.0) < 1.0 and abs(e.pitch_deg) < 1.0 and abs(e.yaw_deg - 90.0) < 1.0, (e.yaw_deg, " | ".join(d.texts[-14:]))
+    assert abs(e.roll_deg - 90.0) < 1.0 and abs(e.pitch_deg) < 1.0 and abs(e.yaw_deg - 90.0) < 1.0, (
+        e.roll_deg, e.pitch_deg, e.yaw_deg, " | ".join(d.texts[-14:]))
     assert at(0.5, 1.0, tol=0.05), d.telemetry.position_velocity_ned()
     assert d.telemetry.flight_mode() == FlightMode.OFFBOARD
 
