@@ -179,6 +179,7 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
         c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
     else:
         raise AssertionError("no OFFBOARD")
+    assert vc.wait_for(lambda v: v.status is not None and v.status["mode"] == FlightMode.OFFBOARD, 10), vc.texts
     samples = []  # (plant t_ns, v_z) while the force acts
     for _ in range(400):  # the force for 1.2 s of the plant's time, at ~20 Hz
         pos()
@@ -191,7 +192,7 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
     t0 = samples[0][0] + 3e8
     (ta, va), (tb, vb) = next(s_ for s_ in samples if s_[0] >= t0), samples[-1]
     a_z = (vb - va) / ((tb - ta) * 1e-9)
-    assert a_z == pytest.approx(1.0, abs=0.15), samples
+    assert a_z == pytest.approx(1.0, abs=0.15), (samples, vc.texts[-8:], c.texts()[-8:])
     assert c.text("force setpoints stopped: to the position setpoint", 0.1) is None
     for _ in range(40):  # the position setpoints alone, ~2 s of simulated time
         pos()
