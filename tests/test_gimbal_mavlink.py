@@ -97,22 +97,26 @@ def esc_t_us(m) -> int:
 
 def check_actuators_in_a_level_hover(c: DevClient, vc: VehicleClient) -> None:
     """ACTUATOR_OUTPUT_STATUS at 5 Hz, ESC_STATUS at 10 Hz (SET_MESSAGE_INTERVAL), SERVO_OUTPUT_RAW
-    and ESC_INFO at 1 Hz, over 3 s of simulated time; the rotors' thrust b_F w^2 along their axes
+    and ESC_INFO at 1 Hz, over 2 s of simulated time; the rotors' thrust b_F w^2 along their axes
     (in the plant) holds m g, and each spin torque balances its propeller's drag b_T b_F w^2."""
     assert c.command(TGT, A.MAV_CMD_SET_MESSAGE_INTERVAL, streams.ESC_STATUS_ID, 100_000).result == \
         A.MAV_RESULT_ACCEPTED
     clock = SimClock(c)
     clock.poll(5.0)
     c.drain()
-    aos = clock.collect("ACTUATOR_OUTPUT_STATUS", 3.0)
+    aos = clock.collect("ACTUATOR_OUTPUT_STATUS", 3.5)
     rest = list(c.backlog)
     axes_up = [v[2] for v in plant_axes_ned(vc).values()]  # NED: -1 straight up
     esc = [m for m in rest if m.get_type() == "UNKNOWN_291"]
-    got = {"ACTUATOR_OUTPUT_STATUS": len(aos), "ESC_STATUS": len(esc),
-           "SERVO_OUTPUT_RAW": sum(m.get_type() == "SERVO_OUTPUT_RAW" for m in rest),
-           "ESC_INFO": sum(m.get_type() == "UNKNOWN_290" for m in rest)}
-    want = {"ACTUATOR_OUTPUT_STATUS": 15, "ESC_STATUS": 30, "SERVO_OUTPUT_RAW": 3, "ESC_INFO": 3}
-    assert all(abs(got[k] - n) <= max(1, n // 10) for k, n in want.items()), (got, want)  # over 3 s
+    # counted by their own stamps (simulated time) over 2 s in the middle: a busy machine delivers
+    # the datagrams late and in bursts, so the receive window holds more or fewer of them
+    t_a = aos[0].time_usec + 500_000
+    stamps = {"ACTUATOR_OUTPUT_STATUS": [m.time_usec for m in aos], "ESC_STATUS": [esc_t_us(m) for m in esc],
+              "SERVO_OUTPUT_RAW": [m.time_usec for m in rest if m.get_type() == "SERVO_OUTPUT_RAW"],
+              "ESC_INFO": [esc_t_us(m) for m in rest if m.get_type() == "UNKNOWN_290"]}
+    got = {k: sum(t_a <= t < t_a + 2_000_000 for t in v) for k, v in stamps.items()}
+    want = {"ACTUATOR_OUTPUT_STATUS": 10, "ESC_STATUS": 20, "SERVO_OUTPUT_RAW": 2, "ESC_INFO": 2}
+    assert all(abs(got[k] - n) <= 1 for k, n in want.items()), (got, want)  # over 2 s of simulated time
     # the stamps: simulated time at the stream's interval
     assert statistics.median(np.diff([m.time_usec for m in aos])) == pytest.approx(200_000, abs=2_000)
     assert statistics.median(np.diff([esc_t_us(m) for m in esc])) == pytest.approx(100_000, abs=2_000)
