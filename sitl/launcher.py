@@ -269,9 +269,11 @@ def run_sitl(args: argparse.Namespace) -> int:
         if rc or not ok:
             return rc or 1
         pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
-        procs = "plant, autopilot" + ("" if args.no_bridge else " and bridge")
+        roles = ["plant", "autopilot"] + ([] if args.no_bridge else ["bridge"])
+        roles += ["flight logger"] if args.log_dir else []
+        procs = ", ".join(roles[:-1]) + " and " + roles[-1]
         layout = f"a {procs} process per vehicle" if args.process_per_vehicle else f"one {procs} process for all"
-        logs = "; logs in " + args.log_dir if args.log_dir else ""
+        logs = f"; logs (process logs, .tlog, .ulg) in {args.log_dir}" if args.log_dir else ""
         print(f"{len(ids)} vehicle(s) running at {pace}, {layout}{logs}. "
               "Ctrl-C stops them.", flush=True)
         while not stopping["flag"]:
