@@ -71,8 +71,8 @@ class FeasibilityModel:
         quite reached: the drag torque takes some of it)."""
         return 3.0 * self.f_max_n
 
-    def _pinv(self, R_wb: NDArray[np.float64], F_guess: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """A^# of (8), A_i = Q_i ^m p + ^b p_i with each VA pointing along its thrust (the guess's;
+    def _matrix(self, R_wb: NDArray[np.float64], F_guess: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        """A of (8), A_i = Q_i ^m p + ^b p_i with each VA pointing along its thrust (the guess's;
         at first along the vertical, R_wb^T E3)."""
         m = self.model
         up_b = R_wb.T @ E3
@@ -81,7 +81,12 @@ class FeasibilityModel:
             f = None if F_guess is None else F_guess[i]
             q = f / np.linalg.norm(f) if f is not None and np.linalg.norm(f) > F_MIN_N else up_b
             A_i[i] = m.b_p[i] + m.d * q
-        return np.linalg.pinv(allocation_matrix(A_i, m.b_T))
+        return allocation_matrix(A_i, m.b_T)
+
+    @staticmethod
+    def _min_norm(A: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A^# w = A^T (A A^T)^-1 w, as (8) (A has full row rank): a 6x6 solve, not an SVD."""
+        return A.T @ np.linalg.solve(A @ A.T, w)
 
     def _wrench(self, R_wb: NDArray[np.float64], a_w: NDArray[np.float64]) -> NDArray[np.float64]:
         m = self.model
@@ -90,7 +95,7 @@ class FeasibilityModel:
     def _solve(self, R: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
         F = None
         for _ in range(2):  # the VAs' offsets d q_i follow the thrusts (a few mm: two passes)
-            F = (self._pinv(R, F) @ w).reshape(3, 3)
+            F = self._min_norm(self._matrix(R, F), w).reshape(3, 3)
         return F
 
     def thrusts(self, R_wb: ArrayLike, a_w: ArrayLike = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
@@ -125,8 +130,8 @@ class FeasibilityModel:
         F_at = self.thrusts(R)
         s_max = 0.0
         for _ in range(3):
-            P = self._pinv(R, F_at)
-            F0, F1 = (P @ w0).reshape(3, 3), (P @ w1).reshape(3, 3)
+            X = self._min_norm(self._matrix(R, F_at), np.column_stack([w0, w1]))
+            F0, F1 = X[:, 0].reshape(3, 3), X[:, 1].reshape(3, 3)
             s_max = math.inf
             for i in range(3):  # |F0 + s F1|^2 = F_max^2
                 a, b, c = float(F1[i] @ F1[i]), float(F0[i] @ F1[i]), float(F0[i] @ F0[i]) - fmax2

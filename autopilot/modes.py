@@ -42,6 +42,7 @@ AUTO_DISARM_IDLE_S = 10.0  # armed on the ground without taking off: disarm (PX4
 TAKEOFF_MAX_M = 100.0  # the highest takeoff a command may ask for, above home
 TAKEOFF_DONE_M = 0.15  # TAKEOFF ends within this of its settled reference
 HOME_REACHED_M = 0.3  # RETURN lands within this of home (its settled reference)
+A_MAX_EVERY_S = 1.0  # margins(): the largest accelerations of a changing attitude at most this often (simulated)
 FORCE_FRESH_S = 0.5  # a force setpoint this recent (simulated) holds the position loop off (PX4's 2 Hz)
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -163,7 +164,8 @@ class FlightManager:
         # the autopilot's model, for the feasibility checks (None: none, every target is feasible)
         self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
         self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
-        self._a_max_cache: tuple[bytes, NDArray[np.float64]] | None = None  # margins(): per attitude
+        # margins(): (MOT_W_MAX, the attitude, when, the largest accelerations) of the last computation
+        self._a_max_cache: tuple[float, NDArray[np.float64], float, NDArray[np.float64]] | None = None
         # offboard force + attitude (docs/mavlink.md "Force + attitude"): the last force setpoint's
         # time, body force [N] and attitude; the last position setpoint's position and time
         self._force: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -577,22 +579,23 @@ class FlightManager:
 
     def margins(self) -> tuple[float, NDArray[np.float64]]:
         """At the reference's attitude and acceleration: the margin and the largest accelerations
-        (feasibility.DIRECTIONS_W); NaN without a reference or a model. Cached on the attitude and
-        the parameters, so a hover costs nothing after its first call."""
+        (feasibility.DIRECTIONS_W); NaN without a reference or a model. The largest accelerations
+        (4 ms of numpy) are recomputed when MOT_W_MAX changes, and for a new attitude at most once
+        a second of simulated time (the bridge reports them at 1 Hz); the margin (0.2 ms) every call."""
         fm = self.feasibility_model
         if fm is None or self.ref is None:
             return math.nan, np.full(6, math.nan)
         r = self.ref.sample(self._t)
         R = so3.quat_to_rot(r[REF.Q])
         fm.w_max = self.p["MOT_W_MAX"]
-        key = R.tobytes() + np.array([fm.w_max]).tobytes()
-        if self._a_max_cache is None or self._a_max_cache[0] != key:
-            self._a_max_cache = (key, fm.max_accelerations(R))
+        c = self._a_max_cache
+        if c is None or c[0] != fm.w_max or (not np.array_equal(c[1], R) and self._t - c[2] >= A_MAX_EVERY_S):
+            self._a_max_cache = (fm.w_max, R, self._t, fm.max_accelerations(R))
         if self.mode == FlightMode.OFFBOARD and self.force_fresh():
             margin = fm.check_force(R, self._force[1]).margin
         else:
             margin = fm.check(R, r[REF.A]).margin
-        return margin, self._a_max_cache[1].copy()
+        return margin, self._a_max_cache[3].copy()
 
     def _check_target_feasible(self, a: Args) -> str:
         x, _ = self._ref_pose()
