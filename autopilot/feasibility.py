@@ -144,6 +144,30 @@ class FeasibilityModel:
             F_at = F0 + s_max * F1
         return s_max
 
+    def max_acceleration_both_ways(self, R_wb: ArrayLike, d_w: ArrayLike) -> float:
+        """min(largest along d_w, largest along -d_w), in one pass with the hover's VA offsets (what
+        a move at a modest REF_A_MAX needs; :meth:`max_acceleration` refines the offsets): F0 and F1
+        are the same both ways, only the sign of s differs. One 6x6 solve for both, so a setpoint
+        check stays cheap on the autopilot's loop thread."""
+        R = np.asarray(R_wb, dtype=float)
+        d = np.asarray(d_w, dtype=float)
+        d = d / np.linalg.norm(d)
+        F_h = self.thrusts(R)
+        w0 = self._wrench(R, np.zeros(3))
+        w1 = np.concatenate([R.T @ (self.model.m_b * d), np.zeros(3)])
+        X = self._min_norm(self._matrix(R, F_h), np.column_stack([w0, w1]))
+        F0, F1 = X[:, 0].reshape(3, 3), X[:, 1].reshape(3, 3)
+        fmax2 = self.f_max_n ** 2
+        s_max = math.inf
+        for sign in (1.0, -1.0):
+            for i in range(3):  # |F0 + s F1|^2 = F_max^2, s along sign * d
+                a, b, c = float(F1[i] @ F1[i]), sign * float(F0[i] @ F1[i]), float(F0[i] @ F0[i]) - fmax2
+                if c > 0.0:
+                    return 0.0
+                if a > 1e-18:
+                    s_max = min(s_max, (-b + math.sqrt(b * b - a * c)) / a)
+        return s_max
+
     def max_accelerations(self, R_wb: ArrayLike) -> NDArray[np.float64]:
         """(6,): the largest acceleration up, down, +x, -x, +y, -y (world) at R_wb [m/s^2]."""
         return np.array([self.max_acceleration(R_wb, d) for d in DIRECTIONS_W])

@@ -164,6 +164,7 @@ class FlightManager:
         # the autopilot's model, for the feasibility checks (None: none, every target is feasible)
         self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
         self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
+        self._sp_check: tuple[bytes, str] | None = None  # the last offboard target checked, and its answer
         # margins(): (MOT_W_MAX, the attitude, when, the largest accelerations) of the last computation
         self._a_max_cache: tuple[float, NDArray[np.float64], float, NDArray[np.float64]] | None = None
         # offboard force + attitude (docs/mavlink.md "Force + attitude"): the last force setpoint's
@@ -571,7 +572,11 @@ class FlightManager:
             why = f"margin {f.margin:.2f} < FEAS_MARGIN"
         n = float(np.linalg.norm(mv))
         if not why and n > 1e-6:
-            a_max = min(fm.max_acceleration(R_wb, mv / n), fm.max_acceleration(R_wb, -mv / n))
+            # one pass (1 solve) first; the refined largest accelerations (10 solves) only near the
+            # limit: one pass stays under 1.5x the refined value (tests/test_feasibility.py)
+            a_max = fm.max_acceleration_both_ways(R_wb, mv / n)
+            if a_max < 1.5 * self.p["REF_A_MAX"]:
+                a_max = min(fm.max_acceleration(R_wb, mv / n), fm.max_acceleration(R_wb, -mv / n))
             if a_max < self.p["REF_A_MAX"]:
                 why = f"accel {a_max:.1f} m/s^2 < REF_A_MAX"
         self._feasible_cache = (key, why)
@@ -732,7 +737,16 @@ class FlightManager:
         x = np.asarray(x_w, float) if mask & SetpointMask.POSITION else xt
         R = so3.quat_to_rot(so3.quat_normalize(q_wb)) if mask & SetpointMask.ATTITUDE else Rt
         af = np.asarray(a_ff, float) if mask & SetpointMask.ACC_FF else None
-        return self.infeasible(R, af, x - xr)
+        # a stream repeats its target (MAVSDK: 20 Hz): checked once per target, not per message
+        # (1.5 ms of numpy, on the loop's thread), while the reference it moves from goes on
+        parts = (x, R, np.zeros(3) if af is None else af)
+        key = b"".join(np.ascontiguousarray(v, dtype=float).tobytes() for v in parts)
+        key += np.array([self.p["MOT_W_MAX"], self.p["FEAS_MARGIN"], self.p["REF_A_MAX"]]).tobytes()
+        if self._sp_check is not None and self._sp_check[0] == key:
+            return self._sp_check[1]
+        why = self.infeasible(R, af, x - xr)
+        self._sp_check = (key, why)
+        return why
 
     def _same_target(self, x, R, vf, af) -> bool:
         last = getattr(self, "_last_apply", None)

@@ -115,6 +115,19 @@ def test_at_the_largest_acceleration_one_rotor_is_at_its_limit(q, k):
     assert worst(0.9 * s) < F_MAX
 
 
+@settings(max_examples=60, deadline=None)
+@given(q=unit4, k=st.integers(0, 5), w_max=st.floats(105.0, 250.0))
+def test_the_one_pass_check_of_a_move_is_never_far_above_the_refined_one(q, k, w_max):
+    """The setpoint check's one pass (the hover's VA offsets) may be low (30 % horizontally near
+    the spin limit) but never above 1.5x the refined largest acceleration: so a move the refined
+    value refuses always gets the refined look (autopilot/modes.py)."""
+    fm = FeasibilityModel(V, w_max)
+    R = so3.quat_to_rot(np.asarray(q) / np.linalg.norm(q))
+    d = DIRECTIONS_W[k]
+    both = min(fm.max_acceleration(R, d), fm.max_acceleration(R, -d))
+    assert fm.max_acceleration_both_ways(R, d) <= 1.5 * both + 1e-9
+
+
 # --- the flight manager refuses what cannot be held ---------------------------------------------------
 REST = 0.15
 GROUND = make_state(x=(0.0, 0.0, REST))
