@@ -85,6 +85,8 @@ unit = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda v: 0.1 < np.linalg.n
 
 @settings(max_examples=200, deadline=None)
 @given(q_wb=unit, q_bi=unit)
+@example(q_wb=(6.103515625e-05, 0.6875, 0.875, 6.103515625e-05),  # a float32-safe shift (CI)
+         q_bi=(6.103515625e-05, 0.75, 0.859375, 1.192092896e-07))
 def test_the_gimbal_x_axis_turned_by_the_heading_is_the_axis_in_ned(q_wb, q_bi):
     """Any attitude, any VA: Rz(delta_yaw) R(q) e_x is the rotor axis in NED, unless it is within
     0.5 deg of the vertical, where the yaw is 0 and only the elevation is kept."""
@@ -98,8 +100,12 @@ def test_the_gimbal_x_axis_turned_by_the_heading_is_the_axis_in_ned(q_wb, q_bi):
     if math.hypot(d_ned[0], d_ned[1]) > ned.GIMBAL_VERTICAL_EPS:
         assert x_g == pytest.approx(d_ned, abs=1e-9)
     else:
+        # q's pitch may sit up to 1e-3 rad nearer the horizon than the axis, so that its float32
+        # rounding decodes (_zy_quat_f32_safe); within 0.5 deg of the vertical that moves its z by
+        # at most cos(pitch) 1e-3 + 1e-6 / 2, so 1e-6 here, and the returned pitch stays exact.
         elevation = -math.asin(min(1.0, max(-1.0, d_ned[2])))
-        assert x_g[2] == pytest.approx(d_ned[2], abs=1e-9) and pitch == pytest.approx(elevation)
+        assert x_g[2] == pytest.approx(d_ned[2], abs=1e-6) and pitch == pytest.approx(elevation)
+        assert abs(QuaternionBase(list(q)).euler[1] - pitch) <= 1e-3 + 1e-12
 
 
 # --- the bridge ---------------------------------------------------------------------------------
