@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, fields
+from enum import StrEnum
 from typing import NamedTuple
 
 import numba
@@ -16,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common.params import (
+    ParameterError,
     VehicleParams,
     _set,
     _Validated,
@@ -100,3 +102,27 @@ def kernel_type() -> numba.types.Type:
 def paper_controller_model() -> VehicleParams:
     """Section V: the autopilot's model is the truth with the printed parameter errors."""
     return paper_vehicle().with_errors(paper_model_errors())
+
+
+# The paper's k_v = 20 1/s (critical damping of k_x = 100) leaves the hover unstable when the
+# model's propeller mass or inertia is 20-33 % low (a VA oscillation that grows from rest); 15 1/s
+# (damping ratio 0.75) holds over every corner of Section V's error box: docs/campaigns.md.
+ROBUST_K_V = 15.0
+
+
+class GainSet(StrEnum):
+    """Named controller gains: the paper's printed ones, or those with the campaign's fix."""
+
+    PAPER = "paper"
+    ROBUST = "robust"
+
+
+GAIN_SETS = {GainSet.PAPER: ControllerGains, GainSet.ROBUST: lambda: ControllerGains(k_v=ROBUST_K_V)}
+
+
+def gain_set(name: GainSet | str) -> ControllerGains:
+    """The gains of a named set (ParameterError for an unknown name)."""
+    try:
+        return GAIN_SETS[GainSet(name)]()
+    except ValueError:
+        raise ParameterError(f"gains: {name!r} is not one of {[g.value for g in GainSet]}") from None

@@ -1,4 +1,4 @@
-"""`tricopter-sim`: one-process scenarios (the paper's Section V)."""
+"""`tricopter-sim`: one-process scenarios (the paper's Section V), campaigns of them, and replays."""
 
 from __future__ import annotations
 
@@ -34,11 +34,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "1 cm); default standard")
     f.add_argument("--no-figure", action="store_true", help="skip fig2.png")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from sitl.campaign.cli import add_parsers
+
+    add_parsers(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.scenario in ("campaign", "replay"):
+        from sitl.campaign.cli import campaign_main, replay_main
+
+        return campaign_main(args) if args.scenario == "campaign" else replay_main(args)
     from sitl.scenario import PaperRun, run_paper, write_outputs
 
     cfg = PaperRun(wind=not args.no_wind, control_rate_hz=args.control_rate, step_s=args.step,
