@@ -13,12 +13,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot.config import ControllerGains
-from autopilot.controller import TricopterController
+from autopilot.controller import AUX_SIZE, TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
+from autopilot.fault_detect import FaultDetector
+from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager
 from autopilot.params import SPECS, ParamStore
+from tricopter_common.layout import STATE
 from tricopter_common.messages import Command, LandedState, Result, Severity
 from tricopter_common.params import ParameterError, VehicleParams
+
+GROUND_CLEAR_M = 0.1  # fault detection only this far above the ground's rest height
 
 
 def gains_from(params: ParamStore) -> ControllerGains:
@@ -59,23 +64,50 @@ class Autopilot:
         # flying on sensors: simulated seconds since the estimator last fused an aiding sample (or
         # started), set by the node before each state; None flying on the truth (no such failsafe)
         self.aid_age_s: float | None = None
+        # actuator fault detection: the torques and pointing commands of the last period, compared
+        # with how the vehicle moved since (autopilot/fault_detect.py)
+        self.fd = FaultDetector(model, params, rate_hz)
+        self._u_prev = np.zeros(9)
+        self._aux_prev = np.zeros(AUX_SIZE)
+        self._flew = False  # the last period's output flew (not a hold on the ground)
+        # the sensors this vehicle has that a dropout can stop (plant.faults.Sensor values), set by the process
+        self.sensors: frozenset[int] = frozenset()
+        self.injected: list[InjectionRequest] = []  # accepted failure injections, for the node to send
 
     def on_state(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         self.t, self.y = t, y
         if self.params.version != self._pver:
             self._pver = self.params.version
             self.ctl.set_gains(gains_from(self.params))
-        sp_age = self.fm.setpoint_age(t)
+        fm = self.fm
+        if fm.armed:
+            # in the air, and clear of the ground: a touchdown's contact forces are not the actuators'
+            flying = self._flew and fm.landed in (LandedState.IN_AIR, LandedState.LANDING) \
+                and y[STATE.X][2] - fm.rest_z > GROUND_CLEAR_M
+            for d in self.fd.update(t, y, self._u_prev, self._aux_prev, flying):
+                fm.event(d.text, Severity.CRITICAL)
+        else:
+            self.fd.disarmed()
+        sp_age = fm.setpoint_age(t)
         dl_age = self.link.age_at(t) if self.link else None
         ekf_age = self.aid_age_s
+        act_age = self.fd.age(t)
         # nothing active and no input ever heard (a scripted flight on the truth): nothing can fire or clear
-        if self.failsafes.active or sp_age is not None or dl_age is not None or ekf_age is not None:
+        if self.failsafes.active or sp_age is not None or dl_age is not None or ekf_age is not None \
+                or act_age is not None:
             self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age,
-                             Failsafe.ESTIMATOR: ekf_age})
-        out = self.fm.update(t, y)
+                             Failsafe.ESTIMATOR: ekf_age, Failsafe.ACTUATOR: act_age})
+        out = fm.update(t, y)
         if out.kind == "hold":
-            return self.ctl.hold_vas(y, out.spin_rad_s)
-        return self.ctl.update(y, out.ref)
+            u = self.ctl.hold_vas(y, out.spin_rad_s)
+            self._aux_prev[:] = 0.0  # no pointing command
+            self._flew = False
+        else:
+            u = self.ctl.update(y, out.ref)
+            self._aux_prev[:] = self.ctl.aux
+            self._flew = True
+        self._u_prev[:] = u
+        return u
 
     def on_link(self, t_s: float, gcs_heard: bool, gcs_age_s: float) -> None:
         """The bridge's link status, made at simulated time t_s."""
@@ -116,6 +148,8 @@ class Autopilot:
                 return Result.DENIED, str(exc), math.nan
         if cmd == Command.PARAM_LIST:
             return Result.ACCEPTED, f"{len(SPECS)} parameters", float(len(SPECS))
+        if cmd == Command.INJECT_FAILURE:
+            return self._inject(p)
         if self.y is None and cmd == Command.MISSION_SET:  # an upload needs no vehicle state
             r, text = self.fm.mission.commit(self.fm, int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
                 else (Result.DENIED, "mission set: mission id and count needed")
@@ -126,3 +160,15 @@ class Autopilot:
             return Result.TEMPORARILY_REJECTED, f"arming refused: state stale ({state_age_s:.2f} s)", math.nan
         r, text = self.fm.command(cmd, p, self.t, self.y)
         return r, text, math.nan
+
+    def _inject(self, p: tuple[float, ...]) -> tuple[Result, str, float]:
+        """MAV_CMD_INJECT_FAILURE, mapped by the bridge: gated by SYS_FAILURE_EN (DENIED when 0, as
+        PX4's SYS_FAILURE_EN), then checked; accepted ones go to the plant (:attr:`injected`)."""
+        if not self.params["SYS_FAILURE_EN"]:
+            return Result.DENIED, "failure injection off (SYS_FAILURE_EN 0)", math.nan
+        why, req = refuse_injection(p, self.sensors)
+        if req is None:
+            return Result.UNSUPPORTED, why, math.nan
+        self.injected.append(req)
+        self.fm.event(f"failure injected: {req.describe()}", Severity.WARNING)
+        return Result.ACCEPTED, f"injected: {req.describe()}", math.nan

@@ -6,6 +6,10 @@
 | OFFBOARD_LOSS | offboard setpoints | simulated time | COM_OF_LOSS_T | COM_OBL_ACT | in OFFBOARD |
 | DATALINK_LOSS | GCS heartbeats (bridge link status) | simulated time | COM_DL_LOSS_T | COM_DL_ACT | in the air |
 | ESTIMATOR | aiding samples fused (on sensors) | simulated time | COM_EKF_TO | COM_EKF_ACT | in the air |
+| ACTUATOR | commanded motion followed (fault_detect.py) | simulated time | FD_TIME | COM_ACT_FAIL_ACT | in the air |
+
+The actuator failsafe's input is how long a jammed VA's or a lost rotor's mismatch has lasted;
+the detector latches it until the vehicle disarms, so it never clears in the air.
 
 An input that was never heard (no GCS yet) cannot fire. A failsafe fires once, when its input's
 age passes the timeout while it can fire; it stays *active* (STATUS ``failsafe`` bits, heartbeat
@@ -20,7 +24,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from autopilot.params import ParamStore
-from tricopter_common.messages import FlightMode
+from tricopter_common.messages import ACTUATOR_FAILSAFE, FlightMode
 
 
 class Action(enum.IntEnum):
@@ -39,6 +43,7 @@ class Failsafe(enum.IntFlag):
     OFFBOARD_LOSS = 2
     DATALINK_LOSS = 4
     ESTIMATOR = 8  # the estimate unaided: no aiding sample fused (vision rejected, or gone)
+    ACTUATOR = ACTUATOR_FAILSAFE  # 16: a VA jammed or a rotor lost (autopilot/fault_detect.py)
 
 
 # How far each action goes; the action of a failsafe is taken only if it goes further than what
@@ -78,6 +83,8 @@ RULES: tuple[Rule, ...] = (
     # rejections (the estimate has diverged from vision, or vision jumped) or vision gone; it clears
     # when a sample is fused again, or the estimator resets to vision (RESET_AFTER rejections in a row)
     Rule(Failsafe.ESTIMATOR, "estimate unaided", "COM_EKF_TO", "COM_EKF_ACT", None, False,
+         lambda s: s.armed and s.in_air),
+    Rule(Failsafe.ACTUATOR, "actuator failure", "FD_TIME", "COM_ACT_FAIL_ACT", None, False,
          lambda s: s.armed and s.in_air),
 )
 

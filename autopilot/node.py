@@ -75,6 +75,7 @@ class Outputs:
     param: Callable[[bytes], None]
     estimate: Callable[[bytes], None] | None = None  # flying on sensors: the state estimate, 50 Hz
     est_status: Callable[[bytes], None] | None = None  # flying on sensors: the estimator's status, with it
+    fault: Callable[[bytes], None] | None = None  # accepted failure injections, to the plant (topics.FAULT)
 
 
 @dataclass
@@ -350,6 +351,8 @@ class AutopilotNode:
             return
         del self.held[rid]
         r, text, value = ap.command(cmd, p, name, self.state_age() or 0.0)
+        if ap.injected:
+            self._send_faults(rid)
         if cmd in (Command.PARAM_GET, Command.PARAM_SET, Command.PARAM_LIST):
             names = [s.name for s in SPECS] if cmd == Command.PARAM_LIST else \
                 ([name] if name in ap.params.values else [])
@@ -359,6 +362,18 @@ class AutopilotNode:
             self.log.info("command %d refused (%s): %s", cmd, r.name, text)
         self._reply(rid, cmd, r, text, value)
         self.publish_status()
+
+    def _send_faults(self, rid: int) -> None:
+        """The faults of accepted injections, to the plant, to apply at once."""
+        for req in self.ap.injected:
+            for f in req.faults:
+                if self.out.fault is None:
+                    self.log.warning("failure injection %s: no plant to send it to", f.describe())
+                    continue
+                rec = {"kind": int(f.kind), "instance": f.instance, "value": f.value, "value2": f.value2}
+                self.out.fault(msg.encode(msg.Kind.FAULT, rec, seq=rid, t_ns=0, vehicle=self.vid))
+                self.log.warning("failure injected: %s", f.describe())
+        self.ap.injected.clear()
 
     def _reply(self, rid: int, cmd: int, r: Result, text: str, value: float = math.nan, cache: bool = True) -> None:
         b = msg.encode(msg.Kind.REPLY, {"request_id": rid, "command": cmd, "result": int(r), "value": value,
@@ -472,5 +487,5 @@ class AutopilotNode:
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
             "kernels": int(k.loaded | (Kernels.COMPILING if k.compiling else 0)),
             "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
-            "severity": int(severity),
+            "severity": int(severity), "act_faults": int(ap.fd.latched),
         }, seq=max(self.last_seq, 0), t_ns=int(ap.t * 1e9), vehicle=self.vid))

@@ -115,6 +115,12 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DL_ACT", 2, 0, 2, "-", "GCS link loss action: 0 hold, 1 land, 2 return", True),
     ParamSpec("COM_EKF_TO", 0.5, 0.05, 10.0, "s", "estimator failsafe: timeout without a fused aiding sample"),
     ParamSpec("COM_EKF_ACT", 1, 0, 3, "-", "estimator failsafe action: 0 hold, 1 land, 2 return, 3 disarm", True),
+    ParamSpec("COM_ACT_FAIL_ACT", 1, 0, 3, "-", "actuator failure action: 0 hold, 1 land, 2 return, 3 disarm", True),
+    # actuator fault detection (autopilot/fault_detect.py) and failure injection (docs/faults.md)
+    ParamSpec("FD_TIME", 0.1, 0.01, 2.0, "s", "how long a mismatch must last to be an actuator fault"),
+    ParamSpec("FD_VA_ERR", 5.0, 0.5, 90.0, "deg", "a VA's pointing error that is a mismatch (jammed)"),
+    ParamSpec("FD_ROT_LOSS", 0.25, 0.05, 1.0, "-", "a rotor's estimated thrust loss that is a mismatch"),
+    ParamSpec("SYS_FAILURE_EN", 0, 0, 1, "-", "failure injection (MAV_CMD_INJECT_FAILURE): 0 refused, 1 on", True),
     # the estimator (flying on sensors)
     ParamSpec("EKF_EV_SRC", 0, 0, 2, "-", "external vision source: 0 simulated, 1 MAVLink, 2 both", True),
 )

@@ -192,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     from autopilot.fleet import FleetExchange, deliver_events
     from autopilot.node import AutopilotNode, KernelState, Outputs
     from tricopter_common import jit, topics
+    from tricopter_common.faults import profile_sensors
     from tricopter_common.messages import FlightMode, Kernels
     from tricopter_common.params import GroundContact, paper_model_errors, paper_vehicle, sitl_vehicle
     from tricopter_common.runtime import quiet_gc, write_npz
@@ -209,8 +210,11 @@ def main(argv: list[str] | None = None) -> int:
             ap.fm.trajectory = Tabulated.of(Figure8Roll(), args.duration, args.rate)
             ap.fm.mode = FlightMode.TRAJECTORY
             ap.fm.armed = True
+        # the sensors a failure injection may stop: those that fly (plant/faults.py Sensor)
+        ap.sensors = frozenset(int(s) for s in profile_sensors(suite)) if on_sensors else frozenset()
         pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
-        nodes.append(AutopilotNode(v, ap, Outputs(*(p.put for p in pubs)), time.perf_counter,
+        pub_fault = session.declare_publisher(topics.FAULT.key(v))
+        nodes.append(AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put), time.perf_counter,
                                    vehicle_log(log, v, n), record=bool(args.record), kernels=k))
     pub_act = session.declare_publisher(topics.ACTUATORS.key(first), express=True)
     fleet = FleetExchange(first, nodes, pub_act.put, log, readings=on_sensors)

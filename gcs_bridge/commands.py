@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs_bridge import ned, streams
+from gcs_bridge import failures, ned, streams
 from gcs_bridge.px4_modes import AVAILABLE, from_px4, from_standard
 from tricopter_common.messages import Command
 from tricopter_common.params import HomePosition
@@ -170,6 +170,11 @@ def reposition(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.REPOSITION, (float(x[0]), float(x[1]), float(x[2]), yaw))
 
 
+def inject_failure(ctx: Context, p: Params) -> Outcome:
+    """PX4's failure injection (gcs_bridge/failures.py), for the autopilot to gate and carry out."""
+    return Forward(Command.INJECT_FAILURE, failures.inject_params(p[0], p[1], p[2], p[3]))
+
+
 GIMBAL_NOT_POINTABLE = "gimbal {}: a rotor axis, not pointable"  # STATUSTEXT (<= 50 chars)
 
 
@@ -197,6 +202,7 @@ TABLE: dict[int, Handler] = {
     A.MAV_CMD_DO_REPOSITION: reposition,
     A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: gimbal_manager_refused,
     A.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: gimbal_manager_refused,
+    A.MAV_CMD_INJECT_FAILURE: inject_failure,
 }
 
 

@@ -27,7 +27,7 @@ from gcs_bridge.link import RawMessage
 from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
 from tricopter_common import gimbal, so3
 from tricopter_common.layout import N_VA, STATE, va_q, va_w
-from tricopter_common.messages import EstFlags, FlightMode, LandedState
+from tricopter_common.messages import ACTUATOR_FAILSAFE, EstFlags, FlightMode, LandedState
 from tricopter_common.params import ActuatorLimits, HomePosition
 
 A = mavlink
@@ -127,7 +127,12 @@ def heartbeat(v: View, _arg: float = 0.0) -> list:
 
 def sys_status(v: View, _arg: float = 0.0) -> list:
     st = v.status
-    health = SENSORS if (st and not st["failsafe"] and not v.autopilot_silent) else 0
+    # a failsafe makes every sensor unhealthy, but the actuator one only the motor outputs (the
+    # STATUSTEXT names the VA or rotor)
+    failsafe = st["failsafe"] & ~ACTUATOR_FAILSAFE if st else 0
+    health = SENSORS if (st and not failsafe and not v.autopilot_silent) else 0
+    if st and st["act_faults"]:
+        health &= ~A.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     if st and not st["armed"] and st["state_age_s"] > STATE_STALE_S:  # arming would be refused (stale);
         health &= ~A.MAV_SYS_STATUS_PREARM_CHECK            # always healthy when armed (MAVLink spec)
     # errors_comm: "dropped packets on all links (corrupted on reception)": every message refused

@@ -58,6 +58,9 @@ class PlantKernel(NamedTuple):
     cda: NDArray[np.float64]  # (3,)
     r_cp: NDArray[np.float64]  # (3,)
     wind: WindTable
+    # each rotor's thrust (and with it its propeller torque b_T f_i) as a fraction of b_F's: 1
+    # healthy, 0 lost (plant/faults.py); a fleet's vehicles each set theirs (integrator.advance_fleet)
+    rotor_k: NDArray[np.float64]
 
 
 def pack_plant(cfg: PlantConfig) -> PlantKernel:
@@ -73,7 +76,7 @@ def pack_plant(cfg: PlantConfig) -> PlantKernel:
         a(vp.J), a(vp.J_p), np.linalg.inv(m_ii), a(vp.b_p), bool(lim.enabled), float(lim.gimbal_torque_max_nm),
         float(lim.spin_torque_max_nm), float(lim.rotor_speed_max_rad_s), bool(con.enabled), float(con.stiffness_n_m),
         float(con.damping_n_s_m), float(con.friction_mu), float(con.v_eps_m_s), float(con.ground_z_m), a(con.feet_b),
-        a(cfg.wind.cda_m2), a(cfg.wind.r_cp_b_m), build_wind_table(cfg.wind),
+        a(cfg.wind.cda_m2), a(cfg.wind.r_cp_b_m), build_wind_table(cfg.wind), np.ones(3),
     )
 
 
@@ -214,7 +217,7 @@ def derivative_w(y, u, P: PlantKernel, wind_w, dy):
         sum_bp = v3.add(sum_bp, bp)
         Sb = v3.hat(bp)
         Sigma_Sbp2 = v3.madd(Sigma_Sbp2, v3.mm(Sb, Sb))
-        f_i = P.b_F * wi[2] * wi[2]
+        f_i = P.b_F * P.rotor_k[i] * wi[2] * wi[2]
         qi = v3.col(Qi, 2)
         # velocity-product acceleration of the VA CM, base frame (from d/dt of v_i, eq. (A2))
         c_b = v3.add(v3.cross(w, v3.cross(w, bp)), v3.mv(Qi, v3.cross(wi, v3.cross(wi, p))))

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.dynamics import pack_plant
+from plant.faults import Fault, VehicleFaults
 from plant.integrator import advance_fleet, new_work, steps_per_period
 from plant.kernels import PLANT
 from tricopter_common import gimbal, jit, so3
@@ -45,6 +46,29 @@ class FleetSim:
         self._holding = False  # any of them
         self._h = float(cfg.step_s)
         self._advance = jit.entry(advance_fleet)  # no dispatch: its arguments are all this object's own
+        # faults (plant/faults.py): each vehicle's, its rotors' thrust fractions a row of K
+        self.K = np.ones((self.n, N_VA))
+        self.faults = [VehicleFaults(cfg.vehicle) for _ in range(self.n)]
+        for i, f in enumerate(self.faults):
+            f.rotor_k = self.K[i]
+        self._pending: list[tuple[int, Fault]] = []
+        self._faulty = False  # any vehicle with an active fault
+
+    def inject(self, i: int, fault: Fault) -> None:
+        """Give vehicle row i a fault, at its t_ns (at the next step if that is past)."""
+        if not 0 <= i < self.n:
+            raise IndexError(f"vehicle row {i} outside 0..{self.n - 1}")
+        self._pending.append((i, fault))
+
+    def _apply_due(self) -> list[tuple[int, Fault]]:
+        now = self.t_ns
+        due = [(i, f) for i, f in self._pending if f.t_ns <= now]
+        if due:
+            self._pending = [(i, f) for i, f in self._pending if f.t_ns > now]
+            for i, f in due:
+                self.faults[i].apply(f, self.Y[i], self.U[i])
+            self._faulty = any(f.any for f in self.faults)
+        return due
 
     @property
     def t(self) -> float:
@@ -54,10 +78,16 @@ class FleetSim:
     def t_ns(self) -> int:
         return self.k * self.dt_ns
 
-    def step(self, U: NDArray[np.float64], stopped: NDArray[np.bool_] | None = None) -> None:
+    def step(self, U: NDArray[np.float64], stopped: NDArray[np.bool_] | None = None) -> list[tuple[int, Fault]]:
         """One period with commands U (N, 9); vehicles where ``stopped`` is set have their rotors
-        stopped instead (their rows of U are ignored)."""
+        stopped instead (their rows of U are ignored). A faulty vehicle's actuators apply what its
+        faults let them (U then holds what was applied). Returns the faults that began now."""
+        began = self._apply_due() if self._pending else []
         self.U[:] = U
+        if self._faulty:
+            for i, f in enumerate(self.faults):
+                if f.any:
+                    f.torques(self.Y[i], self.U[i], self.U[i])
         if stopped is not None or self._holding:
             for i in range(self.n):
                 if stopped is not None and stopped[i]:
@@ -67,8 +97,9 @@ class FleetSim:
                 else:
                     self._hold[i] = None
             self._holding = stopped is not None and bool(stopped.any())
-        self._advance(self.k * self.dt, self.Y, self.U, self.P, self._h, self.steps, self.work)
+        self._advance(self.k * self.dt, self.Y, self.U, self.P, self._h, self.steps, self.work, self.K)
         self.k += 1
+        return began
 
 
 def stopped_torque(cfg: PlantConfig, y: NDArray[np.float64], hold_R_bi: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -113,12 +113,15 @@ def new_work() -> np.ndarray:
     return np.zeros((WORK_U + 1, N_STATE))
 
 
-@kernel("(f8, f8[:, ::1], f8[:, ::1], P, f8, i8, f8[:, ::1])", types=_P, entry=True)
-def advance_fleet(t0, Y, U, P: PlantKernel, h, n_steps, work):
-    """:func:`advance` for every vehicle of a fleet (row i of Y with row i of U), one call per
-    period: a call from Python costs ~10-25 us, mostly unpacking P, paid once instead of N times.
-    Each row steps exactly as advance() steps it alone (vehicle 0 of a fleet is bit-identical to a
-    vehicle flying alone). Returns t0 + n_steps h."""
+@kernel("(f8, f8[:, ::1], f8[:, ::1], P, f8, i8, f8[:, ::1], f8[:, ::1])", types=_P, entry=True)
+def advance_fleet(t0, Y, U, P: PlantKernel, h, n_steps, work, K):
+    """:func:`advance` for every vehicle of a fleet (row i of Y with row i of U, its rotors'
+    thrust fractions K[i] into P.rotor_k), one call per period: a call from Python costs ~10-25
+    us, mostly unpacking P, paid once instead of N times. Each row steps exactly as advance()
+    steps it alone (vehicle 0 of a fleet is bit-identical to a vehicle flying alone). Returns
+    t0 + n_steps h."""
     for i in range(Y.shape[0]):
+        for a in range(3):
+            P.rotor_k[a] = K[i, a]
         advance(t0, Y[i], U[i], P, h, n_steps, work)
     return t0 + n_steps * h

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import queue
 import sys
 import time
 
@@ -38,6 +39,7 @@ from plant.sensors import Sensors
 from plant.state import make_state
 from tricopter_common import jit, topics
 from tricopter_common import messages as msg
+from tricopter_common.faults import Fault
 from tricopter_common.layout import N_STATE
 from tricopter_common.params import (
     GroundContact,
@@ -209,6 +211,10 @@ def main(argv: list[str] | None = None) -> int:
 
     kernels_loaded = load_kernels(log, booting, sensor_kernels(suite.has_gnss) if on_sensors else ())
     sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate)
+    # failure injection (plant/faults.py): faults arrive on their own thread, and are taken between periods
+    fault_q: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
+    fault_subs = [session.declare_subscriber(topics.FAULT.key(v), lambda s, i=i: fault_q.put((i, s.payload.to_bytes())))
+                  for i, v in enumerate(ids)]
     # the exchange: the true states, or (on sensors) only the readings: the truth then goes to
     # TELEMETRY alone, which the autopilot never reads
     pub_states = session.declare_publisher((topics.SENSORS if on_sensors else topics.STATES).key(first), express=True)
@@ -253,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         if sensors is not None:
             for i, sm in enumerate(sensors):
                 rd_r[i] = sm.read(sim.Y[i], sim.k)
+                if sim.faults[i].dropped:
+                    sim.faults[i].readings(rd_r[i])
             if mode != sent_mode[0]:
                 rd_mode[:] = sent_mode[0] = int(mode)
             pub_states.put(enc_read.pack(sim.k, sim.t_ns))
@@ -316,12 +324,30 @@ def main(argv: list[str] | None = None) -> int:
             rec_t_before[0] = sim.t_ns * 1e-9
             rec_y_before[:] = sim.Y
 
+    def take_faults() -> None:
+        """The faults received since the last period, given to their vehicles (a bad one is counted)."""
+        while not fault_q.empty():
+            i, b = fault_q.get_nowait()
+            try:
+                h, rec_f = msg.decode(b, msg.Kind.FAULT)
+                f = Fault(int(rec_f["kind"]), int(rec_f["instance"]), float(rec_f["value"]), max(int(h.t_ns), 0),
+                          float(rec_f["value2"]))
+            except msg.MessageError as exc:
+                drops.drop(topics.FAULT.name, exc)
+                continue
+            except ParameterError as exc:
+                drops.drop(topics.FAULT.name, msg.MessageError("bad_fault", str(exc)))
+                continue
+            sim.inject(i, f)
+
     def do_step(cmd: tuple[NDArray, NDArray | None] | None) -> None:
         """Advance one period with the commands (None: every rotor stopped), recording what was applied."""
-        if cmd is None:
-            sim.step(sim.U, ~no_stop)
-        else:
-            sim.step(*cmd)
+        if not fault_q.empty():
+            take_faults()
+        began = sim.step(sim.U, ~no_stop) if cmd is None else sim.step(*cmd)
+        for i, f in began:
+            log.warning("t=%.3f s: vehicle %d: fault: %s", sim.t, ids[i], f.describe())
+            publish_status(f"vehicle {ids[i]}: fault: {f.describe()}")
         rec_pending[0] = rec is not None
 
     # start the clock once the autopilot listens (or after --wait-peer)
@@ -425,6 +451,8 @@ def main(argv: list[str] | None = None) -> int:
                       vehicle_ids=np.array(ids))
             log.info("recorded %d periods to %s", rec.n, args.record)
         rx.close()
+        for sub in fault_subs:
+            sub.undeclare()
         session.close()
     return 0
 

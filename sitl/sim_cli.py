@@ -42,10 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.scenario in ("campaign", "replay"):
-        from sitl.campaign.cli import campaign_main, replay_main
+    from sitl.campaign.cli import campaign_main, replay_main
 
-        return campaign_main(args) if args.scenario == "campaign" else replay_main(args)
+    commands = {"campaign": campaign_main, "replay": replay_main}
+    if args.scenario in commands:
+        return commands[args.scenario](args)
     from sitl.scenario import PaperRun, run_paper, write_outputs
 
     cfg = PaperRun(wind=not args.no_wind, control_rate_hz=args.control_rate, step_s=args.step,

@@ -51,6 +51,9 @@ SUPPORTED = {
                                            Ack(A.MAV_RESULT_DENIED, "gimbal 2: a rotor axis, not pointable")),
     A.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: ((-1, -1, -1, -1, 0, 0, 0),
                                             Ack(A.MAV_RESULT_DENIED, "gimbal 1-3: a rotor axis, not pointable")),
+    # motor 2 off: rotor 1 (0-based) at thrust fraction 0, for the autopilot to gate (gcs_bridge/failures.py)
+    A.MAV_CMD_INJECT_FAILURE: ((A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_OFF, 2),
+                               Forward(Command.INJECT_FAILURE, (1.0, 1.0, 0.0, 1.0))),
 }
 
 

@@ -183,7 +183,14 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
         c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
     else:
         raise AssertionError("no OFFBOARD")
-    assert vc.wait_for(lambda v: v.status is not None and v.status["mode"] == FlightMode.OFFBOARD, 10), vc.texts
+    for _ in range(200):  # the autopilot's own status says OFFBOARD; the setpoints go on meanwhile
+        # (a wait without them once lasted over COM_OF_LOSS_T on a busy machine: offboard lost, hold)
+        if vc.status is not None and vc.status["mode"] == FlightMode.OFFBOARD:
+            break
+        pos()
+        assert c.recv("ATTITUDE", 5) is not None
+    else:
+        raise AssertionError(("no OFFBOARD status", vc.texts))
     samples = []  # (plant t_ns, v_z) while the force acts
     for _ in range(400):  # the force for 1.2 s of the plant's time, at ~20 Hz
         pos()

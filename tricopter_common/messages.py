@@ -22,11 +22,12 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 8  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 9  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
 # 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
-# 8: the feasibility margin and the largest accelerations in STATUS; a body force in SETPOINT
+# 8: the feasibility margin and the largest accelerations in STATUS; a body force in SETPOINT;
+# 9: FAULT (failure injection), the detected actuator faults in STATUS
 
 
 class ParamType(enum.IntEnum):
@@ -51,6 +52,7 @@ class Kind(enum.IntEnum):
     READINGS = 14  # a fleet's readings of one period (instead of STATES when flying on sensors)
     EST_STATUS = 15  # the estimator's IMU sample, uncertainty, counters and health (with each estimate)
     EXT_VISION = 16  # an external pose (MAVLink VISION_POSITION_ESTIMATE / ODOMETRY) for the estimator
+    FAULT = 17  # a fault for the plant to apply (plant/faults.py), at the header's t_ns (0: at once)
 
 
 # A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
@@ -126,6 +128,9 @@ class Command(enum.IntEnum):
     MISSION_SET = 11  # p0: mission id, p1: item count: replace the mission by the staged items (0: clear)
     MISSION_CURRENT = 12  # p0: the item to fly next
     MISSION_START = 13  # p0: first item (NaN: the current one), p1: last item (NaN: all); MISSION mode
+    # p0: plant.faults.FaultKind (-1: a failure the bridge cannot map, refused), p1: instance, p2:
+    # value, p3: how many consecutive instances (1 if NaN); gated by SYS_FAILURE_EN
+    INJECT_FAILURE = 14
 
 
 class MissionAction(enum.IntEnum):
@@ -194,6 +199,10 @@ class LandedState(enum.IntEnum):
     LANDING = 4
 
 
+# STATUS ``failsafe``'s bit of the actuator failsafe (autopilot/failsafe.py Failsafe.ACTUATOR):
+# the bridge tells it from the others, as only the motor outputs are unhealthy then
+ACTUATOR_FAILSAFE = 16
+
 PAYLOADS: dict[Kind, np.dtype] = {
     Kind.STATE: np.dtype([("y", "<f8", (N_STATE,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
                           ("plant_mode", "u1"), ("pad", "u1", (7,))]),
@@ -222,7 +231,8 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            # kernels: Kernels flags, kernels_done of kernels_total JIT kernels loaded (or
                            # compiled) so far; severity: the Severity of text
                            ("kernels", "u1"), ("severity", "u1"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
-                           ("pad", "u1"), ("text", "S64")]),
+                           # the detected actuator faults (autopilot/fault_detect.py ActuatorFault bits)
+                           ("act_faults", "u1"), ("text", "S64")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
                                  ("speed", "<f8"), ("rtf", "<f8"), ("text", "S64")]),
@@ -256,6 +266,9 @@ PAYLOADS: dict[Kind, np.dtype] = {
     # where the sender gave none (the estimator's default then); source: EvSource
     Kind.EXT_VISION: np.dtype([("pos_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("pos_sigma_m", "<f8"),
                                ("att_sigma_rad", "<f8"), ("source", "u1"), ("pad", "u1", (7,))]),
+    # a fault (tricopter_common/faults.py): kind FaultKind, instance, value and value2 (NaN: the kind's default)
+    Kind.FAULT: np.dtype([("kind", "u1"), ("instance", "u1"), ("pad", "u1", (6,)), ("value", "<f8"),
+                          ("value2", "<f8")]),
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.

@@ -58,9 +58,11 @@ MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload 
                 ground=True)
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
+FAULT = Topic("fault", Kind.FAULT, "autopilot", "plant",
+              "on an accepted MAV_CMD_INJECT_FAILURE (SYS_FAILURE_EN 1): a fault, on simulated time")
 
 TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, COMMAND, REPLY, STATUS,
-          PARAM, MISSION, PLANT_STATUS, LINK)
+          PARAM, MISSION, PLANT_STATUS, LINK, FAULT)
 TELEMETRY_DECIMATION = 20
 
 

@@ -56,10 +56,21 @@ def _criteria(args):
                     psi_tol=args.psi_tol)
 
 
+EXTRA = "pip install 'tricopter-sitl[campaign]' (pandas, pyarrow, Dask distributed, matplotlib)"
+
+
+def _missing(exc: ImportError) -> int:
+    print(f"tricopter-sim: error: campaigns need {exc.name or 'a module'}: {EXTRA}", file=sys.stderr)
+    return 2
+
+
 def campaign_main(args) -> int:
-    from sitl.campaign.engine import open_engine
-    from sitl.campaign.execute import run_campaign
-    from sitl.campaign.spec import Campaign, check_runs, check_seed
+    try:
+        from sitl.campaign.engine import open_engine
+        from sitl.campaign.execute import run_campaign
+        from sitl.campaign.spec import Campaign, check_runs, check_seed
+    except ImportError as exc:
+        return _missing(exc)
 
     try:
         crit = _criteria(args)
@@ -87,10 +98,13 @@ def _same(a: object, b: object) -> bool:
 
 
 def replay_main(args) -> int:
-    from sitl.campaign.execute import read
-    from sitl.campaign.run import WALL_COLUMNS, fly
-    from sitl.campaign.spec import Campaign, Criteria, draw
-    from sitl.scenario import write_outputs
+    try:
+        from sitl.campaign.execute import read
+        from sitl.campaign.run import WALL_COLUMNS, fly
+        from sitl.campaign.spec import Campaign, Criteria, draw
+        from sitl.scenario import write_outputs
+    except ImportError as exc:
+        return _missing(exc)
 
     try:
         done = read(args.dir)

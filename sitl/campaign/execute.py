@@ -1,8 +1,8 @@
 """A campaign from start to files: submit every run to the engine, collect them as they complete,
 then write the table (runs.parquet), campaign.json and the report.
 
-Ctrl-C (KeyboardInterrupt) stops submitting: the runs not started are dropped, and the rows
-finished so far are written, with ``interrupted`` in campaign.json.
+Ctrl-C (SIGINT) stops submitting: the runs not started are dropped, and the rows finished so
+far are written, with ``interrupted`` in campaign.json.
 """
 
 from __future__ import annotations
@@ -10,8 +10,12 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import math
+import signal
+import threading
 import time
 import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,6 +37,21 @@ class CampaignResult:
     info: dict[str, object]
 
 
+@contextmanager
+def _sigint_flag() -> Iterator[threading.Event]:
+    """Ctrl-C sets the flag instead of raising KeyboardInterrupt wherever the main thread is (once
+    inside concurrent.futures' locks, which then hung the shutdown); the loop polls it."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def _failed_row(campaign: Campaign, seed: int, run: int, gains: GainSet, exc: BaseException) -> dict[str, object]:
     """A run whose task raised: its inputs, not recovered, and the error (the campaign goes on)."""
     row = draw(campaign, seed, run, gains).columns()
@@ -49,25 +68,29 @@ def run_campaign(campaign: Campaign, runs: int, seed: int, crit: Criteria, engin
     check_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, object]] = []
-    interrupted = False
     t0 = time.perf_counter()
     futures: dict[cf.Future, int] = {}
-    with tqdm(total=runs, unit="run", disable=not progress, desc=campaign.value, mininterval=0.5,
-              smoothing=0.1) as bar:
-        try:
-            for k in range(runs):
-                futures[engine.executor.submit(run_row, draw(campaign, seed, k, gains), crit)] = k
-            for f in cf.as_completed(futures):
+    with _sigint_flag() as stop, tqdm(total=runs, unit="run", disable=not progress, desc=campaign.value,
+                                      mininterval=0.5, smoothing=0.1) as bar:
+        for k in range(runs):
+            if stop.is_set():
+                break
+            futures[engine.executor.submit(run_row, draw(campaign, seed, k, gains), crit)] = k
+        pending = set(futures)
+        while pending and not stop.is_set():
+            done, pending = cf.wait(pending, timeout=0.25, return_when=cf.FIRST_COMPLETED)
+            for f in done:
                 k = futures[f]
                 exc = f.exception()
                 rows.append(_failed_row(campaign, seed, k, gains, exc) if exc is not None else f.result())
                 bar.update(1)
+            if done:
                 elapsed = time.perf_counter() - t0
                 bar.set_postfix_str(f"{len(rows) / elapsed * 60:.0f} runs/min, "
                                     f"{sum(bool(r['recovered']) for r in rows)} recovered", refresh=False)
-        except KeyboardInterrupt:
-            interrupted = True
-            for f in futures:
+        interrupted = stop.is_set()
+        if interrupted:
+            for f in pending:
                 f.cancel()
             engine.cancel()
     wall = time.perf_counter() - t0

@@ -1,0 +1,151 @@
+"""Actuator fault detection: a jammed VA or a lost rotor, from the mismatch between what the
+controller commanded and how the vehicle moved. Pure: the state flown on, the torques of the last
+period and the controller's pointing commands in; the mismatches' ages out.
+
+- **A jammed VA** does not follow its pointing command. Healthy, the VA loop (Lambda, eta: a
+  bandwidth of 600 rad/s) keeps the rotor axis q_i on the allocation's q_i,d within a fraction of
+  a degree, and a 180 deg swing takes ~25 ms even at the gimbal torque limit. A pointing error
+  above FD_VA_ERR is a mismatch. A jam that the commands never ask to move (a steady hover at the
+  jammed angle) makes none, and needs none: the VA is where it is wanted. Nor is a rotor asked
+  for less than a quarter of its hover thrust checked: its direction is then loose (a touchdown).
+- **A lost rotor** (a share L of its thrust gone) shows on its spin axis, where the VA's dynamics
+  (1b) are exact and known: J_p3 w_i3' = u_i3 + b_T f_i, with f_i = (1 - L) b_F w_i3^2 (the
+  pivot offset p and the gyroscopic term have no e3 component for an axisymmetric rotor). Over a
+  window of FD_WINDOW_S the estimate is
+
+      L = 1 - (J_p3 (w_i3(t) - w_i3(t - T)) - sum u_i3 dt) / (b_T b_F sum w_i3^2 dt),
+
+  and L above FD_ROT_LOSS is a mismatch. With the model's errors (Section V: 3.3 % on b_F and
+  b_T) a healthy rotor reads L within a few percent; on sensors the ESC's noise over 50 ms adds
+  about 1 % (docs/faults.md).
+
+A mismatch's age is how long it has lasted; once it passes FD_TIME the fault is latched (its age
+keeps growing) until the vehicle disarms: the failsafe table (autopilot/failsafe.py, ACTUATOR)
+takes the action. Only armed and in the air, with the rotor spinning (|w_i3| > 20 rad/s). At the
+spin limit MOT_W_MAX a torque driving the rotor faster is cut by the motor, and counted as zero.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from autopilot.controller import AUX_F, AUX_QD
+from autopilot.params import ParamStore
+from tricopter_common import so3
+from tricopter_common.layout import N_VA, va_q, va_w
+from tricopter_common.params import VehicleParams
+
+FD_WINDOW_S = 0.05
+SPIN_MIN_RAD_S = 20.0
+THRUST_MIN_SHARE = 0.25  # of a rotor's hover share: below it the pointing command is not checked
+SPIN_LIMIT_BAND_RAD_S = 0.5  # within this of MOT_W_MAX a drive torque counts as cut, as the plant cuts it
+
+
+class ActuatorFault(enum.IntFlag):
+    """The detected faults, as bits of STATUS ``act_faults``."""
+
+    VA1_JAM = 1
+    VA2_JAM = 2
+    VA3_JAM = 4
+    ROTOR1_LOSS = 8
+    ROTOR2_LOSS = 16
+    ROTOR3_LOSS = 32
+
+
+JAM = (ActuatorFault.VA1_JAM, ActuatorFault.VA2_JAM, ActuatorFault.VA3_JAM)
+LOSS = (ActuatorFault.ROTOR1_LOSS, ActuatorFault.ROTOR2_LOSS, ActuatorFault.ROTOR3_LOSS)
+ROTOR_FAULTS = ActuatorFault.ROTOR1_LOSS | ActuatorFault.ROTOR2_LOSS | ActuatorFault.ROTOR3_LOSS
+
+
+@dataclass(frozen=True)
+class Detection:
+    fault: ActuatorFault
+    t_s: float  # when the mismatch began (simulated)
+    text: str
+
+
+class FaultDetector:
+    """Per period: :meth:`update` with the state, the torques applied over the last period and
+    the controller's pointing commands of that period; :attr:`latched` the faults declared."""
+
+    def __init__(self, model: VehicleParams, params: ParamStore, rate_hz: float) -> None:
+        self.p = params
+        self.dt = 1.0 / rate_hz
+        self.n = max(2, int(round(FD_WINDOW_S * rate_hz)))
+        self.J3 = float(model.J_p[2, 2])
+        self.bTbF = float(model.b_T * model.b_F)
+        # a rotor's desired thrust below this leaves its direction loose (a touchdown asks for none)
+        self.f_min = THRUST_MIN_SHARE * (model.m_b + 3 * model.m_p) * model.g / 3
+        self._reset()
+
+    def _reset(self) -> None:
+        self.latched = ActuatorFault(0)
+        self._onset: dict[ActuatorFault, float] = {}
+        self._w3 = np.zeros((self.n, N_VA))  # ring buffers of the window: spins, u3 dt, w3^2 dt
+        self._u3 = np.zeros((self.n, N_VA))
+        self._w3sq = np.zeros((self.n, N_VA))
+        self._k = 0
+        self.loss = np.full(N_VA, math.nan)  # the last estimates, for the status and the tests
+        self.va_err_deg = np.zeros(N_VA)
+
+    def disarmed(self) -> None:
+        """On the ground, disarmed: every latch and window cleared."""
+        if self.latched or self._k:
+            self._reset()
+
+    def update(self, t: float, y: NDArray[np.float64], u_prev: NDArray[np.float64],
+               aux_prev: NDArray[np.float64], flying: bool) -> list[Detection]:
+        """The faults declared now (their mismatch has lasted FD_TIME)."""
+        if not flying:
+            self._k = 0  # the window restarts: a landing, a hold on the ground
+            self._onset = {f: t0 for f, t0 in self._onset.items() if self.latched & f}
+            return []
+        R = [so3.quat_to_rot(y[va_q(i)]) for i in range(N_VA)]
+        j = self._k % self.n
+        w_max = self.p["MOT_W_MAX"]
+        for i in range(N_VA):
+            w3, u3 = float(y[va_w(i)][2]), float(u_prev[3 * i + 2])
+            if abs(w3) >= w_max - SPIN_LIMIT_BAND_RAD_S and u3 * w3 > 0.0:
+                u3 = 0.0  # the motor cannot drive it past its top speed: the plant cuts that torque
+            self._w3[j, i], self._u3[j, i], self._w3sq[j, i] = w3, u3 * self.dt, w3 * w3 * self.dt
+        self._k += 1
+        mism: dict[ActuatorFault, str] = {}
+        for i in range(N_VA):
+            qd = aux_prev[AUX_QD + 3 * i:AUX_QD + 3 * i + 3]
+            nq = float(np.linalg.norm(qd))
+            f_d = float(np.linalg.norm(aux_prev[AUX_F + 3 * i:AUX_F + 3 * i + 3]))
+            if nq > 0.5 and f_d > self.f_min:  # the controller's command (unit) of a real thrust, not a hold
+                c = float(np.dot(R[i][:, 2], qd / nq))
+                self.va_err_deg[i] = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+                if self.va_err_deg[i] > self.p["FD_VA_ERR"]:
+                    mism[JAM[i]] = f"VA {i + 1} jammed: {self.va_err_deg[i]:.1f} deg off its pointing"
+            if self._k > self.n:  # a full window behind this sample
+                old = (j + 1) % self.n  # the oldest sample, T = (n - 1) dt ago
+                w_now, w_old = self._w3[j, i], self._w3[old, i]
+                if min(abs(w_now), abs(w_old)) > SPIN_MIN_RAD_S:
+                    idx = [(old + m) % self.n for m in range(self.n - 1)]  # the torques and spins between
+                    aero = self.bTbF * float(self._w3sq[idx, i].sum())
+                    self.loss[i] = 1.0 - (self.J3 * (w_now - w_old) - float(self._u3[idx, i].sum())) / aero
+                    if self.loss[i] > self.p["FD_ROT_LOSS"]:
+                        mism[LOSS[i]] = f"rotor {i + 1} lost {100 * min(self.loss[i], 1.0):.0f} % of its thrust"
+        out: list[Detection] = []
+        for f in (*JAM, *LOSS):
+            if f in mism:
+                t0 = self._onset.setdefault(f, t)
+                if not self.latched & f and t - t0 >= self.p["FD_TIME"]:
+                    self.latched |= f
+                    out.append(Detection(f, t0, mism[f]))
+            elif not self.latched & f:
+                self._onset.pop(f, None)
+        return out
+
+    def age(self, t: float) -> float | None:
+        """The failsafe's input: how long the oldest latched fault's mismatch has lasted (None: none)."""
+        if not self.latched:
+            return None
+        return t - min(t0 for f, t0 in self._onset.items() if self.latched & f)
