@@ -2,10 +2,12 @@
 controller commanded and how the vehicle moved. Pure: the state flown on, the torques of the last
 period and the controller's pointing commands in; the mismatches' ages out.
 
-- **A jammed VA** does not follow its pointing command. Healthy, the VA loop (Lambda, eta: a
-  bandwidth of 600 rad/s) keeps the rotor axis q_i on the allocation's q_i,d within a fraction of
-  a degree, and a 180 deg swing takes ~25 ms even at the gimbal torque limit. A pointing error
-  above FD_VA_ERR is a mismatch. A jam that the commands never ask to move (a steady hover at the
+- **A jammed VA** does not follow its pointing command: its pointing error is above FD_VA_ERR
+  while its rotor axis does not turn in the base (below 2 rad/s, from the encoders, low-passed). Healthy,
+  the VA loop (Lambda, eta: a bandwidth of 600 rad/s) keeps the rotor axis q_i on the
+  allocation's q_i,d within a fraction of a degree, a 180 deg swing takes ~25 ms even at the
+  gimbal torque limit, and a VA that lags a fast command (GNSS noise, a force setpoint's step) is
+  turning to catch it: a lag is not a jam. A jam that the commands never ask to move (a steady hover at the
   jammed angle) makes none, and needs none: the VA is where it is wanted. Nor is a rotor asked
   for less than a quarter of its hover thrust checked: its direction is then loose (a touchdown).
 - **A lost rotor** (a share L of its thrust gone) shows on its spin axis, where the VA's dynamics
@@ -42,6 +44,11 @@ from tricopter_common.params import VehicleParams
 
 FD_WINDOW_S = 0.05
 SPIN_MIN_RAD_S = 20.0
+# a rotor axis turning slower than this in the base (low-passed over RATE_TAU_S: the encoders'
+# 14-bit steps, differentiated, are 0.4 rad/s of noise) is not moving; one lagging its command by
+# FD_VA_ERR turns at tens of rad/s (the loop's 600 rad/s bandwidth times the lag)
+STILL_RAD_S = 2.0
+RATE_TAU_S = 0.02
 THRUST_MIN_SHARE = 0.25  # of a rotor's hover share: below it the pointing command is not checked
 SPIN_LIMIT_BAND_RAD_S = 0.5  # within this of MOT_W_MAX a drive torque counts as cut, as the plant cuts it
 
@@ -92,6 +99,8 @@ class FaultDetector:
         self._k = 0
         self.loss = np.full(N_VA, math.nan)  # the last estimates, for the status and the tests
         self.va_err_deg = np.zeros(N_VA)
+        self.va_rate = np.zeros(N_VA)  # how fast each rotor axis turns in the base [rad/s], low-passed
+        self._q_prev = np.zeros((N_VA, 3))
 
     def disarmed(self) -> None:
         """On the ground, disarmed: every latch and window cleared."""
@@ -122,7 +131,12 @@ class FaultDetector:
             if nq > 0.5 and f_d > self.f_min:  # the controller's command (unit) of a real thrust, not a hold
                 c = float(np.dot(R[i][:, 2], qd / nq))
                 self.va_err_deg[i] = math.degrees(math.acos(max(-1.0, min(1.0, c))))
-                if self.va_err_deg[i] > self.p["FD_VA_ERR"]:
+                # how fast the rotor axis turns in the base: from the encoders alone (an estimate's VA
+                # rates mix the 100 rad/s spin into their transverse axes at its attitude's error)
+                a = min(1.0, self.dt / RATE_TAU_S)
+                turn = float(np.linalg.norm(R[i][:, 2] - self._q_prev[i])) / self.dt if self._k > 1 else 0.0
+                self.va_rate[i] += a * (turn - self.va_rate[i])
+                if self.va_err_deg[i] > self.p["FD_VA_ERR"] and self.va_rate[i] < STILL_RAD_S:
                     mism[JAM[i]] = f"VA {i + 1} jammed: {self.va_err_deg[i]:.1f} deg off its pointing"
             if self._k > self.n:  # a full window behind this sample
                 old = (j + 1) % self.n  # the oldest sample, T = (n - 1) dt ago
@@ -133,6 +147,8 @@ class FaultDetector:
                     self.loss[i] = 1.0 - (self.J3 * (w_now - w_old) - float(self._u3[idx, i].sum())) / aero
                     if self.loss[i] > self.p["FD_ROT_LOSS"]:
                         mism[LOSS[i]] = f"rotor {i + 1} lost {100 * min(self.loss[i], 1.0):.0f} % of its thrust"
+        for i in range(N_VA):
+            self._q_prev[i] = R[i][:, 2]
         out: list[Detection] = []
         for f in (*JAM, *LOSS):
             if f in mism:

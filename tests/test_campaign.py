@@ -26,7 +26,7 @@ from sitl.campaign import report
 from sitl.campaign.engine import open_engine
 from sitl.campaign.execute import read, run_campaign
 from sitl.campaign.run import WALL_COLUMNS, fly, outcome
-from sitl.campaign.spec import ERROR_NAMES, NEAR_ANTIPODAL_MIN_DEG, X_REF_M, Campaign, Criteria, draw
+from sitl.campaign.spec import ERROR_NAMES, NEAR_ANTIPODAL_MIN_DEG, X_REF_M, Campaign, Criteria, FaultCase, draw
 from sitl.scenario import RunResult
 from tricopter_common.layout import N_STATE
 from tricopter_common.params import ParameterError, paper_model_errors
@@ -264,3 +264,35 @@ def test_ctrl_c_keeps_the_rows_finished_so_far(tmp_path):
     assert done.info["interrupted"] and 5 <= done.info["runs_done"] < 2000
     assert len(done.table) == done.info["runs_done"] and (done.table["error"] == "").all()
     assert "Interrupted" in (out / "report.md").read_text()
+
+
+# --- the faults campaign ---------------------------------------------------------------------------
+def test_faults_runs_are_drawn_from_their_seed_within_their_ranges():
+    cases = set()
+    for k in range(200):
+        f = draw(Campaign.FAULTS, 5, k)
+        assert f == draw(Campaign.FAULTS, 5, k) and 0 <= f.instance <= 2 and 0.5 <= f.after_s <= 2.0
+        cases.add(f.case)
+        if f.case == FaultCase.ROTOR_LOSS:
+            assert 0.3 <= f.value <= 1.0
+        elif f.case == FaultCase.GIMBAL_RATE_LIMIT:
+            assert 0.2 <= f.value <= 2.0
+        elif f.case == FaultCase.VA_JAM:
+            assert all(abs(math.degrees(a)) <= 30.0 for a in f.jam_offset_rad)
+    assert cases == set(FaultCase)
+
+
+def test_a_faults_run_detects_reports_and_survives_what_it_can():
+    """Seed 1: run 6 loses 59 % of rotor 3's thrust (detected, landed upright), run 0 limits gimbal
+    2 to 0.78 rad/s (nothing to detect in a hover: it holds). Replayed, a row is reproduced."""
+    crit = Criteria()
+    loss, limit = draw(Campaign.FAULTS, 1, 6), draw(Campaign.FAULTS, 1, 0)
+    assert loss.case == FaultCase.ROTOR_LOSS and limit.case == FaultCase.GIMBAL_RATE_LIMIT
+    _, r = fly(loss, crit)
+    assert r["detected"] and r["t_detect_s"] < 0.5 and r["act_faults"] == 32  # ROTOR3_LOSS
+    assert r["outcome"] == "landed" and r["survived"] and not r["armed_end"]
+    _, r2 = fly(limit, crit)
+    assert not r2["detected"] and r2["outcome"] == "holding" and r2["drift_m"] < 0.05
+    _, again = fly(loss, crit)
+    assert {k: v for k, v in again.items() if k not in WALL_COLUMNS} == \
+        {k: v for k, v in r.items() if k not in WALL_COLUMNS}

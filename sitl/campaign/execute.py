@@ -109,9 +109,9 @@ def run_campaign(campaign: Campaign, runs: int, seed: int, crit: Criteria, engin
     }
     write(table, info, out)
     if report and not table.empty:
-        from sitl.campaign.report import write_report
+        from sitl.campaign.report import write_faults_report, write_report
 
-        info["report"] = write_report(table, info, out)
+        info["report"] = (write_faults_report if campaign is Campaign.FAULTS else write_report)(table, info, out)
         _write_info(info, out)
     return CampaignResult(table, info)
 

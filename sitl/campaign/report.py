@@ -162,3 +162,64 @@ def write_report(table: pd.DataFrame, info: dict[str, object], out: Path, figure
     tmp.write_text("\n".join(lines))
     tmp.replace(out / "report.md")
     return s
+
+
+# --- the faults campaign ---------------------------------------------------------------------------
+def faults_summary(table: pd.DataFrame) -> dict[str, object]:
+    """The faults report's headline numbers: survived (landed upright, or holding) and detected."""
+    n, k = int(len(table)), int(table["survived"].sum())
+    lo, hi = clopper_pearson(k, n)
+    return {"runs": n, "survived": k, "recovered": k, "rate": k / n if n else math.nan, "ci95": [lo, hi],
+            "detected": int(table["detected"].sum()), "errors": int((table["error"] != "").sum())}
+
+
+def by_fault(table: pd.DataFrame) -> pd.DataFrame:
+    """Per fault: runs, detected, the median and largest detection time, and each outcome's count."""
+    from sitl.campaign.fault_run import OUTCOMES
+
+    g = table.groupby("fault")
+    out = pd.DataFrame({"runs": g.size(), "detected": g["detected"].sum().astype(int),
+                        "t_detect_median_s": g["t_detect_s"].median(), "t_detect_max_s": g["t_detect_s"].max(),
+                        "survived": g["survived"].sum().astype(int)})
+    for o in OUTCOMES:
+        out[o] = g["outcome"].apply(lambda s, o=o: int((s == o).sum()))
+    return out
+
+
+def write_faults_report(table: pd.DataFrame, info: dict[str, object], out: Path) -> dict[str, object]:
+    from sitl.campaign.fault_run import OUTCOMES
+
+    s = faults_summary(table)
+    crit = info["criteria"]
+    lines = [f"# Campaign `faults`: seed {info['seed']}, {s['runs']} runs, {info['gains']} gains", ""]
+    if info.get("interrupted"):
+        lines += [f"**Interrupted:** {s['runs']} of {info['runs_requested']} runs finished.", ""]
+    lines += [
+        f"Engine: {info['engine']}; {info['wall_s']:.1f} s of wall time, {info['runs_per_min']:.1f} runs/min.", "",
+        "Each run: the SITL vehicle (actuator limits, ground contact, the indoor sensors through the "
+        "estimator, the whole autopilot node) takes off to 2 m, hovers, takes one fault, and flies "
+        f"{crit['duration_s']:g} s more. **Survived**: landed upright and disarmed, or still holding within "
+        "1 m of where the fault struck (sitl/campaign/fault_run.py).", "",
+        f"- Survived: **{s['survived']} of {s['runs']}**, {100 * s['rate']:.1f} % (95 % Clopper-Pearson interval "
+        f"{100 * s['ci95'][0]:.1f}-{100 * s['ci95'][1]:.1f} %).",
+        f"- Detected (the actuator or the estimator failsafe fired): {s['detected']} of {s['runs']}; runs that "
+        f"raised an error: {s['errors']}.", "",
+        "| fault | runs | detected | detection median [s] | detection max [s] | survived | "
+        + " | ".join(OUTCOMES) + " |", "|---" * (6 + len(OUTCOMES)) + "|",
+    ]
+    for fault, r in by_fault(table).iterrows():
+        lines.append(f"| {fault} | {int(r['runs'])} | {int(r['detected'])} | {_fmt(r['t_detect_median_s'])} | "
+                     f"{_fmt(r['t_detect_max_s'])} | {int(r['survived'])} | "
+                     + " | ".join(str(int(r[o])) for o in OUTCOMES) + " |")
+    bad = table[~table["survived"]].head(WORST)
+    lines += ["", "## Runs that did not survive (the first ten)", "",
+              "| run | fault | instance | value | detected | outcome | mode at the end | drift [m] |",
+              "|---|---|---|---|---|---|---|---|"]
+    for _, r in bad.iterrows():
+        lines.append(f"| {int(r['run'])} | {r['fault']} | {int(r['instance'])} | {_fmt(r['value'])} | "
+                     f"{_fmt(r['detected'])} | {r['outcome']} | {r['mode_end']} | {_fmt(r['drift_m'])} |")
+    lines += ["", f"Replay one: `tricopter-sim replay {out} --run K` (its full log and figure).", ""]
+    tmp = out / "report.md.tmp"
+    tmp.write_text("\n".join(lines))
+    tmp.replace(out / "report.md")
+    return s

@@ -18,7 +18,7 @@ from autopilot.config import gain_set
 from autopilot.controller import TricopterController
 from autopilot.trajectories import HoverPose
 from plant.state import make_state
-from sitl.campaign.spec import ERROR_NAMES, GAIN_NAMES, X_REF_M, Criteria, RunInputs
+from sitl.campaign.spec import ERROR_NAMES, GAIN_NAMES, X_REF_M, Criteria, FaultInputs, RunInputs
 from sitl.metrics import settle_time
 from sitl.scenario import RunResult, run_closed_loop
 from tricopter_common import so3
@@ -103,9 +103,15 @@ def outcome(res: RunResult, crit: Criteria, diverged_at_s: float | None) -> dict
     }
 
 
-def fly(inputs: RunInputs, crit: Criteria) -> tuple[RunResult, dict[str, object]]:
+def fly(inputs: RunInputs | FaultInputs, crit: Criteria) -> tuple[RunResult, dict[str, object]]:
     """The run, with its full log, and its row."""
     jit_s = ensure_loaded()
+    if isinstance(inputs, FaultInputs):
+        from sitl.campaign.fault_run import fly_fault
+
+        res, row = fly_fault(inputs, crit)
+        row["worker_jit_loads"] = _jit_loads
+        return res, row
     t0 = time.perf_counter()
     res, timing = run_closed_loop(plant_of(inputs), controller_of(inputs), HoverPose(x=X_REF_M), initial_state(inputs),
                                   crit.duration_s)
@@ -116,6 +122,6 @@ def fly(inputs: RunInputs, crit: Criteria) -> tuple[RunResult, dict[str, object]
     return res, row
 
 
-def run_row(inputs: RunInputs, crit: Criteria) -> dict[str, object]:
+def run_row(inputs: RunInputs | FaultInputs, crit: Criteria) -> dict[str, object]:
     """A worker's task: the row only (the log stays in the worker)."""
     return fly(inputs, crit)[1]

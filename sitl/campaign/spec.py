@@ -19,6 +19,16 @@ everywhere, so a table row can be replayed and a local pool and a cluster give t
 
 Either flies a named gain set (autopilot.config.GainSet): the paper's printed gains, or the
 ``robust`` set of docs/campaigns.md.
+
+- ``faults`` (the SITL preset: its actuator limits, ground contact, the indoor sensors through
+  the estimator, the whole autopilot node with its flight manager and fault detection,
+  sitl/managed_loop.py): a takeoff to 2 m, a hover, and at a time uniform in [0.5, 2] s after
+  the takeoff one fault, uniform among
+  - a VA jammed at a random angle (each joint angle off its hover angle by a uniform +-30 deg),
+  - a rotor losing a share of its thrust uniform in [0.3, 1],
+  - a gimbal rate limit uniform in [0.2, 2] rad/s,
+  - a vision dropout (for good);
+  the VA or rotor uniform among the three; the sensors' noise with the run's own seed.
 """
 
 from __future__ import annotations
@@ -36,6 +46,7 @@ from tricopter_common.params import ParameterError, _set, _Validated, check_int,
 class Campaign(StrEnum):
     RECOVERY = "recovery"
     GAINS = "gains"
+    FAULTS = "faults"
 
 
 X_REF_M = (0.0, 0.0, 2.0)  # the hover reference's position; its attitude is the identity
@@ -107,6 +118,57 @@ class RunInputs:
         return c
 
 
+class FaultCase(StrEnum):
+    VA_JAM = "va_jam"
+    ROTOR_LOSS = "rotor_loss"
+    GIMBAL_RATE_LIMIT = "gimbal_rate_limit"
+    VISION_DROPOUT = "vision_dropout"
+
+
+JAM_OFFSET_DEG = 30.0
+LOSS_RANGE = (0.3, 1.0)
+RATE_LIMIT_RANGE_RAD_S = (0.2, 2.0)
+FAULT_AFTER_S = (0.5, 2.0)  # after the takeoff is complete
+
+
+@dataclass(frozen=True)
+class FaultInputs:
+    """A faults run's inputs (its row's input columns)."""
+
+    campaign: Campaign
+    seed: int
+    run: int
+    case: FaultCase
+    instance: int  # the VA or rotor, 0-2
+    value: float  # the thrust share lost, the rate limit [rad/s], or NaN
+    jam_offset_rad: tuple[float, float]  # VA_JAM: the joint angles' offsets from the hover's
+    after_s: float  # the fault's time after the takeoff completes
+    sensor_seed: int
+    gains: GainSet = GainSet.PAPER
+
+    def columns(self) -> dict[str, object]:
+        return {"campaign": self.campaign.value, "seed": self.seed, "run": self.run, "gains": self.gains.value,
+                "fault": self.case.value, "instance": self.instance, "value": self.value,
+                "jam_offset1_deg": math.degrees(self.jam_offset_rad[0]),
+                "jam_offset2_deg": math.degrees(self.jam_offset_rad[1]), "fault_after_s": self.after_s,
+                "sensor_seed": self.sensor_seed}
+
+
+def draw_fault(seed: int, run: int, gains: GainSet = GainSet.PAPER) -> FaultInputs:
+    """Run `run` of the faults campaign with seed `seed` (see the module docstring)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, run, 14]))
+    case = list(FaultCase)[int(rng.integers(0, len(FaultCase)))]
+    instance = int(rng.integers(0, 3))
+    loss = float(rng.uniform(*LOSS_RANGE))
+    limit = float(rng.uniform(*RATE_LIMIT_RANGE_RAD_S))
+    off = tuple(float(v) for v in np.radians(rng.uniform(-JAM_OFFSET_DEG, JAM_OFFSET_DEG, 2)))
+    value = {FaultCase.ROTOR_LOSS: loss, FaultCase.GIMBAL_RATE_LIMIT: limit}.get(case, math.nan)
+    return FaultInputs(campaign=Campaign.FAULTS, seed=seed, run=run, case=case, instance=instance, value=value,
+                       jam_offset_rad=off if case == FaultCase.VA_JAM else (0.0, 0.0),
+                       after_s=float(rng.uniform(*FAULT_AFTER_S)), sensor_seed=int(rng.integers(0, 2**31 - 1)),
+                       gains=GainSet(gains))
+
+
 def _unit(rng: np.random.Generator, n: int) -> np.ndarray:
     while True:  # a zero-norm draw has probability 0; the loop ends at once in practice
         v = rng.standard_normal(n)
@@ -119,12 +181,14 @@ def _in_ball(rng: np.random.Generator, radius: float) -> np.ndarray:
     return _unit(rng, 3) * radius * float(rng.random()) ** (1.0 / 3.0)
 
 
-def draw(campaign: Campaign, seed: int, run: int, gains: GainSet = GainSet.PAPER) -> RunInputs:
+def draw(campaign: Campaign, seed: int, run: int, gains: GainSet = GainSet.PAPER) -> RunInputs | FaultInputs:
     """Run `run` of campaign `campaign` with seed `seed` (see the module docstring), flown with the
     gain set `gains` (scaled, in the gains campaign)."""
     campaign, gains = Campaign(campaign), GainSet(gains)
     check_int("seed", seed, lo=0)
     check_int("run", run, lo=0)
+    if campaign is Campaign.FAULTS:
+        return draw_fault(seed, run, gains)
     rng = np.random.default_rng(np.random.SeedSequence([seed, run]))
     near = run % NEAR_ANTIPODAL_EVERY == NEAR_ANTIPODAL_EVERY - 1
     if near:
