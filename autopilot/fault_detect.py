@@ -142,7 +142,8 @@ class FaultDetector:
                 old = (j + 1) % self.n  # the oldest sample, T = (n - 1) dt ago
                 w_now, w_old = self._w3[j, i], self._w3[old, i]
                 if min(abs(w_now), abs(w_old)) > SPIN_MIN_RAD_S:
-                    idx = [(old + m) % self.n for m in range(self.n - 1)]  # the torques and spins between
+                    # the n - 1 periods between: each sample holds the torque of the period before it
+                    idx = [(old + 1 + m) % self.n for m in range(self.n - 1)]
                     aero = self.bTbF * float(self._w3sq[idx, i].sum())
                     self.loss[i] = 1.0 - (self.J3 * (w_now - w_old) - float(self._u3[idx, i].sum())) / aero
                     if self.loss[i] > self.p["FD_ROT_LOSS"]:
