@@ -620,9 +620,14 @@ def interval_of(us: float, stream: Stream) -> float | None:
     return None
 
 
+CATCH_UP_S = 0.5  # a stream late by less than this keeps its phase (one message per call until caught up)
+
+
 class Schedule:
-    """A periodic event on simulated time: due at start, then every interval; a late one is not made
-    up for (at most one per call), and after a long gap it starts afresh."""
+    """A periodic event on simulated time: due at start, then every interval. A late one is made up
+    for, one per call, while it is less than max(interval, CATCH_UP_S) late: a bridge that a busy
+    core holds up for 250 ms still sends its 10 Hz stream ten times a second of simulated time
+    (it lost one each time, seen on one core). After a longer gap it starts afresh."""
 
     def __init__(self) -> None:
         self.next_due: dict[int, float] = {}
@@ -633,7 +638,7 @@ class Schedule:
         due = self.next_due.get(key, now)
         if now + 1e-9 < due:
             return False
-        self.next_due[key] = max(due + interval_s, now) if now - due < interval_s else now + interval_s
+        self.next_due[key] = due + interval_s if now - due < max(interval_s, CATCH_UP_S) else now + interval_s
         return True
 
     def reset(self, key: int | None = None) -> None:

@@ -206,3 +206,12 @@ def test_schedule_is_not_made_up_for_after_a_gap():
     assert len(due) == 11
     assert s.due(1, 0.1, 5.0) and not s.due(1, 0.1, 5.05)  # one after the gap, then on the grid again
     assert not s.due(2, math.inf, 0.0)
+
+
+def test_a_stream_held_up_less_than_half_a_second_keeps_its_rate():
+    """A busy core holds the bridge up for 250 ms now and then: a 10 Hz stream still sends 20
+    messages in 2 s of simulated time, catching up one per call."""
+    s = streams.Schedule()
+    calls = [float(t) for t in np.arange(0.0, 2.0 - 1e-9, 0.02)]
+    calls = [t for t in calls if not (0.50 < t < 0.75 or 1.20 < t < 1.45)]  # two gaps of 250 ms
+    assert sum(s.due(1, 0.1, t) for t in calls) == 20
