@@ -21,7 +21,9 @@ period and the controller's pointing commands in; the mismatches' ages out.
   b_T) a healthy rotor reads L within a few percent; on sensors the ESC's noise over 50 ms adds
   about 1 % (docs/faults.md).
 
-A mismatch's age is how long it has lasted; once it passes FD_TIME the fault is latched (its age
+The 1 kHz loop only adds each period's spin, torque and squared spin to block sums (~2 us); the
+checks run once a block of FD_BLOCK periods (100 Hz), on the blocks of the window. A mismatch's
+age is how long it has lasted; once it passes FD_TIME the fault is latched (its age
 keeps growing) until the vehicle disarms: the failsafe table (autopilot/failsafe.py, ACTUATOR)
 takes the action. Only armed and in the air, with the rotor spinning (|w_i3| > 20 rad/s). At the
 spin limit MOT_W_MAX a torque driving the rotor faster is cut by the motor, and counted as zero.
@@ -38,11 +40,11 @@ from numpy.typing import NDArray
 
 from autopilot.controller import AUX_F, AUX_QD
 from autopilot.params import ParamStore
-from tricopter_common import so3
 from tricopter_common.layout import N_VA, va_q, va_w
 from tricopter_common.params import VehicleParams
 
 FD_WINDOW_S = 0.05
+FD_BLOCK = 10  # periods per evaluation: the checks run at 100 Hz, each period only adds to sums
 SPIN_MIN_RAD_S = 20.0
 # a rotor axis turning slower than this in the base (low-passed over RATE_TAU_S: the encoders'
 # 14-bit steps, differentiated, are 0.4 rad/s of noise) is not moving; one lagging its command by
@@ -83,73 +85,103 @@ class FaultDetector:
     def __init__(self, model: VehicleParams, params: ParamStore, rate_hz: float) -> None:
         self.p = params
         self.dt = 1.0 / rate_hz
-        self.n = max(2, int(round(FD_WINDOW_S * rate_hz)))
+        self.nb = max(2, int(round(FD_WINDOW_S * rate_hz / FD_BLOCK)))  # blocks in a window
         self.J3 = float(model.J_p[2, 2])
         self.bTbF = float(model.b_T * model.b_F)
         # a rotor's desired thrust below this leaves its direction loose (a touchdown asks for none)
         self.f_min = THRUST_MIN_SHARE * (model.m_b + 3 * model.m_p) * model.g / 3
+        self._w3_at = [va_w(i).start + 2 for i in range(N_VA)]
+        self._q_at = [va_q(i).start for i in range(N_VA)]
         self._reset()
 
     def _reset(self) -> None:
         self.latched = ActuatorFault(0)
         self._onset: dict[ActuatorFault, float] = {}
-        self._w3 = np.zeros((self.n, N_VA))  # ring buffers of the window: spins, u3 dt, w3^2 dt
-        self._u3 = np.zeros((self.n, N_VA))
-        self._w3sq = np.zeros((self.n, N_VA))
-        self._k = 0
+        self._restart()
         self.loss = np.full(N_VA, math.nan)  # the last estimates, for the status and the tests
         self.va_err_deg = np.zeros(N_VA)
         self.va_rate = np.zeros(N_VA)  # how fast each rotor axis turns in the base [rad/s], low-passed
-        self._q_prev = np.zeros((N_VA, 3))
+
+    def _restart(self) -> None:
+        """The window starts again (a landing, a hold on the ground, a disarm)."""
+        self._k = 0  # periods in the current block
+        self._u3 = [0.0] * N_VA  # the block's sums: u3 dt, w3^2 dt
+        self._w2 = [0.0] * N_VA
+        # per block, oldest first: (w3 at its start, sum u3 dt, sum w3^2 dt) per rotor
+        self._blocks: list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = []
+        self._w_start: tuple[float, ...] | None = None
+        self._q_prev: list[tuple[float, float, float]] | None = None
 
     def disarmed(self) -> None:
         """On the ground, disarmed: every latch and window cleared."""
-        if self.latched or self._k:
+        if self.latched or self._blocks or self._k:
             self._reset()
 
     def update(self, t: float, y: NDArray[np.float64], u_prev: NDArray[np.float64],
                aux_prev: NDArray[np.float64], flying: bool) -> list[Detection]:
         """The faults declared now (their mismatch has lasted FD_TIME)."""
         if not flying:
-            self._k = 0  # the window restarts: a landing, a hold on the ground
-            self._onset = {f: t0 for f, t0 in self._onset.items() if self.latched & f}
+            if self._k or self._blocks:
+                self._restart()
+                self._onset = {f: t0 for f, t0 in self._onset.items() if self.latched & f}
             return []
-        R = [so3.quat_to_rot(y[va_q(i)]) for i in range(N_VA)]
-        j = self._k % self.n
+        w3 = [float(y[a]) for a in self._w3_at]
+        if self._w_start is None:  # the first sample: the window's start (its torques came before it)
+            self._w_start = tuple(w3)
+            return []
         w_max = self.p["MOT_W_MAX"]
+        dt = self.dt
         for i in range(N_VA):
-            w3, u3 = float(y[va_w(i)][2]), float(u_prev[3 * i + 2])
-            if abs(w3) >= w_max - SPIN_LIMIT_BAND_RAD_S and u3 * w3 > 0.0:
+            u3 = float(u_prev[3 * i + 2])
+            if abs(w3[i]) >= w_max - SPIN_LIMIT_BAND_RAD_S and u3 * w3[i] > 0.0:
                 u3 = 0.0  # the motor cannot drive it past its top speed: the plant cuts that torque
-            self._w3[j, i], self._u3[j, i], self._w3sq[j, i] = w3, u3 * self.dt, w3 * w3 * self.dt
+            self._u3[i] += u3 * dt  # the torque of the period before this sample
+            self._w2[i] += w3[i] * w3[i] * dt
         self._k += 1
+        if self._k < FD_BLOCK:
+            return []
+        self._blocks.append((self._w_start, tuple(self._u3), tuple(self._w2)))
+        if len(self._blocks) > self.nb:
+            del self._blocks[0]
+        self._k, self._u3, self._w2, self._w_start = 0, [0.0] * N_VA, [0.0] * N_VA, tuple(w3)
+        return self._check(t, y, w3, aux_prev)
+
+    def _check(self, t: float, y: NDArray[np.float64], w3: list[float],
+               aux_prev: NDArray[np.float64]) -> list[Detection]:
+        """Once a block: both mismatches of each rotor, then their persistence."""
         mism: dict[ActuatorFault, str] = {}
+        q_now = []
+        a = min(1.0, FD_BLOCK * self.dt / RATE_TAU_S)
         for i in range(N_VA):
-            qd = aux_prev[AUX_QD + 3 * i:AUX_QD + 3 * i + 3]
-            nq = float(np.linalg.norm(qd))
-            f_d = float(np.linalg.norm(aux_prev[AUX_F + 3 * i:AUX_F + 3 * i + 3]))
-            if nq > 0.5 and f_d > self.f_min:  # the controller's command (unit) of a real thrust, not a hold
-                c = float(np.dot(R[i][:, 2], qd / nq))
-                self.va_err_deg[i] = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+            qw, qx, qy, qz = (float(v) for v in y[self._q_at[i]:self._q_at[i] + 4])
+            q = (2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))  # R_i e3
+            q_now.append(q)
+            o = AUX_QD + 3 * i
+            qd = (float(aux_prev[o]), float(aux_prev[o + 1]), float(aux_prev[o + 2]))
+            nq = math.sqrt(qd[0] ** 2 + qd[1] ** 2 + qd[2] ** 2)
+            f = AUX_F + 3 * i
+            f_d = math.sqrt(float(aux_prev[f]) ** 2 + float(aux_prev[f + 1]) ** 2 + float(aux_prev[f + 2]) ** 2)
+            if self._q_prev is not None:
                 # how fast the rotor axis turns in the base: from the encoders alone (an estimate's VA
                 # rates mix the 100 rad/s spin into their transverse axes at its attitude's error)
-                a = min(1.0, self.dt / RATE_TAU_S)
-                turn = float(np.linalg.norm(R[i][:, 2] - self._q_prev[i])) / self.dt if self._k > 1 else 0.0
+                p = self._q_prev[i]
+                turn = math.dist(q, p) / (FD_BLOCK * self.dt)
                 self.va_rate[i] += a * (turn - self.va_rate[i])
-                if self.va_err_deg[i] > self.p["FD_VA_ERR"] and self.va_rate[i] < STILL_RAD_S:
+            if nq > 0.5 and f_d > self.f_min:  # the controller's command (unit) of a real thrust, not a hold
+                c = (q[0] * qd[0] + q[1] * qd[1] + q[2] * qd[2]) / nq
+                self.va_err_deg[i] = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+                if self.va_err_deg[i] > self.p["FD_VA_ERR"] and self.va_rate[i] < STILL_RAD_S \
+                        and self._q_prev is not None:
                     mism[JAM[i]] = f"VA {i + 1} jammed: {self.va_err_deg[i]:.1f} deg off its pointing"
-            if self._k > self.n:  # a full window behind this sample
-                old = (j + 1) % self.n  # the oldest sample, T = (n - 1) dt ago
-                w_now, w_old = self._w3[j, i], self._w3[old, i]
-                if min(abs(w_now), abs(w_old)) > SPIN_MIN_RAD_S:
-                    # the n - 1 periods between: each sample holds the torque of the period before it
-                    idx = [(old + 1 + m) % self.n for m in range(self.n - 1)]
-                    aero = self.bTbF * float(self._w3sq[idx, i].sum())
-                    self.loss[i] = 1.0 - (self.J3 * (w_now - w_old) - float(self._u3[idx, i].sum())) / aero
+            if len(self._blocks) == self.nb:  # a full window: from the first block's start to now
+                w_old = self._blocks[0][0][i]
+                if min(abs(w3[i]), abs(w_old)) > SPIN_MIN_RAD_S:
+                    s_u = sum(b[1][i] for b in self._blocks)
+                    aero = self.bTbF * sum(b[2][i] for b in self._blocks)
+                    self.loss[i] = 1.0 - (self.J3 * (w3[i] - w_old) - s_u) / aero
                     if self.loss[i] > self.p["FD_ROT_LOSS"]:
                         mism[LOSS[i]] = f"rotor {i + 1} lost {100 * min(self.loss[i], 1.0):.0f} % of its thrust"
-        for i in range(N_VA):
-            self._q_prev[i] = R[i][:, 2]
+        self._q_prev = q_now
         out: list[Detection] = []
         for f in (*JAM, *LOSS):
             if f in mism:
