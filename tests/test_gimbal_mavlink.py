@@ -221,7 +221,10 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
 @pytest.fixture
 def vehicle(tmp_path):
     ps = [Proc("ap", "autopilot.process", ["--vehicle-id", str(VID), *SENSORS], tmp_path),
-          Proc("pl", "plant.process", ["--vehicle-id", str(VID), *SENSORS], tmp_path),
+          # paced, as a GCS streaming setpoints flies (test_mavsdk.py too): the force and offboard
+          # timeouts are on simulated time, and in lockstep the plant and the autopilot take both
+          # cores, so the bridge forwarding the setpoints fell behind by their timeout (CI, twice)
+          Proc("pl", "plant.process", ["--vehicle-id", str(VID), "--speed", "1", *SENSORS], tmp_path),
           Proc("br", "gcs_bridge.process", ["--vehicle-id", str(VID)], tmp_path)]
     c = DevClient(14540 + VID)
     try:
