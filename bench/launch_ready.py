@@ -35,6 +35,9 @@ GOALS = {("cold", "all"): 10.0, ("cold", "one"): 20.0, ("warm", "all"): 2.0, ("w
 def once(cache_dir: str, one_core: bool, want_flight: bool, timeout_s: float = 300.0) -> tuple[float, float | None]:
     """(ready s, flight-kernels-ready s or None) of one launch, from the command (as a user waits)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_CACHE_DIR=cache_dir)
+    # as on a user's machine: with it every process compiled the project's modules from source at
+    # every start (0.15 s of CPU each, three processes), which a warm start on one core pays in full
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     argv = [sys.executable, "-m", "sitl.launcher", "--vehicle-id", str(VID), "--log-level", "WARNING"]
     if one_core:
         argv = ["taskset", "-c", "0", *argv]
@@ -100,6 +103,8 @@ def main() -> None:
         rows.append((cores, colds, flights, warms))
     print(f"command -> ready to arm, one vehicle with its bridge; this machine has {ncpu} cores "
           "('one': taskset -c 0)")
+    if "PYTHONDONTWRITEBYTECODE" in os.environ:
+        print("  (PYTHONDONTWRITEBYTECODE is set here; the launches ran without it, as a user's do)")
     for cores, colds, flights, warms in rows:
         label = f"{ncpu} cores" if cores == "all" else "1 core "
         for kind, xs in (("cold", colds), ("warm", warms)):

@@ -199,3 +199,15 @@ def test_gimbal_setpoints_are_ignored_and_answered_once_every_5_s(rig):
     assert c.texts()[-1] == "gimbal 1-3: a rotor axis, not pointable"
     assert rig.bridge.counters["gimbal_refused"] == 7 and rig.commands() == []
     assert c.acks() == []  # these messages have no acknowledgement
+
+
+def test_the_bridge_process_imports_neither_numba_nor_scipy():
+    """The bridge converts the gimbals' attitudes with numpy (tricopter_common/gimbal.py, its mount
+    constants in gimbal_mount.py): importing numba cost it 0.2 s of a start's CPU, which on one
+    core every process of a first start shares."""
+    import subprocess
+    import sys
+
+    code = "import sys, gcs_bridge.process; print(*(m for m in ('numba', 'scipy') if m in sys.modules))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "", (r.stderr, r.stdout)

@@ -3,7 +3,7 @@
 The paper models each VA as a rigid body rotating freely relative to the base: ``Q_i`` (VA ->
 base) includes the rotor's spin phase. A real VA is a gimbal with two joints and a motor, so
 
-    Q_i = M R_x(theta_1) R_y(theta_2) R_z(phi),    M = R_z(az) R_y(-el)  (vec3.GIMBAL_AZ_RAD, _EL_RAD)
+    Q_i = M R_x(theta_1) R_y(theta_2) R_z(phi),    M = R_z(az) R_y(-el)  (gimbal_mount.GIMBAL_AZ_RAD, _EL_RAD)
 
 - the outer joint turns about the axis a = M e_x (theta_1, encoder 1);
 - the inner joint about the outer frame's y axis (theta_2, encoder 2);
@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tricopter_common import so3
-from tricopter_common.vec3 import GIMBAL_AZ_RAD, GIMBAL_EL_RAD, OUTER_AXIS
+from tricopter_common.gimbal_mount import GIMBAL_AZ_RAD, GIMBAL_EL_RAD, OUTER_AXIS
 
 Array = NDArray[np.float64]
 MOUNT = so3.rot_z(GIMBAL_AZ_RAD) @ so3.rot_y(-GIMBAL_EL_RAD)  # M: the gimbal's mount (its x axis: the outer joint's)

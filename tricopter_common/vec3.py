@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from tricopter_common.gimbal_mount import GIMBAL_AZ_RAD, GIMBAL_EL_RAD, GIMBAL_MOUNT_Q, OUTER_AXIS  # noqa: F401
 from tricopter_common.jit import kernel
 
 
@@ -211,18 +212,7 @@ def chol_solve6(K, b):
 
 # --- the VA as a gimbal (docs/model.md 2.8, tricopter_common/gimbal.py) ---------------------------
 
-# The gimbal's mount M = R_z(az) R_y(-el): its outer joint's axis a = M e_x, at azimuth az and
-# elevation el in the base frame, chosen so that no thrust direction the vehicle flies comes near
-# the lock (docs/model.md 2.8): 69 deg from +-y (rolled 90 deg), 52 from +-x, 45 from +-z
-# (upright, upside down), and >= 12.7 deg over all of Section V's recovery.
-GIMBAL_AZ_RAD = math.radians(30.0)
-GIMBAL_EL_RAD = math.radians(45.0)
-OUTER_AXIS = (math.cos(GIMBAL_EL_RAD) * math.cos(GIMBAL_AZ_RAD), math.cos(GIMBAL_EL_RAD) * math.sin(GIMBAL_AZ_RAD),
-              math.sin(GIMBAL_EL_RAD))
-# M as a quaternion: (cos az/2, 0, 0, sin az/2) (x) (cos el/2, 0, -sin el/2, 0)
-_ca, _sa, _ce, _se = (math.cos(0.5 * GIMBAL_AZ_RAD), math.sin(0.5 * GIMBAL_AZ_RAD), math.cos(0.5 * GIMBAL_EL_RAD),
-                      math.sin(0.5 * GIMBAL_EL_RAD))
-GIMBAL_MOUNT_Q = (_ca * _ce, _sa * _se, -_ca * _se, _sa * _ce)
+# the mount's constants: tricopter_common/gimbal_mount.py (no numba there, for the bridge)
 
 
 @kernel("(M3,)")
