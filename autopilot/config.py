@@ -108,16 +108,23 @@ def paper_controller_model() -> VehicleParams:
 # model's propeller mass or inertia is 20-33 % low (a VA oscillation that grows from rest); 15 1/s
 # (damping ratio 0.75) holds over every corner of Section V's error box: docs/campaigns.md.
 ROBUST_K_V = 15.0
+# The paper's Lambda = 360000 with eta = 1200 makes a VA's pointing error decay at Lambda/eta =
+# 300 1/s on the sliding surface (16), faster than the surface itself is reached (gamma = 144 1/s);
+# at 1 kHz that leaves the VA loop little margin for the period's delay, and in 2 of 2000 runs a
+# VA whose spin fell during the transient tumbled. Lambda/eta = 150 1/s, about gamma, recovered
+# 3000 of 3000 (seeds 1-3) with the settle times unchanged: docs/campaigns.md.
+ROBUST_LAMBDA = 180000.0
 
 
 class GainSet(StrEnum):
-    """Named controller gains: the paper's printed ones, or those with the campaign's fix."""
+    """Named controller gains: the paper's printed ones, or those with the campaigns' fixes (k_v, Lambda)."""
 
     PAPER = "paper"
     ROBUST = "robust"
 
 
-GAIN_SETS = {GainSet.PAPER: ControllerGains, GainSet.ROBUST: lambda: ControllerGains(k_v=ROBUST_K_V)}
+GAIN_SETS = {GainSet.PAPER: ControllerGains,
+             GainSet.ROBUST: lambda: ControllerGains(k_v=ROBUST_K_V, Lambda=ROBUST_LAMBDA)}
 
 
 def gain_set(name: GainSet | str) -> ControllerGains:

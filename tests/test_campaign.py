@@ -21,13 +21,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import binomtest, kstest
 
-from autopilot.config import ROBUST_K_V, ControllerGains, GainSet, gain_set
+from autopilot.config import ROBUST_K_V, ROBUST_LAMBDA, ControllerGains, GainSet, gain_set
+from autopilot.controller import TricopterController
+from autopilot.trajectories import HoverPose
 from sitl.campaign import report
 from sitl.campaign.engine import open_engine
 from sitl.campaign.execute import read, run_campaign
-from sitl.campaign.run import WALL_COLUMNS, fly, outcome
+from sitl.campaign.run import WALL_COLUMNS, controller_of, fly, initial_state, outcome, plant_of
 from sitl.campaign.spec import ERROR_NAMES, NEAR_ANTIPODAL_MIN_DEG, X_REF_M, Campaign, Criteria, FaultCase, draw
-from sitl.scenario import RunResult
+from sitl.scenario import RunResult, run_closed_loop
 from tricopter_common.layout import N_STATE
 from tricopter_common.params import ParameterError, paper_model_errors
 
@@ -81,12 +83,16 @@ def test_bad_seeds_and_runs_are_refused(seed, run):
         draw(Campaign.RECOVERY, seed, run)
 
 
-def test_the_gain_sets_differ_by_k_v_only():
+def test_the_gain_sets_differ_by_k_v_and_lambda_only():
     paper, robust = gain_set(GainSet.PAPER), gain_set("robust")
     assert paper.to_dict() == ControllerGains().to_dict()
     assert robust.k_v == ROBUST_K_V < paper.k_v
-    assert {k: v for k, v in robust.to_dict().items() if k != "k_v"} == \
-        {k: v for k, v in paper.to_dict().items() if k != "k_v"}
+    assert robust.Lambda == ROBUST_LAMBDA < paper.Lambda
+    # the error's decay on the surface (Lambda/eta) about the surface's reaching rate (gamma), not twice it
+    assert robust.Lambda / robust.eta == pytest.approx(robust.gamma, rel=0.05)
+    assert paper.Lambda / paper.eta > 2 * paper.gamma
+    assert {k: v for k, v in robust.to_dict().items() if k not in ("k_v", "Lambda")} == \
+        {k: v for k, v in paper.to_dict().items() if k not in ("k_v", "Lambda")}
     with pytest.raises(ParameterError, match="not one of"):
         gain_set("fast")
 
@@ -102,6 +108,22 @@ def test_the_hover_with_light_propellers_in_the_model_needs_the_robust_gains(gai
     _, row = fly(inputs, Criteria())
     assert row["recovered"] is recovers
     assert (row["psi_max_late"] < 1e-4) is recovers
+
+
+@pytest.mark.parametrize("seed,run", [(2, 806), (1, 70)])
+@pytest.mark.parametrize("lam,recovers", [(360000.0, False), (ROBUST_LAMBDA, True)])
+def test_the_runs_that_k_v_alone_lost_recover_with_the_slower_va_surface(seed, run, lam, recovers):
+    """docs/campaigns.md: with k_v = 15 and the paper's Lambda, run 806 of seed 2 diverged (a VA
+    tumbled as its spin fell) and run 70 of seed 1 settled at 8.5 s; with Lambda/eta = 150 1/s
+    both settle within the 5 s."""
+    inputs = draw(Campaign.RECOVERY, seed, run, GainSet.ROBUST)
+    c0 = controller_of(inputs)
+    ctl = TricopterController(c0.model, c0.gains.replace(Lambda=lam))
+    crit = Criteria()
+    res, timing = run_closed_loop(plant_of(inputs), ctl, HoverPose(x=X_REF_M), initial_state(inputs), crit.duration_s)
+    assert outcome(res, crit, timing["diverged_at_s"])["recovered"] is recovers
+    if lam == ROBUST_LAMBDA:  # the robust set is that controller
+        assert fly(inputs, crit)[1]["recovered"]
 
 
 # --- what recovered means ------------------------------------------------------------------------
