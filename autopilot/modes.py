@@ -45,6 +45,13 @@ HOME_REACHED_M = 0.3  # RETURN lands within this of home (its settled reference)
 A_MAX_EVERY_S = 1.0  # margins(): the largest accelerations of a changing attitude at most this often (simulated)
 FORCE_FRESH_S = 0.5  # a force setpoint this recent (simulated) holds the position loop off (PX4's 2 Hz)
 E3 = np.array([0.0, 0.0, 1.0])
+# The land detector's ground contact (PX4's "ground contact", then "maybe landed"): in a landing's
+# descent, the base within LND_CONTACT_M of its rest height and no longer descending faster than
+# LND_CONTACT_SLOW x LND_SPEED. The rotors then go to idle and the VAs upright (the ground hold),
+# until LND_DET_T at rest disarms. Flying on, the descent aims below the ground, and within 0.1 s
+# of the contact its position error asks for a push down: every VA flipped (docs/faults.md).
+LND_CONTACT_M = 0.05
+LND_CONTACT_SLOW = 0.3
 
 
 @dataclass
@@ -187,6 +194,8 @@ class FlightManager:
         self._stream_start = math.inf
         self._landing_descent = False
         self._on_ground_since: float | None = None
+        self._contact = False  # the landing's descent has touched the ground (LND_CONTACT_M)
+        self._ground_hold = False  # this period: a landing in contact, rotors at idle
         self._armed_idle_since = 0.0
         self._land_xy: NDArray[np.float64] | None = None
         self.rejected_setpoints = 0
@@ -311,6 +320,7 @@ class FlightManager:
         self.landed = LandedState.LANDING
         self._landing_descent = False
         self._on_ground_since = None
+        self._contact = False
         self._event("landing")
 
     def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -325,6 +335,10 @@ class FlightManager:
             self._retarget(np.array([x[0], x[1], below]), R, v_max=self.p["LND_SPEED"])
             self._landing_descent = True
             ref = self.ref.sample(t)
+        if self._landing_descent and not self._contact and self._ground_contact():
+            self._contact = True
+            self._event("ground contact: rotors to idle")
+        self._ground_hold = self._contact
         if self._landing_descent and self.on_ground():
             if self._on_ground_since is None:
                 self._on_ground_since = t
@@ -334,6 +348,12 @@ class FlightManager:
         else:
             self._on_ground_since = None
         return ref
+
+    def _ground_contact(self) -> bool:
+        """The land detector: the base near its rest height and its descent stopped."""
+        y = self._y
+        return bool(y[STATE.X][2] - self.rest_z < LND_CONTACT_M
+                    and y[STATE.V][2] > -LND_CONTACT_SLOW * self.p["LND_SPEED"])
 
     def hold(self) -> tuple[Result, str]:
         """Switch to HOLD (SET_MODE HOLD)."""
@@ -766,6 +786,7 @@ class FlightManager:
     def update(self, t: float, y: NDArray[np.float64]) -> Output:
         """Transitions that depend on time and state; what to do this period."""
         self._t, self._y = t, y
+        self._ground_hold = False  # set by landing_step, in LAND and in a mission's landing
         m = self.mode
         if m != FlightMode.MISSION:
             self.mission.pause()
@@ -782,6 +803,8 @@ class FlightManager:
             ref = self.mission.update(self, t, y)
             if not self.armed:  # the mission landed
                 return Output("hold", spin_rad_s=0.0)
+            if self._ground_hold:
+                return Output("hold", spin_rad_s=self.spin_sign * self.p["IDLE_SPIN"])
             return Output("fly", ref=ref)
         if m == FlightMode.OFFBOARD:
             out = self._force_output(t, y)
@@ -803,6 +826,8 @@ class FlightManager:
             ref = self.landing_step(ref)
             if not self.armed:
                 return Output("hold", spin_rad_s=0.0)
+            if self._ground_hold:
+                return Output("hold", spin_rad_s=self.spin_sign * self.p["IDLE_SPIN"])
         if m in (FlightMode.HOLD, FlightMode.OFFBOARD, FlightMode.RETURN):
             self.landed = LandedState.IN_AIR
         return Output("fly", ref=ref)

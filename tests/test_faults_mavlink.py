@@ -35,7 +35,8 @@ def inject(c: DevClient, unit: int, ftype: int, instance: int) -> int:
 
 
 def hover(c: DevClient) -> None:
-    assert c.command(TGT, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
+    ack = c.command(TGT, A.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED, (ack, c.texts()[-8:])
     ack = c.command(TGT, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, HOME_ALT + 2.0)
     assert ack.result == A.MAV_RESULT_ACCEPTED
     assert c.recv("HEARTBEAT", 90, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD)) is not None

@@ -18,6 +18,8 @@ from autopilot.modes import (
     COMMAND_TRIGGERS,
     FAILSAFE_TRIGGERS,
     GUARD_CHECKS,
+    LND_CONTACT_M,
+    LND_CONTACT_SLOW,
     MODE_TRIGGERS,
     TRANSITION_OF,
     TRANSITIONS,
@@ -192,3 +194,40 @@ def test_a_command_right_after_a_mission_start_on_the_ground_does_not_crash(fm, 
     for k in range(1, 50):  # and it flies on from there
         out = fm.update(0.001 * k, GROUND)
         assert out.kind in ("hold", "fly")
+
+
+def test_the_land_detector_idles_the_rotors_at_ground_contact_then_disarms(fm):
+    """PX4's ground contact: in the descent, the base within LND_CONTACT_M of its rest height and
+    no longer descending at the landing speed: the rotors go to idle, the VAs upright (a 'hold'),
+    instead of the position loop pushing on into the ground; LND_DET_T at rest disarms."""
+    armed_in(fm, FlightMode.HOLD)
+    assert fm.command(Command.LAND, p7(), 0.0, AIR) == (Result.ACCEPTED, "")
+    t = 0.0
+    for _ in range(2000):  # level first (the reference settles), then the descent starts
+        t += 0.01
+        assert fm.update(t, AIR).kind == "fly"
+        if fm._landing_descent:
+            break
+    assert fm._landing_descent
+    near = make_state(x=(1.0, 2.0, REST + 0.6 * LND_CONTACT_M), v=(0.0, 0.0, -0.5))  # still descending at 0.5 m/s
+    for _ in range(5):
+        t += 0.01
+        assert fm.update(t, near).kind == "fly"
+    stopped = make_state(x=(1.0, 2.0, REST + 0.2 * LND_CONTACT_M), v=(0.0, 0.0, -0.5 * LND_CONTACT_SLOW * 0.5))
+    t += 0.01
+    out = fm.update(t, stopped)
+    assert out.kind == "hold" and out.spin_rad_s == fm.p["IDLE_SPIN"]  # spin sign +1 here
+    assert fm.events[-1][0] == "ground contact: rotors to idle" and fm.armed and fm.mode == FlightMode.LAND
+    rest = make_state(x=(1.0, 2.0, REST))
+    for _ in range(int(fm.p["LND_DET_T"] / 0.01) + 5):  # at rest for LND_DET_T: the touchdown
+        t += 0.01
+        out = fm.update(t, rest)
+        assert out.kind == "hold"
+        if not fm.armed:
+            break
+    assert not fm.armed and fm.mode == FlightMode.IDLE and fm.landed == LandedState.ON_GROUND
+    assert fm.events[-1][0] == "landed: disarmed"
+    # a new landing starts without contact
+    armed_in(fm, FlightMode.HOLD)
+    fm.command(Command.LAND, p7(), t, AIR)
+    assert fm.update(t + 0.01, AIR).kind == "fly"
