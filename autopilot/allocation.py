@@ -68,3 +68,78 @@ def allocation_matrix(A_i: np.ndarray, b_T: float) -> np.ndarray:
         A[0:3, 3 * i:3 * i + 3] = np.eye(3)
         A[3:6, 3 * i:3 * i + 3] = b_T * np.eye(3) + hat(A_i[i])
     return A
+
+
+# --- the allocation with faulty actuators (docs/faults.md "Reallocation") -----------------------------
+# Each VA's mode in the controller's memory (floats, as the rest of it): free, its gimbal jammed
+# (the thrust only along the axis it points at, s q_i with s >= 0), or its rotor lost (no thrust).
+VA_FREE, VA_JAMMED, VA_LOST = 0.0, 1.0, 2.0
+# K's damping: a lost rotor leaves the two others' map rank 5 (det [I, I; B_j, B_k] = det S(A_k -
+# A_j) = 0). The damping then only drops the wrench component that no thrust can make: F = C^T z
+# with C^T n = 0 along K's null vector n, however large z's component along n.
+K_DAMP = 1e-6
+
+
+@kernel("(f8[:, ::1], V3, f8, V3, f8)")
+def _add_block(K, Ai, b_T, qi, mode):
+    """K += C_i C_i^T for VA i: C_i = [I; B_i] (free), [q_i; B_i q_i] (jammed), nothing (lost)."""
+    if mode == VA_LOST:
+        return
+    B = v3.madd(((b_T, 0.0, 0.0), (0.0, b_T, 0.0), (0.0, 0.0, b_T)), v3.hat(Ai))
+    if mode == VA_JAMMED:
+        c = qi + v3.mv(B, qi)
+        for a in range(6):
+            for b in range(6):
+                K[a, b] += c[a] * c[b]
+        return
+    BBt = v3.mm(B, v3.transpose(B))
+    for a in range(3):
+        K[a, a] += 1.0
+        for b in range(3):
+            K[a, 3 + b] += B[b][a]
+            K[3 + a, b] += B[a][b]
+            K[3 + a, 3 + b] += BBt[a][b]
+
+
+@kernel("(V3, f8, V3, f8, V3, V3)")
+def _thrust_of(Ai, b_T, qi, mode, zt, zb):
+    """F_i = C_i^T z: z_top + B_i^T z_bot (free), s q_i with s = q_i . z_top + (B_i q_i) . z_bot
+    (jammed; s < 0 is returned as is, for the caller to drop), 0 (lost)."""
+    if mode == VA_LOST:
+        return (0.0, 0.0, 0.0)
+    if mode == VA_JAMMED:
+        Bq = v3.add(v3.scale(b_T, qi), v3.cross(Ai, qi))
+        return v3.scale(v3.dot(qi, zt) + v3.dot(Bq, zb), qi)
+    return v3.add(zt, v3.sub(v3.scale(b_T, zb), v3.cross(Ai, zb)))
+
+
+@kernel("(V3, V3, V3, f8, V3, V3, V3, V3, V3, f8, f8, f8)")
+def _solve_faulty(A1, A2, A3, b_T, w_top, w_bot, q1, q2, q3, m1, m2, m3):
+    K = np.zeros((6, 6))
+    _add_block(K, A1, b_T, q1, m1)
+    _add_block(K, A2, b_T, q2, m2)
+    _add_block(K, A3, b_T, q3, m3)
+    z = np.empty(6)
+    for a in range(6):
+        K[a, a] += K_DAMP
+        z[a] = w_top[a] if a < 3 else w_bot[a - 3]
+    v3.chol_solve6(K, z)
+    zt = (z[0], z[1], z[2])
+    zb = (z[3], z[4], z[5])
+    return (_thrust_of(A1, b_T, q1, m1, zt, zb), _thrust_of(A2, b_T, q2, m2, zt, zb),
+            _thrust_of(A3, b_T, q3, m3, zt, zb))
+
+
+@kernel("(V3, V3, V3, f8, V3, V3, V3, V3, V3, f8, f8, f8)")
+def allocate_faulty(A1, A2, A3, b_T, w_top, w_bot, q1, q2, q3, m1, m2, m3):
+    """(8) on the actuators left: the least-squares, minimum-norm thrusts with A_f F = w, where a
+    jammed VA i (mode VA_JAMMED) contributes only s q_i along its axis q_i (base frame) and a lost
+    rotor (VA_LOST) nothing. A jammed rotor asked for a pull (s < 0) is dropped and the rest solved
+    again. With every VA free this is :func:`allocate` (to K_DAMP)."""
+    F1, F2, F3 = _solve_faulty(A1, A2, A3, b_T, w_top, w_bot, q1, q2, q3, m1, m2, m3)
+    n1 = VA_LOST if m1 == VA_JAMMED and v3.dot(F1, q1) < 0.0 else m1
+    n2 = VA_LOST if m2 == VA_JAMMED and v3.dot(F2, q2) < 0.0 else m2
+    n3 = VA_LOST if m3 == VA_JAMMED and v3.dot(F3, q3) < 0.0 else m3
+    if n1 != m1 or n2 != m2 or n3 != m3:
+        F1, F2, F3 = _solve_faulty(A1, A2, A3, b_T, w_top, w_bot, q1, q2, q3, n1, n2, n3)
+    return F1, F2, F3

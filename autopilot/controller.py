@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from autopilot.allocation import allocate, va_command
+from autopilot.allocation import VA_FREE, allocate, allocate_faulty, va_command
 from autopilot.config import ControllerGains, ControllerKernel, kernel_type, pack_controller
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.pose import attitude_errors, h_base, h_va, reference_accelerations
@@ -42,9 +42,12 @@ from tricopter_common.layout import (
 )
 from tricopter_common.params import VehicleParams
 
-# Layout of the controller memory (between updates).
-MEM_INIT, MEM_BWD, MEM_BWD_DOT, MEM_WD, MEM_WD_DOT, MEM_QD = 0, 1, 10, 19, 22, 25
-MEM_SIZE = 34
+# Layout of the controller memory (between updates). MEM_VA_MODE: each VA's allocation mode
+# (allocation.VA_FREE, VA_JAMMED, VA_LOST); MEM_VA_LOSS: the share of its rotor's thrust lost,
+# which its spin command makes up for. Both are the fault detector's, set by the caller
+# (TricopterController.set_faults) and zero for a healthy vehicle.
+MEM_INIT, MEM_BWD, MEM_BWD_DOT, MEM_WD, MEM_WD_DOT, MEM_QD, MEM_VA_MODE, MEM_VA_LOSS = 0, 1, 10, 19, 22, 25, 34, 37
+MEM_SIZE = 40
 # Layout of the diagnostic output: desired thrusts F_i,d (I_b), spin commands, q_i,d, Psi, |e_x|.
 AUX_F, AUX_WD, AUX_QD, AUX_PSI, AUX_EX = 0, 9, 12, 21, 22
 AUX_SIZE = 23
@@ -82,13 +85,19 @@ def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
     m_tot = C.m_b + 3.0 * C.m_p
     w_top = v3.mtv(Q, v3.add(v3.scale(C.m_b, vr), (0.0, 0.0, m_tot * C.g)))
     w_bot = v3.sub(wr, H)
-    Fs = allocate(A1, A2, A3, C.b_T, w_top, w_bot)
+    m1, m2, m3 = mem[MEM_VA_MODE], mem[MEM_VA_MODE + 1], mem[MEM_VA_MODE + 2]
+    if m1 == VA_FREE and m2 == VA_FREE and m3 == VA_FREE:
+        Fs = allocate(A1, A2, A3, C.b_T, w_top, w_bot)
+    else:  # on the actuators left (docs/faults.md "Reallocation")
+        Fs = allocate_faulty(A1, A2, A3, C.b_T, w_top, w_bot, v3.col(Qis[0], 2), v3.col(Qis[1], 2),
+                             v3.col(Qis[2], 2), m1, m2, m3)
     first = mem[MEM_INIT] == 0.0
     vr_b = v3.mtv(Q, vr)
     for i in range(3):
         F = Fs[i]
         qfb = v3.col(Qis[i], 2) if first else v3.at3(mem, MEM_QD + 3 * i)
-        qd, wdi = va_command(F, C.b_F, C.spin_sign, qfb)  # (11)-(12)
+        # (11)-(12); a rotor that lost a share of its thrust spins faster for the same F
+        qd, wdi = va_command(F, C.b_F * (1.0 - min(mem[MEM_VA_LOSS + i], 0.9)), C.spin_sign, qfb)
         # spin-command rate: backward difference through a first-order low-pass
         if first:
             wdot = 0.0
@@ -138,12 +147,30 @@ class TricopterController:
         self.dt = 1.0 / self.rate_hz
         self.kernel = pack_controller(model, self.gains)
         self.mem = np.zeros(MEM_SIZE)
+        self._modes = np.zeros(3)  # set_faults()
+        self._loss = np.zeros(3)
+        self._faulty = False  # any mode or loss set: the ground hold's reset writes them back
         self.aux = np.zeros(AUX_SIZE)
         self.u = np.zeros(9)
         self._step = self._hold = None  # the kernels' entry points, once loaded (jit.entry)
 
     def reset(self) -> None:
         self.mem[:] = 0.0
+        self._write_faults()
+
+    def set_faults(self, modes: NDArray[np.float64], loss: NDArray[np.float64]) -> None:
+        """Each VA's allocation mode (allocation.VA_FREE, VA_JAMMED, VA_LOST) and the share of its
+        rotor's thrust lost, from the fault detector; kept across :meth:`reset` and the ground hold."""
+        self._modes[:] = modes
+        self._loss[:] = np.clip(loss, 0.0, 1.0)
+        self._faulty = bool(self._modes.any() or self._loss.any())
+        self.mem[MEM_VA_MODE:MEM_VA_MODE + 3] = self._modes
+        self.mem[MEM_VA_LOSS:MEM_VA_LOSS + 3] = self._loss
+
+    def _write_faults(self) -> None:
+        if self._faulty:  # (the resets zero the memory; healthy, that is all)
+            self.mem[MEM_VA_MODE:MEM_VA_MODE + 3] = self._modes
+            self.mem[MEM_VA_LOSS:MEM_VA_LOSS + 3] = self._loss
 
     @staticmethod
     def warm_up() -> None:
@@ -170,6 +197,7 @@ class TricopterController:
         """Ground use: VAs held along body +e3, propellers at spin_rad_s (signed). Resets the
         pose loop's memory, so the next update() starts afresh."""
         self.mem[:] = 0.0
+        self._write_faults()
         if self._hold is None and jit.loaded(HOLD):
             self._hold = jit.entry(va_hold_step)
         if self._hold is not None and _is_vector(y) and type(spin_rad_s) is float:

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from autopilot.config import ControllerGains
 from autopilot.controller import AUX_SIZE, TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
-from autopilot.fault_detect import FaultDetector
+from autopilot.fault_detect import ActuatorFault, FaultDetector, allocation_faults
 from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager
 from autopilot.params import SPECS, ParamStore
@@ -70,6 +70,7 @@ class Autopilot:
         self._u_prev = np.zeros(9)
         self._aux_prev = np.zeros(AUX_SIZE)
         self._flew = False  # the last period's output flew (not a hold on the ground)
+        self._alloc_faults = ActuatorFault(0)  # the detected faults the allocation flies on
         # the sensors this vehicle has that a dropout can stop (plant.faults.Sensor values), set by the process
         self.sensors: frozenset[int] = frozenset()
         self.injected: list[InjectionRequest] = []  # accepted failure injections, for the node to send
@@ -88,6 +89,9 @@ class Autopilot:
                 fm.event(d.text, Severity.CRITICAL)
         else:
             self.fd.disarmed()
+        if self.fd.latched != self._alloc_faults:  # fly on the actuators left (docs/faults.md "Reallocation")
+            self._alloc_faults = self.fd.latched
+            self.ctl.set_faults(*allocation_faults(self.fd.latched, self.fd.loss))
         sp_age = fm.setpoint_age(t)
         dl_age = self.link.age_at(t) if self.link else None
         ekf_age = self.aid_age_s

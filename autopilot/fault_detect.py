@@ -68,6 +68,28 @@ class ActuatorFault(enum.IntFlag):
 
 JAM = (ActuatorFault.VA1_JAM, ActuatorFault.VA2_JAM, ActuatorFault.VA3_JAM)
 LOSS = (ActuatorFault.ROTOR1_LOSS, ActuatorFault.ROTOR2_LOSS, ActuatorFault.ROTOR3_LOSS)
+# A rotor that lost this share of its thrust or more is flown as lost (docs/faults.md
+# "Reallocation"): its hover share would need 1/sqrt(1 - 0.8) = 2.2 times the hover spin, 240
+# rad/s against MOT_W_MAX = 170 (a smaller loss is made up by the spin, up to about 60 %).
+LOST_FROM = 0.8
+
+
+def allocation_faults(latched: ActuatorFault, loss: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                                                 NDArray[np.float64]]:
+    """What the allocation flies on (TricopterController.set_faults): each VA's mode and the share
+    of its thrust lost, from the detected faults and the loss estimates at their detection."""
+    from autopilot.allocation import VA_FREE, VA_JAMMED, VA_LOST
+
+    modes = np.full(N_VA, VA_FREE)
+    share = np.zeros(N_VA)
+    for i in range(N_VA):
+        if latched & LOSS[i]:
+            share[i] = min(max(float(loss[i]), 0.0), 1.0) if math.isfinite(loss[i]) else 1.0
+            if share[i] >= LOST_FROM:
+                modes[i], share[i] = VA_LOST, 0.0
+        if latched & JAM[i] and modes[i] != VA_LOST:
+            modes[i] = VA_JAMMED
+    return modes, share
 ROTOR_FAULTS = ActuatorFault.ROTOR1_LOSS | ActuatorFault.ROTOR2_LOSS | ActuatorFault.ROTOR3_LOSS
 
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import development as A
 
+from autopilot.allocation import VA_FREE, VA_JAMMED
+from autopilot.controller import MEM_VA_MODE
 from autopilot.failsafe import Failsafe
 from autopilot.fault_detect import ActuatorFault
 from autopilot.params import ParamStore
@@ -178,12 +180,26 @@ def test_a_lost_rotor_is_detected_within_half_a_second_and_the_vehicle_lands(fra
 
 
 def test_a_va_jammed_off_its_pointing_is_detected_within_half_a_second_and_the_vehicle_lands():
+    """56 deg off its hover pointing: the allocation flies on the actuators left (VA 1 only along
+    its axis), so the vehicle descends level and lands upright; on (8) as it is, it came down
+    tilted 71 deg and tipped at the touchdown (docs/faults.md "Reallocation")."""
     L = _hovering()
     L.inject(Fault(FaultKind.VA_JAM, 0, math.radians(20.0), value2=math.radians(10.0)))
     assert _detected(L) < 0.5
     assert L.ap.fd.latched == ActuatorFault.VA1_JAM
     assert any(t.startswith("VA 1 jammed") for t, _ in L.ap.fm.events)
-    assert L.run_until(lambda: not L.ap.fm.armed, 30.0)
+    L.step(1)
+    assert list(L.ap.ctl.mem[MEM_VA_MODE:MEM_VA_MODE + 3]) == [VA_JAMMED, VA_FREE, VA_FREE]
+    tilt_deg = 0.0
+    for _ in range(3000):  # 10 ms each, at most 30 s of simulated time
+        L.step(10)
+        tilt_deg = max(tilt_deg, math.degrees(math.acos(min(1.0, so3.quat_to_rot(L.y[STATE.Q])[2, 2]))))
+        if not L.ap.fm.armed:
+            break
+    assert not L.ap.fm.armed and L.ap.fm.landed == LandedState.ON_GROUND
+    assert tilt_deg < 25.0  # the jam's transient (16 deg seen), then level down to the ground
+    assert math.degrees(math.acos(min(1.0, so3.quat_to_rot(L.y[STATE.Q])[2, 2]))) < 2.0  # upright there
+    assert list(L.ap.ctl.mem[MEM_VA_MODE:MEM_VA_MODE + 3]) == [VA_FREE] * 3  # disarmed: the latch cleared
 
 
 def test_a_va_jammed_where_it_is_is_detected_once_the_commands_move_it():
@@ -219,3 +235,22 @@ def test_the_loss_estimate_of_healthy_rotors_with_section_v_model_errors():
     L.run_until(lambda: False, 2.0)
     assert np.all(np.abs(L.ap.fd.loss - (1.0 - 1.0 / 1.033 ** 2)) < 0.02), L.ap.fd.loss
     assert not L.ap.fd.latched
+
+
+def test_what_the_allocation_flies_on_after_each_detected_fault():
+    from autopilot.allocation import VA_LOST
+    from autopilot.fault_detect import LOST_FROM, allocation_faults
+
+    nan = math.nan
+    cases = [
+        (ActuatorFault(0), (nan, nan, nan), [VA_FREE] * 3, [0.0] * 3),
+        (ActuatorFault.VA1_JAM | ActuatorFault.ROTOR2_LOSS, (nan, 0.5, nan), [VA_JAMMED, VA_FREE, VA_FREE],
+         [0, 0.5, 0]),
+        (ActuatorFault.ROTOR3_LOSS, (0.0, 0.0, LOST_FROM), [VA_FREE, VA_FREE, VA_LOST], [0.0] * 3),
+        (ActuatorFault.ROTOR1_LOSS, (1.7, 0.0, 0.0), [VA_LOST, VA_FREE, VA_FREE], [0.0] * 3),  # estimates past 1
+        (ActuatorFault.ROTOR1_LOSS, (nan, 0.0, 0.0), [VA_LOST, VA_FREE, VA_FREE], [0.0] * 3),  # none: all lost
+        (ActuatorFault.VA2_JAM | ActuatorFault.ROTOR2_LOSS, (0.0, 0.95, 0.0), [VA_FREE, VA_LOST, VA_FREE], [0.0] * 3),
+    ]
+    for latched, loss, modes, share in cases:
+        m, s_ = allocation_faults(latched, np.array(loss))
+        assert list(m) == modes and list(s_) == pytest.approx(share), latched
