@@ -14,6 +14,7 @@ Across hosts it connects to any fleet's router, which reaches the other hosts' v
 
 from __future__ import annotations
 
+import collections
 import itertools
 import threading
 import time
@@ -36,6 +37,9 @@ class Reply:
     value: float
 
 
+HISTORY_LEN = 500  # states kept: 10 s of simulated time at the telemetry's 50 Hz
+
+
 class VehicleClient:
     """One vehicle's topics, over its own session or over one it is given (``session``, which it
     then leaves open on :meth:`close`)."""
@@ -56,6 +60,8 @@ class VehicleClient:
         self.texts: list[str] = []
         self.y: NDArray[np.float64] | None = None
         self.t_ns = -1
+        # the plant's last states (TELEMETRY, every 20 ms of simulated time), for state_at()
+        self.history: collections.deque[tuple[int, NDArray[np.float64]]] = collections.deque(maxlen=HISTORY_LEN)
         self.plant_status: dict | None = None
         self.params: dict[str, float] = {}
         s = self.session
@@ -99,6 +105,7 @@ class VehicleClient:
             return
         with self._lock:
             self.y, self.t_ns = y, h.t_ns
+            self.history.append((h.t_ns, y))
 
     def _on_plant_status(self, sample) -> None:
         try:
@@ -187,6 +194,14 @@ class VehicleClient:
         """The latest status and telemetry state (None before the first)."""
         with self._lock:
             return self.status, self.y
+
+    def state_at(self, t_ns: int) -> tuple[int, NDArray[np.float64]] | None:
+        """The kept plant state nearest to simulated time t_ns, with its own time (None: none kept),
+        to compare what a message says of time t_ns with the truth then."""
+        with self._lock:
+            if not self.history:
+                return None
+            return min(self.history, key=lambda s: abs(s[0] - t_ns))
 
     def wait_for(self, pred, timeout: float, poll_s: float = 0.02) -> bool:
         """Poll pred(client) until true or timeout (wall seconds)."""

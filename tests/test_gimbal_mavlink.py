@@ -32,25 +32,36 @@ TGT = VID + 1
 SENSORS = ["--sensors", "indoor"]
 
 
-def gimbal_axes_ned(c: DevClient, timeout: float = 5.0) -> dict[int, np.ndarray]:
+def gimbal_axes_ned(c: DevClient, timeout: float = 5.0) -> tuple[dict[int, np.ndarray], dict[int, int]]:
     """The pointing direction (NED) of each gimbal device, from its next status: Rz(delta_yaw)
-    R(q) e_x, the message's own frames."""
+    R(q) e_x, the message's own frames; and each status's time_boot_ms (simulated)."""
     out: dict[int, np.ndarray] = {}
+    t_ms: dict[int, int] = {}
     for _ in range(30):  # bounded: three devices at 5 Hz
         m = c.recv("GIMBAL_DEVICE_ATTITUDE_STATUS", timeout)
         assert m is not None, "no GIMBAL_DEVICE_ATTITUDE_STATUS"
         R = ned.from_euler_ned_frd(0.0, 0.0, m.delta_yaw) @ ned.from_euler_ned_frd(*QuaternionBase(list(m.q)).euler)
         out[m.gimbal_device_id] = R @ (1.0, 0.0, 0.0)
+        t_ms[m.gimbal_device_id] = m.time_boot_ms
         if len(out) == 3:
-            return out
+            return out, t_ms
     raise AssertionError(f"devices seen: {sorted(out)}")
 
 
-def plant_axes_ned(vc: VehicleClient) -> dict[int, np.ndarray]:
-    """Each VA's rotor axis in the plant's true state, NED."""
-    y = vc.y
-    R_wb = so3.quat_to_rot(y[STATE.Q])
-    return {i + 1: ned.enu_to_ned(R_wb @ so3.quat_to_rot(y[va_q(i)])[:, 2]) for i in range(3)}
+def plant_axes_ned(vc: VehicleClient, t_ms: dict[int, int] | None = None) -> dict[int, np.ndarray]:
+    """Each VA's rotor axis in the plant's true state, NED: the latest, or (t_ms) the one nearest
+    to each device's status time. A paced plant's VAs move between a status and a later read of
+    the truth (0.68 deg in a rolled hover on a busy machine)."""
+    out = {}
+    for i in range(3):
+        if t_ms is None:
+            y = vc.y
+        else:
+            t_ns, y = vc.state_at(t_ms[i + 1] * 1_000_000)
+            assert abs(t_ns - t_ms[i + 1] * 1_000_000) <= 20_000_000, (t_ns, t_ms)  # a 50 Hz state within 20 ms
+        R_wb = so3.quat_to_rot(y[STATE.Q])
+        out[i + 1] = ned.enu_to_ned(R_wb @ so3.quat_to_rot(y[va_q(i)])[:, 2])
+    return out
 
 
 def angles_deg(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> list[float]:
@@ -265,8 +276,8 @@ def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_do
     for name, q, roll, roll_of in cases:
         hold_attitude(c, q, roll, roll_of)
         c.drain()
-        sent = gimbal_axes_ned(c)
-        truth = plant_axes_ned(vc)
+        sent, t_ms = gimbal_axes_ned(c)
+        truth = plant_axes_ned(vc, t_ms)
         err = angles_deg(sent, truth)
         assert max(err) < 0.5, (name, err, sent, truth)  # the estimate's VA attitudes (encoders): 0.07 deg seen
         # a hover holds its thrust up: every rotor within ~30 deg of straight up, whatever the base does
