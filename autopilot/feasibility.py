@@ -29,6 +29,7 @@ from tricopter_common.params import VehicleParams
 
 E3 = np.array([0.0, 0.0, 1.0])
 # world directions of the largest-acceleration report: up, down, +x, -x, +y, -y (ENU)
+ONE_PASS_HOVER_SHARE = 0.2  # of F_max^2: max_acceleration_both_ways trusts its one pass below that
 DIRECTIONS_W = np.array([[0, 0, 1], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], dtype=float)
 
 
@@ -162,7 +163,11 @@ class FeasibilityModel:
         for sign in (1.0, -1.0):
             for i in range(3):  # |F0 + s F1|^2 = F_max^2, s along sign * d
                 a, b, c = float(F1[i] @ F1[i]), sign * float(F0[i] @ F1[i]), float(F0[i] @ F0[i]) - fmax2
-                if c > 0.0:
+                # the hover itself within ONE_PASS_HOVER_SHARE of the limit: the hover's VA offsets
+                # are not to be trusted there (MOT_W_MAX 107 rad/s, a hover at 106: the one pass
+                # found 0.8 m/s^2 where the refined offsets leave none), so say none, which sends
+                # the caller to the refined value
+                if c > -ONE_PASS_HOVER_SHARE * fmax2:
                     return 0.0
                 if a > 1e-18:
                     s_max = min(s_max, (-b + math.sqrt(b * b - a * c)) / a)

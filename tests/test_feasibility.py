@@ -9,7 +9,7 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from autopilot.allocation import allocation_matrix
@@ -117,6 +117,7 @@ def test_at_the_largest_acceleration_one_rotor_is_at_its_limit(q, k):
 
 @settings(max_examples=60, deadline=None)
 @given(q=unit4, k=st.integers(0, 5), w_max=st.floats(105.0, 250.0))
+@example(q=(0.0, 0.0, 0.0, 1.0), k=2, w_max=107.0)  # a hover at 106 rad/s: 0.8 m/s^2 one pass, none refined
 def test_the_one_pass_check_of_a_move_is_never_far_above_the_refined_one(q, k, w_max):
     """The setpoint check's one pass (the hover's VA offsets) may be low (30 % horizontally near
     the spin limit) but never above 1.5x the refined largest acceleration: so a move the refined
