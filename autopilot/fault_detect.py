@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.allocation import VA_FREE, VA_JAMMED, VA_LOST
 from autopilot.controller import AUX_F, AUX_QD
 from autopilot.params import ParamStore
 from tricopter_common.layout import N_VA, va_q, va_w
@@ -78,8 +79,6 @@ def allocation_faults(latched: ActuatorFault, loss: NDArray[np.float64]) -> tupl
                                                                                  NDArray[np.float64]]:
     """What the allocation flies on (TricopterController.set_faults): each VA's mode and the share
     of its thrust lost, from the detected faults and the loss estimates at their detection."""
-    from autopilot.allocation import VA_FREE, VA_JAMMED, VA_LOST
-
     modes = np.full(N_VA, VA_FREE)
     share = np.zeros(N_VA)
     for i in range(N_VA):
