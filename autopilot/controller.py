@@ -21,6 +21,7 @@ from autopilot.allocation import VA_FREE, allocate, allocate_faulty, va_command
 from autopilot.config import ControllerGains, ControllerKernel, kernel_type, pack_controller
 from autopilot.kernels import FLIGHT, HOLD
 from autopilot.pose import attitude_errors, h_base, h_va, reference_accelerations
+from autopilot.two_rotor import attitude_torque, bounded, lost_rotor, tilted_reference, torque_first
 from autopilot.vectoring import va_alpha, va_hold_step, vectoring_torque
 from tricopter_common import jit
 from tricopter_common import vec3 as v3
@@ -45,9 +46,12 @@ from tricopter_common.params import VehicleParams
 # Layout of the controller memory (between updates). MEM_VA_MODE: each VA's allocation mode
 # (allocation.VA_FREE, VA_JAMMED, VA_LOST); MEM_VA_LOSS: the share of its rotor's thrust lost,
 # which its spin command makes up for. Both are the fault detector's, set by the caller
-# (TricopterController.set_faults) and zero for a healthy vehicle.
+# (TricopterController.set_faults) and zero for a healthy vehicle. MEM_TILT: on two rotors, the
+# reference's angle about their line, whether it is set, and its lean toward level, set by the
+# caller (TricopterController.set_lean; two_rotor.tilted_reference).
 MEM_INIT, MEM_BWD, MEM_BWD_DOT, MEM_WD, MEM_WD_DOT, MEM_QD, MEM_VA_MODE, MEM_VA_LOSS = 0, 1, 10, 19, 22, 25, 34, 37
-MEM_SIZE = 40
+MEM_TILT = 40
+MEM_SIZE = 43
 # Layout of the diagnostic output: desired thrusts F_i,d (I_b), spin commands, q_i,d, Psi, |e_x|.
 AUX_F, AUX_WD, AUX_QD, AUX_PSI, AUX_EX = 0, 9, 12, 21, 22
 AUX_SIZE = 23
@@ -60,17 +64,7 @@ def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
     Q = v3.quat_to_rot(v3.at4(y, Y_Q))
     v = v3.at3(y, Y_V)
     w = v3.at3(y, Y_W)
-    Qd = v3.quat_to_rot(v3.at4(ref, R_Q))
-    wd = v3.at3(ref, R_W)
-    eQ, ew, psi, E = attitude_errors(Q, Qd, w, wd)  # (6)-(7)
-    ex = v3.sub(x, v3.at3(ref, R_X))
-    ev = v3.sub(v, v3.at3(ref, R_V))
-    vr, wr = reference_accelerations(ex, ev, v3.at3(ref, R_A), eQ, ew, C)  # (9)
-    J = v3.m3(C.J)
-    Jp = v3.m3(C.J_p)
     p = (0.0, 0.0, C.d)
-    Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))  # Q^T g_p
-    H = h_base(w, E, wd, v3.at3(ref, R_W_DOT), J)  # (10)
     o1, o2, o3 = Y_VA0, Y_VA0 + Y_VA_STRIDE, Y_VA0 + 2 * Y_VA_STRIDE  # the VA blocks
     Qis = (v3.quat_to_rot(v3.at4(y, o1)), v3.quat_to_rot(v3.at4(y, o2)), v3.quat_to_rot(v3.at4(y, o3)))
     wis = (v3.at3(y, o1 + Y_VA_W), v3.at3(y, o2 + Y_VA_W), v3.at3(y, o3 + Y_VA_W))
@@ -78,14 +72,33 @@ def control_step(y, ref, C: ControllerKernel, mem, dt, u, aux):
     A2 = v3.add(v3.mv(Qis[1], p), (C.b_p[1, 0], C.b_p[1, 1], C.b_p[1, 2]))
     A3 = v3.add(v3.mv(Qis[2], p), (C.b_p[2, 0], C.b_p[2, 1], C.b_p[2, 2]))
     As = (A1, A2, A3)
+    m1, m2, m3 = mem[MEM_VA_MODE], mem[MEM_VA_MODE + 1], mem[MEM_VA_MODE + 2]
+    lost = lost_rotor(m1, m2, m3)
+    Aa, Ab = As[(lost + 1) % 3], As[(lost + 2) % 3]  # the two rotors left, when one is lost
+    m_tot = C.m_b + 3.0 * C.m_p
+    ex = v3.sub(x, v3.at3(ref, R_X))
+    ev = v3.sub(v, v3.at3(ref, R_V))
+    Qd = v3.quat_to_rot(v3.at4(ref, R_Q))
+    if lost >= 0:  # on two rotors the attitude holds the position along n_t (docs/faults.md)
+        Qd = tilted_reference(Q, Qd, Aa, Ab, C.b_T, ex, ev, v3.at3(ref, R_A), m_tot, C.g, mem, MEM_TILT)
+    wd = v3.at3(ref, R_W)
+    eQ, ew, psi, E = attitude_errors(Q, Qd, w, wd)  # (6)-(7)
+    vr, wr = reference_accelerations(ex, ev, v3.at3(ref, R_A), eQ, ew, C)  # (9)
+    if lost >= 0:
+        vr = bounded(vr)
+        wr = attitude_torque(eQ, ew, C.K_Q, C.K_w)
+    J = v3.m3(C.J)
+    Jp = v3.m3(C.J_p)
+    Qt_gp = v3.mtv(Q, (0.0, 0.0, -C.m_p * C.g))  # Q^T g_p
+    H = h_base(w, E, wd, v3.at3(ref, R_W_DOT), J)  # (10)
     for i in range(3):
         alpha = va_alpha(Qis[i], wis[i], w, v3.at3(mem, MEM_BWD + 3 * i), v3.at3(mem, MEM_BWD_DOT + 3 * i))
         H = v3.add(H, h_va(Qis[i], wis[i], alpha, As[i], Qt_gp, Jp))
     # (8): w = [Q^T (m_b v_r' - g_S); w_r' - H], g_S = -(m_b + 3 m_p) g E3
-    m_tot = C.m_b + 3.0 * C.m_p
     w_top = v3.mtv(Q, v3.add(v3.scale(C.m_b, vr), (0.0, 0.0, m_tot * C.g)))
     w_bot = v3.sub(wr, H)
-    m1, m2, m3 = mem[MEM_VA_MODE], mem[MEM_VA_MODE + 1], mem[MEM_VA_MODE + 2]
+    if lost >= 0:  # the torque first: the force along n_t is the torque's
+        w_top = torque_first(Aa, Ab, C.b_T, w_top, w_bot)
     if m1 == VA_FREE and m2 == VA_FREE and m3 == VA_FREE:
         Fs = allocate(A1, A2, A3, C.b_T, w_top, w_bot)
     else:  # on the actuators left (docs/faults.md "Reallocation")
@@ -166,6 +179,10 @@ class TricopterController:
         self._faulty = bool(self._modes.any() or self._loss.any())
         self.mem[MEM_VA_MODE:MEM_VA_MODE + 3] = self._modes
         self.mem[MEM_VA_LOSS:MEM_VA_LOSS + 3] = self._loss
+
+    def set_lean(self, lean_rad: float) -> None:
+        """On two rotors: lean the edge-on attitude toward level by this much [rad] (a touchdown)."""
+        self.mem[MEM_TILT + 2] = lean_rad
 
     def _write_faults(self) -> None:
         if self._faulty:  # (the resets zero the memory; healthy, that is all)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.allocation import VA_LOST
 from autopilot.config import ControllerGains
 from autopilot.controller import AUX_SIZE, TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
@@ -19,7 +20,7 @@ from autopilot.fault_detect import ActuatorFault, FaultDetector, allocation_faul
 from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager
 from autopilot.params import SPECS, ParamStore
-from tricopter_common.layout import STATE
+from autopilot.two_rotor import CONTACT_LEAN_RATE, TOUCHDOWN_LEAN_BELOW_M, TOUCHDOWN_LEAN_RAD
 from tricopter_common.messages import Command, LandedState, Result, Severity
 from tricopter_common.params import ParameterError, VehicleParams
 
@@ -52,10 +53,11 @@ class LinkHealth:
 class Autopilot:
     """State in, actuator torques out; parameter and flight commands; the failsafes."""
 
-    def __init__(self, model: VehicleParams, params: ParamStore, rate_hz: float, rest_height_m: float) -> None:
+    def __init__(self, model: VehicleParams, params: ParamStore, rate_hz: float, rest_height_m: float,
+                 feet_b: NDArray[np.float64] | None = None) -> None:
         self.params = params
         self.ctl = TricopterController(model, gains_from(params), rate_hz)
-        self.fm = FlightManager(params, model.spin_sign, rest_height_m, model=model)
+        self.fm = FlightManager(params, model.spin_sign, rest_height_m, model=model, feet_b=feet_b)
         self.failsafes = FailsafeMonitor(params)
         self.link: LinkHealth | None = None
         self._pver = params.version
@@ -71,6 +73,7 @@ class Autopilot:
         self._aux_prev = np.zeros(AUX_SIZE)
         self._flew = False  # the last period's output flew (not a hold on the ground)
         self._alloc_faults = ActuatorFault(0)  # the detected faults the allocation flies on
+        self._two_rotor = False  # one rotor flown as lost: the landing leans at its touchdown
         # the sensors this vehicle has that a dropout can stop (plant.faults.Sensor values), set by the process
         self.sensors: frozenset[int] = frozenset()
         self.injected: list[InjectionRequest] = []  # accepted failure injections, for the node to send
@@ -84,14 +87,19 @@ class Autopilot:
         if fm.armed:
             # in the air, and clear of the ground: a touchdown's contact forces are not the actuators'
             flying = self._flew and fm.landed in (LandedState.IN_AIR, LandedState.LANDING) \
-                and y[STATE.X][2] - fm.rest_z > GROUND_CLEAR_M
+                and fm.foot_height() > GROUND_CLEAR_M
             for d in self.fd.update(t, y, self._u_prev, self._aux_prev, flying):
                 fm.event(d.text, Severity.CRITICAL)
         else:
             self.fd.disarmed()
         if self.fd.latched != self._alloc_faults:  # fly on the actuators left (docs/faults.md "Reallocation")
             self._alloc_faults = self.fd.latched
-            self.ctl.set_faults(*allocation_faults(self.fd.latched, self.fd.loss))
+            modes, loss = allocation_faults(self.fd.latched, self.fd.loss)
+            self.ctl.set_faults(modes, loss)
+            self._two_rotor = int(np.count_nonzero(modes == VA_LOST)) == 1
+            fm.edge_landing = self._two_rotor
+        if self._two_rotor:  # on two rotors, a touchdown on the base's edge, then onto its feet
+            self.ctl.set_lean(self._lean(t))
         sp_age = fm.setpoint_age(t)
         dl_age = self.link.age_at(t) if self.link else None
         ekf_age = self.aid_age_s
@@ -112,6 +120,16 @@ class Autopilot:
             self._flew = True
         self._u_prev[:] = u
         return u
+
+    def _lean(self, t: float) -> float:
+        """On two rotors, how far the edge-on attitude leans toward level [rad]: none in the air,
+        TOUCHDOWN_LEAN_RAD just above the ground, then growing in contact (two_rotor.py)."""
+        fm = self.fm
+        if fm.landed != LandedState.LANDING:
+            return 0.0
+        if fm.contact_t is not None:
+            return min(0.5 * math.pi, TOUCHDOWN_LEAN_RAD + CONTACT_LEAN_RATE * (t - fm.contact_t))
+        return TOUCHDOWN_LEAN_RAD if fm.foot_height() < TOUCHDOWN_LEAN_BELOW_M else 0.0
 
     def on_link(self, t_s: float, gcs_heard: bool, gcs_age_s: float) -> None:
         """The bridge's link status, made at simulated time t_s."""

@@ -69,10 +69,12 @@ class ActuatorFault(enum.IntFlag):
 
 JAM = (ActuatorFault.VA1_JAM, ActuatorFault.VA2_JAM, ActuatorFault.VA3_JAM)
 LOSS = (ActuatorFault.ROTOR1_LOSS, ActuatorFault.ROTOR2_LOSS, ActuatorFault.ROTOR3_LOSS)
-# A rotor that lost this share of its thrust or more is flown as lost (docs/faults.md
-# "Reallocation"): its hover share would need 1/sqrt(1 - 0.8) = 2.2 times the hover spin, 240
-# rad/s against MOT_W_MAX = 170 (a smaller loss is made up by the spin, up to about 60 %).
-LOST_FROM = 0.8
+# A rotor that lost this share of its thrust or more is flown as lost, on the two others
+# (docs/faults.md "Two rotors"): its hover share would need 1/sqrt(1 - 0.6) = 1.58 times the hover
+# spin, 168 rad/s against MOT_W_MAX = 170, and nothing left to control with (a smaller loss is
+# made up by the spin). Between 60 and 80 %, flown on three, the rotor sat at MOT_W_MAX and the
+# vehicle swung by 50-70 deg and landed inverted.
+LOST_FROM = 0.6
 
 
 def allocation_faults(latched: ActuatorFault, loss: NDArray[np.float64]) -> tuple[NDArray[np.float64],

@@ -7,7 +7,8 @@ and on a first start it is compiled in a child process while HOLD already serves
 """
 
 HOLD = ("tricopter_common.vec3", "autopilot.vectoring")
-FLIGHT = ("autopilot.pose", "autopilot.allocation", "autopilot.controller", "autopilot.reference")
+FLIGHT = ("autopilot.pose", "autopilot.allocation", "autopilot.two_rotor", "autopilot.controller",
+          "autopilot.reference")
 ALL = HOLD + FLIGHT
 # flying on sensors (--sensors indoor): the estimator, loaded with the ground kernels when needed;
 # outdoors (--sensors outdoor) its GNSS, barometer and magnetometer code too (the jit variant)

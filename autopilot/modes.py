@@ -52,6 +52,7 @@ E3 = np.array([0.0, 0.0, 1.0])
 # of the contact its position error asks for a push down: every VA flipped (docs/faults.md).
 LND_CONTACT_M = 0.05
 LND_CONTACT_SLOW = 0.3
+EDGE_HOLD_TILT_DEG = 30.0
 
 
 @dataclass
@@ -158,7 +159,9 @@ class Transition:
 
 
 class FlightManager:
-    """Modes and transitions of one vehicle. ``rest_height_m``: base CM height when landed.
+    """Modes and transitions of one vehicle. ``rest_height_m``: base CM height when landed;
+    ``feet_b``: the points it stands on (I_b, one row each), for the land detector on any attitude
+    (None: the base's height alone, as if level).
 
     Public to the mission runner (autopilot/mission.py ``Vehicle``): ``p``, ``mode``, ``armed``,
     ``landed``, :attr:`rest_z`, :meth:`event`, :meth:`has_reference`, :meth:`reference`,
@@ -166,8 +169,10 @@ class FlightManager:
     :meth:`start_landing`, :meth:`landing_step`, :meth:`hold`, :meth:`return_home`."""
 
     def __init__(self, params: ParamStore, spin_sign: int, rest_height_m: float,
-                 home_w: tuple[float, float, float] = (0.0, 0.0, 0.0), model: VehicleParams | None = None) -> None:
+                 home_w: tuple[float, float, float] = (0.0, 0.0, 0.0), model: VehicleParams | None = None,
+                 feet_b: NDArray[np.float64] | None = None) -> None:
         self.p = params
+        self.feet_b = None if feet_b is None else np.array(feet_b, dtype=float).reshape(-1, 3)
         # the autopilot's model, for the feasibility checks (None: none, every target is feasible)
         self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
         self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
@@ -196,6 +201,10 @@ class FlightManager:
         self._on_ground_since: float | None = None
         self._contact = False  # the landing's descent has touched the ground (LND_CONTACT_M)
         self._ground_hold = False  # this period: a landing in contact, rotors at idle
+        # set by the caller on two rotors: the contact is on the base's edge, and the ground hold
+        # waits until the base has turned onto its feet (tilt below EDGE_HOLD_TILT_DEG)
+        self.edge_landing = False
+        self.contact_t: float | None = None  # when the landing's contact began
         self._armed_idle_since = 0.0
         self._land_xy: NDArray[np.float64] | None = None
         self.rejected_setpoints = 0
@@ -260,8 +269,20 @@ class FlightManager:
     def on_ground(self) -> bool:
         """Is the vehicle at rest on the ground (at home's height)?"""
         y = self._y
-        return (y[STATE.X][2] - self.rest_z < 0.05 and float(np.linalg.norm(y[STATE.V])) < 0.2
+        return (self.foot_height() < 0.05 and float(np.linalg.norm(y[STATE.V])) < 0.2
                 and float(np.linalg.norm(y[STATE.W])) < 0.5)
+
+    def foot_height(self) -> float:
+        """How far the lowest foot is above the ground at home [m]: the base's height above its rest
+        height when level; on any attitude (a base on its edge, on two rotors) from the feet."""
+        y = self._y
+        h = float(y[STATE.X][2] - self.rest_z)
+        if self.feet_b is None:
+            return h
+        w, x, yq, z = (float(c) for c in y[STATE.Q])
+        e3_b = (2.0 * (x * z - w * yq), 2.0 * (yq * z + w * x), 1.0 - 2.0 * (x * x + yq * yq))  # R^T E3
+        # the level rest puts the lowest foot (min z) on the ground
+        return h + float(np.min(self.feet_b @ e3_b)) - float(np.min(self.feet_b[:, 2]))
 
     # --- the interface of the mission runner (autopilot/mission.py Vehicle) -------------------------
     @property
@@ -321,6 +342,7 @@ class FlightManager:
         self._landing_descent = False
         self._on_ground_since = None
         self._contact = False
+        self.contact_t = None
         self._event("landing")
 
     def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -337,8 +359,11 @@ class FlightManager:
             ref = self.ref.sample(t)
         if self._landing_descent and not self._contact and self._ground_contact():
             self._contact = True
-            self._event("ground contact: rotors to idle")
-        self._ground_hold = self._contact
+            self.contact_t = t
+            self._event("ground contact on the base's edge: turning onto the feet" if self.edge_landing
+                        else "ground contact: rotors to idle")
+        self._ground_hold = self._contact and (not self.edge_landing
+                                               or tilt_deg(so3.quat_to_rot(self._y[STATE.Q])) < EDGE_HOLD_TILT_DEG)
         if self._landing_descent and self.on_ground():
             if self._on_ground_since is None:
                 self._on_ground_since = t
@@ -350,9 +375,9 @@ class FlightManager:
         return ref
 
     def _ground_contact(self) -> bool:
-        """The land detector: the base near its rest height and its descent stopped."""
+        """The land detector: the lowest foot near the ground and the descent stopped."""
         y = self._y
-        return bool(y[STATE.X][2] - self.rest_z < LND_CONTACT_M
+        return bool(self.foot_height() < LND_CONTACT_M
                     and y[STATE.V][2] > -LND_CONTACT_SLOW * self.p["LND_SPEED"])
 
     def hold(self) -> tuple[Result, str]:

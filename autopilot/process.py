@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     k = KernelState()  # one load for the fleet
     nodes: list[AutopilotNode] = []
     for v, params in zip(ids, stores, strict=True):
-        ap = Autopilot(model, params, args.rate, contact.rest_height_m)
+        ap = Autopilot(model, params, args.rate, contact.rest_height_m, contact.feet_b)
         if args.trajectory == "paper-fig2":
             from autopilot.trajectories import Figure8Roll, Tabulated
 

@@ -61,7 +61,8 @@ class ManagedLoop:
         z0 = cfg.contact.rest_height_m
         self.cfg, self.z0 = cfg, z0
         self.sim = PlantSim(cfg, make_state(x=(0.0, 0.0, z0)) if y0 is None else y0, rate_hz)
-        self.ap = Autopilot(model, params or ParamStore(None), rate_hz, cfg.contact.rest_height_m)
+        self.ap = Autopilot(model, params or ParamStore(None), rate_hz, cfg.contact.rest_height_m,
+                            cfg.contact.feet_b)
         kernels = KernelState(loaded=Kernels.HOLD | Kernels.FLIGHT)
         self.node = AutopilotNode(0, self.ap, Outputs(_discard, _discard, _discard), lambda: self.sim.t, _LOG,
                                   kernels=kernels)

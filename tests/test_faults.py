@@ -179,6 +179,36 @@ def test_a_lost_rotor_is_detected_within_half_a_second_and_the_vehicle_lands(fra
     assert L.y[STATE.X][2] - L.z0 < 0.05
 
 
+@pytest.mark.parametrize("rotor", [0, 2])
+def test_on_two_rotors_the_vehicle_flies_on_its_edge_and_lands_on_its_feet(rotor):
+    """A rotor lost: the two left cannot hold the base level (their map has rank 5), so it turns
+    onto its edge, where they can, descends, touches down on the edge and turns onto its feet
+    about it (docs/faults.md "Two rotors"). Flown level, it swung by 180 deg and landed inverted."""
+    from autopilot.allocation import VA_LOST
+
+    L = _hovering()
+    L.inject(Fault(FaultKind.ROTOR_THRUST, rotor, 0.0))
+    assert _detected(L) < 0.5
+    L.step(1)
+    assert L.ap.ctl.mem[MEM_VA_MODE + rotor] == VA_LOST
+    tilts, touch_speed = [], None
+    for _ in range(2000):  # 10 ms each, at most 20 s of simulated time
+        L.step(10)
+        assert np.all(np.isfinite(L.y))
+        tilts.append(math.degrees(math.acos(min(1.0, so3.quat_to_rot(L.y[STATE.Q])[2, 2]))))
+        if touch_speed is None and L.ap.fm.foot_height() < 0.05:
+            touch_speed = float(np.linalg.norm(L.y[STATE.V]))
+        if not L.ap.fm.armed:
+            break
+    texts = [t for t, _ in L.ap.fm.events]
+    assert not L.ap.fm.armed and L.ap.fm.landed == LandedState.ON_GROUND, texts[-5:]
+    assert "ground contact on the base's edge: turning onto the feet" in texts
+    assert touch_speed is not None and touch_speed < 1.0  # a controlled touchdown (0.49 m/s seen)
+    assert 75.0 < float(np.median(tilts)) < 105.0  # it flew edge-on
+    assert max(tilts) < 120.0  # and never went over onto its back
+    assert tilts[-1] < 2.0 and L.y[STATE.X][2] - L.z0 < 0.05  # on its feet
+
+
 def test_a_va_jammed_off_its_pointing_is_detected_within_half_a_second_and_the_vehicle_lands():
     """56 deg off its hover pointing: the allocation flies on the actuators left (VA 1 only along
     its axis), so the vehicle descends level and lands upright; on (8) as it is, it came down
