@@ -104,4 +104,8 @@ def test_injected_failures_are_gated_detected_reported_and_acted_on(vehicle):
     assert st is not None and st.onboard_control_sensors_present & MOTOR_OUTPUTS
     assert st.onboard_control_sensors_health & A.MAV_SYS_STATUS_SENSOR_3D_GYRO  # only the motor outputs
     assert c.recv("HEARTBEAT", 10, cond=lambda m: m.custom_mode == custom_mode(FlightMode.LAND)) is not None
-    landed_and_disarmed(c)  # on two rotors the base spins: it may come down tilted, so this flight is the last
+    # on two rotors the base flies on its edge, touches down on it and turns onto its feet
+    assert c.text("ground contact on the base's edge", 60) is not None, c.texts()[-8:]
+    landed_and_disarmed(c)
+    att = c.recv("ATTITUDE", 5)
+    assert att is not None and max(abs(att.roll), abs(att.pitch)) < math.radians(5.0), att
