@@ -853,7 +853,8 @@ class FlightManager:
                 return Output("hold", spin_rad_s=0.0)
             if self._ground_hold:
                 return Output("hold", spin_rad_s=self.spin_sign * self.p["IDLE_SPIN"])
-        if m in (FlightMode.HOLD, FlightMode.OFFBOARD, FlightMode.RETURN):
+        # the mode after this period's transitions: a RETURN that reached home is LANDING now
+        if self.mode in (FlightMode.HOLD, FlightMode.OFFBOARD, FlightMode.RETURN):
             self.landed = LandedState.IN_AIR
         return Output("fly", ref=ref)
 

@@ -196,6 +196,25 @@ def test_a_command_right_after_a_mission_start_on_the_ground_does_not_crash(fm, 
         assert out.kind in ("hold", "fly")
 
 
+def test_a_return_that_reaches_home_is_landing(fm):
+    """RETURN's landing reports LANDING (EXTENDED_SYS_STATE), from the period it starts: it was IN_AIR
+    to the touchdown, and the two-rotor landing, which leans only while LANDING, came down on its back."""
+    from tricopter_common.layout import REF
+
+    armed_in(fm, FlightMode.HOLD)
+    assert fm.command(Command.RETURN, p7(), 0.0, AIR) == (Result.ACCEPTED, "")
+    t, y = 0.0, AIR
+    for _ in range(6000):  # the vehicle on its reference: it reaches home
+        t += 0.01
+        y = make_state(x=tuple(float(c) for c in fm.ref.sample(t)[REF.X]))
+        fm.update(t, y)
+        if fm.mode != FlightMode.RETURN:
+            break
+    assert fm.mode == FlightMode.LAND and fm.landed == LandedState.LANDING
+    fm.update(t + 0.01, y)
+    assert fm.landed == LandedState.LANDING
+
+
 def test_the_land_detector_idles_the_rotors_at_ground_contact_then_disarms(fm):
     """PX4's ground contact: in the descent, the base within LND_CONTACT_M of its rest height and
     no longer descending at the landing speed: the rotors go to idle, the VAs upright (a 'hold'),
