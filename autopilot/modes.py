@@ -172,7 +172,11 @@ class FlightManager:
                  home_w: tuple[float, float, float] = (0.0, 0.0, 0.0), model: VehicleParams | None = None,
                  feet_b: NDArray[np.float64] | None = None) -> None:
         self.p = params
-        self.feet_b = None if feet_b is None else np.array(feet_b, dtype=float).reshape(-1, 3)
+        # the feet as tuples, and the lowest one's z: foot_height() runs every period in flight,
+        # where numpy's call overhead on six feet (12 us) would be most of its cost
+        self.feet_b = None if feet_b is None else tuple(
+            tuple(float(c) for c in f) for f in np.array(feet_b, dtype=float).reshape(-1, 3))
+        self._feet_min_z = 0.0 if feet_b is None else min(f[2] for f in self.feet_b)
         # the autopilot's model, for the feasibility checks (None: none, every target is feasible)
         self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
         self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
@@ -279,10 +283,10 @@ class FlightManager:
         h = float(y[STATE.X][2] - self.rest_z)
         if self.feet_b is None:
             return h
-        w, x, yq, z = (float(c) for c in y[STATE.Q])
-        e3_b = (2.0 * (x * z - w * yq), 2.0 * (yq * z + w * x), 1.0 - 2.0 * (x * x + yq * yq))  # R^T E3
+        w, x, yq, z = y[STATE.Q].tolist()
+        a, b, c = 2.0 * (x * z - w * yq), 2.0 * (yq * z + w * x), 1.0 - 2.0 * (x * x + yq * yq)  # R^T E3
         # the level rest puts the lowest foot (min z) on the ground
-        return h + float(np.min(self.feet_b @ e3_b)) - float(np.min(self.feet_b[:, 2]))
+        return h + min(a * f[0] + b * f[1] + c * f[2] for f in self.feet_b) - self._feet_min_z
 
     # --- the interface of the mission runner (autopilot/mission.py Vehicle) -------------------------
     @property

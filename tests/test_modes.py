@@ -196,6 +196,30 @@ def test_a_command_right_after_a_mission_start_on_the_ground_does_not_crash(fm, 
         assert out.kind in ("hold", "fly")
 
 
+def test_the_land_detector_measures_the_lowest_foot_on_any_attitude():
+    """Level, the lowest foot's height is the base's above its rest height; on any attitude it is
+    the lowest of the feet rotated into the world (the base on its edge, on two rotors)."""
+    import numpy as np
+
+    from tricopter_common.layout import STATE
+    from tricopter_common.params import GroundContact
+
+    c = GroundContact()
+    f = FlightManager(ParamStore(None), 1, c.rest_height_m, feet_b=c.feet_b)
+    feet = np.array(c.feet_b, dtype=float)
+    f._y = make_state(x=(0.0, 0.0, c.rest_height_m + 0.3))
+    assert f.foot_height() == pytest.approx(0.3, abs=1e-12)
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        q = rng.normal(size=4)
+        y = make_state(x=(0.0, 0.0, 0.4))
+        y[STATE.Q] = q / np.linalg.norm(q)
+        f._y = y
+        R = so3.quat_to_rot(y[STATE.Q])
+        lowest = 0.4 + float((feet @ R.T)[:, 2].min())  # world height of the lowest foot (ground at 0)
+        assert f.foot_height() == pytest.approx(lowest, abs=1e-12)
+
+
 def test_a_return_that_reaches_home_is_landing(fm):
     """RETURN's landing reports LANDING (EXTENDED_SYS_STATE), from the period it starts: it was IN_AIR
     to the touchdown, and the two-rotor landing, which leans only while LANDING, came down on its back."""
