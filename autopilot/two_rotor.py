@@ -43,11 +43,10 @@ A_MAX = 3.4
 TILT_KQ = 2.0
 TILT_KW = 1.41
 # A landing on two rotors comes down on the base's edge: below this height of its lowest foot
-# [m] the edge-on attitude leans toward level by TOUCHDOWN_LEAN_RAD, so that at the contact,
-# rotors to idle, the base falls onto its feet and not onto its back (the caller sets it:
-# TricopterController.set_lean). Leaning, the angle is held (the position loop would undo the
-# lean), and the force tilted out of the plane drifts the base toward its feet at g tan(15 deg)
-# = 2.6 m/s^2 over the last 0.15 m.
+# [m] the edge-on attitude leans toward level by TOUCHDOWN_LEAN_RAD, so that it touches down
+# leaning toward its feet, not its back (the caller sets it: TricopterController.set_lean).
+# Leaning, the angle is held (the position loop would undo the lean), and the force tilted out of
+# the plane drifts the base toward its feet at g tan(15 deg) = 2.6 m/s^2 over the last 0.15 m.
 TOUCHDOWN_LEAN_BELOW_M = 0.15
 TOUCHDOWN_LEAN_RAD = math.radians(15.0)
 # In contact, the lean grows at this rate [rad/s] to level: the foot on the ground takes the force
