@@ -96,8 +96,11 @@ class Autopilot:
             self._alloc_faults = self.fd.latched
             modes, loss = allocation_faults(self.fd.latched, self.fd.loss)
             self.ctl.set_faults(modes, loss)
-            self._two_rotor = int(np.count_nonzero(modes == VA_LOST)) == 1
-            fm.edge_landing = self._two_rotor
+            two = int(np.count_nonzero(modes == VA_LOST)) == 1
+            if two and not self._two_rotor:  # say why the base stands on its edge, and what it ignores
+                fm.event("two rotors: flying edge-on, attitudes not flown", Severity.WARNING)
+            self._two_rotor = two
+            fm.edge_landing = two
         if self._two_rotor:  # on two rotors, a touchdown on the base's edge, then onto its feet
             self.ctl.set_lean(self._lean(t))
         sp_age = fm.setpoint_age(t)

@@ -202,6 +202,7 @@ def test_on_two_rotors_the_vehicle_flies_on_its_edge_and_lands_on_its_feet(rotor
             break
     texts = [t for t, _ in L.ap.fm.events]
     assert not L.ap.fm.armed and L.ap.fm.landed == LandedState.ON_GROUND, texts[-5:]
+    assert "two rotors: flying edge-on, attitudes not flown" in texts
     assert "ground contact on the base's edge: turning onto the feet" in texts
     assert touch_speed is not None and touch_speed < 1.0  # a controlled touchdown (0.49 m/s seen)
     assert 75.0 < float(np.median(tilts)) < 105.0  # it flew edge-on
