@@ -18,7 +18,7 @@ from autopilot.controller import AUX_SIZE, TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
 from autopilot.fault_detect import ActuatorFault, FaultDetector, allocation_faults
 from autopilot.injection import InjectionRequest, refuse_injection
-from autopilot.modes import FlightManager
+from autopilot.modes import FlightManager, OutputKind
 from autopilot.params import SPECS, ParamStore
 from autopilot.two_rotor import CONTACT_LEAN_RATE, TOUCHDOWN_LEAN_BELOW_M, TOUCHDOWN_LEAN_RAD
 from tricopter_common.messages import Command, LandedState, Result, Severity
@@ -104,16 +104,17 @@ class Autopilot:
         if self._two_rotor:  # on two rotors, a touchdown on the base's edge, then onto its feet
             self.ctl.set_lean(self._lean(t))
         sp_age = fm.setpoint_age(t)
+        rc_age = fm.sticks_age(t)
         dl_age = self.link.age_at(t) if self.link else None
         ekf_age = self.aid_age_s
         act_age = self.fd.age(t)
         # nothing active and no input ever heard (a scripted flight on the truth): nothing can fire or clear
         if self.failsafes.active or sp_age is not None or dl_age is not None or ekf_age is not None \
-                or act_age is not None:
+                or act_age is not None or rc_age is not None:
             self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age,
-                             Failsafe.ESTIMATOR: ekf_age, Failsafe.ACTUATOR: act_age})
+                             Failsafe.ESTIMATOR: ekf_age, Failsafe.ACTUATOR: act_age, Failsafe.STICKS_LOSS: rc_age})
         out = fm.update(t, y)
-        if out.kind == "hold":
+        if out.kind is OutputKind.HOLD:
             u = self.ctl.hold_vas(y, out.spin_rad_s)
             self._aux_prev[:] = 0.0  # no pointing command
             self._flew = False
@@ -148,7 +149,7 @@ class Autopilot:
         if self.failsafes.quiet(ages):  # the usual case, every period: nothing can change
             return
         fm = self.fm
-        s = Situation(fm.armed, fm.landed not in (LandedState.ON_GROUND, LandedState.UNDEFINED), fm.mode, ages)
+        s = Situation(fm.armed, fm.in_air, fm.mode, ages, fm.sticks.present_at_arming)
         fired, cleared = self.failsafes.update(s)
         for d in fired:
             fm.apply_failsafe(d)

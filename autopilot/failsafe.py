@@ -3,10 +3,13 @@
 | failsafe | input | age measured on | timeout | action | can fire |
 |---|---|---|---|---|---|
 | STATE_LOSS | plant states | wall clock (no state: no time) | COM_STATE_TO | disarm | always |
-| OFFBOARD_LOSS | offboard setpoints | simulated time | COM_OF_LOSS_T | COM_OBL_ACT | in OFFBOARD |
+| OFFBOARD_LOSS | offboard setpoints | simulated time | COM_OF_LOSS_T | COM_OBL_RC_ACT | in OFFBOARD |
 | DATALINK_LOSS | GCS heartbeats (bridge link status) | simulated time | COM_DL_LOSS_T | COM_DL_ACT | in the air |
 | ESTIMATOR | aiding samples fused (on sensors) | simulated time | COM_EKF_TO | COM_EKF_ACT | in the air |
 | ACTUATOR | commanded motion followed (fault_detect.py) | simulated time | FD_TIME | COM_ACT_FAIL_ACT | in the air |
+| STICKS_LOSS | MANUAL_CONTROL | simulated time | COM_RC_LOSS_T | NAV_RCL_ACT | in the air, sticks at arming (*) |
+
+(*) and not in a mode that COM_RCL_EXCEPT excepts.
 
 The actuator failsafe's input is how long a jammed VA's or a lost rotor's mismatch has lasted;
 the detector latches it until the vehicle disarms, so it never clears in the air.
@@ -28,12 +31,31 @@ from tricopter_common.messages import ACTUATOR_FAILSAFE, FlightMode
 
 
 class Action(enum.IntEnum):
-    """What a failsafe does; the values of COM_OBL_ACT, COM_DL_ACT (HOLD, LAND, RETURN) and COM_EKF_ACT."""
+    """What a failsafe does. HOLD to DISARM are the values of COM_DL_ACT (HOLD, LAND, RETURN),
+    COM_EKF_ACT and COM_ACT_FAIL_ACT; COM_OBL_RC_ACT and NAV_RCL_ACT take PX4's values
+    (:data:`OBL_RC_ACT`, :data:`RCL_ACT`)."""
 
     HOLD = 0
     LAND = 1
     RETURN = 2
     DISARM = 3
+    POSCTL = 4  # PX4's "position mode" fallback: with no sticks, a hold
+    ALTCTL = 5
+
+
+# PX4's COM_OBL_RC_ACT (0 Position, 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7
+# Disarm): this vehicle has no stabilized mode and does not terminate (autopilot/params.py refuses 2 and 6)
+OBL_RC_ACT: dict[int, Action] = {0: Action.POSCTL, 1: Action.ALTCTL, 3: Action.RETURN, 4: Action.LAND,
+                                 5: Action.HOLD, 7: Action.DISARM}
+# PX4's NAV_RCL_ACT (1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm): no terminate here
+RCL_ACT: dict[int, Action] = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND, 6: Action.DISARM}
+# COM_RCL_EXCEPT's bits (PX4's): the modes where a loss of the sticks is ignored
+RCL_EXCEPT_MISSION, RCL_EXCEPT_AUTO, RCL_EXCEPT_OFFBOARD = 1, 2, 4
+RCL_EXCEPT_BITS: dict[FlightMode, int] = {
+    FlightMode.MISSION: RCL_EXCEPT_MISSION, FlightMode.HOLD: RCL_EXCEPT_AUTO, FlightMode.TAKEOFF: RCL_EXCEPT_AUTO,
+    FlightMode.LAND: RCL_EXCEPT_AUTO, FlightMode.RETURN: RCL_EXCEPT_AUTO, FlightMode.FOLLOW: RCL_EXCEPT_AUTO,
+    FlightMode.ORBIT: RCL_EXCEPT_AUTO, FlightMode.OFFBOARD: RCL_EXCEPT_OFFBOARD,
+}
 
 
 class Failsafe(enum.IntFlag):
@@ -44,11 +66,12 @@ class Failsafe(enum.IntFlag):
     DATALINK_LOSS = 4
     ESTIMATOR = 8  # the estimate unaided: no aiding sample fused (vision rejected, or gone)
     ACTUATOR = ACTUATOR_FAILSAFE  # 16: a VA jammed or a rotor lost (autopilot/fault_detect.py)
+    STICKS_LOSS = 32  # the sticks lost in the air (MANUAL_CONTROL quiet for COM_RC_LOSS_T)
 
 
 # How far each action goes; the action of a failsafe is taken only if it goes further than what
 # the vehicle is already doing (a failsafe RETURN does not interrupt a landing).
-RANK = {Action.HOLD: 1, Action.RETURN: 2, Action.LAND: 3, Action.DISARM: 4}
+RANK = {Action.POSCTL: 1, Action.ALTCTL: 1, Action.HOLD: 1, Action.RETURN: 2, Action.LAND: 3, Action.DISARM: 4}
 MODE_RANK = {FlightMode.HOLD: 1, FlightMode.RETURN: 2, FlightMode.LAND: 3}
 
 
@@ -60,6 +83,13 @@ class Situation:
     in_air: bool
     mode: FlightMode
     ages: Mapping[Failsafe, float | None]
+    sticks_at_arming: bool = False  # the sticks were present when the vehicle armed (PX4's RC-loss condition)
+
+
+def _sticks_loss_applies(s: Situation, p: ParamStore) -> bool:
+    """PX4: not raised when no sticks were present at arming, nor in a mode COM_RCL_EXCEPT excepts."""
+    return (s.armed and s.in_air and s.sticks_at_arming
+            and not int(p["COM_RCL_EXCEPT"]) & RCL_EXCEPT_BITS.get(s.mode, 0))
 
 
 @dataclass(frozen=True)
@@ -70,22 +100,25 @@ class Rule:
     action_param: str | None  # the parameter choosing the action; None: `action`
     action: Action | None
     wall_clock: bool  # the age is wall time (else simulated time)
-    can_fire: Callable[[Situation], bool]
+    can_fire: Callable[[Situation, ParamStore], bool]
+    action_of: Mapping[int, Action] | None = None  # the parameter's value -> the action (None: Action(value))
 
 
 RULES: tuple[Rule, ...] = (
-    Rule(Failsafe.STATE_LOSS, "plant state lost", "COM_STATE_TO", None, Action.DISARM, True, lambda s: True),
-    Rule(Failsafe.OFFBOARD_LOSS, "offboard lost", "COM_OF_LOSS_T", "COM_OBL_ACT", None, False,
-         lambda s: s.mode == FlightMode.OFFBOARD),
+    Rule(Failsafe.STATE_LOSS, "plant state lost", "COM_STATE_TO", None, Action.DISARM, True, lambda s, p: True),
+    Rule(Failsafe.OFFBOARD_LOSS, "offboard lost", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", None, False,
+         lambda s, p: s.armed and s.mode == FlightMode.OFFBOARD, OBL_RC_ACT),
     Rule(Failsafe.DATALINK_LOSS, "GCS link lost", "COM_DL_LOSS_T", "COM_DL_ACT", None, False,
-         lambda s: s.armed and s.in_air),
+         lambda s, p: s.armed and s.in_air),
     # the estimator's input is the age of its last fused aiding sample (autopilot/node.py): a run of
     # rejections (the estimate has diverged from vision, or vision jumped) or vision gone; it clears
     # when a sample is fused again, or the estimator resets to vision (RESET_AFTER rejections in a row)
     Rule(Failsafe.ESTIMATOR, "estimate unaided", "COM_EKF_TO", "COM_EKF_ACT", None, False,
-         lambda s: s.armed and s.in_air),
+         lambda s, p: s.armed and s.in_air),
     Rule(Failsafe.ACTUATOR, "actuator failure", "FD_TIME", "COM_ACT_FAIL_ACT", None, False,
-         lambda s: s.armed and s.in_air),
+         lambda s, p: s.armed and s.in_air),
+    Rule(Failsafe.STICKS_LOSS, "manual control lost", "COM_RC_LOSS_T", "NAV_RCL_ACT", None, False,
+         _sticks_loss_applies, RCL_ACT),
 )
 
 
@@ -130,15 +163,24 @@ class FailsafeMonitor:
             if r.failsafe not in s.ages or (wall_clock is not None and r.wall_clock != wall_clock):
                 continue
             age = s.ages[r.failsafe]
-            lost = age is not None and age > self.params[r.timeout_param] and r.can_fire(s)
+            lost = age is not None and age > self.params[r.timeout_param] and r.can_fire(s, self.params)
             if lost and not self.active & r.failsafe:
                 self.active |= r.failsafe
-                act = r.action if r.action_param is None else Action(int(self.params[r.action_param]))
+                act = action_of(r, self.params)
                 fired.append(Decision(r.failsafe, act, age, f"{r.what} ({age:.2f} s): {act.name.lower()}"))
             elif not lost and self.active & r.failsafe:
                 self.active &= ~r.failsafe
                 cleared |= r.failsafe
         return fired, cleared
+
+
+def action_of(r: Rule, params: ParamStore) -> Action:
+    """The action a rule takes now (its parameter's value mapped, or its fixed action)."""
+    if r.action_param is None:
+        assert r.action is not None
+        return r.action
+    v = int(params[r.action_param])
+    return r.action_of[v] if r.action_of is not None else Action(v)
 
 
 def escalates(action: Action, mode: FlightMode, armed: bool) -> bool:

@@ -92,29 +92,15 @@ class FleetExchange:
                 node.after_state()
 
 
-EVENT_HANDLERS = {"command": "on_command", "mission": "on_mission_item", "link": "on_link",
-                  "ext_vision": "on_ext_vision"}  # AutopilotNode's
+EVENT_HANDLERS = {"command": "on_command", "setpoint": "on_setpoint", "mission": "on_mission_item", "link": "on_link",
+                  "ext_vision": "on_ext_vision", "manual": "on_manual", "target": "on_target"}  # AutopilotNode's
 
 
 def deliver_events(nodes: Sequence[AutopilotNode], events: Sequence[tuple[int, str, bytes]]) -> None:
-    """The messages that came since the last period, ``(vehicle index, kind, payload)`` in arrival
-    order: each command (or mission item, link status) after the setpoints that came before it,
-    so that OFFBOARD sees the setpoint sent just before it (MAVSDK sends one, then starts
-    offboard); of a run of setpoints, every one is checked and the newest applied, so a stream of
-    setpoints never backs up behind the control loop."""
-    pending: dict[int, list[bytes]] = {}
-
-    def flush(i: int) -> None:
-        queued = pending.pop(i, None)
-        if queued:
-            for j, payload in enumerate(queued):
-                nodes[i].on_setpoint(payload, apply=j == len(queued) - 1)
-
+    """The messages that came since the last period, ``(vehicle index, kind, payload)``, handed over in
+    arrival order: a command after the setpoints that came before it, so that OFFBOARD sees the
+    setpoint sent just before it (MAVSDK sends one, then starts offboard). A setpoint is only checked
+    and kept on arrival; the flight manager flies the newest ones once per period, so a stream of
+    them never backs up behind the control loop."""
     for i, kind, payload in events:
-        if kind == "setpoint":
-            pending.setdefault(i, []).append(payload)
-        else:
-            flush(i)
-            getattr(nodes[i], EVENT_HANDLERS[kind])(payload)
-    for i in list(pending):
-        flush(i)
+        getattr(nodes[i], EVENT_HANDLERS[kind])(payload)

@@ -18,7 +18,7 @@ Semantics (PX4's where it has them, docs/mavlink.md "Missions"):
 - Leaving MISSION mode pauses the mission; coming back resumes the current item.
 
 The runner flies the vehicle through :class:`Vehicle`, the flight manager's public interface; it
-does not import autopilot/modes.py (which owns it), so the dependency goes one way.
+does not import autopilot/modes/ (which owns it), so the dependency goes one way.
 """
 
 from __future__ import annotations

@@ -106,6 +106,7 @@ class AutopilotNode:
         self.log = log
         self.kernels = KernelState() if kernels is None else kernels  # a fleet's nodes share theirs
         self.drops = msg.DropCounter(log)
+        self._sticks_logged = -math.inf  # wall time an ignored stick source was last logged
         self.fleet_drops: msg.DropCounter | None = None  # the fleet exchange's (messages of every vehicle)
         self.replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands
         self.held: dict[int, Held] = {}  # request id -> a command waiting (items, or flight kernels)
@@ -384,9 +385,8 @@ class AutopilotNode:
                 self.replied.pop(next(iter(self.replied)))
         self.out.reply(b)
 
-    def on_setpoint(self, b: bytes, apply: bool = True) -> None:
-        """An offboard setpoint; ``apply=False``: checked and counted for the stream rule only (all
-        but the newest of several queued ones)."""
+    def on_setpoint(self, b: bytes) -> None:
+        """An offboard setpoint: checked and kept (the flight manager pairs and flies the fresh ones)."""
         fm = self.ap.fm
         try:
             _, rec = msg.decode(b, msg.Kind.SETPOINT)
@@ -398,9 +398,30 @@ class AutopilotNode:
             return
         if self.ap.y is None:
             return
-        if fm.setpoint(int(rec["mask"]), rec["x_w"], rec["q_wb"], rec["v_ff"], rec["a_ff"], self.ap.t, self.ap.y,
-                       apply=apply, f_b=rec["f_b"]):
+        n = fm.n_events
+        if fm.setpoint(rec, self.ap.t, self.ap.y) and fm.n_events != n:  # a refusal told (at most 1/s per reason)
             self.publish_status()
+
+    def on_manual(self, b: bytes) -> None:
+        """The sticks (MANUAL_CONTROL, normalised by the bridge)."""
+        try:
+            _, rec = msg.decode(b, msg.Kind.MANUAL)
+        except msg.MessageError as exc:
+            self.drops.drop(topics.MANUAL.name, exc)
+            return
+        why = self.ap.fm.on_sticks(rec, self.ap.t)
+        if why and self.wall() - self._sticks_logged > 10.0:
+            self._sticks_logged = self.wall()
+            self.log.info("%s", why)
+
+    def on_target(self, b: bytes) -> None:
+        """A target to follow (FOLLOW_TARGET, as world ENU)."""
+        try:
+            _, rec = msg.decode(b, msg.Kind.TARGET)
+        except msg.MessageError as exc:
+            self.drops.drop(topics.TARGET.name, exc)
+            return
+        self.ap.fm.on_target(rec["pos_w"], rec["vel_w"] if rec["vel_valid"] else None, self.ap.t)
 
     def on_mission_item(self, b: bytes) -> None:
         try:
@@ -467,6 +488,13 @@ class AutopilotNode:
         self._status(fm.text, fm.severity)
         self.last_status_wall = self.wall()
 
+    def _orbit_fields(self) -> dict:
+        o = self.ap.fm.orbit_status()
+        if o is None:
+            return {"orbit_c_w": np.full(3, np.nan), "orbit_r_m": math.nan, "orbit_v_m_s": math.nan, "orbit_yaw": 0}
+        c, r, v, yaw = o
+        return {"orbit_c_w": c, "orbit_r_m": r, "orbit_v_m_s": v, "orbit_yaw": yaw}
+
     def _status(self, text: str, severity: Severity) -> None:
         ap, fm, k = self.ap, self.ap.fm, self.kernels
         ref = fm.ref.sample(ap.t) if fm.ref is not None else None
@@ -488,4 +516,5 @@ class AutopilotNode:
             "kernels": int(k.loaded | (Kernels.COMPILING if k.compiling else 0)),
             "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
             "severity": int(severity), "act_faults": int(ap.fd.latched),
+            "sticks": int(fm.sticks.state(ap.t)), **self._orbit_fields(),
         }, seq=max(self.last_seq, 0), t_ns=int(ap.t * 1e9), vehicle=self.vid))

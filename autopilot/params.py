@@ -53,17 +53,24 @@ class ParamSpec:
     unit: str
     doc: str
     integer: bool = False
+    choices: frozenset[int] | None = None  # an integer parameter's valid values, if not all of [lo, hi]
 
     def __post_init__(self) -> None:
         # a bad entry in SPECS fails at import, not at the first PARAM_SET (and not only without -O)
         if not 0 < len(self.name) <= MAVLINK_NAME_MAX:
             raise ParameterError(f"{self.name!r}: a MAVLink parameter name has 1 to {MAVLINK_NAME_MAX} characters")
         check_number(f"{self.name}.hi", self.hi, lo=check_finite(f"{self.name}.lo", self.lo))
+        if self.choices is not None and not (self.integer and all(self.lo <= c <= self.hi for c in self.choices)):
+            raise ParameterError(f"{self.name}: choices must be integers within [lo, hi]")
         self.check(self.default)
 
     def check(self, value: Any) -> float:
         """value as a float if it is valid for this parameter; else ParameterError saying why."""
-        return check_number(self.name, value, **self.limits)
+        v = check_number(self.name, value, **self.limits)
+        if self.choices is not None and int(v) not in self.choices:
+            raise ParameterError(f"{self.name}: {int(v)} is not one of {', '.join(map(str, sorted(self.choices)))}"
+                                 " on this vehicle")
+        return v
 
     def parse(self, text: str) -> float:
         """:meth:`check` for a value given as text (``--param NAME=VALUE``)."""
@@ -110,7 +117,43 @@ SPECS: tuple[ParamSpec, ...] = (
     # failsafes and timeouts (simulated time unless noted)
     ParamSpec("COM_STATE_TO", 0.5, 0.05, 10.0, "s", "plant state loss timeout (wall clock)"),
     ParamSpec("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "s", "offboard setpoint loss timeout"),
-    ParamSpec("COM_OBL_ACT", 0, 0, 2, "-", "offboard loss action: 0 hold, 1 land, 2 return", True),
+    ParamSpec("COM_OBL_RC_ACT", 0, 0, 7, "-", "offboard loss action (PX4's): 0 position, 1 altitude, 3 return, "
+              "4 land, 5 hold, 7 disarm", True, frozenset({0, 1, 3, 4, 5, 7})),
+    ParamSpec("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "s", "armed on the ground without a takeoff: disarm after "
+              "(< 0: never)"),
+    ParamSpec("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "landed outside a landing mode: disarm after (<= 0: never)"),
+    # the sticks (MANUAL_CONTROL): PX4's parameters and defaults (docs/mavlink.md "Sticks")
+    ParamSpec("COM_RC_IN_MODE", 3, 0, 8, "-", "stick source: 0 RC (none here), 1 MAVLink, 2 RC or MAVLink, "
+              "3 the first kept, 4 off, 5-8 link priorities", True),
+    ParamSpec("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s", "manual control loss timeout"),
+    ParamSpec("NAV_RCL_ACT", 2, 1, 6, "-", "manual control loss action: 1 hold, 2 return, 3 land, 6 disarm", True,
+              frozenset({1, 2, 3, 6})),
+    ParamSpec("COM_RCL_EXCEPT", 0, 0, 31, "-", "modes that ignore a manual control loss: 1 mission, 2 auto modes, "
+              "4 offboard", True),
+    ParamSpec("MPC_HOLD_DZ", 0.1, 0.0, 1.0, "-", "stick deadzone"),
+    ParamSpec("MPC_XY_MAN_EXPO", 0.6, 0.0, 1.0, "-", "horizontal stick expo"),
+    ParamSpec("MPC_Z_MAN_EXPO", 0.6, 0.0, 1.0, "-", "throttle stick expo"),
+    ParamSpec("MPC_YAW_EXPO", 0.6, 0.0, 1.0, "-", "yaw stick expo"),
+    ParamSpec("MPC_VEL_MANUAL", 10.0, 0.1, 20.0, "m/s", "horizontal speed at full stick (within REF_V_MAX)"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, 0.1, 8.0, "m/s", "climb rate at full stick (within REF_V_MAX)"),
+    ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, 0.1, 4.0, "m/s", "descent rate at full stick (within REF_V_MAX)"),
+    ParamSpec("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "yaw rate at full stick (within REF_W_MAX)"),
+    ParamSpec("MPC_MAN_TILT_MAX", 35.0, 1.0, 70.0, "deg", "ALTCTL: the tilt whose acceleration full stick asks for"),
+    ParamSpec("MAN_ATT_SW", 1, 0, 22, "-", "sticks to attitude while held: 0 off, 1-16 button N, 17-22 aux N-16",
+              True),
+    ParamSpec("MAN_ATT_MAX", 90.0, 5.0, 180.0, "deg", "attitude sticks: roll and pitch at full stick"),
+    ParamSpec("MPC_XY_CRUISE", 5.0, 0.1, 20.0, "m/s", "auto modes' speed (within REF_V_MAX)"),
+    # orbit and follow-me: PX4's
+    ParamSpec("MC_ORBIT_RAD_MAX", 1000.0, 1.0, 10000.0, "m", "largest orbit radius"),
+    ParamSpec("MC_ORBIT_YAW_MOD", 0, 0, 4, "-", "orbit heading: 0 to the centre, 1 initial, 2 free, 3 tangent, "
+              "4 yaw stick", True),
+    ParamSpec("FLW_TGT_HT", 8.0, 8.0, 100.0, "m", "follow-me: height above the target (or home)"),
+    ParamSpec("FLW_TGT_DST", 8.0, 1.0, 100.0, "m", "follow-me: horizontal distance to the target"),
+    ParamSpec("FLW_TGT_FA", 180.0, -180.0, 180.0, "deg", "follow-me: angle from the target's course, clockwise"),
+    ParamSpec("FLW_TGT_ALT_M", 0, 0, 2, "-", "follow-me height: 0 above home, 1 above terrain (flat here), "
+              "2 above the target", True),
+    ParamSpec("FLW_TGT_MAX_VEL", 5.0, 0.0, 20.0, "m/s", "follow-me: largest speed around the target"),
+    ParamSpec("FLW_TGT_RS", 0.1, 0.0, 1.0, "-", "follow-me: smoothing of the target (0 none, 1 most)"),
     ParamSpec("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS link loss timeout (used by the bridge)"),
     ParamSpec("COM_DL_ACT", 2, 0, 2, "-", "GCS link loss action: 0 hold, 1 land, 2 return", True),
     ParamSpec("COM_EKF_TO", 0.5, 0.05, 10.0, "s", "estimator failsafe: timeout without a fused aiding sample"),
@@ -125,6 +168,10 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("EKF_EV_SRC", 0, 0, 2, "-", "external vision source: 0 simulated, 1 MAVLink, 2 both", True),
 )
 BY_NAME = {s.name: s for s in SPECS}
+# parameters that were renamed: a file of an older version is read with the new name and value
+RENAMED: dict[str, tuple[str, dict[float, float]]] = {
+    "COM_OBL_ACT": ("COM_OBL_RC_ACT", {0.0: 5.0, 1.0: 4.0, 2.0: 3.0}),  # hold, land, return in PX4's values
+}
 
 
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -172,6 +219,9 @@ class ParamStore:
                                  f"got {type(data).__name__}")
         values, problems = {}, []
         for name, value in data.items():
+            if name in RENAMED and RENAMED[name][0] not in data:
+                new, mapping = RENAMED[name]
+                name, value = new, mapping.get(value, value) if isinstance(value, (int, float)) else value
             try:
                 values[name] = BY_NAME[check_name(name, BY_NAME)].check(value)
             except ParameterError as exc:

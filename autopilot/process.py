@@ -237,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
             session.declare_subscriber(topics.MISSION.key(v), to_queue(i, "mission")),
             session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link")),
             session.declare_subscriber(topics.EXT_VISION.key(v), to_queue(i, "ext_vision")),
+            session.declare_subscriber(topics.MANUAL.key(v), to_queue(i, "manual")),
+            session.declare_subscriber(topics.TARGET.key(v), to_queue(i, "target")),
         ]
 
     def publish_status() -> None:

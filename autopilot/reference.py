@@ -1246,6 +1246,21 @@ def _vec3(x: ArrayLike, name: str) -> Array:
     return a
 
 
+def _sample(r: ArrayLike) -> Array:
+    """A finite (19,) reference sample with a unit quaternion, as a copy."""
+    try:
+        a = np.array(r, dtype=float).reshape(REF_SIZE)
+    except (TypeError, ValueError):
+        raise ValueError(f"start must be a ({REF_SIZE},) reference sample") from None
+    if not np.all(np.isfinite(a)):
+        raise ValueError("start must be finite")
+    n = float(np.linalg.norm(a[REF.Q]))
+    if abs(n - 1.0) > 1e-6:
+        raise ValueError(f"start's quaternion has norm {n:g}, not 1")
+    a[REF.Q] /= n
+    return a
+
+
 def _rotation(R: ArrayLike, name: str) -> tuple[Array, Array]:
     """Validated rotation matrix, projected onto SO(3) (removes the <= 1e-6 input error), and its
     unit quaternion (w, x, y, z), w >= 0."""
@@ -1312,26 +1327,32 @@ class SmoothReference:
 
     def set_target(self, t: float, x_target: ArrayLike, R_target: ArrayLike,
                    v_ff: ArrayLike | None = None, a_ff: ArrayLike | None = None,
-                   v_start: ArrayLike | None = None) -> None:
+                   v_start: ArrayLike | None = None, start: ArrayLike | None = None) -> None:
         """Replan from the reference's state at t (clamped to the last set_target / reset) to the
         target at rest (moving with v_ff, a_ff if given). A target equal to the current one keeps
         the current plan (see the module docstring). ``v_start``: start instead moving at that
         velocity, with no acceleration or jerk (a handover from a vehicle in motion: it brakes
-        within the limits rather than at once). Invalid input raises ValueError and changes
-        nothing."""
+        within the limits rather than at once). ``start``: start instead from this reference sample
+        (19, tricopter_common.layout.REF: pose, velocity, acceleration, body rate and its rate; no
+        jerk), a handover from another reference (autopilot/flight_reference.py) without a jump in
+        any of them. Invalid input raises ValueError and changes nothing."""
         t = _time(t)
         x1 = _vec3(x_target, "x_target")
         R1, q1 = _rotation(R_target, "R_target")
         vff = np.zeros(3) if v_ff is None else _vec3(v_ff, "v_ff")
         aff = np.zeros(3) if a_ff is None else _vec3(a_ff, "a_ff")
         v0 = None if v_start is None else _vec3(v_start, "v_start")
+        s0 = None if start is None else _sample(start)
         t = max(t, self._t_min)
-        if v0 is None and self._same_target(t, x1, R1, vff, aff):
+        if v0 is None and s0 is None and self._same_target(t, x1, R1, vff, aff):
             self._t_min = t
             self._S[_S_TMIN] = t
             return
         state = np.empty(_STATE_SIZE)
         _eval_into(self._S, t, state)
+        if s0 is not None:
+            state[:REF_SIZE] = s0
+            state[REF_SIZE:] = 0.0
         if v0 is not None:
             state[REF.V] = v0
             state[REF.A] = 0.0
@@ -1398,6 +1419,14 @@ class SmoothReference:
     def settled(self, t: float) -> bool:
         """True once both the position and the attitude plan have finished."""
         return self._tau(t) >= self._end
+
+    def position_settled(self, t: float) -> bool:
+        """True once the position plan has finished (whatever the attitude plan does)."""
+        return self._tau(t) >= self._pos.duration
+
+    def attitude_settled(self, t: float) -> bool:
+        """True once the attitude plan has finished (whatever the position plan does)."""
+        return self._tau(t) >= self._att.duration
 
     @property
     def target(self) -> tuple[np.ndarray, np.ndarray]:

@@ -22,12 +22,14 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 9  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 10  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
 # 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
 # 8: the feasibility margin and the largest accelerations in STATUS; a body force in SETPOINT;
-# 9: FAULT (failure injection), the detected actuator faults in STATUS
+# 9: FAULT (failure injection), the detected actuator faults in STATUS;
+# 10: every setpoint type in SETPOINT (per-axis masks, yaw, yaw rate, body rates, thrust), MANUAL (sticks),
+#     TARGET (follow-me), the orbit and the sticks in STATUS
 
 
 class ParamType(enum.IntEnum):
@@ -53,6 +55,8 @@ class Kind(enum.IntEnum):
     EST_STATUS = 15  # the estimator's IMU sample, uncertainty, counters and health (with each estimate)
     EXT_VISION = 16  # an external pose (MAVLink VISION_POSITION_ESTIMATE / ODOMETRY) for the estimator
     FAULT = 17  # a fault for the plant to apply (plant/faults.py), at the header's t_ns (0: at once)
+    MANUAL = 18  # the sticks (MAVLink MANUAL_CONTROL), PX4's normalisation
+    TARGET = 19  # a target to follow (MAVLink FOLLOW_TARGET), world ENU
 
 
 # A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
@@ -105,11 +109,32 @@ class EvSource(enum.IntEnum):
 
 
 class SetpointMask(enum.IntFlag):
-    POSITION = 1
-    ATTITUDE = 2
-    VEL_FF = 4
-    ACC_FF = 8
-    FORCE = 16  # f_b: a body force instead of the position loop (with ATTITUDE; docs/mavlink.md "Force + attitude")
+    """What a SETPOINT sets (docs/mavlink.md "Offboard"). The translation part, from
+    SET_POSITION_TARGET_*: per group of axes (x and y together, as PX4 asks; z apart), a position
+    ``x_w``, a velocity ``v_w``, an acceleration ``a_w`` (with a position: feed-forward; a velocity
+    with an acceleration: feed-forward), a heading ``yaw_rad`` or a yaw rate ``yaw_rate_rad_s``
+    (about world up). The attitude part, from SET_ATTITUDE_TARGET: an attitude ``q_wb`` or body
+    rates ``w_b``, with a body force ``f_b`` (FORCE: the thrust_body extension) or a collective
+    thrust ``f_b[2]`` (THRUST: along body up). Forces are fractions of the rotors' largest total
+    force, 3 b_F MOT_W_MAX^2."""
+
+    POS_XY = 1
+    POS_Z = 2
+    VEL_XY = 4
+    VEL_Z = 8
+    ACC_XY = 16
+    ACC_Z = 32
+    YAW = 64
+    YAW_RATE = 128
+    ATTITUDE = 256
+    BODY_RATES = 512
+    FORCE = 1024  # f_b, body FLU: the position loop off (docs/mavlink.md "Force + attitude")
+    THRUST = 2048  # f_b[2]: collective thrust along body up, flown when no translation is fresh
+    POSITION = POS_XY | POS_Z
+    VELOCITY = VEL_XY | VEL_Z
+    ACCELERATION = ACC_XY | ACC_Z
+    TRANSLATION = POSITION | VELOCITY | ACCELERATION | YAW | YAW_RATE
+    ROTATION = ATTITUDE | BODY_RATES | FORCE | THRUST
 
 
 class Command(enum.IntEnum):
@@ -131,6 +156,11 @@ class Command(enum.IntEnum):
     # p0: plant.faults.FaultKind (-1: a failure the bridge cannot map, refused), p1: instance, p2:
     # value, p3: how many consecutive instances (1 if NaN); gated by SYS_FAILURE_EN
     INJECT_FAILURE = 14
+    # p0: radius [m] (> 0 clockwise seen from above, < 0 counter-clockwise; NaN: keep), p1: speed [m/s]
+    # (NaN: keep), p2: OrbitYaw (NaN: keep), p4..p6: centre x, y, z (world; NaN: keep / here); ORBIT mode
+    ORBIT = 15
+    # p0: speed type (MAVLink SPEED_TYPE), p1: speed [m/s] (<= 0: the default): the cruise speed of the auto modes
+    CHANGE_SPEED = 16
 
 
 class MissionAction(enum.IntEnum):
@@ -187,6 +217,29 @@ class FlightMode(enum.IntEnum):
     RETURN = 5
     MISSION = 6
     TRAJECTORY = 7  # a scripted reference (the paper scenario)
+    POSCTL = 8  # the sticks: velocity in the heading frame, climb rate, yaw rate; holds when centred
+    ALTCTL = 9  # the sticks: horizontal acceleration (a tilt's), climb rate, yaw rate; holds the height
+    ORBIT = 10  # circle a centre (MAV_CMD_DO_ORBIT)
+    FOLLOW = 11  # follow a target (FOLLOW_TARGET), PX4's follow-target
+
+
+class OrbitYaw(enum.IntEnum):
+    """Same values as MAVLink's ORBIT_YAW_BEHAVIOUR (MAV_CMD_DO_ORBIT param3)."""
+
+    HOLD_FRONT_TO_CIRCLE_CENTER = 0
+    HOLD_INITIAL_HEADING = 1
+    UNCONTROLLED = 2
+    HOLD_FRONT_TANGENT_TO_CIRCLE = 3
+    RC_CONTROLLED = 4
+    UNCHANGED = 5  # MC_ORBIT_YAW_MOD's when not orbiting, else the current one
+
+
+class SticksState(enum.IntEnum):
+    """STATUS ``sticks``: the manual control input."""
+
+    NONE = 0  # never heard (or COM_RC_IN_MODE 4: disabled)
+    PRESENT = 1  # fresh (within COM_RC_LOSS_T)
+    LOST = 2  # heard, then quiet for COM_RC_LOSS_T
 
 
 class LandedState(enum.IntEnum):
@@ -210,9 +263,20 @@ PAYLOADS: dict[Kind, np.dtype] = {
     Kind.ACTUATOR: np.dtype([("u", "<f8", (9,)), ("state_seq", "<u4"), ("armed", "u1"), ("pad", "u1", (3,))]),
     Kind.READING: np.dtype([("r", "<f8", (N_READING,)), ("plant_mode", "u1"), ("pad", "u1", (7,))]),
     # f_b: body FLU, a fraction of the rotors' largest total force 3 b_F MOT_W_MAX^2 (each in [-1, 1])
-    Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_ff", "<f8", (3,)),
-                             ("a_ff", "<f8", (3,)), ("f_b", "<f8", (3,)), ("mask", "<u4"), ("source", "u1"),
-                             ("pad", "u1", (3,))]),
+    # SetpointMask says which fields are set (the others are 0): world ENU, body FLU, yaw about E3
+    Kind.SETPOINT: np.dtype([("x_w", "<f8", (3,)), ("q_wb", "<f8", (4,)), ("v_w", "<f8", (3,)),
+                             ("a_w", "<f8", (3,)), ("f_b", "<f8", (3,)), ("w_b", "<f8", (3,)), ("yaw_rad", "<f8"),
+                             ("yaw_rate_rad_s", "<f8"), ("mask", "<u4"), ("source", "u1"), ("pad", "u1", (3,))]),
+    # the sticks, normalised as PX4's manual_control_setpoint: pitch (x, forward +), roll (y, right +),
+    # yaw (r, right +) in [-1, 1], throttle in [-1, 1] (MANUAL_CONTROL z 0..1000, 500 centred); aux1..6 in
+    # [-1, 1] where ``extensions`` (MANUAL_CONTROL enabled_extensions >> 2) has their bit; link: the
+    # bridge link it came on (0 GCS, 1 API), sender: its MAVLink system id
+    Kind.MANUAL: np.dtype([("pitch", "<f8"), ("roll", "<f8"), ("throttle", "<f8"), ("yaw", "<f8"),
+                           ("aux", "<f8", (6,)), ("buttons", "<u4"), ("extensions", "u1"), ("link", "u1"),
+                           ("sender", "u1"), ("pad", "u1")]),
+    # a target to follow (FOLLOW_TARGET): its position (world ENU) and velocity (NaN-free; vel_valid 0 if
+    # the sender gave none)
+    Kind.TARGET: np.dtype([("pos_w", "<f8", (3,)), ("vel_w", "<f8", (3,)), ("vel_valid", "u1"), ("pad", "u1", (7,))]),
     Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),
                             ("params", "<f8", (7,)), ("name", "S16")]),
     Kind.REPLY: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("result", "u1"), ("pad", "u1"),
@@ -232,7 +296,12 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            # compiled) so far; severity: the Severity of text
                            ("kernels", "u1"), ("severity", "u1"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
                            # the detected actuator faults (autopilot/fault_detect.py ActuatorFault bits)
-                           ("act_faults", "u1"), ("text", "S64")]),
+                           ("act_faults", "u1"),
+                           # sticks: SticksState; orbit_yaw: OrbitYaw; in ORBIT: the centre (world ENU), the
+                           # radius (> 0 clockwise) and the speed (NaN otherwise)
+                           ("sticks", "u1"), ("orbit_yaw", "u1"), ("pad2", "u1", (5,)),
+                           ("orbit_c_w", "<f8", (3,)), ("orbit_r_m", "<f8"), ("orbit_v_m_s", "<f8"),
+                           ("text", "S64")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
                                  ("speed", "<f8"), ("rtf", "<f8"), ("text", "S64")]),
@@ -272,7 +341,7 @@ PAYLOADS: dict[Kind, np.dtype] = {
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.
-FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING, Kind.EST_STATUS}
+FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING, Kind.EST_STATUS, Kind.MANUAL, Kind.TARGET}
 SIZES = {k: HEADER.itemsize + d.itemsize for k, d in PAYLOADS.items()}
 _N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in PAYLOADS[k].names
                     if PAYLOADS[k][n].base.kind == "f") for k in FINITE_REQUIRED}
@@ -304,6 +373,16 @@ class Header:
 def new(kind: Kind) -> np.ndarray:
     """A zeroed payload record of the kind (fill its fields, then :func:`encode`)."""
     return np.zeros((), dtype=PAYLOADS[kind])
+
+
+def setpoint(mask: int, **fields: Any) -> np.ndarray:
+    """A SETPOINT record with ``mask`` (SetpointMask) and the given fields (the rest 0, q_wb identity)."""
+    rec = new(Kind.SETPOINT)
+    rec["q_wb"] = (1.0, 0.0, 0.0, 0.0)
+    for name, value in fields.items():
+        rec[name] = value
+    rec["mask"] = int(mask)
+    return rec
 
 
 def encode(kind: Kind, payload: np.ndarray | dict[str, Any] | None, *, seq: int, t_ns: int,

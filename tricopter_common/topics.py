@@ -50,6 +50,10 @@ EXT_VISION = Topic("ext_vision", Kind.EXT_VISION, "bridge, API clients", "autopi
                    "as sent (MAVLink VISION_POSITION_ESTIMATE, ODOMETRY): an external pose", ground=True)
 SETPOINT = Topic("setpoint", Kind.SETPOINT, "bridge, API clients", "autopilot", "as sent (offboard: >= 2 Hz)",
                  ground=True)
+MANUAL = Topic("manual", Kind.MANUAL, "bridge", "autopilot",
+               "as sent (MAVLink MANUAL_CONTROL, 10-50 Hz): the sticks, PX4's normalisation", ground=True)
+TARGET = Topic("target", Kind.TARGET, "bridge", "autopilot",
+               "as sent (MAVLink FOLLOW_TARGET, ~1 Hz): the target to follow, world ENU", ground=True)
 COMMAND = Topic("command", Kind.COMMAND, "bridge, CLI, tests", "autopilot", "on event", ground=True)
 REPLY = Topic("reply", Kind.REPLY, "autopilot", "bridge, CLI, tests", "one per command")
 STATUS = Topic("status", Kind.STATUS, "autopilot", "bridge, plant, tools", "10 Hz and on change")
@@ -61,8 +65,8 @@ LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "
 FAULT = Topic("fault", Kind.FAULT, "autopilot", "plant",
               "on an accepted MAV_CMD_INJECT_FAILURE (SYS_FAILURE_EN 1): a fault, on simulated time")
 
-TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, COMMAND, REPLY, STATUS,
-          PARAM, MISSION, PLANT_STATUS, LINK, FAULT)
+TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, MANUAL, TARGET, COMMAND,
+          REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK, FAULT)
 TELEMETRY_DECIMATION = 20
 
 
