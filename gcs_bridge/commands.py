@@ -17,12 +17,17 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import failures, ned, streams
 from gcs_bridge.px4_modes import AVAILABLE, from_px4, from_standard
-from tricopter_common.messages import Command
+from tricopter_common.messages import Command, OrbitYaw
 from tricopter_common.params import HomePosition
 
 A = mavlink
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: force
 Params = tuple[float, float, float, float, float, float, float]  # param1..7 (COMMAND_INT: x, y, z as 5..7)
+INT32_MAX = 2**31 - 1  # COMMAND_INT x and y both INT32_MAX: not given (PX4: NaN)
+NAN_AS_INT = 0x7FF80000  # COMMAND_INT x and y both this: a NaN sent as an int by mistake (PX4: DENIED)
+ORBIT_YAWS = frozenset(int(y) for y in OrbitYaw)  # MAVLink's ORBIT_YAW_BEHAVIOUR values
+SPEED_TYPES = frozenset({A.SPEED_TYPE_AIRSPEED, A.SPEED_TYPE_GROUNDSPEED, A.SPEED_TYPE_CLIMB_SPEED,
+                         A.SPEED_TYPE_DESCENT_SPEED})
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,24 @@ def _finite(*v: float) -> bool:
     return all(math.isfinite(x) for x in v)
 
 
+def _lat_lon(ctx: Context, p: Params) -> tuple[float, float] | None:
+    """The latitude and longitude [deg] of params 5 and 6 (COMMAND_INT: degE7); (NaN, NaN) when not
+    given (NaN, or COMMAND_INT's INT32_MAX pair), None when refused (out of range, a NaN sent as an int)."""
+    if ctx.is_int:
+        if p[4] == p[5] == INT32_MAX:
+            return math.nan, math.nan
+        if p[4] == p[5] == NAN_AS_INT:
+            return None
+        lat, lon = p[4] * 1e-7, p[5] * 1e-7
+    else:
+        lat, lon = p[4], p[5]
+    if not _finite(lat, lon):
+        return math.nan, math.nan
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        return None
+    return lat, lon
+
+
 # --- the bridge answers these itself ------------------------------------------------------------
 def request_message(ctx: Context, p: Params) -> Outcome:
     if not _finite(p[0]) or int(p[0]) not in streams.BY_ID:
@@ -86,7 +109,12 @@ def request_message(ctx: Context, p: Params) -> Outcome:
 
 
 def set_message_interval(ctx: Context, p: Params) -> Outcome:
+    """A stream's rate on the requester's link. HEARTBEAT's is refused (FAILED, as PX4's
+    ``MavlinkReceiver::set_message_interval``): any client could otherwise silence the vehicle for
+    every other one on the link."""
     s = streams.BY_ID.get(int(p[0])) if _finite(p[0]) else None
+    if s is not None and s.msg_id == A.MAVLINK_MSG_ID_HEARTBEAT:
+        return Ack(A.MAV_RESULT_FAILED, text="HEARTBEAT interval is fixed (1 Hz)")
     if s is None or s.rate_hz is None:
         return Ack(A.MAV_RESULT_DENIED)
     iv = streams.interval_of(p[1], s)
@@ -162,12 +190,54 @@ def mission_start(ctx: Context, p: Params) -> Outcome:
 
 
 def reposition(ctx: Context, p: Params) -> Outcome:
-    """p4 yaw [deg, NED] (NaN: keep), p5/p6 latitude/longitude, p7 altitude AMSL (any NaN: keep the position)."""
-    lat = p[4] * 1e-7 if ctx.is_int else p[4]
-    lon = p[5] * 1e-7 if ctx.is_int else p[5]
+    """p1 ground speed [m/s] (NaN or <= 0: the default, as PX4's navigator), p4 yaw [deg, NED] (NaN:
+    keep), p5/p6 latitude/longitude, p7 altitude AMSL (any NaN: keep the position). Forwarded as x, y,
+    z (world ENU), yaw (about up), speed."""
+    ll = _lat_lon(ctx, p)
+    if ll is None:
+        return Ack(A.MAV_RESULT_DENIED, "reposition: latitude/longitude out of range")
+    lat, lon = ll
     x = ned.global_to_local_enu(lat, lon, p[6], ctx.home) if _finite(lat, lon, p[6]) else [math.nan] * 3
     yaw = float(ned.yaw_ned_to_enu(math.radians(p[3]))) if _finite(p[3]) else math.nan
-    return Forward(Command.REPOSITION, (float(x[0]), float(x[1]), float(x[2]), yaw))
+    speed = p[0] if _finite(p[0]) and p[0] > 0 else math.nan
+    return Forward(Command.REPOSITION, (float(x[0]), float(x[1]), float(x[2]), yaw, speed))
+
+
+def orbit(ctx: Context, p: Params) -> Outcome:
+    """MAV_CMD_DO_ORBIT as PX4's FlightTaskOrbit reads it: p1 radius [m] (> 0 clockwise seen from
+    above, < 0 counter-clockwise; NaN or 0: keep), p2 tangential speed [m/s] (NaN: keep), p3
+    ORBIT_YAW_BEHAVIOUR (NaN: keep; another value: DENIED), p4 unused, p5/p6 the centre's latitude and
+    longitude (NaN, or COMMAND_INT's INT32_MAX: here), p7 its altitude AMSL (NaN: keep the height), in
+    any COMMAND_INT frame (MAVSDK's do_orbit sends GLOBAL_RELATIVE_ALT with an AMSL z, as PX4 reads it).
+    Forwarded as radius, speed, yaw behaviour, NaN, and the centre x, y, z (world ENU; NaN: keep / here)."""
+    radius = p[0] if _finite(p[0]) and p[0] != 0.0 else math.nan
+    speed = p[1] if _finite(p[1]) else math.nan
+    if math.isnan(p[2]):
+        yaw = math.nan
+    elif _finite(p[2]) and p[2] == int(p[2]) and int(p[2]) in ORBIT_YAWS:
+        yaw = float(int(p[2]))
+    else:
+        return Ack(A.MAV_RESULT_DENIED, f"orbit: yaw behaviour {p[2]:g} not supported")
+    ll = _lat_lon(ctx, p)
+    if ll is None:
+        return Ack(A.MAV_RESULT_DENIED, "orbit: latitude/longitude out of range")
+    lat, lon = ll
+    h = ctx.home
+    c = ned.global_to_local_enu(lat if _finite(lat) else h.lat_deg, lon if _finite(lon) else h.lon_deg,
+                                p[6] if _finite(p[6]) else h.alt_m, h)
+    cx, cy = (float(c[0]), float(c[1])) if _finite(lat, lon) else (math.nan, math.nan)
+    cz = float(c[2]) if _finite(p[6]) else math.nan
+    return Forward(Command.ORBIT, (radius, speed, yaw, math.nan, cx, cy, cz))
+
+
+def change_speed(ctx: Context, p: Params) -> Outcome:
+    """p1 SPEED_TYPE (another value: DENIED), p2 speed [m/s]. PX4's navigator sets the cruise speed
+    for p2 > 0 and resets it to the default for anything else (the spec's -1 "no change" and -2
+    "default" alike), so that is forwarded as -1; p3 (throttle) has no meaning here."""
+    if not _finite(p[0]) or p[0] != int(p[0]) or int(p[0]) not in SPEED_TYPES:
+        return Ack(A.MAV_RESULT_DENIED, f"change speed: speed type {p[0]:g} not supported")
+    speed = p[1] if _finite(p[1]) and p[1] > 0 else -1.0
+    return Forward(Command.CHANGE_SPEED, (float(int(p[0])), speed))
 
 
 def inject_failure(ctx: Context, p: Params) -> Outcome:
@@ -200,6 +270,8 @@ TABLE: dict[int, Handler] = {
     A.MAV_CMD_DO_SET_MISSION_CURRENT: set_mission_current,
     A.MAV_CMD_MISSION_START: mission_start,
     A.MAV_CMD_DO_REPOSITION: reposition,
+    A.MAV_CMD_DO_ORBIT: orbit,
+    A.MAV_CMD_DO_CHANGE_SPEED: change_speed,
     A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: gimbal_manager_refused,
     A.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: gimbal_manager_refused,
     A.MAV_CMD_INJECT_FAILURE: inject_failure,

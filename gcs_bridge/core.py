@@ -36,12 +36,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs_bridge import commands, ext_vision, ned, streams
-from gcs_bridge.link import Addr, Link, extension_floats
+from gcs_bridge import commands, ext_vision, setpoints, sticks, streams
+from gcs_bridge.link import Addr, Link
 from gcs_bridge.mission import MissionServer
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
-from tricopter_common.layout import N_STATE, STATE
+from tricopter_common.layout import N_STATE
 from tricopter_common.messages import Command, Kernels, Result, Severity
 from tricopter_common.params import ActuatorLimits, HomePosition
 
@@ -52,7 +52,6 @@ HEARTBEAT_ID = A.MAVLINK_MSG_ID_HEARTBEAT
 STALL_FALLBACK_S = 1.0  # no new simulated time for this long (wall): the clock goes on with wall time
 LINK_STATUS_PERIOD_S = 0.1  # the link topic, simulated time
 PARAM_LIST_RETRY_S = 1.0  # ask the autopilot for its parameters again until the list is whole (wall)
-ATT_TARGET_FRESH_S = 1.0  # an attitude target this recent (simulated) sets the attitude of position targets
 HELD_MAX = 64  # messages held before ready; further ones are dropped and counted
 ESTIMATE_STALE_S = 0.5  # no estimate for this long (wall): the autopilot flies on the truth, show that
 # HEARTBEAT goes out at its rate of simulated time, and at least this often in wall time: it is the
@@ -61,19 +60,13 @@ ESTIMATE_STALE_S = 0.5  # no estimate for this long (wall): the autopilot flies 
 HEARTBEAT_WALL_S = 1.0
 TEXTS_HELD_MAX = 16  # status texts held before ready (the newest)
 NOT_READY_TEXT = "not ready when sent: send it again"
-SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET")
 EXT_VISION = tuple(ext_vision.DECODERS)  # VISION_POSITION_ESTIMATE, ODOMETRY
-STREAMED_IN = SETPOINTS + EXT_VISION  # dropped before ready, not held: a stream resends them, fresh
+STREAMED_IN = SETPOINTS + EXT_VISION + ("MANUAL_CONTROL", "FOLLOW_TARGET")  # dropped before ready, not held: resent
 GIMBAL_TEXT_EVERY_S = 5.0  # a refused gimbal setpoint's STATUSTEXT, at most this often per sender (wall)
 GIMBAL_SETPOINTS = ("GIMBAL_MANAGER_SET_ATTITUDE", "GIMBAL_MANAGER_SET_PITCHYAW", "GIMBAL_MANAGER_SET_MANUAL_CONTROL")
 EV_LOG_EVERY_S = 10.0  # a refused external pose is logged at once for a new reason, else this often (wall)
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
-YAW_IGNORE = 0b100_0000_0000  # SET_POSITION_TARGET_LOCAL_NED type_mask
-ATTITUDE_IGNORE = 128  # SET_ATTITUDE_TARGET type_mask
-# ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET and SET_ATTITUDE_TARGET's thrust_body extension (after
-# its 39 bytes of base fields): in the MAVLink spec, not in pymavlink 2.4.50's dialects
-THRUST_BODY_SET = 32
-THRUST_BODY_OFFSET = 39
 
 
 class PendingKind(enum.Enum):
@@ -172,6 +165,7 @@ class Bridge:
         self.ev_refused: dict[str, int] = {}  # external poses refused, per reason
         self.ev_logged = -math.inf
         self.gimbal_texted: dict[Addr, float] = {}  # a sender of gimbal setpoints -> when it was last told (wall)
+        self.target_texted: dict[tuple[str, Addr], float] = {}  # a sender of refused targets -> when told (wall)
         self.t_ns = -1
         self.status: dict | None = None
         self.status_wall = -math.inf
@@ -194,7 +188,7 @@ class Bridge:
         # offboard targets (ENU / FLU), what was last sent on change
         self.pos_target_enu: NDArray[np.float64] | None = None
         self.att_target_R: NDArray[np.float64] | None = None
-        self.att_target_t = -math.inf
+        self.setpoint_texted: dict[tuple[str, Addr, str], float] = {}  # (link, sender, reason) -> when told (wall)
         self.last_text = ""
         self.shown: dict[str, Any] = {}
         self.link_seq = 0
@@ -214,6 +208,7 @@ class Bridge:
             "PARAM_REQUEST_READ": self.on_param_request_read,
             "PARAM_SET": self.on_param_set,
             "SET_POSITION_TARGET_LOCAL_NED": self.on_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self.on_position_target_global,
             "SET_ATTITUDE_TARGET": self.on_attitude_target,
             "TIMESYNC": self.on_timesync,
             "REQUEST_DATA_STREAM": self.on_request_data_stream,
@@ -223,6 +218,8 @@ class Bridge:
             "FILE_TRANSFER_PROTOCOL": self.on_ftp,
             "VISION_POSITION_ESTIMATE": self.on_ext_vision,
             "ODOMETRY": self.on_ext_vision,
+            "MANUAL_CONTROL": self.on_manual_control,
+            "FOLLOW_TARGET": self.on_follow_target,
             **{name: self.on_gimbal_setpoint for name in GIMBAL_SETPOINTS},
         }
         # held requests that would act on the vehicle: refused once ready (commands: in on_command)
@@ -269,8 +266,6 @@ class Bridge:
         self.link_schedule.reset()
         if self.gcs_hb_t is not None:
             self.gcs_hb_t = min(self.gcs_hb_t, t)
-        if self.att_target_t > t:
-            self.att_target_t = -math.inf
         self.log.info("simulated time went back to %.3f s (plant restart, or the end of a stall): schedules reset", t)
 
     def autopilot_silent(self) -> bool:
@@ -360,24 +355,29 @@ class Bridge:
     def _publish_mission_item(self, rec: dict) -> None:
         self.cfg.publish(topics.MISSION, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=self.vid))
 
-    def _publish_setpoint(self, x_enu, R_enu_flu, v_ff_enu, a_ff_enu, f_flu=None) -> None:
-        rec = msg.new(msg.Kind.SETPOINT)
-        mask = 0
-        if f_flu is not None:
-            rec["f_b"], mask = f_flu, mask | msg.SetpointMask.FORCE
-        if x_enu is not None:
-            rec["x_w"], mask = x_enu, mask | msg.SetpointMask.POSITION
-        rec["q_wb"] = so3.rot_to_quat(R_enu_flu) if R_enu_flu is not None else (1.0, 0.0, 0.0, 0.0)
-        if R_enu_flu is not None:
-            mask |= msg.SetpointMask.ATTITUDE
-        if v_ff_enu is not None:
-            rec["v_ff"], mask = v_ff_enu, mask | msg.SetpointMask.VEL_FF
-        if a_ff_enu is not None:
-            rec["a_ff"], mask = a_ff_enu, mask | msg.SetpointMask.ACC_FF
-        if mask:
-            rec["mask"] = mask
-            self.cfg.publish(topics.SETPOINT, msg.encode(msg.Kind.SETPOINT, rec, seq=0, t_ns=max(self.t_ns, 0),
-                                                         vehicle=self.vid))
+    def _publish_setpoint(self, to: Requester, sp: setpoints.Record | setpoints.Refused) -> None:
+        """One SETPOINT for the autopilot; or the refusal, counted (``setpoint_<reason>``, in errors_comm)
+        and told to the sender: a STATUSTEXT at most every setpoints.TEXT_EVERY_S (wall) per sender
+        and reason, since a client streams its setpoint at 10-50 Hz."""
+        if isinstance(sp, setpoints.Refused):
+            key = f"setpoint_{sp.key}"
+            self.counters[key] = self.counters.get(key, 0) + 1
+            w, told = self.cfg.wall(), (to.link.name, to.addr, sp.key)
+            if len(self.setpoint_texted) > 256:  # bounded: forget what was told a while ago
+                self.setpoint_texted = {k: t for k, t in self.setpoint_texted.items()
+                                        if w - t < setpoints.TEXT_EVERY_S}
+            if w - self.setpoint_texted.get(told, -math.inf) >= setpoints.TEXT_EVERY_S:
+                self.setpoint_texted[told] = w
+                self.statustext(A.MAV_SEVERITY_WARNING, sp.text, to)
+            return
+        mask = msg.SetpointMask(sp["mask"])
+        if mask & msg.SetpointMask.TRANSLATION:  # what POSITION_TARGET_LOCAL_NED echoes (None: the reference)
+            whole = mask & msg.SetpointMask.POSITION == msg.SetpointMask.POSITION
+            self.pos_target_enu = np.array(sp["x_w"]) if whole else None
+        if mask & msg.SetpointMask.ROTATION:  # ... and ATTITUDE_TARGET
+            self.att_target_R = so3.quat_to_rot(sp["q_wb"]) if mask & msg.SetpointMask.ATTITUDE else None
+        self.cfg.publish(topics.SETPOINT, msg.encode(msg.Kind.SETPOINT, sp, seq=0, t_ns=max(self.t_ns, 0),
+                                                     vehicle=self.vid))
 
     def link_status(self, now: float | None = None) -> dict[str, Any]:
         """The fields of the LINK_STATUS the bridge publishes (the autopilot's data-link failsafe reads it)."""
@@ -638,68 +638,18 @@ class Bridge:
         self._request(Command.PARAM_SET, (value,), name=name, kind=PendingKind.PARAM, to=to)
 
     def on_position_target(self, to: Requester, m) -> None:
-        tm = m.type_mask
-        pos_ok = not tm & 0b111
-        p = np.array([m.x, m.y, m.z])
-        if pos_ok and not np.all(np.isfinite(p)):
-            self.counters["non_finite"] += 1
-            return self.statustext(A.MAV_SEVERITY_WARNING, "position setpoint rejected: not finite", to)
-        y = self.y
-        if y is None:
-            return
-        vel = None if tm & 0b111000 else np.array([m.vx, m.vy, m.vz])
-        acc = None if tm & 0b111000000 else np.array([m.afx, m.afy, m.afz])
-        for arr in (vel, acc):
-            if arr is not None and not np.all(np.isfinite(arr)):
-                self.counters["non_finite"] += 1
-                return self.statustext(A.MAV_SEVERITY_WARNING, "setpoint rejected: not finite", to)
-        yaw_now = ned.euler_ned_frd(ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[STATE.Q])))[2]
-        try:  # the frame rules (LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED) live in ned.py
-            p_ned, v_ned, a_ned = ned.position_target_to_local_ned(
-                m.coordinate_frame, p if pos_ok else None, vel, acc, ned.enu_to_ned(y[STATE.X]), yaw_now)
-        except ValueError as exc:
-            self.counters["unsupported_frame"] += 1
-            return self.statustext(A.MAV_SEVERITY_WARNING, str(exc)[:50], to)
-        x_enu = ned.ned_to_enu(p_ned) if p_ned is not None else None
-        v_ff = ned.ned_to_enu(v_ned) if v_ned is not None else None
-        a_ff = ned.ned_to_enu(a_ned) if a_ned is not None else None
-        if x_enu is not None:
-            self.pos_target_enu = x_enu
-        R = None
-        if self.now() - self.att_target_t < ATT_TARGET_FRESH_S:
-            R = self.att_target_R
-        elif not tm & YAW_IGNORE and math.isfinite(m.yaw):  # yaw in NED -> level attitude with that heading
-            R = ned.R_ned_frd_to_enu_flu(ned.from_euler_ned_frd(0.0, 0.0, m.yaw))
-        self._publish_setpoint(self.pos_target_enu if x_enu is not None else None, R, v_ff, a_ff)
+        """SET_POSITION_TARGET_LOCAL_NED: one translation SETPOINT by itself (gcs_bridge/setpoints.py)."""
+        self._publish_setpoint(to, setpoints.position_target_local(m, setpoints.Vehicle.of_state(self.y)))
+
+    def on_position_target_global(self, to: Requester, m) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT: one translation SETPOINT, about this vehicle's home."""
+        self._publish_setpoint(to, setpoints.position_target_global(m, self.cfg.home))
 
     def on_attitude_target(self, to: Requester, m) -> None:
-        """An attitude, paired with the last position target (docs/mavlink.md "The full-pose
-        contract"); with THRUST_BODY_SET, an attitude and a body force instead (the position loop
-        off: "Force + attitude")."""
-        force = bool(m.type_mask & THRUST_BODY_SET)
-        if m.type_mask & ATTITUDE_IGNORE:
-            if force:
-                self.counters["bad_force"] += 1
-                self.statustext(A.MAV_SEVERITY_WARNING, "force setpoint rejected: no attitude", to)
-            return
-        q = np.array(m.q, dtype=float)
-        if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
-            self.counters["non_finite"] += 1
-            return self.statustext(A.MAV_SEVERITY_WARNING, "attitude setpoint rejected: bad quaternion", to)
-        f_flu = None
-        if force:
-            tb = extension_floats(m, THRUST_BODY_OFFSET, 3)
-            if tb is None or not all(math.isfinite(v) and abs(v) <= 1.0 for v in tb):
-                self.counters["bad_force"] += 1
-                why = "no thrust_body" if tb is None else "thrust_body > 1 or NaN"
-                return self.statustext(A.MAV_SEVERITY_WARNING, f"force setpoint rejected: {why}", to)
-            f_flu = ned.frd_to_flu(tb)
-        self.att_target_R = so3.quat_to_rot(ned.quat_ned_frd_to_enu_flu(q / np.linalg.norm(q)))
-        self.att_target_t = self.now()
-        if force:
-            self._publish_setpoint(None, self.att_target_R, None, None, f_flu)
-        else:
-            self._publish_setpoint(self.pos_target_enu, self.att_target_R, None, None)
+        """SET_ATTITUDE_TARGET: one rotation SETPOINT by itself (attitude or body rates, with a thrust
+        or a body force: docs/mavlink.md "Force + attitude"); the autopilot pairs it with a fresh
+        translation setpoint."""
+        self._publish_setpoint(to, setpoints.attitude_target(m))
 
     def on_ext_vision(self, to: Requester, m) -> None:
         """VISION_POSITION_ESTIMATE or ODOMETRY from a motion-capture bridge: checked, converted
@@ -736,6 +686,42 @@ class Bridge:
             self.ev_logged = w
             self.log.warning("external vision refused (%s from %d/%d): %s; refused so far %s", m.get_type(),
                              m.get_srcSystem(), m.get_srcComponent(), exc, self.ev_refused)
+
+    def on_manual_control(self, to: Requester, m) -> None:
+        """MANUAL_CONTROL: the sticks, normalised as PX4 (gcs_bridge/sticks.py), each one published on
+        the manual topic (10-50 Hz). One for another system is counted (wrong_target); one held until
+        ready is stale by then: dropped and counted (not_ready)."""
+        if not sticks.addressed_to(m, self.sysid):
+            self.counters["wrong_target"] += 1
+            return
+        if self._replaying:
+            self.counters["not_ready"] += 1
+            return
+        rec = sticks.manual(m, self.links.index(to.link))
+        self.cfg.publish(topics.MANUAL, msg.encode(msg.Kind.MANUAL, rec, seq=0, t_ns=max(self.t_ns, 0),
+                                                   vehicle=self.vid))
+
+    def on_follow_target(self, to: Requester, m) -> None:
+        """FOLLOW_TARGET: the target to follow, world ENU (gcs_bridge/sticks.py), on the target topic. A
+        refused one is counted (``target_<reason>``, in errors_comm) and its sender told, at most every
+        sticks.TEXT_EVERY_S (wall) per sender: a follow-me client sends 1-10 Hz. One held until ready is
+        stale: dropped (not_ready)."""
+        if self._replaying:
+            self.counters["not_ready"] += 1
+            return
+        tg = sticks.target(m, self.cfg.home)
+        if isinstance(tg, sticks.Refused):
+            key = f"target_{tg.key}"
+            self.counters[key] = self.counters.get(key, 0) + 1
+            w, told = self.cfg.wall(), (to.link.name, to.addr)
+            if len(self.target_texted) > 64:  # bounded: forget the senders not told for a while
+                self.target_texted = {k: t for k, t in self.target_texted.items() if w - t < sticks.TEXT_EVERY_S}
+            if w - self.target_texted.get(told, -math.inf) >= sticks.TEXT_EVERY_S:
+                self.target_texted[told] = w
+                self.statustext(A.MAV_SEVERITY_WARNING, tg.text, to)
+            return
+        self.cfg.publish(topics.TARGET, msg.encode(msg.Kind.TARGET, tg, seq=0, t_ns=max(self.t_ns, 0),
+                                                   vehicle=self.vid))
 
     def on_timesync(self, to: Requester, m) -> None:
         if m.tc1 == 0:  # a request: our time [ns] and the sender's back
@@ -867,13 +853,15 @@ class Bridge:
         for lk in self.links:
             intervals, schedule = self.intervals[lk.name], self.schedules[lk.name]
             for s in streams.STREAMED:
-                due = schedule.due(s.msg_id, intervals[s.msg_id], now)
-                if s.msg_id == HEARTBEAT_ID and math.isfinite(intervals[s.msg_id]):
+                if s.msg_id == HEARTBEAT_ID:  # its own fixed rate: no request changes it (commands.py)
+                    due = schedule.due(s.msg_id, s.default_interval_s, now)
                     if not due and wall - self.heartbeat_wall[lk.name] >= HEARTBEAT_WALL_S:
                         due = True  # the wall-clock floor; the simulated schedule starts again from here
-                        schedule.next_due[s.msg_id] = now + intervals[s.msg_id]
+                        schedule.next_due[s.msg_id] = now + s.default_interval_s
                     if due:
                         self.heartbeat_wall[lk.name] = wall
+                else:
+                    due = schedule.due(s.msg_id, intervals[s.msg_id], now)
                 if due:
                     view = view or self.view(now)
                     self._send_stream(lk, s, view)

@@ -39,32 +39,38 @@ home vertical. The map is exactly invertible (round trips are exact to rounding)
 true WGS-84 by O(d^2 / R): about 0.1 m at 1 km and 2-4 m at 5 km from home. Not valid near the
 poles. (ArduPilot's own local <-> global map is the same kind of flat-earth approximation.)
 
-MAV_FRAME_BODY_NED / MAV_FRAME_BODY_OFFSET_NED
-----------------------------------------------
-The common dialect (pymavlink 2.4.x common.xml) marks both as superseded by MAV_FRAME_BODY_FRD and
-says: BODY_NED is "same as MAV_FRAME_LOCAL_NED when used to represent position values, same as
-MAV_FRAME_BODY_FRD when used with velocity/acceleration values"; BODY_OFFSET_NED is "the same as
-MAV_FRAME_BODY_FRD" (x forward, y right, z down, origin travelling with the vehicle). What we
-implement (:func:`position_target_to_local_ned`):
+Offboard setpoint frames
+------------------------
+How SET_POSITION_TARGET_LOCAL_NED's and SET_POSITION_TARGET_GLOBAL_INT's vectors reach world NED
+(:class:`SetpointAxes`, :func:`setpoint_to_ned`; gcs_bridge/setpoints.py holds the table of frames):
 
-* positions: LOCAL_NED absolute; LOCAL_OFFSET_NED = vehicle position + offset (NED axes);
-  BODY_NED absolute, as LOCAL_NED (the dialect's words); BODY_OFFSET_NED = vehicle position +
-  offset in the *heading frame*;
-* velocities / accelerations: NED as given for the LOCAL frames; in the heading frame for both
-  BODY frames;
+* LOCAL_NED (1): positions absolute, velocities and accelerations NED. LOCAL_OFFSET_NED (7): the
+  position is an offset from the vehicle, in NED axes; velocities and accelerations NED.
+* BODY_NED (8), as PX4's receiver: a velocity is turned by the vehicle's *heading* only
+  (:data:`SetpointAxes.HEADING`: x forward-level, y right-level, z down), an acceleration by its
+  full attitude (:data:`SetpointAxes.BODY`); a position is refused (PX4 ignores it).
+* BODY_OFFSET_NED (9) is, as the dialect says, BODY_FRD (12): the full attitude for the position
+  offset (origin at the vehicle), the velocity and the acceleration. PX4 takes neither.
+* The heading (:func:`heading_ned`) is :func:`euler_ned_frd`'s yaw, also where it is singular:
+  at pitch +-90 deg (this vehicle hovers there) it is the heading of the body's right axis minus
+  90 deg, i.e. where the nose pointed before pitching through the vertical with zero roll; upside
+  down and level (roll = pi) it is the heading of the nose. So "forward" in BODY_NED is always
+  level and never "up" or "down", whatever the attitude.
+* The GLOBAL frames: latitude and longitude through the flat-earth map at home (above); the
+  altitude AMSL (GLOBAL 0, GLOBAL_INT 5), above home (GLOBAL_RELATIVE_ALT 3, _INT 6) or above the
+  terrain (GLOBAL_TERRAIN_ALT 10, _INT 11): the simulated ground is flat at home's altitude, so
+  that is the height above home (:class:`AltitudeRef`, :func:`global_setpoint_to_enu`).
+  Velocities and accelerations NED.
 
-where the heading frame is NED rotated about the vertical by the vehicle's current yaw only
-(:func:`body_ned_offset_to_local_ned`): x forward-level, y right-level, z down. That is the
-dialect's BODY_FRD for a level vehicle, and what PX4 (velocities) and ArduPilot do. We do not use
-the full attitude because this vehicle is holonomic and hovers at any attitude: with the full
-attitude "forward 1 m/s" would mean "climb" at pitch 90 deg and "down" would mean "up" when
-inverted. :func:`body_frd_to_local_ned` gives the literal full-attitude BODY_FRD rotation for a
-caller that wants it. Note ArduPilot Copter's code also treats BODY_NED *positions* as offsets
-from the vehicle (contrary to its wiki and the dialect); we follow the dialect.
+:func:`position_target_to_local_ned` is the bridge's earlier reading of the four LOCAL_NED-message
+frames (BODY_NED positions absolute, both BODY frames in the heading frame), kept for its callers;
+the bridge itself uses the rules above. Note ArduPilot Copter treats BODY_NED *positions* as
+offsets from the vehicle, contrary to its wiki and the dialect.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from typing import Any, Protocol
 
@@ -78,6 +84,14 @@ MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_LOCAL_OFFSET_NED = 7
 MAV_FRAME_BODY_NED = 8
 MAV_FRAME_BODY_OFFSET_NED = 9
+MAV_FRAME_BODY_FRD = 12
+# ... and by SET_POSITION_TARGET_GLOBAL_INT (the _INT ones are the deprecated names of the others there)
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
+MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
 
 # WGS-84 ellipsoid.
 WGS84_A = 6378137.0
@@ -482,3 +496,52 @@ def position_target_to_local_ned(
         else:  # LOCAL_NED and BODY_NED: absolute
             pos = _vec3(position).copy()
     return pos, direction(velocity), direction(acceleration)
+
+
+# --- offboard setpoint frames (module docstring; gcs_bridge/setpoints.py's tables) ----------------
+
+
+class SetpointAxes(enum.Enum):
+    """The axes a SET_POSITION_TARGET_* vector is given in."""
+
+    NED = "ned"  # world NED
+    HEADING = "heading"  # NED turned about the vertical by the vehicle's heading (x forward-level, y right-level)
+    BODY = "body"  # body FRD: the vehicle's full attitude
+
+
+class AltitudeRef(enum.Enum):
+    """What a GLOBAL frame's altitude is measured from."""
+
+    AMSL = "amsl"
+    HOME = "home"  # the *_RELATIVE_ALT frames
+    TERRAIN = "terrain"  # the *_TERRAIN_ALT frames: the simulated ground is flat, at home's altitude
+
+
+def heading_ned(R_ned_frd: ArrayLike) -> float:
+    """The vehicle's heading for the BODY_NED frame [rad, NED]: :func:`euler_ned_frd`'s yaw,
+    whose singular cases are the module docstring's (pitch +-90 deg: the right axis' heading - 90
+    deg; upside down: the nose's)."""
+    return float(euler_ned_frd(_mat3(R_ned_frd))[2])
+
+
+_TO_NED = {
+    SetpointAxes.NED: lambda v, R: v.copy(),
+    SetpointAxes.HEADING: lambda v, R: body_ned_offset_to_local_ned(v, heading_ned(R)),
+    SetpointAxes.BODY: lambda v, R: body_frd_to_local_ned(v, R),
+}
+
+
+def setpoint_to_ned(axes: SetpointAxes, v: ArrayLike, R_ned_frd: ArrayLike) -> Array:
+    """A setpoint vector (3,) given in ``axes`` -> world NED, for a vehicle of attitude R_ned_frd
+    (not used for NED). A direction only: adding the vehicle's position to an offset is the caller's."""
+    return _TO_NED[axes](_vec3(v, "v"), _mat3(R_ned_frd))
+
+
+_ALT_BASE = {AltitudeRef.AMSL: lambda home: 0.0, AltitudeRef.HOME: lambda home: float(home.alt_m),
+             AltitudeRef.TERRAIN: lambda home: float(home.alt_m)}
+
+
+def global_setpoint_to_enu(lat_deg: float, lon_deg: float, alt_m: float, ref: AltitudeRef, home: _Home) -> Array:
+    """A GLOBAL-frame position (latitude, longitude [deg], altitude [m] from ``ref``) -> world ENU [m],
+    through the flat-earth map at home (:func:`global_to_local_enu`)."""
+    return global_to_local_enu(lat_deg, lon_deg, _ALT_BASE[ref](home) + alt_m, home)

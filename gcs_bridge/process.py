@@ -133,7 +133,8 @@ class VehicleLinks:
     def start(self, args: argparse.Namespace, session, log) -> None:
         vid = self.vid
         pubs = {t.name: session.declare_publisher(t.key(vid))
-                for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION, topics.LINK, topics.EXT_VISION)}
+                for t in (topics.COMMAND, topics.SETPOINT, topics.MISSION, topics.LINK, topics.EXT_VISION,
+                          topics.MANUAL, topics.TARGET)}
         key_file = self.key_file
         self.bridge = Bridge(BridgeConfig(
             vehicle_id=vid, links=self.links, publish=lambda topic, data: pubs[topic.name].put(data),

@@ -537,6 +537,22 @@ def named_value_float(v: View, _arg: float = 0.0) -> list:
             if math.isfinite(x)]
 
 
+# --- orbit (MAV_CMD_DO_ORBIT) ----------------------------------------------------------------------
+def orbit_execution_status(v: View, _arg: float = 0.0) -> list:
+    """In ORBIT, what PX4's FlightTaskOrbit reports (its ORBIT_EXECUTION_STATUS stream): the radius
+    (> 0 clockwise, as MAV_CMD_DO_ORBIT), the centre in MAV_FRAME_GLOBAL (latitude and longitude degE7,
+    altitude AMSL [m]); nothing in another mode, or before the autopilot says where the centre is."""
+    st = v.status
+    if st is None or v.mode != FlightMode.ORBIT:
+        return []
+    c, r = np.asarray(st["orbit_c_w"], dtype=float), float(st["orbit_r_m"])
+    if not (np.all(np.isfinite(c)) and math.isfinite(r)):
+        return []
+    lat, lon, alt = ned.local_enu_to_global(c, v.home)
+    return [E.orbit_execution_status_encode(_t_sim_usec(v), r, A.MAV_FRAME_GLOBAL, int(round(lat * 1e7)),
+                                            int(round(lon * 1e7)), float(alt))]
+
+
 def _stream(name: str, rate_hz: float | None, encode: Encoder, msg_id: int | None = None) -> Stream:
     return Stream(name, getattr(A, f"MAVLINK_MSG_ID_{name}") if msg_id is None else msg_id, rate_hz, encode)
 
@@ -577,6 +593,7 @@ REGISTRY: tuple[Stream, ...] = (
     _stream("ESC_INFO", 1.0, esc_info, msg_id=ESC_INFO_ID),
     _stream("ESC_STATUS", 1.0, esc_status, msg_id=ESC_STATUS_ID),
     _stream("NAMED_VALUE_FLOAT", 1.0, named_value_float),  # PX4's rate
+    _stream("ORBIT_EXECUTION_STATUS", 2.0, orbit_execution_status),  # PX4's GCS-link rate, in ORBIT only
     _stream("MISSION_CURRENT", 1.0, mission_current),
     _stream("CURRENT_MODE", 1.0, current_mode),
     _stream("AVAILABLE_MODES_MONITOR", 0.2, available_modes_monitor),

@@ -180,9 +180,9 @@ class VehicleClient:
         else:
             rec["q_wb"] = (1.0, 0.0, 0.0, 0.0)
         if v_ff is not None:
-            rec["v_ff"], mask = v_ff, mask | SetpointMask.VEL_FF
+            rec["v_w"], mask = v_ff, mask | SetpointMask.VELOCITY
         if a_ff is not None:
-            rec["a_ff"], mask = a_ff, mask | SetpointMask.ACC_FF
+            rec["a_w"], mask = a_ff, mask | SetpointMask.ACCELERATION
         rec["mask"] = mask
         self._sp.put(msg.encode(msg.Kind.SETPOINT, rec, seq=0, t_ns=0, vehicle=self.vid))
 

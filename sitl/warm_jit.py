@@ -15,8 +15,6 @@ import math
 import sys
 import time
 
-import numpy as np
-
 
 def fly() -> dict[str, float]:
     """A short flight of the autopilot core against the plant core; returns what it reached."""
@@ -25,6 +23,7 @@ def fly() -> dict[str, float]:
     from plant.fleet import PlantSim
     from plant.process import rest_height
     from plant.state import make_state
+    from tricopter_common import messages as msg
     from tricopter_common import so3
     from tricopter_common.layout import STATE
     from tricopter_common.messages import Command, FlightMode, SetpointMask
@@ -58,8 +57,7 @@ def fly() -> dict[str, float]:
     q_roll = so3.rot_to_quat(so3.quat_to_rot(sim.y[STATE.Q]) @ so3.rot_x(math.pi / 2))
 
     def setpoint() -> None:
-        ap.fm.setpoint(int(SetpointMask.POSITION | SetpointMask.ATTITUDE), x, q_roll, np.zeros(3), np.zeros(3),
-                       sim.t, sim.y)
+        ap.fm.setpoint(msg.setpoint(SetpointMask.POSITION | SetpointMask.ATTITUDE, x_w=x, q_wb=q_roll), sim.t, sim.y)
 
     run(1.2, each=setpoint)
     cmd(Command.SET_MODE, float(FlightMode.OFFBOARD))
