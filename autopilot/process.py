@@ -228,18 +228,27 @@ def main(argv: list[str] | None = None) -> int:
     def to_queue(i: int, kind: str):
         return lambda s: q_events.put((i, kind, s.payload.to_bytes()))
 
+    def inbound_to_queue(i: int):
+        # one subscriber for all of a vehicle's ground inputs, so they queue in the order sent: the setpoint
+        # before the command that starts offboard on it, the mission items before the command that commits them
+        # (topics.inbound_key); a key under it that no topic has is dropped, logged once per key
+        def put(s) -> None:
+            key = str(s.key_expr)
+            kind = key.rsplit("/", 1)[-1]
+            if kind in topics.INBOUND_TOPICS:
+                q_events.put((i, kind, s.payload.to_bytes()))
+            elif key not in unknown_keys:
+                unknown_keys.add(key)
+                log.warning("vehicle %d: dropped a message on %s: no such input topic (%s)", ids[i], key,
+                            ", ".join(topics.INBOUND_TOPICS))
+        return put
+
+    unknown_keys: set[str] = set()
+
     subs = []
     for i, v in enumerate(ids):
-        subs += [
-            session.declare_subscriber(topics.COMMAND.key(v), to_queue(i, "command")),
-            session.declare_subscriber(topics.SETPOINT.key(v), to_queue(i, "setpoint")),
-            # mission items go through the same queue as the command that commits them, so they arrive first
-            session.declare_subscriber(topics.MISSION.key(v), to_queue(i, "mission")),
-            session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link")),
-            session.declare_subscriber(topics.EXT_VISION.key(v), to_queue(i, "ext_vision")),
-            session.declare_subscriber(topics.MANUAL.key(v), to_queue(i, "manual")),
-            session.declare_subscriber(topics.TARGET.key(v), to_queue(i, "target")),
-        ]
+        subs += [session.declare_subscriber(topics.inbound_key(v), inbound_to_queue(i)),
+                 session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link"))]
 
     def publish_status() -> None:
         for node in nodes:

@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from tests import netns
+from tricopter_common import topics
 
 ROOT = Path(__file__).resolve().parents[1]
 FLEETS = {"a": 110, "b": 113}  # each host's first vehicle id; three vehicles each
@@ -182,7 +183,7 @@ def test_a_ground_client_may_publish_commands_but_not_the_vehicles_own_topics(ho
     lan, certs, d = hosts
     denied = ["tricopter/fleet/110/actuators", "tricopter/fleet/113/states", "tricopter/110/telemetry",
               "tricopter/113/plant_status", "tricopter/111/status"]
-    allowed = "tricopter/112/command"  # a malformed command: the autopilot refuses it (counted, logged)
+    allowed = topics.COMMAND.key(112)  # a malformed command: the autopilot refuses it (counted, logged)
     keys = [k for key in denied + [allowed] for k in ("--key", key)]
     obs = subprocess.Popen(lan.cmd("a", [sys.executable, "-m", "tests.ground_side", "observe", "--connect",
                                          "tcp/127.0.0.1:7560", "--marker", MARKER, "--until", allowed,

@@ -32,12 +32,15 @@ def test_a_ground_client_may_publish_exactly_the_ground_topics_and_read_no_fleet
     acl = security.access_control(ROLES)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     published = _policy_keys(acl, "ground", "put", "ingress")
-    assert sorted(published) == sorted(f"tricopter/*/{t.name}" for t in (topics.SETPOINT, topics.COMMAND,
-                                                                          topics.MISSION, topics.EXT_VISION))
-    assert _policy_keys(acl, "ground", "declare_subscriber", "ingress") == ["tricopter/*/*"]
-    assert _policy_keys(acl, "ground", "put", "egress") == ["tricopter/*/*"]
-    # the fleet exchange has one more chunk than `tricopter/*/*` matches
+    ground = (topics.SETPOINT, topics.MANUAL, topics.TARGET, topics.COMMAND, topics.MISSION, topics.EXT_VISION)
+    assert sorted(published) == sorted(f"tricopter/*/in/{t.name}" for t in ground)
+    assert {t for t in topics.TOPICS if t.ground} == set(ground)
+    readable = ["tricopter/*/*", "tricopter/*/in/*"]
+    assert _policy_keys(acl, "ground", "declare_subscriber", "ingress") == readable
+    assert _policy_keys(acl, "ground", "put", "egress") == readable
+    # the fleet exchange has one more chunk than `tricopter/*/*` matches, and no `in` chunk
     assert topics.STATES.key(3).count("/") == 3 and "tricopter/*/*".count("/") == 2
+    assert topics.STATES.key(3).split("/")[2] != "in"
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["ground"]["cert_common_names"] == ["gcs-1"]
     assert subjects["hosts"]["cert_common_names"] == ["host-a", "host-b"]
@@ -92,3 +95,16 @@ def test_tls_options_are_checked_before_zenoh_sees_them(tmp_path):
     assert ident.cert == tmp_path / "host-a.pem" and ident.roles() == ROLES
     conf = security.tls_config(ident)
     assert conf["enable_mtls"] is True and conf["verify_name_on_connect"] is True
+
+
+def test_a_vehicles_ground_inputs_share_one_key_expression_and_nothing_else_does():
+    """One subscriber (topics.inbound_key) takes every input of a vehicle in the order sent."""
+    for t in topics.TOPICS:
+        key = t.key(7)
+        under = key.startswith("tricopter/7/in/")
+        assert under == (t.ground and not t.fleet), key
+        if under:
+            assert topics.inbound_topic(key) is t and key.count("/") == topics.inbound_key(7).count("/")
+    with pytest.raises(KeyError):
+        topics.inbound_topic("tricopter/7/in/nonsense")
+

@@ -82,12 +82,13 @@ def loopback_interfaces() -> list[str]:
 
 
 def ground_publish_keys() -> list[str]:
-    return [f"{topics.PREFIX}/*/{t.name}" for t in topics.TOPICS if t.ground and not t.fleet]
+    return [t.key("*") for t in topics.TOPICS if t.ground and not t.fleet]
 
 
 def ground_read_keys() -> list[str]:
-    """Every vehicle's own topics (``tricopter/<id>/<name>``), not the fleet exchange."""
-    return [f"{topics.PREFIX}/*/*"]
+    """Every vehicle's own topics (``tricopter/<id>/<name>``, its inputs ``tricopter/<id>/in/<name>``), not
+    the fleet exchange."""
+    return [f"{topics.PREFIX}/*/*", f"{topics.PREFIX}/*/{topics.INBOUND}/*"]
 
 
 def access_control(roles: dict[str, list[str]]) -> dict:

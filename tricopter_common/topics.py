@@ -1,8 +1,13 @@
 """The topic table: Zenoh key expressions per vehicle, who publishes them, and at what rate.
 
 Every vehicle's keys live under ``tricopter/<vehicle id>/``, so several vehicles share one Zenoh
-network. The 1 kHz exchange between a fleet's plant and autopilot (one message per period for all
-its vehicles) lives under ``tricopter/fleet/<first vehicle id>/``.
+network. What a ground station may publish (the inputs of a vehicle's autopilot: commands, setpoints,
+sticks, mission items, ...) lives under ``tricopter/<vehicle id>/in/``, so that the autopilot takes it
+with one subscriber, in the order it was sent: a setpoint sent just before the command that needs it
+(MAVSDK's offboard start) arrives first. Separate subscribers would each run their callback in a thread
+of their own (zenoh-python's default), and the order between them would be lost. The 1 kHz exchange
+between a fleet's plant and autopilot (one message per period for all its vehicles) lives under
+``tricopter/fleet/<first vehicle id>/``.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from dataclasses import dataclass
 from tricopter_common.messages import Kind
 
 PREFIX = "tricopter"
+INBOUND = "in"  # the chunk under which a vehicle's ground inputs live
 
 
 @dataclass(frozen=True)
@@ -27,10 +33,15 @@ class Topic:
 
     def key(self, vehicle_id: int) -> str:
         """The key of vehicle ``vehicle_id`` (a fleet topic: of the fleet whose first vehicle it is)."""
-        return f"{PREFIX}/fleet/{vehicle_id}/{self.name}" if self.fleet else f"{PREFIX}/{vehicle_id}/{self.name}"
+        return self._key(str(vehicle_id))
 
     def pattern(self) -> str:
-        return f"{PREFIX}/fleet/<first id>/{self.name}" if self.fleet else f"{PREFIX}/<id>/{self.name}"
+        return self._key("<first id>" if self.fleet else "<id>")
+
+    def _key(self, vehicle: str) -> str:
+        if self.fleet:
+            return f"{PREFIX}/fleet/{vehicle}/{self.name}"
+        return f"{PREFIX}/{vehicle}/{INBOUND}/{self.name}" if self.ground else f"{PREFIX}/{vehicle}/{self.name}"
 
 
 STATES = Topic("states", Kind.STATES, "plant", "autopilot", "every control period (1 kHz): the fleet's states",
@@ -68,6 +79,17 @@ FAULT = Topic("fault", Kind.FAULT, "autopilot", "plant",
 TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, MANUAL, TARGET, COMMAND,
           REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK, FAULT)
 TELEMETRY_DECIMATION = 20
+INBOUND_TOPICS = {t.name: t for t in TOPICS if t.ground}
+
+
+def inbound_key(vehicle_id: int) -> str:
+    """The key expression of all of vehicle ``vehicle_id``'s ground inputs (one subscriber, in order)."""
+    return f"{PREFIX}/{vehicle_id}/{INBOUND}/*"
+
+
+def inbound_topic(key: str) -> Topic:
+    """The ground-input topic of a key under :func:`inbound_key` (KeyError for any other)."""
+    return INBOUND_TOPICS[key.rsplit("/", 1)[-1]]
 
 
 def table_markdown() -> str:
