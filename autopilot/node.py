@@ -93,6 +93,7 @@ class KernelState:
 class Held:
     first_wall: float
     payload: bytes
+    first_t: float = math.nan  # the simulated time it arrived
     last_progress: float = -math.inf
 
 
@@ -325,7 +326,7 @@ class AutopilotNode:
             return
         if rid in self.held:  # a resend of a held command: it is still running
             return
-        self.held[rid] = Held(self.wall(), b)
+        self.held[rid] = Held(self.wall(), b, self.ap.t)
         self._retry(rid, self.held[rid])
 
     def _retry(self, rid: int, hd: Held) -> None:
@@ -351,6 +352,10 @@ class AutopilotNode:
                             cache=False)
             return
         del self.held[rid]
+        # judged as PX4 would have judged it on arrival: the time it waited for the flight kernels (a first
+        # start's compile, which PX4 does not have) is not offboard silence (a script that sent ONE setpoint
+        # and waits for the answer before it streams the next, as MAVSDK's examples' flow does)
+        ap.fm.offboard.excuse(hd.first_t, ap.t)
         r, text, value = ap.command(cmd, p, name, self.state_age() or 0.0)
         if ap.injected:
             self._send_faults(rid)

@@ -17,7 +17,7 @@ from plant.fleet import PlantSim
 from plant.process import rest_height
 from plant.state import make_state
 from tricopter_common import messages as msg
-from tricopter_common.messages import Command, FlightMode, Kernels, MissionAction, Result
+from tricopter_common.messages import Command, FlightMode, Kernels, MissionAction, Result, SetpointMask
 from tricopter_common.params import GroundContact, sitl_plant, sitl_vehicle
 
 pytestmark = pytest.mark.usefixtures("kernels")  # tests/conftest.py
@@ -171,6 +171,44 @@ def test_a_flight_command_waits_for_the_flight_kernels_with_progress_then_runs()
     rig.command(Command.TAKEOFF, 1.5, rid=rid)  # a resend after: the final reply again
     assert len(rig.replies(rid)) == n + 1 and rig.replies(rid)[-1][0] == Result.ACCEPTED
     assert sum(1 for e, _ in rig.ap.fm.events if e.startswith("takeoff to")) == 1
+
+
+def test_offboard_held_for_the_flight_kernels_is_judged_on_the_setpoint_as_old_as_it_was_on_arrival():
+    """MAVSDK's examples' flow from a script without MAVSDK's resending: ONE setpoint, DO_SET_MODE OFFBOARD, and
+    the next setpoint only after the answer. On a first start the command waits for the flight kernels (longer
+    than COM_OF_LOSS_T); that wait is not offboard silence: accepted, and not lost the period after."""
+    rig = Rig(flight_kernels=False)
+    rig.step(200)
+    assert rig.replies(rig.command(Command.ARM, 0.0))[-1][0] == Result.ACCEPTED
+    zeros = msg.encode(msg.Kind.SETPOINT, {"v_w": (0.0, 0.0, 0.0), "mask": int(SetpointMask.VELOCITY)},
+                       seq=1, t_ns=0, vehicle=VID)
+    rig.node.on_setpoint(zeros)
+    rid = rig.command(Command.SET_MODE, float(FlightMode.OFFBOARD))
+    assert rig.replies(rid)[-1][0] == Result.IN_PROGRESS
+    loss_ms = int(rig.params["COM_OF_LOSS_T"] * 1000)
+    rig.step(2 * loss_ms)  # twice COM_OF_LOSS_T of simulated time waiting
+    rig.node.kernels.loaded |= Kernels.FLIGHT
+    rig.step(1)
+    assert rig.replies(rid)[-1][0] == Result.ACCEPTED and rig.ap.fm.mode == FlightMode.OFFBOARD
+    rig.step(loss_ms // 2)  # then the stream resumes, within COM_OF_LOSS_T of the answer
+    rig.node.on_setpoint(zeros)
+    rig.step(loss_ms)
+    assert rig.ap.fm.mode == FlightMode.OFFBOARD and not rig.ap.failsafes.active
+    # without the stream the loss comes, COM_OF_LOSS_T after the last setpoint
+    rig.step(loss_ms + 100)
+    assert rig.ap.fm.mode != FlightMode.OFFBOARD
+
+
+def test_offboard_without_a_setpoint_is_refused_after_the_wait_as_on_arrival():
+    rig = Rig(flight_kernels=False)
+    rig.step(200)
+    assert rig.replies(rig.command(Command.ARM, 0.0))[-1][0] == Result.ACCEPTED
+    rid = rig.command(Command.SET_MODE, float(FlightMode.OFFBOARD))
+    rig.step(500)
+    rig.node.kernels.loaded |= Kernels.FLIGHT
+    rig.step(1)
+    r = rig.replies(rid)[-1]
+    assert r[0] == Result.TEMPORARILY_REJECTED and "COM_OF_LOSS_T" in r[1]
 
 
 def test_a_flight_command_fails_when_the_flight_kernels_cannot_load():

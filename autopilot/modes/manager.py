@@ -859,8 +859,8 @@ class FlightManager:
             self._lifting = False
             self.landed = LandedState.IN_AIR
             self._applied = None
-        elif not self._lifting and self.landed == LandedState.TAKEOFF:
-            self.landed = LandedState.IN_AIR
+        elif not self._lifting and self.landed in (LandedState.TAKEOFF, LandedState.LANDING):
+            self.landed = LandedState.IN_AIR  # clear of the ground: a lift-off done, or a landing given up (HOLD)
         if not self._lifting and out.ref is not None and out.ref[REF.X][2] <= self.rest_z + 0.05 and not asks_up \
                 and self.detector.contact(self._y, self.rest_z, self.p["LND_SPEED"]):
             self._on_ground = True

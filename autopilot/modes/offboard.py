@@ -188,6 +188,13 @@ class OffboardInput:
     def clear(self) -> None:
         self.translation = self.rotation = None
 
+    def excuse(self, t_from: float, t_to: float) -> None:
+        """Not count [t_from, t_to] as silence: a command that waited that long before it could be judged
+        (autopilot/node.py's held commands) sees the setpoint as old as it was when the command came, and
+        the loss timer goes on from there."""
+        if math.isfinite(self.last_t) and t_to > t_from and self.last_t <= t_from:
+            self.last_t += t_to - t_from
+
     def age(self, t: float) -> float | None:
         """Simulated seconds since the last valid setpoint (None: none yet)."""
         return t - self.last_t if math.isfinite(self.last_t) else None
