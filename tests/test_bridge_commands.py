@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs_bridge import commands, ned, streams
+from gcs_bridge import commands, ned, px4_modes, streams
 from gcs_bridge.commands import Ack, Context, Forward
-from gcs_bridge.px4_modes import AVAILABLE
+from gcs_bridge.px4_modes import AVAILABLE, custom_mode, from_px4, from_standard, standard_mode
 from tricopter_common import messages as msg
 from tricopter_common.layout import va_q
 from tricopter_common.messages import Command, FlightMode
@@ -46,6 +46,7 @@ SUPPORTED = {
     A.MAV_CMD_DO_SET_MISSION_CURRENT: ((1,), Forward(Command.MISSION_CURRENT, (1.0,), failed_if_denied=True,
                                                      mission_current=1)),
     A.MAV_CMD_MISSION_START: ((0, 3), Forward(Command.MISSION_START, (0.0, 3.0))),
+    A.MAV_CMD_DO_CHANGE_SPEED: ((A.SPEED_TYPE_GROUNDSPEED, 4.5, -1), Forward(Command.CHANGE_SPEED, (1.0, 4.5))),
     # the VAs are gimbals nobody outside points (docs/mavlink.md "The VAs as gimbals")
     A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: ((10, 20, NAN, NAN, 0, 0, 2),
                                            Ack(A.MAV_RESULT_DENIED, "gimbal 2: a rotor axis, not pointable")),
@@ -57,14 +58,14 @@ SUPPORTED = {
 }
 
 
-@pytest.mark.parametrize("cmd", sorted(SUPPORTED))  # DO_REPOSITION: below, with its frames
+@pytest.mark.parametrize("cmd", sorted(SUPPORTED))  # DO_REPOSITION, DO_ORBIT: below, with their frames
 def test_every_supported_command(cmd):
     p, expected = SUPPORTED[cmd]
     assert run(cmd, *p) == expected
 
 
 def test_the_table_is_what_the_docs_list():
-    assert set(commands.TABLE) == set(SUPPORTED) | {A.MAV_CMD_DO_REPOSITION}
+    assert set(commands.TABLE) == set(SUPPORTED) | {A.MAV_CMD_DO_REPOSITION, A.MAV_CMD_DO_ORBIT}
 
 
 def test_unsupported_command():
@@ -96,8 +97,10 @@ def test_modes_refused_with_a_reason():
     assert out.result == A.MAV_RESULT_DENIED and out.text == "mode 1.0 not supported"
     # the whole custom_mode in p2 (MAVProxy's `mode N`)
     assert run(A.MAV_CMD_DO_SET_MODE, 1, (6 << 24) | (4 << 16)) == Forward(Command.SET_MODE, (float(FlightMode.LAND),))
-    assert run(A.MAV_CMD_DO_SET_MODE, 1, 3) == Forward(Command.SET_MODE, (float(FlightMode.HOLD),))  # POSCTL
-    for std in (2, 3, 4, 0, 200, NAN):  # standard modes it does not have: FAILED (the spec)
+    assert run(A.MAV_CMD_DO_SET_MODE, 1, 3) == Forward(Command.SET_MODE, (float(FlightMode.POSCTL),))
+    out = run(A.MAV_CMD_DO_SET_MODE, 1, 3, 2)  # POSCTL.SLOW: PX4 has it, this vehicle not
+    assert out.result == A.MAV_RESULT_DENIED and out.text == "mode 3.2 not supported"
+    for std in (3, 0, 200, NAN):  # standard modes it does not have (CRUISE, ...): FAILED (the spec)
         out = run(A.MAV_CMD_DO_SET_STANDARD_MODE, std)
         assert out.result == A.MAV_RESULT_FAILED and "not available" in out.text
 
@@ -131,7 +134,107 @@ def test_reposition_converts_frames_in_ned_py():
         assert out.params[3] == pytest.approx(math.pi / 2)  # yaw 0 (north, NED) is +90 deg about up (ENU)
     assert run(A.MAV_CMD_DO_REPOSITION, -1, 0, 0, 90.0, NAN, NAN, NAN).params[3] == pytest.approx(0.0)  # east
     out = run(A.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, NAN, NAN, NAN)
-    assert all(math.isnan(v) for v in out.params)  # keep position and heading
+    assert len(out.params) == 5 and all(math.isnan(v) for v in out.params)  # keep position and heading; speed
+
+
+def test_reposition_passes_the_ground_speed_on():
+    """p1: the ground speed, forwarded as p4 (PX4's navigator: <= 0 or NaN is the default: NaN)."""
+    lat, lon, _ = ned.local_enu_to_global((3.0, 4.0, 0.0), HOME)
+    for speed, fwd in ((2.5, 2.5), (-1.0, NAN), (0.0, NAN), (NAN, NAN), (math.inf, NAN)):
+        for ctx, x, y in ((CTX, lat, lon), (Context(HOME, is_int=True), round(lat * 1e7), round(lon * 1e7))):
+            out = run(A.MAV_CMD_DO_REPOSITION, speed, 0, 0, NAN, x, y, HOME.alt_m + 2.0, ctx=ctx)
+            assert out.command == Command.REPOSITION and len(out.params) == 5
+            assert out.params[4] == fwd or (math.isnan(fwd) and math.isnan(out.params[4])), (speed, ctx)
+    # COMMAND_INT: INT32_MAX for x and y keeps the position (PX4); out of range or a NaN sent as an int: DENIED
+    INT = Context(HOME, is_int=True)
+    out = run(A.MAV_CMD_DO_REPOSITION, 3.0, 0, 0, NAN, commands.INT32_MAX, commands.INT32_MAX, 500.0, ctx=INT)
+    assert all(math.isnan(v) for v in out.params[:4]) and out.params[4] == 3.0
+    for x, y, ctx in ((91e7, 0, INT), (0, -181e7, INT), (commands.NAN_AS_INT, commands.NAN_AS_INT, INT),
+                      (95.0, 8.0, CTX)):
+        assert run(A.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, x, y, 500.0, ctx=ctx).result == A.MAV_RESULT_DENIED
+
+
+def same(a: tuple[float, ...], b: tuple[float, ...], abs_tol: float = 1e-6) -> bool:
+    """Equal, NaN where NaN."""
+    return len(a) == len(b) and all((math.isnan(x) and math.isnan(y)) or math.isclose(x, y, abs_tol=abs_tol)
+                                    for x, y in zip(a, b, strict=True))
+
+
+def test_do_orbit_forwards_radius_speed_yaw_and_the_centre_in_world_enu():
+    """MAV_CMD_DO_ORBIT as PX4's FlightTaskOrbit reads it; COMMAND_LONG (degrees) and COMMAND_INT
+    (degE7, the frame ignored: MAVSDK sends GLOBAL_RELATIVE_ALT with an AMSL z)."""
+    lat, lon, _ = ned.local_enu_to_global((30.0, -40.0, 0.0), HOME)
+    yaw = float(A.ORBIT_YAW_BEHAVIOUR_HOLD_FRONT_TANGENT_TO_CIRCLE)
+    for ctx, x, y, tol in ((CTX, lat, lon, 1e-6), (Context(HOME, is_int=True), round(lat * 1e7), round(lon * 1e7),
+                                                    2e-2)):
+        out = run(A.MAV_CMD_DO_ORBIT, -8.0, 3.0, yaw, NAN, x, y, HOME.alt_m + 12.0, ctx=ctx)
+        assert out.command == Command.ORBIT
+        assert same(out.params, (-8.0, 3.0, yaw, NAN, 30.0, -40.0, 12.0), tol), out.params
+    # NaN (or a radius of 0): keep; no centre: here; an altitude alone: this centre, that height
+    out = run(A.MAV_CMD_DO_ORBIT, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
+    assert same(out.params, (NAN,) * 7)
+    assert math.isnan(run(A.MAV_CMD_DO_ORBIT, 0.0, 2.0, 0, NAN, NAN, NAN, NAN).params[0])
+    out = run(A.MAV_CMD_DO_ORBIT, 5.0, 2.0, 0, NAN, NAN, NAN, HOME.alt_m + 7.0)
+    assert same(out.params, (5.0, 2.0, 0.0, NAN, NAN, NAN, 7.0))
+    out = run(A.MAV_CMD_DO_ORBIT, 5.0, NAN, NAN, NAN, commands.INT32_MAX, commands.INT32_MAX, NAN,
+              ctx=Context(HOME, is_int=True))
+    assert same(out.params, (5.0, NAN, NAN, NAN, NAN, NAN, NAN))
+    # every ORBIT_YAW_BEHAVIOUR (UNCHANGED too) is taken; anything else is DENIED, with why
+    for behaviour in range(A.ORBIT_YAW_BEHAVIOUR_UNCHANGED + 1):
+        assert run(A.MAV_CMD_DO_ORBIT, 5.0, 1.0, behaviour).params[2] == behaviour
+    for bad in (6, -1, 1.5, math.inf):
+        out = run(A.MAV_CMD_DO_ORBIT, 5.0, 1.0, bad)
+        assert out.result == A.MAV_RESULT_DENIED and "yaw behaviour" in out.text, bad
+    out = run(A.MAV_CMD_DO_ORBIT, 5.0, 1.0, 0, NAN, 91e7, 0, NAN, ctx=Context(HOME, is_int=True))
+    assert out.result == A.MAV_RESULT_DENIED and "out of range" in out.text
+
+
+def test_do_change_speed():
+    """p2 > 0 sets the cruise speed; anything else (-1, -2, 0, NaN) the default, as PX4 (-1)."""
+    for speed_type in (A.SPEED_TYPE_AIRSPEED, A.SPEED_TYPE_GROUNDSPEED, A.SPEED_TYPE_CLIMB_SPEED,
+                       A.SPEED_TYPE_DESCENT_SPEED):
+        assert run(A.MAV_CMD_DO_CHANGE_SPEED, speed_type, 3.0) == Forward(Command.CHANGE_SPEED,
+                                                                          (float(speed_type), 3.0))
+    for speed in (-1.0, -2.0, 0.0, NAN, math.inf):
+        assert run(A.MAV_CMD_DO_CHANGE_SPEED, 1, speed, -1) == Forward(Command.CHANGE_SPEED, (1.0, -1.0)), speed
+    for bad in (4, -1, NAN, 0.5):
+        out = run(A.MAV_CMD_DO_CHANGE_SPEED, bad, 3.0)
+        assert out.result == A.MAV_RESULT_DENIED and "speed type" in out.text, bad
+
+
+# --- flight mode numbers ----------------------------------------------------------------------
+NEW_MODES = {FlightMode.POSCTL: (3, 0), FlightMode.ALTCTL: (2, 0), FlightMode.ORBIT: (3, 1),
+             FlightMode.FOLLOW: (4, 8)}
+
+
+@pytest.mark.parametrize("mode", sorted(NEW_MODES))
+def test_new_mode_numbers_round_trip(mode):
+    main, sub = NEW_MODES[mode]
+    assert custom_mode(mode) == (main << 16) | (sub << 24)
+    # DO_SET_MODE: p2 main and p3 sub (MAVSDK), or the whole custom_mode in p2 (MAVProxy)
+    expect = FlightMode.POSCTL if mode == FlightMode.ORBIT else mode  # PX4: POSCTL.ORBIT selects POSCTL
+    for p in ((1, main, sub), (1, custom_mode(mode))):
+        assert run(A.MAV_CMD_DO_SET_MODE, *p) == Forward(Command.SET_MODE, (float(expect),)), p
+    assert from_px4(main, sub) == expect
+
+
+def test_standard_modes_are_px4_s():
+    """PX4's multicopter mapping (src/lib/modes/standard_modes.hpp)."""
+    expect = {FlightMode.POSCTL: A.MAV_STANDARD_MODE_POSITION_HOLD,
+              FlightMode.ALTCTL: A.MAV_STANDARD_MODE_ALTITUDE_HOLD, FlightMode.ORBIT: A.MAV_STANDARD_MODE_ORBIT,
+              FlightMode.RETURN: A.MAV_STANDARD_MODE_SAFE_RECOVERY, FlightMode.MISSION: A.MAV_STANDARD_MODE_MISSION,
+              FlightMode.LAND: A.MAV_STANDARD_MODE_LAND, FlightMode.TAKEOFF: A.MAV_STANDARD_MODE_TAKEOFF,
+              FlightMode.HOLD: 0, FlightMode.FOLLOW: 0, FlightMode.OFFBOARD: 0, FlightMode.IDLE: 0}
+    assert {a.mode: a.standard for a in AVAILABLE} == expect
+    for mode, std in expect.items():
+        assert standard_mode(mode) == std
+        if std:
+            assert from_standard(std) == mode
+            assert run(A.MAV_CMD_DO_SET_STANDARD_MODE, std) == Forward(Command.SET_MODE, (float(mode),))
+    assert from_standard(A.MAV_STANDARD_MODE_CRUISE) is None and from_standard(0) is None
+    # the non-standard ones are named (PX4's names); IDLE is not user-selectable
+    assert {a.name for a in AVAILABLE if not a.standard} == {"Hold", "Follow Target", "Offboard", "Ready"}
+    assert [a.mode for a in AVAILABLE if a.properties & px4_modes.PROP_NOT_USER_SELECTABLE] == [FlightMode.IDLE]
 
 
 # --- the stream registry ---------------------------------------------------------------------
@@ -149,7 +252,8 @@ def test_registry_rates_and_ids():
                      "GIMBAL_DEVICE_ATTITUDE_STATUS": 5.0, "GIMBAL_MANAGER_STATUS": 0.5,
                      # the actuators: PX4's ESC_* and SERVO_OUTPUT_RAW rates; ACTUATOR_OUTPUT_STATUS as the gimbals
                      "ACTUATOR_OUTPUT_STATUS": 5.0, "SERVO_OUTPUT_RAW": 1.0, "ESC_INFO": 1.0, "ESC_STATUS": 1.0,
-                     "NAMED_VALUE_FLOAT": 1.0}  # the feasibility
+                     "NAMED_VALUE_FLOAT": 1.0,  # the feasibility
+                     "ORBIT_EXECUTION_STATUS": 2.0}  # PX4's; sent in ORBIT only
     assert streams.REGISTRY[0].name == "HEARTBEAT"
     for s in streams.REGISTRY:
         hand_framed = {streams.PROTOCOL_VERSION_ID: "PROTOCOL_VERSION", streams.ESC_INFO_ID: "ESC_INFO",
@@ -170,6 +274,7 @@ def test_every_encoder_makes_its_message_and_none_without_data():
            "vel_sigma_w": np.ones(3), "att_sigma_b": np.ones(3), "test_ratio": 0.1, "resets": 0, "flags": 3}
     rec = msg.new(msg.Kind.STATUS)
     rec["margin"], rec["a_max_w"] = 0.6, (18.0, 41.0, 25.5, 26.0, 25.6, 26.0)
+    rec["mode"], rec["orbit_c_w"], rec["orbit_r_m"], rec["orbit_v_m_s"] = FlightMode.ORBIT, (3.0, 4.0, 5.0), -6.0, 2.0
     status = {n: (rec[n].copy() if rec[n].shape else rec[n].item()) for n in rec.dtype.names}
     status["text"] = ""
     full = streams.View(0, HOME, 12.345, 1.7e9, y, status, pos_target_enu=np.array([1.0, 2.0, 3.0]),
@@ -183,8 +288,16 @@ def test_every_encoder_makes_its_message_and_none_without_data():
     for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED",
                  "HIGHRES_IMU", "SCALED_IMU", "ODOMETRY", "ESTIMATOR_STATUS", "SIM_STATE",
                  "GIMBAL_DEVICE_ATTITUDE_STATUS", "ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW", "ESC_INFO",
-                 "ESC_STATUS", "NAMED_VALUE_FLOAT"):
+                 "ESC_STATUS", "NAMED_VALUE_FLOAT", "ORBIT_EXECUTION_STATUS"):
         assert streams.BY_NAME[name].encode(empty, 0.0) == []
+    orbit = streams.orbit_execution_status(full)[0]
+    lat, lon, alt = ned.local_enu_to_global((3.0, 4.0, 5.0), HOME)
+    assert (orbit.radius, orbit.frame, orbit.x, orbit.y) == (-6.0, A.MAV_FRAME_GLOBAL, round(lat * 1e7),
+                                                             round(lon * 1e7))
+    assert orbit.z == pytest.approx(alt) and orbit.time_usec == 12_345_000  # AMSL; simulated time
+    for mode, c in ((FlightMode.HOLD, (3.0, 4.0, 5.0)), (FlightMode.ORBIT, (np.nan, 4.0, 5.0))):
+        st = dict(status, mode=int(mode), orbit_c_w=np.array(c))
+        assert streams.orbit_execution_status(streams.View(0, HOME, 1.0, 1.7e9, y, st)) == []
     assert streams.attitude(full)[0].time_boot_ms == 12345  # simulated time
     pt = streams.position_target_local_ned(full)[0]
     assert (pt.x, pt.y, pt.z) == (2.0, 1.0, -3.0)  # ENU -> NED

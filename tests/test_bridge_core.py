@@ -18,7 +18,6 @@ from gcs_bridge import core, ned, signing
 from gcs_bridge.core import HELD_MAX, NOT_READY_TEXT, Bridge, BridgeConfig
 from gcs_bridge.link import PEER_TIMEOUT_S, Link
 from tricopter_common import messages as msg
-from tricopter_common import so3
 from tricopter_common.layout import N_STATE, STATE
 from tricopter_common.messages import Command, FlightMode, Kernels, Result, Severity
 from tricopter_common.params import HomePosition
@@ -484,6 +483,26 @@ def test_set_message_interval_and_request_data_stream_per_link(ready):
     assert abs(count(ready, "gcs", GCS_DEST, "LOCAL_POSITION_NED") - 40) <= 1
 
 
+def test_no_client_can_change_the_heartbeat_rate_for_the_others(ready):
+    """PX4's MavlinkReceiver::set_message_interval refuses HEARTBEAT: a second client on the GCS link that
+    asks it off (-1), to the default (0) or to 10 Hz, or stops every stream with REQUEST_DATA_STREAM,
+    leaves the first client's HEARTBEAT at 1 Hz; each refusal is FAILED with a STATUSTEXT that says why."""
+    other = Client(ready, "gcs", ("127.0.0.1", 40222))
+    other.heartbeat()
+    for interval_us in (-1, 0, 100_000):
+        other.command(A.MAV_CMD_SET_MESSAGE_INTERVAL, A.MAVLINK_MSG_ID_HEARTBEAT, interval_us)
+    other.send(other.mav.request_data_stream_encode(SYSID, 1, A.MAV_DATA_STREAM_ALL, 0, 0))
+    other.send(other.mav.request_data_stream_encode(SYSID, 1, A.MAV_DATA_STREAM_ALL, 50, 1))
+    acks = other.acks(A.MAV_CMD_SET_MESSAGE_INTERVAL)
+    assert [a.result for a in acks] == [A.MAV_RESULT_FAILED] * 3
+    assert sum("HEARTBEAT interval is fixed" in t for t in other.texts()) >= 1
+    ready.clear()
+    ready.run(10.0)
+    for addr in (GCS_DEST, other.addr):
+        assert abs(count(ready, "gcs", addr, "HEARTBEAT") - 10) <= 1, addr
+    assert abs(count(ready, "api", API_DEST, "HEARTBEAT") - 10) <= 1
+
+
 def test_request_message_protocol_version_and_available_modes(ready):
     c = Client(ready, "gcs", ("127.0.0.1", 40001))
     c.command(A.MAV_CMD_REQUEST_MESSAGE, 300)
@@ -491,7 +510,7 @@ def test_request_message_protocol_version_and_available_modes(ready):
     assert len(raw) == 1 and struct.unpack("<H", raw[0][10:12])[0] == 200
     c.command(A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_AVAILABLE_MODES, 0)
     c.command(A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_AVAILABLE_MODES, 3)
-    assert [m.mode_index for m in c.got("AVAILABLE_MODES")] == [1, 2, 3, 4, 5, 6, 7, 3]
+    assert [m.mode_index for m in c.got("AVAILABLE_MODES")] == list(range(1, 12)) + [3]  # 11 modes, then one
     c.command(A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_MISSION_CURRENT)
     assert c.got("MISSION_CURRENT")[0].total == 0xFFFF  # no mission
     assert [a.result for a in c.acks()] == [A.MAV_RESULT_ACCEPTED] * 4
@@ -618,26 +637,29 @@ def test_link_status_goes_on_when_the_simulation_stalls_and_after_a_plant_restar
     assert abs(count(ready, "api", API_DEST, "HEARTBEAT") - 2) <= 1
 
 
-# --- setpoints through ned.py ---------------------------------------------------------------
+# --- setpoints (gcs_bridge/setpoints.py) -------------------------------------------------------
 def setpoints(rig: Rig) -> list:
     return [rec for _, rec in rig.topic("setpoint", msg.Kind.SETPOINT)]
 
 
-def test_position_and_attitude_setpoints_are_converted_by_ned_py(ready):
+def test_position_and_attitude_setpoints_each_become_one_setpoint_by_themselves(ready):
+    """No pairing in the bridge (the autopilot pairs them): a position target is a translation
+    record, an attitude target a rotation record (tests/test_bridge_setpoints.py: every rule)."""
     c = Client(ready, "api", ("127.0.0.1", 40100))
     yaw_ned = math.radians(30.0)
     c.send(c.mav.set_position_target_local_ned_encode(0, SYSID, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1001_1111_1000,
                                                       1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, yaw_ned, 0))
     sp = setpoints(ready)[-1]
-    assert sp["mask"] == msg.SetpointMask.POSITION | msg.SetpointMask.ATTITUDE
+    assert sp["mask"] == msg.SetpointMask.POSITION | msg.SetpointMask.YAW
     assert sp["x_w"] == pytest.approx(ned.ned_to_enu([1.0, 2.0, -3.0]))
-    R = ned.R_ned_frd_to_enu_flu(ned.from_euler_ned_frd(0.0, 0.0, yaw_ned))
-    assert so3.quat_to_rot(sp["q_wb"]) == pytest.approx(R)
+    assert sp["yaw_rad"] == pytest.approx(math.radians(60.0))  # ENU: from east, counter-clockwise
+    assert list(sp["q_wb"]) == [1.0, 0.0, 0.0, 0.0]
     q_ned = ned.quat_enu_flu_to_ned_frd(np.array([math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0]))
     c.send(c.mav.set_attitude_target_encode(0, SYSID, 1, 0b0000_0111, list(q_ned), 0, 0, 0, 0.5))
     sp = setpoints(ready)[-1]
+    assert sp["mask"] == msg.SetpointMask.ATTITUDE | msg.SetpointMask.THRUST
     assert np.abs(np.dot(sp["q_wb"], ned.quat_ned_frd_to_enu_flu(q_ned))) == pytest.approx(1.0)
-    assert sp["x_w"] == pytest.approx(ned.ned_to_enu([1.0, 2.0, -3.0]))  # the position kept
+    assert list(sp["x_w"]) == [0.0, 0.0, 0.0] and list(sp["f_b"]) == [0.0, 0.0, 0.5]  # no position kept
     # bad input: refused with a reason, counted, nothing published
     n = len(setpoints(ready))
     c.send(c.mav.set_position_target_local_ned_encode(0, SYSID, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
@@ -646,9 +668,10 @@ def test_position_and_attitude_setpoints_are_converted_by_ned_py(ready):
     c.send(c.mav.set_position_target_local_ned_encode(0, SYSID, 1, A.MAV_FRAME_GLOBAL, 0b0000_1111_1111_1000,
                                                       1, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0))
     assert len(setpoints(ready)) == n
-    assert c.texts()[:2] == ["position setpoint rejected: not finite", "attitude setpoint rejected: bad quaternion"]
-    assert len(c.texts()) == 3 and ready.bridge.counters["non_finite"] == 2
-    assert ready.bridge.counters["unsupported_frame"] == 1
+    assert c.texts() == ["setpoint rejected: pos not finite", "attitude setpoint rejected: bad quaternion",
+                         "setpoint rejected: frame 0 unsupported"]
+    counted = {k: v for k, v in ready.bridge.counters.items() if k.startswith("setpoint_")}
+    assert counted == {"setpoint_non_finite": 1, "setpoint_quaternion": 1, "setpoint_unsupported_frame": 1}
 
 
 # --- missions, FTP, signing, PING / TIMESYNC --------------------------------------------------

@@ -60,7 +60,7 @@ def test_a_bad_thrust_body_is_refused_with_a_reason(ready, thrust, text):
     n = len(setpoints(ready))
     c.send_raw(set_attitude_target_force(c.mav, SYSID, (1.0, 0.0, 0.0, 0.0), thrust))
     assert len(setpoints(ready)) == n and c.texts() == [text]
-    assert ready.bridge.counters["bad_force"] == 1
+    assert ready.bridge.counters["setpoint_bad_thrust_body"] == 1
 
 
 def test_a_force_without_an_attitude_is_refused(ready):
@@ -77,6 +77,7 @@ def test_without_the_extension_a_force_is_refused(ready):
     c = Client(ready, "api", API)
     n = len(setpoints(ready))
     c.send(c.mav.set_attitude_target_encode(0, SYSID, 1, 0b0010_0111, [1.0, 0, 0, 0], 0, 0, 0, 0.5))
+    ready.wall.t += 1.0  # the same refusal is told at most once a second
     c.send_raw(set_attitude_target_force(c.mav, SYSID, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
-    assert len(setpoints(ready)) == n
+    assert len(setpoints(ready)) == n and ready.bridge.counters["setpoint_no_thrust_body"] == 2
     assert c.texts() == ["force setpoint rejected: no thrust_body"] * 2

@@ -1,37 +1,31 @@
 """The autopilot's messages between two periods, delivered in arrival order (autopilot.fleet.deliver_events):
-a command comes after the setpoints sent before it, and of a run of setpoints the newest is applied."""
+a command comes after the setpoints sent before it (MAVSDK sends one, then starts offboard), and every
+kind reaches its handler."""
 
 from __future__ import annotations
 
-from autopilot.fleet import deliver_events
+from autopilot.fleet import EVENT_HANDLERS, deliver_events
 
 
 class FakeNode:
     def __init__(self) -> None:
-        self.calls: list[tuple] = []
+        self.calls: list[tuple[str, bytes]] = []
 
-    def on_setpoint(self, payload: bytes, apply: bool = True) -> None:
-        self.calls.append(("setpoint", payload, apply))
-
-    def on_command(self, payload: bytes) -> None:
-        self.calls.append(("command", payload))
-
-    def on_mission_item(self, payload: bytes) -> None:
-        self.calls.append(("mission", payload))
-
-    def on_link(self, payload: bytes) -> None:
-        self.calls.append(("link", payload))
+    def __getattr__(self, name: str):
+        if name in EVENT_HANDLERS.values():
+            return lambda payload: self.calls.append((name, payload))
+        raise AttributeError(name)
 
 
-def test_a_command_sees_the_setpoints_sent_before_it_and_runs_of_setpoints_apply_the_newest():
+def test_every_message_in_arrival_order_per_vehicle():
     a, b = FakeNode(), FakeNode()
     deliver_events([a, b], [(0, "setpoint", b"s1"), (1, "setpoint", b"x1"), (0, "setpoint", b"s2"),
-                            (0, "command", b"offboard"), (0, "setpoint", b"s3"), (1, "mission", b"m0"),
-                            (1, "command", b"commit"), (1, "setpoint", b"x2"), (1, "setpoint", b"x3")])
-    assert a.calls == [("setpoint", b"s1", False), ("setpoint", b"s2", True), ("command", b"offboard"),
-                       ("setpoint", b"s3", True)]
-    assert b.calls == [("setpoint", b"x1", True), ("mission", b"m0"), ("command", b"commit"),
-                       ("setpoint", b"x2", False), ("setpoint", b"x3", True)]
+                            (0, "command", b"offboard"), (0, "manual", b"m"), (1, "mission", b"m0"),
+                            (1, "command", b"commit"), (1, "target", b"t"), (0, "setpoint", b"s3")])
+    assert a.calls == [("on_setpoint", b"s1"), ("on_setpoint", b"s2"), ("on_command", b"offboard"),
+                       ("on_manual", b"m"), ("on_setpoint", b"s3")]
+    assert b.calls == [("on_setpoint", b"x1"), ("on_mission_item", b"m0"), ("on_command", b"commit"),
+                       ("on_target", b"t")]
 
 
 def test_nothing_to_deliver():

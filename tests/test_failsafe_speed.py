@@ -136,9 +136,9 @@ def test_offboard_loss_lands_after_the_timeout_in_simulated_time(sitl):
 
     beat()
     set_param(c, target, "COM_OF_LOSS_T", timeout_s)
-    set_param(c, target, "COM_OBL_ACT", 1, is_int=True)  # land
+    set_param(c, target, "COM_OBL_RC_ACT", 4, is_int=True)  # land
     take_off(c, target, clock, beat)
-    run_for(c, clock, 1.5, stream, 60)  # >= 1 s of stream before offboard (the PX4 contract)
+    run_for(c, clock, 1.5, stream, 60)  # a stream before offboard
     assert c.command(target, A.MAV_CMD_DO_SET_MODE, 1, 6, 0, timeout=10).result == A.MAV_RESULT_ACCEPTED
     assert math.isfinite(wait_mode(c, clock, FlightMode.OFFBOARD, 30, stream)[0])
     run_for(c, clock, 2 * timeout_s, stream, 120, never=FlightMode.LAND)  # streaming: stays in offboard

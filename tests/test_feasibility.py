@@ -18,6 +18,7 @@ from autopilot.mission import MissionItem
 from autopilot.modes import FlightManager
 from autopilot.params import ParamStore
 from plant.state import make_state
+from tricopter_common import messages as msg
 from tricopter_common import so3
 from tricopter_common.messages import Command, FlightMode, LandedState, MissionAction, Result, SetpointMask
 from tricopter_common.params import sitl_vehicle
@@ -121,7 +122,7 @@ def test_at_the_largest_acceleration_one_rotor_is_at_its_limit(q, k):
 def test_the_one_pass_check_of_a_move_is_never_far_above_the_refined_one(q, k, w_max):
     """The setpoint check's one pass (the hover's VA offsets) may be low (30 % horizontally near
     the spin limit) but never above 1.5x the refined largest acceleration: so a move the refined
-    value refuses always gets the refined look (autopilot/modes.py)."""
+    value refuses always gets the refined look (autopilot/modes/manager.py)."""
     fm = FeasibilityModel(V, w_max)
     R = so3.quat_to_rot(np.asarray(q) / np.linalg.norm(q))
     d = DIRECTIONS_W[k]
@@ -179,20 +180,27 @@ def test_the_least_margin_and_the_climb_at_ref_a_max(fm):
     assert fm.command(Command.TAKEOFF, p7(2.0), 0.0, GROUND) == (Result.ACCEPTED, "")
 
 
-def test_an_infeasible_offboard_setpoint_is_refused_and_the_reference_kept(fm):
+@pytest.mark.parametrize("mask", [
+    SetpointMask.POSITION | SetpointMask.YAW,
+    SetpointMask.POSITION | SetpointMask.ATTITUDE,
+], ids=["yaw", "attitude"])
+def test_an_infeasible_offboard_setpoint_is_refused_and_the_reference_kept(fm, mask):
     flying(fm)
     fm.mode = FlightMode.OFFBOARD
     q = (1.0, 0.0, 0.0, 0.0)
-    ok = fm.setpoint(SetpointMask.POSITION | SetpointMask.ATTITUDE, (1.0, 2.0, 3.5), q, (0, 0, 0), (0, 0, 0), 0.1, AIR)
-    assert ok == "" and fm.ref.target[0] == pytest.approx((1.0, 2.0, 3.5))
-    # 25 m/s^2 up: more than the 17.96 the rotors can give
-    why = fm.setpoint(SetpointMask.POSITION | SetpointMask.ATTITUDE | SetpointMask.ACC_FF, (1.0, 2.0, 4.0), q,
-                      (0, 0, 0), (0.0, 0.0, 25.0), 0.15, AIR)
+    ok = fm.setpoint(msg.setpoint(mask, x_w=(1.0, 2.0, 3.5), q_wb=q), 0.1, AIR)
+    assert ok == ""
+    fm.update(0.12, AIR)  # a setpoint is checked and kept; the next update flies it
+    assert fm.ref.target[0] == pytest.approx((1.0, 2.0, 3.5))
+    # 25 m/s^2 up (with a position: feed-forward): more than the 17.96 the rotors can give
+    why = fm.setpoint(msg.setpoint(mask | SetpointMask.ACCELERATION, x_w=(1.0, 2.0, 4.0), q_wb=q,
+                                   a_w=(0.0, 0.0, 25.0)), 0.15, AIR)
     assert re.fullmatch(r"rotor [012] needs \d+\.\d\d N > 9\.85 N", why), why
     assert fm.events[-1][0] == "setpoint rejected: " + why and fm.rejected_setpoints == 1
+    fm.update(0.17, AIR)
     assert fm.ref.target[0] == pytest.approx((1.0, 2.0, 3.5))  # the last feasible one
     # upside down, at rest: held
-    assert fm.setpoint(SetpointMask.ATTITUDE, (0, 0, 0), (0.0, 1.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0), 0.2, AIR) == ""
+    assert fm.setpoint(msg.setpoint(SetpointMask.ATTITUDE, q_wb=(0.0, 1.0, 0.0, 0.0)), 0.2, AIR) == ""
 
 
 def test_a_reposition_and_a_mission_item_past_the_limit_are_refused(fm):

@@ -139,9 +139,10 @@ def test_vehicle0_flies_the_same_bit_for_bit_alone_and_in_a_fleet_whatever_the_o
         if k == 1500:
             r.nodes[1].on_setpoint(_raw_setpoint((math.nan, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0)))
             said["rejected"] = r.nodes[1].ap.fm.rejected_setpoints
+            said["age"] = r.nodes[1].ap.fm.setpoint_age(r.nodes[1].ap.t)  # a refused one is not the last valid
 
     flown = _fly_vehicle0(rig, others)
-    assert said["param"] == Result.DENIED and said["rejected"] == 1
+    assert said["param"] == Result.DENIED and said["rejected"] == 1 and said["age"] is None
     assert rig.nodes[1].ap.fm.mode == FlightMode.HOLD and rig.sim.Y[1, 2] > 1.3  # vehicle 1 took off
     assert not rig.nodes[2].ap.fm.armed
     assert np.array_equal(flown, alone)
@@ -150,21 +151,30 @@ def test_vehicle0_flies_the_same_bit_for_bit_alone_and_in_a_fleet_whatever_the_o
 def test_a_failsafe_and_a_refused_state_on_one_vehicle_change_nothing_for_the_others():
     alone = _fly_vehicle0(FleetRig(1))
     rig = FleetRig(3)
+    targets = {}
 
     def others(r: FleetRig) -> None:
         k = r.sim.k
+        fm1 = r.nodes[1].ap.fm
         if k == 50:
             r.nodes[1].ap.params.set("COM_OF_LOSS_T", 0.5)
-            r.nodes[1].ap.params.set("COM_OBL_ACT", 1)  # land
+            r.nodes[1].ap.params.set("COM_OBL_RC_ACT", 4)  # land (PX4's value)
             for i in (1, 2):
                 assert r.command(i, Command.ARM, 0.0) == Result.ACCEPTED
                 assert r.command(i, Command.TAKEOFF, 1.0) == Result.ACCEPTED
-        if 1500 <= k < 2300 and k % 50 == 0:  # a setpoint stream at 20 Hz, then it stops: offboard loss
+        if 1500 <= k < 2300 and k % 50 == 0:  # a setpoint stream at 20 Hz
             r.setpoint(1, (0.0, 0.0, 1.15), (1.0, 0.0, 0.0, 0.0))
-        if k == 2600:
+        if k == 2300:  # the last one 0.05 s old: offboard is available (within COM_OF_LOSS_T)
             assert r.command(1, Command.SET_MODE, float(FlightMode.OFFBOARD)) == Result.ACCEPTED
+        if k == 2350:  # one more setpoint, then it stops: offboard loss
+            r.setpoint(1, (0.2, 0.0, 1.15), (1.0, 0.0, 0.0, 0.0))
+            targets["at once"] = fm1.ref.target[0].copy()  # taken, not flown yet
+        if k == 2351:
+            targets["next period"] = fm1.ref.target[0].copy()  # flown from the next period on
 
     flown = _fly_vehicle0(rig, others)
+    assert targets["at once"] == pytest.approx((0.0, 0.0, 1.15)), targets
+    assert targets["next period"] == pytest.approx((0.2, 0.0, 1.15)), targets
     texts = [msg.text(msg.decode(b, msg.Kind.STATUS)[1]["text"]) for b in rig.sent[1]["status"]]
     assert any("offboard lost" in t for t in texts), texts[-5:]
     assert rig.nodes[1].ap.fm.mode in (FlightMode.LAND, FlightMode.IDLE)

@@ -215,11 +215,11 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
     (ta, va), (tb, vb) = next(s_ for s_ in samples if s_[0] >= t0), samples[-1]
     a_z = (vb - va) / ((tb - ta) * 1e-9)
     assert a_z == pytest.approx(1.0, abs=0.15), (samples, vc.texts[-8:], c.texts()[-8:])
-    assert c.text("force setpoints stopped: to the position setpoint", 0.1) is None
+    assert c.text("force setpoints stopped: to the setpoints", 0.1) is None
     for _ in range(40):  # the position setpoints alone, ~2 s of simulated time
         pos()
         assert c.recv("ATTITUDE", 5) is not None
-    assert c.text("force setpoints stopped: to the position setpoint", 1) is not None
+    assert c.text("force setpoints stopped: to the setpoints", 1) is not None
     assert c.text("failsafe: offboard", 15) is not None  # then nothing: COM_OF_LOSS_T, hold
     hb = c.recv("HEARTBEAT", 5, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD))
     assert hb is not None

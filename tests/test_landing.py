@@ -1,5 +1,5 @@
 """A landing's touchdown in the loop of the whole autopilot core (sitl/managed_loop.py), on the
-SITL vehicle with its ground contact: the land detector (autopilot/modes.py LND_CONTACT_M) idles
+SITL vehicle with its ground contact: the land detector (autopilot/modes/land_detector.py LND_CONTACT_M) idles
 the rotors at the contact, so the VAs stay upright and the vehicle stays where it touched down."""
 
 from __future__ import annotations

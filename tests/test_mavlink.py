@@ -94,7 +94,7 @@ def test_parameters_list_read_and_refused_set(sitl):
         got[m.param_id] = m
     assert got and len(got) == next(iter(got.values())).param_count
     assert got["POS_KX"].param_value == pytest.approx(100.0)
-    ia = got["COM_OBL_ACT"]
+    ia = got["COM_OBL_RC_ACT"]
     assert ia.param_type == mavlink.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", ia.param_value))[0] == 0  # byte-wise encoding
     c.send(c.mav.param_set_encode(63, 1, b"POS_KX", 1e9, mavlink.MAV_PARAM_TYPE_REAL32))
@@ -106,8 +106,8 @@ def test_parameters_list_read_and_refused_set(sitl):
     pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "POS_KX" and m.param_value != 100.0)
     assert pv.param_value == pytest.approx(90.0)
     one = struct.unpack("<f", struct.pack("<i", 1))[0]
-    c.send(c.mav.param_set_encode(63, 1, b"COM_OBL_ACT", one, mavlink.MAV_PARAM_TYPE_INT32))
-    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "COM_OBL_ACT" and m.param_value == one)
+    c.send(c.mav.param_set_encode(63, 1, b"COM_OBL_RC_ACT", one, mavlink.MAV_PARAM_TYPE_INT32))
+    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "COM_OBL_RC_ACT" and m.param_value == one)
     assert pv is not None
     c.send(c.mav.param_request_read_encode(63, 1, b"POS_KV", -1))
     assert c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "POS_KV").param_value == pytest.approx(20.0)

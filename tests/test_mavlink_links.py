@@ -317,7 +317,7 @@ def test_everything_asked_at_the_first_heartbeat_is_answered_in_full(tmp_path: P
         av = first.of("AUTOPILOT_VERSION")[0]
         assert av.uid & 0xFFFF == target
         assert struct.unpack("<i", struct.pack("<f", next(m for m in first.of("PARAM_VALUE")
-                                                          if m.param_id == "COM_OBL_ACT").param_value))[0] == 0
+                                                          if m.param_id == "COM_OBL_RC_ACT").param_value))[0] == 0
     finally:
         first.close()
         early.close()

@@ -18,11 +18,14 @@ A = mavlink
 STD = {"NON_STANDARD": 0, "POSITION_HOLD": 1, "ORBIT": 2, "CRUISE": 3, "ALTITUDE_HOLD": 4, "SAFE_RECOVERY": 5,
        "MISSION": 6, "LAND": 7, "TAKEOFF": 8}
 assert all(getattr(A, f"MAV_STANDARD_MODE_{k}") == v for k, v in STD.items())  # the spec's numbers
-# what the vehicle has: (standard mode, the flight mode whose custom_mode it carries)
-EXPECTED = {(STD["POSITION_HOLD"], FlightMode.HOLD), (STD["TAKEOFF"], FlightMode.TAKEOFF),
-            (STD["LAND"], FlightMode.LAND),
-            (STD["SAFE_RECOVERY"], FlightMode.RETURN), (STD["MISSION"], FlightMode.MISSION),
-            (STD["NON_STANDARD"], FlightMode.OFFBOARD), (STD["NON_STANDARD"], FlightMode.IDLE)}
+# what the vehicle has: (standard mode, the flight mode whose custom_mode it carries); PX4's
+# multicopter mapping (HOLD, AUTO.LOITER, is not POSITION_HOLD: POSCTL is)
+EXPECTED = {(STD["POSITION_HOLD"], FlightMode.POSCTL), (STD["ALTITUDE_HOLD"], FlightMode.ALTCTL),
+            (STD["NON_STANDARD"], FlightMode.HOLD), (STD["TAKEOFF"], FlightMode.TAKEOFF),
+            (STD["LAND"], FlightMode.LAND), (STD["SAFE_RECOVERY"], FlightMode.RETURN),
+            (STD["MISSION"], FlightMode.MISSION), (STD["ORBIT"], FlightMode.ORBIT),
+            (STD["NON_STANDARD"], FlightMode.FOLLOW), (STD["NON_STANDARD"], FlightMode.OFFBOARD),
+            (STD["NON_STANDARD"], FlightMode.IDLE)}
 
 
 def request_modes(c: DevClient, target: int, index: float):
@@ -130,7 +133,7 @@ def test_standard_modes_in_flight(sitl):
     ack = c.command(sysid, A.MAV_CMD_SET_MESSAGE_INTERVAL, A.MAVLINK_MSG_ID_CURRENT_MODE, -1)
     assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
     # modes the vehicle does not have: FAILED (the spec: "not supported"), with a STATUSTEXT
-    for bad in (STD["ORBIT"], STD["CRUISE"], STD["ALTITUDE_HOLD"], STD["NON_STANDARD"], 200, math.nan):
+    for bad in (STD["CRUISE"], STD["NON_STANDARD"], 200, math.nan):
         ack = set_standard(c, sysid, bad)
         assert ack is not None and ack.result == A.MAV_RESULT_FAILED, bad
         assert c.text("not available") is not None, bad
@@ -138,31 +141,28 @@ def test_standard_modes_in_flight(sitl):
     ack = set_standard(c, sysid, STD["LAND"])
     assert ack is not None and ack.result == A.MAV_RESULT_TEMPORARILY_REJECTED
     assert c.text("land refused") is not None
-    # take off: CURRENT_MODE TAKEOFF at once, then POSITION_HOLD, each with the HEARTBEAT's custom_mode
+    # take off: CURRENT_MODE TAKEOFF at once, then HOLD (no standard mode), each with the HEARTBEAT's custom_mode
     assert c.command(sysid, A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
     c.backlog.clear()
     assert c.command(sysid, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 488.0 + 1.5).result == \
         A.MAV_RESULT_ACCEPTED
     wait_current_mode(c, STD["TAKEOFF"], FlightMode.TAKEOFF, 2)
-    wait_current_mode(c, STD["POSITION_HOLD"], FlightMode.HOLD, 60)
+    wait_current_mode(c, STD["NON_STANDARD"], FlightMode.HOLD, 60)
     # in flight: TAKEOFF again is refused; MISSION without a mission is DENIED, with why
     ack = set_standard(c, sysid, STD["TAKEOFF"])
     assert ack is not None and ack.result == A.MAV_RESULT_TEMPORARILY_REJECTED
     ack = set_standard(c, sysid, STD["MISSION"])
     assert ack is not None and ack.result == A.MAV_RESULT_DENIED
     assert c.text("no mission") is not None
-    # SAFE_RECOVERY is return; POSITION_HOLD (by COMMAND_INT) stops it; CURRENT_MODE comes at once
+    # SAFE_RECOVERY is return; CURRENT_MODE comes at once
     c.backlog.clear()
     ack = set_standard(c, sysid, STD["SAFE_RECOVERY"])
     assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
     wait_current_mode(c, STD["SAFE_RECOVERY"], FlightMode.RETURN, 2)
-    c.backlog.clear()
-    ack = set_standard(c, sysid, STD["POSITION_HOLD"], use_int=True)
-    assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
-    wait_current_mode(c, STD["POSITION_HOLD"], FlightMode.HOLD, 2)
     assert c.recv("EXTENDED_SYS_STATE", 5).landed_state == A.MAV_LANDED_STATE_IN_AIR
-    # LAND: lands and disarms; then the vehicle is "Ready" again (no standard mode)
-    ack = set_standard(c, sysid, STD["LAND"])
+    # LAND (by COMMAND_INT) stops it: lands and disarms; then the vehicle is "Ready" again (no standard mode)
+    c.backlog.clear()
+    ack = set_standard(c, sysid, STD["LAND"], use_int=True)
     assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
     wait_current_mode(c, STD["LAND"], FlightMode.LAND, 2)
     hb = c.recv("HEARTBEAT", 60, cond=lambda m: not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -8,10 +8,10 @@ runs exactly once. What MAVProxy prints is checked in its output; what the vehic
 independent pymavlink listener on the API link (UDP 14540+N).
 
 Modes: MAVProxy has no names for a GENERIC autopilot. For MAV_TYPE_TRICOPTER it offers ArduCopter's
-names and numbers, which the bridge reads as PX4 main modes (AUTO = 3 = POSCTL -> hold, RTL = 6 =
-offboard, LAND = 9 = none): do not use them. What works is numbers: `mode N` with N the whole PX4
-custom_mode that MAVProxy prints as `Mode(N)` (main << 16 | sub << 24, e.g. LAND 100925440), or a bare PX4
-main mode without a sub-mode (3 = POSCTL -> hold, 6 = offboard).
+names and numbers, which the bridge reads as PX4 main modes (AUTO = 3 = POSCTL, RTL = 6 = offboard,
+LAND = 9 = none): do not use them. What works is numbers: `mode N` with N the whole PX4 custom_mode that
+MAVProxy prints as `Mode(N)` (main << 16 | sub << 24, e.g. LAND 100925440), or a bare PX4 main mode
+without a sub-mode (2 = ALTCTL and 3 = POSCTL, which need the sticks, as PX4's; 6 = offboard).
 """
 
 from __future__ import annotations
@@ -163,8 +163,8 @@ def test_mavproxy_connects_and_downloads_and_sets_parameters(sitl):
     # an INT32 parameter: MAVProxy sends the value as REAL32 (C cast), which the bridge accepts. (MAVProxy
     # decodes byte-wise integers only from PX4 autopilots, so it shows the echo as a tiny float and
     # reports the set as failed: not checked here.)
-    mp.run("param set COM_OBL_ACT 1")
-    pv = param_when(listener, tgt, "COM_OBL_ACT", lambda m: m.param_value != 0.0)
+    mp.run("param set COM_OBL_RC_ACT 1")
+    pv = param_when(listener, tgt, "COM_OBL_RC_ACT", lambda m: m.param_value != 0.0)
     assert pv.param_type == mavlink.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 1
     assert all(p.alive() for p in ps)
@@ -218,7 +218,7 @@ def test_mavproxy_arms_takes_off_switches_modes_and_lands(sitl):
     assert heartbeat(mode_is(FlightMode.LAND), 3) is not None
     mp.expect(rf"Mode\({land}\)", 3, since)
     assert listener.recv("LOCAL_POSITION_NED", 10, cond=lambda m: m.z > -1.9) is not None  # descending
-    since = run("mode 3")  # a bare PX4 main mode: POSCTL, which is hold here; stops the descent
+    since = run(f"mode {custom_mode(FlightMode.HOLD)}")  # PX4's AUTO.LOITER: stops the descent
     mp.expect(r"DO_SET_MODE: ACCEPTED", 5, since)
     hold = heartbeat(mode_is(FlightMode.HOLD), 15)
     assert hold is not None

@@ -17,7 +17,7 @@ from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe, log_unsu
 from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
-from mavsdk.plugins.offboard import Offboard, OffboardError, OffboardResult, PositionNedYaw
+from mavsdk.plugins.offboard import Offboard, PositionNedYaw
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
@@ -169,23 +169,23 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
 
     # parameters: read by name, set, refused set (out of range -> error, value unchanged)
     assert d.param.get_param_float("POS_KX") == pytest.approx(100.0)
-    assert d.param.get_param_int("COM_OBL_ACT") == 0
+    assert d.param.get_param_int("COM_OBL_RC_ACT") == 0
     with pytest.raises(ParamError):  # the bridge echoes the unchanged value: MAVSDK retries, then TIMEOUT
         d.param.set_param_float("POS_KX", 1e9)
     assert d.param.get_param_float("POS_KX") == pytest.approx(100.0)
     assert until(lambda: any("POS_KX" in t and "outside" in t for t in d.texts), 5), d.texts
     d.param.set_param_float("POS_KX", 90.0)
     assert d.param.get_param_float("POS_KX") == pytest.approx(90.0)
-    d.param.set_param_int("COM_OBL_ACT", 1)  # an INT32 parameter, byte-wise encoded
-    assert d.param.get_param_int("COM_OBL_ACT") == 1
+    d.param.set_param_int("COM_OBL_RC_ACT", 4)  # an INT32 parameter, byte-wise encoded
+    assert d.param.get_param_int("COM_OBL_RC_ACT") == 4
     with pytest.raises(ParamError):
-        d.param.set_param_int("COM_OBL_ACT", 7)  # range 0 .. 2
-    assert d.param.get_param_int("COM_OBL_ACT") == 1
+        d.param.set_param_int("COM_OBL_RC_ACT", 6)  # PX4's terminate: not on this vehicle
+    assert d.param.get_param_int("COM_OBL_RC_ACT") == 4
     with pytest.raises(ParamError):
         d.param.get_param_int("POS_KX")  # wrong type
     allp = d.param.get_all_params()
     assert len(allp.float_params) + len(allp.int_params) == len(SPECS)
-    assert {p.name: p.value for p in allp.int_params}["COM_OBL_ACT"] == 1
+    assert {p.name: p.value for p in allp.int_params}["COM_OBL_RC_ACT"] == 4
     assert {p.name: p.value for p in allp.float_params}["POS_KX"] == pytest.approx(90.0)
 
     # arm and disarm on the ground
@@ -279,22 +279,10 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
     assert (p.north_m, p.east_m, p.down_m) == pytest.approx((0.0, 0.0, z), abs=0.03)
     assert d.telemetry.position().relative_altitude_m == pytest.approx(-z, abs=0.03)
 
-    # offboard, PX4 contract: MAVSDK's start() right after the first setpoint (as in its examples) is refused,
-    # since the autopilot wants >= 2 Hz of setpoints for 1 s; MAVSDK streams at 20 Hz meanwhile
+    # offboard, PX4's contract: MAVSDK's start() right after the first setpoint, as in its examples (the
+    # setpoint is younger than COM_OF_LOSS_T)
     d.offboard.set_position_ned(PositionNedYaw(0.0, 0.0, z, 90.0))
-    with pytest.raises(OffboardError) as exc:
-        d.offboard.start()
-    assert exc.value.result == OffboardResult.COMMAND_DENIED
-    # After >= 1 s of the vehicle's (simulated) time of MAVSDK's 20 Hz stream it is accepted. The
-    # telemetry that tells the simulated time can lag the vehicle on a loaded single core, and
-    # MAVSDK's stream can stall there too, so a refusal is retried a few times, each after more of it.
-    for attempt in range(6):
-        wait_sim(d, 1.5)
-        try:
-            d.offboard.start()
-            break
-        except OffboardError as err:
-            assert err.result == OffboardResult.COMMAND_DENIED and attempt < 5, (err, d.texts[-5:], sitl.logs())
+    d.offboard.start()
     assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 15)
     assert d.offboard.is_active()
 
@@ -326,7 +314,7 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
             break
         time.sleep(0.05)
     assert z - top > 0.15, (z, top)  # 1 m/s^2 for 0.8 s: 0.32 m, less the telemetry's lag
-    assert until(lambda: "force setpoints stopped: to the position setpoint" in d.texts, 15), d.texts[-5:]
+    assert until(lambda: "force setpoints stopped: to the setpoints" in d.texts, 15), d.texts[-5:]
     assert until(lambda: at(0.5, 1.0), 60), d.telemetry.position_velocity_ned()
     assert d.telemetry.flight_mode() == FlightMode.OFFBOARD
 

@@ -550,14 +550,15 @@ def test_refusal_texts_name_the_parameter_the_value_and_the_range():
              ("POS_KX", math.nan, "POS_KX: nan is not finite, range [0.1, 1000] 1/s^2"),
              ("POS_KX", "abc", "POS_KX: 'abc' is not a number, range [0.1, 1000] 1/s^2"),
              ("POS_KX", True, "POS_KX: True is not a number, range [0.1, 1000] 1/s^2"),
-             ("COM_OBL_ACT", 1.5, "COM_OBL_ACT: 1.5 is not an integer, range [0, 2]"),
-             ("COM_OBL_ACT", 3, "COM_OBL_ACT: 3 outside [0, 2]"),
+             ("COM_OBL_RC_ACT", 1.5, "COM_OBL_RC_ACT: 1.5 is not an integer, range [0, 7]"),
+             ("COM_OBL_RC_ACT", 8, "COM_OBL_RC_ACT: 8 outside [0, 7]"),
+             ("COM_OBL_RC_ACT", 2, "COM_OBL_RC_ACT: 2 is not one of 0, 1, 3, 4, 5, 7 on this vehicle"),
              ("POS_KXX", 1.0, "unknown parameter 'POS_KXX' (did you mean POS_KX")]
     for name, value, text in cases:
         with pytest.raises(ParameterError) as e:
             store.set(name, value)
         assert str(e.value).startswith(text), (str(e.value), text)
-    assert store.set("COM_OBL_ACT", 1.0) == 1.0 and store.set("POS_KX", " 90 ") == 90.0
+    assert store.set("COM_OBL_RC_ACT", 4.0) == 4.0 and store.set("POS_KX", " 90 ") == 90.0
 
 
 def test_a_bad_spec_fails_at_definition():
@@ -625,12 +626,12 @@ def test_a_directory_as_parameter_file_is_unreadable(tmp_path):
 
 def test_every_problem_in_a_file_is_reported_at_once(tmp_path):
     path = tmp_path / "params.json"
-    path.write_text('{"POS_KX": 1e9, "NAV_ACC_RADD": 1, "POS_KV": 30, "COM_OBL_ACT": 0.5}')
+    path.write_text('{"POS_KX": 1e9, "NAV_ACC_RADD": 1, "POS_KV": 30, "COM_OBL_RC_ACT": 0.5}')
     with pytest.raises(ParameterError) as e:
         ParamStore(path)
     text = str(e.value)
     assert "POS_KX: 1e+09 outside" in text and "unknown parameter 'NAV_ACC_RADD' (did you mean NAV_ACC_RAD?)" in text
-    assert "COM_OBL_ACT: 0.5 is not an integer" in text and "POS_KV" not in text  # the good one is not a problem
+    assert "COM_OBL_RC_ACT: 0.5 is not an integer" in text and "POS_KV" not in text  # the good one is not a problem
 
 
 file_values = st.one_of(st.floats(), st.floats(0.1, 1000.0), st.integers(-3, 3), st.integers(-10**30, 10**30),
@@ -680,3 +681,14 @@ def test_the_autopilot_refuses_a_bad_parameter_file_at_start_without_a_traceback
         else:
             assert f"parameter file {path}: POS_KV: 1e+09 outside [0.1, 200]" in out, out[-2000:]
     assert path.read_text() == content
+
+
+@pytest.mark.parametrize(("old", "new"), [(0, 5), (1, 4), (2, 3)])
+def test_a_file_with_the_old_offboard_loss_action_is_read_with_pxs_name_and_value(tmp_path, old, new):
+    """COM_OBL_ACT (0 hold, 1 land, 2 return) became PX4's COM_OBL_RC_ACT (5 hold, 4 land, 3 return)."""
+    path = tmp_path / "params.json"
+    path.write_text(json.dumps({"COM_OBL_ACT": old, "POS_KX": 90}))
+    store = ParamStore(path)
+    assert store.get("COM_OBL_RC_ACT") == new and store.get("POS_KX") == 90.0
+    with pytest.raises(ParameterError, match="unknown parameter 'COM_OBL_ACT'"):
+        store.get("COM_OBL_ACT")

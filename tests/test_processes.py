@@ -116,12 +116,15 @@ def test_arming_and_setpoints_are_refused_with_reasons(vehicle_factory):
     v, c = vehicle_factory(12)
     r = c.takeoff(2.0)
     assert r.result == Result.TEMPORARILY_REJECTED and "not armed" in r.text
-    r = c.set_mode(FlightMode.OFFBOARD)
-    assert r.result == Result.TEMPORARILY_REJECTED
+    # PX4: any mode may be selected disarmed; arming in OFFBOARD then needs a setpoint within COM_OF_LOSS_T
+    assert c.set_mode(FlightMode.OFFBOARD).result == Result.ACCEPTED
+    r = c.arm()
+    assert r.result != Result.ACCEPTED and "COM_OF_LOSS_T" in r.text, r
+    assert c.set_mode(FlightMode.HOLD).result == Result.ACCEPTED
     _takeoff(c, 1.0)
-    # offboard needs the stream first
+    # in the air, offboard needs a setpoint first
     r = c.set_mode(FlightMode.OFFBOARD)
-    assert r.result == Result.TEMPORARILY_REJECTED and "stream" in r.text
+    assert r.result == Result.TEMPORARILY_REJECTED and "COM_OF_LOSS_T" in r.text, r
     before = c.status["rejected_setpoints"]
     c.setpoint([0.0, 0.0, float("nan")], np.eye(3))  # NaN: the decoder refuses it
     c.setpoint([5000.0, 0.0, 2.0], np.eye(3))  # out of the envelope
