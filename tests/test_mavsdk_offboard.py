@@ -32,6 +32,8 @@ from tests.test_mavsdk import HOME, Z0, sim_time, sitl, until, wait_sim  # noqa:
 from tricopter_common.params import sitl_vehicle
 
 pytestmark = pytest.mark.slow
+# beside the process tests (tests/conftest.py): the GCS links send to ports of their own, not to 14550
+GCS_PORT = 24708
 V = sitl_vehicle()
 HOVER = V.m_total * 9.81 / (3 * V.b_F * 170.0 ** 2)  # the collective thrust of a level hover (0.39)
 
@@ -42,7 +44,7 @@ def ned(d):
 
 
 def test_offboard_from_the_ground_velocity_body_velocity_position_then_orbit(sitl, tmp_path):
-    d, ps = sitl(108)
+    d, ps = sitl(108, gcs_port=GCS_PORT)
     assert until(lambda: d.telemetry.health().is_armable, 30)
     d.action.arm()
     # offboard_velocity_ned.py: one setpoint, then start at once, armed on the ground
@@ -124,7 +126,7 @@ def test_offboard_from_the_ground_velocity_body_velocity_position_then_orbit(sit
 
 
 def test_attitude_thrust_from_the_ground_then_sticks_then_follow_me(sitl):
-    d, ps = sitl(109)
+    d, ps = sitl(109, gcs_port=GCS_PORT + 1)
     assert until(lambda: d.telemetry.health().is_armable, 30)
     d.action.arm()
     # offboard_attitude.py: thrust 0 first, start, then climb at more than hover

@@ -32,6 +32,8 @@ A = mavlink
 VID = 112
 SYSID = VID + 1
 SPEED = "1"
+# beside the process tests (tests/conftest.py): the GCS link sends to a port of its own, not to 14550
+GCS_LINK = ["--gcs-port", "24712"]
 V = sitl_vehicle()
 HOVER = V.m_total * V.g / (3 * V.b_F * 170.0 ** 2)  # a level hover's collective thrust, of full thrust (~0.39)
 COM_OF_LOSS_T = 1.0  # the default
@@ -233,7 +235,7 @@ def unwrap(a: list[float]) -> list[float]:
 
 
 def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(sitl):
-    c, ps = sitl(VID, speed=SPEED)
+    c, ps = sitl(VID, speed=SPEED, bridge_args=GCS_LINK)
     f = Flight(c)
     f.run(1.0)
     assert f.command(A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
@@ -374,7 +376,7 @@ def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(
 
 
 def test_attitude_thrust_from_the_ground_then_sticks_then_follow_target(sitl):
-    c, ps = sitl(VID, speed=SPEED)
+    c, ps = sitl(VID, speed=SPEED, bridge_args=GCS_LINK)
     f = Flight(c)
     f.run(1.0)
     assert f.command(A.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == A.MAV_RESULT_ACCEPTED
