@@ -48,7 +48,9 @@ def vehicle_factory(tmp_path):
 def _takeoff(c: VehicleClient, h: float = 2.0) -> None:
     assert c.arm().result == Result.ACCEPTED
     assert c.takeoff(h).result == Result.ACCEPTED
-    assert c.wait_for(lambda c: c.status["mode"] == FlightMode.HOLD, 60), c.texts
+    # in the air, not only in HOLD: a vehicle already in HOLD on the ground reports HOLD before the takeoff shows
+    assert c.wait_for(lambda c: c.status["mode"] == FlightMode.HOLD and c.status["landed"] == msg.LandedState.IN_AIR,
+                      60), c.texts
 
 
 def _stream(c: VehicleClient, x, R, seconds: float, period: float = 0.05) -> None:
