@@ -199,6 +199,32 @@ def test_offboard_held_for_the_flight_kernels_is_judged_on_the_setpoint_as_old_a
     assert rig.ap.fm.mode != FlightMode.OFFBOARD
 
 
+def test_offboard_held_for_the_flight_kernels_while_the_client_stops_its_stream_is_accepted():
+    """MAVSDK 4's flow on a first start, as measured: its setpoints stream at 20 Hz before and during the
+    held DO_SET_MODE, then stop about 3 s into the wait (its synchronous start() blocks them) until the
+    answer. The wait is not silence: accepted, and the loss timer runs from the answer."""
+    rig = Rig(flight_kernels=False)
+    rig.step(200)
+    assert rig.replies(rig.command(Command.ARM, 0.0))[-1][0] == Result.ACCEPTED
+    sp = msg.encode(msg.Kind.SETPOINT, {"v_w": (0.0, 0.0, 0.0), "yaw_rad": 1.0,
+                                        "mask": int(SetpointMask.VELOCITY | SetpointMask.YAW)},
+                    seq=1, t_ns=0, vehicle=VID)
+    rig.node.on_setpoint(sp)
+    rid = rig.command(Command.SET_MODE, float(FlightMode.OFFBOARD))
+    for _ in range(60):  # 3 s of the stream, then 5 s of silence, while the command waits
+        rig.step(50)
+        rig.node.on_setpoint(sp)
+    loss_ms = int(rig.params["COM_OF_LOSS_T"] * 1000)
+    rig.step(5000)
+    rig.node.kernels.loaded |= Kernels.FLIGHT
+    rig.step(1)
+    assert rig.replies(rid)[-1][0] == Result.ACCEPTED and rig.ap.fm.mode == FlightMode.OFFBOARD
+    rig.step(loss_ms - 100)
+    assert rig.ap.fm.mode == FlightMode.OFFBOARD  # the loss timer runs from the answer
+    rig.step(200)
+    assert rig.ap.fm.mode != FlightMode.OFFBOARD  # and the loss comes when the stream does not resume
+
+
 def test_offboard_without_a_setpoint_is_refused_after_the_wait_as_on_arrival():
     rig = Rig(flight_kernels=False)
     rig.step(200)

@@ -190,10 +190,16 @@ class OffboardInput:
 
     def excuse(self, t_from: float, t_to: float) -> None:
         """Not count [t_from, t_to] as silence: a command that waited that long before it could be judged
-        (autopilot/node.py's held commands) sees the setpoint as old as it was when the command came, and
-        the loss timer goes on from there."""
-        if math.isfinite(self.last_t) and t_to > t_from and self.last_t <= t_from:
+        (autopilot/node.py's held commands) sees the setpoints as old as they were, less the wait, and the
+        loss timer goes on from there. A stream that stopped during the wait is not silent either: a client
+        blocked in its call for the answer stops it (MAVSDK 4's synchronous ``offboard.start()`` stops its
+        20 Hz setpoints about 3 s into a held start), and resumes it once answered."""
+        if not math.isfinite(self.last_t) or t_to <= t_from:
+            return
+        if self.last_t <= t_from:
             self.last_t += t_to - t_from
+        elif self.last_t < t_to:
+            self.last_t = t_to
 
     def age(self, t: float) -> float | None:
         """Simulated seconds since the last valid setpoint (None: none yet)."""
