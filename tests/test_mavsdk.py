@@ -107,18 +107,19 @@ def sitl(tmp_path):
 
     log_subscribe(on_log)
 
-    def make(vid: int, fleet: tuple[int, int] | None = None, ulog: bool = False, gcs_port: int | None = None):
+    def make(vid: int, fleet: tuple[int, int] | None = None, ulog: bool = False, gcs_port: int | None = None,
+             speed: str = "1"):
         """Vehicle vid alone (its tlog: tmp_path/v.tlog), or in a fleet (first id, count) of one plant,
         autopilot and bridge process (its tlog: tmp_path/vehicle-<vid>.tlog); ulog: and one flight
         logger for all of them (tmp_path/ulog/vehicle-<id>.ulg); gcs_port: the GCS link sends there, not
-        to 14550 (a module that runs beside the process tests, where MAVProxy listens on 14550)."""
+        to 14550; speed: the plant's pace (a machine that cannot keep it runs slower, as on --speed 1)."""
         first, n = fleet or (vid, 1)
         ids = ["--vehicle-id", str(first), "--count", str(n)]
         tlog = ["--tlog-dir", str(tmp_path)] if fleet else ["--tlog", str(tmp_path / "v.tlog")]
         tlog += ["--gcs-port", str(gcs_port)] if gcs_port else []
         # on the indoor sensors, as tricopter-sitl flies by default (the autopilot on its estimate)
         procs.extend([Proc(f"ap{first}", "autopilot.process", [*ids, *INDOOR], tmp_path),
-                      Proc(f"pl{first}", "plant.process", [*ids, "--speed", "1", *INDOOR], tmp_path),
+                      Proc(f"pl{first}", "plant.process", [*ids, "--speed", speed, *INDOOR], tmp_path),
                       Proc(f"br{first}", "gcs_bridge.process", [*ids, *tlog], tmp_path)])
         if ulog:
             procs.append(Proc(f"log{first}", "sitl.logger", [*ids, "--log-dir", str(tmp_path / "ulog")], tmp_path))

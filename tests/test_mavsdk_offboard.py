@@ -34,6 +34,9 @@ from tricopter_common.params import sitl_vehicle
 pytestmark = pytest.mark.slow
 # beside the process tests (tests/conftest.py): the GCS links send to ports of their own, not to 14550
 GCS_PORT = 24708
+# paced at twice real time (what is checked is on simulated time; a machine that cannot keep the pace runs
+# slower, as on --speed 1): MAVSDK's 20 Hz setpoints are 10 Hz of simulated time, fresh within 0.5 s
+SPEED = "2"
 V = sitl_vehicle()
 HOVER = V.m_total * 9.81 / (3 * V.b_F * 170.0 ** 2)  # the collective thrust of a level hover (0.39)
 
@@ -44,7 +47,7 @@ def ned(d):
 
 
 def test_offboard_from_the_ground_velocity_body_velocity_position_then_orbit(sitl, tmp_path):
-    d, ps = sitl(108, gcs_port=GCS_PORT)
+    d, ps = sitl(108, gcs_port=GCS_PORT, speed=SPEED)
     assert until(lambda: d.telemetry.health().is_armable, 30)
     d.action.arm()
     # offboard_velocity_ned.py: one setpoint, then start at once, armed on the ground
@@ -126,7 +129,7 @@ def test_offboard_from_the_ground_velocity_body_velocity_position_then_orbit(sit
 
 
 def test_attitude_thrust_from_the_ground_then_sticks_then_follow_me(sitl):
-    d, ps = sitl(109, gcs_port=GCS_PORT + 1)
+    d, ps = sitl(109, gcs_port=GCS_PORT + 1, speed=SPEED)
     assert until(lambda: d.telemetry.health().is_armable, 30)
     d.action.arm()
     # offboard_attitude.py: thrust 0 first, start, then climb at more than hover
