@@ -14,13 +14,15 @@ from numpy.typing import NDArray
 
 from autopilot.allocation import VA_LOST
 from autopilot.config import ControllerGains
-from autopilot.controller import AUX_SIZE, TricopterController
+from autopilot.controller import AUX_F, AUX_SIZE, TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
 from autopilot.fault_detect import ActuatorFault, FaultDetector, allocation_faults
 from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager, OutputKind
 from autopilot.params import SPECS, ParamStore
 from autopilot.two_rotor import CONTACT_LEAN_RATE, TOUCHDOWN_LEAN_BELOW_M, TOUCHDOWN_LEAN_RAD
+from tricopter_common import so3
+from tricopter_common.layout import STATE
 from tricopter_common.messages import Command, LandedState, Result, Severity
 from tricopter_common.params import ParameterError, VehicleParams
 
@@ -66,6 +68,9 @@ class Autopilot:
         # flying on sensors: simulated seconds since the estimator last fused an aiding sample (or
         # started), set by the node before each state; None flying on the truth (no such failsafe)
         self.aid_age_s: float | None = None
+        # flying on sensors: the last IMU sample (gyro [rad/s], accelerometer [m/s^2], body), set by the node
+        self.imu_b: NDArray[np.float64] | None = None
+        self._weight_n = model.m_total * model.g
         # actuator fault detection: the torques and pointing commands of the last period, compared
         # with how the vehicle moved since (autopilot/fault_detect.py)
         self.fd = FaultDetector(model, params, rate_hz)
@@ -113,6 +118,14 @@ class Autopilot:
                 or act_age is not None or rc_age is not None:
             self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age,
                              Failsafe.ESTIMATOR: ekf_age, Failsafe.ACTUATOR: act_age, Failsafe.STICKS_LOSS: rc_age})
+        # the land detector's inputs: last period's commanded upward thrust, a share of the weight (the
+        # controller's desired rotor thrusts F_i,d, I_b, turned to world), and the IMU on sensors
+        if self._flew:
+            F_b = self._aux_prev[AUX_F:AUX_F + 9].reshape(3, 3).sum(axis=0)
+            fm.thrust_share = float(so3.quat_to_rot(y[STATE.Q])[2] @ F_b) / self._weight_n
+        else:
+            fm.thrust_share = math.nan
+        fm.imu_b = self.imu_b
         out = fm.update(t, y)
         if out.kind is OutputKind.HOLD:
             u = self.ctl.hold_vas(y, out.spin_rad_s)

@@ -161,10 +161,12 @@ class AutopilotNode:
             r = self._r_no_sim_vision
         self._imu[0:3] = r[READING.GYRO]
         self._imu[3:6] = r[READING.ACCEL]
+        self.ap.imu_b = self._imu  # the land detector's at-rest test (the same array, updated in place)
         if r[READING.GNSS_NEW] or r[READING.MAG_NEW] or r[READING.BARO_NEW]:
             self._outdoor_reading(r)
         rejected = est.rejected
         self._y_hat = est.update(r, seq, self._u_applied)
+        self.ap.fm.height_sigma_m = math.sqrt(max(float(est.P[2, 2]), 0.0))  # the pre-arm ground check's tolerance
         self._aiding_age(seq * est.E.dt)
         # single rejections are the gate's expected false alarms (1 in 1000 at p = 0.999, one per
         # 10 s of 100 Hz vision): only a run of them is worth a warning

@@ -31,6 +31,7 @@ from autopilot.failsafe import Action, Decision, escalates
 from autopilot.feasibility import Feasibility, FeasibilityModel
 from autopilot.flight_reference import AttitudeDemand, AttitudeKind, FlightReference
 from autopilot.mission import MissionRunner
+from autopilot.modes import land_detector as ld
 from autopilot.modes import offboard as ob
 from autopilot.modes.follow import Follow, Target
 from autopilot.modes.land_detector import LIFTOFF_CLEAR_M, LandDetector, on_feet, tilt_deg
@@ -105,6 +106,15 @@ class FlightManager:
                  feet_b: NDArray[np.float64] | None = None) -> None:
         self.p = params
         self.detector = LandDetector(feet_b)
+        self.g = 9.81 if model is None else model.g
+        # set by the core every period, for the land detector: the commanded upward thrust of the last
+        # period, a share of the weight (NaN: not flying), and on sensors the last IMU sample (gyro,
+        # accelerometer, body; None flying on the truth)
+        self.thrust_share = math.nan
+        self.imu_b: NDArray[np.float64] | None = None
+        self.height_sigma_m = 0.0  # on sensors: the estimate's height standard deviation (set by the node)
+        self._low_thrust_since: float | None = None  # low thrust since (land_detector.low_thrust), ...
+        self._low_thrust_z = 0.0  # ... from this height
         # the autopilot's model, for the feasibility checks (None: none, every target is feasible)
         self.feasibility_model = None if model is None else FeasibilityModel(model, params["MOT_W_MAX"])
         self._feasible_cache: tuple[bytes, str] | None = None  # the last target checked, and its answer
@@ -221,6 +231,29 @@ class FlightManager:
         """Is the vehicle at rest on the ground (at home's height)? (The land detector.)"""
         return self.detector.at_rest(self._y, self.rest_z)
 
+    def _touched(self) -> bool:
+        """Ground contact (land_detector): near the ground by the estimate with the descent stopped, or
+        pressing on it: low thrust for LND_LOW_T_S with the mean descent over it stopped, wherever the
+        estimate puts the ground. Call it every period it is asked."""
+        spd = self.p["LND_SPEED"]
+        z = float(self._y[STATE.X][2])
+        if not ld.low_thrust(self.thrust_share):
+            self._low_thrust_since = None
+        elif self._low_thrust_since is None:
+            self._low_thrust_since, self._low_thrust_z = self._t, z
+        since = self._low_thrust_since
+        pressed = since is not None and self._t - since >= ld.LND_LOW_T_S \
+            and ld.descent_stopped(z - self._low_thrust_z, self._t - since, spd)
+        return pressed or self.detector.contact(self._y, self.rest_z, spd)
+
+    def _resting(self) -> bool:
+        """At rest, for the landed timer: on idle rotors (after a contact), still by the estimate or at rest
+        by the IMU, at any height, since nothing but the ground holds up a vehicle on idle rotors; before
+        a contact, the estimate's at-rest near the ground (:meth:`on_ground`)."""
+        if self._ground_hold or self._on_ground:
+            return ld.still(self._y) or (self.imu_b is not None and ld.imu_at_rest(self.imu_b, self.g))
+        return self.on_ground()
+
     def foot_height(self) -> float:
         """How far the lowest foot is above the ground at home [m] (the land detector)."""
         return self.detector.foot_height(self._y, self.rest_z)
@@ -289,6 +322,7 @@ class FlightManager:
         self._on_ground_since = None
         self._contact = False
         self.contact_t = None
+        self._low_thrust_since = None
         self._event("landing")
 
     def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -303,14 +337,13 @@ class FlightManager:
             self._retarget(np.array([x[0], x[1], below]), R, v_max=self.p["LND_SPEED"])
             self._landing_descent = True
             ref = self.ref.sample(t)
-        if self._landing_descent and not self._contact and self.detector.contact(self._y, self.rest_z,
-                                                                                 self.p["LND_SPEED"]):
+        if self._landing_descent and not self._contact and self._touched():
             self._contact = True
             self.contact_t = t
             self._event("ground contact on the base's edge: turning onto the feet" if self.edge_landing
                         else "ground contact: rotors to idle")
         self._ground_hold = self._contact and (not self.edge_landing or on_feet(self._y))
-        if self._landing_descent and self.on_ground():
+        if self._landing_descent and self._resting():
             if self._on_ground_since is None:
                 self._on_ground_since = t
             elif t - self._on_ground_since >= self.p["LND_DET_T"]:
@@ -358,7 +391,9 @@ class FlightManager:
             return ""
         if not np.all(np.isfinite(self._y)):
             return "state not finite"
-        if not self.on_ground():
+        # disarmed, the rotors stopped: at rest is on the ground, as near it as the estimate's height is known
+        # (outdoors, GNSS and a barometer put it metres off: 1.9 m standard deviation after 3 s)
+        if not (self._resting() and self.foot_height() < ld.LND_CONTACT_M + 3.0 * self.height_sigma_m):
             return "not on the ground"
         tilt = tilt_deg(so3.quat_to_rot(self._y[STATE.Q]))
         if tilt > self.p["ARM_TILT_MAX"]:
@@ -480,6 +515,8 @@ class FlightManager:
         self._event(f"takeoff to {h:.2f} m")
 
     def _land(self, a: Args) -> None:
+        if self.mode == FlightMode.LAND and self.landed == LandedState.LANDING:
+            return  # landing already (in contact, maybe): LAND again changes nothing, as PX4's same mode again
         self.start_landing()
 
     def _return(self, a: Args) -> None:
@@ -816,7 +853,7 @@ class FlightManager:
     def _on_the_ground(self) -> Output:
         """Armed on the ground: idle; landed after LND_DET_T at rest; the auto-disarm."""
         t = self._t
-        if self.landed != LandedState.ON_GROUND and (self._touch_t is None or self.on_ground()
+        if self.landed != LandedState.ON_GROUND and (self._touch_t is None or self._resting()
                                                      and t - self._touch_t >= self.p["LND_DET_T"]):
             self.landed = LandedState.ON_GROUND
             self._landed_t = t
@@ -840,6 +877,7 @@ class FlightManager:
         self._on_ground = False
         self._lifting = True
         self._touch_t = None
+        self._low_thrust_since = None
         self._flown = True
         self.landed = LandedState.TAKEOFF
         self._applied = None
@@ -861,8 +899,10 @@ class FlightManager:
             self._applied = None
         elif not self._lifting and self.landed in (LandedState.TAKEOFF, LandedState.LANDING):
             self.landed = LandedState.IN_AIR  # clear of the ground: a lift-off done, or a landing given up (HOLD)
-        if not self._lifting and out.ref is not None and out.ref[REF.X][2] <= self.rest_z + 0.05 and not asks_up \
-                and self.detector.contact(self._y, self.rest_z, self.p["LND_SPEED"]):
+        down = not self._lifting and out.ref is not None and out.ref[REF.X][2] <= self.rest_z + 0.05 and not asks_up
+        if not down:
+            self._low_thrust_since = None  # the pressing timer counts only while the reference is on the ground
+        if down and self._touched():
             self._on_ground = True
             self._touch_t = self._t
             self.landed = LandedState.LANDING
