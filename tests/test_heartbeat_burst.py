@@ -76,6 +76,8 @@ def test_a_second_clients_burst_leaves_the_first_clients_heartbeat_at_1_hz(sitl)
             if g.recv("HEARTBEAT", left, cond=lambda m: m.get_srcSystem() == SYSID) is not None:
                 seen.append(time.monotonic())
         gaps = [b - a for a, b in zip(seen, seen[1:], strict=False)]
+        print(f"heartbeats after the burst: {len(seen)} in 8 s, gaps median {sorted(gaps)[len(gaps) // 2]:.2f} s, "
+              f"max {max(gaps):.2f} s" if gaps else "no heartbeat gaps")
         # 1 Hz, of simulated time with a floor of once per wall second: the bug was 11-13 s without one
         assert len(seen) >= 5 and max(gaps) < 3.0, (len(seen), gaps)
         assert all(p.alive() for p in ps)
