@@ -9,7 +9,7 @@ dialect, what the vehicle did is read back on simulated time (SimClock).
 2. Attitude + thrust from the ground (SET_ATTITUDE_TARGET); HOLD; the sticks (MANUAL_CONTROL) in
    POSCTL, refused without them; FOLLOW_TARGET; land.
 
-Two SITL starts, vehicle id 112, --speed 1, setpoints paced on simulated time.
+Two SITL starts, vehicle id 112, --speed 2, setpoints paced on simulated time.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ pytestmark = pytest.mark.slow
 A = mavlink
 VID = 112
 SYSID = VID + 1
-SPEED = "1"
+SPEED = "2"  # paced at twice real time (checked on simulated time; a slower machine runs slower)
 # beside the process tests (tests/conftest.py): the GCS link sends to a port of its own, not to 14550
 GCS_LINK = ["--gcs-port", "24712"]
 V = sitl_vehicle()
@@ -85,6 +85,7 @@ class Flight:
         self.sent_at: dict[str, float] = {}  # each stream's last message [s simulated]
         # the test's own pacing slips (a stalled test process): (stream, when, gap) over 0.3 s simulated
         self.late: list[tuple[str, float, float]] = []
+        self.acks: list = []  # COMMAND_ACKs since the last command (see command())
 
     # --- receiving ---------------------------------------------------------------------------
     def pump(self, timeout: float = 0.02) -> float:
@@ -104,6 +105,8 @@ class Flight:
                 self.orbits.append(m)
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed.append((t, m.landed_state))
+            elif kind == "COMMAND_ACK":
+                self.acks.append(m)
         self.c.backlog.clear()
         for name, (period, make) in list(self.streams.items()):
             last = self.sent_at.get(name, -math.inf)
@@ -139,10 +142,23 @@ class Flight:
             self.c.send(make())
         self.sent_at[name] = self.clock.t_sim
 
-    def command(self, cmd: int, *p: float):
-        ack = self.c.command(SYSID, cmd, *p, timeout=10)
-        assert ack is not None, f"no COMMAND_ACK for {cmd}"
-        return ack
+    def command(self, cmd: int, *p: float, wall_s: float = 10.0):
+        """COMMAND_LONG, and its final COMMAND_ACK (IN_PROGRESS ones skipped, each restarting the wait),
+        pumping meanwhile: the streams go on while a client waits for an answer, as MAVSDK's (its
+        setpoints come from a thread of their own)."""
+        self.acks.clear()
+        self.c.send(self.c.mav.command_long_encode(SYSID, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p)))))
+        deadline = time.monotonic() + wall_s
+        for _ in range(100_000):  # bounded; the deadline ends it first
+            self.pump()
+            for ack in self.acks:
+                if ack.command == cmd and ack.result != A.MAV_RESULT_IN_PROGRESS:
+                    return ack
+                if ack.command == cmd:
+                    deadline = time.monotonic() + wall_s
+            self.acks.clear()
+            assert time.monotonic() < deadline, f"no COMMAND_ACK for {cmd}"
+        raise AssertionError(f"no COMMAND_ACK for {cmd}")
 
     def set_mode(self, main: int, sub: int = 0):
         return self.command(A.MAV_CMD_DO_SET_MODE, A.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
@@ -212,11 +228,11 @@ class Flight:
 
 
 def offboard_at_once(f: Flight, first) -> None:
-    """MAVSDK's offboard.start() right after its first set_*: ONE setpoint, DO_SET_MODE(1, 6, 0) at once (ACCEPTED,
-    as PX4's: the setpoint is younger than COM_OF_LOSS_T), then the setpoint streamed."""
-    f.c.send(first)
+    """MAVSDK's offboard.start() right after its first set_*: the setpoint, streamed from then on (MAVSDK's
+    set_* starts its 20 Hz stream), and DO_SET_MODE(1, 6, 0) at once (ACCEPTED, as PX4's: the setpoint is
+    younger than COM_OF_LOSS_T)."""
+    f.stream("sp", lambda: first)
     ack = f.set_mode(6)
-    f.stream("sp", lambda: first, now=False)
     if ack.result != A.MAV_RESULT_ACCEPTED:
         f.run(0.5)  # for the STATUSTEXT that says why
     assert ack.result == A.MAV_RESULT_ACCEPTED, (ack.result, f.texts[-5:])
