@@ -71,8 +71,11 @@ def angles_deg(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> list[float
 
 def hold_attitude(c: DevClient, q_ned_frd, roll_want: float, roll_of) -> None:
     """Offboard at (0, 0, 2 m up), attitude q, until the vehicle's roll (roll_of(ATTITUDE)) is within
-    1 deg of roll_want for 1 s of simulated time; bounded in messages and wall time."""
+    1 deg of roll_want and it is back at the point, slower than 0.1 m/s (LOCAL_POSITION_NED: a vehicle
+    still flying back tilts its rotors, whatever the base's attitude), for 1 s of simulated time;
+    bounded in messages and wall time."""
     settled_ms = None
+    pos = None
     for _ in range(3000):  # ~20 Hz of simulated time: at most 150 s of it
         c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
                                                           0.0, 0.0, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
@@ -86,7 +89,14 @@ def hold_attitude(c: DevClient, q_ned_frd, roll_want: float, roll_of) -> None:
                 break
         if c.recv("HEARTBEAT", 0.0, cond=lambda m: m.custom_mode == custom_mode(FlightMode.OFFBOARD)) is None:
             c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
-        if abs(roll_of(b) - roll_want) < math.radians(1.0):
+        for _ in range(100):  # the newest LOCAL_POSITION_NED received (bounded)
+            m = c.recv("LOCAL_POSITION_NED", 0.0)
+            if m is None:
+                break
+            pos = m
+        back = pos is not None and math.hypot(pos.x, pos.y, pos.z + 2.15) < 0.1 \
+            and math.hypot(pos.vx, pos.vy, pos.vz) < 0.1
+        if abs(roll_of(b) - roll_want) < math.radians(1.0) and back:
             settled_ms = b.time_boot_ms if settled_ms is None else settled_ms
             if b.time_boot_ms - settled_ms >= 1000:
                 return
