@@ -21,8 +21,6 @@ from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager, OutputKind
 from autopilot.params import SPECS, ParamStore
 from autopilot.two_rotor import CONTACT_LEAN_RATE, TOUCHDOWN_LEAN_BELOW_M, TOUCHDOWN_LEAN_RAD
-from tricopter_common import so3
-from tricopter_common.layout import STATE
 from tricopter_common.messages import Command, LandedState, Result, Severity
 from tricopter_common.params import ParameterError, VehicleParams
 
@@ -70,7 +68,6 @@ class Autopilot:
         self.aid_age_s: float | None = None
         # flying on sensors: the last IMU sample (gyro [rad/s], accelerometer [m/s^2], body), set by the node
         self.imu_b: NDArray[np.float64] | None = None
-        self._weight_n = model.m_total * model.g
         # actuator fault detection: the torques and pointing commands of the last period, compared
         # with how the vehicle moved since (autopilot/fault_detect.py)
         self.fd = FaultDetector(model, params, rate_hz)
@@ -118,13 +115,9 @@ class Autopilot:
                 or act_age is not None or rc_age is not None:
             self._failsafes({Failsafe.OFFBOARD_LOSS: sp_age, Failsafe.DATALINK_LOSS: dl_age,
                              Failsafe.ESTIMATOR: ekf_age, Failsafe.ACTUATOR: act_age, Failsafe.STICKS_LOSS: rc_age})
-        # the land detector's inputs: last period's commanded upward thrust, a share of the weight (the
-        # controller's desired rotor thrusts F_i,d, I_b, turned to world), and the IMU on sensors
-        if self._flew:
-            F_b = self._aux_prev[AUX_F:AUX_F + 9].reshape(3, 3).sum(axis=0)
-            fm.thrust_share = float(so3.quat_to_rot(y[STATE.Q])[2] @ F_b) / self._weight_n
-        else:
-            fm.thrust_share = math.nan
+        # the land detector's inputs: last period's desired rotor thrusts (none if it did not fly), from which
+        # it computes the commanded upward thrust only when it asks (a landing), and the IMU on sensors
+        fm.thrust_b = self._aux_prev[AUX_F:AUX_F + 9] if self._flew else None
         fm.imu_b = self.imu_b
         out = fm.update(t, y)
         if out.kind is OutputKind.HOLD:

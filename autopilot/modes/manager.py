@@ -107,10 +107,11 @@ class FlightManager:
         self.p = params
         self.detector = LandDetector(feet_b)
         self.g = 9.81 if model is None else model.g
-        # set by the core every period, for the land detector: the commanded upward thrust of the last
-        # period, a share of the weight (NaN: not flying), and on sensors the last IMU sample (gyro,
-        # accelerometer, body; None flying on the truth)
-        self.thrust_share = math.nan
+        # set by the core every period, for the land detector: the last period's desired rotor thrusts
+        # (None: it did not fly), and on sensors the last IMU sample (gyro, accelerometer, body; None
+        # flying on the truth)
+        self.thrust_b: NDArray[np.float64] | None = None  # the desired rotor thrusts F_i,d (I_b, 3 x 3, flat)
+        self._weight_n = 9.81 if model is None else model.m_total * model.g
         self.imu_b: NDArray[np.float64] | None = None
         self.height_sigma_m = 0.0  # on sensors: the estimate's height standard deviation (set by the node)
         self._low_thrust_since: float | None = None  # low thrust since (land_detector.low_thrust), ...
@@ -230,6 +231,17 @@ class FlightManager:
     def on_ground(self) -> bool:
         """Is the vehicle at rest on the ground (at home's height)? (The land detector.)"""
         return self.detector.at_rest(self._y, self.rest_z)
+
+    @property
+    def thrust_share(self) -> float:
+        """The last period's commanded upward thrust, a share of the weight (NaN: it did not fly): the
+        desired rotor thrusts turned to world. Computed when asked (a landing), not every period."""
+        F = self.thrust_b
+        if F is None:
+            return math.nan
+        w, x, y, z = self._y[STATE.Q].tolist()
+        r2 = (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))  # R_wb's third row
+        return sum(r2[a] * (F[a] + F[3 + a] + F[6 + a]) for a in range(3)) / self._weight_n
 
     def _touched(self) -> bool:
         """Ground contact (land_detector): near the ground by the estimate with the descent stopped, or
