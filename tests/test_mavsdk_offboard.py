@@ -34,9 +34,9 @@ from tricopter_common.params import sitl_vehicle
 pytestmark = pytest.mark.slow
 # beside the process tests (tests/conftest.py): the GCS links send to ports of their own, not to 14550
 GCS_PORT = 24708
-# paced at twice real time (what is checked is on simulated time; a machine that cannot keep the pace runs
-# slower, as on --speed 1): MAVSDK's 20 Hz setpoints are 10 Hz of simulated time, fresh within 0.5 s
-SPEED = "2"
+# paced at real time: MAVSDK paces its setpoints on the wall clock, so at --speed 2 a client's stall of
+# 0.5 s on a busy machine is COM_OF_LOSS_T of simulated time (seen in the suite: offboard lost)
+SPEED = "1"
 V = sitl_vehicle()
 HOVER = V.m_total * 9.81 / (3 * V.b_F * 170.0 ** 2)  # the collective thrust of a level hover (0.39)
 

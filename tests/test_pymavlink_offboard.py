@@ -9,7 +9,7 @@ dialect, what the vehicle did is read back on simulated time (SimClock).
 2. Attitude + thrust from the ground (SET_ATTITUDE_TARGET); HOLD; the sticks (MANUAL_CONTROL) in
    POSCTL, refused without them; FOLLOW_TARGET; land.
 
-Two SITL starts, vehicle id 112, --speed 2, setpoints paced on simulated time.
+Two SITL starts, vehicle id 112, --speed 1, setpoints paced on simulated time.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ pytestmark = pytest.mark.slow
 A = mavlink
 VID = 112
 SYSID = VID + 1
-SPEED = "2"  # paced at twice real time (checked on simulated time; a slower machine runs slower)
+SPEED = "1"
 # beside the process tests (tests/conftest.py): the GCS link sends to a port of its own, not to 14550
 GCS_LINK = ["--gcs-port", "24712"]
 V = sitl_vehicle()
