@@ -307,14 +307,20 @@ def _frame_of(table: dict, m: Any) -> Any:
     return frame
 
 
+def _begin(m: Any) -> tuple[int, dict, Record]:
+    """Both SET_POSITION_TARGET_* messages: the type_mask, the groups of axes each vector uses (checked),
+    and an empty record."""
+    tm = int(m.type_mask)
+    used = {v: _groups(tm, v) for v in VECTORS}
+    _check_mask(tm, used)
+    return tm, used, new_record()
+
+
 @_refusing
 def position_target_local(m: Any, vehicle: Vehicle | None) -> Record:
     """SET_POSITION_TARGET_LOCAL_NED -> a translation record, or Refused (module docstring)."""
     frame: LocalFrame = _frame_of(LOCAL_FRAMES, m)
-    tm = int(m.type_mask)
-    used = {v: _groups(tm, v) for v in VECTORS}
-    _check_mask(tm, used)
-    rec = new_record()
+    tm, used, rec = _begin(m)
     g = used[POSITION]
     if any(g):
         if isinstance(frame.position, str):
@@ -339,10 +345,7 @@ def position_target_global(m: Any, home: HomePosition) -> Record:
     """SET_POSITION_TARGET_GLOBAL_INT -> a translation record, or Refused: lat_int, lon_int [degE7]
     and alt through the flat-earth map at ``home`` (gcs_bridge/ned.py), velocities and accelerations NED."""
     frame: GlobalFrame = _frame_of(GLOBAL_FRAMES, m)
-    tm = int(m.type_mask)
-    used = {v: _groups(tm, v) for v in VECTORS}
-    _check_mask(tm, used)
-    rec = new_record()
+    tm, used, rec = _begin(m)
     g = used[POSITION]
     if any(g):
         lat, lon, alt = home.lat_deg, home.lon_deg, 0.0
