@@ -66,15 +66,17 @@ class ParamSpec:
 
     def check(self, value: Any) -> float:
         """value as a float if it is valid for this parameter; else ParameterError saying why."""
-        v = check_number(self.name, value, **self.limits)
+        return self._in_choices(check_number(self.name, value, **self.limits))
+
+    def parse(self, text: str) -> float:
+        """:meth:`check` for a value given as text (``--param NAME=VALUE``)."""
+        return self._in_choices(parse_number(self.name, text, **self.limits))
+
+    def _in_choices(self, v: float) -> float:
         if self.choices is not None and int(v) not in self.choices:
             raise ParameterError(f"{self.name}: {int(v)} is not one of {', '.join(map(str, sorted(self.choices)))}"
                                  " on this vehicle")
         return v
-
-    def parse(self, text: str) -> float:
-        """:meth:`check` for a value given as text (``--param NAME=VALUE``)."""
-        return parse_number(self.name, text, **self.limits)
 
     @property
     def limits(self) -> dict[str, Any]:

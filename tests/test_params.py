@@ -480,7 +480,8 @@ def _valid(spec: ParamSpec, value) -> bool:
         v = float(value)
     except OverflowError:
         return False
-    return math.isfinite(v) and spec.lo <= v <= spec.hi and (not spec.integer or v == int(v))
+    return (math.isfinite(v) and spec.lo <= v <= spec.hi and (not spec.integer or v == int(v))
+            and (spec.choices is None or int(v) in spec.choices))
 
 
 def _parses(text: str) -> bool:
@@ -553,6 +554,9 @@ def test_refusal_texts_name_the_parameter_the_value_and_the_range():
              ("COM_OBL_RC_ACT", 1.5, "COM_OBL_RC_ACT: 1.5 is not an integer, range [0, 7]"),
              ("COM_OBL_RC_ACT", 8, "COM_OBL_RC_ACT: 8 outside [0, 7]"),
              ("COM_OBL_RC_ACT", 2, "COM_OBL_RC_ACT: 2 is not one of 0, 1, 3, 4, 5, 7 on this vehicle"),
+             # as text (--param NAME=VALUE, a file): the same choices, else a file the next start refuses
+             ("COM_OBL_RC_ACT", "2", "COM_OBL_RC_ACT: 2 is not one of 0, 1, 3, 4, 5, 7 on this vehicle"),
+             ("NAV_RCL_ACT", "4", "NAV_RCL_ACT: 4 is not one of 1, 2, 3, 6 on this vehicle"),
              ("POS_KXX", 1.0, "unknown parameter 'POS_KXX' (did you mean POS_KX")]
     for name, value, text in cases:
         with pytest.raises(ParameterError) as e:
