@@ -34,7 +34,9 @@ GOALS = {("cold", "all"): 10.0, ("cold", "one"): 20.0, ("warm", "all"): 2.0, ("w
 
 def once(cache_dir: str, one_core: bool, want_flight: bool, timeout_s: float = 300.0) -> tuple[float, float | None]:
     """(ready s, flight-kernels-ready s or None) of one launch, from the command (as a user waits)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_CACHE_DIR=cache_dir)
+    # its data directory (the flight logs) a temporary one: nothing left in the user's
+    env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_CACHE_DIR=cache_dir,
+               TRICOPTER_SITL_DATA_DIR=os.path.join(cache_dir, "data"))
     # as on a user's machine: with it every process compiled the project's modules from source at
     # every start (0.15 s of CPU each, three processes), which a warm start on one core pays in full
     env.pop("PYTHONDONTWRITEBYTECODE", None)

@@ -26,14 +26,17 @@ LABEL org.opencontainers.image.title="tricopter-sitl" \
 # NUMBA_CACHE_DIR must be writable by the user that runs the processes: numba uses a cache
 # directory only if it can write there (and with none writable a process fails: "cannot cache
 # function ... no locator available"). Writable by uid 10001 and by group 0 (any uid, gid 0).
+# The image's own data directory (the flight logs; tricopter_common/storage.py): mount a volume
+# there to keep them.
 ENV PATH=/opt/venv/bin:$PATH \
     NUMBA_CACHE_DIR=/var/cache/numba \
+    TRICOPTER_SITL_DATA_DIR=/var/lib/tricopter-sitl \
     GCS_HOST=host.docker.internal \
     API_HOST=host.docker.internal \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 PIP_ROOT_USER_ACTION=ignore
 RUN useradd --system --uid 10001 --user-group --home-dir /home/sitl --create-home --shell /usr/sbin/nologin sitl \
-    && install -d -o 10001 -g 0 -m 0775 /var/cache/numba \
+    && install -d -o 10001 -g 0 -m 0775 /var/cache/numba /var/lib/tricopter-sitl \
     && python3 -m venv /opt/venv
 WORKDIR /src
 COPY pyproject.toml ./

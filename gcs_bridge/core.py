@@ -30,6 +30,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,9 +39,10 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import commands, ext_vision, setpoints, sticks, streams
 from gcs_bridge.link import Addr, Link
+from gcs_bridge.logs import LogServer
 from gcs_bridge.mission import MissionServer
 from tricopter_common import messages as msg
-from tricopter_common import so3, topics
+from tricopter_common import so3, storage, topics
 from tricopter_common.layout import N_STATE
 from tricopter_common.messages import Command, Kernels, Result, Severity
 from tricopter_common.params import ActuatorLimits, HomePosition
@@ -123,6 +125,7 @@ class BridgeConfig:
     mirror: Callable[[Any], None] | None = None  # a copy of each HEARTBEAT of mirror_link (health check)
     mirror_link: str = "gcs"
     first_request_id: int = 0
+    flight_log_dir: Path | None = None  # the vehicle's ULogs, served by the log protocol (None: none)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("bridge"))
 
 
@@ -201,6 +204,10 @@ class Bridge:
             commit=lambda mid, n, done: self._request(Command.MISSION_SET, (mid, n), kind=PendingKind.CALLBACK,
                                                       on_reply=done),
             statustext=lambda to, sev, text: self.statustext(sev, text, to), log=self.log, clock=cfg.wall)
+        log_dir = cfg.flight_log_dir
+        self.logs = LogServer((lambda: storage.list_logs(log_dir)) if log_dir is not None else list,
+                              storage.remove_log, statustext=lambda to, sev, text: self.statustext(sev, text, to),
+                              log=self.log, clock=cfg.wall)
         self.handlers: dict[str, Callable[[Requester, Any], None]] = {
             "COMMAND_LONG": self.on_command,
             "COMMAND_INT": self.on_command,
@@ -221,6 +228,7 @@ class Bridge:
             "MANUAL_CONTROL": self.on_manual_control,
             "FOLLOW_TARGET": self.on_follow_target,
             **{name: self.on_gimbal_setpoint for name in GIMBAL_SETPOINTS},
+            **self.logs.handlers,
         }
         # held requests that would act on the vehicle: refused once ready (commands: in on_command)
         self.refuse_held: dict[str, Callable[[Requester, Any], None]] = {
@@ -872,6 +880,7 @@ class Bridge:
         sp = self.params.get("SP_POS_MAX")
         self.missions.pos_max_m = sp.value if sp is not None else math.inf
         self.missions.tick()
+        self.logs.tick()
         self._refresh_params()
         if not self.ready and self.vehicle_ready():
             self._become_ready()

@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import development as mavlink
 from gcs_bridge import signing
 from gcs_bridge.core import Bridge, BridgeConfig
 from gcs_bridge.link import Addr, Link, Tlog, UdpEndpoint
-from tricopter_common import topics
+from tricopter_common import storage, topics
 from tricopter_common.params import HomePosition
 from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging, vehicle_log
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
@@ -56,6 +56,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--tlog", default=None, metavar="FILE",
                    help="one vehicle: write every MAVLink message in and out here")
     p.add_argument("--tlog-dir", default=None, metavar="DIR", help="a fleet: vehicle N's tlog is DIR/vehicle-N.tlog")
+    p.add_argument("--log-root", default=None, metavar="ROOT",
+                   help="the flight logs served by the log protocol: vehicle N's in ROOT/vehicle-N/log (default: the "
+                        f"per-user data directory, {storage.data_dir()}; sitl/logger.py writes them)")
     p.add_argument("--heartbeat-mirror", default=None, metavar="HOST:PORT",
                    help="also send each GCS-link HEARTBEAT there, send-only (the container health check)")
     p.add_argument("--signing-key-file", default=None, metavar="FILE",
@@ -142,6 +145,7 @@ class VehicleLinks:
             save_key=(lambda k: signing.save_key(key_file, k)) if key_file else None, mirror=self.mirror,
             # not the ids of a bridge that ran before, nor of another vehicle's
             first_request_id=((int(time.time()) % 100000) * 1000 + vid * 7919) % 2**31,
+            flight_log_dir=storage.flight_log_dir(Path(args.log_root) if args.log_root else storage.data_dir(), vid),
             log=log))
 
     def close(self) -> None:
@@ -206,9 +210,11 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for vl in vehicles:
             b, links = vl.bridge, vl.links
-            log.info("vehicle %d stopping; counters %s, missions %s, zenoh drops %d, bad MAVLink %s, dropped for "
-                     "signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters, b.missions.counters,
-                     b.drops.total, {lk.name: lk.rx_bad for lk in links}, {lk.name: lk.rx_unsigned for lk in links},
+            b.logs.close()
+            log.info("vehicle %d stopping; counters %s, missions %s, logs %s, zenoh drops %d, bad MAVLink %s, "
+                     "dropped for signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters,
+                     b.missions.counters, b.logs.counters, b.drops.total, {lk.name: lk.rx_bad for lk in links},
+                     {lk.name: lk.rx_unsigned for lk in links},
                      {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
         for sub in subs:
             sub.undeclare()

@@ -124,6 +124,7 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
         br = _common(args, first, count) + ["--gcs-host", args.gcs_host, "--api-host", args.api_host]
         if args.log_dir:
             br += ["--tlog-dir", str(args.log_dir)]
+        br += ["--log-root", str(flight_log_root(args))]  # the ULogs its log protocol serves
         if args.signing_key_dir:
             br += ["--signing-key-dir", str(args.signing_key_dir)]
         for lk in args.trusted_link or ():
@@ -132,8 +133,21 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
             host, _, port = args.heartbeat_mirror.rpartition(":")
             br += ["--heartbeat-mirror", f"{host}:{int(port) + first - args.vehicle_id}"]
         group.start(name("bridge"), "gcs_bridge.process", br)
-    if args.log_dir:  # the flight logs: one ULog per vehicle, from the Zenoh topics (sitl/logger.py)
-        group.start(name("logger"), "sitl.logger", _common(args, first, count) + ["--log-dir", str(args.log_dir)])
+
+
+def flight_log_root(args: argparse.Namespace) -> Path:
+    """Where the vehicles' flight logs go: --log-dir, else the per-user data directory."""
+    from tricopter_common import storage
+
+    return Path(args.log_dir) if args.log_dir else storage.data_dir()
+
+
+def start_logger(group: ProcessGroup, args: argparse.Namespace, first: int, count: int) -> None:
+    """The flight logger of vehicles first ... first + count - 1 (sitl/logger.py): started once they
+    are ready, so its start takes nothing from theirs."""
+    name = f"logger-{first}" if args.process_per_vehicle else "logger"
+    group.start(name, "sitl.logger", _common(args, first, count) + ["--log-root", str(flight_log_root(args)),
+                                                                      "--log-mode", args.log_mode])
 
 
 class Watch:
@@ -268,14 +282,24 @@ def run_sitl(args: argparse.Namespace) -> int:
                 rc = 1
         if rc or not ok:
             return rc or 1
+        if args.log_mode != "off":
+            for first, members in fleets.items():
+                start_logger(group, args, first, len(members))
         pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
         roles = ["plant", "autopilot"] + ([] if args.no_bridge else ["bridge"])
-        roles += ["flight logger"] if args.log_dir else []
+        roles += ["flight logger"] if args.log_mode != "off" else []
         procs = ", ".join(roles[:-1]) + " and " + roles[-1]
         layout = f"a {procs} process per vehicle" if args.process_per_vehicle else f"one {procs} process for all"
-        logs = f"; logs (process logs, .tlog, .ulg) in {args.log_dir}" if args.log_dir else ""
+        logs = f"; process logs and .tlog in {args.log_dir}" if args.log_dir else ""
         print(f"{len(ids)} vehicle(s) running at {pace}, {layout}{logs}. "
               "Ctrl-C stops them.", flush=True)
+        if args.log_mode != "off":
+            from tricopter_common import storage
+
+            what = "a ULog per flight (arm to disarm)" if args.log_mode == "flight" else "a ULog per run"
+            where = storage.flight_log_dir(flight_log_root(args), "N")
+            print(f"flight logs: {what} in {where} (vehicle N; downloadable with QGroundControl's Log Download "
+                  "and MAVSDK's log_files)", flush=True)
         while not stopping["flag"]:
             dead = group.poll_dead()
             if dead:
@@ -378,8 +402,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="paced runs: the plant's and the autopilot's 1 kHz loops (and their Zenoh threads) under "
                         "SCHED_FIFO, where permitted (root, CAP_SYS_NICE or an rtprio limit): no scheduler stalls")
     p.add_argument("--log-dir", default=None,
-                   help="write there each process's log, each vehicle's MAVLink tlog and its flight log "
-                        "(vehicle-N.ulg, PX4's ULog; default: the process logs to this terminal, no flight log)")
+                   help="write there each process's log, each vehicle's MAVLink tlog and its flight logs "
+                        "(DIR/vehicle-N/log/DATE/TIME.ulg, PX4's ULog; default: the process logs to this terminal, "
+                        "the flight logs in the per-user data directory)")
+    p.add_argument("--log-mode", choices=("flight", "boot", "off"), default="flight",
+                   help="flight logs: one per flight, from arming to disarming (default; PX4's SDLOG_MODE 0); boot: "
+                        "one from the start until the stop; off: none")
     p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
     p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
                    help="give up when the start has not moved for S seconds (a compile that advances is waited "

@@ -1,24 +1,35 @@
-"""`python -m sitl.logger`: one ULog flight log per vehicle, from the Zenoh topics (not MAVLink).
+"""`python -m sitl.logger`: the vehicles' ULog flight logs, from the Zenoh topics (not MAVLink).
 
-One process serves a fleet (--vehicle-id, --count): vehicle N's log is DIR/vehicle-N.ulg, begun at
-its first plant state (sitl/logbook.py has the topics). The launcher starts it with --log-dir.
-At the start it asks the autopilot for its parameters (PARAM_LIST) and logs the answers, and every
-later PARAM, as changes of the defaults the definitions carry. A message that does not decode
-is counted and skipped; the logs are flushed every second and closed on SIGINT / SIGTERM.
+One process serves a fleet (--vehicle-id, --count). By default (--log-mode flight, PX4's
+SDLOG_MODE 0) each flight is a log, from arming to disarming; --log-mode boot writes one log from
+the vehicle's first plant state until the logger stops. Vehicle N's logs are
+ROOT/vehicle-N/log/YYYY-MM-DD/HH_MM_SS.ulg (the UTC time each began; tricopter_common/storage.py),
+ROOT being --log-root or the per-user data directory; the bridge serves them to QGroundControl
+and MAVSDK (gcs_bridge/logs.py). Before a log begins, the oldest are removed to keep at most
+--log-max-files logs and --log-max-mb megabytes per vehicle. sitl/logbook.py has the topics.
+
+At the start it asks the autopilot for its parameters (PARAM_LIST): a log's initial parameters are
+the values last reported (the definitions' defaults until then), and every later PARAM is a change.
+A message that does not decode is counted and skipped; the logs are flushed every second and
+closed on SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
+import enum
 import queue
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 from autopilot.params import SPECS
 from sitl.logbook import VehicleLog
 from tricopter_common import messages as msg
-from tricopter_common import topics
+from tricopter_common import storage, topics
 from tricopter_common.layout import N_STATE
 from tricopter_common.params import HomePosition
 from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
@@ -28,44 +39,122 @@ SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATU
 FLUSH_S = 1.0
 QUEUE_MAX = 20000  # messages waiting to be written (~20 s of a vehicle's); past it they are dropped, counted
 VERSION = "0.1.0"
+MAX_FILES = 100  # per vehicle, as a bound (PX4 bounds its logs by SDLOG_DIRS_MAX and the free space)
+MAX_MB = 2000
+PARAM_ASKS, PARAM_ASK_EVERY_S = 3, 2.0
+
+
+class LogMode(enum.Enum):
+    """When a vehicle's log begins and ends (PX4's SDLOG_MODE 0 and 2)."""
+
+    FLIGHT = "flight"  # one log per flight: from arming to disarming
+    BOOT = "boot"  # one log from the vehicle's first plant state until the logger stops
 
 
 class FleetLogger:
-    """The logs of a fleet: :meth:`on` takes one message of one vehicle's topic."""
+    """The logs of a fleet: :meth:`on` takes one message of one vehicle's topic. Vehicle N's logs go
+    to tricopter_common.storage.flight_log_dir(root, N), named by the UTC time they begin (``utc_now``)."""
 
-    def __init__(self, log_dir: Path, ids: list[int], home: HomePosition, ask_params, log) -> None:
-        self.dir, self.home, self.ask_params, self.log = log_dir, home, ask_params, log
+    def __init__(self, root: Path, ids: list[int], home: HomePosition, log, mode: LogMode = LogMode.FLIGHT,
+                 max_files: int = MAX_FILES, max_bytes: int = MAX_MB * 2**20,
+                 utc_now: Callable[[], dt.datetime] = lambda: dt.datetime.now(dt.UTC)) -> None:
+        self.root, self.home, self.log, self.mode = Path(root), home, log, mode
+        self.max_files, self.max_bytes, self.utc_now = max_files, max_bytes, utc_now
         self.logs: dict[int, VehicleLog] = {}
-        self.files = {}
+        self.files: dict[int, BinaryIO] = {}
+        self.paths: dict[int, Path] = {}
+        self.closed: list[Path] = []  # the logs completed, in order
         self.ids = set(ids)
+        # each vehicle's parameters as last reported (the defaults until then): a new log's initial ones
+        self.params = {v: {s.name: (s.default, s.integer) for s in SPECS} for v in ids}
+        self.params_heard = {v: False for v in ids}
+        self.failed: set[int] = set()  # vehicles whose last log could not be opened
         self.drops = msg.DropCounter(log)
         self.imu_dt_us = 1000
 
-    def _open(self, vid: int, t_ns: int) -> VehicleLog:
-        path = self.dir / f"vehicle-{vid}.ulg"
-        fh = open(path, "wb")  # noqa: SIM115 (closed in close())
-        vl = VehicleLog(fh, self.home, max(t_ns, 0) // 1000)
-        vl.start({"sys_name": "tricopter-sitl", "ver_sw": VERSION, "ver_hw": "SITL", "vehicle_id": vid},
-                 [(s.name, s.default, s.integer) for s in SPECS])
-        fh.flush()  # the definitions on disk at once: a log that has begun is a readable one
-        self.files[vid], self.logs[vid] = fh, vl
-        self.ask_params(vid)
+    def _open(self, vid: int, t_ns: int) -> VehicleLog | None:
+        try:
+            return self._try_open(vid, t_ns)
+        except OSError as exc:  # a full disk or a directory it may not write: no log, the vehicle flies on
+            if vid not in self.failed:
+                self.log.error("vehicle %d: cannot write its flight log (%s); no log until it can", vid, exc)
+            self.failed.add(vid)
+            return None
+
+    def _try_open(self, vid: int, t_ns: int) -> VehicleLog:
+        d = storage.flight_log_dir(self.root, vid)
+        for old in storage.bound_logs(d, self.max_files - 1, self.max_bytes):
+            self.log.info("vehicle %d: removed the oldest flight log %s (at most %d logs, %d MB)", vid, old,
+                          self.max_files, self.max_bytes // 2**20)
+        path = storage.new_log_path(d, self.utc_now())
+        fh = storage.open_locked(path)
+        try:
+            vl = VehicleLog(fh, self.home, max(t_ns, 0) // 1000)
+            vl.start({"sys_name": "tricopter-sitl", "ver_sw": VERSION, "ver_hw": "SITL", "vehicle_id": vid},
+                     [(name, v, is_int) for name, (v, is_int) in self.params[vid].items()])
+            fh.flush()  # the definitions on disk at once: a log that has begun is a readable one
+        except OSError:
+            fh.close()  # and its lock
+            raise
+        self.files[vid], self.logs[vid], self.paths[vid] = fh, vl, path
+        self.failed.discard(vid)
         self.log.info("vehicle %d: logging to %s", vid, path)
         return vl
+
+    def _close(self, vid: int) -> None:
+        fh, path = self.files.pop(vid), self.paths.pop(vid)
+        del self.logs[vid]
+        fh.close()
+        self.closed.append(path)
+        self.log.info("vehicle %d: flight log %s closed (%d bytes)", vid, path, path.stat().st_size)
 
     def on(self, vid: int, topic: str, payload: bytes) -> None:
         try:
             self._on(vid, topic, payload)
         except msg.MessageError as exc:
             self.drops.drop(topic, exc)
+        except OSError as exc:  # the disk filled up mid-flight: the log ends there, the vehicle flies on
+            self.log.error("vehicle %d: flight log write failed (%s); the log ends here", vid, exc)
+            fh = self.files.pop(vid, None)
+            self.logs.pop(vid, None)
+            self.paths.pop(vid, None)
+            if fh is not None:
+                try:
+                    fh.close()
+                except OSError:
+                    pass
 
     def _on(self, vid: int, topic: str, b: bytes) -> None:
+        if vid not in self.ids:
+            return
         vl = self.logs.get(vid)
         if topic == topics.TELEMETRY.name:
             h = msg.decode_header(b, msg.Kind.STATE)
-            f = msg.floats(b, msg.Kind.STATE)
-            (vl or self._open(vid, h.t_ns)).on_state(h.t_ns, f[:N_STATE], f[N_STATE:N_STATE + 9])
-        elif vl is None:  # nothing before the first plant state
+            if vl is None and self.mode == LogMode.BOOT:
+                vl = self._open(vid, h.t_ns)
+            if vl is not None:
+                f = msg.floats(b, msg.Kind.STATE)
+                vl.on_state(h.t_ns, f[:N_STATE], f[N_STATE:N_STATE + 9])
+        elif topic == topics.STATUS.name:
+            h, r = msg.decode(b, msg.Kind.STATUS)
+            armed = bool(r["armed"])
+            if vl is None and armed and self.mode == LogMode.FLIGHT:
+                vl = self._open(vid, h.t_ns)
+            if vl is None:
+                return
+            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref")}
+            st["text"] = msg.text(r["text"])
+            vl.on_status(h.t_ns, st)
+            if not armed and self.mode == LogMode.FLIGHT:  # the disarm ends the flight's log
+                self._close(vid)
+        elif topic == topics.PARAM.name:
+            _, r = msg.decode(b, msg.Kind.PARAM)
+            name, value, is_int = msg.text(r["name"]), float(r["value"]), int(r["ptype"]) == msg.ParamType.INTEGER
+            self.params[vid][name] = (value, is_int)
+            self.params_heard[vid] = True
+            if vl is not None:
+                vl.on_param(name, value, is_int)
+        elif vl is None:  # nothing outside a log
             return
         elif topic == topics.ESTIMATE.name:
             h = msg.decode_header(b, msg.Kind.STATE)
@@ -73,35 +162,43 @@ class FleetLogger:
         elif topic == topics.EST_STATUS.name:
             h, r = msg.decode(b, msg.Kind.EST_STATUS)
             vl.on_est_status(h.t_ns, r["gyro_b"], r["accel_b"], self.imu_dt_us)
-        elif topic == topics.STATUS.name:
-            h, r = msg.decode(b, msg.Kind.STATUS)
-            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref")}
-            st["text"] = msg.text(r["text"])
-            vl.on_status(h.t_ns, st)
-        elif topic == topics.PARAM.name:
-            _, r = msg.decode(b, msg.Kind.PARAM)
-            vl.on_param(msg.text(r["name"]), float(r["value"]), int(r["ptype"]) == msg.ParamType.INTEGER)
 
     def flush(self) -> None:
         for fh in self.files.values():
             fh.flush()
 
     def close(self) -> None:
-        for fh in self.files.values():
-            fh.close()
-        self.files.clear()
+        for vid in list(self.files):
+            self._close(vid)
+
+
+def _positive(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="tricopter-logger", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_fleet_args(p, "logged")
-    p.add_argument("--log-dir", required=True, help="vehicle N's log is DIR/vehicle-N.ulg")
+    p.add_argument("--log-root", default=None, metavar="ROOT",
+                   help="vehicle N's logs go to ROOT/vehicle-N/log (default: the per-user data directory, "
+                        f"{storage.data_dir()})")
+    p.add_argument("--log-mode", choices=[m.value for m in LogMode], default=LogMode.FLIGHT.value,
+                   help="flight: a log from each arming to its disarming (default); boot: one log from the first "
+                        "plant state until the logger stops")
+    p.add_argument("--log-max-files", type=_positive, default=MAX_FILES, metavar="N",
+                   help=f"keep at most N logs per vehicle: the oldest go first (default {MAX_FILES})")
+    p.add_argument("--log-max-mb", type=_positive, default=MAX_MB, metavar="MB",
+                   help=f"keep at most MB megabytes of logs per vehicle (default {MAX_MB})")
     p.add_argument("--home", type=lambda s: tuple(float(v) for v in s.split(",")), default=None, metavar="LAT,LON,ALT")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     args = p.parse_args(argv)
     args.ids = fleet_ids(p, args)
+    args.log_mode = LogMode(args.log_mode)
     return args
 
 
@@ -109,8 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     ids = args.ids
     log = setup_logging(fleet_name("logger", ids), args.log_level)
-    out = Path(args.log_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    root = Path(args.log_root) if args.log_root else storage.data_dir()
     stop = StopFlag()
     session = open_session(options_from_args(args, ids[0], "logger"), log, stop=lambda: bool(stop))
     if session is None:
@@ -132,12 +228,24 @@ def main(argv: list[str] | None = None) -> int:
         rec = {"request_id": 0x7FF00000 + vid, "command": int(msg.Command.PARAM_LIST)}
         cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
 
-    fleet = FleetLogger(out, ids, HomePosition(*args.home) if args.home else HomePosition(), ask_params, log)
+    fleet = FleetLogger(root, ids, HomePosition(*args.home) if args.home else HomePosition(), log, args.log_mode,
+                        args.log_max_files, args.log_max_mb * 2**20)
+    log.info("flight logs (%s mode) in %s", args.log_mode.value,
+             ", ".join(str(storage.flight_log_dir(root, v)) for v in ids[:3]) + (", ..." if len(ids) > 3 else ""))
     subs = [session.declare_subscriber(t.key(v), (lambda v_, n_: lambda s: put((v_, n_, s.payload.to_bytes())))(
         v, t.name)) for v in ids for t in SUBSCRIBED]
+    # a log's initial parameters are the vehicle's values, not the defaults: asked once subscribed,
+    # and again (a bounded number of times) while a vehicle has not answered
+    asked = {v: 0 for v in ids}
+    next_ask = time.monotonic()
     flushed = time.monotonic()
     try:
         while not stop:
+            if time.monotonic() >= next_ask:
+                for v in [v for v in ids if not fleet.params_heard[v] and asked[v] < PARAM_ASKS]:
+                    ask_params(v)
+                    asked[v] += 1
+                next_ask = time.monotonic() + PARAM_ASK_EVERY_S
             try:
                 vid, name, payload = events.get(timeout=0.1)
             except queue.Empty:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import pytest
 from hypothesis import settings
 
 from autopilot.kernels import ALL as AUTOPILOT
 from plant.kernels import PLANT
-from tricopter_common import jit
+from tricopter_common import jit, storage
 
 # No per-example deadline: a property test's first example can load a JIT kernel, and a slow or
 # loaded machine must not fail a test on its wall time (the suite asserts behaviour, not speed).
@@ -38,3 +42,21 @@ def pytest_collection_modifyitems(config, items) -> None:  # noqa: ARG001
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1]
         item.add_marker(pytest.mark.xdist_group("processes" if module in PROCESS_MODULES else module))
+
+
+_OWN_DATA_DIR: list[str] = []
+
+
+def pytest_configure(config) -> None:  # noqa: ARG001
+    """Every process a test starts keeps its files (flight logs, ...) in a data directory of this
+    run, removed at its end: never the user's (tricopter_common/storage.py). Made once, by the
+    first pytest process; the xdist workers inherit it."""
+    if not os.environ.get("TRICOPTER_SITL_TEST_DATA"):
+        d = tempfile.mkdtemp(prefix="tricopter-test-data-")
+        os.environ["TRICOPTER_SITL_TEST_DATA"] = os.environ[storage.DATA_DIR_ENV] = d
+        _OWN_DATA_DIR.append(d)
+
+
+def pytest_unconfigure(config) -> None:  # noqa: ARG001
+    for d in _OWN_DATA_DIR:  # only the process that made it
+        shutil.rmtree(d, ignore_errors=True)

@@ -79,7 +79,8 @@ class Client:
 
 
 class Rig:
-    def __init__(self, key: bytes | None = None, trusted: tuple[str, ...] = (), save_key=None, mirror=None) -> None:
+    def __init__(self, key: bytes | None = None, trusted: tuple[str, ...] = (), save_key=None, mirror=None,
+                 flight_log_dir=None) -> None:
         self.wall = Clock(1000.0)
         self.sent: list[tuple[str, tuple[str, int], bytes]] = []
         self.parser = mavlink.MAVLink(None)
@@ -90,7 +91,7 @@ class Rig:
         self.published: list[tuple[str, bytes]] = []
         self.bridge = Bridge(BridgeConfig(VID, self.links, publish=lambda t, b: self.published.append((t.name, b)),
                                           home=HOME, wall=self.wall, unix=lambda: 1.7e9, signing_key=key,
-                                          save_key=save_key, mirror=mirror))
+                                          save_key=save_key, mirror=mirror, flight_log_dir=flight_log_dir))
         self.t_sim = 0.0
 
     def link(self, name: str) -> Link:
@@ -830,3 +831,26 @@ def test_bridge_config_defaults_are_usable():
     b = Bridge(BridgeConfig(0, [link], publish=lambda t, data: None))
     b.tick()
     assert not b.ready and sent == []
+
+
+def test_the_log_protocol_answers_the_requester_and_its_pieces_go_out_on_tick(tmp_path):
+    """LOG_* reach the log server (gcs_bridge/logs.py, tested in tests/test_logs.py) through the core,
+    and its pieces go out on tick(), to the requester only."""
+    import datetime as dt
+
+    from tricopter_common import storage
+
+    rig = Rig(flight_log_dir=tmp_path / "log")
+    rig.make_ready()
+    p = storage.new_log_path(tmp_path / "log", dt.datetime(2026, 12, 25, 1, 2, 3, tzinfo=dt.UTC))
+    p.parent.mkdir(parents=True)
+    p.write_bytes(b"u" * 200)
+    c, other = Client(rig, "api", ("127.0.0.1", 40003)), Client(rig, "api", ("127.0.0.1", 40004))
+    other.heartbeat()
+    c.send(c.mav.log_request_list_encode(SYSID, 1, 0, 0xFFFF))
+    assert [(e.id, e.num_logs, e.size) for e in c.got("LOG_ENTRY")] == [(0, 1, 200)]
+    c.send(c.mav.log_request_data_encode(SYSID, 1, 0, 0, 0xFFFFFFFF))
+    rig.wall.t += 0.01
+    rig.bridge.tick()
+    assert [(m.ofs, m.count) for m in c.got("LOG_DATA")] == [(0, 90), (90, 90), (180, 20)]
+    assert other.got("LOG_DATA") == [] and other.got("LOG_ENTRY") == []

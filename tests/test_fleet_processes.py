@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from tests.mavlink_client import DevClient
 from tests.test_mavlink_mission import wp
+from tricopter_common import storage
 
 A = mavlink
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,6 +43,11 @@ def fleet(tmp_path_factory):
             hb = c.recv("HEARTBEAT", 300, cond=lambda m, v=v: m.get_srcSystem() == v + 1 and
                         m.system_status != A.MAV_STATE_BOOT)
             assert hb is not None, (d / "launcher.out").read_text()[-3000:]
+        for _ in range(600):  # its last line at the start (the flight logger after ready); bounded: 60 s
+            if "flight logs:" in (d / "launcher.out").read_text():
+                break
+            time.sleep(0.1)
+        assert "flight logs:" in (d / "launcher.out").read_text(), (d / "launcher.out").read_text()[-3000:]
         yield d, clients, p
     finally:
         for c in clients.values():
@@ -62,13 +68,8 @@ def test_a_fleet_is_one_process_each_and_every_vehicle_keeps_its_ids_and_paramet
     d, clients, p = fleet
     logs = sorted(f.name for f in (d / "logs").glob("*.log"))
     assert logs == ["autopilot.log", "bridge.log", "logger.log", "plant.log"], logs
-    # one flight logger for the fleet: a ULog per vehicle (read back in tests/test_mavsdk.py)
-    ulgs = [d / "logs" / f"vehicle-{v}.ulg" for v in IDS]
-    for _ in range(100):  # begun at each vehicle's first state; bounded: 10 s
-        if all(f.exists() and f.stat().st_size > 0 for f in ulgs):
-            break
-        time.sleep(0.1)
-    assert all(f.exists() and f.stat().st_size > 0 for f in ulgs), ulgs
+    # one flight logger for the fleet, a ULog per flight (read back in tests/test_mavsdk.py): none yet
+    assert all(storage.list_logs(storage.flight_log_dir(d / "logs", v)) == [] for v in IDS)
     for v, c in clients.items():  # each on its own API port, as its own system
         c.backlog.clear()
         hb = c.recv("HEARTBEAT", 10)
@@ -132,4 +133,14 @@ def test_three_vehicles_fly_three_different_missions_at_once(fleet):
         m = c.recv("LOCAL_POSITION_NED", 10)
         assert m is not None
         assert abs(m.y - e) < 0.3 and abs(m.x - n) < 0.3 and abs(-m.z - 0.15) < 0.05, (v, m)
+    for v in IDS:  # each flight is its vehicle's log, closed at the disarm
+        logs = storage.list_logs(storage.flight_log_dir(d / "logs", v))
+        assert len(logs) == 1 and logs[0].size > 0, (v, logs)
+        writing = [storage.is_being_written(f.path) for f in logs]
+        for _ in range(50):  # bounded: the logger is a STATUS (0.1 s) behind the disarm
+            if writing == [False]:
+                break
+            time.sleep(0.1)
+            writing = [storage.is_being_written(f.path) for f in logs]
+        assert writing == [False], v
     assert p.poll() is None

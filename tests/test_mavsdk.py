@@ -7,14 +7,18 @@ plant runs paced at --speed 1.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import math
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe, log_unsubscribe
 from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.log_files import LogFiles, LogFilesResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
 from mavsdk.plugins.offboard import Offboard, PositionNedYaw
@@ -25,7 +29,9 @@ from pyulog import ULog
 
 from autopilot.params import SPECS
 from gcs_bridge import ned
+from tests.mavlink_client import Client
 from tests.procs import Proc
+from tricopter_common import storage
 from tricopter_common.params import HomePosition, sitl_vehicle
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -111,18 +117,20 @@ def sitl(tmp_path):
              speed: str = "1"):
         """Vehicle vid alone (its tlog: tmp_path/v.tlog), or in a fleet (first id, count) of one plant,
         autopilot and bridge process (its tlog: tmp_path/vehicle-<vid>.tlog); ulog: and one flight
-        logger for all of them (tmp_path/ulog/vehicle-<id>.ulg); gcs_port: the GCS link sends there, not
-        to 14550; speed: the plant's pace (a machine that cannot keep it runs slower, as on --speed 1)."""
+        logger for all of them (a log per flight in tmp_path/ulog/vehicle-<id>/log); gcs_port: the GCS
+        link sends there, not to 14550; speed: the plant's pace (a machine that cannot keep it runs
+        slower, as on --speed 1)."""
         first, n = fleet or (vid, 1)
         ids = ["--vehicle-id", str(first), "--count", str(n)]
         tlog = ["--tlog-dir", str(tmp_path)] if fleet else ["--tlog", str(tmp_path / "v.tlog")]
         tlog += ["--gcs-port", str(gcs_port)] if gcs_port else []
+        tlog += ["--log-root", str(tmp_path / "ulog")]  # the flight logs its log protocol serves
         # on the indoor sensors, as tricopter-sitl flies by default (the autopilot on its estimate)
         procs.extend([Proc(f"ap{first}", "autopilot.process", [*ids, *INDOOR], tmp_path),
                       Proc(f"pl{first}", "plant.process", [*ids, "--speed", speed, *INDOOR], tmp_path),
                       Proc(f"br{first}", "gcs_bridge.process", [*ids, *tlog], tmp_path)])
         if ulog:
-            procs.append(Proc(f"log{first}", "sitl.logger", [*ids, "--log-dir", str(tmp_path / "ulog")], tmp_path))
+            procs.append(Proc(f"log{first}", "sitl.logger", [*ids, "--log-root", str(tmp_path / "ulog")], tmp_path))
         d = Drone(vid)
         drones.append(d)
         # the vehicle is up once telemetry flows (MAVSDK has discovered it at its first HEARTBEAT)
@@ -209,17 +217,61 @@ def test_takeoff_offboard_moves_full_pose_and_land(sitl, tmp_path):
 
 def test_the_same_flight_for_vehicle_2_of_a_fleet_of_three_and_its_flight_log(sitl, tmp_path):
     """Vehicles 73-75 in one plant, autopilot and bridge process, and one flight logger: vehicle 75's
-    ULog (pyulog) has the plant's state as vehicle_local_position_groundtruth and the autopilot's
-    estimate as vehicle_local_position (PX4's topics), each to 1 mm at the same simulated times."""
+    flight is a ULog (pyulog) with the plant's state as vehicle_local_position_groundtruth and the
+    autopilot's estimate as vehicle_local_position (PX4's topics), each to 1 mm at the same simulated
+    times. Landed, it downloads as QGroundControl and MAVSDK download a log (the MAVLink log protocol):
+    MAVSDK's log_files plugin, and two pymavlink clients at once, each its own log, byte for byte."""
     d, ps = sitl(75, fleet=(73, 3), ulog=True)
     rec = Recorder(75, first=73)
+    log_dir = storage.flight_log_dir(tmp_path / "ulog", 75)
+    flight: list[Path] = []
+
+    def download() -> None:
+        closed = until(lambda: [f for f in storage.list_logs(log_dir) if not storage.is_being_written(f.path)], 30)
+        assert closed is not None and len(closed) == 1, storage.list_logs(log_dir)  # closed at the disarm
+        flight.append(closed[0].path)
+        older = storage.new_log_path(log_dir, dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC))  # an earlier "flight"
+        older.parent.mkdir(parents=True, exist_ok=True)
+        older.write_bytes(np.random.default_rng(1).bytes(50_000))
+        files = [older, flight[0]]
+        lf = LogFiles(d.system)
+        entries = lf.get_entries()
+        assert [(e.id, e.size_bytes) for e in entries] == [(i, f.stat().st_size) for i, f in enumerate(files)]
+        assert entries[0].date == "2026-01-02T03:04:05Z"
+        done = threading.Event()
+        result = []
+
+        def progress(res, _data, _ud) -> None:
+            if res != LogFilesResult.NEXT:
+                result.append(res)
+                done.set()
+
+        lf.download_log_file_async(entries[1], str(tmp_path / "mavsdk.ulg"), progress)
+        assert done.wait(120), "MAVSDK's download did not end"
+        assert result == [LogFilesResult.SUCCESS]
+        assert (tmp_path / "mavsdk.ulg").read_bytes() == flight[0].read_bytes()
+        # two clients at once on the API link, each downloading its own log (all of it, as QGroundControl asks)
+        clients = [Client(0) for _ in range(2)]
+        try:
+            for c in clients:
+                c.remote = ("127.0.0.1", 14580 + 75)  # the bridge's API-link port
+                c.send(c.mav.log_request_list_encode(76, 1, 0, 0xFFFF))
+            got = _download_at_once(clients, [0, 1], [f.stat().st_size for f in files], 120)
+        finally:
+            for c in clients:
+                c.close()
+        for g, f in zip(got, files, strict=True):
+            assert g == f.read_bytes()
+
     try:
-        _fly_offboard_full_pose_and_land(sitl, d, ps, 76, tmp_path / "vehicle-75.tlog")
+        _fly_offboard_full_pose_and_land(sitl, d, ps, 76, tmp_path / "vehicle-75.tlog", landed=download)
     finally:
         rec.close()
-    ps[3].stop()  # the logger: its logs are complete once it has stopped
-    logs = {v: ULog(str(tmp_path / "ulog" / f"vehicle-{v}.ulg")) for v in (73, 74, 75)}
-    topics = {d_.name: d_.data for d_ in logs[75].data_list}
+    ps[3].stop()  # the logger
+    assert [f.path for f in storage.list_logs(log_dir)][-1] == flight[0]
+    assert ULog(str(tmp_path / "mavsdk.ulg")).msg_info_dict["vehicle_id"] == 75  # the download reads as the log
+    log = ULog(str(flight[0]))
+    topics = {d_.name: d_.data for d_ in log.data_list}
     for name, truth in (("vehicle_local_position_groundtruth", rec.truth), ("vehicle_local_position", rec.estimate)):
         lp = topics[name]
         n = matched = 0
@@ -232,9 +284,40 @@ def test_the_same_flight_for_vehicle_2_of_a_fleet_of_three_and_its_flight_log(si
         assert n > 1000 and matched > 0.9 * n, (name, n, matched)  # 50 Hz over the flight
     vs = topics["vehicle_status"]
     assert 14 in set(vs["nav_state"]) and 2 in set(vs["arming_state"])  # OFFBOARD, armed
-    assert any("offboard" in m.message for m in logs[75].logged_messages)
-    assert logs[75].msg_info_dict["sys_name"] == "tricopter-sitl"
-    assert all(len(lg.data_list) >= 5 for lg in logs.values())  # the fleet's other two, on the ground
+    assert vs["arming_state"][-1] == 1  # the disarm ends the flight's log
+    assert any("offboard" in m.message for m in log.logged_messages)
+    assert log.msg_info_dict["sys_name"] == "tricopter-sitl"
+    # the fleet's other two never armed: no flight, no log
+    assert storage.list_logs(storage.flight_log_dir(tmp_path / "ulog", 73)) == []
+    assert storage.list_logs(storage.flight_log_dir(tmp_path / "ulog", 74)) == []
+
+
+def _download_at_once(clients: list[Client], ids: list[int], sizes: list[int], wall_s: float) -> list[bytes]:
+    """Each client asks for its whole log at once and reads its LOG_DATA, side by side, within wall_s
+    (straight from its socket: a reader slower than the pieces would lose datagrams); a piece of
+    another log, or a piece twice, fails."""
+    bufs = [bytearray(n) for n in sizes]
+    seen: list[set[int]] = [set() for _ in clients]
+    for c, i in zip(clients, ids, strict=True):
+        c.sock.settimeout(0.005)
+        c.send(c.mav.log_request_data_encode(76, 1, i, 0, 0xFFFFFFFF))
+    deadline = time.monotonic() + wall_s
+    for _ in range(10_000_000):  # bounded; the deadline ends it first
+        if all(len(s) * 90 >= n for s, n in zip(seen, sizes, strict=True)) or time.monotonic() > deadline:
+            break
+        for k, c in enumerate(clients):
+            try:
+                data, _ = c.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            for m in c.mav.parse_buffer(data) or []:
+                if m.get_type() != "LOG_DATA":
+                    continue
+                assert m.id == ids[k] and m.ofs % 90 == 0 and m.ofs not in seen[k], (k, m.id, m.ofs)
+                seen[k].add(m.ofs)
+                bufs[k][m.ofs:m.ofs + m.count] = bytes(m.data[:m.count])
+    assert [len(s) for s in seen] == [-(-n // 90) for n in sizes]
+    return [bytes(b) for b in bufs]
 
 
 class Recorder:
@@ -266,7 +349,8 @@ class Recorder:
         self.session.close()
 
 
-def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int, tlog) -> None:
+def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int, tlog, landed=None) -> None:
+    """... then, if given, landed() on the ground (disarmed), before the bridge stops."""
     assert until(lambda: d.telemetry.health().is_armable, 30)
     # takeoff: MAVSDK sends NAV_TAKEOFF with param7 = its takeoff altitude, a height above home (checked in
     # the tlog below), which the bridge reads as relative since it is below the home altitude
@@ -353,6 +437,8 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
     assert abs(e.roll_deg) < 2.0 and abs(e.pitch_deg) < 2.0
     assert d.telemetry.position().relative_altitude_m == pytest.approx(Z0, abs=0.03)
     assert all(p.alive() for p in ps)
+    if landed is not None:
+        landed()
 
     # what MAVSDK put on the wire (the bridge's .tlog, complete once the bridge has stopped)
     ps[2].stop()

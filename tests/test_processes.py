@@ -229,14 +229,16 @@ def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path, layout):
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
     try:
-        for line in read_lines(p, 240, until=lambda ls: sum("ready to arm" in ln for ln in ls) == 2):
+        # its last line at the start: every process started, the flight loggers after the vehicles were ready
+        for line in read_lines(p, 240, until=lambda ls: any("flight logs:" in ln for ln in ls)):
             lines.append(line)
         assert sum("ready to arm" in ln for ln in lines) == 2, "".join(lines)
+        assert any("flight logs: a ULog per flight" in ln and str(tmp_path) in ln for ln in lines), "".join(lines)
         # the launcher's children: "--vehicle-id N --count C" (the launcher's own order is the other one)
         children = [int(x) for x in subprocess.run(["pgrep", "-f", "--", "--vehicle-id 3[01] --count"],
                                                    capture_output=True, text=True).stdout.split()]
-        # one plant, autopilot, bridge and flight logger (--log-dir) for both, or four per vehicle (and
-        # no more: a compile child is gone)
+        # one plant, autopilot, bridge and flight logger for both, or four per vehicle (and no more: a
+        # compile child is gone)
         assert len(children) == (8 if extra else 4), children
         logs = sorted(f.name for f in tmp_path.glob("*.log"))
         assert logs == (["autopilot-30.log", "autopilot-31.log", "bridge-30.log", "bridge-31.log", "logger-30.log",
