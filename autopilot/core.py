@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot.allocation import VA_LOST
+from autopilot.calibration import Calibrator
 from autopilot.config import ControllerGains
 from autopilot.controller import AUX_F, AUX_SIZE, TricopterController
 from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
@@ -21,7 +22,7 @@ from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager, OutputKind
 from autopilot.params import SPECS, ParamStore
 from autopilot.two_rotor import CONTACT_LEAN_RATE, TOUCHDOWN_LEAN_BELOW_M, TOUCHDOWN_LEAN_RAD
-from tricopter_common.messages import Command, LandedState, Result, Severity
+from tricopter_common.messages import CalKind, Command, LandedState, Result, Severity
 from tricopter_common.params import ParameterError, VehicleParams
 
 GROUND_CLEAR_M = 0.1  # fault detection only this far above the ground's rest height
@@ -79,6 +80,7 @@ class Autopilot:
         # the sensors this vehicle has that a dropout can stop (plant.faults.Sensor values), set by the process
         self.sensors: frozenset[int] = frozenset()
         self.injected: list[InjectionRequest] = []  # accepted failure injections, for the node to send
+        self.cal = Calibrator(params, self.fm.event, model.g)  # MAV_CMD_PREFLIGHT_CALIBRATION
 
     def on_state(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         self.t, self.y = t, y
@@ -119,6 +121,11 @@ class Autopilot:
         # it computes the commanded upward thrust only when it asks (a landing), and the IMU on sensors
         fm.thrust_b = self._aux_prev[AUX_F:AUX_F + 9] if self._flew else None
         fm.imu_b = self.imu_b
+        if self.cal.busy:  # on the raw samples: a calibration measures what the offsets take off
+            if fm.armed:
+                self.cal.armed()
+            else:
+                self.cal.sample(t, self.imu_b)
         out = fm.update(t, y)
         if out.kind is OutputKind.HOLD:
             u = self.ctl.hold_vas(y, out.spin_rad_s)
@@ -182,9 +189,20 @@ class Autopilot:
             return Result.ACCEPTED, f"{len(SPECS)} parameters", float(len(SPECS))
         if cmd == Command.INJECT_FAILURE:
             return self._inject(p)
+        if cmd == Command.CALIBRATE:
+            if p[0] not in tuple(CalKind):
+                return Result.DENIED, f"calibration {p[0]:g}: unknown", math.nan
+            r, text = self.cal.start(CalKind(int(p[0])), self.t, self.fm.armed, self.imu_b is not None)
+            return r, text, math.nan
+        if cmd == Command.ARM and self.cal.busy and not p[0] == 1.0:  # PX4: no arming while calibrating
+            return Result.TEMPORARILY_REJECTED, "arming refused: calibrating", math.nan
         if self.y is None and cmd == Command.MISSION_SET:  # an upload needs no vehicle state
             r, text = self.fm.mission.commit(self.fm, int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
                 else (Result.DENIED, "mission set: mission id and count needed")
+            return r, text, math.nan
+        if self.y is None and cmd == Command.RALLY_SET:
+            r, text = self.fm.mission.store.commit_rally(int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
+                else (Result.DENIED, "rally set: list id and count needed")
             return r, text, math.nan
         if self.y is None:
             return Result.TEMPORARILY_REJECTED, "no plant state yet", math.nan

@@ -869,6 +869,15 @@ class Estimator:
                             self.y_hat, self.outdoor)
         return self.y_hat if ok else None
 
+    def shift_gyro_bias(self, delta: NDArray[np.float64]) -> None:
+        """From now on the gyro samples given are ``delta`` lower (a calibration's offsets taken off):
+        the bias estimate, and the history's states and samples that a delayed fusion propagates
+        again, become what they would have been had the samples always been given so."""
+        d = np.asarray(delta, dtype=np.float64).reshape(3)
+        self.x[X_BG:X_BG + 3] -= d
+        self.hx[:, X_BG:X_BG + 3] -= d
+        self.himu[:, 0:3] -= d
+
     def add_external_pose(self, t_capture_s: float, pos_w, q_wb, pos_sigma_m: float | None = None,
                           att_sigma_rad: float | None = None) -> bool:
         """An external vision sample (a user's motion capture, over MAVLink): the CM's position

@@ -115,6 +115,8 @@ class MissionItem:
             return f"hold time {self.hold_s:g} s outside [0, 3600]"
         if self.action == MissionAction.TAKEOFF and not math.isfinite(self.x_w[2]):
             return "takeoff item without an altitude"
+        if self.action == MissionAction.RALLY and not all(map(math.isfinite, self.x_w)):
+            return "rally point without a position"
         return ""
 
 
@@ -124,6 +126,7 @@ class MissionStore:
     def __init__(self) -> None:
         self.items: list[MissionItem] = []
         self.mission_id = 0
+        self.rally: list[NDArray[np.float64]] = []  # the rally points in force (world ENU [m])
         self._staged: dict[int, dict[int, MissionItem]] = {}
         self._refused: dict[int, str] = {}  # mission id -> why an item of it was refused
 
@@ -155,8 +158,27 @@ class MissionStore:
         missing = [s for s in range(count) if s not in staged]
         if missing:
             return Result.FAILED, f"mission {mission_id}: {len(missing)} of {count} items missing (first {missing[0]})"
-        self.items = [staged[s] for s in range(count)]
+        items = [staged[s] for s in range(count)]
+        if any(it.action == MissionAction.RALLY for it in items):
+            return Result.DENIED, "a rally point in a mission"
+        self.items = items
         self.mission_id = mission_id
+        return Result.ACCEPTED, ""
+
+    def commit_rally(self, list_id: int, count: int) -> tuple[Result, str]:
+        """Replace the rally points by the staged items 0..count-1 of ``list_id`` (count 0 clears)."""
+        if not 0 <= count <= MAX_ITEMS:
+            return Result.DENIED, f"{count} rally points: at most {MAX_ITEMS}"
+        staged = self._staged.pop(list_id, {})
+        if list_id in self._refused:
+            return Result.DENIED, self._refused.pop(list_id)
+        missing = [s for s in range(count) if s not in staged]
+        if missing:
+            return Result.FAILED, f"rally points {list_id}: {len(missing)} of {count} missing (first {missing[0]})"
+        items = [staged[s] for s in range(count)]
+        if any(it.action != MissionAction.RALLY for it in items):
+            return Result.DENIED, "rally points: only rally items"
+        self.rally = [np.array(it.x_w) for it in items]
         return Result.ACCEPTED, ""
 
 

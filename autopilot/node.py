@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.calibration import gyro_offsets
 from autopilot.controller import AUX_SIZE
 from autopilot.core import Autopilot
 from autopilot.estimator import (
@@ -132,7 +133,9 @@ class AutopilotNode:
         # outdoors: the last GNSS fix (pos 3, vel 3, epoch, the receiver's sigmas), field (3), height
         self._outdoor = np.zeros(13)
         self._outdoor_flags = EstFlags(0)
-        self._r_no_sim_vision: NDArray[np.float64] | None = None  # EKF_EV_SRC 1: the readings without VIS_NEW
+        self._r_est: NDArray[np.float64] | None = None  # the estimator's readings when they differ from the plant's
+        # the gyro calibration's offsets (CAL_GYRO0_*), taken off the estimator's gyro; read again on a change
+        self._gyro_off, self._gyro_off_version = np.zeros(3), -1
         # the estimator failsafe's input: when (simulated s) an aiding sample was last fused, or the
         # filter (re)started; the fused and reset counts it was seen at
         self._t_aided: float | None = None
@@ -153,15 +156,20 @@ class AutopilotNode:
         every period's, also those not answered (each carries an IMU sample). Whether there is an
         estimate (none before the first vision sample)."""
         est = self.estimator
-        if self.ev_source() == EvSrc.MAVLINK:  # MAVLink only: the simulated vision must not reach the filter
-            if self._r_no_sim_vision is None or self._r_no_sim_vision.shape != r.shape:
-                self._r_no_sim_vision = np.empty_like(r)
-            np.copyto(self._r_no_sim_vision, r)  # a copy: r is the fleet decoder's buffer
-            self._r_no_sim_vision[READING.VIS_NEW] = 0.0
-            r = self._r_no_sim_vision
+        # the raw sample: the land detector's at-rest test and a calibration's input (the same array, in place)
         self._imu[0:3] = r[READING.GYRO]
         self._imu[3:6] = r[READING.ACCEL]
-        self.ap.imu_b = self._imu  # the land detector's at-rest test (the same array, updated in place)
+        self.ap.imu_b = self._imu
+        off = self._gyro_offsets()
+        no_sim_vision = self.ev_source() == EvSrc.MAVLINK  # MAVLink only: the simulated vision must not reach it
+        if no_sim_vision or off.any():
+            if self._r_est is None or self._r_est.shape != r.shape:
+                self._r_est = np.empty_like(r)
+            np.copyto(self._r_est, r)  # a copy: r is the fleet decoder's buffer
+            r = self._r_est
+            if no_sim_vision:
+                r[READING.VIS_NEW] = 0.0
+            r[READING.GYRO] -= off  # the calibrated gyro, as PX4's sensors module gives its EKF
         if r[READING.GNSS_NEW] or r[READING.MAG_NEW] or r[READING.BARO_NEW]:
             self._outdoor_reading(r)
         rejected = est.rejected
@@ -180,6 +188,17 @@ class AutopilotNode:
         if self._y_hat is None:
             self._u_applied[:] = 0.0  # no command goes out: the plant stops the rotors
         return self._y_hat is not None
+
+    def _gyro_offsets(self) -> NDArray[np.float64]:
+        """CAL_GYRO0_* [rad/s]. A change (a calibration just done) moves the estimator's gyro bias by as
+        much, so its rate estimate does not jump: the bias it had found is now the offsets' part."""
+        params = self.ap.params
+        if self._gyro_off_version != params.version:
+            new = gyro_offsets(params)
+            if self.estimator is not None and self._gyro_off_version >= 0:  # a change, not the first read
+                self.estimator.shift_gyro_bias(new - self._gyro_off)
+            self._gyro_off_version, self._gyro_off = params.version, new
+        return self._gyro_off
 
     def _aiding_age(self, t: float) -> None:
         """The estimator failsafe's input at simulated time t: the age of the last fused aiding sample.
@@ -218,6 +237,7 @@ class AutopilotNode:
         cnt, d = est.cnt, np.diagonal(est.P)  # P may hold more than the 18 base states: only the E_* blocks
         f = self._est_floats
         f[0:6] = self._imu
+        f[0:3] -= self._gyro_off  # HIGHRES_IMU and the ULog's sensor_combined are the calibrated samples, as PX4's
         f[6:9] = d[E_P:E_P + 3]
         f[9:12] = d[E_V:E_V + 3]
         f[12:15] = d[E_TH:E_TH + 3]
@@ -285,6 +305,8 @@ class AutopilotNode:
             st = self.est_status() if self.out.est_status is not None else None
             if st is not None:
                 self.out.est_status(st)
+        for name in dict.fromkeys(self.ap.params.take_changed()):  # set by the autopilot itself (a calibration)
+            self.publish_param(name, 0)
         fm = self.ap.fm
         if self.wall() - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
@@ -338,7 +360,7 @@ class AutopilotNode:
         p = tuple(float(v) for v in rec["params"])
         now = self.wall()
         ap = self.ap
-        if cmd == Command.MISSION_SET and all(map(math.isfinite, p[:2])) and \
+        if cmd in (Command.MISSION_SET, Command.RALLY_SET) and all(map(math.isfinite, p[:2])) and \
                 not ap.fm.mission.store.complete(int(p[0]), int(p[1])) and now - hd.first_wall < MISSION_ITEMS_WAIT_S:
             return  # its items may still be on their way (another key)
         if cmd in NEEDS_FLIGHT and Kernels.FLIGHT not in self.kernels.loaded:
@@ -366,6 +388,8 @@ class AutopilotNode:
                 ([name] if name in ap.params.values else [])
             for nm in names:
                 self.publish_param(nm, rid)
+            if cmd == Command.PARAM_SET:
+                ap.params.take_changed()  # published just now, with the request's id
         if r != Result.ACCEPTED:
             self.log.info("command %d refused (%s): %s", cmd, r.name, text)
         self._reply(rid, cmd, r, text, value)

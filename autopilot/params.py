@@ -167,6 +167,13 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("FD_ROT_LOSS", 0.25, 0.05, 1.0, "-", "a rotor's estimated thrust loss that is a mismatch"),
     ParamSpec("SYS_FAILURE_EN", 0, 0, 1, "-", "failure injection (MAV_CMD_INJECT_FAILURE): 0 refused, 1 on", True),
     # the estimator (flying on sensors)
+    ParamSpec("RTL_TYPE", 0, 0, 1, "-", "RETURN goes to: 0 the nearest of home and the rally points, "
+              "1 the nearest rally point (home if none)", True),
+    # the gyro calibration's results (MAV_CMD_PREFLIGHT_CALIBRATION, autopilot/calibration.py), PX4's names
+    ParamSpec("CAL_GYRO0_ID", 0, 0, 2**31 - 1, "-", "the calibrated gyro's device id (0: not calibrated)", True),
+    ParamSpec("CAL_GYRO0_XOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body x (taken off its samples when calibrated)"),
+    ParamSpec("CAL_GYRO0_YOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body y (taken off its samples when calibrated)"),
+    ParamSpec("CAL_GYRO0_ZOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body z (taken off its samples when calibrated)"),
     ParamSpec("EKF_EV_SRC", 0, 0, 2, "-", "external vision source: 0 simulated, 1 MAVLink, 2 both", True),
 )
 BY_NAME = {s.name: s for s in SPECS}
@@ -200,6 +207,7 @@ class ParamStore:
         self.values: dict[str, float] = {s.name: float(s.default) for s in SPECS}
         self.path = Path(path) if path else None
         self.version = 0  # bumped on every accepted change
+        self._changed: list[str] = []
         if self.path:
             self.values.update(self._read(self.path))
 
@@ -253,7 +261,13 @@ class ParamStore:
                 raise ParameterError(f"{name}: not saved to {self.path} ({exc}); it stays {fmt_value(old)}") from exc
         self.values[name] = v
         self.version += 1
+        self._changed.append(name)
         return v
+
+    def take_changed(self) -> list[str]:
+        """The names set since the last call (in order, repeats kept), for whoever reports changes."""
+        out, self._changed = self._changed, []
+        return out
 
     def get(self, name: str) -> float:
         """The current value; ParameterError for an unknown name."""

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import failures, ned, streams
 from gcs_bridge.px4_modes import AVAILABLE, from_px4, from_standard
-from tricopter_common.messages import Command, OrbitYaw
+from tricopter_common.messages import CalKind, Command, OrbitYaw
 from tricopter_common.params import HomePosition
 
 A = mavlink
@@ -245,6 +245,31 @@ def inject_failure(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.INJECT_FAILURE, failures.inject_params(p[0], p[1], p[2], p[3]))
 
 
+# MAV_CMD_PREFLIGHT_CALIBRATION's parameters (1-7) -> what is calibrated there, and why not here
+CALIBRATIONS_REFUSED = {
+    1: "gyro: param1 = 1 alone",
+    2: "magnetometer calibration: not on this vehicle",
+    3: "ground pressure calibration: not on this vehicle",
+    4: "radio calibration: not on this vehicle (no RC)",
+    5: "accel/level calibration: not on this vehicle",
+    6: "airspeed / compass-motor calibration: none here",
+    7: "ESC calibration: not on this vehicle",
+}
+
+
+def preflight_calibration(ctx: Context, p: Params) -> Outcome:
+    """PX4 commander's MAV_CMD_PREFLIGHT_CALIBRATION: every parameter 0 cancels the one running;
+    param1 = 1 (the others 0) calibrates the gyro (autopilot/calibration.py, with PX4's [cal]
+    texts); the other calibrations are UNSUPPORTED with the reason."""
+    given = [i + 1 for i, v in enumerate(p) if _finite(v) and v != 0.0]  # NaN: not given (MAVSDK's unset)
+    if not given:
+        return Forward(Command.CALIBRATE, (float(CalKind.CANCEL),))
+    if given == [1] and p[0] == 1.0:
+        return Forward(Command.CALIBRATE, (float(CalKind.GYRO),))
+    which = next((i for i in given if i != 1), 1)
+    return Ack(A.MAV_RESULT_UNSUPPORTED, CALIBRATIONS_REFUSED[which])
+
+
 GIMBAL_NOT_POINTABLE = "gimbal {}: a rotor axis, not pointable"  # STATUSTEXT (<= 50 chars)
 
 
@@ -275,6 +300,7 @@ TABLE: dict[int, Handler] = {
     A.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: gimbal_manager_refused,
     A.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: gimbal_manager_refused,
     A.MAV_CMD_INJECT_FAILURE: inject_failure,
+    A.MAV_CMD_PREFLIGHT_CALIBRATION: preflight_calibration,
 }
 
 

@@ -201,8 +201,7 @@ class Bridge:
                          "gimbal_refused": 0, "bad_force": 0}
         self.missions = MissionServer(
             cfg.home, publish_item=self._publish_mission_item,
-            commit=lambda mid, n, done: self._request(Command.MISSION_SET, (mid, n), kind=PendingKind.CALLBACK,
-                                                      on_reply=done),
+            commit=lambda cmd, mid, n, done: self._request(cmd, (mid, n), kind=PendingKind.CALLBACK, on_reply=done),
             statustext=lambda to, sev, text: self.statustext(sev, text, to), log=self.log, clock=cfg.wall)
         log_dir = cfg.flight_log_dir
         self.logs = LogServer((lambda: storage.list_logs(log_dir)) if log_dir is not None else list,

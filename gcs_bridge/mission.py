@@ -9,8 +9,10 @@ the whole mission goes to the autopilot as MISSION_ITEM messages plus one MISSIO
 client's MISSION_ACK says ACCEPTED only once the autopilot has taken it, so an accepted mission is
 the one that flies. The bridge keeps the items as MAVLink sent them, for download.
 
-Only mission_type MISSION holds items; FENCE and RALLY lists are empty (count 0 is accepted, a
-non-empty upload is UNSUPPORTED); MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears the mission.
+mission_type MISSION and RALLY hold items (a RALLY list: MAV_CMD_NAV_RALLY_POINT items only, each a
+position; committed with a RALLY_SET command, where RETURN may go); the FENCE list is empty (count 0
+is accepted, a non-empty upload is UNSUPPORTED); MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears
+the mission and the rally points.
 Messages go back to the client that sent the request (a reply target with ``send(m)``: the
 bridge gives a link and the client's address). Protocol timeouts are wall clock (a network
 property, unlike the flight timers; the clock is injected): an item not
@@ -33,7 +35,7 @@ import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import ned
-from tricopter_common.messages import MissionAction
+from tricopter_common.messages import Command, MissionAction
 from tricopter_common.params import HomePosition
 
 A = mavlink
@@ -51,6 +53,7 @@ ACTIONS = {
     A.MAV_CMD_NAV_RETURN_TO_LAUNCH: MissionAction.RETURN,
     A.MAV_CMD_DO_CHANGE_SPEED: MissionAction.SPEED,
 }
+LISTS = {A.MAV_MISSION_TYPE_MISSION: Command.MISSION_SET, A.MAV_MISSION_TYPE_RALLY: Command.RALLY_SET}
 GLOBAL_AMSL = {A.MAV_FRAME_GLOBAL, A.MAV_FRAME_GLOBAL_INT}
 GLOBAL_REL = {A.MAV_FRAME_GLOBAL_RELATIVE_ALT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 LOCAL = {A.MAV_FRAME_LOCAL_NED, A.MAV_FRAME_LOCAL_ENU}
@@ -98,9 +101,15 @@ class RawItem:
         return self.x * scale, self.y * scale
 
 
-def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) -> dict:
-    """The autopilot's MISSION_ITEM fields for one MAVLink item; raises ItemError."""
-    act = ACTIONS.get(item.command)
+def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
+                mission_type: int = A.MAV_MISSION_TYPE_MISSION) -> dict:
+    """The autopilot's MISSION_ITEM fields for one MAVLink item of a list of ``mission_type``; raises ItemError."""
+    if mission_type == A.MAV_MISSION_TYPE_RALLY:
+        if item.command != A.MAV_CMD_NAV_RALLY_POINT:
+            raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} in a rally list")
+        act = MissionAction.RALLY
+    else:
+        act = ACTIONS.get(item.command)
     if act is None:
         raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} not supported in missions")
     p1, p2, _, p4 = item.params
@@ -142,7 +151,9 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) 
         x = ned.ned_to_enu(v) if item.frame == A.MAV_FRAME_LOCAL_NED else v
     else:
         raise ItemError(A.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} not supported")
-    if act in (MissionAction.WAYPOINT, MissionAction.LAND) and np.all(np.isfinite(x[0:2])) \
+    if act == MissionAction.RALLY and not np.all(np.isfinite(x)):
+        raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, "a rally point needs its position and altitude")
+    if act in (MissionAction.WAYPOINT, MissionAction.LAND, MissionAction.RALLY) and np.all(np.isfinite(x[0:2])) \
             and float(np.linalg.norm(x[0:2])) > pos_max_m:
         raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"{float(np.linalg.norm(x[0:2])):.0f} m from home > SP_POS_MAX")
     if act == MissionAction.TAKEOFF and not math.isfinite(x[2]):
@@ -162,9 +173,9 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf) 
     return out
 
 
-def mission_id_of(items: list[RawItem]) -> int:
-    """A 32-bit id of the mission's content (MAVLink's opaque-id idea), never 0 for a non-empty one."""
-    h = zlib.crc32(repr(items).encode())
+def mission_id_of(items: list[RawItem], mission_type: int = A.MAV_MISSION_TYPE_MISSION) -> int:
+    """A 32-bit id of the list's content (MAVLink's opaque-id idea), never 0 for a non-empty one."""
+    h = zlib.crc32(repr((mission_type, items)).encode())
     return h or 1
 
 
@@ -172,6 +183,7 @@ def mission_id_of(items: list[RawItem]) -> int:
 class Upload:
     partner: tuple[int, int]
     count: int
+    mtype: int = A.MAV_MISSION_TYPE_MISSION
     items: list[RawItem] = field(default_factory=list)
     next_request_at: float = 0.0
     retries: int = 0
@@ -192,7 +204,7 @@ class MissionServer:
     and STATUSTEXTs, and the wall clock."""
 
     def __init__(self, home: HomePosition, publish_item: Callable[[dict], None],
-                 commit: Callable[[int, int, Callable[[int, str], None]], None],
+                 commit: Callable[[Command, int, int, Callable[[int, str], None]], None],
                  statustext: Callable[[ReplyTarget, int, str], None], log,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.clock = clock
@@ -201,7 +213,8 @@ class MissionServer:
         self.commit = commit
         self.statustext = statustext
         self.log = log
-        self.items: list[RawItem] = []  # the mission in force, as uploaded
+        # the lists in force, as uploaded (mission_type -> items)
+        self.lists: dict[int, list[RawItem]] = {t: [] for t in LISTS}
         self.current = 0
         self.upload: Upload | None = None
         self.last_ack: tuple | None = None  # (partner, count, MISSION_ACK code, wall time) of the last upload
@@ -209,14 +222,18 @@ class MissionServer:
         self.pos_max_m = math.inf
         self.counters = {"uploads": 0, "downloads": 0, "refused_items": 0, "cancelled": 0}
 
+    @property
+    def items(self) -> list[RawItem]:
+        """The mission in force."""
+        return self.lists[A.MAV_MISSION_TYPE_MISSION]
+
     # --- helpers ------------------------------------------------------------------------------
     @staticmethod
     def _ack(peer, partner: tuple[int, int], code: int, mission_type: int = 0) -> None:
         peer.send(E.mission_ack_encode(partner[0], partner[1], code, mission_type))
 
     def _request(self, peer, up: Upload) -> None:
-        peer.send(E.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items),
-                                               A.MAV_MISSION_TYPE_MISSION))
+        peer.send(E.mission_request_int_encode(up.partner[0], up.partner[1], len(up.items), up.mtype))
         up.next_request_at = self.clock() + REQUEST_TIMEOUT_S
 
     def _end_upload(self) -> None:
@@ -233,23 +250,27 @@ class MissionServer:
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self.on_item(peer, m, partner)
         elif t == "MISSION_REQUEST_LIST":
-            n = len(self.items) if mtype == A.MAV_MISSION_TYPE_MISSION else 0
+            n = len(self.lists.get(mtype, []))
             peer.send(E.mission_count_encode(partner[0], partner[1], n, mtype))
             self.counters["downloads"] += 1
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self.on_request(peer, m, partner, mtype, legacy=t == "MISSION_REQUEST")
         elif t == "MISSION_CLEAR_ALL":
-            if mtype not in (A.MAV_MISSION_TYPE_MISSION, A.MAV_MISSION_TYPE_ALL):  # FENCE, RALLY: always empty
+            if mtype not in (*LISTS, A.MAV_MISSION_TYPE_ALL):  # FENCE: always empty
                 self._ack(peer, partner, A.MAV_MISSION_ACCEPTED, mtype)
             elif self.upload is not None:
                 self._ack(peer, partner, A.MAV_MISSION_DENIED, mtype)
-            else:  # MISSION, or ALL (the mission is the only non-empty list)
+            elif mtype == A.MAV_MISSION_TYPE_ALL:  # the mission, then the rally points; one ACK for both
+                self._start_commit(peer, partner, [], A.MAV_MISSION_TYPE_MISSION, ack_type=mtype,
+                                   then=lambda: self._start_commit(peer, partner, [], A.MAV_MISSION_TYPE_RALLY,
+                                                                   ack_type=mtype))
+            else:
                 self._start_commit(peer, partner, [], mtype)
         elif t == "MISSION_ACK":
             # the end of a download (nothing to release), or the client's own cancel of its upload
             up = self.upload
             if up is not None and up.partner == partner and not up.committing and peer == self.upload_peer \
-                    and mtype == A.MAV_MISSION_TYPE_MISSION:
+                    and mtype == up.mtype:
                 self.counters["cancelled"] += 1
                 self.log.info("mission upload cancelled by %d/%d (MISSION_ACK %d)", *partner, m.type)
                 self._end_upload()
@@ -259,7 +280,9 @@ class MissionServer:
 
     def on_count(self, peer, m, partner, mtype) -> None:
         n = int(m.count)
-        if mtype != A.MAV_MISSION_TYPE_MISSION:
+        if mtype not in LISTS:  # FENCE (and anything else): only empty
+            if n:
+                self.statustext(peer, A.MAV_SEVERITY_WARNING, "geofence upload refused: no geofence yet")
             return self._ack(peer, partner, A.MAV_MISSION_ACCEPTED if n == 0 else A.MAV_MISSION_UNSUPPORTED, mtype)
         up = self.upload
         # another client's upload: another system/component, or the same ids from another address
@@ -272,8 +295,9 @@ class MissionServer:
             return self._ack(peer, partner, A.MAV_MISSION_NO_SPACE, mtype)
         if n == 0:
             self._end_upload()
-            return self._start_commit(peer, partner, [])
-        self.upload, self.upload_peer = Upload(partner, n, started=self.clock()), peer  # a repeated COUNT restarts
+            return self._start_commit(peer, partner, [], mtype)
+        # a repeated COUNT restarts
+        self.upload, self.upload_peer = Upload(partner, n, mtype, started=self.clock()), peer
         if math.isfinite(self.pos_max_m):
             self._request(peer, self.upload)
         else:  # SP_POS_MAX not known yet (start-up): items could not be checked; tick() asks once it is
@@ -289,7 +313,7 @@ class MissionServer:
             return self._ack(peer, partner, last[2], getattr(m, "mission_type", 0))
         if up is None or up.partner != partner or up.committing or up.waiting or peer != self.upload_peer:
             return  # not ours, not asked for yet, or a late resend after the end (the ACK answered it already)
-        if getattr(m, "mission_type", 0) != A.MAV_MISSION_TYPE_MISSION:
+        if getattr(m, "mission_type", 0) != up.mtype:
             return
         if m.seq != len(up.items):
             if m.seq < len(up.items):
@@ -297,32 +321,36 @@ class MissionServer:
             return self._request(peer, up)  # out of order: ask again for the one we need
         try:
             raw = RawItem.of(m)
-            to_internal(raw, self.home, self.pos_max_m)
+            to_internal(raw, self.home, self.pos_max_m, up.mtype)
         except ItemError as exc:
             self.counters["refused_items"] += 1
-            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission item {m.seq}: {exc}"[:50])
+            what = "rally point" if up.mtype == A.MAV_MISSION_TYPE_RALLY else "mission item"
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"{what} {m.seq}: {exc}"[:50])
             self._end_upload()
-            return self._ack(peer, partner, exc.code)
+            return self._ack(peer, partner, exc.code, up.mtype)
         up.items.append(raw)
         up.retries = 0
         if len(up.items) < up.count:
             return self._request(peer, up)
-        self._start_commit(peer, partner, up.items)
+        self._start_commit(peer, partner, up.items, up.mtype)
 
-    def _start_commit(self, peer, partner, items: list[RawItem],
-                      mission_type: int = A.MAV_MISSION_TYPE_MISSION) -> None:
-        mid = mission_id_of(items) if items else 0
+    def _start_commit(self, peer, partner, items: list[RawItem], mission_type: int = A.MAV_MISSION_TYPE_MISSION,
+                      ack_type: int | None = None, then: Callable[[], None] | None = None) -> None:
+        """Send the list to the autopilot and commit it; the MISSION_ACK (of ``ack_type``, default the
+        list's type) once it has answered, or ``then`` instead when it accepted (a clear of ALL)."""
+        ack_type = mission_type if ack_type is None else ack_type
+        mid = mission_id_of(items, mission_type) if items else 0
         up = self.upload  # None for a clear; the commit ends this upload only, never a later one
         if up is not None:
             up.committing = True
         try:
-            recs = [to_internal(raw, self.home, self.pos_max_m) for raw in items]
+            recs = [to_internal(raw, self.home, self.pos_max_m, mission_type) for raw in items]
         except ItemError as exc:  # checked on arrival, but SP_POS_MAX may have changed since
             self.counters["refused_items"] += 1
             self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission refused: {exc}"[:50])
             if self.upload is up:
                 self._end_upload()
-            return self._ack(peer, partner, exc.code, mission_type)
+            return self._ack(peer, partner, exc.code, ack_type)
         for seq, rec in enumerate(recs):
             rec.update(mission_id=mid, seq=seq, count=len(items))
             self.publish_item(rec)
@@ -332,22 +360,28 @@ class MissionServer:
                 self._end_upload()
             code = A.MAV_MISSION_ACCEPTED if result == 0 else A.MAV_MISSION_ERROR
             if result == 0:
-                self.items, self.current = list(items), 0
+                self.lists[mission_type] = list(items)
+                if mission_type == A.MAV_MISSION_TYPE_MISSION:
+                    self.current = 0
                 self.counters["uploads"] += 1
-                self.log.info("mission of %d items accepted (id %08x)", len(items), mid)
+                self.log.info("%s of %d items accepted (id %08x)", "rally list" if mission_type ==
+                              A.MAV_MISSION_TYPE_RALLY else "mission", len(items), mid)
+                if then is not None:
+                    return then()
             else:
                 self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
-            self._ack(peer, partner, code, mission_type)
+            self._ack(peer, partner, code, ack_type)
             self.last_ack = (partner, len(items), code, self.clock()) if items else None
 
-        self.commit(mid, len(items), done)
+        self.commit(LISTS[mission_type], mid, len(items), done)
 
     def on_request(self, peer, m, partner, mtype, legacy: bool) -> None:
-        items = self.items if mtype == A.MAV_MISSION_TYPE_MISSION else []
+        items = self.lists.get(mtype, [])
         if not 0 <= m.seq < len(items):
             return self._ack(peer, partner, A.MAV_MISSION_INVALID_SEQUENCE, mtype)
         it = items[m.seq]
-        args = (partner[0], partner[1], m.seq, it.frame, it.command, int(m.seq == self.current), it.autocontinue,
+        current = m.seq == self.current and mtype == A.MAV_MISSION_TYPE_MISSION
+        args = (partner[0], partner[1], m.seq, it.frame, it.command, int(current), it.autocontinue,
                 *it.params)
         if legacy:
             peer.send(E.mission_item_encode(*args, *it.legacy_xy(), it.z, mtype))
@@ -366,7 +400,7 @@ class MissionServer:
                 self.counters["cancelled"] += 1
                 self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
                                 "mission upload refused: no vehicle parameters")
-                self._ack(self.upload_peer, up.partner, A.MAV_MISSION_DENIED)
+                self._ack(self.upload_peer, up.partner, A.MAV_MISSION_DENIED, up.mtype)
                 self._end_upload()
             return
         if up is None or up.committing or self.clock() < up.next_request_at:
@@ -375,7 +409,7 @@ class MissionServer:
             self.counters["cancelled"] += 1
             self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
                             f"mission upload timed out at item {len(up.items)}")
-            self._ack(self.upload_peer, up.partner, A.MAV_MISSION_OPERATION_CANCELLED)
+            self._ack(self.upload_peer, up.partner, A.MAV_MISSION_OPERATION_CANCELLED, up.mtype)
             return self._end_upload()
         up.retries += 1
         self._request(self.upload_peer, up)

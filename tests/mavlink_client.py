@@ -201,14 +201,16 @@ class DevClient(Client):
 
 @pytest.fixture
 def sitl(tmp_path):
-    """make(vid, speed, bridge_args, gcs_port): the three processes and a client on the API link
-    (and, with gcs_port, a second one on the GCS link: the bridge started with --gcs-port)."""
+    """make(vid, speed, bridge_args, gcs_port, sensors): the three processes and a client on the API link
+    (and, with gcs_port, a second one on the GCS link: the bridge started with --gcs-port); sensors:
+    the plant's and the autopilot's --sensors (default: the processes' own, the truth)."""
     started = []
 
-    def make(vid: int, speed: str = "0", bridge_args=(), gcs_port: int | None = None):
+    def make(vid: int, speed: str = "0", bridge_args=(), gcs_port: int | None = None, sensors: str | None = None):
         extra = ["--gcs-port", str(gcs_port)] if gcs_port else []
-        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid)], tmp_path),
-              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed], tmp_path),
+        sense = ["--sensors", sensors] if sensors else []
+        ps = [Proc(f"ap{vid}", "autopilot.process", ["--vehicle-id", str(vid), *sense], tmp_path),
+              Proc(f"pl{vid}", "plant.process", ["--vehicle-id", str(vid), "--speed", speed, *sense], tmp_path),
               Proc(f"br{vid}", "gcs_bridge.process", ["--vehicle-id", str(vid), *extra, *bridge_args], tmp_path)]
         started.extend(ps)
         c = DevClient(14540 + vid)

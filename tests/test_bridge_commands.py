@@ -55,6 +55,8 @@ SUPPORTED = {
     # motor 2 off: rotor 1 (0-based) at thrust fraction 0, for the autopilot to gate (gcs_bridge/failures.py)
     A.MAV_CMD_INJECT_FAILURE: ((A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_OFF, 2),
                                Forward(Command.INJECT_FAILURE, (1.0, 1.0, 0.0, 1.0))),
+    # the gyro (tests/test_calibration.py has the others)
+    A.MAV_CMD_PREFLIGHT_CALIBRATION: ((1, 0, 0, 0, 0, 0, 0), Forward(Command.CALIBRATE, (1.0,))),
 }
 
 

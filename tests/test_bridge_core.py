@@ -19,7 +19,7 @@ from gcs_bridge.core import HELD_MAX, NOT_READY_TEXT, Bridge, BridgeConfig
 from gcs_bridge.link import PEER_TIMEOUT_S, Link
 from tricopter_common import messages as msg
 from tricopter_common.layout import N_STATE, STATE
-from tricopter_common.messages import Command, FlightMode, Kernels, Result, Severity
+from tricopter_common.messages import Command, FlightMode, Kernels, MissionAction, Result, Severity
 from tricopter_common.params import HomePosition
 
 A = mavlink
@@ -854,3 +854,53 @@ def test_the_log_protocol_answers_the_requester_and_its_pieces_go_out_on_tick(tm
     rig.bridge.tick()
     assert [(m.ofs, m.count) for m in c.got("LOG_DATA")] == [(0, 90), (90, 90), (180, 20)]
     assert other.got("LOG_DATA") == [] and other.got("LOG_ENTRY") == []
+
+
+def test_rally_points_upload_to_the_autopilot_and_download_field_for_field(ready):
+    """MISSION_TYPE_RALLY: MAV_CMD_NAV_RALLY_POINT items only, committed with RALLY_SET; the mission
+    stays as it was; CLEAR_ALL of ALL clears both lists with one ACK; a fence upload is refused."""
+    RALLY = A.MAV_MISSION_TYPE_RALLY
+    c = Client(ready, "api", ("127.0.0.1", 40005))
+    _upload(ready, c, 2)  # a mission of two waypoints
+    lat, lon = int(HOME.lat_deg * 1e7) + 100, int(HOME.lon_deg * 1e7) - 200
+    c.send(c.mav.mission_count_encode(SYSID, 1, 1, RALLY))
+    assert c.got("MISSION_REQUEST_INT")[-1].mission_type == RALLY
+    c.send(c.mav.mission_item_int_encode(SYSID, 1, 0, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, A.MAV_CMD_NAV_RALLY_POINT,
+                                         0, 1, 0, 0, 0, 0, lat, lon, 5.0, RALLY))
+    rid, cmd, p, _ = ready.commands()[-1]
+    item = [rec for _, rec in ready.topic("mission", msg.Kind.MISSION_ITEM)][-1]
+    assert cmd == Command.RALLY_SET and p[1] == 1.0 and p[0] == item["mission_id"]
+    assert item["action"] == MissionAction.RALLY and item["x_w"][2] == pytest.approx(5.0)
+    assert item["x_w"][1] == pytest.approx(100 * 1e-7 * math.pi / 180 * 6378137, rel=0.01)  # 1.1 m north
+    ready.reply(rid, Result.ACCEPTED)
+    ack = c.got("MISSION_ACK")[-1]
+    assert (ack.type, ack.mission_type) == (A.MAV_MISSION_ACCEPTED, RALLY)
+    for mtype, n in ((RALLY, 1), (A.MAV_MISSION_TYPE_MISSION, 2), (A.MAV_MISSION_TYPE_FENCE, 0)):
+        c.send(c.mav.mission_request_list_encode(SYSID, 1, mtype))
+        assert c.got("MISSION_COUNT")[-1].count == n, mtype
+    c.send(c.mav.mission_request_int_encode(SYSID, 1, 0, RALLY))
+    it = c.got("MISSION_ITEM_INT")[-1]
+    assert (it.command, it.frame, it.x, it.y, it.z, it.mission_type, it.current) == (
+        A.MAV_CMD_NAV_RALLY_POINT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, lat, lon, 5.0, RALLY, 0)
+    # a waypoint in a rally list: refused, with the reason
+    c.send(c.mav.mission_count_encode(SYSID, 1, 1, RALLY))
+    c.send(c.mav.mission_item_int_encode(SYSID, 1, 0, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, A.MAV_CMD_NAV_WAYPOINT,
+                                         0, 1, 0, 0, 0, 0, lat, lon, 5.0, RALLY))
+    assert c.got("MISSION_ACK")[-1].type == A.MAV_MISSION_UNSUPPORTED and "rally point 0" in c.texts()[-1]
+    c.send(c.mav.mission_count_encode(SYSID, 1, 3, A.MAV_MISSION_TYPE_FENCE))
+    assert c.got("MISSION_ACK")[-1].type == A.MAV_MISSION_UNSUPPORTED and "geofence" in c.texts()[-1]
+    # clear all: the mission, then the rally points, one ACK
+    c.send(c.mav.mission_clear_all_encode(SYSID, 1, A.MAV_MISSION_TYPE_ALL))
+    rid, cmd, p, _ = ready.commands()[-1]
+    assert cmd == Command.MISSION_SET and p[1] == 0
+    ready.reply(rid, Result.ACCEPTED)
+    rid, cmd, p, _ = ready.commands()[-1]
+    assert cmd == Command.RALLY_SET and p[1] == 0
+    n_acks = len(c.got("MISSION_ACK"))
+    ready.reply(rid, Result.ACCEPTED)
+    acks = c.got("MISSION_ACK")
+    assert len(acks) == n_acks + 1 and (acks[-1].type, acks[-1].mission_type) == (A.MAV_MISSION_ACCEPTED,
+                                                                                  A.MAV_MISSION_TYPE_ALL)
+    for mtype in (RALLY, A.MAV_MISSION_TYPE_MISSION):
+        c.send(c.mav.mission_request_list_encode(SYSID, 1, mtype))
+        assert c.got("MISSION_COUNT")[-1].count == 0

@@ -82,8 +82,8 @@ def test_telemetry_is_streamed_unprompted_and_intervals_are_honoured(sitl):
     assert c.command(62, 31999).result == mavlink.MAV_RESULT_UNSUPPORTED  # unknown command
 
 
-def test_parameters_list_read_and_refused_set(sitl):
-    c, ps = sitl(62)
+def test_parameters_list_read_and_refused_set_and_the_gyro_calibration(sitl):
+    c, ps = sitl(62, sensors="indoor")
     c.send(c.mav.param_request_list_encode(63, 1))
     got = {}
     t0 = time.monotonic()
@@ -111,6 +111,33 @@ def test_parameters_list_read_and_refused_set(sitl):
     assert pv is not None
     c.send(c.mav.param_request_read_encode(63, 1, b"POS_KV", -1))
     assert c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "POS_KV").param_value == pytest.approx(20.0)
+
+    # the gyro calibration as QGroundControl runs it: ACCEPTED, then PX4's [cal] texts; arming refused
+    # meanwhile; the results are parameters. Another calibration: UNSUPPORTED, with the reason.
+    nan = math.nan
+    assert c.command(63, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 1, 0, 0, 0, 0, nan, nan).result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(63, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    texts = []
+    for _ in range(200):  # bounded: 2 s of simulated time, 13 texts
+        m = c.recv("STATUSTEXT", 30, cond=lambda m: m.text.startswith("[cal]"))
+        assert m is not None, texts
+        texts.append(m.text)
+        if "done" in m.text or "failed" in m.text:
+            break
+    assert texts[0] == "[cal] calibration started: 2 gyro" and texts[-1] == "[cal] calibration done: gyro", texts
+    assert "[cal] progress <100>" in texts
+    c.send(c.mav.param_request_read_encode(63, 1, b"CAL_GYRO0_ID", -1))
+    pv = c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "CAL_GYRO0_ID")
+    assert pv.param_type == mavlink.MAV_PARAM_TYPE_INT32 and struct.unpack("<i", struct.pack("<f", pv.param_value))[0]
+    offs = []
+    for axis in (b"CAL_GYRO0_XOFF", b"CAL_GYRO0_YOFF", b"CAL_GYRO0_ZOFF"):
+        c.send(c.mav.param_request_read_encode(63, 1, axis, -1))
+        offs.append(c.recv("PARAM_VALUE", 5, cond=lambda m, a=axis: m.param_id == a.decode()).param_value)
+    assert 0 < max(map(abs, offs)) < 0.05, offs  # the IMU's turn-on bias: 0.5 deg/s (1 sigma) per axis
+    ack = c.command(63, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 1, 0, 0)  # the accelerometer
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert c.recv("STATUSTEXT", 5, cond=lambda m: "accel" in m.text) is not None
 
 
 def test_arm_takeoff_offboard_full_pose_and_land(sitl):

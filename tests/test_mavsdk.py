@@ -21,6 +21,7 @@ from mavsdk.plugins.action import Action, ActionError
 from mavsdk.plugins.log_files import LogFiles, LogFilesResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
+from mavsdk.plugins.mission_raw import MissionRaw
 from mavsdk.plugins.offboard import Offboard, PositionNedYaw
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
@@ -207,6 +208,7 @@ def test_discovery_telemetry_parameters_and_arming(sitl):
     assert until(lambda: not d.telemetry.armed(), 15)
     with pytest.raises(ActionError):
         d.action.takeoff()  # not armed: TEMPORARILY_REJECTED
+
     assert all(p.alive() for p in ps)
 
 
@@ -456,8 +458,41 @@ def _fly_offboard_full_pose_and_land(sitl, d: Drone, ps: list[Proc], sysid: int,
     assert (129.0, 6.0, 0.0) in modes  # PX4 main mode OFFBOARD
 
 
+def _plan(path: Path, waypoint, rally) -> Path:
+    """A QGroundControl .plan (its JSON, as its plan editor saves it): a takeoff and a waypoint, and rally
+    points; positions (east, north, height above home) [m]."""
+    home = HomePosition(*HOME)
+
+    def geo(e, n, h):
+        lat, lon, _ = ned.local_enu_to_global((e, n, 0.0), home)
+        return [lat, lon, h]
+
+    def item(seq, cmd, params, pos):
+        return {"AMSLAltAboveTerrain": None, "Altitude": pos[2], "AltitudeMode": 1, "autoContinue": True,
+                "command": cmd, "doJumpId": seq + 1, "frame": 3, "params": [*params, *geo(*pos)],
+                "type": "SimpleItem"}
+
+    doc = {"fileType": "Plan", "groundStation": "QGroundControl", "version": 1,
+           "geoFence": {"circles": [], "polygons": [], "version": 2},
+           "mission": {"cruiseSpeed": 15, "firmwareType": 12, "hoverSpeed": 5, "globalPlanAltitudeMode": 1,
+                       "plannedHomePosition": [HOME[0], HOME[1], HOME[2]], "vehicleType": 2, "version": 2,
+                       "items": [item(0, 22, [0, 0, 0, None], (0.0, 0.0, waypoint[2])),
+                                 item(1, 16, [0, 0, 0, None], waypoint)]},
+           "rallyPoints": {"points": [geo(*r) for r in rally], "version": 2}}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _fields(m) -> tuple:
+    """A MissionRaw item's fields, NaN as None (NaN != NaN)."""
+    f = (m.seq, m.frame, m.command, m.autocontinue, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z,
+         m.mission_type)
+    return tuple(None if isinstance(v, float) and math.isnan(v) else v for v in f)
+
+
 def test_mission_of_four_waypoints(sitl, tmp_path):
-    """MAVSDK's mission plugin: upload four waypoints, fly them in MISSION mode, download, clear, land."""
+    """MAVSDK's mission plugin: upload four waypoints, fly them in MISSION mode, download, clear; then a
+    QGroundControl plan with rally points through MissionRaw, and RETURN to the nearest rally point."""
     d, ps = sitl(72)
     mission = Mission(d.system)
     assert until(lambda: d.telemetry.health().is_armable, 30)
@@ -503,19 +538,45 @@ def test_mission_of_four_waypoints(sitl, tmp_path):
 
     mission.clear_mission()
     assert mission.download_mission().mission_items == []
-    d.action.land()
+
+    # a QGroundControl .plan with a mission and two rally points, as MAVSDK's mission_import example
+    # imports and uploads it: what is uploaded downloads field for field; then RETURN goes to the
+    # nearest of home and the rally points (RTL_TYPE 0, PX4's default) and lands there
+    raw = MissionRaw(d.system)
+    plan = _plan(tmp_path / "rally.plan", waypoint=(2.0, 2.0, 3.0), rally=[(6.0, 0.0, 3.0), (-12.0, 0.0, 3.0)])
+    imported = raw.import_qgroundcontrol_mission(str(plan))
+    assert len(imported.mission_items) == 2 and len(imported.rally_items) == 2  # takeoff and waypoint
+    raw.upload_mission(imported.mission_items)
+    raw.upload_rally_points(imported.rally_items)
+    for up, down in ((imported.mission_items, raw.download_mission()), (imported.rally_items,
+                                                                        raw.download_rallypoints())):
+        assert [_fields(m) for m in down] == [_fields(m) for m in up]
+    assert imported.rally_items[0].command == mavutil.mavlink.MAV_CMD_NAV_RALLY_POINT
+    lat, lon, _ = ned.local_enu_to_global((4.0, 0.0, 0.0), HomePosition(*HOME))  # 4 m east: rally 0 is 2 m away
+    d.action.goto_location(lat, lon, HOME[2] + alt, math.nan)
+
+    def east() -> float:
+        return d.telemetry.position_velocity_ned().position.east_m
+
+    assert until(lambda: abs(east() - 4.0) < 0.1, 60), d.telemetry.position_velocity_ned()
+    d.action.return_to_launch()
+    assert until(lambda: "returning to rally point 0" in d.texts, 15), d.texts[-5:]
     assert until(lambda: not d.telemetry.armed(), 120), sitl.logs()
+    q = d.telemetry.position_velocity_ned().position
+    assert (q.north_m, q.east_m) == pytest.approx((0.0, 6.0), abs=0.3)  # landed at the rally point
     assert all(p.alive() for p in ps)
 
     # on the wire: MAVSDK's items (NAV_WAYPOINT, DO_CHANGE_SPEED) and one MISSION_ITEM_REACHED per item
     ps[2].stop()
     log = mavutil.mavlink_connection(str(tmp_path / "v.tlog"))
-    uploaded, reached = {}, []
+    uploaded, reached, first_done = {}, [], False  # the first mission's upload (the plan's came later)
     for _ in range(500000):
-        m = log.recv_match(type=["MISSION_ITEM_INT", "MISSION_ITEM_REACHED"])
+        m = log.recv_match(type=["MISSION_ITEM_INT", "MISSION_ITEM_REACHED", "MISSION_ACK"])
         if m is None:
             break
-        if m.get_type() == "MISSION_ITEM_INT" and m.get_srcSystem() == 245:
+        if m.get_type() == "MISSION_ACK" and m.get_srcSystem() == 73:
+            first_done = True
+        elif m.get_type() == "MISSION_ITEM_INT" and m.get_srcSystem() == 245 and not first_done:
             uploaded[m.seq] = m.command
         elif m.get_type() == "MISSION_ITEM_REACHED":
             reached.append(m.seq)

@@ -241,3 +241,51 @@ def test_mission_start_with_first_and_last_items():
     assert reached == [1, 2]
     L.step(2000)
     assert np.linalg.norm(L.sim.y[STATE.X] - pts[2]) < 0.15 and fm.mode == FlightMode.MISSION
+
+
+# --- rally points ---------------------------------------------------------------------------------
+RALLY = MissionAction.RALLY
+
+
+def _rally(L: Loop, points, list_id: int = 9) -> tuple[Result, str]:
+    for seq, p in enumerate(points):
+        assert L.ap.fm.mission.store.stage(list_id, seq, len(points), MissionItem(RALLY, p)) == ""
+    return L.cmd(Command.RALLY_SET, list_id, len(points))
+
+
+def test_rally_points_are_their_own_list_and_only_rally_items():
+    s = MissionStore()
+    assert MissionItem(RALLY, (1.0, math.nan, 2.0)).check() == "rally point without a position"
+    s.stage(3, 0, 1, MissionItem(RALLY, (1.0, 2.0, 3.0)))
+    assert s.commit(3, 1) == (Result.DENIED, "a rally point in a mission") and s.items == []
+    s.stage(4, 0, 1, MissionItem(WP, (1.0, 2.0, 3.0)))
+    assert s.commit_rally(4, 1) == (Result.DENIED, "rally points: only rally items") and s.rally == []
+    s.stage(5, 0, 2, MissionItem(RALLY, (1.0, 2.0, 3.0)))
+    assert s.commit_rally(5, 2)[0] == Result.FAILED  # one of two missing
+    s.stage(6, 0, 1, MissionItem(RALLY, (1.0, 2.0, 3.0)))
+    s.stage(7, 0, 1, MissionItem(WP, (4.0, 0.0, 2.0)))
+    assert s.commit_rally(6, 1) == (Result.ACCEPTED, "") and s.commit(7, 1) == (Result.ACCEPTED, "")
+    assert [list(r) for r in s.rally] == [[1.0, 2.0, 3.0]] and len(s.items) == 1  # each its own
+    assert s.commit_rally(0, 0) == (Result.ACCEPTED, "") and s.rally == [] and len(s.items) == 1
+
+
+@pytest.mark.parametrize("rtl_type, where", [(0, "home"), (1, "rally 0")])
+def test_return_goes_to_the_nearest_of_home_and_the_rally_points_then_lands_there(rtl_type, where):
+    """RTL_TYPE 0: the nearest of home and the rally points (home, from 1 m out); 1: the nearest rally
+    point (the one at 4 m, not the one at 9 m). Then it lands there and disarms."""
+    L = Loop()
+    fm = L.ap.fm
+    L.ap.params.set("RTL_TYPE", rtl_type)
+    assert _rally(L, [(4.0, 0.0, L.z0 + 1.0), (-9.0, 0.0, L.z0 + 1.0)]) == (Result.ACCEPTED, "")
+    assert fm.events[-1][0] == "2 rally points"
+    L.cmd(Command.ARM, 0.0)
+    L.cmd(Command.TAKEOFF, 1.0)
+    assert L.run_until(lambda: fm.mode == FlightMode.HOLD, 30.0)
+    L.cmd(Command.REPOSITION, 1.0, 0.0, math.nan, math.nan)
+    assert L.run_until(lambda: fm.reached(0.1), 30.0)
+    assert L.cmd(Command.RETURN)[0] == Result.ACCEPTED
+    assert fm.events[-1][0] == ("returning home" if where == "home" else "returning to rally point 0")
+    assert L.run_until(lambda: not fm.armed, 90.0)
+    x = L.sim.y[STATE.X]
+    want = (0.0, 0.0) if where == "home" else (4.0, 0.0)
+    assert np.hypot(x[0] - want[0], x[1] - want[1]) < 0.3 and x[2] == pytest.approx(L.z0, abs=0.05), x

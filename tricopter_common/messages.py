@@ -161,6 +161,15 @@ class Command(enum.IntEnum):
     ORBIT = 15
     # p0: speed type (MAVLink SPEED_TYPE), p1: speed [m/s] (<= 0: the default): the cruise speed of the auto modes
     CHANGE_SPEED = 16
+    CALIBRATE = 17  # p0: CalKind (0: cancel the one running)
+    RALLY_SET = 18  # p0: list id, p1: count: replace the rally points by the staged RALLY items (0: clear)
+
+
+class CalKind(enum.IntEnum):
+    """What a CALIBRATE command asks (the bridge maps MAV_CMD_PREFLIGHT_CALIBRATION onto these)."""
+
+    CANCEL = 0  # every parameter 0: end the one running
+    GYRO = 1  # param1 = 1
 
 
 class MissionAction(enum.IntEnum):
@@ -171,6 +180,7 @@ class MissionAction(enum.IntEnum):
     LAND = 3  # fly to x_w[0:2] (NaN: here), then land and disarm
     RETURN = 4  # return home and land (ends the mission)
     SPEED = 5  # speed_m_s for the items after this one (NaN: no change; <= 0: the default REF_V_MAX)
+    RALLY = 6  # a rally point at x_w (a RALLY_SET list, not a mission's item): where RETURN may go
 
 
 class MissionState(enum.IntEnum):

@@ -531,11 +531,21 @@ class FlightManager:
             return  # landing already (in contact, maybe): LAND again changes nothing, as PX4's same mode again
         self.start_landing()
 
+    def return_destination(self, x: NDArray[np.float64]) -> tuple[NDArray[np.float64], int]:
+        """Where RETURN goes from x: the nearest (horizontally) of home and the rally points with
+        RTL_TYPE 0, of the rally points alone with 1 (home when there are none), as PX4's RTL picks
+        its safe point; (its position, the rally point's index or -1 for home)."""
+        rally = self.mission.store.rally
+        places = ([] if rally and self.p["RTL_TYPE"] == 1 else [(self.home, -1)]) + \
+            [(r, i) for i, r in enumerate(rally)]
+        return min(places, key=lambda pi: float(np.hypot(*(pi[0][0:2] - x[0:2]))))
+
     def _return(self, a: Args) -> None:
         x, R = self._ref_pose()
+        dest, i = self.return_destination(x)
         z = max(x[2], self.rest_z + self.p["TKO_HEIGHT"])
-        self._retarget(np.array([self.home[0], self.home[1], z]), level_with_yaw(R))
-        self._event("returning home")
+        self._retarget(np.array([dest[0], dest[1], z]), level_with_yaw(R))
+        self._event("returning home" if i < 0 else f"returning to rally point {i}")
 
     def _reposition_pose(self, a: Args) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         tgt, R = self._reposition_target(a)
@@ -627,6 +637,14 @@ class FlightManager:
             if not (math.isfinite(params[0]) and math.isfinite(params[1])):
                 return Result.DENIED, "mission set: mission id and count needed"
             return self.mission.commit(self, int(params[0]), int(params[1]))
+        if c == Command.RALLY_SET:
+            if not (math.isfinite(params[0]) and math.isfinite(params[1])):
+                return Result.DENIED, "rally set: list id and count needed"
+            r, why = self.mission.store.commit_rally(int(params[0]), int(params[1]))
+            if r == Result.ACCEPTED:
+                n = len(self.mission.store.rally)
+                self._event(f"{n} rally points" if n else "rally points cleared")
+            return r, why
         if c == Command.MISSION_CURRENT:
             if not math.isfinite(params[0]):
                 return Result.DENIED, "mission current: no item"
