@@ -536,6 +536,8 @@ class AutopilotNode:
             "failsafe": int(ap.failsafes.active),
             "x_ref": ref[REF.X] if ref is not None else np.full(3, np.nan),
             "q_ref": ref[REF.Q] if ref is not None else np.full(4, np.nan),
+            "v_ref": ref[REF.V] if ref is not None else np.full(3, np.nan),
+            "w_ref": ref[REF.W] if ref is not None else np.full(3, np.nan),
             "loop_p50_us": float(np.percentile(lu, 50)), "loop_p99_us": float(np.percentile(lu, 99)),
             "loop_max_us": float(lu.max()), "state_age_s": math.inf if age is None else age,
             "margin": self._margins[0], "a_max_w": self._margins[1],

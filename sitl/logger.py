@@ -35,7 +35,7 @@ from tricopter_common.params import HomePosition
 from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
-SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.PARAM)
+SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.PARAM, topics.MANUAL)
 FLUSH_S = 1.0
 QUEUE_MAX = 20000  # messages waiting to be written (~20 s of a vehicle's); past it they are dropped, counted
 VERSION = "0.1.0"
@@ -142,7 +142,7 @@ class FleetLogger:
                 vl = self._open(vid, h.t_ns)
             if vl is None:
                 return
-            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref")}
+            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref", "v_ref", "w_ref")}
             st["text"] = msg.text(r["text"])
             vl.on_status(h.t_ns, st)
             if not armed and self.mode == LogMode.FLIGHT:  # the disarm ends the flight's log
@@ -161,7 +161,15 @@ class FleetLogger:
             vl.on_estimate(h.t_ns, msg.floats(b, msg.Kind.STATE)[:N_STATE])
         elif topic == topics.EST_STATUS.name:
             h, r = msg.decode(b, msg.Kind.EST_STATUS)
-            vl.on_est_status(h.t_ns, r["gyro_b"], r["accel_b"], self.imu_dt_us)
+            flags = msg.EstFlags(int(r["flags"]))
+            outdoor = {n: r[n] for n in ("gnss_pos_w", "gnss_vel_w", "gnss_t_s", "gnss_h_sigma_m", "gnss_v_sigma_m",
+                                         "baro_h_m")} if flags & (msg.EstFlags.GNSS | msg.EstFlags.BARO) else None
+            if outdoor is not None:
+                outdoor["gnss"], outdoor["baro"] = bool(flags & msg.EstFlags.GNSS), bool(flags & msg.EstFlags.BARO)
+            vl.on_est_status(h.t_ns, r["gyro_b"], r["accel_b"], self.imu_dt_us, outdoor)
+        elif topic == topics.MANUAL.name:
+            h, r = msg.decode(b, msg.Kind.MANUAL)
+            vl.on_manual(h.t_ns, {n: r[n] for n in ("roll", "pitch", "yaw", "throttle", "aux", "buttons")})
 
     def flush(self) -> None:
         for fh in self.files.values():

@@ -367,3 +367,23 @@ def test_a_log_that_cannot_be_written_costs_the_log_not_the_logger(tmp_path, mon
     monkeypatch.setattr(storage, "open_locked", lambda p: opened.append(Full(real(p))) or opened[-1])
     _fly(fl, 5.0)  # the header's write fails: no log, and the logger goes on
     assert len(fl.closed) == 1 and not fl.files and opened and all(f.fh.closed for f in opened)
+
+
+def test_the_logger_takes_the_outdoor_sensors_and_the_sticks_from_their_messages(tmp_path):
+    """EST_STATUS with GNSS and barometer flags, and MANUAL, decoded into Flight Review's topics."""
+    fl = FleetLogger(tmp_path, [3], HomePosition(), LOG, utc_now=lambda: T0)
+    fl.on(3, topics.STATUS.name, _status(1.0, True))
+    rec = np.zeros((), msg.PAYLOADS[msg.Kind.EST_STATUS])
+    rec["accel_b"], rec["gnss_pos_w"], rec["gnss_t_s"], rec["gnss_h_sigma_m"], rec["baro_h_m"] = (0, 0, 9.81), \
+        (1.0, 2.0, 3.0), 0.9, 0.02, 3.1
+    rec["flags"] = int(msg.EstFlags.INITIALISED | msg.EstFlags.GNSS | msg.EstFlags.BARO)
+    fl.on(3, topics.EST_STATUS.name, msg.encode(msg.Kind.EST_STATUS, rec, seq=0, t_ns=int(1.01e9), vehicle=3))
+    sticks = np.zeros((), msg.PAYLOADS[msg.Kind.MANUAL])
+    sticks["roll"], sticks["throttle"] = 0.5, -1.0
+    fl.on(3, topics.MANUAL.name, msg.encode(msg.Kind.MANUAL, sticks, seq=0, t_ns=int(1.02e9), vehicle=3))
+    fl.on(3, topics.STATUS.name, _status(1.04, False))
+    got = {d.name: d.data for d in ULog(str(fl.closed[0])).data_list}
+    assert got["vehicle_gps_position"]["fix_type"][0] == 6  # RTK: a 2 cm receiver
+    assert got["vehicle_air_data"]["baro_alt_meter"][0] == pytest.approx(HomePosition().alt_m + 3.1)
+    assert (got["manual_control_setpoint"]["roll"][0], got["manual_control_setpoint"]["throttle"][0]) == (0.5, -1.0)
+    assert fl.drops.total == 0

@@ -32,6 +32,7 @@ from autopilot.params import SPECS
 from gcs_bridge import ned
 from tests.mavlink_client import Client
 from tests.procs import Proc
+from tests.test_ulog import FLIGHT_REVIEW
 from tricopter_common import storage
 from tricopter_common.params import HomePosition, sitl_vehicle
 
@@ -284,6 +285,9 @@ def test_the_same_flight_for_vehicle_2_of_a_fleet_of_three_and_its_flight_log(si
                 matched += 1
                 assert (x, y, z) == pytest.approx(tuple(ned.enu_to_ned(want)), abs=1e-3), (name, t_us)
         assert n > 1000 and matched > 0.9 * n, (name, n, matched)  # 50 Hz over the flight
+    # what Flight Review plots (indoors: no GNSS, barometer or sticks)
+    for name in set(FLIGHT_REVIEW) - {"vehicle_gps_position", "vehicle_air_data", "manual_control_setpoint"}:
+        assert name in topics and not [f for f in FLIGHT_REVIEW[name] if f not in topics[name]], name
     vs = topics["vehicle_status"]
     assert 14 in set(vs["nav_state"]) and 2 in set(vs["arming_state"])  # OFFBOARD, armed
     assert vs["arming_state"][-1] == 1  # the disarm ends the flight's log

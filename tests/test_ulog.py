@@ -128,3 +128,68 @@ def test_on_sensors_the_estimate_is_the_local_position_and_the_truth_the_groundt
 
 def test_every_topic_has_its_id():
     assert sorted(MSG_ID.values()) == list(range(len(MSG_ID)))
+
+
+# what Flight Review's plots of a PX4 multicopter read (PX4/flight_review configured_plots.py), by topic
+FLIGHT_REVIEW = {
+    "vehicle_attitude": [f"q[{i}]" for i in range(4)],
+    "vehicle_attitude_setpoint": [f"q_d[{i}]" for i in range(4)],
+    "vehicle_angular_velocity": [f"xyz[{i}]" for i in range(3)],
+    "vehicle_rates_setpoint": ["roll", "pitch", "yaw"],
+    "vehicle_local_position": ["x", "y", "z", "vx", "vy", "vz", "xy_valid", "z_valid", "v_xy_valid", "v_z_valid",
+                               "ref_lat", "ref_lon"],
+    "vehicle_local_position_setpoint": ["x", "y", "z", "vx", "vy", "vz"],
+    "vehicle_global_position": ["alt"],
+    "vehicle_gps_position": ["latitude_deg", "longitude_deg", "altitude_msl_m", "fix_type", "eph", "epv", "hdop",
+                             "vdop", "s_variance_m_s", "satellites_used", "noise_per_ms", "jamming_indicator",
+                             "time_utc_usec"],
+    "vehicle_air_data": ["baro_alt_meter"],
+    "manual_control_setpoint": ["roll", "pitch", "yaw", "throttle", "aux1", "aux2"],
+    "vehicle_status": ["nav_state", "failsafe", "failsafe_and_user_took_over", "is_vtol"],
+    "actuator_outputs": ["noutputs"] + [f"output[{i}]" for i in range(9)],
+    "sensor_combined": [f"accelerometer_m_s2[{i}]" for i in range(3)] + [f"gyro_rad[{i}]" for i in range(3)],
+}
+
+
+def test_every_topic_flight_review_plots_is_there_with_its_fields_and_px4s_frames():
+    """An outdoor flight's log: each topic and field of FLIGHT_REVIEW, read back by pyulog, in PX4's
+    frames and units (NED, FRD; latitude and longitude in degrees; the barometer AMSL)."""
+    buf = io.BytesIO()
+    home = HomePosition()
+    log = VehicleLog(buf, home)
+    log.start({"sys_name": "tricopter-sitl"}, [])
+    y = state(x=(3.0, 4.0, 2.0))
+    y[STATE.W] = (0.1, 0.2, 0.3)  # omega_b, body FLU
+    log.on_state(1_000_000, y, np.zeros(9))
+    log.on_estimate(1_000_000, y)
+    log.on_status(1_000_000, {"mode": int(FlightMode.HOLD), "armed": 1, "failsafe": 0, "severity": 6,
+                              "x_ref": np.array([3.0, 4.0, 2.0]), "q_ref": so3.rot_to_quat(np.eye(3)),
+                              "v_ref": np.array([1.0, 0.0, 0.5]), "w_ref": np.array([0.0, 0.1, 0.2]), "text": ""})
+    log.on_manual(1_000_000, {"roll": 0.5, "pitch": -0.25, "yaw": 0.0, "throttle": 0.0, "aux": np.zeros(6),
+                              "buttons": 0})
+    outdoor = {"gnss": True, "baro": True, "gnss_pos_w": np.array([3.0, 4.0, 2.0]), "gnss_vel_w": np.zeros(3),
+               "gnss_t_s": 0.98, "gnss_h_sigma_m": 1.5, "gnss_v_sigma_m": 3.0, "baro_h_m": 2.1}
+    log.on_est_status(1_000_000, np.zeros(3), np.array([0.0, 0.0, 9.81]), 1000, outdoor)
+    log.on_est_status(1_001_000, np.zeros(3), np.array([0.0, 0.0, 9.81]), 1000, outdoor)  # the same fix: once
+    u = read(buf)
+    got = {d.name: d.data for d in u.data_list}
+    for topic, fields in FLIGHT_REVIEW.items():
+        assert topic in got, topic
+        missing = [f for f in fields if f not in got[topic]]
+        assert not missing, (topic, missing)
+    assert u.msg_info_dict["ver_data_format"] == 2  # Flight Review: the GPS fields are latitude_deg, ...
+    av = got["vehicle_angular_velocity"]
+    assert (av["xyz[0]"][0], av["xyz[1]"][0], av["xyz[2]"][0]) == pytest.approx((0.1, -0.2, -0.3))  # FRD
+    rs = got["vehicle_rates_setpoint"]
+    assert (rs["roll"][0], rs["pitch"][0], rs["yaw"][0]) == pytest.approx((0.0, -0.1, -0.2))
+    sp = got["vehicle_local_position_setpoint"]
+    assert (sp["vx"][0], sp["vy"][0], sp["vz"][0]) == pytest.approx((0.0, 1.0, -0.5))  # NED
+    gp, gps = got["vehicle_global_position"], got["vehicle_gps_position"]
+    lat, lon, alt = ned.local_enu_to_global(np.array([3.0, 4.0, 2.0]), home)
+    assert (gp["lat"][0], gp["lon"][0], gp["alt"][0]) == pytest.approx((lat, lon, alt), abs=1e-6)
+    assert len(gps["timestamp"]) == 1 and gps["timestamp"][0] == 980_000
+    assert (gps["latitude_deg"][0], gps["altitude_msl_m"][0], gps["eph"][0]) == pytest.approx((lat, alt, 1.5))
+    assert gps["fix_type"][0] == 3
+    assert got["vehicle_air_data"]["baro_alt_meter"][0] == pytest.approx(home.alt_m + 2.1)
+    mc = got["manual_control_setpoint"]
+    assert (mc["roll"][0], mc["pitch"][0], mc["throttle"][0]) == pytest.approx((0.5, -0.25, 0.0))

@@ -22,14 +22,15 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 10  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 11  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
 # 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
 # 8: the feasibility margin and the largest accelerations in STATUS; a body force in SETPOINT;
 # 9: FAULT (failure injection), the detected actuator faults in STATUS;
 # 10: every setpoint type in SETPOINT (per-axis masks, yaw, yaw rate, body rates, thrust), MANUAL (sticks),
-#     TARGET (follow-me), the orbit and the sticks in STATUS
+#     TARGET (follow-me), the orbit and the sticks in STATUS;
+# 11: the reference's velocity and angular velocity in STATUS
 
 
 class ParamType(enum.IntEnum):
@@ -311,6 +312,9 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            # radius (> 0 clockwise) and the speed (NaN otherwise)
                            ("sticks", "u1"), ("orbit_yaw", "u1"), ("pad2", "u1", (5,)),
                            ("orbit_c_w", "<f8", (3,)), ("orbit_r_m", "<f8"), ("orbit_v_m_s", "<f8"),
+                           # the reference's velocity (world ENU) [m/s] and angular velocity (desired body
+                           # FLU) [rad/s], NaN without one (the flight log's setpoints)
+                           ("v_ref", "<f8", (3,)), ("w_ref", "<f8", (3,)),
                            ("text", "S64")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
