@@ -1,6 +1,6 @@
 """`tricopter-sitl`: start the SITL processes of one or more vehicles with one command.
 
-    tricopter-sitl [--count N] [--vehicle-id ID] [--speed F] [--wind] [--log-dir DIR]
+    tricopter-sitl [--count N] [--vehicle-id ID] [--speed F] [--wind] [--log-dir DIR] [--log-mode flight|boot|off]
     tricopter-sitl scenario paper-fig2 --out DIR [--no-wind]
 
 All vehicles share one plant, one autopilot and one MAVLink bridge process (a fleet: one exchange
@@ -8,10 +8,11 @@ of all states and one of all commands per control period), each in its own proce
 --process-per-vehicle each vehicle gets its own three, as a way to spread them over machines.
 The launcher owns the one ready timeout: its children wait for their Zenoh router as long as it
 takes, and it waits as long as a first start's kernel compile advances, showing how far it
-is. Ctrl-C or SIGTERM stops them all: SIGTERM to each group, then SIGKILL to whatever is left
-after a grace period, so no process outlives the launcher. The container image runs it as its
-default command; the environment (VEHICLE_ID, SIM_SPEED, GCS_HOST, API_HOST, LOG_LEVEL) gives
-the defaults there.
+is. Once they are ready it starts the flight logger (sitl/logger.py; a ULog per flight in the
+per-user data directory, or --log-dir). Ctrl-C or SIGTERM stops them all: SIGTERM to each group,
+then SIGKILL to whatever is left after a grace period, so no process outlives the launcher. The
+container image runs it as its default command; the environment (VEHICLE_ID, SIM_SPEED,
+GCS_HOST, API_HOST, LOG_LEVEL) gives the defaults there.
 """
 
 from __future__ import annotations
