@@ -148,36 +148,36 @@ class MissionStore:
         Zenoh keys, whose relative order is not guaranteed: the process waits a little for them."""
         return mission_id in self._refused or len(self._staged.get(mission_id, {})) >= count
 
-    def commit(self, mission_id: int, count: int) -> tuple[Result, str]:
-        """Replace the mission by the staged items 0..count-1 of ``mission_id`` (count 0 clears)."""
+    def _take(self, list_id: int, count: int, what: str) -> tuple[Result, str, list[MissionItem]]:
+        """The staged items 0..count-1 of ``list_id`` (ACCEPTED), or why not; the staging is consumed."""
         if not 0 <= count <= MAX_ITEMS:
-            return Result.DENIED, f"mission of {count} items: at most {MAX_ITEMS}"
-        staged = self._staged.pop(mission_id, {})
-        if mission_id in self._refused:
-            return Result.DENIED, self._refused.pop(mission_id)
+            return Result.DENIED, f"{what} of {count} items: at most {MAX_ITEMS}", []
+        staged = self._staged.pop(list_id, {})
+        if list_id in self._refused:
+            return Result.DENIED, self._refused.pop(list_id), []
         missing = [s for s in range(count) if s not in staged]
         if missing:
-            return Result.FAILED, f"mission {mission_id}: {len(missing)} of {count} items missing (first {missing[0]})"
-        items = [staged[s] for s in range(count)]
-        if any(it.action == MissionAction.RALLY for it in items):
-            return Result.DENIED, "a rally point in a mission"
+            return Result.FAILED, f"{what} {list_id}: {len(missing)} of {count} items missing (first {missing[0]})", []
+        return Result.ACCEPTED, "", [staged[s] for s in range(count)]
+
+    def commit(self, mission_id: int, count: int) -> tuple[Result, str]:
+        """Replace the mission by the staged items 0..count-1 of ``mission_id`` (count 0 clears)."""
+        r, why, items = self._take(mission_id, count, "mission")
+        if r == Result.ACCEPTED and any(it.action == MissionAction.RALLY for it in items):
+            r, why = Result.DENIED, "a rally point in a mission"
+        if r != Result.ACCEPTED:
+            return r, why
         self.items = items
         self.mission_id = mission_id
         return Result.ACCEPTED, ""
 
     def commit_rally(self, list_id: int, count: int) -> tuple[Result, str]:
         """Replace the rally points by the staged items 0..count-1 of ``list_id`` (count 0 clears)."""
-        if not 0 <= count <= MAX_ITEMS:
-            return Result.DENIED, f"{count} rally points: at most {MAX_ITEMS}"
-        staged = self._staged.pop(list_id, {})
-        if list_id in self._refused:
-            return Result.DENIED, self._refused.pop(list_id)
-        missing = [s for s in range(count) if s not in staged]
-        if missing:
-            return Result.FAILED, f"rally points {list_id}: {len(missing)} of {count} missing (first {missing[0]})"
-        items = [staged[s] for s in range(count)]
-        if any(it.action != MissionAction.RALLY for it in items):
-            return Result.DENIED, "rally points: only rally items"
+        r, why, items = self._take(list_id, count, "rally list")
+        if r == Result.ACCEPTED and any(it.action != MissionAction.RALLY for it in items):
+            r, why = Result.DENIED, "rally points: only rally items"
+        if r != Result.ACCEPTED:
+            return r, why
         self.rally = [np.array(it.x_w) for it in items]
         return Result.ACCEPTED, ""
 
