@@ -136,6 +136,7 @@ class AutopilotNode:
         self._r_est: NDArray[np.float64] | None = None  # the estimator's readings when they differ from the plant's
         # the gyro calibration's offsets (CAL_GYRO0_*), taken off the estimator's gyro; read again on a change
         self._gyro_off, self._gyro_off_version = np.zeros(3), -1
+        self._gyro_calibrated = False
         # the estimator failsafe's input: when (simulated s) an aiding sample was last fused, or the
         # filter (re)started; the fused and reset counts it was seen at
         self._t_aided: float | None = None
@@ -162,7 +163,7 @@ class AutopilotNode:
         self.ap.imu_b = self._imu
         off = self._gyro_offsets()
         no_sim_vision = self.ev_source() == EvSrc.MAVLINK  # MAVLink only: the simulated vision must not reach it
-        if no_sim_vision or off.any():
+        if no_sim_vision or self._gyro_calibrated:
             if self._r_est is None or self._r_est.shape != r.shape:
                 self._r_est = np.empty_like(r)
             np.copyto(self._r_est, r)  # a copy: r is the fleet decoder's buffer
@@ -198,6 +199,7 @@ class AutopilotNode:
             if self.estimator is not None and self._gyro_off_version >= 0:  # a change, not the first read
                 self.estimator.shift_gyro_bias(new - self._gyro_off)
             self._gyro_off_version, self._gyro_off = params.version, new
+            self._gyro_calibrated = bool(new.any())
         return self._gyro_off
 
     def _aiding_age(self, t: float) -> None:

@@ -265,7 +265,10 @@ class ParamStore:
         return v
 
     def take_changed(self) -> list[str]:
-        """The names set since the last call (in order, repeats kept), for whoever reports changes."""
+        """The names set since the last call (in order, repeats kept), for whoever reports changes.
+        Asked every control period: nothing is allocated when nothing changed."""
+        if not self._changed:
+            return self._changed
         out, self._changed = self._changed, []
         return out
 
