@@ -95,7 +95,9 @@ class LogServer:
                                 f"log download refused: {MAX_REQUESTERS} clients at once")
                 return None
             tr = self.transfers[peer] = Transfer(self.list_logs(), now)
-        elif relist:
+        elif relist:  # new ids: an open file may now be another id's
+            tr.close_file()
+            tr.remaining = 0
             tr.logs = self.list_logs()
         tr.last_heard = now
         return tr

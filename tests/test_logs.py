@@ -310,6 +310,23 @@ def test_a_new_request_replaces_the_one_in_progress_and_a_missing_piece_comes_ag
     assert sum(m.count for m in p.of("LOG_DATA")) == BURST_PIECES * PIECE + 90  # the rest was not sent
 
 
+def test_a_new_listing_gives_new_ids_and_a_request_then_reads_the_file_of_its_id(tmp_path):
+    srv, blobs, _, clock, d = _server(tmp_path, [300])
+    p = Peer()
+    srv.handle(p, M.log_request_list_encode(1, 1, 0, 0xFFFF))
+    srv.handle(p, M.log_request_data_encode(1, 1, 0, 0, 90))
+    _pump(srv, clock)
+    older = storage.new_log_path(d, T0 - dt.timedelta(days=1))  # a log older than the first: it is id 0 now
+    older.parent.mkdir(parents=True, exist_ok=True)
+    older.write_bytes(b"o" * 200)
+    srv.handle(p, M.log_request_list_encode(1, 1, 0, 0xFFFF))
+    assert [(e.id, e.size) for e in p.of("LOG_ENTRY")[-2:]] == [(0, 200), (1, 300)]
+    p.sent.clear()
+    srv.handle(p, M.log_request_data_encode(1, 1, 0, 0, 0xFFFFFFFF))
+    _pump(srv, clock)
+    assert _assemble(p, 0) == b"o" * 200  # the older file, not the one open before the listing
+
+
 def test_bad_requests_get_a_reason_and_change_nothing(tmp_path):
     srv, _, texts, clock, _ = _server(tmp_path, [500])
     p = Peer()
