@@ -13,10 +13,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot.allocation import VA_LOST
+from autopilot.battery import BatteryMonitor, BatteryReading
 from autopilot.calibration import Calibrator
 from autopilot.config import ControllerGains
 from autopilot.controller import AUX_F, AUX_SIZE, TricopterController
-from autopilot.failsafe import Failsafe, FailsafeMonitor, Situation
+from autopilot.failsafe import Action, Decision, Failsafe, FailsafeMonitor, Situation, battery_decision
 from autopilot.fault_detect import ActuatorFault, FaultDetector, allocation_faults
 from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager, OutputKind
@@ -81,6 +82,8 @@ class Autopilot:
         self.sensors: frozenset[int] = frozenset()
         self.injected: list[InjectionRequest] = []  # accepted failure injections, for the node to send
         self.cal = Calibrator(params, self.fm.event, model.g)  # MAV_CMD_PREFLIGHT_CALIBRATION
+        self.battery = BatteryMonitor(params)  # the plant's battery reading (on_battery), none: an ideal pack
+        self.fm.battery_refusal = self.battery.arming_refusal
 
     def on_state(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         self.t, self.y = t, y
@@ -147,6 +150,25 @@ class Autopilot:
         if fm.contact_t is not None:
             return min(0.5 * math.pi, TOUCHDOWN_LEAN_RAD + CONTACT_LEAN_RATE * (t - fm.contact_t))
         return TOUCHDOWN_LEAN_RAD if fm.foot_height() < TOUCHDOWN_LEAN_BELOW_M else 0.0
+
+    def on_battery(self, t_s: float, r: BatteryReading) -> None:
+        """A battery reading made at simulated time t_s: its level's failsafe (battery_decision, once
+        per level reached in the air), the rotors' top speed for the feasibility and fault checks."""
+        fm = self.fm
+        rose = self.battery.update(t_s, r, fm.armed)
+        if not fm.armed and self.failsafes.active & Failsafe.BATTERY:
+            self.failsafes.active &= ~Failsafe.BATTERY
+        if rose is not None:
+            d = battery_decision(rose, r.remaining, self.params)
+            if d.action != Action.WARN and fm.in_air:
+                self.failsafes.active |= Failsafe.BATTERY
+                fm.apply_failsafe(d)
+            else:  # a warning, or armed on the ground (where arming below BAT_LOW_THR is refused)
+                fm.apply_failsafe(Decision(d.failsafe, Action.WARN, 0.0, d.text))
+        # in 1 % steps, and only a step away: the feasibility's caches hold through the reading's noise
+        scale = self.battery.top_speed_scale(t_s)
+        if abs(scale - fm.w_max_scale) >= 0.01 or (scale == 1.0) != (fm.w_max_scale == 1.0):
+            fm.w_max_scale = self.fd.w_max_scale = 1.0 if scale >= 0.995 else round(scale, 2)
 
     def on_link(self, t_s: float, gcs_heard: bool, gcs_age_s: float) -> None:
         """The bridge's link status, made at simulated time t_s."""

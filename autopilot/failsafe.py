@@ -11,6 +11,16 @@
 
 (*) and not in a mode that COM_RCL_EXCEPT excepts.
 
+The battery's failsafe is a level, not an age: BATTERY_ACT maps each warning level the battery
+reaches (autopilot/battery.py, which raises each level once in flight) and COM_LOW_BAT_ACT to an
+action, as PX4's Failsafe::fromBatteryWarningActParam does:
+
+| level | COM_LOW_BAT_ACT 0 | 1 | 2 | 3 |
+|---|---|---|---|---|
+| LOW | warn | warn | warn | warn |
+| CRITICAL | warn | return | land | return |
+| EMERGENCY | warn | return | land | land |
+
 The actuator failsafe's input is how long a jammed VA's or a lost rotor's mismatch has lasted;
 the detector latches it until the vehicle disarms, so it never clears in the air.
 
@@ -27,7 +37,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from autopilot.params import ParamStore
-from tricopter_common.messages import ACTUATOR_FAILSAFE, FlightMode
+from tricopter_common.messages import ACTUATOR_FAILSAFE, BATTERY_FAILSAFE, BatteryWarning, FlightMode
 
 
 class Action(enum.IntEnum):
@@ -41,6 +51,7 @@ class Action(enum.IntEnum):
     DISARM = 3
     POSCTL = 4  # PX4's "position mode" fallback: with no sticks, a hold
     ALTCTL = 5
+    WARN = 6  # a status text only
 
 
 # PX4's COM_OBL_RC_ACT (0 Position, 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7
@@ -67,11 +78,13 @@ class Failsafe(enum.IntFlag):
     ESTIMATOR = 8  # the estimate unaided: no aiding sample fused (vision rejected, or gone)
     ACTUATOR = ACTUATOR_FAILSAFE  # 16: a VA jammed or a rotor lost (autopilot/fault_detect.py)
     STICKS_LOSS = 32  # the sticks lost in the air (MANUAL_CONTROL quiet for COM_RC_LOSS_T)
+    BATTERY = BATTERY_FAILSAFE  # 64: the battery critical or emergency, and its action taken (until disarmed)
 
 
 # How far each action goes; the action of a failsafe is taken only if it goes further than what
 # the vehicle is already doing (a failsafe RETURN does not interrupt a landing).
-RANK = {Action.POSCTL: 1, Action.ALTCTL: 1, Action.HOLD: 1, Action.RETURN: 2, Action.LAND: 3, Action.DISARM: 4}
+RANK = {Action.WARN: 0, Action.POSCTL: 1, Action.ALTCTL: 1, Action.HOLD: 1, Action.RETURN: 2, Action.LAND: 3,
+        Action.DISARM: 4}
 MODE_RANK = {FlightMode.HOLD: 1, FlightMode.RETURN: 2, FlightMode.LAND: 3}
 
 
@@ -172,6 +185,21 @@ class FailsafeMonitor:
                 self.active &= ~r.failsafe
                 cleared |= r.failsafe
         return fired, cleared
+
+
+# COM_LOW_BAT_ACT's value -> the action at each level (the table in the module's docstring)
+BATTERY_ACT: dict[BatteryWarning, dict[int, Action]] = {
+    BatteryWarning.LOW: {0: Action.WARN, 1: Action.WARN, 2: Action.WARN, 3: Action.WARN},
+    BatteryWarning.CRITICAL: {0: Action.WARN, 1: Action.RETURN, 2: Action.LAND, 3: Action.RETURN},
+    BatteryWarning.EMERGENCY: {0: Action.WARN, 1: Action.RETURN, 2: Action.LAND, 3: Action.LAND},
+}
+
+
+def battery_decision(level: BatteryWarning, remaining: float, params: ParamStore) -> Decision:
+    """What the battery reaching ``level`` (at ``remaining``, a fraction) makes the vehicle do."""
+    act = BATTERY_ACT[level][int(params["COM_LOW_BAT_ACT"])]
+    text = f"battery {level.name.lower()}: {100 * remaining:.0f} % left"
+    return Decision(Failsafe.BATTERY, act, 0.0, text if act == Action.WARN else f"{text}: {act.name.lower()}")
 
 
 def action_of(r: Rule, params: ParamStore) -> Action:

@@ -115,6 +115,7 @@ class FaultDetector:
         self.f_min = THRUST_MIN_SHARE * (model.m_b + 3 * model.m_p) * model.g / 3
         self._w3_at = [va_w(i).start + 2 for i in range(N_VA)]
         self._q_at = [va_q(i).start for i in range(N_VA)]
+        self.w_max_scale = 1.0  # the rotors' top speed at the battery's voltage, a fraction of MOT_W_MAX (the core's)
         self._reset()
 
     def _reset(self) -> None:
@@ -153,11 +154,19 @@ class FaultDetector:
             self._w_start = tuple(w3)
             return []
         w_max = self.p["MOT_W_MAX"]
+        # below it, the top speed the battery's voltage allows (set by the core): there the motor's drive
+        # is at most the propeller's drag at that speed (plant/fleet.py _top_speed_cut), known to within
+        # the voltage's change since the reading (1 % of the speed)
+        w_top = w_max * self.w_max_scale
+        band_top = SPIN_LIMIT_BAND_RAD_S + 0.01 * w_top
+        u_top = self.bTbF * w_top * w_top
         dt = self.dt
         for i in range(N_VA):
             u3 = float(u_prev[3 * i + 2])
             if abs(w3[i]) >= w_max - SPIN_LIMIT_BAND_RAD_S and u3 * w3[i] > 0.0:
                 u3 = 0.0  # the motor cannot drive it past its top speed: the plant cuts that torque
+            elif w_top < w_max and abs(w3[i]) >= w_top - band_top and u3 * w3[i] > 0.0 and abs(u3) > u_top:
+                u3 = math.copysign(u_top, u3)
             self._u3[i] += u3 * dt  # the torque of the period before this sample
             self._w2[i] += w3[i] * w3[i] * dt
         self._k += 1

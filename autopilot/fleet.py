@@ -93,7 +93,8 @@ class FleetExchange:
 
 
 EVENT_HANDLERS = {"command": "on_command", "setpoint": "on_setpoint", "mission": "on_mission_item", "link": "on_link",
-                  "ext_vision": "on_ext_vision", "manual": "on_manual", "target": "on_target"}  # AutopilotNode's
+                  "ext_vision": "on_ext_vision", "manual": "on_manual", "target": "on_target",
+                  "battery": "on_battery"}  # AutopilotNode's
 
 
 def deliver_events(nodes: Sequence[AutopilotNode], events: Sequence[tuple[int, str, bytes]]) -> None:

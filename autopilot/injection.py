@@ -31,6 +31,8 @@ def refuse_injection(p: tuple[float, ...], sensors: frozenset[int]) -> tuple[str
         kind = FaultKind(int(p[0]))
     except ValueError:
         return f"fault kind {p[0]:g} unknown", None
+    if kind == FaultKind.BATTERY_SIM:
+        return "the battery's simulation settings are parameters (SIM_BAT_*), not a failure", None
     count = 1 if math.isnan(p[3]) else p[3]
     if not (math.isfinite(p[1]) and p[1] == int(p[1]) and math.isfinite(count) and count == int(count)
             and 1 <= count <= 9):

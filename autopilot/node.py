@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.battery import BatteryReading
 from autopilot.calibration import gyro_offsets
 from autopilot.controller import AUX_SIZE
 from autopilot.core import Autopilot
@@ -50,6 +51,7 @@ from autopilot.mission import item_from_record
 from autopilot.params import SPECS, EvSrc
 from tricopter_common import messages as msg
 from tricopter_common import topics
+from tricopter_common.faults import FaultKind
 from tricopter_common.layout import READING, REF
 from tricopter_common.messages import Command, EstFlags, Kernels, Result, Severity
 from tricopter_common.runtime import Recorder
@@ -120,6 +122,8 @@ class AutopilotNode:
         self.last_status_wall = -math.inf
         self.events_sent = 0
         self.reached_sent = 0
+        self._sim_bat_sent: tuple[float, float] | None = None  # SIM_BAT_* as last sent to the plant
+        self._sim_bat_version = -1  # the parameters' version they were compared at
         self._t_state, self._u_state = 0.0, np.zeros(9)  # the last state's time and command (after_state)
         self._t_ns_state = 0
         self.estimator = None  # flying on sensors: an autopilot.estimator.Estimator (on_readings)
@@ -309,6 +313,9 @@ class AutopilotNode:
                 self.out.est_status(st)
         for name in dict.fromkeys(self.ap.params.take_changed()):  # set by the autopilot itself (a calibration)
             self.publish_param(name, 0)
+        if self.ap.params.version != self._sim_bat_version:
+            self._sim_bat_version = self.ap.params.version
+            self.sim_battery()
         fm = self.ap.fm
         if self.wall() - self.last_status_wall > STATUS_EVERY_S or fm.n_events != self.events_sent or \
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
@@ -501,6 +508,28 @@ class AutopilotNode:
             return
         self.ap.on_link(h.t_ns * 1e-9, bool(rec["gcs_heard"]), float(rec["gcs_hb_age_s"]))
 
+    def on_battery(self, b: bytes) -> None:
+        """The plant's battery reading (plant/battery.py), made at the header's simulated time."""
+        try:
+            h, rec = msg.decode(b, msg.Kind.BATTERY)
+            r = BatteryReading(float(rec["voltage_v"]), float(rec["current_a"]), float(rec["consumed_mah"]),
+                               float(rec["remaining"]), float(rec["capacity_mah"]), int(rec["cells"]))
+        except msg.MessageError as exc:
+            self.drops.drop(topics.BATTERY.name, exc)
+            return
+        self.ap.on_battery(h.t_ns * 1e-9, r)
+
+    def sim_battery(self) -> None:
+        """PX4 SITL's SIM_BAT_DRAIN and SIM_BAT_MIN_PCT, to the plant when they differ from what it was
+        last sent (at the first state, and after a PARAM_SET): the plant's pack takes them."""
+        p = self.ap.params
+        want = (p["SIM_BAT_DRAIN"], p["SIM_BAT_MIN_PCT"])
+        if want == self._sim_bat_sent or self.out.fault is None:
+            return
+        self._sim_bat_sent = want
+        rec = {"kind": int(FaultKind.BATTERY_SIM), "instance": 0, "value": want[0], "value2": want[1]}
+        self.out.fault(msg.encode(msg.Kind.FAULT, rec, seq=0, t_ns=0, vehicle=self.vid))
+
     # --- out ---------------------------------------------------------------------------------------
     def publish_param(self, name: str, rid: int) -> None:
         spec = SPECS[SPEC_INDEX[name]]
@@ -520,6 +549,15 @@ class AutopilotNode:
             self._status(text, severity)
         self._status(fm.text, fm.severity)
         self.last_status_wall = self.wall()
+
+    def _battery_fields(self) -> dict:
+        bm = self.ap.battery
+        r = bm.reading
+        if r is None or not bm.fresh(self.ap.t):
+            return {"bat_v": math.nan, "bat_a": math.nan, "bat_mah": math.nan, "bat_rem": math.nan,
+                    "bat_time_s": math.nan, "bat_warn": int(bm.warning), "bat_cells": 0}
+        return {"bat_v": r.voltage_v, "bat_a": r.current_a, "bat_mah": r.consumed_mah, "bat_rem": r.remaining,
+                "bat_time_s": bm.time_remaining_s(), "bat_warn": int(bm.warning), "bat_cells": r.cells}
 
     def _orbit_fields(self) -> dict:
         o = self.ap.fm.orbit_status()
@@ -551,5 +589,5 @@ class AutopilotNode:
             "kernels": int(k.loaded | (Kernels.COMPILING if k.compiling else 0)),
             "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
             "severity": int(severity), "act_faults": int(ap.fd.latched),
-            "sticks": int(fm.sticks.state(ap.t)), **self._orbit_fields(),
+            "sticks": int(fm.sticks.state(ap.t)), **self._orbit_fields(), **self._battery_fields(),
         }, seq=max(self.last_seq, 0), t_ns=int(ap.t * 1e9), vehicle=self.vid))

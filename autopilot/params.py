@@ -166,6 +166,18 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("FD_VA_ERR", 5.0, 0.5, 90.0, "deg", "a VA's pointing error that is a mismatch (jammed)"),
     ParamSpec("FD_ROT_LOSS", 0.25, 0.05, 1.0, "-", "a rotor's estimated thrust loss that is a mismatch"),
     ParamSpec("SYS_FAILURE_EN", 0, 0, 1, "-", "failure injection (MAV_CMD_INJECT_FAILURE): 0 refused, 1 on", True),
+    # the battery (autopilot/battery.py), PX4's names, values and ranges
+    ParamSpec("BAT_LOW_THR", 0.15, 0.12, 0.5, "-", "low battery: warn below this remaining fraction; arming "
+              "refused below it"),
+    ParamSpec("BAT_CRIT_THR", 0.07, 0.05, 0.25, "-", "critical battery: COM_LOW_BAT_ACT below this remaining fraction"),
+    ParamSpec("BAT_EMERGEN_THR", 0.05, 0.03, 0.1, "-", "emergency battery: COM_LOW_BAT_ACT below this remaining "
+              "fraction"),
+    ParamSpec("COM_LOW_BAT_ACT", 0, 0, 3, "-", "battery action: 0 warn, 1 return (critical and emergency), 2 land, "
+              "3 return at critical, land at emergency", True),
+    ParamSpec("SIM_BAT_DRAIN", 0.0, 0.0, 86400.0, "s", "simulated pack: a drain of its whole capacity in this time, "
+              "added to the physics' while the rotors spin (0: the physics alone)"),
+    ParamSpec("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0, "%", "simulated pack: the remaining charge does not fall below "
+              "this (PX4 SITL's floor; 0: down to empty)"),
     # the estimator (flying on sensors)
     ParamSpec("RTL_TYPE", 0, 0, 1, "-", "RETURN goes to: 0 the nearest of home and the rally points, "
               "1 the nearest rally point (home if none)", True),

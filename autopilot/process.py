@@ -248,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     subs = []
     for i, v in enumerate(ids):
         subs += [session.declare_subscriber(topics.inbound_key(v), inbound_to_queue(i)),
-                 session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link"))]
+                 session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link")),
+                 session.declare_subscriber(topics.BATTERY.key(v), to_queue(i, "battery"))]
 
     def publish_status() -> None:
         for node in nodes:

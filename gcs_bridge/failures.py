@@ -9,6 +9,7 @@ the plant's faults (tricopter_common/faults.py). One table.
 | SYSTEM_SERVO | SLOW | a gimbal rate limit | the rate [rad/s], > 0 (default 1) |
 | SYSTEM_SERVO | OFF | both gimbal motors give no torque (stuck at 0) | - |
 | SENSOR_VIO (6) / GPS (4) / BARO (3) / MAG (2) | OFF | the sensor's samples stop | - |
+| SYSTEM_BATTERY (100), instance 0 or 1 | OFF | the pack empty (its charge gone; not undone by OK) | - |
 | any of these | OK | every fault cleared | - |
 
 Any other combination, and instance 0 ("all") of a motor or servo, is UNSUPPORTED. The gate,
@@ -52,6 +53,10 @@ def inject_params(unit: float, ftype: float, instance: float, param4: float) -> 
         if ftype != A.FAILURE_TYPE_OFF:
             return no
         return (float(FaultKind.SENSOR_DROPOUT), float(SENSOR_UNITS[unit]), math.nan, 1.0)
+    if unit == A.FAILURE_UNIT_SYSTEM_BATTERY:
+        if ftype != A.FAILURE_TYPE_OFF or instance not in (0, 1):
+            return no
+        return (float(FaultKind.BATTERY_EMPTY), 0.0, math.nan, 1.0)
     entry = _ACTUATOR.get((unit, ftype))
     if entry is None or not 1 <= instance <= 3:
         return no

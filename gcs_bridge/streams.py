@@ -27,7 +27,14 @@ from gcs_bridge.link import RawMessage
 from gcs_bridge.px4_modes import AVAILABLE, STD_NON_STANDARD, custom_mode, standard_mode
 from tricopter_common import gimbal, so3
 from tricopter_common.layout import N_VA, STATE, va_q, va_w
-from tricopter_common.messages import ACTUATOR_FAILSAFE, EstFlags, FlightMode, LandedState
+from tricopter_common.messages import (
+    ACTUATOR_FAILSAFE,
+    BATTERY_FAILSAFE,
+    BatteryWarning,
+    EstFlags,
+    FlightMode,
+    LandedState,
+)
 from tricopter_common.params import ActuatorLimits, HomePosition
 
 A = mavlink
@@ -128,8 +135,8 @@ def heartbeat(v: View, _arg: float = 0.0) -> list:
 def sys_status(v: View, _arg: float = 0.0) -> list:
     st = v.status
     # a failsafe makes every sensor unhealthy, but the actuator one only the motor outputs (the
-    # STATUSTEXT names the VA or rotor)
-    failsafe = st["failsafe"] & ~ACTUATOR_FAILSAFE if st else 0
+    # STATUSTEXT names the VA or rotor) and the battery's only the battery
+    failsafe = st["failsafe"] & ~(ACTUATOR_FAILSAFE | BATTERY_FAILSAFE) if st else 0
     health = SENSORS if (st and not failsafe and not v.autopilot_silent) else 0
     if st and st["act_faults"]:
         health &= ~A.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -137,17 +144,51 @@ def sys_status(v: View, _arg: float = 0.0) -> list:
         health &= ~A.MAV_SYS_STATUS_PREARM_CHECK            # always healthy when armed (MAVLink spec)
     # errors_comm: "dropped packets on all links (corrupted on reception)": every message refused
     # (malformed, wrong target, non-finite, unsigned) and every Zenoh drop
-    return [E.sys_status_encode(SENSORS, SENSORS, health, 200, 16800, -1, 100, 0, min(v.errors_comm, 0xFFFF),
-                                0, 0, 0, 0)]
+    volt_mv, cur_ca, rem = battery_now(st)[:3]
+    present = SENSORS | A.MAV_SYS_STATUS_SENSOR_BATTERY if rem >= 0 else SENSORS
+    if rem >= 0 and st["bat_warn"] < BatteryWarning.CRITICAL:
+        health |= A.MAV_SYS_STATUS_SENSOR_BATTERY
+    return [E.sys_status_encode(present, present, health, 200, min(volt_mv, 0xFFFF), cur_ca, rem, 0,
+                                min(v.errors_comm, 0xFFFF), 0, 0, 0, 0)]
+
+
+def battery_now(st: dict | None) -> tuple[int, int, int, int, int]:
+    """The battery in MAVLink's units, from the autopilot's STATUS: (voltage [mV], current [cA],
+    remaining [%], consumed [mAh], time remaining [s]), with MAVLink's unknowns (UINT16_MAX, -1, -1,
+    -1, 0) without a reading (an ideal pack: no battery model)."""
+    if not st or not st["bat_cells"] or not math.isfinite(st["bat_v"]):
+        return 0xFFFF, -1, -1, -1, 0
+    t = st["bat_time_s"]
+    return (int(round(max(st["bat_v"], 0.0) * 1000)), int(round(min(max(st["bat_a"], 0.0) * 100, 32767))),
+            int(round(min(max(st["bat_rem"], 0.0), 1.0) * 100)), int(round(max(st["bat_mah"], 0.0))),
+            int(round(min(t, 2**31 - 1))) if math.isfinite(t) and t > 0 else 0)
 
 
 def system_time(v: View, _arg: float = 0.0) -> list:
     return [E.system_time_encode(int(v.unix_s * 1e6), v.t_boot_ms)]
 
 
+# BatteryWarning -> MAV_BATTERY_CHARGE_STATE
+CHARGE_STATE = {BatteryWarning.NONE: A.MAV_BATTERY_CHARGE_STATE_OK, BatteryWarning.LOW: A.MAV_BATTERY_CHARGE_STATE_LOW,
+                BatteryWarning.CRITICAL: A.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+                BatteryWarning.EMERGENCY: A.MAV_BATTERY_CHARGE_STATE_EMERGENCY}
+
+
 def battery_status(v: View, _arg: float = 0.0) -> list:
-    return [E.battery_status_encode(0, A.MAV_BATTERY_FUNCTION_ALL, A.MAV_BATTERY_TYPE_LIPO, 2500,
-                                    [4200, 4200, 4200, 4200] + [65535] * 6, -1, -1, -1, 100)]
+    """BATTERY_STATUS 0, as PX4 sends it: the cells' mean voltage in the first len(cells) slots
+    (a pack monitor measures the whole pack), the current, consumed charge, remaining and time
+    remaining from the autopilot's reading; temperature not measured (INT16_MAX)."""
+    st = v.status
+    volt_mv, cur_ca, rem, mah, t_s = battery_now(st)
+    if rem < 0:
+        return [E.battery_status_encode(0, A.MAV_BATTERY_FUNCTION_ALL, A.MAV_BATTERY_TYPE_LIPO, INT16_MAX,
+                                        [0xFFFF] * 10, -1, -1, -1, -1)]
+    assert st is not None
+    n = min(int(st["bat_cells"]), 10)
+    cell = min(int(round(volt_mv / int(st["bat_cells"]))), 0xFFFE)
+    return [E.battery_status_encode(0, A.MAV_BATTERY_FUNCTION_ALL, A.MAV_BATTERY_TYPE_LIPO, INT16_MAX,
+                                    [cell] * n + [0xFFFF] * (10 - n), cur_ca, mah, -1, rem, t_s,
+                                    CHARGE_STATE[BatteryWarning(int(st["bat_warn"]))])]
 
 
 def extended_sys_state(v: View, _arg: float = 0.0) -> list:

@@ -14,8 +14,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from plant.battery import BATTERY_STEP_S, FleetBattery
 from plant.dynamics import pack_plant
-from plant.faults import Fault, VehicleFaults
+from plant.faults import Fault, FaultKind, VehicleFaults
 from plant.integrator import advance_fleet, new_work, steps_per_period
 from plant.kernels import PLANT
 from tricopter_common import gimbal, jit, so3
@@ -28,7 +29,9 @@ N_U = 9  # VA torques: (gimbal x, gimbal y, spin) per VA
 class FleetSim:
     """N vehicles with one configuration and one clock; ``Y`` (N, 34) and ``U`` (N, 9) are theirs."""
 
-    def __init__(self, cfg: PlantConfig, Y0: NDArray[np.float64], rate_hz: float) -> None:
+    def __init__(self, cfg: PlantConfig, Y0: NDArray[np.float64], rate_hz: float,
+                 seeds: list[int] | None = None) -> None:
+        """seeds: each vehicle's for its battery reading's noise (default its row)."""
         self.steps = steps_per_period(rate_hz, cfg.step_s)
         jit.load(PLANT)  # a no-op once loaded (the process loads them first, showing progress)
         self.cfg = cfg
@@ -53,6 +56,15 @@ class FleetSim:
             f.rotor_k = self.K[i]
         self._pending: list[tuple[int, Fault]] = []
         self._faulty = False  # any vehicle with an active fault
+        # the packs (plant/battery.py), or None: an ideal pack (the paper's vehicle)
+        self.battery = FleetBattery(cfg, list(range(self.n)) if seeds is None else seeds) \
+            if cfg.battery.enabled else None
+        self.battery_every = max(1, round(BATTERY_STEP_S * rate_hz))  # periods per battery step
+        self._w_cut = cfg.limits.rotor_speed_max_rad_s if cfg.limits.enabled else math.inf
+        self._spin_w = slice(STATE.va(0) + STATE.VA_W + 2, STATE.SIZE, STATE.VA_STRIDE)  # each VA's spin in y
+        self._bTbF = cfg.vehicle.b_T * cfg.vehicle.b_F
+        self._w_top: NDArray[np.float64] | None = None  # (N, 1): the rotors' top speed now, with a battery
+        self._u_top: NDArray[np.float64] | None = None  # (N, 1): the propeller's torque there
 
     def inject(self, i: int, fault: Fault) -> None:
         """Give vehicle row i a fault, at its t_ns (at the next step if that is past)."""
@@ -66,7 +78,12 @@ class FleetSim:
         if due:
             self._pending = [(i, f) for i, f in self._pending if f.t_ns > now]
             for i, f in due:
-                self.faults[i].apply(f, self.Y[i], self.U[i])
+                if f.kind == FaultKind.BATTERY_EMPTY:
+                    self.inject_battery(i, empty=True)
+                elif f.kind == FaultKind.BATTERY_SIM:
+                    self.inject_battery(i, sim=(f.value, f.value2))
+                else:
+                    self.faults[i].apply(f, self.Y[i], self.U[i])
             self._faulty = any(f.any for f in self.faults)
         return due
 
@@ -97,9 +114,43 @@ class FleetSim:
                 else:
                     self._hold[i] = None
             self._holding = stopped is not None and bool(stopped.any())
+        if self.battery is not None:
+            if self.k % self.battery_every == 0:
+                self.battery.step(self.Y, self.U, self.battery_every * self.dt)
+                if self._w_cut < math.inf:  # the top speed of the step's voltage, and its drag torque
+                    self._w_top = self._w_cut * self.battery.top_speed_scale()[:, None]
+                    self._u_top = self._bTbF * self._w_top * self._w_top
+            if self._w_top is not None:
+                self._top_speed_cut()
         self._advance(self.k * self.dt, self.Y, self.U, self.P, self._h, self.steps, self.work, self.K)
         self.k += 1
         return began
+
+
+    def _top_speed_cut(self) -> None:
+        """The rotors' top speed falls with the pack's voltage (plant/battery.py): at or past
+        w_top = w_max V / V_full the drive torque is at most the propeller's drag at w_top (b_T f),
+        which holds a rotor there and slows a faster one to it (the kernel cuts the drive at w_max
+        itself, per derivative)."""
+        assert self._w_top is not None and self._u_top is not None
+        w3 = self.Y[:, self._spin_w]  # (N, 3): a view (the VAs' spins are a stride apart)
+        u2 = self.U[:, 2::3]
+        if not (np.abs(w3) >= self._w_top).any():  # the usual case: below the top speed
+            return
+        cut = (np.abs(w3) >= self._w_top) & (u2 * w3 > 0.0)
+        if cut.any():
+            drag = self.K * self._u_top  # the propeller's torque at the top speed
+            u2[cut] = np.sign(w3[cut]) * np.minimum(np.abs(u2[cut]), drag[cut])
+
+    def inject_battery(self, i: int, empty: bool = False, sim: tuple[float, float] | None = None) -> None:
+        """Vehicle row i's battery emptied (a failure), or its simulation settings (SIM_BAT_DRAIN
+        [s], SIM_BAT_MIN_PCT [%]) set; nothing without a battery model."""
+        if self.battery is None:
+            return
+        if empty:
+            self.battery.empty(i)
+        if sim is not None:
+            self.battery.set_sim(i, *sim)
 
 
 def stopped_torque(cfg: PlantConfig, y: NDArray[np.float64], hold_R_bi: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -32,6 +32,7 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
+from plant.battery import BATTERY_READING_S, battery_message
 from plant.fleet import FleetSim
 from plant.integrator import steps_per_period
 from plant.kernels import PLANT, sensor_kernels
@@ -113,6 +114,10 @@ def build_config(args: argparse.Namespace) -> tuple[PlantConfig, NDArray[np.floa
         cfg = cfg.replace(home=HomePosition(lat, lon, alt))
     if args.noise:
         cfg = cfg.replace(noise=SensorNoise(enabled=True))
+    # the SITL preset flies its pack (plant/battery.py); the paper's vehicle an ideal one; a file says
+    battery = args.battery if args.battery is not None else (not args.config and args.preset == "sitl") or None
+    if battery is not None and battery != cfg.battery.enabled:
+        cfg = cfg.replace(battery=cfg.battery.replace(enabled=battery))
     if args.initial == "paper":
         from sitl.scenario import initial_state
 
@@ -136,6 +141,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--noise", action="store_true", help="add the preset's sensor noise to the published state "
                    "(truth only; --sensors indoor models the sensors instead)")
     add_sensor_args(p)
+    p.add_argument("--battery", action=argparse.BooleanOptionalAction, default=None,
+                   help="model the battery (plant/battery.py; default: on for the sitl preset, off for paper, "
+                        "a --config file's [battery] enabled)")
     p.add_argument("--initial", choices=("ground", "paper"), default="ground",
                    help="ground: resting at the origin; paper: Section V's upside-down start")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
@@ -210,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
                 "speed": args.speed, "text": text}, seq=0, t_ns=0, vehicle=v))
 
     kernels_loaded = load_kernels(log, booting, sensor_kernels(suite.has_gnss) if on_sensors else ())
-    sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate)
+    sim = FleetSim(cfg, np.tile(y0, (n, 1)), args.rate, seeds=list(ids))
     # failure injection (plant/faults.py): faults arrive on their own thread, and are taken between periods
     fault_q: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
     fault_subs = [session.declare_subscriber(topics.FAULT.key(v), lambda s, i=i: fault_q.put((i, s.payload.to_bytes())))
@@ -227,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         enc_read = msg.BatchEncoder(msg.Kind.READINGS, first, n)
         rd_r, rd_mode = enc_read.rec["r"], enc_read.rec["plant_mode"]
     pub_tel = [session.declare_publisher(topics.TELEMETRY.key(v)) for v in ids]
+    pub_bat = [session.declare_publisher(topics.BATTERY.key(v)) for v in ids] if sim.battery is not None else []
+    bat_every = max(1, round(BATTERY_READING_S * args.rate))
     # the commands are read on this thread (tricopter_common/receiver.py) and decoded in place
     rx = LoopReceiver(session, topics.ACTUATORS.key(first))
     dec_act = msg.BatchDecoder(msg.Kind.ACTUATORS, first, n)
@@ -270,10 +280,17 @@ def main(argv: list[str] | None = None) -> int:
             if mode != sent_mode[0]:
                 st_mode[:] = sent_mode[0] = int(mode)
             pub_states.put(enc_states.pack(sim.k, sim.t_ns))
+        if pub_bat and sim.k % bat_every == 0:
+            publish_battery()
         if sim.k % topics.TELEMETRY_DECIMATION == 0:
             for i, (enc, pub) in enumerate(zip(enc_tel, pub_tel, strict=True)):
                 enc.set("plant_mode", int(mode))
                 pub.put(enc.pack(sim.k, sim.t_ns, Y[i], sim.U[i]))
+
+    def publish_battery() -> None:
+        assert sim.battery is not None
+        for i, (v, pub) in enumerate(zip(ids, pub_bat, strict=True)):
+            pub.put(battery_message(sim.battery, i, sim.k, sim.t_ns, v))
 
     def publish_status(text: str = "") -> None:
         rtf = sim.t / max(time.perf_counter() - wall0, 1e-9)

@@ -14,11 +14,12 @@ their simulated times; it writes PX4-shaped topics (NED and FRD, as PX4's: gcs_b
 | vehicle_local_position_setpoint, vehicle_attitude_setpoint, vehicle_rates_setpoint | its reference | 10 Hz |
 | manual_control_setpoint | the sticks (MANUAL_CONTROL), as they come | up to 50 Hz |
 | vehicle_gps_position, vehicle_air_data | outdoors: the receiver's fix, the barometer (the estimator's) | 50 Hz |
+| battery_status | the autopilot's battery reading (with a battery model) | 10 Hz |
 
 Timestamps are the vehicle's simulated time [us]. The names and fields are PX4's, what Flight
 Review's plots read (PX4/flight_review configured_plots.py); the info ``ver_data_format`` 2 says
-vehicle_gps_position has ``latitude_deg``/``longitude_deg``/``altitude_msl_m``. No battery_status:
-there is no battery model yet. Status texts are logged strings; parameters
+vehicle_gps_position has ``latitude_deg``/``longitude_deg``/``altitude_msl_m``. Status texts are
+logged strings; parameters
 are the defaults in the definitions and every value the autopilot reports as a change.
 """
 
@@ -81,6 +82,10 @@ FORMATS: dict[str, list[tuple[str, str]]] = {
                              ("float", "vel_n_m_s"), ("float", "vel_e_m_s"), ("float", "vel_d_m_s"),
                              ("bool", "vel_ned_valid"), ("uint8_t", "fix_type"), ("uint8_t", "satellites_used")],
     "vehicle_air_data": [("uint64_t", "timestamp"), ("uint64_t", "timestamp_sample"), ("float", "baro_alt_meter")],
+    "battery_status": [("uint64_t", "timestamp"), ("float", "voltage_v"), ("float", "current_a"),
+                       ("float", "discharged_mah"), ("float", "remaining"), ("float", "time_remaining_s"),
+                       ("float", "temperature"), ("uint8_t", "cell_count"), ("uint8_t", "warning"),
+                       ("bool", "connected"), ("uint8_t", "id")],
 }
 MSG_ID = {name: i for i, name in enumerate(FORMATS)}
 VEHICLE_TYPE_ROTARY_WING = 1
@@ -176,6 +181,10 @@ class VehicleLog:
         mode = FlightMode(int(st["mode"]))
         self.w.data(MSG_ID["vehicle_status"], t_us, ARMING_ARMED if st["armed"] else ARMING_STANDBY,
                     NAV_STATE[mode], bool(st["failsafe"]), False, VEHICLE_TYPE_ROTARY_WING, False)
+        if st.get("bat_cells"):  # a battery reading (the plant's pack model), as PX4's battery_status
+            self.w.data(MSG_ID["battery_status"], t_us, float(st["bat_v"]), float(st["bat_a"]), float(st["bat_mah"]),
+                        float(st["bat_rem"]), float(st["bat_time_s"]), math.nan, int(st["bat_cells"]),
+                        int(st["bat_warn"]), True, 0)
         x_ref, q_ref = np.asarray(st["x_ref"], float), np.asarray(st["q_ref"], float)
         if np.all(np.isfinite(x_ref)) and np.all(np.isfinite(q_ref)):
             x = ned.enu_to_ned(x_ref)

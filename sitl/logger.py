@@ -142,7 +142,8 @@ class FleetLogger:
                 vl = self._open(vid, h.t_ns)
             if vl is None:
                 return
-            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref", "v_ref", "w_ref")}
+            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref", "v_ref", "w_ref",
+                                    "bat_v", "bat_a", "bat_mah", "bat_rem", "bat_time_s", "bat_warn", "bat_cells")}
             st["text"] = msg.text(r["text"])
             vl.on_status(h.t_ns, st)
             if not armed and self.mode == LogMode.FLIGHT:  # the disarm ends the flight's log

@@ -20,8 +20,10 @@ from numpy.typing import NDArray
 from autopilot.core import Autopilot
 from autopilot.node import AutopilotNode, KernelState, Outputs
 from autopilot.params import ParamStore
+from plant.battery import BATTERY_READING_S, battery_message
 from plant.fleet import PlantSim
 from plant.state import make_state
+from tricopter_common import messages as msg
 from tricopter_common.faults import Fault, profile_sensors
 from tricopter_common.messages import Command, Kernels, Result
 from tricopter_common.params import PlantConfig, VehicleParams, sitl_plant, sitl_vehicle
@@ -64,8 +66,9 @@ class ManagedLoop:
         self.ap = Autopilot(model, params or ParamStore(None), rate_hz, cfg.contact.rest_height_m,
                             cfg.contact.feet_b)
         kernels = KernelState(loaded=Kernels.HOLD | Kernels.FLIGHT)
-        self.node = AutopilotNode(0, self.ap, Outputs(_discard, _discard, _discard), lambda: self.sim.t, _LOG,
-                                  kernels=kernels)
+        self.node = AutopilotNode(0, self.ap, Outputs(_discard, _discard, _discard, fault=self._to_plant),
+                                  lambda: self.sim.t, _LOG, kernels=kernels)
+        self._bat_every = max(1, round(BATTERY_READING_S * rate_hz))
         self.sensors = None
         if on_sensors:
             from autopilot.estimator import Estimator
@@ -99,6 +102,8 @@ class ManagedLoop:
                 u = node.on_readings(fleet.t, k, t_ns) if node.estimate(k, r) else None
             began = fleet.step(fleet.U, self._stopped) if u is None else fleet.step(u[None, :])
             node.after_state()
+            if fleet.battery is not None and fleet.k % self._bat_every == 0:  # the BATTERY topic's reading
+                node.on_battery(battery_message(fleet.battery, 0, fleet.k, fleet.t_ns, 0))
             for _, f in began:
                 self.faults_began.append((fleet.t, f))
 
@@ -114,6 +119,12 @@ class ManagedLoop:
         params = tuple(float(v) for v in p) + (math.nan,) * (7 - len(p))
         r, text, _ = self.ap.command(int(c), params, "")
         return r, text
+
+    def _to_plant(self, b: bytes) -> None:
+        """The node's FAULT messages (failure injections, SIM_BAT_*), as the plant takes them."""
+        h, rec = msg.decode(b, msg.Kind.FAULT)
+        self.sim.fleet.inject(0, Fault(int(rec["kind"]), int(rec["instance"]), float(rec["value"]), max(int(h.t_ns), 0),
+                                       float(rec["value2"])))
 
     def inject(self, fault: Fault) -> None:
         """A fault for the plant, at its t_ns (0: the next period): as the FAULT topic gives one."""

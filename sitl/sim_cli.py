@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--gnss", choices=("standard", "rtk"), default="standard",
                    help="outdoor: the GNSS receiver, standard (u-blox M9N class, 1.5 m CEP) or rtk (ZED-F9P class, "
                         "1 cm); default standard")
+    f.add_argument("--battery", action="store_true",
+                   help="also the flight's discharge through the SITL's pack (plant/battery.py), into metrics.json; "
+                        "the flight itself is the ideal pack's (bit for bit)")
     f.add_argument("--no-figure", action="store_true", help="skip fig2.png")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
     from sitl.campaign.cli import add_parsers
@@ -60,11 +63,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tricopter-sim: error: {exc}", file=sys.stderr)
         return 2
     res = run_paper(cfg, progress=not args.no_progress)
+    if args.battery:
+        from plant.battery import discharge_of_run
+        from tricopter_common.params import BatteryParams, paper_plant
+
+        res.metrics["battery"] = discharge_of_run(paper_plant(wind=cfg.wind).replace(
+            battery=BatteryParams(enabled=True)), res.t, res.y, res.u)
     write_outputs(res, args.out, log_rate_hz=args.log_rate, figure=not args.no_figure)
     m = res.metrics
     keys = ("sim_time_s", "wall_time_s", "realtime_factor", "pos_err_max_last50_m", "att_psi_max_last50",
             "va_pair_psi_max_last50", "t_pos_settle_s", "t_att_settle_s", "sensors", "est_pos_err_max_m_last50",
-            "est_att_err_max_deg_last50", "gnss_h95_m")
+            "est_att_err_max_deg_last50", "gnss_h95_m", "battery")
     print(json.dumps({k: m[k] for k in keys if k in m}, indent=2))
     print(f"wrote {args.out}/metrics.json, log.csv" + ("" if args.no_figure else ", fig2.png"))
     if m.get("diverged_at_s") is not None:

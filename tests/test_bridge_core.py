@@ -19,7 +19,7 @@ from gcs_bridge.core import HELD_MAX, NOT_READY_TEXT, Bridge, BridgeConfig
 from gcs_bridge.link import PEER_TIMEOUT_S, Link
 from tricopter_common import messages as msg
 from tricopter_common.layout import N_STATE, STATE
-from tricopter_common.messages import Command, FlightMode, Kernels, MissionAction, Result, Severity
+from tricopter_common.messages import BatteryWarning, Command, FlightMode, Kernels, MissionAction, Result, Severity
 from tricopter_common.params import HomePosition
 
 A = mavlink
@@ -904,3 +904,28 @@ def test_rally_points_upload_to_the_autopilot_and_download_field_for_field(ready
     for mtype in (RALLY, A.MAV_MISSION_TYPE_MISSION):
         c.send(c.mav.mission_request_list_encode(SYSID, 1, mtype))
         assert c.got("MISSION_COUNT")[-1].count == 0
+
+
+def test_battery_status_and_sys_status_carry_the_autopilot_s_battery(rig):
+    """BATTERY_STATUS and SYS_STATUS from the STATUS battery fields (autopilot/battery.py), in MAVLink's
+    units; without a reading (an ideal pack: no battery model) MAVLink's unknowns."""
+    rig.make_ready()
+    rig.run(1.1)
+    bs, ss = rig.got("gcs", GCS_DEST, "BATTERY_STATUS")[-1], rig.got("gcs", GCS_DEST, "SYS_STATUS")[-1]
+    assert list(bs.voltages) == [0xFFFF] * 10 and bs.battery_remaining == -1 and bs.current_battery == -1
+    assert ss.voltage_battery == 0xFFFF and ss.battery_remaining == -1
+    assert not ss.onboard_control_sensors_present & A.MAV_SYS_STATUS_SENSOR_BATTERY
+    for warn, state, healthy in ((BatteryWarning.LOW, A.MAV_BATTERY_CHARGE_STATE_LOW, True),
+                                 (BatteryWarning.CRITICAL, A.MAV_BATTERY_CHARGE_STATE_CRITICAL, False)):
+        rig.status(bat_v=11.4, bat_a=3.25, bat_mah=420.0, bat_rem=0.62, bat_time_s=1500.0, bat_warn=int(warn),
+                   bat_cells=3)
+        rig.clear()
+        rig.run(1.1)
+        bs, ss = rig.got("gcs", GCS_DEST, "BATTERY_STATUS")[-1], rig.got("gcs", GCS_DEST, "SYS_STATUS")[-1]
+        assert list(bs.voltages) == [3800] * 3 + [0xFFFF] * 7
+        assert (bs.current_battery, bs.current_consumed, bs.battery_remaining, bs.time_remaining) == \
+            (325, 420, 62, 1500)
+        assert bs.charge_state == state and bs.temperature == 32767
+        assert (ss.voltage_battery, ss.current_battery, ss.battery_remaining) == (11400, 325, 62)
+        assert ss.onboard_control_sensors_present & A.MAV_SYS_STATUS_SENSOR_BATTERY
+        assert bool(ss.onboard_control_sensors_health & A.MAV_SYS_STATUS_SENSOR_BATTERY) == healthy

@@ -7,6 +7,7 @@ import math
 import pytest
 
 from autopilot.failsafe import (
+    BATTERY_ACT,
     OBL_RC_ACT,
     RCL_ACT,
     RCL_EXCEPT_BITS,
@@ -40,7 +41,10 @@ def test_every_rule_names_real_parameters(params):
         if r.action_of is not None:  # PX4's values: each one the parameter accepts has an action
             assert set(r.action_of) == set(params.spec(r.action_param).choices), r.failsafe
         assert isinstance(r.can_fire(situation(), params), bool)  # (situation, params) now
-    assert {r.failsafe for r in RULES} == set(Failsafe)
+    # every failsafe is an age's rule, or the battery's level table
+    assert {r.failsafe for r in RULES} | {Failsafe.BATTERY} == set(Failsafe)
+    for level, acts in BATTERY_ACT.items():
+        assert set(acts) == set(range(int(params.spec("COM_LOW_BAT_ACT").hi) + 1)), level
 
 
 @pytest.mark.parametrize("name, timeout_param, mode", [

@@ -53,6 +53,7 @@ def test_a_bad_fault_is_refused(kw):
     ((A.FAILURE_UNIT_SENSOR_VIO, A.FAILURE_TYPE_OFF, 0, 0), (FaultKind.SENSOR_DROPOUT, Sensor.VISION, math.nan, 1)),
     ((A.FAILURE_UNIT_SENSOR_GPS, A.FAILURE_TYPE_OFF, 1, 0), (FaultKind.SENSOR_DROPOUT, Sensor.GNSS, math.nan, 1)),
     ((A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_OK, 1, 0), (FaultKind.CLEAR, 0, math.nan, 1)),
+    ((A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_OFF, 0, 0), (FaultKind.BATTERY_EMPTY, 0, math.nan, 1)),
 ])
 def test_the_injectable_failures_map_onto_the_plant_s_faults(mav, ours):
     got = inject_params(*map(float, mav))
@@ -65,7 +66,8 @@ def test_the_injectable_failures_map_onto_the_plant_s_faults(mav, ours):
     (A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_GARBAGE, 1, 0),
     (A.FAILURE_UNIT_SENSOR_GYRO, A.FAILURE_TYPE_OFF, 0, 0),  # one IMU: nothing to fail over to
     (A.FAILURE_UNIT_SENSOR_VIO, A.FAILURE_TYPE_SLOW, 0, 0),
-    (A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_OFF, 0, 0),
+    (A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_SLOW, 0, 0),
+    (A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_OFF, 2, 0),
     (A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_OFF, math.nan, 0),
     (1e9, 0, 0, 0),
 ])

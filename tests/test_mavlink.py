@@ -65,6 +65,13 @@ def test_telemetry_is_streamed_unprompted_and_intervals_are_honoured(sitl):
     assert ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     att = c.recv("ATTITUDE")
     assert abs(att.roll) < 1e-3 and abs(att.pitch) < 1e-3
+    # the SITL's 3-cell pack (plant/battery.py), charged, at rest: its reading through the autopilot
+    bs, ss = c.recv("BATTERY_STATUS", 3), c.recv("SYS_STATUS", 3)
+    assert all(4150 <= v <= 4210 for v in bs.voltages[:3]) and list(bs.voltages[3:]) == [65535] * 7, bs
+    assert 98 <= bs.battery_remaining <= 100 and bs.charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_OK, bs
+    assert 0 <= bs.current_battery < 150 and bs.current_consumed >= 0, bs  # the avionics' 2.5 W: ~0.2 A
+    assert 12450 <= ss.voltage_battery <= 12630 and ss.battery_remaining == bs.battery_remaining, ss
+    assert ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     # 2 Hz ATTITUDE: count over 3 s of simulated time (at speed 1)
     ack = c.command(62, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 500000)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -87,11 +94,13 @@ def test_parameters_list_read_and_refused_set_and_the_gyro_calibration(sitl):
     c.send(c.mav.param_request_list_encode(63, 1))
     got = {}
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 10:
-        m = c.recv("PARAM_VALUE", 1)
+    while time.monotonic() - t0 < 30:  # the list comes at once; a busy machine may pause the bridge
+        m = c.recv("PARAM_VALUE", 5)
         if m is None:
             break
         got[m.param_id] = m
+        if len(got) == m.param_count:
+            break
     assert got and len(got) == next(iter(got.values())).param_count
     assert got["POS_KX"].param_value == pytest.approx(100.0)
     ia = got["COM_OBL_RC_ACT"]

@@ -148,6 +148,7 @@ FLIGHT_REVIEW = {
     "vehicle_status": ["nav_state", "failsafe", "failsafe_and_user_took_over", "is_vtol"],
     "actuator_outputs": ["noutputs"] + [f"output[{i}]" for i in range(9)],
     "sensor_combined": [f"accelerometer_m_s2[{i}]" for i in range(3)] + [f"gyro_rad[{i}]" for i in range(3)],
+    "battery_status": ["voltage_v", "current_a", "discharged_mah", "remaining", "temperature"],
 }
 
 
@@ -164,7 +165,9 @@ def test_every_topic_flight_review_plots_is_there_with_its_fields_and_px4s_frame
     log.on_estimate(1_000_000, y)
     log.on_status(1_000_000, {"mode": int(FlightMode.HOLD), "armed": 1, "failsafe": 0, "severity": 6,
                               "x_ref": np.array([3.0, 4.0, 2.0]), "q_ref": so3.rot_to_quat(np.eye(3)),
-                              "v_ref": np.array([1.0, 0.0, 0.5]), "w_ref": np.array([0.0, 0.1, 0.2]), "text": ""})
+                              "v_ref": np.array([1.0, 0.0, 0.5]), "w_ref": np.array([0.0, 0.1, 0.2]), "text": "",
+                              "bat_v": 12.1, "bat_a": 1.5, "bat_mah": 120.0, "bat_rem": 0.9, "bat_time_s": 2800.0,
+                              "bat_warn": 0, "bat_cells": 3})
     log.on_manual(1_000_000, {"roll": 0.5, "pitch": -0.25, "yaw": 0.0, "throttle": 0.0, "aux": np.zeros(6),
                               "buttons": 0})
     outdoor = {"gnss": True, "baro": True, "gnss_pos_w": np.array([3.0, 4.0, 2.0]), "gnss_vel_w": np.zeros(3),
@@ -193,3 +196,6 @@ def test_every_topic_flight_review_plots_is_there_with_its_fields_and_px4s_frame
     assert got["vehicle_air_data"]["baro_alt_meter"][0] == pytest.approx(home.alt_m + 2.1)
     mc = got["manual_control_setpoint"]
     assert (mc["roll"][0], mc["pitch"][0], mc["throttle"][0]) == pytest.approx((0.5, -0.25, 0.0))
+    bs = got["battery_status"]
+    assert (bs["voltage_v"][0], bs["current_a"][0], bs["discharged_mah"][0], bs["remaining"][0]) == \
+        pytest.approx((12.1, 1.5, 120.0, 0.9))

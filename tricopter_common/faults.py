@@ -20,6 +20,8 @@ class FaultKind(enum.IntEnum):
     GIMBAL_RATE_LIMIT = 3
     ACTUATOR_STUCK = 4
     SENSOR_DROPOUT = 5
+    BATTERY_EMPTY = 6  # the pack's charge gone (MAV_CMD_INJECT_FAILURE, FAILURE_UNIT_SYSTEM_BATTERY)
+    BATTERY_SIM = 7  # not a fault: PX4 SITL's SIM_BAT_DRAIN (value, s) and SIM_BAT_MIN_PCT (value2, %)
 
 
 class Sensor(enum.IntEnum):
@@ -35,7 +37,7 @@ SENSOR_NEW = {Sensor.VISION: READING.VIS_NEW, Sensor.GNSS: READING.GNSS_NEW, Sen
               Sensor.MAG: READING.MAG_NEW}
 _INSTANCES = {FaultKind.CLEAR: 1, FaultKind.ROTOR_THRUST: N_VA, FaultKind.VA_JAM: N_VA,
               FaultKind.GIMBAL_RATE_LIMIT: N_VA, FaultKind.ACTUATOR_STUCK: 3 * N_VA,
-              FaultKind.SENSOR_DROPOUT: len(Sensor)}
+              FaultKind.SENSOR_DROPOUT: len(Sensor), FaultKind.BATTERY_EMPTY: 1, FaultKind.BATTERY_SIM: 1}
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,10 @@ class Fault:
         if kind == FaultKind.VA_JAM and (math.isinf(v) or math.isinf(float(self.value2))):
             raise ParameterError(f"fault VA_JAM: joint angles {self.value!r}, {self.value2!r} must be finite "
                                  "(NaN: as now)")
+        if kind == FaultKind.BATTERY_SIM and not (math.isfinite(v) and v >= 0.0
+                                                  and 0.0 <= float(self.value2) <= 100.0):
+            raise ParameterError(f"BATTERY_SIM: drain {self.value!r} s must be finite and >= 0, the floor "
+                                 f"{self.value2!r} % within [0, 100]")
         if isinstance(self.t_ns, bool) or not isinstance(self.t_ns, (int, np.integer)) or self.t_ns < 0:
             raise ParameterError(f"fault t_ns {self.t_ns!r} must be an int >= 0")
 
@@ -81,6 +87,8 @@ class Fault:
             FaultKind.GIMBAL_RATE_LIMIT: f"VA {i + 1} gimbal rate limit {v:g} rad/s",
             FaultKind.ACTUATOR_STUCK: f"torque {i} stuck" + ("" if math.isnan(v) else f" at {v:g} N m"),
             FaultKind.SENSOR_DROPOUT: f"{Sensor(i).name.lower()} dropout",
+            FaultKind.BATTERY_EMPTY: "battery empty",
+            FaultKind.BATTERY_SIM: f"battery simulation: drain {v:g} s, floor {self.value2:g} %",
         }[k]
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 11  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 12  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
 # 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
@@ -30,7 +30,8 @@ VERSION = 11  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in 
 # 9: FAULT (failure injection), the detected actuator faults in STATUS;
 # 10: every setpoint type in SETPOINT (per-axis masks, yaw, yaw rate, body rates, thrust), MANUAL (sticks),
 #     TARGET (follow-me), the orbit and the sticks in STATUS;
-# 11: the reference's velocity and angular velocity in STATUS
+# 11: the reference's velocity and angular velocity in STATUS;
+# 12: BATTERY (the plant's battery reading), the battery in STATUS
 
 
 class ParamType(enum.IntEnum):
@@ -58,6 +59,7 @@ class Kind(enum.IntEnum):
     FAULT = 17  # a fault for the plant to apply (plant/faults.py), at the header's t_ns (0: at once)
     MANUAL = 18  # the sticks (MAVLink MANUAL_CONTROL), PX4's normalisation
     TARGET = 19  # a target to follow (MAVLink FOLLOW_TARGET), world ENU
+    BATTERY = 20  # the plant's battery reading (plant/battery.py): power module and fuel gauge
 
 
 # A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
@@ -253,6 +255,15 @@ class SticksState(enum.IntEnum):
     LOST = 2  # heard, then quiet for COM_RC_LOSS_T
 
 
+class BatteryWarning(enum.IntEnum):
+    """PX4's battery_status warning (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR); only rises in flight."""
+
+    NONE = 0
+    LOW = 1
+    CRITICAL = 2
+    EMERGENCY = 3
+
+
 class LandedState(enum.IntEnum):
     """Same values as MAVLink's MAV_LANDED_STATE."""
 
@@ -266,6 +277,7 @@ class LandedState(enum.IntEnum):
 # STATUS ``failsafe``'s bit of the actuator failsafe (autopilot/failsafe.py Failsafe.ACTUATOR):
 # the bridge tells it from the others, as only the motor outputs are unhealthy then
 ACTUATOR_FAILSAFE = 16
+BATTERY_FAILSAFE = 64  # STATUS failsafe bit: the battery critical or emergency (autopilot/failsafe.py)
 
 PAYLOADS: dict[Kind, np.dtype] = {
     Kind.STATE: np.dtype([("y", "<f8", (N_STATE,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
@@ -288,6 +300,11 @@ PAYLOADS: dict[Kind, np.dtype] = {
     # a target to follow (FOLLOW_TARGET): its position (world ENU) and velocity (NaN-free; vel_valid 0 if
     # the sender gave none)
     Kind.TARGET: np.dtype([("pos_w", "<f8", (3,)), ("vel_w", "<f8", (3,)), ("vel_valid", "u1"), ("pad", "u1", (7,))]),
+    # the battery's reading: voltage [V] and current [A] (with the ADC's noise), the charge consumed
+    # [mAh] and the remaining fraction [0, 1] (the gauge's coulomb count), the pack's cells in series
+    # and capacity [mAh]
+    Kind.BATTERY: np.dtype([("voltage_v", "<f8"), ("current_a", "<f8"), ("consumed_mah", "<f8"),
+                            ("remaining", "<f8"), ("capacity_mah", "<f8"), ("cells", "u1"), ("pad", "u1", (7,))]),
     Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),
                             ("params", "<f8", (7,)), ("name", "S16")]),
     Kind.REPLY: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("result", "u1"), ("pad", "u1"),
@@ -315,6 +332,12 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            # the reference's velocity (world ENU) [m/s] and angular velocity (desired body
                            # FLU) [rad/s], NaN without one (the flight log's setpoints)
                            ("v_ref", "<f8", (3,)), ("w_ref", "<f8", (3,)),
+                           # the battery as the autopilot sees it (autopilot/battery.py), NaN without a
+                           # reading: voltage [V], current [A], consumed [mAh], remaining [0, 1], time
+                           # remaining [s] (NaN: not yet known); bat_warn: BatteryWarning, bat_cells: 0
+                           # without a reading
+                           ("bat_v", "<f8"), ("bat_a", "<f8"), ("bat_mah", "<f8"), ("bat_rem", "<f8"),
+                           ("bat_time_s", "<f8"), ("bat_warn", "u1"), ("bat_cells", "u1"), ("pad3", "u1", (6,)),
                            ("text", "S64")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
@@ -355,7 +378,8 @@ PAYLOADS: dict[Kind, np.dtype] = {
 }
 # Kinds whose every float must be finite (the hot path and the setpoints). Their float fields
 # come first and are contiguous, so one vectorised check covers them.
-FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING, Kind.EST_STATUS, Kind.MANUAL, Kind.TARGET}
+FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING, Kind.EST_STATUS, Kind.MANUAL, Kind.TARGET,
+                   Kind.BATTERY}
 SIZES = {k: HEADER.itemsize + d.itemsize for k, d in PAYLOADS.items()}
 _N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in PAYLOADS[k].names
                     if PAYLOADS[k][n].base.kind == "f") for k in FINITE_REQUIRED}

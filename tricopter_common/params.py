@@ -429,6 +429,67 @@ class HomePosition(_Validated):
                                          unit="m"))
 
 
+# A LiPo cell's open-circuit voltage against its state of charge (0..1) [V], rested: the knee
+# below 10 %, the plateau near 3.8 V, 4.2 V full (the common curve of hobby LiPo datasheets).
+LIPO_OCV_SOC = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+LIPO_OCV_V = (3.27, 3.61, 3.69, 3.71, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.97, 4.06, 4.20)
+
+
+@dataclass(frozen=True, eq=False)
+class BatteryParams(_Validated):
+    """The pack and the power chain (plant/battery.py). Off (an ideal pack, as the paper's
+    vehicle has) unless enabled: the paper's figures and the campaigns stay bit for bit.
+
+    Electrical power = the rotors' shaft power / eta_rotor + the gimbal motors' / eta_gimbal +
+    avionics_w; the pack is an open-circuit curve (per cell, ``ocv_v`` at ``ocv_soc``) behind
+    an internal resistance. The rotors' top speed scales with the loaded voltage against a full
+    pack's (a motor's no-load speed is Kv V)."""
+
+    enabled: bool = False
+    cells: int = 3  # in series
+    capacity_mah: float = 1300.0
+    r_int_ohm: float = 0.03  # the whole pack's
+    eta_rotor: float = 0.75  # motor and ESC
+    eta_gimbal: float = 0.5  # the gimbal servos
+    avionics_w: float = 2.5  # flight computer, receivers, sensors
+    ocv_soc: Any = LIPO_OCV_SOC
+    ocv_v: Any = LIPO_OCV_V
+    v_noise_v: float = 0.005  # the reading's noise (the power module's ADC), 1 sigma
+    i_noise_a: float = 0.02
+    seed: int = 3
+
+    def __post_init__(self) -> None:
+        n = "BatteryParams"
+        check_bool(f"{n}.enabled", self.enabled)
+        check_int(f"{n}.cells", self.cells, lo=1, hi=14)
+        _set(self, "capacity_mah", check_number(f"{n}.capacity_mah", self.capacity_mah, lo=1.0, hi=1e6, unit="mAh"))
+        _set(self, "r_int_ohm", check_number(f"{n}.r_int_ohm", self.r_int_ohm, lo=1e-5, hi=10.0, unit="ohm"))
+        for k in ("eta_rotor", "eta_gimbal"):
+            _set(self, k, check_number(f"{n}.{k}", getattr(self, k), lo=0.0, lo_open=True, hi=1.0))
+        for k in ("avionics_w", "v_noise_v", "i_noise_a"):
+            _set(self, k, check_nonnegative(f"{n}.{k}", getattr(self, k)))
+        try:
+            soc = np.array(self.ocv_soc, dtype=float)
+        except (TypeError, ValueError):
+            soc = None
+        if soc is None or soc.ndim != 1 or soc.size < 2:
+            raise ParameterError(f"{n}.ocv_soc: a table of at least two states of charge, got {_short(self.ocv_soc)}")
+        soc = check_array(f"{n}.ocv_soc", soc, (soc.size,), lo=0.0, hi=1.0)
+        v = check_array(f"{n}.ocv_v", self.ocv_v, (soc.size,), lo=2.0, hi=5.0)
+        if soc[0] != 0.0 or soc[-1] != 1.0 or np.any(np.diff(soc) <= 0.0):
+            raise ParameterError(f"{n}.ocv_soc: must rise strictly from 0 to 1, got {soc.tolist()}")
+        if np.any(np.diff(v) < 0.0):
+            raise ParameterError(f"{n}.ocv_v: must not fall as the charge rises, got {v.tolist()}")
+        _set(self, "ocv_soc", soc)
+        _set(self, "ocv_v", v)
+        check_int(f"{n}.seed", self.seed)
+
+    @property
+    def v_full(self) -> float:
+        """A full pack's open-circuit voltage [V]."""
+        return float(self.ocv_v[-1]) * self.cells
+
+
 @dataclass(frozen=True, eq=False)
 class PlantConfig(_Validated):
     """Everything the plant process needs: truth vehicle, options and the integrator step."""
@@ -439,6 +500,7 @@ class PlantConfig(_Validated):
     noise: SensorNoise = field(default_factory=SensorNoise)
     wind: WindParams = field(default_factory=lambda: WindParams(kind="calm"))
     home: HomePosition = field(default_factory=HomePosition)
+    battery: BatteryParams = field(default_factory=BatteryParams)
     # RK4 step. 0.5 ms: the VA loop's closed-loop poles sit near 144 and 300 1/s with nutation up to
     # 300 rad/s in the paper's transient; 0.5 ms reproduces the 0.25 ms transient, 1 ms moves its
     # peaks by ~1 % (docs/model.md, "Numerics").
@@ -446,7 +508,8 @@ class PlantConfig(_Validated):
 
     def __post_init__(self) -> None:
         for k, t in (("vehicle", VehicleParams), ("limits", ActuatorLimits), ("contact", GroundContact),
-                     ("noise", SensorNoise), ("wind", WindParams), ("home", HomePosition)):
+                     ("noise", SensorNoise), ("wind", WindParams), ("home", HomePosition),
+                     ("battery", BatteryParams)):
             if not isinstance(getattr(self, k), t):
                 raise ParameterError(f"PlantConfig.{k}: expected {t.__name__}, got {type(getattr(self, k)).__name__}")
         _set(self, "step_s", check_number("PlantConfig.step_s", self.step_s, lo=0.0, lo_open=True, hi=0.01, unit="s"))
@@ -459,6 +522,7 @@ _NESTED: dict[tuple[str, str], type[_Validated]] = {
     ("PlantConfig", "noise"): SensorNoise,
     ("PlantConfig", "wind"): WindParams,
     ("PlantConfig", "home"): HomePosition,
+    ("PlantConfig", "battery"): BatteryParams,
 }
 
 # --- Section V ---------------------------------------------------------------------------------

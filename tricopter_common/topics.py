@@ -73,11 +73,12 @@ MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload 
                 ground=True)
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
+BATTERY = Topic("battery", Kind.BATTERY, "plant", "autopilot", "10 Hz of simulated time (with a battery model)")
 FAULT = Topic("fault", Kind.FAULT, "autopilot", "plant",
               "on an accepted MAV_CMD_INJECT_FAILURE (SYS_FAILURE_EN 1): a fault, on simulated time")
 
 TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, MANUAL, TARGET, COMMAND,
-          REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK, FAULT)
+          REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK, BATTERY, FAULT)
 TELEMETRY_DECIMATION = 20
 INBOUND_TOPICS = {t.name: t for t in TOPICS if t.ground}
 

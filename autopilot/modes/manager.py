@@ -162,6 +162,11 @@ class FlightManager:
         self.events: list[tuple[str, Severity]] = []
         self.n_events = 0
         self.mission = MissionRunner()
+        # the battery (autopilot/battery.py), set by the core: the rotors' top speed as a fraction of
+        # MOT_W_MAX (1: a charged pack or none), in steps of 1 % (a new value recomputes the feasibility's
+        # caches), and why arming is refused ('' if it is not)
+        self.w_max_scale = 1.0
+        self.battery_refusal: Callable[[float], str] = lambda t: ""
 
     # --- helpers -------------------------------------------------------------------------------
     def _event(self, msg: str, severity: Severity = Severity.INFO) -> None:
@@ -410,7 +415,7 @@ class FlightManager:
         tilt = tilt_deg(so3.quat_to_rot(self._y[STATE.Q]))
         if tilt > self.p["ARM_TILT_MAX"]:
             return f"tilted {tilt:.0f} deg > ARM_TILT_MAX"
-        return ""
+        return self.battery_refusal(self._t)
 
     def _check_mode_armable(self, a: Args) -> str:
         if a.force:
@@ -682,6 +687,9 @@ class FlightManager:
         """Take a failsafe's action (autopilot/failsafe.py), unless the vehicle already does as much.
         PX4's position and altitude fallbacks need the sticks: without them, a hold."""
         action, text = d.action, d.text
+        if action == Action.WARN:
+            self._event(d.text, Severity.WARNING)
+            return
         if action in (Action.POSCTL, Action.ALTCTL) and not self.sticks.fresh(self._t):
             action, text = Action.HOLD, f"{d.text}, no sticks: hold"
         d = Decision(d.failsafe, action, d.age_s, text)
@@ -710,12 +718,16 @@ class FlightManager:
             return f"height {x[2] - self.home[2]:.2f} m < SP_ALT_MIN"
         return ""
 
+    def w_max(self) -> float:
+        """The rotors' top speed now [rad/s]: MOT_W_MAX at the battery's voltage."""
+        return self.p["MOT_W_MAX"] * self.w_max_scale
+
     def feasibility(self, R_wb: NDArray[np.float64], a_w=(0.0, 0.0, 0.0)) -> Feasibility | None:
         """The thrusts a hold at R_wb, accelerating at a_w, asks for (None: no model)."""
         fm = self.feasibility_model
         if fm is None:
             return None
-        fm.w_max = self.p["MOT_W_MAX"]
+        fm.w_max = self.w_max()
         return fm.check(R_wb, a_w)
 
     def infeasible(self, R_wb: NDArray[np.float64], a_w=None, move_w=None) -> str:
@@ -727,7 +739,7 @@ class FlightManager:
         a = np.zeros(3) if a_w is None else np.asarray(a_w, dtype=float)
         mv = np.zeros(3) if move_w is None else np.asarray(move_w, dtype=float)
         key = b"".join(np.ascontiguousarray(v, dtype=float).tobytes() for v in (R_wb, a, mv)) + \
-            np.array([self.p["MOT_W_MAX"], self.p["FEAS_MARGIN"], self.p["REF_A_MAX"]]).tobytes()
+            np.array([self.w_max(), self.p["FEAS_MARGIN"], self.p["REF_A_MAX"]]).tobytes()
         if self._feasible_cache is not None and self._feasible_cache[0] == key:
             return self._feasible_cache[1]
         f = self.feasibility(R_wb, a)
@@ -756,7 +768,7 @@ class FlightManager:
             return math.nan, np.full(6, math.nan)
         r = self.ref.sample(self._t)
         R = so3.quat_to_rot(r[REF.Q])
-        fm.w_max = self.p["MOT_W_MAX"]
+        fm.w_max = self.w_max()
         c = self._a_max_cache
         if c is None or c[0] != fm.w_max or (not np.array_equal(c[1], R) and self._t - c[2] >= A_MAX_EVERY_S):
             self._a_max_cache = (fm.w_max, R, self._t, fm.max_accelerations(R))
@@ -774,7 +786,7 @@ class FlightManager:
         fm = self.feasibility_model
         if fm is None:
             return "force and thrust setpoints need the vehicle model"
-        fm.w_max = self.p["MOT_W_MAX"]
+        fm.w_max = self.w_max()
         f = fm.check_force(R_wb, np.asarray(f_b, float) * fm.force_full_scale_n)
         why = f.reason()
         if not why and f.margin < self.p["FEAS_MARGIN"]:
