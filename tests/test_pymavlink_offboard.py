@@ -278,7 +278,14 @@ def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(
     rate = 0.4
     body = f.local_ned(VEL_YAW_RATE, frame=A.MAV_FRAME_BODY_NED, vel=(1.0, 0.0, 0.0), yaw_rate=rate)
     f.stream("sp", lambda: body)
-    f.run(1.5)
+    # settled on the vehicle's own answer, not a fixed 1.5 s: a stalled test process sends the switch
+    # later in simulated time than it reads (its socket's backlog), which a fixed wait counts against
+    # the vehicle
+    t_switch = f.clock.t_sim
+    t_set = f.run(6.0, until=lambda: abs(math.hypot(f.pos().vx, f.pos().vy) - 1.0) < 0.03)
+    assert math.isfinite(t_set), (f.pos(), "setpoints late:", f.late)
+    print(f"body velocity: 1 m/s within 0.03 after {t_set - t_switch:.2f} s (simulated)")
+    f.run(0.5)
     f.clock.attitudes.clear()
     f.late.clear()
     n_pos = len(f.positions)
