@@ -21,10 +21,12 @@ gcs_bridge.link, gcs_bridge.streams, gcs_bridge.commands and gcs_bridge.mission.
 from __future__ import annotations
 
 import argparse
+import importlib
 import queue
 import select
 import socket
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -161,6 +163,11 @@ def main(argv: list[str] | None = None) -> int:
     ids = args.ids
     first, n = ids[0], len(ids)
     log = setup_logging(fleet_name("bridge", ids), args.log_level)
+    # the attitude streams' so3.rot_to_quat imports scipy.spatial on its first call (0.4-1 s): done here,
+    # on a thread of its own while the vehicle boots, not on the loop at the first ATTITUDE_TARGET
+    # (a stall there let the offboard and force setpoints it forwards go stale)
+    threading.Thread(target=importlib.import_module, args=("scipy.spatial.transform",), name="scipy-import",
+                     daemon=True).start()
     stop = StopFlag()
     vehicles: list[VehicleLinks] = []
     try:

@@ -178,7 +178,14 @@ def check_feasibility_in_a_level_hover(c: DevClient) -> None:
     c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1100_0011_1000,
                                                       0.0, 0.0, -2.15, 0, 0, 0, 0.0, 0.0, -20.0, 0, 0))
     t = c.text("setpoint rejected: rotor ", 5)
-    assert t is not None and t.text.endswith(" N > 4.91 N"), t
+    assert t is not None and t.text.endswith(" N"), t
+    # the largest thrust is b_F w^2 at the top speed of the battery's voltage (docs/sensors.md "Battery"):
+    # 4.91 N at 120 rad/s on a charged pack, in 1 % steps of the loaded voltage over a charged one's
+    ss = c.recv("SYS_STATUS", 5)
+    assert ss is not None and ss.voltage_battery != 0xFFFF, ss
+    f_max = float(t.text.rsplit("> ", 1)[1].split(" ")[0])
+    scale = math.sqrt(f_max / (3.409e-4 * 120.0 ** 2))
+    assert abs(scale - min(1.0, ss.voltage_battery / 12600.0)) <= 0.011, (t.text, ss.voltage_battery)
     set_param(c, "MOT_W_MAX", 170.0)
     hb = c.recv("HEARTBEAT", 5)
     assert hb is not None and hb.custom_mode == custom_mode(FlightMode.HOLD)
