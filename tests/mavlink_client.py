@@ -31,6 +31,7 @@ class Client:
         self.mav.robust_parsing = True
         self.remote = None
         self.backlog: list = []
+        self.att_ms: int | None = None  # the newest ATTITUDE's time_boot_ms received (see _parse)
 
     def _read(self) -> list:
         try:
@@ -41,7 +42,16 @@ class Client:
         return self._parse(data)
 
     def _parse(self, data: bytes) -> list:
-        return [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        """The messages of one datagram, each stamped with sim_ms: the simulated time [ms] of the newest
+        ATTITUDE received before it, in arrival order (its own for an ATTITUDE; None before the first).
+        The bridge sends in order and loopback keeps it, so that is when the vehicle sent the message,
+        to one ATTITUDE period, however late this client reads it (a backlog in its socket)."""
+        out = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        for m in out:
+            if m.get_type() == "ATTITUDE":
+                self.att_ms = m.time_boot_ms
+            m.sim_ms = self.att_ms
+        return out
 
     def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
         """The oldest matching message received (the backlog first, even with timeout 0), waiting up
@@ -63,6 +73,31 @@ class Client:
                     return m
             self.backlog = self.backlog[-2000:] + new
         return None
+
+    def read_available(self, limit: int = 20000) -> list:
+        """Every datagram already waiting in the socket (at most limit), parsed, in arrival order;
+        nothing waited for."""
+        out: list = []
+        timeout = self.sock.gettimeout()
+        self.sock.setblocking(False)
+        try:
+            for _ in range(limit):
+                try:
+                    data, self.remote = self.sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                out += self._parse(data)
+        finally:
+            self.sock.settimeout(timeout)
+        return out
+
+    def recv_next(self, mtype: str, timeout: float = 5.0):
+        """The next mtype message the vehicle sends from now on (None if none within timeout): the
+        ones of that type read before or waiting in the socket are dropped, the rest kept. What a loop
+        paced on a stream needs: recv() returns the oldest first, and after a wait for something else
+        that is a second or more old, so the loop would spin through them (and flood the vehicle)."""
+        self.backlog = [m for m in self.backlog + self.read_available() if m.get_type() != mtype][-2000:]
+        return self.recv(mtype, timeout)
 
     def drain(self) -> None:
         self.backlog.clear()
@@ -107,16 +142,22 @@ class SimClock:
         self.attitudes: collections.deque = collections.deque(maxlen=2000)  # the ATTITUDEs poll() took
 
     def poll(self, timeout: float = 0.05) -> float:
-        """Read what has arrived (waiting up to timeout for an ATTITUDE); the latest simulated time."""
-        a = self.c.recv("ATTITUDE", timeout)
-        for _ in range(1000):
-            if a is None:
-                break
+        """Read everything that has arrived (waiting up to timeout for an ATTITUDE); the latest simulated
+        time. The socket is read to its end (bounded), whatever comes: a reader that stops at the first
+        pause between two ATTITUDEs leaves a backlog behind on a busy machine, and its clock then lags
+        the vehicle's (what a test sends "now" reaches the vehicle later than the test thinks)."""
+        first = self.c.recv("ATTITUDE", timeout)  # the oldest: the backlog's first
+        got = [] if first is None else [first]
+        if first is not None:
+            rest: list = []
+            for m in self.c.backlog + self.c.read_available():  # arrival order
+                (got if m.get_type() == "ATTITUDE" else rest).append(m)
+            self.c.backlog = rest[-10000:]
+        for a in got:
             self.attitudes.append(a)
             self.t_sim = a.time_boot_ms * 1e-3
             if math.isnan(self.sim0):
                 self.sim0, self.wall0 = self.t_sim, time.monotonic()
-            a = self.c.recv("ATTITUDE", 0.001)
         return self.t_sim
 
     def ratio(self) -> float:
@@ -127,26 +168,38 @@ class SimClock:
         return self.wall0 + (t_sim - self.sim0) / max(self.ratio(), 1e-9)
 
     def collect(self, mtype: str, sim_s: float, wall_s: float | None = None, cond=None) -> list:
-        """Every mtype message (matching cond) received while sim_s of simulated time pass, bounded by
-        wall_s of wall time (default max(30, 30 sim_s)); asserts that the simulated time did pass."""
-        t_end = self.poll() + sim_s
+        """Every mtype message (matching cond) the vehicle sent while sim_s of simulated time passed from
+        now, by the messages' arrival stamps (sim_ms), not by when this client read them: a backlog in
+        its socket at either end would count messages from outside the window. Bounded by wall_s of
+        wall time (default max(30, 30 sim_s)); asserts that the simulated time did pass."""
+        t0_ms = round(self.poll() * 1e3)
+        t_end = t0_ms * 1e-3 + sim_s
+        t_end_ms = t0_ms + sim_s * 1e3
         deadline = time.monotonic() + (wall_s if wall_s is not None else max(30.0, 30.0 * sim_s))
+
+        def inside(m) -> bool:
+            return m.sim_ms is not None and t0_ms <= m.sim_ms < t_end_ms and (cond is None or cond(m))
+
         out = []
         self.attitudes.clear()  # the clock reads (and so takes) the ATTITUDE messages: they count too
         for _ in range(100000):  # bounded; the deadline ends it first
             self.poll(0.05)
             if mtype == "ATTITUDE":
-                out += [a for a in self.attitudes if cond is None or cond(a)]
+                out += [a for a in self.attitudes if inside(a)]
                 self.attitudes.clear()
             keep = []
             for m in self.c.backlog:
-                (out if m.get_type() == mtype and (cond is None or cond(m)) else keep).append(m)
+                if m.get_type() != mtype:
+                    keep.append(m)
+                elif inside(m):
+                    out.append(m)
+                elif m.sim_ms is not None and m.sim_ms >= t_end_ms:
+                    keep.append(m)  # after the window: left for whoever reads next
             self.c.backlog = keep
             if self.t_sim >= t_end:
                 return out
             assert time.monotonic() < deadline, f"simulated time stalled at {self.t_sim:.2f} s (wanted {t_end:.2f})"
         return out
-
 
 
 class DevClient(Client):

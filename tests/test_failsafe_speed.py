@@ -25,13 +25,12 @@ A = mavlink
 POS_ONLY = 0b0000_1111_1111_1000
 
 
-def seen(c: DevClient, mtype: str, cond) -> bool:
-    """Is a matching message in what was already received? (pops it)"""
+def seen(c: DevClient, mtype: str, cond):
+    """The first matching message in what was already received (popped), or None."""
     for i, m in enumerate(c.backlog):
         if m.get_type() == mtype and cond(m):
-            c.backlog.pop(i)
-            return True
-    return False
+            return c.backlog.pop(i)
+    return None
 
 
 def set_param(c: DevClient, target: int, name: str, value: float, is_int: bool = False) -> None:
@@ -43,15 +42,17 @@ def set_param(c: DevClient, target: int, name: str, value: float, is_int: bool =
 
 
 def wait_mode(c: DevClient, clock: SimClock, mode: FlightMode, wall_s: float, every=None) -> tuple[float, float]:
-    """Poll until a HEARTBEAT shows `mode` (calling every() meanwhile): the simulated and the wall
-    time then (NaN, NaN if it did not within wall_s)."""
+    """Poll until a HEARTBEAT shows `mode` (calling every() meanwhile): the simulated time the vehicle
+    sent it (its arrival stamp: not when this test read it, which a backlog in its socket delays) and
+    the wall time it was read (NaN, NaN if it did not come within wall_s)."""
     deadline = time.monotonic() + wall_s
     for _ in range(100000):
         if every is not None:
             every()
         clock.poll(0.02)
-        if seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(mode)):
-            return clock.t_sim, time.monotonic()
+        hb = seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(mode))
+        if hb is not None:
+            return (hb.sim_ms * 1e-3 if hb.sim_ms is not None else clock.t_sim), time.monotonic()
         if time.monotonic() > deadline:
             break
     return math.nan, math.nan
@@ -65,7 +66,7 @@ def run_for(c: DevClient, clock: SimClock, sim_s: float, every, wall_s: float,
     deadline = time.monotonic() + wall_s
     for _ in range(100000):
         every()
-        assert never is None or not seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(never)), never
+        assert never is None or seen(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(never)) is None, never
         if clock.poll(0.02) >= t_end:
             return
         assert time.monotonic() < deadline, f"simulated time stalled at {clock.t_sim:.2f} s"

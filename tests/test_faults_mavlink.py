@@ -72,7 +72,7 @@ def test_injected_failures_are_gated_detected_reported_and_acted_on(vehicle):
     assert c.text("SYS_FAILURE_EN", 5) is not None
     c.send(c.mav.param_set_encode(TGT, 1, b"SYS_FAILURE_EN", _bits(1), A.MAV_PARAM_TYPE_INT32))
     assert c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == "SYS_FAILURE_EN" and m.param_value == _bits(1))
-    assert inject(c, A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_OFF, 0) == A.MAV_RESULT_UNSUPPORTED
+    assert inject(c, A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_SLOW, 0) == A.MAV_RESULT_UNSUPPORTED  # only OFF
     assert inject(c, A.FAILURE_UNIT_SENSOR_GPS, A.FAILURE_TYPE_OFF, 0) == A.MAV_RESULT_UNSUPPORTED  # indoors
 
     # a vision dropout: the estimator loses its aiding, the estimator failsafe lands (COM_EKF_ACT 1)
@@ -109,3 +109,11 @@ def test_injected_failures_are_gated_detected_reported_and_acted_on(vehicle):
     landed_and_disarmed(c)
     att = c.recv("ATTITUDE", 5)
     assert att is not None and max(abs(att.roll), abs(att.pitch)) < math.radians(5.0), att
+
+    # the battery emptied on the ground (FAILURE_UNIT_SYSTEM_BATTERY OFF): reported, and arming refused
+    assert inject(c, A.FAILURE_UNIT_SYSTEM_BATTERY, A.FAILURE_TYPE_OFF, 0) == A.MAV_RESULT_ACCEPTED
+    st = c.recv("SYS_STATUS", 10, cond=lambda m: 0 <= m.battery_remaining < 5)
+    assert st is not None, c.texts()[-8:]
+    ack = c.command(TGT, A.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack is not None and ack.result != A.MAV_RESULT_ACCEPTED
+    assert c.text("battery low", 5) is not None, c.texts()[-8:]

@@ -32,12 +32,15 @@ TGT = VID + 1
 SENSORS = ["--sensors", "indoor"]
 
 
-def gimbal_axes_ned(c: DevClient, timeout: float = 5.0) -> tuple[dict[int, np.ndarray], dict[int, int]]:
+def gimbal_axes_ned(c: DevClient, timeout: float = 5.0, each=None) -> tuple[dict[int, np.ndarray], dict[int, int]]:
     """The pointing direction (NED) of each gimbal device, from its next status: Rz(delta_yaw)
-    R(q) e_x, the message's own frames; and each status's time_boot_ms (simulated)."""
+    R(q) e_x, the message's own frames; and each status's time_boot_ms (simulated). each(): called
+    before every read (a stream the vehicle must keep getting meanwhile)."""
     out: dict[int, np.ndarray] = {}
     t_ms: dict[int, int] = {}
     for _ in range(30):  # bounded: three devices at 5 Hz
+        if each is not None:
+            each()
         m = c.recv("GIMBAL_DEVICE_ATTITUDE_STATUS", timeout)
         assert m is not None, "no GIMBAL_DEVICE_ATTITUDE_STATUS"
         R = ned.from_euler_ned_frd(0.0, 0.0, m.delta_yaw) @ ned.from_euler_ned_frd(*QuaternionBase(list(m.q)).euler)
@@ -69,6 +72,13 @@ def angles_deg(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> list[float
             for i in (1, 2, 3)]
 
 
+def send_pose(c: DevClient, q_ned_frd) -> None:
+    """The offboard pose the attitude checks hold: (0, 0, 2 m up), attitude q."""
+    c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                                                      0.0, 0.0, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
+    c.send(c.mav.set_attitude_target_encode(0, TGT, 1, 0b0000_0111, list(q_ned_frd), 0, 0, 0, 0.5))
+
+
 def hold_attitude(c: DevClient, q_ned_frd, roll_want: float, roll_of) -> None:
     """Offboard at (0, 0, 2 m up), attitude q, until the vehicle's roll (roll_of(ATTITUDE)) is within
     1 deg of roll_want and it is back at the point, slower than 0.1 m/s (LOCAL_POSITION_NED: a vehicle
@@ -76,24 +86,20 @@ def hold_attitude(c: DevClient, q_ned_frd, roll_want: float, roll_of) -> None:
     bounded in messages and wall time."""
     settled_ms = None
     pos = None
-    for _ in range(3000):  # ~20 Hz of simulated time: at most 150 s of it
-        c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
-                                                          0.0, 0.0, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
-        c.send(c.mav.set_attitude_target_encode(0, TGT, 1, 0b0000_0111, list(q_ned_frd), 0, 0, 0, 0.5))
-        a = c.recv("ATTITUDE", 5)
-        assert a is not None
-        for _ in range(20):  # the next ATTITUDE 50 ms on (the stream is 20 Hz)
-            b = c.recv("ATTITUDE", 5)
-            assert b is not None
-            if b.time_boot_ms - a.time_boot_ms >= 50:
-                break
-        if c.recv("HEARTBEAT", 0.0, cond=lambda m: m.custom_mode == custom_mode(FlightMode.OFFBOARD)) is None:
+    offboard = custom_mode(FlightMode.OFFBOARD)
+    mode = None  # the newest HEARTBEAT's (one goes out at each change)
+    for _ in range(3000):  # 20 Hz of simulated time: at most 150 s of it
+        send_pose(c, q_ned_frd)
+        b = c.recv_next("ATTITUDE", 5)  # a fresh one: the loop runs at the stream's 20 Hz, on current data
+        assert b is not None
+        for m in c.backlog:  # what came with it: the newest heartbeat and position
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                mode = m.custom_mode
+            elif m.get_type() == "LOCAL_POSITION_NED":
+                pos = m
+        c.backlog = [m for m in c.backlog if m.get_type() not in ("HEARTBEAT", "LOCAL_POSITION_NED")]
+        if mode != offboard:
             c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
-        for _ in range(100):  # the newest LOCAL_POSITION_NED received (bounded)
-            m = c.recv("LOCAL_POSITION_NED", 0.0)
-            if m is None:
-                break
-            pos = m
         back = pos is not None and math.hypot(pos.x, pos.y, pos.z + 2.15) < 0.1 \
             and math.hypot(pos.vx, pos.vy, pos.vz) < 0.1
         if abs(roll_of(b) - roll_want) < math.radians(1.0) and back:
@@ -203,9 +209,11 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
         c.send(c.mav.set_position_target_local_ned_encode(0, TGT, 1, A.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
                                                           0.0, 0.0, -2.15, 0, 0, 0, 0, 0, 0, 0, 0))
 
+    # every loop below is paced on a fresh ATTITUDE (recv_next): the oldest one received first, after
+    # the waits above, would be seconds old, and the loop would send its setpoints in a burst, then none
     for _ in range(400):  # 20 Hz of simulated time (ATTITUDE), into OFFBOARD; bounded
         pos()
-        assert c.recv("ATTITUDE", 5) is not None
+        assert c.recv_next("ATTITUDE", 5) is not None
         if c.recv("HEARTBEAT", 0.0, cond=lambda m: m.custom_mode == custom_mode(FlightMode.OFFBOARD)) is not None:
             break
         c.send(c.mav.command_long_encode(TGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
@@ -216,14 +224,16 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
         if vc.status is not None and vc.status["mode"] == FlightMode.OFFBOARD:
             break
         pos()
-        assert c.recv("ATTITUDE", 5) is not None
+        assert c.recv_next("ATTITUDE", 5) is not None
     else:
         raise AssertionError(("no OFFBOARD status", vc.texts))
     samples = []  # (plant t_ns, v_z) while the force acts
+    sent = []  # the plant's time [ns] at each force setpoint sent: this test's own pacing
     for _ in range(400):  # the force for 1.2 s of the plant's time, at ~20 Hz
         pos()
         c.send_raw(set_attitude_target_force(c.mav, TGT, (1.0, 0.0, 0.0, 0.0), f_frd))
-        assert c.recv("ATTITUDE", 5) is not None and c.recv("ATTITUDE", 5) is not None
+        sent.append(vc.t_ns)
+        assert c.recv_next("ATTITUDE", 5) is not None
         samples.append((vc.t_ns, float(vc.y[STATE.V][2])))
         if samples[-1][0] - samples[0][0] >= 1.2e9:
             break
@@ -231,17 +241,19 @@ def check_force_setpoints_and_their_timeouts(c: DevClient, vc: VehicleClient) ->
     t0 = samples[0][0] + 3e8
     (ta, va), (tb, vb) = next(s_ for s_ in samples if s_[0] >= t0), samples[-1]
     a_z = (vb - va) / ((tb - ta) * 1e-9)
-    assert a_z == pytest.approx(1.0, abs=0.15), (samples, vc.texts[-8:], c.texts()[-8:])
+    gap_s = max(np.diff(sent)) * 1e-9 if len(sent) > 1 else math.nan  # over 0.5 s: this test fell behind
+    assert a_z == pytest.approx(1.0, abs=0.15), (a_z, f"longest gap between force setpoints sent {gap_s:.2f} s",
+                                                 samples[:3], samples[-3:], vc.texts[-8:], c.texts()[-8:])
     assert c.text("force setpoints stopped: to the setpoints", 0.1) is None
     for _ in range(40):  # the position setpoints alone, ~2 s of simulated time
         pos()
-        assert c.recv("ATTITUDE", 5) is not None
+        assert c.recv_next("ATTITUDE", 5) is not None
     assert c.text("force setpoints stopped: to the setpoints", 1) is not None
     assert c.text("failsafe: offboard", 15) is not None  # then nothing: COM_OF_LOSS_T, hold
     hb = c.recv("HEARTBEAT", 5, cond=lambda m: m.custom_mode == custom_mode(FlightMode.HOLD))
     assert hb is not None
     for _ in range(600):  # settled again (the gimbal checks compare moving VAs otherwise): <= 30 s simulated
-        assert c.recv("ATTITUDE", 5) is not None
+        assert c.recv_next("ATTITUDE", 5) is not None
         if np.linalg.norm(vc.y[STATE.V]) < 0.01 and np.linalg.norm(vc.y[STATE.W]) < 0.01:
             break
 
@@ -292,8 +304,11 @@ def test_the_three_gimbals_point_along_the_rotor_axes_level_rolled_and_upside_do
     ]
     for name, q, roll, roll_of in cases:
         hold_attitude(c, q, roll, roll_of)
-        c.drain()
-        sent, t_ms = gimbal_axes_ned(c)
+        # what came before is forgotten without a pause in the setpoints (drain() reads for 2 s of wall
+        # time: the offboard-loss failsafe then switched to HOLD while the statuses were read)
+        c.backlog.clear()
+        c.read_available()
+        sent, t_ms = gimbal_axes_ned(c, each=lambda q=q: send_pose(c, q))
         truth = plant_axes_ned(vc, t_ms)
         err = angles_deg(sent, truth)
         assert max(err) < 0.5, (name, err, sent, truth)  # the estimate's VA attitudes (encoders): 0.07 deg seen

@@ -276,7 +276,9 @@ def test_abandoned_and_cancelled_uploads(sitl):
     c.send(c.mav.mission_count_encode(sysid, 1, 3, MISSION))
     assert c.recv("MISSION_REQUEST_INT", 3.0, cond=lambda m: m.seq == 0) is not None
     c.send(c.mav.mission_ack_encode(sysid, 1, A.MAV_MISSION_OPERATION_CANCELLED, MISSION))
-    c.recv("NONE", 0.7)  # a request resent (0.5 s retries) just before the cancel may still be on its way
+    # a request resent (0.5 s wall-clock retries) before the bridge read the cancel may still be on its
+    # way (a busy machine delays that read); then 1.5 s, three retry periods, without one
+    c.recv("NONE", 2.0)
     c.backlog.clear()
     assert c.recv(("MISSION_REQUEST_INT", "MISSION_ACK"), 1.5) is None
     assert same_items(c.download(sysid), two)
@@ -366,13 +368,18 @@ def test_fly_speed_pause_resume_and_return(sitl):
         lp = c.recv("LOCAL_POSITION_NED", 5)
         assert lp is not None
         vmax = max(vmax, math.hypot(lp.vx, lp.vy))
-        if lp.y > 2.0:  # east (NED y) half-way
+        if lp.y > 1.5:  # east (NED y), over a third of the leg
             break
     assert 0.3 < vmax < 0.6, vmax
     # pause: hold (PX4 AUTO.LOITER) stops short of the waypoint, the mission says PAUSED, suspended
     ack = c.command(sysid, A.MAV_CMD_DO_SET_MODE, A.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3)
     assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
-    wait_for(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(FlightMode.HOLD), 5, "hold")
+    hb = wait_for(c, "HEARTBEAT", lambda m: m.custom_mode == custom_mode(FlightMode.HOLD), 5, "hold")
+    # where the vehicle was when it took the hold: its last position sent before that heartbeat (in
+    # lockstep a test that reads late sends the pause well after the position it read)
+    before = [m for m in c.backlog if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms <= hb.sim_ms]
+    y_read = lp.y
+    y_hold = before[-1].y if before else y_read
     cur = wait_for(c, "MISSION_CURRENT", lambda m: m.mission_state == A.MISSION_STATE_PAUSED, 5, "paused")
     assert cur.seq == 2 and cur.mission_mode == 2
     c.backlog.clear()
@@ -386,7 +393,8 @@ def test_fly_speed_pause_resume_and_return(sitl):
         if lp.time_boot_ms - window[0].time_boot_ms >= 900 and max(ys) - min(ys) < 0.02:
             break
     y_paused = lp.y
-    assert 2.0 < y_paused < 3.7, y_paused
+    print(f"pause: hold taken at y {y_hold:.2f} m (read {y_read:.2f}), stopped at {y_paused:.2f} m")
+    assert 1.5 < y_paused < 3.7 and abs(y_paused - y_hold) < 0.4, (y_hold, y_paused)  # short of it, near the pause
     for _ in range(2000):  # still there 2 s (simulated) later
         a = c.recv("LOCAL_POSITION_NED", 5)
         if a.time_boot_ms - lp.time_boot_ms > 2000:

@@ -82,7 +82,7 @@ def test_available_modes_current_mode_monitor_and_ping(sitl):
     # CURRENT_MODE: on request, and streamed; the same custom_mode as the HEARTBEAT
     c.backlog.clear()
     assert c.command(sysid, A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_CURRENT_MODE).result == A.MAV_RESULT_ACCEPTED
-    cm = c.recv("CURRENT_MODE", 1.0)
+    cm = c.recv("CURRENT_MODE", 5.0)  # the answer: at once (bounded for a busy machine)
     hb = c.recv("HEARTBEAT", 15)
     assert cm is not None and hb is not None
     assert cm.standard_mode == 0 and cm.custom_mode == hb.custom_mode == custom_mode(FlightMode.IDLE)

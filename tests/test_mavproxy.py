@@ -144,8 +144,10 @@ def test_mavproxy_connects_and_downloads_and_sets_parameters(sitl):
     # follows without MAVProxy's ~10 s FTP timeout
     detected = time.monotonic()
     m = mp.expect(r"Received (\d+) parameters", 15)
+    took = time.monotonic() - detected
+    print(f"MAVProxy: {m[1]} parameters {took:.1f} s after the first read")
     assert int(m[1]) == count == len(SPECS)
-    assert time.monotonic() - detected < 10  # under MAVProxy's FTP timeout: it did not wait for it
+    assert took < 10  # under MAVProxy's FTP timeout: it did not wait for it
     assert "FTP: request timed out" not in mp.out()
     assert f"Mode({custom_mode(FlightMode.IDLE)})" in mp.out()  # MAVProxy shows the PX4 custom_mode number
     since = mp.run("param show POS_KX")

@@ -59,6 +59,7 @@ def test_offboard_from_the_ground_velocity_body_velocity_position_then_orbit(sit
     d.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -1.0, 90.0))  # up 1 m/s
     wait_sim(d, 4.0)
     p, v = ned(d)
+    print(f"climb: after 4 s at 1 m/s up: {-p.down_m:.2f} m up, down {v.down_m_s:.2f} m/s")
     assert -p.down_m > Z0 + 2.5 and v.down_m_s == pytest.approx(-1.0, abs=0.1), (p, v, d.texts[-5:])
     assert d.telemetry.in_air()
     d.offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 90.0))  # north 1 m/s, heading east
@@ -68,10 +69,15 @@ def test_offboard_from_the_ground_velocity_body_velocity_position_then_orbit(sit
     assert d.telemetry.attitude_euler().yaw_deg == pytest.approx(90.0, abs=2.0)
     # offboard_velocity_body.py: forward 1 m/s turning clockwise at 30 deg/s
     d.offboard.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 30.0))
-    yaw0 = d.telemetry.attitude_euler().yaw_deg
+    e0 = d.telemetry.attitude_euler()
     wait_sim(d, 2.0)
-    turned = (d.telemetry.attitude_euler().yaw_deg - yaw0) % 360.0
-    assert 35.0 < turned < 85.0, turned  # 60 deg in 2 s, less the ramp and the telemetry's lag
+    e1 = d.telemetry.attitude_euler()
+    # over the vehicle's own time between the two attitudes: 2 s, or more where this test read late
+    dt = (e1.timestamp_us - e0.timestamp_us) * 1e-6
+    turned = (e1.yaw_deg - e0.yaw_deg) % 360.0
+    print(f"body velocity: turned {turned:.1f} deg in {dt:.2f} s (simulated)")
+    assert 1.99 < dt < 6.0, dt
+    assert 35.0 * dt / 2 < turned < 85.0 * dt / 2, (turned, dt)  # 60 deg in 2 s, less the ramp and the lag
     p, v = ned(d)
     assert math.hypot(v.north_m_s, v.east_m_s) == pytest.approx(1.0, abs=0.15)
     # offboard_position_velocity_ned.py: a position with velocity feed-forward, then a position
@@ -149,6 +155,7 @@ def test_attitude_thrust_from_the_ground_then_sticks_then_follow_me(sitl):
     assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 10)
     wait_sim(d, 6.0)
     _, v = ned(d)
+    print(f"hold: {math.hypot(v.north_m_s, v.east_m_s, v.down_m_s):.3f} m/s after 6 s")
     assert math.hypot(v.north_m_s, v.east_m_s, v.down_m_s) < 0.1  # braked and holding
 
     # manual_control.py: inputs first, then position control, then the sticks at 10 Hz

@@ -95,16 +95,19 @@ class Flight:
                 continue
             kind = m.get_type()
             self.last[kind] = m
+            # when the vehicle sent it (its arrival stamp), not when this test read it: a backlog read
+            # at once is stamped with the newest time otherwise
+            ts = m.sim_ms * 1e-3 if m.sim_ms is not None else t
             if kind == "STATUSTEXT":
-                self.texts.append((t, m.text))
+                self.texts.append((ts, m.text))
             elif kind == "HEARTBEAT":
-                self.heartbeats.append((t, m))
+                self.heartbeats.append((ts, m))
             elif kind == "LOCAL_POSITION_NED":
                 self.positions.append(m)
             elif kind == "ORBIT_EXECUTION_STATUS":
                 self.orbits.append(m)
             elif kind == "EXTENDED_SYS_STATE":
-                self.landed.append((t, m.landed_state))
+                self.landed.append((ts, m.landed_state))
             elif kind == "COMMAND_ACK":
                 self.acks.append(m)
         self.c.backlog.clear()
@@ -269,7 +272,8 @@ def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(
     f.stream("sp", lambda: up)
     f.run(4.0)
     p = f.pos()
-    assert p.vz == pytest.approx(-1.0, abs=0.1) and p.z < Z_REST - 2.5, (p, f.texts[-5:])
+    print(f"climb: after 4 s at 1 m/s up: z {p.z:.2f} vz {p.vz:.2f}")
+    assert p.vz == pytest.approx(-1.0, abs=0.1) and p.z < Z_REST - 2.5, (p, f.texts[-5:], "setpoints late:", f.late)
     assert f.landed[-1][1] == A.MAV_LANDED_STATE_IN_AIR
     assert f.mode() == custom_mode(FlightMode.OFFBOARD)
 
@@ -327,8 +331,10 @@ def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(
     assert f.pos().vy == pytest.approx(1.0, abs=0.1)
     f.stream("sp", None)
     t_last, n_pos = f.sent_at["sp"], len(f.positions)
-    t_hold = f.run(5.0, until=lambda: f.mode() == custom_mode(FlightMode.HOLD))
-    assert math.isfinite(t_hold), (f.mode(), f.texts[-5:])
+    hold = custom_mode(FlightMode.HOLD)
+    assert math.isfinite(f.run(5.0, until=lambda: f.mode() == hold)), (f.mode(), f.texts[-5:])
+    # the HOLD when the vehicle sent it (the heartbeat goes out at the mode change), not when this test read it
+    t_hold = next(t for t, hb in f.heartbeats if t >= t_last and hb.custom_mode == hold)
     dt = t_hold - t_last
     after = [(q.time_boot_ms * 1e-3 - t_last, q.vy) for q in f.positions[n_pos:]]
     v_fresh = [vy for t, vy in after if 0.0 < t < 0.4]
@@ -352,14 +358,16 @@ def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(
     f.stream("sp", lambda: bad)
     f.run(2.0)
     refusals = f.text_since(t_bad, "set x and y alike")
-    assert 1 <= len(refusals) <= 1 + (time.monotonic() - w_bad), (refusals, f.texts[-5:])
+    w_refused = time.monotonic() - w_bad  # the bridge tells at most once a second of wall time
+    assert 1 <= len(refusals) <= 1 + w_refused, (refusals, w_refused, f.texts[-5:])
     q = f.pos()
     assert math.dist((q.x, q.y, q.z), (p.x, p.y, p.z)) < 0.05 and f.mode() == custom_mode(FlightMode.HOLD)
     t_ask = f.clock.t_sim
     ack = f.set_mode(6)
     f.run(0.5)
     why = f.text_since(t_ask, "offboard refused")
-    print(f"refusals: {refusals[0]!r} x{len(refusals)}; OFFBOARD: result {ack.result}, {why}")
+    print(f"refusals: {refusals[0]!r} x{len(refusals)} in {w_refused:.2f} s (wall); OFFBOARD: result {ack.result}, "
+          f"{why}")
     assert ack.result != A.MAV_RESULT_ACCEPTED and why and "COM_OF_LOSS_T" in why[0], (ack, f.texts[-5:])
     assert f.mode() == custom_mode(FlightMode.HOLD)
     f.stream("sp", None)
@@ -372,13 +380,13 @@ def test_offboard_from_the_ground_velocity_body_global_loss_refusals_then_orbit(
     assert ack.result == A.MAV_RESULT_ACCEPTED, (ack, f.texts[-5:])
     assert math.isfinite(f.in_mode(FlightMode.ORBIT))
     f.run(12.0)
-    n_pos, n_orb = len(f.positions), len(f.orbits)
+    n_pos = len(f.positions)
     t3 = f.clock.t_sim
     t4 = f.run(6.0)
     ring = f.positions[n_pos:]
     radii = [math.hypot(q.x - centre[0], q.y - centre[1]) for q in ring]
     speeds = [math.hypot(q.vx, q.vy) for q in ring]
-    statuses = f.orbits[n_orb:]
+    statuses = [o for o in f.orbits if t3 <= o.time_usec * 1e-6 < t4]  # by their own stamps
     rate_hz = len(statuses) / (t4 - t3)
     o = statuses[-1]
     c_n, c_e = f.to_local(o.x, o.y)
