@@ -181,6 +181,20 @@ SPECS: tuple[ParamSpec, ...] = (
     # the estimator (flying on sensors)
     ParamSpec("RTL_TYPE", 0, 0, 1, "-", "RETURN goes to: 0 the nearest of home and the rally points, "
               "1 the nearest rally point (home if none)", True),
+    # the geofence (autopilot/geofence.py): PX4's GF_* and a box fence from parameters alone (a lab's walls)
+    ParamSpec("GF_ACTION", 2, 0, 5, "-", "geofence breach action (PX4's): 0 none, 1 warning, 2 hold, 3 return, "
+              "5 land", True, frozenset({0, 1, 2, 3, 5})),
+    ParamSpec("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "geofence: largest horizontal distance from home (0: off)"),
+    ParamSpec("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "geofence: largest height above home (0: off)"),
+    ParamSpec("GF_PREDICT", 0, 0, 1, "-", "geofence: 1 breach where braking would stop the vehicle, 0 where it is",
+              True),
+    ParamSpec("GF_BOX_EN", 0, 0, 1, "-", "box fence (walls, floor and ceiling, relative to home): 0 off, 1 on", True),
+    ParamSpec("GF_BOX_X_MIN", -5.0, -1000.0, 1000.0, "m", "box fence: least x (east) from home"),
+    ParamSpec("GF_BOX_X_MAX", 5.0, -1000.0, 1000.0, "m", "box fence: largest x (east) from home"),
+    ParamSpec("GF_BOX_Y_MIN", -5.0, -1000.0, 1000.0, "m", "box fence: least y (north) from home"),
+    ParamSpec("GF_BOX_Y_MAX", 5.0, -1000.0, 1000.0, "m", "box fence: largest y (north) from home"),
+    ParamSpec("GF_BOX_Z_MIN", -1.0, -1000.0, 1000.0, "m", "box fence: floor, height above home"),
+    ParamSpec("GF_BOX_Z_MAX", 3.0, -1000.0, 1000.0, "m", "box fence: ceiling, height above home"),
     # the gyro calibration's results (MAV_CMD_PREFLIGHT_CALIBRATION, autopilot/calibration.py), PX4's names
     ParamSpec("CAL_GYRO0_ID", 0, 0, 2**31 - 1, "-", "the calibrated gyro's device id (0: not calibrated)", True),
     ParamSpec("CAL_GYRO0_XOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body x (taken off its samples when calibrated)"),

@@ -41,6 +41,9 @@ def add_parsers(sub) -> None:
                    help=f"recovered: ||e_x|| below this (default {d.pos_tol_m:g})")
     c.add_argument("--psi-tol", type=float, default=d.psi_tol, metavar="PSI",
                    help=f"recovered: Psi below this (default {d.psi_tol:g})")
+    c.add_argument("--battery", action="store_true",
+                   help="also each flight's discharge through the SITL's pack (plant/battery.py), as battery_* "
+                        "columns and a table in report.md; the flights are the ideal pack's (bit for bit)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     r = sub.add_parser("replay", help="rerun one row of a campaign with its full log and figure")
     r.add_argument("dir", type=Path, help="the campaign's --out directory")
@@ -78,9 +81,9 @@ def campaign_main(args) -> int:
         check_seed(args.seed)
         with open_engine(args.workers, args.scheduler, connect_timeout_s=args.connect_timeout) as engine:
             print(f"campaign {args.name}: {args.runs} runs, seed {args.seed}, {args.gains} gains, on "
-                  f"{engine.description}", flush=True)
+                  f"{engine.description}" + (", with each flight's discharge" if args.battery else ""), flush=True)
             res = run_campaign(Campaign(args.name), args.runs, args.seed, crit, engine, args.out,
-                               progress=not args.no_progress, gains=args.gains)
+                               progress=not args.no_progress, gains=args.gains, battery=args.battery)
     except ParameterError as exc:
         print(f"tricopter-sim: error: {exc}", file=sys.stderr)
         return 2
@@ -119,7 +122,8 @@ def replay_main(args) -> int:
         return 2
     stored = {k: (v.item() if hasattr(v, "item") else v) for k, v in rows.iloc[0].to_dict().items()}
     inputs = draw(Campaign(info["campaign"]), int(info["seed"]), args.run, info["gains"])
-    res, row = fly(inputs, Criteria.from_dict(info["criteria"]))
+    # a campaign written before --battery existed has no "battery": it flew without
+    res, row = fly(inputs, Criteria.from_dict(info["criteria"]), battery=bool(info.get("battery", False)))
     row.setdefault("error", "")
     out = args.out or args.dir / f"replay-{args.run}"
     res.metrics = {"scenario": f"campaign {info['campaign']} seed {info['seed']} run {args.run}",

@@ -60,9 +60,10 @@ def _failed_row(campaign: Campaign, seed: int, run: int, gains: GainSet, exc: Ba
 
 
 def run_campaign(campaign: Campaign, runs: int, seed: int, crit: Criteria, engine: Engine, out: Path,
-                 progress: bool = True, report: bool = True, gains: GainSet = GainSet.ROBUST) -> CampaignResult:
+                 progress: bool = True, report: bool = True, gains: GainSet = GainSet.ROBUST,
+                 battery: bool = False) -> CampaignResult:
     """Runs 0..runs-1 of `campaign` with `seed` and the gain set `gains` on `engine`; writes out/
-    and returns the table."""
+    and returns the table. With `battery`, each row also has its flight's discharge (sitl.campaign.run)."""
     campaign, gains = Campaign(campaign), GainSet(gains)
     check_runs(runs)
     check_seed(seed)
@@ -75,7 +76,7 @@ def run_campaign(campaign: Campaign, runs: int, seed: int, crit: Criteria, engin
         for k in range(runs):
             if stop.is_set():
                 break
-            futures[engine.executor.submit(run_row, draw(campaign, seed, k, gains), crit)] = k
+            futures[engine.executor.submit(run_row, draw(campaign, seed, k, gains), crit, battery)] = k
         pending = set(futures)
         while pending and not stop.is_set():
             done, pending = cf.wait(pending, timeout=0.25, return_when=cf.FIRST_COMPLETED)
@@ -101,7 +102,8 @@ def run_campaign(campaign: Campaign, runs: int, seed: int, crit: Criteria, engin
             table["error"] = ""
         table["error"] = table["error"].fillna("")
     info: dict[str, object] = {
-        "campaign": campaign.value, "seed": seed, "gains": gains.value, "runs_requested": runs,
+        "campaign": campaign.value, "seed": seed, "gains": gains.value, "battery": bool(battery),
+        "runs_requested": runs,
         "runs_done": int(len(table)),
         "interrupted": interrupted, "criteria": asdict(crit), "engine": engine.description,
         "workers": engine.workers, "wall_s": wall,

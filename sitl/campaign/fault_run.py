@@ -31,6 +31,7 @@ from tricopter_common import gimbal, so3
 from tricopter_common.faults import Fault, FaultKind, Sensor
 from tricopter_common.layout import N_STATE, REF, STATE, va_q
 from tricopter_common.messages import Command, FlightMode, LandedState
+from tricopter_common.params import PlantConfig, sitl_plant
 from tricopter_common.sensor_params import SensorSuite
 
 TAKEOFF_M = 2.0
@@ -63,10 +64,17 @@ def _tilt_deg(y: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(so3.quat_to_rot(y[STATE.Q])[2, 2])))))
 
 
-def fly_fault(inputs: FaultInputs, crit: Criteria) -> tuple[RunResult, dict[str, object]]:
-    """The run, logged every period, and its row."""
+def fault_plant() -> PlantConfig:
+    """The faults campaign's plant: the SITL preset in calm air (ManagedLoop's default), an ideal pack."""
+    return sitl_plant(wind=False)
+
+
+def fly_fault(inputs: FaultInputs, crit: Criteria,
+              cfg: PlantConfig | None = None) -> tuple[RunResult, dict[str, object]]:
+    """The run on plant cfg (default :func:`fault_plant`), logged every period, and its row."""
     t_wall = time.perf_counter()
-    L = ManagedLoop(params=_params(inputs), suite=SensorSuite(profile="indoor", seed=inputs.sensor_seed))
+    L = ManagedLoop(plant_cfg=cfg or fault_plant(), params=_params(inputs),
+                    suite=SensorSuite(profile="indoor", seed=inputs.sensor_seed))
     fm, ap = L.ap.fm, L.ap
     rows_t, rows_y, rows_u = [], [], []
 

@@ -15,6 +15,11 @@ from scipy.stats import beta
 
 ANGLE_BINS_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 170.0, 178.0, 180.0)
 WORST = 10
+# the discharge columns of a --battery campaign (sitl.campaign.run) the report tabulates, and their headings
+BATTERY_COLUMNS = {"battery_consumed_mah": "consumed [mAh]", "battery_energy_wh": "energy [Wh]",
+                   "battery_mean_power_w": "mean power [W]", "battery_peak_current_a": "peak current [A]",
+                   "battery_min_voltage_v": "min voltage [V]"}
+BATTERY_STATS = ("median", "min", "max")
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -76,6 +81,30 @@ def _fmt(x: object, digits: int = 4) -> str:
     return str(x)
 
 
+def battery_summary(table: pd.DataFrame) -> dict[str, dict[str, float]]:
+    """Each discharge column's median, smallest and largest over the runs; empty without --battery."""
+    return {c: {st: float(table[c].agg(st)) for st in BATTERY_STATS} for c in BATTERY_COLUMNS if c in table}
+
+
+def _with_battery(s: dict[str, object], table: pd.DataFrame) -> dict[str, object]:
+    """A summary with its "battery" numbers, if the table has them (without, unchanged)."""
+    b = battery_summary(table)
+    return s | {"battery": b} if b else s
+
+
+def _battery_lines(b: dict[str, dict[str, float]]) -> list[str]:
+    """The report's battery section: the discharge columns (as its columns) over the runs."""
+    if not b:
+        return []
+    lines = ["## Battery", "",
+             "Each flight's discharge through the SITL's pack (plant/battery.py; `battery_*` in the table), "
+             "drawn after the flight, which the ideal pack flew (`--battery`).", "",
+             "| over the runs | " + " | ".join(BATTERY_COLUMNS[c] for c in b) + " |", "|---" * (1 + len(b)) + "|"]
+    for st in BATTERY_STATS:
+        lines.append(f"| {st} | " + " | ".join(_fmt(b[c][st]) for c in b) + " |")
+    return lines + [""]
+
+
 def _figures(table: pd.DataFrame, out: Path) -> list[str]:
     import matplotlib
 
@@ -118,8 +147,8 @@ def _figures(table: pd.DataFrame, out: Path) -> list[str]:
 
 
 def write_report(table: pd.DataFrame, info: dict[str, object], out: Path, figures: bool = True) -> dict[str, object]:
-    """report.md (and its PNGs) into out/; returns :func:`summary`."""
-    s = summary(table)
+    """report.md (and its PNGs) into out/; returns :func:`summary` (with --battery, its battery numbers)."""
+    s = _with_battery(summary(table), table)
     crit = info["criteria"]
     pngs = _figures(table, out) if figures else []
     lines = [f"# Campaign `{info['campaign']}`: seed {info['seed']}, {s['runs']} runs, {info['gains']} gains", ""]
@@ -157,7 +186,8 @@ def write_report(table: pd.DataFrame, info: dict[str, object], out: Path, figure
                                  _fmt(r["pos_err0_m"]), _fmt(r["recovered"]), _fmt(r.get("t_settle_s", math.nan)),
                                  _fmt(r.get("psi_max_late", math.nan)), _fmt(r.get("pos_err_max_late_m", math.nan)),
                                  _fmt(r.get("omega_final_rad_s", math.nan)), ""]).strip())
-    lines += ["", f"Replay one: `tricopter-sim replay {out} --run K` (its full log and figure).", ""]
+    lines += [""] + _battery_lines(s.get("battery", {}))
+    lines += [f"Replay one: `tricopter-sim replay {out} --run K` (its full log and figure).", ""]
     tmp = out / "report.md.tmp"
     tmp.write_text("\n".join(lines))
     tmp.replace(out / "report.md")
@@ -189,7 +219,7 @@ def by_fault(table: pd.DataFrame) -> pd.DataFrame:
 def write_faults_report(table: pd.DataFrame, info: dict[str, object], out: Path) -> dict[str, object]:
     from sitl.campaign.fault_run import OUTCOMES
 
-    s = faults_summary(table)
+    s = _with_battery(faults_summary(table), table)
     crit = info["criteria"]
     lines = [f"# Campaign `faults`: seed {info['seed']}, {s['runs']} runs, {info['gains']} gains", ""]
     if info.get("interrupted"):
@@ -218,7 +248,8 @@ def write_faults_report(table: pd.DataFrame, info: dict[str, object], out: Path)
     for _, r in bad.iterrows():
         lines.append(f"| {int(r['run'])} | {r['fault']} | {int(r['instance'])} | {_fmt(r['value'])} | "
                      f"{_fmt(r['detected'])} | {r['outcome']} | {r['mode_end']} | {_fmt(r['drift_m'])} |")
-    lines += ["", f"Replay one: `tricopter-sim replay {out} --run K` (its full log and figure).", ""]
+    lines += [""] + _battery_lines(s.get("battery", {}))
+    lines += [f"Replay one: `tricopter-sim replay {out} --run K` (its full log and figure).", ""]
     tmp = out / "report.md.tmp"
     tmp.write_text("\n".join(lines))
     tmp.replace(out / "report.md")

@@ -3,6 +3,10 @@ executes, locally or on a Dask worker).
 
 The JIT kernels are loaded once per worker process (:func:`ensure_loaded`, also a pool's
 initializer and a Dask worker plugin), never once per run.
+
+Every run flies the ideal pack (its figures stay bit for bit); with ``battery`` (``--battery``) its
+row also has the flight's discharge through the SITL's pack afterwards, as ``tricopter-sim
+paper-fig2 --battery`` reports it: discharge_of_run's keys as ``battery_*`` columns.
 """
 
 from __future__ import annotations
@@ -23,9 +27,10 @@ from sitl.metrics import settle_time
 from sitl.scenario import RunResult, run_closed_loop
 from tricopter_common import so3
 from tricopter_common.layout import STATE
-from tricopter_common.params import ModelErrors, PlantConfig, paper_plant, paper_vehicle
+from tricopter_common.params import BatteryParams, ModelErrors, PlantConfig, paper_plant, paper_vehicle
 
 WALL_COLUMNS = ("wall_s", "worker", "worker_jit_loads")  # the columns that depend on the machine, not the seed
+BATTERY_PREFIX = "battery_"  # a row's discharge columns (--battery): discharge_of_run's keys, prefixed
 _jit_loads = 0
 
 
@@ -103,17 +108,26 @@ def outcome(res: RunResult, crit: Criteria, diverged_at_s: float | None) -> dict
     }
 
 
-def fly(inputs: RunInputs | FaultInputs, crit: Criteria) -> tuple[RunResult, dict[str, object]]:
-    """The run, with its full log, and its row."""
-    jit_s = ensure_loaded()
-    if isinstance(inputs, FaultInputs):
-        from sitl.campaign.fault_run import fly_fault
+def discharge_columns(cfg: PlantConfig, res: RunResult) -> dict[str, object]:
+    """The flight's discharge through the SITL's pack (plant.battery.discharge_of_run on cfg with the
+    pack enabled), as ``battery_*`` columns."""
+    from plant.battery import discharge_of_run
 
-        res, row = fly_fault(inputs, crit)
-        row["worker_jit_loads"] = _jit_loads
-        return res, row
+    d = discharge_of_run(cfg.replace(battery=BatteryParams(enabled=True)), res.t, res.y, res.u)
+    return {BATTERY_PREFIX + k: v for k, v in d.items()}
+
+
+def _before_wall(row: dict[str, object], cols: dict[str, object]) -> dict[str, object]:
+    """row with cols added before its wall-clock columns (the table's order: inputs, metrics, wall)."""
+    wall = {k: row[k] for k in WALL_COLUMNS if k in row}
+    return {k: v for k, v in row.items() if k not in wall} | cols | wall
+
+
+def _fly_recovery(inputs: RunInputs, crit: Criteria, cfg: PlantConfig, jit_s: float
+                  ) -> tuple[RunResult, dict[str, object]]:
+    """A recovery or gains run on plant cfg, and its row."""
     t0 = time.perf_counter()
-    res, timing = run_closed_loop(plant_of(inputs), controller_of(inputs), HoverPose(x=X_REF_M), initial_state(inputs),
+    res, timing = run_closed_loop(cfg, controller_of(inputs), HoverPose(x=X_REF_M), initial_state(inputs),
                                   crit.duration_s)
     row = inputs.columns()
     row.update(outcome(res, crit, timing["diverged_at_s"]))
@@ -122,6 +136,24 @@ def fly(inputs: RunInputs | FaultInputs, crit: Criteria) -> tuple[RunResult, dic
     return res, row
 
 
-def run_row(inputs: RunInputs | FaultInputs, crit: Criteria) -> dict[str, object]:
+def fly(inputs: RunInputs | FaultInputs, crit: Criteria, battery: bool = False
+        ) -> tuple[RunResult, dict[str, object]]:
+    """The run, with its full log, and its row (with ``battery``, also its discharge columns)."""
+    jit_s = ensure_loaded()
+    if isinstance(inputs, FaultInputs):
+        from sitl.campaign.fault_run import fault_plant, fly_fault
+
+        cfg = fault_plant()
+        res, row = fly_fault(inputs, crit, cfg)
+        row["worker_jit_loads"] = _jit_loads
+    else:
+        cfg = plant_of(inputs)
+        res, row = _fly_recovery(inputs, crit, cfg, jit_s)
+    if battery:  # after the flight, which the ideal pack flew: the same flight and metrics as without
+        row = _before_wall(row, discharge_columns(cfg, res))
+    return res, row
+
+
+def run_row(inputs: RunInputs | FaultInputs, crit: Criteria, battery: bool = False) -> dict[str, object]:
     """A worker's task: the row only (the log stays in the worker)."""
-    return fly(inputs, crit)[1]
+    return fly(inputs, crit, battery)[1]
