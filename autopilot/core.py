@@ -12,21 +12,32 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot import geofence as gf
 from autopilot.allocation import VA_LOST
 from autopilot.battery import BatteryMonitor, BatteryReading
 from autopilot.calibration import Calibrator
 from autopilot.config import ControllerGains
 from autopilot.controller import AUX_F, AUX_SIZE, TricopterController
-from autopilot.failsafe import Action, Decision, Failsafe, FailsafeMonitor, Situation, battery_decision
+from autopilot.failsafe import (
+    Action,
+    Decision,
+    Failsafe,
+    FailsafeMonitor,
+    Situation,
+    battery_decision,
+    geofence_decision,
+)
 from autopilot.fault_detect import ActuatorFault, FaultDetector, allocation_faults
 from autopilot.injection import InjectionRequest, refuse_injection
 from autopilot.modes import FlightManager, OutputKind
 from autopilot.params import SPECS, ParamStore
 from autopilot.two_rotor import CONTACT_LEAN_RATE, TOUCHDOWN_LEAN_BELOW_M, TOUCHDOWN_LEAN_RAD
+from tricopter_common.layout import STATE
 from tricopter_common.messages import CalKind, Command, LandedState, Result, Severity
 from tricopter_common.params import ParameterError, VehicleParams
 
 GROUND_CLEAR_M = 0.1  # fault detection only this far above the ground's rest height
+FENCE_CHECK_S = 0.02  # the geofence is checked this often (simulated; PX4's navigator: every 200 ms)
 
 
 def gains_from(params: ParamStore) -> ControllerGains:
@@ -84,13 +95,21 @@ class Autopilot:
         self.cal = Calibrator(params, self.fm.event, model.g)  # MAV_CMD_PREFLIGHT_CALIBRATION
         self.battery = BatteryMonitor(params)  # the plant's battery reading (on_battery), none: an ideal pack
         self.fm.battery_refusal = self.battery.arming_refusal
+        # the geofence's breaches, on the state flown (the estimate, on sensors), braking as the reference does
+        self.fence_mon = gf.FenceMonitor(self.fm.fence, params["REF_A_MAX"], self._fence_react_s())
+        self._fence_next_t = 0.0
+        self.fence_t_s = math.nan  # when the last breach began (simulated)
 
     def on_state(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         self.t, self.y = t, y
         if self.params.version != self._pver:
             self._pver = self.params.version
             self.ctl.set_gains(gains_from(self.params))
+            self.fm.set_fence_params()
         fm = self.fm
+        if t >= self._fence_next_t or t < self._fence_next_t - 1.0:
+            self._fence_next_t = t + FENCE_CHECK_S
+            self._check_fence(t, y)
         if fm.armed:
             # in the air, and clear of the ground: a touchdown's contact forces are not the actuators'
             flying = self._flew and fm.landed in (LandedState.IN_AIR, LandedState.LANDING) \
@@ -150,6 +169,38 @@ class Autopilot:
         if fm.contact_t is not None:
             return min(0.5 * math.pi, TOUCHDOWN_LEAN_RAD + CONTACT_LEAN_RATE * (t - fm.contact_t))
         return TOUCHDOWN_LEAN_RAD if fm.foot_height() < TOUCHDOWN_LEAN_BELOW_M else 0.0
+
+    def _fence_react_s(self) -> float:
+        """The stopping point's extra time: a jerk-limited brake's v a / (2 j) over v|v| / (2 a)."""
+        p = self.params
+        return 0.5 * p["REF_A_MAX"] / p["REF_J_MAX"] + FENCE_CHECK_S
+
+    def _check_fence(self, t: float, y: NDArray[np.float64]) -> None:
+        """A breach's GF_ACTION once (through the failsafe table), in the air; back inside clears it."""
+        fm, mon = self.fm, self.fence_mon
+        if mon.fence is not fm.fence:
+            mon.set_fence(fm.fence)
+            mon.a_max_m_s2, mon.t_react_s = self.params["REF_A_MAX"], self._fence_react_s()
+        if not fm.armed:
+            if self.failsafes.active & Failsafe.GEOFENCE:
+                self.failsafes.active &= ~Failsafe.GEOFENCE
+            if mon.breached:  # the pre-arm check tests the position itself; a breach starts in the air
+                mon.breached = gf.Breach.NONE
+            return
+        if not fm.in_air:
+            return
+        ev = mon.update(t, y[STATE.X], y[STATE.V])
+        if ev is None:
+            return
+        if ev.change is gf.FenceChange.ENTERED:
+            self.fence_t_s = t
+            d = geofence_decision(ev.text, self.params)
+            if d.action != Action.WARN:
+                self.failsafes.active |= Failsafe.GEOFENCE
+            fm.apply_failsafe(d)
+        else:
+            self.failsafes.active &= ~Failsafe.GEOFENCE
+            fm.event(ev.text, Severity.NOTICE)
 
     def on_battery(self, t_s: float, r: BatteryReading) -> None:
         """A battery reading made at simulated time t_s: its level's failsafe (battery_decision, once
@@ -221,6 +272,10 @@ class Autopilot:
         if self.y is None and cmd == Command.MISSION_SET:  # an upload needs no vehicle state
             r, text = self.fm.mission.commit(self.fm, int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
                 else (Result.DENIED, "mission set: mission id and count needed")
+            return r, text, math.nan
+        if self.y is None and cmd == Command.FENCE_SET:
+            r, text = self.fm.fence_set(int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
+                else (Result.DENIED, "fence set: list id and count needed")
             return r, text, math.nan
         if self.y is None and cmd == Command.RALLY_SET:
             r, text = self.fm.mission.store.commit_rally(int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \

@@ -21,6 +21,14 @@ action, as PX4's Failsafe::fromBatteryWarningActParam does:
 | CRITICAL | warn | return | land | return |
 | EMERGENCY | warn | return | land | land |
 
+The geofence's failsafe is a breach (autopilot/geofence.py FenceMonitor, on the estimate, at the
+stopping point with GF_PREDICT): GEOFENCE_ACT maps GF_ACTION to an action, once per breach, in the
+air; it stays active until the vehicle is back inside or disarms.
+
+| GF_ACTION | 0 none | 1 warning | 2 hold | 3 return | 4 terminate | 5 land |
+|---|---|---|---|---|---|---|
+| action | nothing checked | warn | hold | return | refused (parameter) | land |
+
 The actuator failsafe's input is how long a jammed VA's or a lost rotor's mismatch has lasted;
 the detector latches it until the vehicle disarms, so it never clears in the air.
 
@@ -37,7 +45,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from autopilot.params import ParamStore
-from tricopter_common.messages import ACTUATOR_FAILSAFE, BATTERY_FAILSAFE, BatteryWarning, FlightMode
+from tricopter_common.messages import ACTUATOR_FAILSAFE, BATTERY_FAILSAFE, GEOFENCE_FAILSAFE, BatteryWarning, FlightMode
 
 
 class Action(enum.IntEnum):
@@ -79,6 +87,7 @@ class Failsafe(enum.IntFlag):
     ACTUATOR = ACTUATOR_FAILSAFE  # 16: a VA jammed or a rotor lost (autopilot/fault_detect.py)
     STICKS_LOSS = 32  # the sticks lost in the air (MANUAL_CONTROL quiet for COM_RC_LOSS_T)
     BATTERY = BATTERY_FAILSAFE  # 64: the battery critical or emergency, and its action taken (until disarmed)
+    GEOFENCE = GEOFENCE_FAILSAFE  # 128: the geofence breached in flight, its action taken (until back inside)
 
 
 # How far each action goes; the action of a failsafe is taken only if it goes further than what
@@ -200,6 +209,17 @@ def battery_decision(level: BatteryWarning, remaining: float, params: ParamStore
     act = BATTERY_ACT[level][int(params["COM_LOW_BAT_ACT"])]
     text = f"battery {level.name.lower()}: {100 * remaining:.0f} % left"
     return Decision(Failsafe.BATTERY, act, 0.0, text if act == Action.WARN else f"{text}: {act.name.lower()}")
+
+
+# GF_ACTION's value (PX4's: 0 none, 1 warning, 2 hold, 3 return, 5 land; 4 terminate is refused) -> the
+# action of a breach; 0 checks nothing (autopilot/geofence.py FenceMonitor), so it never gets here
+GEOFENCE_ACT: dict[int, Action] = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 5: Action.LAND}
+
+
+def geofence_decision(why: str, params: ParamStore) -> Decision:
+    """What a geofence breach (``why``: the limits breached) makes the vehicle do (GF_ACTION)."""
+    act = GEOFENCE_ACT.get(int(params["GF_ACTION"]), Action.WARN)
+    return Decision(Failsafe.GEOFENCE, act, 0.0, why if act == Action.WARN else f"{why}: {act.name.lower()}")
 
 
 def action_of(r: Rule, params: ParamStore) -> Action:

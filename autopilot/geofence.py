@@ -64,9 +64,12 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from tricopter_common.messages import MissionAction as MA
+
 __all__ = [
     "BOX_PARAMS", "PARAM_NAMES", "Area", "Box", "Breach", "Circle", "Fence", "FenceBreach", "FenceChange",
-    "FenceError", "FenceEvent", "FenceMonitor", "FenceStatus", "GeofenceAction", "Polygon", "breach_type",
+    "FenceError", "FenceEvent", "FenceItem", "FenceMonitor", "FenceStatus", "GeofenceAction", "Polygon",
+    "areas_from_items", "breach_type",
     "stopping_point",
 ]
 
@@ -585,6 +588,60 @@ def stopping_point(x_w: Sequence[float], v_w: Sequence[float], a_max_m_s2: float
     k = 0.5 / a
     sh = math.hypot(vx, vy) * k + t_react_s
     return (float(x_w[0]) + vx * sh, float(x_w[1]) + vy * sh, float(x_w[2]) + vz * (abs(vz) * k + t_react_s))
+
+
+# --- the uploaded list -------------------------------------------------------------------------------------
+
+class FenceItem(Protocol):
+    """One item of a FENCE_SET list (autopilot/mission.py MissionItem): what :func:`areas_from_items` reads."""
+
+    @property
+    def action(self) -> int: ...
+    @property
+    def x_w(self) -> tuple[float, float, float]: ...
+    @property
+    def vertices(self) -> int: ...
+    @property
+    def group(self) -> int: ...
+    @property
+    def radius_m(self) -> float: ...
+
+
+def areas_from_items(items: Sequence[FenceItem]) -> tuple[Area, ...]:
+    """The areas of an uploaded fence list, as MAVLink's fence protocol lays them out: a polygon is
+    ``vertices`` consecutive vertex items of one kind (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_*, param1 the
+    count, on every vertex), a circle one item; a return point is skipped. FenceError (naming the item)
+    if the layout or a shape is wrong."""
+    out: list[Area] = []
+    i = 0
+    while i < len(items):
+        it = items[i]
+        act = int(it.action)
+        if act == MA.FENCE_RETURN:
+            i += 1
+            continue
+        if act in (MA.FENCE_CIRCLE_INCLUSION, MA.FENCE_CIRCLE_EXCLUSION):
+            try:
+                out.append(Circle((it.x_w[0], it.x_w[1]), it.radius_m, act == MA.FENCE_CIRCLE_INCLUSION, it.group))
+            except FenceError as exc:
+                raise FenceError(f"fence item {i}: {exc}") from None
+            i += 1
+            continue
+        if act not in (MA.FENCE_POLYGON_INCLUSION, MA.FENCE_POLYGON_EXCLUSION):
+            raise FenceError(f"fence item {i}: action {act} is not a fence item")
+        n = int(it.vertices)
+        if n < 3:
+            raise FenceError(f"fence item {i}: a polygon of {n} vertices (at least 3)")
+        run = items[i:i + n]
+        if len(run) < n or any(int(v.action) != act or int(v.vertices) != n for v in run):
+            raise FenceError(f"fence items {i}..{i + n - 1}: not {n} vertices of one polygon")
+        try:
+            out.append(Polygon(tuple((v.x_w[0], v.x_w[1]) for v in run), act == MA.FENCE_POLYGON_INCLUSION,
+                               it.group))
+        except FenceError as exc:
+            raise FenceError(f"fence polygon at item {i}: {exc}") from None
+        i += n
+    return tuple(out)
 
 
 # --- the monitor ------------------------------------------------------------------------------------------

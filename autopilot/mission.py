@@ -24,6 +24,7 @@ does not import autopilot/modes/ (which owns it), so the dependency goes one way
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -76,6 +77,10 @@ class Vehicle(Protocol):
     def mark_in_air(self) -> None:
         """A takeoff is over: landed state IN_AIR."""
 
+    def mission_refusal(self, items: list[MissionItem]) -> str:
+        """'' if the vehicle may fly these items (the geofence), else why not."""
+        ...
+
     def go_to(self, x_w: NDArray[np.float64], yaw_rad: float, v_max: float | None) -> str:
         """Fly to x_w, level, heading yaw_rad (NaN: keep); '' or why not (outside the envelope: no move)."""
 
@@ -101,6 +106,11 @@ class MissionItem:
     accept_m: float = math.nan  # NaN or <= 0: NAV_ACC_RAD
     speed_m_s: float = math.nan
     autocontinue: bool = True
+    # a fence item's (FENCE_SET lists, autopilot/geofence.py areas_from_items): its polygon's vertex
+    # count, its inclusion group, a circle's radius [m]
+    vertices: int = 0
+    group: int = 0
+    radius_m: float = math.nan
 
     def check(self) -> str:
         """'' if the item can be flown, else why not."""
@@ -117,7 +127,15 @@ class MissionItem:
             return "takeoff item without an altitude"
         if self.action == MissionAction.RALLY and not all(map(math.isfinite, self.x_w)):
             return "rally point without a position"
+        if self.action in FENCE_ACTIONS and self.action != MissionAction.FENCE_RETURN \
+                and not all(map(math.isfinite, self.x_w[0:2])):
+            return "fence item without a position"
         return ""
+
+
+FENCE_ACTIONS = frozenset({MissionAction.FENCE_POLYGON_INCLUSION, MissionAction.FENCE_POLYGON_EXCLUSION,
+                           MissionAction.FENCE_CIRCLE_INCLUSION, MissionAction.FENCE_CIRCLE_EXCLUSION,
+                           MissionAction.FENCE_RETURN})
 
 
 class MissionStore:
@@ -127,6 +145,8 @@ class MissionStore:
         self.items: list[MissionItem] = []
         self.mission_id = 0
         self.rally: list[NDArray[np.float64]] = []  # the rally points in force (world ENU [m])
+        self.fence_items: list[MissionItem] = []  # the geofence list in force (areas_from_items builds its areas)
+        self.fence_id = 0
         self._staged: dict[int, dict[int, MissionItem]] = {}
         self._refused: dict[int, str] = {}  # mission id -> why an item of it was refused
 
@@ -160,16 +180,33 @@ class MissionStore:
             return Result.FAILED, f"{what} {list_id}: {len(missing)} of {count} items missing (first {missing[0]})", []
         return Result.ACCEPTED, "", [staged[s] for s in range(count)]
 
-    def commit(self, mission_id: int, count: int) -> tuple[Result, str]:
-        """Replace the mission by the staged items 0..count-1 of ``mission_id`` (count 0 clears)."""
+    def commit(self, mission_id: int, count: int,
+               refusal: Callable[[list[MissionItem]], str] | None = None) -> tuple[Result, str]:
+        """Replace the mission by the staged items 0..count-1 of ``mission_id`` (count 0 clears), unless
+        ``refusal`` (the vehicle's checks of the whole list: the geofence) says why not."""
         r, why, items = self._take(mission_id, count, "mission")
-        if r == Result.ACCEPTED and any(it.action == MissionAction.RALLY for it in items):
-            r, why = Result.DENIED, "a rally point in a mission"
+        if r == Result.ACCEPTED and any(it.action == MissionAction.RALLY or it.action in FENCE_ACTIONS
+                                        for it in items):
+            r, why = Result.DENIED, "a rally point or a fence item in a mission"
+        if r == Result.ACCEPTED and refusal is not None:
+            why = refusal(items)
+            r = Result.DENIED if why else r
         if r != Result.ACCEPTED:
             return r, why
         self.items = items
         self.mission_id = mission_id
         return Result.ACCEPTED, ""
+
+    def take_fence(self, list_id: int, count: int) -> tuple[Result, str, list[MissionItem]]:
+        """The staged fence items 0..count-1 of ``list_id`` (consumed), for the caller to check the fence
+        they make and :meth:`set_fence` it; or why not."""
+        r, why, items = self._take(list_id, count, "fence")
+        if r == Result.ACCEPTED and any(it.action not in FENCE_ACTIONS for it in items):
+            r, why, items = Result.DENIED, "a geofence list holds only fence items", []
+        return r, why, items
+
+    def set_fence(self, list_id: int, items: list[MissionItem]) -> None:
+        self.fence_items, self.fence_id = list(items), list_id
 
     def commit_rally(self, list_id: int, count: int) -> tuple[Result, str]:
         """Replace the rally points by the staged items 0..count-1 of ``list_id`` (count 0 clears)."""
@@ -204,7 +241,7 @@ class MissionRunner:
     # --- commands ----------------------------------------------------------------------------
     def commit(self, fm: Vehicle, mission_id: int, count: int) -> tuple[Result, str]:
         """MISSION_SET: replace the mission by the staged items (count 0 clears)."""
-        r, why = self.store.commit(mission_id, count)
+        r, why = self.store.commit(mission_id, count, fm.mission_refusal)
         if r != Result.ACCEPTED:
             return r, why
         self.current, self.reached, self.speed, self.last = 0, -1, None, len(self.items) - 1
@@ -239,10 +276,14 @@ class MissionRunner:
             return int(first)
         return 0 if self.state == MissionState.COMPLETE else self.current
 
-    def check_start(self, first: float, last: float) -> str:
+    def check_start(self, first: float, last: float, refusal: Callable[[list[MissionItem]], str] | None = None) -> str:
         """'' if a start from item ``first`` to item ``last`` (NaN: see :meth:`start`) can be flown,
-        else why not (the flight manager checks this before entering MISSION mode)."""
+        else why not (the flight manager checks this before entering MISSION mode; ``refusal``: its
+        checks of the whole list, the geofence uploaded since the mission)."""
         n = len(self.items)
+        why = refusal(self.items) if refusal is not None else ""
+        if why:
+            return why
         if math.isfinite(first) and not 0 <= int(first) < n:
             return f"item {int(first)} outside 0..{n - 1}"
         current = self._first(first)
@@ -374,4 +415,5 @@ def item_from_record(rec) -> MissionItem:
     """A MISSION_ITEM message payload (tricopter_common.messages) as a MissionItem."""
     return MissionItem(action=int(rec["action"]), x_w=tuple(float(v) for v in rec["x_w"]),
                        yaw_rad=float(rec["yaw_rad"]), hold_s=float(rec["hold_s"]), accept_m=float(rec["accept_m"]),
-                       speed_m_s=float(rec["speed_m_s"]), autocontinue=bool(rec["autocontinue"]))
+                       speed_m_s=float(rec["speed_m_s"]), autocontinue=bool(rec["autocontinue"]),
+                       vertices=int(rec["vertices"]), group=int(rec["group"]), radius_m=float(rec["radius_m"]))

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from autopilot.battery import BatteryReading
-from autopilot.calibration import gyro_offsets
+from autopilot.calibration import board_rotation, gyro_offsets
 from autopilot.controller import AUX_SIZE
 from autopilot.core import Autopilot
 from autopilot.estimator import (
@@ -133,14 +133,16 @@ class AutopilotNode:
         self._rejected_logged = -math.inf
         self._enc_est_status = msg.FastEncoder(msg.Kind.EST_STATUS, vid)
         self._est_floats = np.zeros(self._enc_est_status.floats.size)  # its leading floats, gyro_b to baro_h_m
-        self._imu = np.zeros(6)  # the last period's gyro [rad/s] and accelerometer [m/s^2] sample, body FLU
+        self._imu = np.zeros(6)  # the last period's raw gyro [rad/s] and accelerometer [m/s^2] sample, the board's FLU
+        self._imu_body = np.zeros(6)  # and corrected (the estimator's, HIGHRES_IMU's): body FLU
         # outdoors: the last GNSS fix (pos 3, vel 3, epoch, the receiver's sigmas), field (3), height
         self._outdoor = np.zeros(13)
         self._outdoor_flags = EstFlags(0)
         self._r_est: NDArray[np.float64] | None = None  # the estimator's readings when they differ from the plant's
-        # the gyro calibration's offsets (CAL_GYRO0_*), taken off the estimator's gyro; read again on a change
-        self._gyro_off, self._gyro_off_version = np.zeros(3), -1
-        self._gyro_calibrated = False
+        # the calibrations' corrections of the IMU, read again on a change: the gyro offsets (CAL_GYRO0_*)
+        # taken off, then the board's rotation (SENS_BOARD_*_OFF) back to the body, as PX4's sensors module
+        self._gyro_off, self._board_R, self._gyro_off_version = np.zeros(3), np.eye(3), -1
+        self._gyro_calibrated = False  # any correction to make
         # the estimator failsafe's input: when (simulated s) an aiding sample was last fused, or the
         # filter (re)started; the fused and reset counts it was seen at
         self._t_aided: float | None = None
@@ -165,7 +167,7 @@ class AutopilotNode:
         self._imu[0:3] = r[READING.GYRO]
         self._imu[3:6] = r[READING.ACCEL]
         self.ap.imu_b = self._imu
-        off = self._gyro_offsets()
+        imu = self._imu_corrected()
         no_sim_vision = self.ev_source() == EvSrc.MAVLINK  # MAVLink only: the simulated vision must not reach it
         if no_sim_vision or self._gyro_calibrated:
             if self._r_est is None or self._r_est.shape != r.shape:
@@ -174,7 +176,8 @@ class AutopilotNode:
             r = self._r_est
             if no_sim_vision:
                 r[READING.VIS_NEW] = 0.0
-            r[READING.GYRO] -= off  # the calibrated gyro, as PX4's sensors module gives its EKF
+            r[READING.GYRO] = imu[0:3]  # the calibrated samples, as PX4's sensors module gives its EKF
+            r[READING.ACCEL] = imu[3:6]
         if r[READING.GNSS_NEW] or r[READING.MAG_NEW] or r[READING.BARO_NEW]:
             self._outdoor_reading(r)
         rejected = est.rejected
@@ -194,17 +197,27 @@ class AutopilotNode:
             self._u_applied[:] = 0.0  # no command goes out: the plant stops the rotors
         return self._y_hat is not None
 
-    def _gyro_offsets(self) -> NDArray[np.float64]:
-        """CAL_GYRO0_* [rad/s]. A change (a calibration just done) moves the estimator's gyro bias by as
-        much, so its rate estimate does not jump: the bias it had found is now the offsets' part."""
+    def _imu_corrected(self) -> NDArray[np.float64]:
+        """This period's IMU sample corrected, body FLU: gyro R (w - CAL_GYRO0_*), accelerometer R f, R the
+        board's rotation (SENS_BOARD_*_OFF). A change (a calibration just done) moves the estimator's
+        biases by as much (Estimator.remap_imu), so its estimate does not jump: the gyro bias it had
+        found is now the offsets' part, the accelerometer's the board's tilt."""
         params = self.ap.params
         if self._gyro_off_version != params.version:
-            new = gyro_offsets(params)
-            if self.estimator is not None and self._gyro_off_version >= 0:  # a change, not the first read
-                self.estimator.shift_gyro_bias(new - self._gyro_off)
-            self._gyro_off_version, self._gyro_off = params.version, new
-            self._gyro_calibrated = bool(new.any())
-        return self._gyro_off
+            off, R = gyro_offsets(params), board_rotation(params)
+            changed = not (np.array_equal(off, self._gyro_off) and np.array_equal(R, self._board_R))
+            if self.estimator is not None and self._gyro_off_version >= 0 and changed:  # not the first read
+                D = R @ self._board_R.T
+                self.estimator.remap_imu(D, R @ (self._gyro_off - off), self._board_R @ self._imu[3:6])
+            self._gyro_off_version, self._gyro_off, self._board_R = params.version, off, R
+            self._gyro_calibrated = bool(off.any()) or not np.array_equal(R, np.eye(3))
+        b = self._imu_body
+        if self._gyro_calibrated:
+            np.dot(self._board_R, self._imu[0:3] - self._gyro_off, out=b[0:3])
+            np.dot(self._board_R, self._imu[3:6], out=b[3:6])
+        else:
+            b[:] = self._imu
+        return b
 
     def _aiding_age(self, t: float) -> None:
         """The estimator failsafe's input at simulated time t: the age of the last fused aiding sample.
@@ -242,8 +255,7 @@ class AutopilotNode:
             return None
         cnt, d = est.cnt, np.diagonal(est.P)  # P may hold more than the 18 base states: only the E_* blocks
         f = self._est_floats
-        f[0:6] = self._imu
-        f[0:3] -= self._gyro_off  # HIGHRES_IMU and the ULog's sensor_combined are the calibrated samples, as PX4's
+        f[0:6] = self._imu_body  # HIGHRES_IMU and the ULog's sensor_combined are the calibrated samples, as PX4's
         f[6:9] = d[E_P:E_P + 3]
         f[9:12] = d[E_V:E_V + 3]
         f[12:15] = d[E_TH:E_TH + 3]
@@ -369,7 +381,7 @@ class AutopilotNode:
         p = tuple(float(v) for v in rec["params"])
         now = self.wall()
         ap = self.ap
-        if cmd in (Command.MISSION_SET, Command.RALLY_SET) and all(map(math.isfinite, p[:2])) and \
+        if cmd in (Command.MISSION_SET, Command.RALLY_SET, Command.FENCE_SET) and all(map(math.isfinite, p[:2])) and \
                 not ap.fm.mission.store.complete(int(p[0]), int(p[1])) and now - hd.first_wall < MISSION_ITEMS_WAIT_S:
             return  # its items may still be on their way (another key)
         if cmd in NEEDS_FLIGHT and Kernels.FLIGHT not in self.kernels.loaded:
@@ -559,6 +571,14 @@ class AutopilotNode:
         return {"bat_v": r.voltage_v, "bat_a": r.current_a, "bat_mah": r.consumed_mah, "bat_rem": r.remaining,
                 "bat_time_s": bm.time_remaining_s(), "bat_warn": int(bm.warning), "bat_cells": r.cells}
 
+    def _fence_fields(self) -> dict:
+        ap = self.ap
+        st = ap.fence_mon.status
+        on = ap.fm.fence.defined and ap.fm.fence.action != 0
+        t_ms = int(ap.fence_t_s * 1e3) & 0xFFFFFFFF if math.isfinite(ap.fence_t_s) else 0
+        return {"fence_on": int(on), "fence_breached": st.breach_status, "fence_count": st.breach_count,
+                "fence_type": int(st.breach_type), "fence_t_ms": t_ms}
+
     def _orbit_fields(self) -> dict:
         o = self.ap.fm.orbit_status()
         if o is None:
@@ -582,7 +602,7 @@ class AutopilotNode:
             "loop_max_us": float(lu.max()), "state_age_s": math.inf if age is None else age,
             "margin": self._margins[0], "a_max_w": self._margins[1],
             "dropped": self.drops.total + (self.fleet_drops.total if self.fleet_drops else 0),
-            "rejected_setpoints": fm.rejected_setpoints, "text": text[:63],
+            "rejected_setpoints": fm.rejected_setpoints, "text": text[:msg.TEXT_MAX],
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
             "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
@@ -590,4 +610,5 @@ class AutopilotNode:
             "kernels_done": min(k.done, 0xFFFF), "kernels_total": min(k.total, 0xFFFF),
             "severity": int(severity), "act_faults": int(ap.fd.latched),
             "sticks": int(fm.sticks.state(ap.t)), **self._orbit_fields(), **self._battery_fields(),
+            **self._fence_fields(),
         }, seq=max(self.last_seq, 0), t_ns=int(ap.t * 1e9), vehicle=self.vid))

@@ -15,6 +15,7 @@ import enum
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -186,7 +187,7 @@ SPECS: tuple[ParamSpec, ...] = (
               "5 land", True, frozenset({0, 1, 2, 3, 5})),
     ParamSpec("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "geofence: largest horizontal distance from home (0: off)"),
     ParamSpec("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "geofence: largest height above home (0: off)"),
-    ParamSpec("GF_PREDICT", 0, 0, 1, "-", "geofence: 1 breach where braking would stop the vehicle, 0 where it is",
+    ParamSpec("GF_PREDICT", 1, 0, 1, "-", "geofence: 1 breach where braking would stop the vehicle, 0 where it is",
               True),
     ParamSpec("GF_BOX_EN", 0, 0, 1, "-", "box fence (walls, floor and ceiling, relative to home): 0 off, 1 on", True),
     ParamSpec("GF_BOX_X_MIN", -5.0, -1000.0, 1000.0, "m", "box fence: least x (east) from home"),
@@ -207,6 +208,25 @@ BY_NAME = {s.name: s for s in SPECS}
 RENAMED: dict[str, tuple[str, dict[float, float]]] = {
     "COM_OBL_ACT": ("COM_OBL_RC_ACT", {0.0: 5.0, 1.0: 4.0, 2.0: 3.0}),  # hold, land, return in PX4's values
 }
+
+
+# the parameters that must agree with one another: (names, the check on all the values: '' or why not).
+# A value is refused if it breaks one of these, as a value out of its range is (ParamStore.set).
+CROSS_CHECKS: tuple[tuple[tuple[str, ...], Callable[[dict[str, float]], str]], ...] = tuple(
+    ((lo, hi), lambda v, lo=lo, hi=hi: "" if v[lo] < v[hi] else f"{lo} {fmt_value(v[lo])} must be below "
+     f"{hi} {fmt_value(v[hi])}")
+    for lo, hi in (("GF_BOX_X_MIN", "GF_BOX_X_MAX"), ("GF_BOX_Y_MIN", "GF_BOX_Y_MAX"),
+                   ("GF_BOX_Z_MIN", "GF_BOX_Z_MAX")))
+
+
+def cross_check(values: dict[str, float], changed: tuple[str, ...] | None = None) -> str:
+    """'' if the values agree (:data:`CROSS_CHECKS` involving ``changed``, None: all), else why not."""
+    for names, check in CROSS_CHECKS:
+        if changed is None or any(n in names for n in changed):
+            why = check(values)
+            if why:
+                return why
+    return ""
 
 
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -262,6 +282,9 @@ class ParamStore:
                 values[name] = BY_NAME[check_name(name, BY_NAME)].check(value)
             except ParameterError as exc:
                 problems.append(str(exc))
+        why = cross_check({**{s.name: float(s.default) for s in SPECS}, **values}) if not problems else ""
+        if why:
+            problems.append(why)
         if problems:
             raise ParameterError(f"parameter file {path}: {'; '.join(problems)} "
                                  "(nothing loaded; the file is left as it is)")
@@ -279,6 +302,10 @@ class ParamStore:
     def set(self, name: str, value: float | str) -> float:
         """Set and persist; on error raises ParameterError and leaves everything unchanged."""
         v = self.check(name, value)
+        name = self.spec(name).name
+        why = cross_check({**self.values, name: v}, (name,))
+        if why:
+            raise ParameterError(f"{name}: {fmt_value(v)} refused: {why}; it stays {fmt_value(self.values[name])}")
         if self.path:  # saved first: a value the file cannot keep is refused, not lost at the next start
             old = self.values[name]
             try:

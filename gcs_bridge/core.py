@@ -71,6 +71,20 @@ EV_LOG_EVERY_S = 10.0  # a refused external pose is logged at once for a new rea
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
 
 
+STATUSTEXT_LEN = 50  # bytes of text in one STATUSTEXT
+TEXT_MAX = 127  # the longest text sent (PX4's): three chunks
+
+
+def statustext_chunks(text: str) -> list[bytes]:
+    """A text as STATUSTEXT's chunks (MAVLink's long-statustext rule): one of up to 50 bytes (sent with
+    id 0), else 50-byte chunks and a last shorter one (its NUL padding ends the text: empty after a
+    text that ends on a chunk's end). At most TEXT_MAX characters; a receiver joins the bytes."""
+    b = text[:TEXT_MAX].encode()
+    if len(b) <= STATUSTEXT_LEN:
+        return [b]
+    return [b[k:k + STATUSTEXT_LEN] for k in range(0, len(b) + 1, STATUSTEXT_LEN)]
+
+
 class PendingKind(enum.Enum):
     COMMAND = 1  # a COMMAND_LONG/INT: the autopilot's reply becomes its COMMAND_ACK
     PARAM = 2  # a PARAM_SET: the reply carries the value in force
@@ -182,6 +196,7 @@ class Bridge:
         self.ready = False
         self.held: deque[tuple[Requester, Any]] = deque()
         self.texts_held: deque = deque(maxlen=TEXTS_HELD_MAX)
+        self._text_id = 0  # the last long STATUSTEXT's id (1..65535)
         self._replaying = False
         self.gcs_hb_t: float | None = None  # simulated time of the newest GCS heartbeat
         # requests to the autopilot
@@ -299,14 +314,20 @@ class Bridge:
             lk.send(m)
 
     def statustext(self, severity: int, text: str, to: Requester | None = None) -> None:
-        """To the requester, or to every peer (held until ready)."""
-        m = E.statustext_encode(int(severity), text[:50].encode())
-        if to is not None:
-            to.send(m)
-        elif not self.ready:
-            self.texts_held.append(m)
-        else:
-            self.broadcast(m)
+        """To the requester, or to every peer (held until ready); a text over 50 bytes in chunks."""
+        chunks = statustext_chunks(text)
+        text_id = 0
+        if len(chunks) > 1:
+            self._text_id = self._text_id % 0xFFFF + 1
+            text_id = self._text_id
+        for seq, chunk in enumerate(chunks):
+            m = E.statustext_encode(int(severity), chunk, text_id, seq)
+            if to is not None:
+                to.send(m)
+            elif not self.ready:
+                self.texts_held.append(m)
+            else:
+                self.broadcast(m)
 
     def _ack(self, to: Requester, command: int, result: int, sender: tuple[int, int], progress: int = 0) -> None:
         to.send(E.command_ack_encode(command, int(result), progress, 0, sender[0], sender[1]))
@@ -529,7 +550,7 @@ class Bridge:
                 self.params[p.param_name].value = value
             self.send_param(p.param_name)  # the parameter protocol: PARAM_VALUE to everyone, also when refused
             if result != Result.ACCEPTED and p.to is not None:
-                self.statustext(severity, f"param {p.param_name}: {text}"[:50], p.to)
+                self.statustext(severity, f"param {p.param_name}: {text}", p.to)
             return
         fwd = p.forward
         acked = A.MAV_RESULT_FAILED if fwd is not None and fwd.failed_if_denied and result == Result.DENIED \
@@ -628,19 +649,19 @@ class Bridge:
         else:
             name = what = param_name(m)
         if name not in self.params:
-            return self.statustext(A.MAV_SEVERITY_WARNING, f"unknown parameter {what}"[:50], to)
+            return self.statustext(A.MAV_SEVERITY_WARNING, f"unknown parameter {what}", to)
         self.send_param(name, to)
 
     def on_param_set(self, to: Requester, m) -> None:
         name = param_name(m)
         p = self.params.get(name)
         if p is None:
-            return self.statustext(A.MAV_SEVERITY_WARNING, f"unknown parameter {name}"[:50], to)
+            return self.statustext(A.MAV_SEVERITY_WARNING, f"unknown parameter {name}", to)
         value = float(int_of_f32_bits(m.param_value)) if (p.is_int and m.param_type == A.MAV_PARAM_TYPE_INT32) \
             else float(m.param_value)
         if not math.isfinite(value):
             self.counters["non_finite"] += 1
-            self.statustext(A.MAV_SEVERITY_WARNING, f"param {name}: not finite"[:50], to)
+            self.statustext(A.MAV_SEVERITY_WARNING, f"param {name}: not finite", to)
             return self.send_param(name, to)
         self._request(Command.PARAM_SET, (value,), name=name, kind=PendingKind.PARAM, to=to)
 

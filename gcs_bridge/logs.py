@@ -138,7 +138,7 @@ class LogServer:
                 tr.fd = os.open(f.path, os.O_RDONLY)
             except OSError as exc:
                 self.counters["refused"] += 1
-                return self.statustext(peer, mavlink.MAV_SEVERITY_WARNING, f"log {i}: {exc.strerror}"[:50])
+                return self.statustext(peer, mavlink.MAV_SEVERITY_WARNING, f"log {i}: {exc.strerror}")
             tr.log_id = i
         tr.ofs = ofs
         tr.remaining = max(0, min(count, f.size - ofs))

@@ -9,10 +9,11 @@ the whole mission goes to the autopilot as MISSION_ITEM messages plus one MISSIO
 client's MISSION_ACK says ACCEPTED only once the autopilot has taken it, so an accepted mission is
 the one that flies. The bridge keeps the items as MAVLink sent them, for download.
 
-mission_type MISSION and RALLY hold items (a RALLY list: MAV_CMD_NAV_RALLY_POINT items only, each a
-position; committed with a RALLY_SET command, where RETURN may go); the FENCE list is empty (count 0
-is accepted, a non-empty upload is UNSUPPORTED); MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears
-the mission and the rally points.
+mission_type MISSION, FENCE and RALLY hold items: a RALLY list MAV_CMD_NAV_RALLY_POINT items only, each a
+position, committed with a RALLY_SET command (where RETURN may go); a FENCE list MAV_CMD_NAV_FENCE_*
+items (polygon vertices, circles, a return point), committed with FENCE_SET, which the autopilot
+refuses with the reason if they make no fence (autopilot/geofence.py). MISSION_CLEAR_ALL of
+MAV_MISSION_TYPE_ALL clears the three.
 Messages go back to the client that sent the request (a reply target with ``send(m)``: the
 bridge gives a link and the client's address). Protocol timeouts are wall clock (a network
 property, unlike the flight timers; the clock is injected): an item not
@@ -53,7 +54,22 @@ ACTIONS = {
     A.MAV_CMD_NAV_RETURN_TO_LAUNCH: MissionAction.RETURN,
     A.MAV_CMD_DO_CHANGE_SPEED: MissionAction.SPEED,
 }
-LISTS = {A.MAV_MISSION_TYPE_MISSION: Command.MISSION_SET, A.MAV_MISSION_TYPE_RALLY: Command.RALLY_SET}
+LISTS = {A.MAV_MISSION_TYPE_MISSION: Command.MISSION_SET, A.MAV_MISSION_TYPE_FENCE: Command.FENCE_SET,
+         A.MAV_MISSION_TYPE_RALLY: Command.RALLY_SET}
+LIST_NAMES = {A.MAV_MISSION_TYPE_MISSION: "mission", A.MAV_MISSION_TYPE_FENCE: "geofence",
+              A.MAV_MISSION_TYPE_RALLY: "rally list"}
+ITEM_NAMES = {A.MAV_MISSION_TYPE_MISSION: "mission item", A.MAV_MISSION_TYPE_FENCE: "fence item",
+              A.MAV_MISSION_TYPE_RALLY: "rally point"}
+# a fence list's commands (MAVLink's fence protocol, as QGroundControl's plan editor writes them)
+FENCE_ACTIONS = {
+    A.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: MissionAction.FENCE_POLYGON_INCLUSION,
+    A.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: MissionAction.FENCE_POLYGON_EXCLUSION,
+    A.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: MissionAction.FENCE_CIRCLE_INCLUSION,
+    A.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: MissionAction.FENCE_CIRCLE_EXCLUSION,
+    A.MAV_CMD_NAV_FENCE_RETURN_POINT: MissionAction.FENCE_RETURN,
+}
+FENCE_POLYGONS = (MissionAction.FENCE_POLYGON_INCLUSION, MissionAction.FENCE_POLYGON_EXCLUSION)
+FENCE_CIRCLES = (MissionAction.FENCE_CIRCLE_INCLUSION, MissionAction.FENCE_CIRCLE_EXCLUSION)
 GLOBAL_AMSL = {A.MAV_FRAME_GLOBAL, A.MAV_FRAME_GLOBAL_INT}
 GLOBAL_REL = {A.MAV_FRAME_GLOBAL_RELATIVE_ALT, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 LOCAL = {A.MAV_FRAME_LOCAL_NED, A.MAV_FRAME_LOCAL_ENU}
@@ -104,6 +120,8 @@ class RawItem:
 def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
                 mission_type: int = A.MAV_MISSION_TYPE_MISSION) -> dict:
     """The autopilot's MISSION_ITEM fields for one MAVLink item of a list of ``mission_type``; raises ItemError."""
+    if mission_type == A.MAV_MISSION_TYPE_FENCE:
+        return _fence_item(item, home)
     if mission_type == A.MAV_MISSION_TYPE_RALLY:
         if item.command != A.MAV_CMD_NAV_RALLY_POINT:
             raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} in a rally list")
@@ -116,8 +134,7 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
     for i, v in enumerate((*item.params, item.z)):  # the MAV_MISSION_INVALID_PARAMn of the field
         if math.isinf(v):
             raise ItemError(INVALID_CODES[i], f"param{i + 1 if i < 4 else 7} infinite")
-    out = {"action": int(act), "autocontinue": int(bool(item.autocontinue)), "x_w": np.full(3, np.nan),
-           "yaw_rad": math.nan, "hold_s": 0.0, "accept_m": math.nan, "speed_m_s": math.nan}
+    out = _record(act, item)
     if act == MissionAction.SPEED:
         # p2: speed; -1 no change, -2 back to the default (MAVLink's DO_CHANGE_SPEED)
         if p2 == -1 or math.isnan(p2):
@@ -170,6 +187,53 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
     # p4 is the heading of NAV_WAYPOINT and NAV_TAKEOFF (NAV_LOITER_TIME's p4 is a cross-track flag)
     if item.command in (A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_TAKEOFF) and math.isfinite(p4):
         out["yaw_rad"] = float(ned.yaw_ned_to_enu(math.radians(p4)))
+    return out
+
+
+def _record(act: MissionAction, item: RawItem) -> dict:
+    return {"action": int(act), "autocontinue": int(bool(item.autocontinue)), "x_w": np.full(3, np.nan),
+            "yaw_rad": math.nan, "hold_s": 0.0, "accept_m": math.nan, "speed_m_s": math.nan,
+            "vertices": 0, "group": 0, "radius_m": math.nan}
+
+
+def _fence_item(item: RawItem, home: HomePosition) -> dict:
+    """A fence item (MAV_CMD_NAV_FENCE_*): a polygon vertex (param1 the polygon's vertex count, param2
+    an inclusion polygon's group), a circle (param1 its radius [m], param2 an inclusion circle's group)
+    or the return point; its x, y in the world frame (the altitude of a vertex or circle is unused, as
+    in PX4). The polygons' layout (consecutive vertices, the same count) is the autopilot's check."""
+    act = FENCE_ACTIONS.get(item.command)
+    if act is None:
+        raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} in a geofence")
+    p1, p2 = item.params[0], item.params[1]
+    out = _record(act, item)
+    inclusion = act in (MissionAction.FENCE_POLYGON_INCLUSION, MissionAction.FENCE_CIRCLE_INCLUSION)
+    if act in FENCE_POLYGONS:
+        if not (math.isfinite(p1) and p1 == int(p1) and 3 <= p1 <= MAX_ITEMS):
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM1, f"polygon of {p1:g} vertices")
+        out["vertices"] = int(p1)
+    elif act in FENCE_CIRCLES:
+        if not (math.isfinite(p1) and p1 > 0):
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM1, f"circle radius {p1:g} m")
+        out["radius_m"] = p1
+    if inclusion:
+        g = 0.0 if math.isnan(p2) else p2
+        if not (g == int(g) and 0 <= g <= 255):
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"inclusion group {p2:g}")
+        out["group"] = int(g)
+    if item.frame in GLOBAL_AMSL | GLOBAL_REL:
+        lat, lon = item.x * 1e-7, item.y * 1e-7
+        if not -90.0 <= lat <= 90.0:
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"latitude {lat:.7f}")
+        if not -180.0 <= lon <= 180.0:
+            raise ItemError(A.MAV_MISSION_INVALID_PARAM6_Y, f"longitude {lon:.7f}")
+        z = item.z if math.isfinite(item.z) else 0.0
+        x = ned.global_to_local_enu(lat, lon, z if item.frame in GLOBAL_AMSL else home.alt_m + z, home)
+    elif item.frame in LOCAL:
+        v = np.array([item.x * 1e-4, item.y * 1e-4, item.z if math.isfinite(item.z) else 0.0])
+        x = ned.ned_to_enu(v) if item.frame == A.MAV_FRAME_LOCAL_NED else v
+    else:
+        raise ItemError(A.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} not supported")
+    out["x_w"] = x
     return out
 
 
@@ -256,14 +320,12 @@ class MissionServer:
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self.on_request(peer, m, partner, mtype, legacy=t == "MISSION_REQUEST")
         elif t == "MISSION_CLEAR_ALL":
-            if mtype not in (*LISTS, A.MAV_MISSION_TYPE_ALL):  # FENCE: always empty
-                self._ack(peer, partner, A.MAV_MISSION_ACCEPTED, mtype)
+            if mtype not in (*LISTS, A.MAV_MISSION_TYPE_ALL):
+                self._ack(peer, partner, A.MAV_MISSION_UNSUPPORTED, mtype)
             elif self.upload is not None:
                 self._ack(peer, partner, A.MAV_MISSION_DENIED, mtype)
-            elif mtype == A.MAV_MISSION_TYPE_ALL:  # the mission, then the rally points; one ACK for both
-                self._start_commit(peer, partner, [], A.MAV_MISSION_TYPE_MISSION, ack_type=mtype,
-                                   then=lambda: self._start_commit(peer, partner, [], A.MAV_MISSION_TYPE_RALLY,
-                                                                   ack_type=mtype))
+            elif mtype == A.MAV_MISSION_TYPE_ALL:  # the mission, the fence, the rally points; one ACK for all
+                self._clear_all(peer, partner, list(LISTS))
             else:
                 self._start_commit(peer, partner, [], mtype)
         elif t == "MISSION_ACK":
@@ -278,12 +340,16 @@ class MissionServer:
             return False
         return True
 
+    def _clear_all(self, peer, partner, types: list[int]) -> None:
+        """MISSION_CLEAR_ALL of ALL: each list cleared in turn, one MISSION_ACK (of ALL) at the end."""
+        first, rest = types[0], types[1:]
+        self._start_commit(peer, partner, [], first, ack_type=A.MAV_MISSION_TYPE_ALL,
+                           then=(lambda: self._clear_all(peer, partner, rest)) if rest else None)
+
     def on_count(self, peer, m, partner, mtype) -> None:
         n = int(m.count)
-        if mtype not in LISTS:  # FENCE (and anything else): only empty
-            if n:
-                self.statustext(peer, A.MAV_SEVERITY_WARNING, "geofence upload refused: no geofence yet")
-            return self._ack(peer, partner, A.MAV_MISSION_ACCEPTED if n == 0 else A.MAV_MISSION_UNSUPPORTED, mtype)
+        if mtype not in LISTS:
+            return self._ack(peer, partner, A.MAV_MISSION_UNSUPPORTED, mtype)
         up = self.upload
         # another client's upload: another system/component, or the same ids from another address
         # (two MAVSDK instances are both 245/190); a repeated COUNT from the uploader restarts
@@ -324,8 +390,7 @@ class MissionServer:
             to_internal(raw, self.home, self.pos_max_m, up.mtype)
         except ItemError as exc:
             self.counters["refused_items"] += 1
-            what = "rally point" if up.mtype == A.MAV_MISSION_TYPE_RALLY else "mission item"
-            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"{what} {m.seq}: {exc}"[:50])
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"{ITEM_NAMES[up.mtype]} {m.seq}: {exc}")
             self._end_upload()
             return self._ack(peer, partner, exc.code, up.mtype)
         up.items.append(raw)
@@ -347,7 +412,7 @@ class MissionServer:
             recs = [to_internal(raw, self.home, self.pos_max_m, mission_type) for raw in items]
         except ItemError as exc:  # checked on arrival, but SP_POS_MAX may have changed since
             self.counters["refused_items"] += 1
-            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission refused: {exc}"[:50])
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"{LIST_NAMES[mission_type]} refused: {exc}")
             if self.upload is up:
                 self._end_upload()
             return self._ack(peer, partner, exc.code, ack_type)
@@ -364,12 +429,11 @@ class MissionServer:
                 if mission_type == A.MAV_MISSION_TYPE_MISSION:
                     self.current = 0
                 self.counters["uploads"] += 1
-                self.log.info("%s of %d items accepted (id %08x)", "rally list" if mission_type ==
-                              A.MAV_MISSION_TYPE_RALLY else "mission", len(items), mid)
+                self.log.info("%s of %d items accepted (id %08x)", LIST_NAMES[mission_type], len(items), mid)
                 if then is not None:
                     return then()
             else:
-                self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission refused: {text}"[:50])
+                self.statustext(peer, A.MAV_SEVERITY_WARNING, f"{LIST_NAMES[mission_type]} refused: {text}")
             self._ack(peer, partner, code, ack_type)
             self.last_ack = (partner, len(items), code, self.clock()) if items else None
 

@@ -104,7 +104,7 @@ class Refused:
 class _Refuse(Exception):
     def __init__(self, key: str, text: str) -> None:
         super().__init__(text)
-        self.refused = Refused(key, text[:50])
+        self.refused = Refused(key, text)
 
 
 @dataclass(frozen=True)

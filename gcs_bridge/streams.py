@@ -30,6 +30,7 @@ from tricopter_common.layout import N_VA, STATE, va_q, va_w
 from tricopter_common.messages import (
     ACTUATOR_FAILSAFE,
     BATTERY_FAILSAFE,
+    GEOFENCE_FAILSAFE,
     BatteryWarning,
     EstFlags,
     FlightMode,
@@ -136,7 +137,7 @@ def sys_status(v: View, _arg: float = 0.0) -> list:
     st = v.status
     # a failsafe makes every sensor unhealthy, but the actuator one only the motor outputs (the
     # STATUSTEXT names the VA or rotor) and the battery's only the battery
-    failsafe = st["failsafe"] & ~(ACTUATOR_FAILSAFE | BATTERY_FAILSAFE) if st else 0
+    failsafe = st["failsafe"] & ~(ACTUATOR_FAILSAFE | BATTERY_FAILSAFE | GEOFENCE_FAILSAFE) if st else 0
     health = SENSORS if (st and not failsafe and not v.autopilot_silent) else 0
     if st and st["act_faults"]:
         health &= ~A.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -148,6 +149,9 @@ def sys_status(v: View, _arg: float = 0.0) -> list:
     present = SENSORS | A.MAV_SYS_STATUS_SENSOR_BATTERY if rem >= 0 else SENSORS
     if rem >= 0 and st["bat_warn"] < BatteryWarning.CRITICAL:
         health |= A.MAV_SYS_STATUS_SENSOR_BATTERY
+    if st and st["fence_on"]:  # PX4: present and enabled with a fence, unhealthy while breached
+        present |= A.MAV_SYS_STATUS_GEOFENCE
+        health = health | A.MAV_SYS_STATUS_GEOFENCE if not st["fence_breached"] else health & ~A.MAV_SYS_STATUS_GEOFENCE
     return [E.sys_status_encode(present, present, health, 200, min(volt_mv, 0xFFFF), cur_ca, rem, 0,
                                 min(v.errors_comm, 0xFFFF), 0, 0, 0, 0)]
 
@@ -578,6 +582,18 @@ def named_value_float(v: View, _arg: float = 0.0) -> list:
             if math.isfinite(x)]
 
 
+# --- the geofence --------------------------------------------------------------------------------------
+def fence_status(v: View, _arg: float = 0.0) -> list:
+    """FENCE_STATUS while a fence is defined and checked (GF_ACTION not 0): breached now, the breaches
+    so far, the last one's FENCE_BREACH and when it began (ms since boot, simulated). Mitigation:
+    NONE (GF_ACTION's hold, return or land, not a velocity limit)."""
+    st = v.status
+    if st is None or not st["fence_on"]:
+        return []
+    return [E.fence_status_encode(int(st["fence_breached"]), int(st["fence_count"]), int(st["fence_type"]),
+                                  int(st["fence_t_ms"]), A.FENCE_MITIGATE_NONE)]
+
+
 # --- orbit (MAV_CMD_DO_ORBIT) ----------------------------------------------------------------------
 def orbit_execution_status(v: View, _arg: float = 0.0) -> list:
     """In ORBIT, what PX4's FlightTaskOrbit reports (its ORBIT_EXECUTION_STATUS stream): the radius
@@ -636,6 +652,7 @@ REGISTRY: tuple[Stream, ...] = (
     _stream("NAMED_VALUE_FLOAT", 1.0, named_value_float),  # PX4's rate
     _stream("ORBIT_EXECUTION_STATUS", 2.0, orbit_execution_status),  # PX4's GCS-link rate, in ORBIT only
     _stream("MISSION_CURRENT", 1.0, mission_current),
+    _stream("FENCE_STATUS", 1.0, fence_status),  # with a fence (ArduPilot's 1 Hz on its GCS link)
     _stream("CURRENT_MODE", 1.0, current_mode),
     _stream("AVAILABLE_MODES_MONITOR", 0.2, available_modes_monitor),
     _stream("AUTOPILOT_VERSION", None, autopilot_version),

@@ -32,6 +32,7 @@ class Client:
         self.remote = None
         self.backlog: list = []
         self.att_ms: int | None = None  # the newest ATTITUDE's time_boot_ms received (see _parse)
+        self._chunks: dict[int, dict[int, str]] = {}  # a long STATUSTEXT's chunks so far, by its id
 
     def _read(self) -> list:
         try:
@@ -48,10 +49,24 @@ class Client:
         to one ATTITUDE period, however late this client reads it (a backlog in its socket)."""
         out = [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
         for m in out:
-            if m.get_type() == "ATTITUDE":
+            t = m.get_type()
+            if t == "ATTITUDE":
                 self.att_ms = m.time_boot_ms
+            elif t == "STATUSTEXT" and getattr(m, "id", 0):
+                self._join_chunk(m)
             m.sim_ms = self.att_ms
         return out
+
+    def _join_chunk(self, m) -> None:
+        """A long STATUSTEXT's chunk (MAVLink's id, chunk_seq): the last one (shorter than 50 bytes)
+        carries the whole text, as a ground station shows it; the earlier ones keep their own."""
+        parts = self._chunks.setdefault(m.id, {})
+        parts[m.chunk_seq] = m.text
+        if len(m.text.encode()) < 50:
+            del self._chunks[m.id]
+            m.text = "".join(parts[k] for k in sorted(parts))
+        while len(self._chunks) > 16:  # texts whose last chunk was lost
+            self._chunks.pop(next(iter(self._chunks)))
 
     def recv(self, mtype: str | tuple[str, ...], timeout: float = 5.0, cond=None):
         """The oldest matching message received (the backlog first, even with timeout 0), waiting up

@@ -255,7 +255,8 @@ def test_registry_rates_and_ids():
                      # the actuators: PX4's ESC_* and SERVO_OUTPUT_RAW rates; ACTUATOR_OUTPUT_STATUS as the gimbals
                      "ACTUATOR_OUTPUT_STATUS": 5.0, "SERVO_OUTPUT_RAW": 1.0, "ESC_INFO": 1.0, "ESC_STATUS": 1.0,
                      "NAMED_VALUE_FLOAT": 1.0,  # the feasibility
-                     "ORBIT_EXECUTION_STATUS": 2.0}  # PX4's; sent in ORBIT only
+                     "ORBIT_EXECUTION_STATUS": 2.0,  # PX4's; sent in ORBIT only
+                     "FENCE_STATUS": 1.0}  # with a fence only
     assert streams.REGISTRY[0].name == "HEARTBEAT"
     for s in streams.REGISTRY:
         hand_framed = {streams.PROTOCOL_VERSION_ID: "PROTOCOL_VERSION", streams.ESC_INFO_ID: "ESC_INFO",
@@ -277,6 +278,7 @@ def test_every_encoder_makes_its_message_and_none_without_data():
     rec = msg.new(msg.Kind.STATUS)
     rec["margin"], rec["a_max_w"] = 0.6, (18.0, 41.0, 25.5, 26.0, 25.6, 26.0)
     rec["mode"], rec["orbit_c_w"], rec["orbit_r_m"], rec["orbit_v_m_s"] = FlightMode.ORBIT, (3.0, 4.0, 5.0), -6.0, 2.0
+    rec["fence_on"] = 1
     status = {n: (rec[n].copy() if rec[n].shape else rec[n].item()) for n in rec.dtype.names}
     status["text"] = ""
     full = streams.View(0, HOME, 12.345, 1.7e9, y, status, pos_target_enu=np.array([1.0, 2.0, 3.0]),

@@ -75,7 +75,16 @@ class Client:
         return [m for m in self.got("COMMAND_ACK") if cmd is None or m.command == cmd]
 
     def texts(self) -> list[str]:
-        return [m.text for m in self.got("STATUSTEXT")]
+        """The STATUSTEXTs, a long one's chunks (id, chunk_seq) joined as a ground station shows it."""
+        out, parts = [], {}
+        for m in self.got("STATUSTEXT"):
+            if not m.id:
+                out.append(m.text)
+                continue
+            parts.setdefault(m.id, []).append(m.text)
+            if len(m.text.encode()) < 50:
+                out.append("".join(parts.pop(m.id)))
+        return out
 
 
 class Rig:
@@ -858,7 +867,7 @@ def test_the_log_protocol_answers_the_requester_and_its_pieces_go_out_on_tick(tm
 
 def test_rally_points_upload_to_the_autopilot_and_download_field_for_field(ready):
     """MISSION_TYPE_RALLY: MAV_CMD_NAV_RALLY_POINT items only, committed with RALLY_SET; the mission
-    stays as it was; CLEAR_ALL of ALL clears both lists with one ACK; a fence upload is refused."""
+    stays as it was; CLEAR_ALL of ALL clears the three lists with one ACK."""
     RALLY = A.MAV_MISSION_TYPE_RALLY
     c = Client(ready, "api", ("127.0.0.1", 40005))
     _upload(ready, c, 2)  # a mission of two waypoints
@@ -887,12 +896,13 @@ def test_rally_points_upload_to_the_autopilot_and_download_field_for_field(ready
     c.send(c.mav.mission_item_int_encode(SYSID, 1, 0, A.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, A.MAV_CMD_NAV_WAYPOINT,
                                          0, 1, 0, 0, 0, 0, lat, lon, 5.0, RALLY))
     assert c.got("MISSION_ACK")[-1].type == A.MAV_MISSION_UNSUPPORTED and "rally point 0" in c.texts()[-1]
-    c.send(c.mav.mission_count_encode(SYSID, 1, 3, A.MAV_MISSION_TYPE_FENCE))
-    assert c.got("MISSION_ACK")[-1].type == A.MAV_MISSION_UNSUPPORTED and "geofence" in c.texts()[-1]
-    # clear all: the mission, then the rally points, one ACK
+    # clear all: the mission, the fence, then the rally points, one ACK
     c.send(c.mav.mission_clear_all_encode(SYSID, 1, A.MAV_MISSION_TYPE_ALL))
     rid, cmd, p, _ = ready.commands()[-1]
     assert cmd == Command.MISSION_SET and p[1] == 0
+    ready.reply(rid, Result.ACCEPTED)
+    rid, cmd, p, _ = ready.commands()[-1]
+    assert cmd == Command.FENCE_SET and p[1] == 0
     ready.reply(rid, Result.ACCEPTED)
     rid, cmd, p, _ = ready.commands()[-1]
     assert cmd == Command.RALLY_SET and p[1] == 0
@@ -904,6 +914,82 @@ def test_rally_points_upload_to_the_autopilot_and_download_field_for_field(ready
     for mtype in (RALLY, A.MAV_MISSION_TYPE_MISSION):
         c.send(c.mav.mission_request_list_encode(SYSID, 1, mtype))
         assert c.got("MISSION_COUNT")[-1].count == 0
+
+
+def test_a_geofence_uploads_as_qgroundcontrol_writes_it_and_downloads_field_for_field(ready):
+    """MISSION_TYPE_FENCE: an inclusion polygon (param1 its vertex count on every vertex, param2 its
+    group) and an exclusion circle (param1 the radius), in the world frame, committed with FENCE_SET;
+    the autopilot's refusal comes back as the ACK's error with its reason; a bad field is named."""
+    FENCE = A.MAV_MISSION_TYPE_FENCE
+    c = Client(ready, "api", ("127.0.0.1", 40006))
+    lat0, lon0 = int(HOME.lat_deg * 1e7), int(HOME.lon_deg * 1e7)
+    d = 900  # ~10 m in latitude
+    verts = [(lat0 - d, lon0 - d), (lat0 - d, lon0 + d), (lat0 + d, lon0 + d), (lat0 + d, lon0 - d)]
+    sent = [(A.MAV_FRAME_GLOBAL_INT, A.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, (4.0, 0.0, 0.0, 0.0), la, lo, 0.0)
+            for la, lo in verts]
+    sent.append((A.MAV_FRAME_GLOBAL_INT, A.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, (2.5, 0.0, 0.0, 0.0),
+                 lat0 + 450, lon0, 0.0))
+    c.send(c.mav.mission_count_encode(SYSID, 1, len(sent), FENCE))
+    for seq, (frame, cmd, prm, x, y, z) in enumerate(sent):
+        assert c.got("MISSION_REQUEST_INT")[-1].seq == seq
+        c.send(c.mav.mission_item_int_encode(SYSID, 1, seq, frame, cmd, 0, 1, *prm, x, y, z, FENCE))
+    rid, cmd, p, _ = ready.commands()[-1]
+    items = [rec for _, rec in ready.topic("mission", msg.Kind.MISSION_ITEM)][-len(sent):]
+    assert cmd == Command.FENCE_SET and p[1] == len(sent)
+    assert [int(r["action"]) for r in items] == [MissionAction.FENCE_POLYGON_INCLUSION] * 4 + \
+        [MissionAction.FENCE_CIRCLE_EXCLUSION]
+    assert [int(r["vertices"]) for r in items] == [4, 4, 4, 4, 0] and items[4]["radius_m"] == 2.5
+    north = d * 1e-7 * math.pi / 180 * 6378137  # ~10 m
+    assert items[2]["x_w"][1] == pytest.approx(north, rel=0.01)
+    assert items[0]["x_w"][1] == pytest.approx(-north, rel=0.01)
+    ready.reply(rid, Result.ACCEPTED)
+    ack = c.got("MISSION_ACK")[-1]
+    assert (ack.type, ack.mission_type) == (A.MAV_MISSION_ACCEPTED, FENCE)
+    c.send(c.mav.mission_request_list_encode(SYSID, 1, FENCE))
+    assert c.got("MISSION_COUNT")[-1].count == len(sent)
+    for seq, (frame, cmd, prm, x, y, z) in enumerate(sent):
+        c.send(c.mav.mission_request_int_encode(SYSID, 1, seq, FENCE))
+        it = c.got("MISSION_ITEM_INT")[-1]
+        assert (it.frame, it.command, (it.param1, it.param2, it.param3, it.param4), it.x, it.y, it.z,
+                it.mission_type) == (frame, cmd, prm, x, y, z, FENCE)
+    # the autopilot refuses (home outside, say): the client gets the error and the reason
+    c.send(c.mav.mission_count_encode(SYSID, 1, 1, FENCE))
+    c.send(c.mav.mission_item_int_encode(SYSID, 1, 0, A.MAV_FRAME_GLOBAL_INT, A.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                                         0, 1, 5.0, 0, 0, 0, lat0, lon0, 0.0, FENCE))
+    rid, cmd, p, _ = ready.commands()[-1]
+    ready.reply(rid, Result.DENIED, text="geofence exclusion area 0 contains home")
+    assert c.got("MISSION_ACK")[-1].type == A.MAV_MISSION_ERROR
+    assert c.texts()[-1].startswith("geofence refused: geofence exclusion area 0")
+    c.send(c.mav.mission_request_list_encode(SYSID, 1, FENCE))
+    assert c.got("MISSION_COUNT")[-1].count == len(sent)  # the fence in force is kept
+    # bad fields: a polygon of 2 vertices, a circle without a radius, a waypoint in a fence
+    for cmd, prm, code in ((A.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, (2.0, 0, 0, 0), A.MAV_MISSION_INVALID_PARAM1),
+                           (A.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, (0.0, 0, 0, 0), A.MAV_MISSION_INVALID_PARAM1),
+                           (A.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, (5.0, 1.5, 0, 0), A.MAV_MISSION_INVALID_PARAM2),
+                           (A.MAV_CMD_NAV_WAYPOINT, (0.0, 0, 0, 0), A.MAV_MISSION_UNSUPPORTED)):
+        c.send(c.mav.mission_count_encode(SYSID, 1, 1, FENCE))
+        c.send(c.mav.mission_item_int_encode(SYSID, 1, 0, A.MAV_FRAME_GLOBAL_INT, cmd, 0, 1, *prm, lat0, lon0, 0.0,
+                                             FENCE))
+        assert c.got("MISSION_ACK")[-1].type == code, cmd
+        assert c.texts()[-1].startswith("fence item 0: "), c.texts()[-1]
+
+
+def test_fence_status_and_sys_status_carry_the_geofence(rig):
+    """FENCE_STATUS only with a fence (STATUS fence_on), its fields the autopilot's; SYS_STATUS's
+    GEOFENCE bit present with one, unhealthy while breached."""
+    rig.make_ready()
+    rig.run(1.1)
+    assert rig.got("gcs", GCS_DEST, "FENCE_STATUS") == []
+    ss = rig.got("gcs", GCS_DEST, "SYS_STATUS")[-1]
+    assert not ss.onboard_control_sensors_present & A.MAV_SYS_STATUS_GEOFENCE
+    rig.status(fence_on=1, fence_breached=1, fence_count=2, fence_type=3, fence_t_ms=12345)
+    rig.clear()
+    rig.run(1.1)
+    fs = rig.got("gcs", GCS_DEST, "FENCE_STATUS")[-1]
+    assert (fs.breach_status, fs.breach_count, fs.breach_type, fs.breach_time) == (1, 2, A.FENCE_BREACH_BOUNDARY, 12345)
+    ss = rig.got("gcs", GCS_DEST, "SYS_STATUS")[-1]
+    assert ss.onboard_control_sensors_present & A.MAV_SYS_STATUS_GEOFENCE
+    assert not ss.onboard_control_sensors_health & A.MAV_SYS_STATUS_GEOFENCE
 
 
 def test_battery_status_and_sys_status_carry_the_autopilot_s_battery(rig):

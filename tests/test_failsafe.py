@@ -8,6 +8,7 @@ import pytest
 
 from autopilot.failsafe import (
     BATTERY_ACT,
+    GEOFENCE_ACT,
     OBL_RC_ACT,
     RCL_ACT,
     RCL_EXCEPT_BITS,
@@ -41,10 +42,11 @@ def test_every_rule_names_real_parameters(params):
         if r.action_of is not None:  # PX4's values: each one the parameter accepts has an action
             assert set(r.action_of) == set(params.spec(r.action_param).choices), r.failsafe
         assert isinstance(r.can_fire(situation(), params), bool)  # (situation, params) now
-    # every failsafe is an age's rule, or the battery's level table
-    assert {r.failsafe for r in RULES} | {Failsafe.BATTERY} == set(Failsafe)
+    # every failsafe is an age's rule, the battery's level table, or the geofence's breach table
+    assert {r.failsafe for r in RULES} | {Failsafe.BATTERY, Failsafe.GEOFENCE} == set(Failsafe)
     for level, acts in BATTERY_ACT.items():
         assert set(acts) == set(range(int(params.spec("COM_LOW_BAT_ACT").hi) + 1)), level
+    assert set(GEOFENCE_ACT) == set(params.spec("GF_ACTION").choices) - {0}  # 0: nothing is checked
 
 
 @pytest.mark.parametrize("name, timeout_param, mode", [

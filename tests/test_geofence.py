@@ -339,10 +339,11 @@ def test_the_parameters_are_pxs_and_build_the_fence():
     assert all(n in BY_NAME and len(n) <= 16 for n in PARAM_NAMES)
     s = BY_NAME["GF_ACTION"]
     assert s.default == 2 and (s.lo, s.hi) == (0, 5) and s.choices == frozenset({0, 1, 2, 3, 5})
-    assert [BY_NAME[n].default for n in ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "GF_PREDICT", "GF_BOX_EN")] == [0] * 4
+    assert [BY_NAME[n].default for n in ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "GF_BOX_EN")] == [0] * 3
+    assert BY_NAME["GF_PREDICT"].default == 1  # ours: the reference's brake is known (PX4's last default: 0)
     p = ParamStore(None)
     f = Fence.from_params(p)
-    assert f == Fence() and f.action == GeofenceAction.HOLD and not f.defined and f.box is None
+    assert f == Fence(predict=True) and f.action == GeofenceAction.HOLD and not f.defined and f.box is None
     with pytest.raises(ParameterError, match="GF_ACTION: 4 is not one of 0, 1, 2, 3, 5 on this vehicle"):
         p.set("GF_ACTION", 4)
     p.set("GF_BOX_EN", 1)
@@ -354,9 +355,10 @@ def test_the_parameters_are_pxs_and_build_the_fence():
     assert (f.max_hor_dist_m, f.predict, f.action, f.home_w) == (30.0, True, GeofenceAction.RETURN, (1.0, 2.0, 0.5))
     assert len(f.areas) == 1 and f.defined
     assert f.breach((1.0, 2.0, 0.5 + BY_NAME["GF_BOX_Z_MAX"].default + 0.1)) == Breach.BOX_CEILING
-    p.set("GF_BOX_X_MIN", 6.0)
-    with pytest.raises(FenceError, match="GF_BOX_X_MIN 6 must be below GF_BOX_X_MAX 5"):
-        Fence.from_params(p)
+    why = "GF_BOX_X_MIN: 6 refused: GF_BOX_X_MIN 6 must be below GF_BOX_X_MAX 5; it stays -5"
+    with pytest.raises(ParameterError, match=why):
+        p.set("GF_BOX_X_MIN", 6.0)  # the parameters refuse a box the fence could not build
+    assert p["GF_BOX_X_MIN"] == -5.0
 
 
 def test_the_default_box_holds_a_vehicle_resting_or_hovering_at_home():

@@ -95,13 +95,14 @@ def test_legacy_items_clear_all_and_fence_rally(sitl):
     assert all(abs(g.x - i.x) <= 50 and abs(g.y - i.y) <= 50 for g, i in zip(got, ints, strict=True)), \
         [(g.x, i.x, g.y, i.y) for g, i in zip(got, ints, strict=True)]
     assert c.recv("MISSION_CURRENT", 10.0, cond=lambda m: m.total == 4) is not None
-    # FENCE and RALLY: empty lists only; the mission is untouched by them
-    for mt in (FENCE, RALLY):
+    # FENCE and RALLY: empty lists, and refused items (a circle of radius 0; a circle in a rally list);
+    # the mission is untouched by them
+    for mt, code in ((FENCE, A.MAV_MISSION_INVALID_PARAM1), (RALLY, A.MAV_MISSION_UNSUPPORTED)):
         ack = c.upload(sysid, [], mission_type=mt)
         assert ack is not None and ack.type == A.MAV_MISSION_ACCEPTED and ack.mission_type == mt
         ack = c.upload(sysid, [item(c, sysid, 0, A.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mission_type=mt)],
                        mission_type=mt)
-        assert ack is not None and ack.type == A.MAV_MISSION_UNSUPPORTED and ack.mission_type == mt
+        assert ack is not None and ack.type == code and ack.mission_type == mt
         assert c.download(sysid, mission_type=mt) == []
         c.send(c.mav.mission_clear_all_encode(sysid, 1, mt))
         ack = c.recv("MISSION_ACK", 3.0)

@@ -257,7 +257,7 @@ def test_rally_points_are_their_own_list_and_only_rally_items():
     s = MissionStore()
     assert MissionItem(RALLY, (1.0, math.nan, 2.0)).check() == "rally point without a position"
     s.stage(3, 0, 1, MissionItem(RALLY, (1.0, 2.0, 3.0)))
-    assert s.commit(3, 1) == (Result.DENIED, "a rally point in a mission") and s.items == []
+    assert s.commit(3, 1) == (Result.DENIED, "a rally point or a fence item in a mission") and s.items == []
     s.stage(4, 0, 1, MissionItem(WP, (1.0, 2.0, 3.0)))
     assert s.commit_rally(4, 1) == (Result.DENIED, "rally points: only rally items") and s.rally == []
     s.stage(5, 0, 2, MissionItem(RALLY, (1.0, 2.0, 3.0)))

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.params import BY_NAME, SPECS, ParamSpec, ParamStore
+from autopilot.params import BY_NAME, SPECS, ParamSpec, ParamStore, cross_check
 from tricopter_common.params import (
     ActuatorLimits,
     GroundContact,
@@ -517,6 +517,8 @@ def test_param_store_set_accepts_exactly_the_valid_values_and_a_refused_set_chan
         store.set("POS_KV", 30.0)  # a file with something in it
         before, version, on_disk = dict(store.values), store.version, _file_state(path)
         expect = _parses(value) and _valid(spec, float(value)) if isinstance(value, str) else _valid(spec, value)
+        if expect:  # and it agrees with the others (the box fence's MIN below its MAX)
+            expect = cross_check({**before, spec.name: float(value)}, (spec.name,)) == ""
         try:
             out = store.set(spec.name, value)
         except ParameterError as exc:

@@ -22,7 +22,7 @@ import numpy as np
 from tricopter_common.layout import N_READING, N_STATE
 
 MAGIC = 0x5443  # "TC"
-VERSION = 12  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
+VERSION = 13  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
 # 4: the fleet exchange (STATES, ACTUATORS: one message per period for a fleet of vehicles);
 # 5: ACTUATOR u about each VA's gimbal frame axes, not its spinning frame (docs/model.md 2.8);
 # 6: READING, READINGS (flying on sensors); 7: GNSS, barometer, magnetometer in READING (outdoor);
@@ -31,7 +31,12 @@ VERSION = 12  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in 
 # 10: every setpoint type in SETPOINT (per-axis masks, yaw, yaw rate, body rates, thrust), MANUAL (sticks),
 #     TARGET (follow-me), the orbit and the sticks in STATUS;
 # 11: the reference's velocity and angular velocity in STATUS;
-# 12: BATTERY (the plant's battery reading), the battery in STATUS
+# 12: BATTERY (the plant's battery reading), the battery in STATUS;
+# 13: geofence items in MISSION_ITEM (FENCE_SET lists), the geofence's state in STATUS; REPLY and STATUS
+#     texts of up to TEXT_MAX characters
+
+
+TEXT_MAX = 127  # the longest REPLY or STATUS text (PX4's mavlink_log; STATUSTEXT carries it in chunks)
 
 
 class ParamType(enum.IntEnum):
@@ -166,6 +171,7 @@ class Command(enum.IntEnum):
     CHANGE_SPEED = 16
     CALIBRATE = 17  # p0: CalKind (0: cancel the one running)
     RALLY_SET = 18  # p0: list id, p1: count: replace the rally points by the staged RALLY items (0: clear)
+    FENCE_SET = 19  # p0: list id, p1: count: replace the geofence's areas by the staged FENCE_* items (0: clear)
 
 
 class CalKind(enum.IntEnum):
@@ -184,6 +190,13 @@ class MissionAction(enum.IntEnum):
     RETURN = 4  # return home and land (ends the mission)
     SPEED = 5  # speed_m_s for the items after this one (NaN: no change; <= 0: the default REF_V_MAX)
     RALLY = 6  # a rally point at x_w (a RALLY_SET list, not a mission's item): where RETURN may go
+    # a FENCE_SET list's items (autopilot/geofence.py): a polygon is ``vertices`` consecutive vertex items
+    # (x_w[0:2] each), a circle one item (centre x_w[0:2], radius_m); ``group``: the inclusion group
+    FENCE_POLYGON_INCLUSION = 7
+    FENCE_POLYGON_EXCLUSION = 8
+    FENCE_CIRCLE_INCLUSION = 9
+    FENCE_CIRCLE_EXCLUSION = 10
+    FENCE_RETURN = 11  # a breach's return point (stored; this vehicle's breach actions do not use it)
 
 
 class MissionState(enum.IntEnum):
@@ -278,6 +291,7 @@ class LandedState(enum.IntEnum):
 # the bridge tells it from the others, as only the motor outputs are unhealthy then
 ACTUATOR_FAILSAFE = 16
 BATTERY_FAILSAFE = 64  # STATUS failsafe bit: the battery critical or emergency (autopilot/failsafe.py)
+GEOFENCE_FAILSAFE = 128  # STATUS failsafe bit: the geofence breached in flight (autopilot/failsafe.py)
 
 PAYLOADS: dict[Kind, np.dtype] = {
     Kind.STATE: np.dtype([("y", "<f8", (N_STATE,)), ("u_applied", "<f8", (9,)), ("wind_w", "<f8", (3,)),
@@ -308,7 +322,7 @@ PAYLOADS: dict[Kind, np.dtype] = {
     Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),
                             ("params", "<f8", (7,)), ("name", "S16")]),
     Kind.REPLY: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("result", "u1"), ("pad", "u1"),
-                          ("value", "<f8"), ("text", "S64")]),
+                          ("value", "<f8"), ("text", f"S{TEXT_MAX + 1}")]),
     Kind.STATUS: np.dtype([("mode", "u1"), ("armed", "u1"), ("landed", "u1"), ("failsafe", "u1"),
                            ("errors", "<u4"), ("x_ref", "<f8", (3,)), ("q_ref", "<f8", (4,)),
                            ("loop_p50_us", "<f8"), ("loop_p99_us", "<f8"), ("loop_max_us", "<f8"),
@@ -337,8 +351,13 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            # remaining [s] (NaN: not yet known); bat_warn: BatteryWarning, bat_cells: 0
                            # without a reading
                            ("bat_v", "<f8"), ("bat_a", "<f8"), ("bat_mah", "<f8"), ("bat_rem", "<f8"),
-                           ("bat_time_s", "<f8"), ("bat_warn", "u1"), ("bat_cells", "u1"), ("pad3", "u1", (6,)),
-                           ("text", "S64")]),
+                           ("bat_time_s", "<f8"), ("bat_warn", "u1"), ("bat_cells", "u1"),
+                           # the geofence (autopilot/geofence.py): fence_on 1 when one is defined and checked;
+                           # MAVLink FENCE_STATUS's fields: breached now (0/1), the breaches so far, the
+                           # last one's FENCE_BREACH, and when it began [simulated ms]
+                           ("fence_on", "u1"), ("fence_breached", "u1"), ("fence_count", "<u2"),
+                           ("fence_type", "u1"), ("pad3", "u1"), ("fence_t_ms", "<u4"), ("pad4", "u1", (4,)),
+                           ("text", f"S{TEXT_MAX + 1}")]),
     Kind.PLANT_STATUS: np.dtype([("mode", "u1"), ("pad", "u1", (3,)), ("dropped", "<u4"),
                                  ("timeouts", "<u4"), ("kernels_done", "<u2"), ("kernels_total", "<u2"),
                                  ("speed", "<f8"), ("rtf", "<f8"), ("text", "S64")]),
@@ -346,8 +365,9 @@ PAYLOADS: dict[Kind, np.dtype] = {
                           ("min", "<f8"), ("max", "<f8"), ("name", "S16")]),
     # one item of a mission being uploaded; staged by (mission_id, seq) until a MISSION_SET command
     Kind.MISSION_ITEM: np.dtype([("mission_id", "<u4"), ("seq", "<u2"), ("count", "<u2"), ("action", "u1"),
-                                 ("autocontinue", "u1"), ("pad", "u1", (6,)), ("x_w", "<f8", (3,)),
-                                 ("yaw_rad", "<f8"), ("hold_s", "<f8"), ("accept_m", "<f8"), ("speed_m_s", "<f8")]),
+                                 ("autocontinue", "u1"), ("group", "u1"), ("vertices", "<u2"), ("pad", "u1", (3,)),
+                                 ("x_w", "<f8", (3,)), ("yaw_rad", "<f8"), ("hold_s", "<f8"), ("accept_m", "<f8"),
+                                 ("speed_m_s", "<f8"), ("radius_m", "<f8")]),
     # the bridge's MAVLink links, for the autopilot's data-link failsafe and the launcher; the header's
     # t_ns is the bridge's simulated time when it was made
     Kind.LINK_STATUS: np.dtype([("ready", "u1"), ("gcs_heard", "u1"), ("pad", "u1", (2,)), ("peers", "<u2"),

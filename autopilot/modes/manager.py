@@ -27,10 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot import geofence as gf
 from autopilot.failsafe import Action, Decision, escalates
 from autopilot.feasibility import Feasibility, FeasibilityModel
 from autopilot.flight_reference import AttitudeDemand, AttitudeKind, FlightReference
-from autopilot.mission import MissionRunner
+from autopilot.mission import MissionItem, MissionRunner
 from autopilot.modes import land_detector as ld
 from autopilot.modes import offboard as ob
 from autopilot.modes.follow import Follow, Target
@@ -60,7 +61,16 @@ from autopilot.reference import ReferenceLimits, stop_distance
 from autopilot.velocity_path import Demand, VelocityPath
 from tricopter_common import so3
 from tricopter_common.layout import REF, STATE
-from tricopter_common.messages import Command, FlightMode, LandedState, OrbitYaw, Result, Severity
+from tricopter_common.messages import (
+    TEXT_MAX,
+    Command,
+    FlightMode,
+    LandedState,
+    MissionAction,
+    OrbitYaw,
+    Result,
+    Severity,
+)
 from tricopter_common.messages import SetpointMask as SM
 from tricopter_common.params import VehicleParams
 
@@ -124,6 +134,9 @@ class FlightManager:
         self.spin_sign = spin_sign
         self.rest_height = rest_height_m
         self.home = np.array(home_w, dtype=float)
+        # the geofence in force (autopilot/geofence.py): the GF_* parameters and the uploaded areas; the
+        # core watches it (its monitor and GF_ACTION), this refuses arming and targets outside it
+        self.fence = gf.Fence.from_params(params, (), self.home)
         self.mode = FlightMode.IDLE
         self.armed = False
         self.landed = LandedState.ON_GROUND
@@ -170,7 +183,7 @@ class FlightManager:
 
     # --- helpers -------------------------------------------------------------------------------
     def _event(self, msg: str, severity: Severity = Severity.INFO) -> None:
-        self.text = msg[:63]
+        self.text = msg[:TEXT_MAX]
         self.severity = severity
         self.events.append((msg, severity))
         self.n_events += 1
@@ -415,7 +428,65 @@ class FlightManager:
         tilt = tilt_deg(so3.quat_to_rot(self._y[STATE.Q]))
         if tilt > self.p["ARM_TILT_MAX"]:
             return f"tilted {tilt:.0f} deg > ARM_TILT_MAX"
-        return self.battery_refusal(self._t)
+        return self.battery_refusal(self._t) or self._fence_arming_refusal()
+
+    def _fence_arming_refusal(self) -> str:
+        """PX4's geofence pre-arm check (GeofenceChecks): outside the fence, with an action, no arming."""
+        f = self.fence
+        if not f.defined or f.action == gf.GeofenceAction.NONE:
+            return ""
+        why = f.target_ok(self._y[STATE.X])
+        return f"vehicle outside the geofence ({why})" if why else ""
+
+    # --- the geofence's lists and parameters ------------------------------------------------------------
+    def set_fence_params(self) -> str:
+        """The GF_* parameters changed: the fence again, with the areas in force; '' or why it stays."""
+        try:
+            self.fence = gf.Fence.from_params(self.p, self.fence.areas, self.home)
+        except gf.FenceError as exc:  # the parameters' own checks refuse what this could raise
+            self._event(f"geofence unchanged: {exc}", Severity.WARNING)
+            return str(exc)
+        return ""
+
+    def fence_set(self, list_id: int, count: int) -> tuple[Result, str]:
+        """FENCE_SET: the staged fence items as the geofence's areas (count 0 clears), unless they make
+        no fence, or home (or, in the air with an action, the vehicle) is outside them."""
+        r, why, items = self.mission.store.take_fence(list_id, count)
+        if r != Result.ACCEPTED:
+            return r, why
+        try:
+            fence = gf.Fence.from_params(self.p, gf.areas_from_items(items), self.home)
+        except gf.FenceError as exc:
+            return Result.DENIED, str(exc)
+        here = None
+        if self._y is not None and self.in_air and fence.action != gf.GeofenceAction.NONE:
+            here = self._y[STATE.X]
+        why = fence.upload_refusal(here)
+        if why:
+            return Result.DENIED, why
+        self.mission.store.set_fence(list_id, items)
+        self.fence = fence
+        n = len(fence.areas)
+        self._event(f"geofence of {n} area{'s' if n != 1 else ''}" if n else "geofence areas cleared")
+        return Result.ACCEPTED, ""
+
+    def mission_refusal(self, items: list[MissionItem]) -> str:
+        """'' if every item's position is inside the geofence, else the first one's reason (PX4's
+        MissionFeasibilityChecker::checkGeofence: whatever GF_ACTION). A component an item keeps
+        (NaN) is home's: a takeoff's x, y are where the vehicle stands."""
+        f = self.fence
+        if not f.defined:
+            return ""
+        for i, it in enumerate(items):
+            if it.action not in (MissionAction.WAYPOINT, MissionAction.TAKEOFF, MissionAction.LAND):
+                continue
+            x = np.where(np.isfinite(it.x_w), it.x_w, self.home if self._y is None else self._y[STATE.X])
+            if not math.isfinite(it.x_w[2]):
+                x[2] = self.home[2] + self.rest_height  # a height kept: checked on the ground's
+            why = f.target_ok(x)
+            if why:
+                return f"item {i}: {why}"
+        return ""
 
     def _check_mode_armable(self, a: Args) -> str:
         if a.force:
@@ -493,7 +564,7 @@ class FlightManager:
         return "" if self.mission.items else "no mission uploaded"
 
     def _check_mission_items(self, a: Args) -> str:
-        return self.mission.check_start(a.first, a.last)
+        return self.mission.check_start(a.first, a.last, self.mission_refusal)
 
     def _check_target_feasible(self, a: Args) -> str:
         x, _ = self._ref_pose()
@@ -642,6 +713,10 @@ class FlightManager:
             if not (math.isfinite(params[0]) and math.isfinite(params[1])):
                 return Result.DENIED, "mission set: mission id and count needed"
             return self.mission.commit(self, int(params[0]), int(params[1]))
+        if c == Command.FENCE_SET:
+            if not (math.isfinite(params[0]) and math.isfinite(params[1])):
+                return Result.DENIED, "fence set: list id and count needed"
+            return self.fence_set(int(params[0]), int(params[1]))
         if c == Command.RALLY_SET:
             if not (math.isfinite(params[0]) and math.isfinite(params[1])):
                 return Result.DENIED, "rally set: list id and count needed"
@@ -716,6 +791,8 @@ class FlightManager:
             return f"{d:.0f} m from home > SP_POS_MAX"
         if x[2] - self.home[2] < self.p["SP_ALT_MIN"]:
             return f"height {x[2] - self.home[2]:.2f} m < SP_ALT_MIN"
+        if self.fence.refuses_targets:  # PX4's geofence_allows_position: not with GF_ACTION none or warning
+            return self.fence.target_ok(x)
         return ""
 
     def w_max(self) -> float:

@@ -1,0 +1,105 @@
+"""The geofence as a MAVSDK user meets it (vehicle 76, the real processes on the indoor sensors, MAVSDK on
+UDP): MAVSDK-Python's geofence example's polygon around home (and an exclusion circle) uploads and
+downloads; a goto beyond it is refused with the reason; offboard velocity east (the offboard example)
+breaches it and GF_ACTION's default, hold, stops the vehicle at it, FENCE_STATUS saying so; landed
+where an exclusion circle is then uploaded, arming is refused (PX4's pre-arm check). The other
+GF_ACTIONs, in one process: test_geofence_flight.py."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import pytest
+from mavsdk.plugins.action import ActionError
+from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, Point, Polygon
+from mavsdk.plugins.offboard import VelocityNedYaw
+from mavsdk.plugins.telemetry import FlightMode
+
+from gcs_bridge import ned
+from tests.test_mavsdk import HOME, sitl, until  # noqa: F401  (sitl: the fixture)
+from tricopter_common.params import HomePosition
+
+VID = 76
+D_DEG = 0.0001  # the example's half-width: ~11.1 m north, ~7.5 m east at the home latitude
+
+
+def polygon_around(lat: float, lon: float) -> Polygon:
+    """MAVSDK-Python's examples/geofence.py polygon, as it builds it."""
+    p1 = Point(lat - D_DEG, lon - D_DEG)
+    p2 = Point(lat + D_DEG, lon - D_DEG)
+    p3 = Point(lat + D_DEG, lon + D_DEG)
+    p4 = Point(lat - D_DEG, lon + D_DEG)
+    return Polygon([p1, p2, p3, p4], FenceType.INCLUSION)
+
+
+def points(data: GeofenceData) -> list:
+    return [[(round(p.latitude_deg, 7), round(p.longitude_deg, 7)) for p in poly.points] for poly in data.polygons] + \
+        [(round(c.point.latitude_deg, 7), round(c.point.longitude_deg, 7), round(c.radius, 3)) for c in data.circles]
+
+
+def test_upload_download_goto_refused_breach_holds_and_arming_refused_outside(sitl):
+    d, ps = sitl(VID)
+    fence = Geofence(d.system)
+    statuses: list[dict] = []
+    lock = threading.Lock()
+
+    def on_fence(m, _ud):
+        with lock:
+            statuses.append(json.loads(m.fields_json))
+
+    d.direct.subscribe_message("FENCE_STATUS", on_fence)
+    home = d.telemetry.home()
+    assert math.isfinite(home.latitude_deg)
+    east_edge_m = ned.global_to_local_enu(home.latitude_deg, home.longitude_deg + D_DEG, HOME[2],
+                                          HomePosition(*HOME))[0]  # the polygon's east side, ~7.5 m
+    poly = polygon_around(home.latitude_deg, home.longitude_deg)
+    lat_c, lon_c, _ = ned.local_enu_to_global((-4.0, 6.0, 0.0), HomePosition(*HOME))  # 4 m west, 6 m north
+    data = GeofenceData([poly], [Circle(Point(lat_c, lon_c), 1.5, FenceType.EXCLUSION)])
+    fence.upload_geofence(data)
+    assert points(fence.download_geofence()) == points(data)
+    assert until(lambda: any(s["breach_status"] == 0 for s in statuses), 10), statuses  # streamed, inside
+
+    # up, then a goto 3 m beyond the east side: refused, with the reason
+    assert until(lambda: d.telemetry.health().is_armable, 30)
+    d.action.set_takeoff_altitude(2.0)
+    d.action.arm()
+    d.action.takeoff()
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD and d.telemetry.in_air(), 60), sitl.logs()
+    lat, lon, alt = ned.local_enu_to_global((east_edge_m + 3.0, 0.0, 2.0), HomePosition(*HOME))
+    with pytest.raises(ActionError):
+        d.action.goto_location(lat, lon, alt, math.nan)
+    assert until(lambda: any("outside the geofence" in t for t in d.texts), 5), d.texts[-5:]
+
+    # offboard east at 1 m/s (MAVSDK's offboard_velocity_ned example): the breach holds at the fence
+    d.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
+    d.offboard.start()
+    d.offboard.set_velocity_ned(VelocityNedYaw(0.0, 1.0, 0.0, 90.0))
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 10), d.texts[-5:]
+    assert until(lambda: any(t.startswith("failsafe: geofence breached") and t.endswith(": hold") for t in d.texts),
+                 60), (d.texts[-5:], sitl.logs())
+    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 5), d.telemetry.flight_mode()
+    assert until(lambda: math.hypot(*(lambda v: (v.north_m_s, v.east_m_s))(d.telemetry.velocity_ned())) < 0.05,
+                 60), d.telemetry.velocity_ned()
+    east = d.telemetry.position_velocity_ned().position.east_m
+    assert east_edge_m - 0.6 < east < east_edge_m + 0.2, (east, east_edge_m)  # stopped at the fence
+    with lock:
+        got = [s for s in statuses if s["breach_count"] >= 1]
+    assert got and got[-1]["breach_type"] == 3 and got[-1]["breach_time"] > 0, statuses[-3:]  # BOUNDARY
+
+    # landed there; an exclusion circle around the vehicle (home stays outside it): arming is refused
+    d.action.land()
+    assert until(lambda: not d.telemetry.armed(), 90), sitl.logs()
+    lat_v, lon_v, _ = ned.local_enu_to_global((east - 0.5, 0.0, 0.0), HomePosition(*HOME))
+    fence.upload_geofence(GeofenceData([poly], [Circle(Point(lat_v, lon_v), 1.5, FenceType.EXCLUSION)]))
+    n = len(d.texts)
+    with pytest.raises(ActionError):
+        d.action.arm()
+    assert until(lambda: any("vehicle outside the geofence" in t for t in d.texts[n:]), 5), d.texts[-5:]
+    fence.clear_geofence()
+    assert points(fence.download_geofence()) == []
+    d.action.arm()  # no fence: armable again
+    assert until(d.telemetry.armed, 15)
+    d.action.disarm()
+    assert all(p.alive() for p in ps)
