@@ -873,10 +873,25 @@ class Estimator:
         """From now on the gyro samples given are ``delta`` lower (a calibration's offsets taken off):
         the bias estimate, and the history's states and samples that a delayed fusion propagates
         again, become what they would have been had the samples always been given so."""
-        d = np.asarray(delta, dtype=np.float64).reshape(3)
-        self.x[X_BG:X_BG + 3] -= d
-        self.hx[:, X_BG:X_BG + 3] -= d
-        self.himu[:, 0:3] -= d
+        self.remap_imu(np.eye(3), -np.asarray(delta, dtype=np.float64).reshape(3), np.zeros(3))
+
+    def remap_imu(self, D: NDArray[np.float64], c_gyro: NDArray[np.float64], f_now: NDArray[np.float64]) -> None:
+        """From now on the IMU samples given are D s + (c_gyro, 0) for the s they would have been (the
+        calibrations' corrections changed: CAL_GYRO0_* offsets and the SENS_BOARD_* rotation D, near
+        the identity). The filter's beliefs about the vehicle stay; what they are expressed in moves:
+        the gyro bias (a constant in the old samples' axes) becomes D b_g + c_gyro; the accelerometer
+        bias takes up what the rotation changes of the specific force it holds, b_a + (D - I) f_now
+        (f_now: the current sample as it was given; at rest or in a hover the bias holds the part of
+        gravity's reaction a misaligned board put on the other axes); the history's states and samples,
+        which a delayed fusion propagates again, move alike."""
+        D = np.asarray(D, dtype=np.float64).reshape(3, 3)
+        c = np.asarray(c_gyro, dtype=np.float64).reshape(3)
+        da = (D - np.eye(3)) @ np.asarray(f_now, dtype=np.float64).reshape(3)
+        for x in (self.x[None, :], self.hx):  # the filter's state, then its history's
+            x[:, X_BG:X_BG + 3] = x[:, X_BG:X_BG + 3] @ D.T + c
+            x[:, X_BA:X_BA + 3] += da
+        self.himu[:, 0:3] = self.himu[:, 0:3] @ D.T + c
+        self.himu[:, 3:6] = self.himu[:, 3:6] @ D.T
 
     def add_external_pose(self, t_capture_s: float, pos_w, q_wb, pos_sigma_m: float | None = None,
                           att_sigma_rad: float | None = None) -> bool:

@@ -111,6 +111,9 @@ class MissionItem:
     vertices: int = 0
     group: int = 0
     radius_m: float = math.nan
+    # the item as the ground station sent it (frame, command, autocontinue, (param1..4), x, y, z: MAVLink's
+    # MISSION_ITEM_INT fields), kept for its download and persisted; never read here
+    raw: tuple = ()
 
     def check(self) -> str:
         """'' if the item can be flown, else why not."""
@@ -145,6 +148,8 @@ class MissionStore:
         self.items: list[MissionItem] = []
         self.mission_id = 0
         self.rally: list[NDArray[np.float64]] = []  # the rally points in force (world ENU [m])
+        self.rally_items: list[MissionItem] = []  # and their items
+        self.rally_id = 0
         self.fence_items: list[MissionItem] = []  # the geofence list in force (areas_from_items builds its areas)
         self.fence_id = 0
         self._staged: dict[int, dict[int, MissionItem]] = {}
@@ -194,7 +199,7 @@ class MissionStore:
         if r != Result.ACCEPTED:
             return r, why
         self.items = items
-        self.mission_id = mission_id
+        self.mission_id = mission_id if items else 0
         return Result.ACCEPTED, ""
 
     def take_fence(self, list_id: int, count: int) -> tuple[Result, str, list[MissionItem]]:
@@ -206,7 +211,7 @@ class MissionStore:
         return r, why, items
 
     def set_fence(self, list_id: int, items: list[MissionItem]) -> None:
-        self.fence_items, self.fence_id = list(items), list_id
+        self.fence_items, self.fence_id = list(items), list_id if items else 0
 
     def commit_rally(self, list_id: int, count: int) -> tuple[Result, str]:
         """Replace the rally points by the staged items 0..count-1 of ``list_id`` (count 0 clears)."""
@@ -216,6 +221,7 @@ class MissionStore:
         if r != Result.ACCEPTED:
             return r, why
         self.rally = [np.array(it.x_w) for it in items]
+        self.rally_items, self.rally_id = items, list_id if items else 0
         return Result.ACCEPTED, ""
 
 
@@ -416,4 +422,7 @@ def item_from_record(rec) -> MissionItem:
     return MissionItem(action=int(rec["action"]), x_w=tuple(float(v) for v in rec["x_w"]),
                        yaw_rad=float(rec["yaw_rad"]), hold_s=float(rec["hold_s"]), accept_m=float(rec["accept_m"]),
                        speed_m_s=float(rec["speed_m_s"]), autocontinue=bool(rec["autocontinue"]),
-                       vertices=int(rec["vertices"]), group=int(rec["group"]), radius_m=float(rec["radius_m"]))
+                       vertices=int(rec["vertices"]), group=int(rec["group"]), radius_m=float(rec["radius_m"]),
+                       raw=(int(rec["mav_frame"]), int(rec["mav_cmd"]), int(rec["mav_autocontinue"]),
+                            tuple(float(v) for v in rec["mav_params"]), int(rec["mav_x"]), int(rec["mav_y"]),
+                            float(rec["mav_z"])))

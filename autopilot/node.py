@@ -47,6 +47,7 @@ from autopilot.estimator import (
     GATE_CHI2,
 )
 from autopilot.failsafe import Failsafe
+from autopilot.lists import KIND_OF_COMMIT, ListFile, ListFileError, lists_of, records, restore
 from autopilot.mission import item_from_record
 from autopilot.params import SPECS, EvSrc
 from tricopter_common import messages as msg
@@ -79,6 +80,7 @@ class Outputs:
     estimate: Callable[[bytes], None] | None = None  # flying on sensors: the state estimate, 50 Hz
     est_status: Callable[[bytes], None] | None = None  # flying on sensors: the estimator's status, with it
     fault: Callable[[bytes], None] | None = None  # accepted failure injections, to the plant (topics.FAULT)
+    lists: Callable[[bytes], None] | None = None  # the lists in force, to the bridge (topics.LISTS)
 
 
 @dataclass
@@ -102,8 +104,9 @@ class Held:
 
 class AutopilotNode:
     def __init__(self, vid: int, ap: Autopilot, out: Outputs, wall: Callable[[], float], log: logging.Logger,
-                 record: bool = False, kernels: KernelState | None = None) -> None:
+                 record: bool = False, kernels: KernelState | None = None, lists_file: ListFile | None = None) -> None:
         self.vid = vid
+        self.lists_file = lists_file or ListFile(None)  # where the lists persist (none: nowhere)
         self.ap = ap
         self.out = out
         self.wall = wall
@@ -397,6 +400,9 @@ class AutopilotNode:
                             cache=False)
             return
         del self.held[rid]
+        if cmd == Command.LIST_GET:
+            r, text = self._list_get(p[0])
+            return self._reply(rid, cmd, r, text)
         # judged as PX4 would have judged it on arrival: the time it waited for the flight kernels (a first
         # start's compile, which PX4 does not have) is not offboard silence (a script that sent ONE setpoint
         # and waits for the answer before it streams the next, as MAVSDK's examples' flow does)
@@ -413,8 +419,58 @@ class AutopilotNode:
                 ap.params.take_changed()  # published just now, with the request's id
         if r != Result.ACCEPTED:
             self.log.info("command %d refused (%s): %s", cmd, r.name, text)
+        elif cmd in KIND_OF_COMMIT:  # a list changed: kept, and the bridge told (before the reply)
+            self._lists_changed(KIND_OF_COMMIT[cmd])
         self._reply(rid, cmd, r, text, value)
         self.publish_status()
+
+    # --- the lists (autopilot/lists.py) ---------------------------------------------------------------
+    def restore_lists(self) -> list[str]:
+        """At start: the saved lists back in force (through the same checks as an upload), then
+        published; what could not be restored (also told as a warning)."""
+        try:
+            saved = self.lists_file.load()
+        except ListFileError as exc:
+            problems = [str(exc)]
+        else:
+            problems = restore(self.ap.fm.mission.store, saved,
+                               lambda c, p: self.ap.command(c, p, "")[:2])
+        for why in problems:
+            self.log.error("%s", why)
+            self.ap.fm.event(why, Severity.WARNING)
+        self.publish_lists()
+        return problems
+
+    def publish_lists(self, kinds=None) -> None:
+        """The lists in force (``kinds``; None: all), each item as uploaded, on topics.LISTS."""
+        if self.out.lists is None:
+            return
+        for kind, (lid, items) in lists_of(self.ap.fm.mission.store).items():
+            if kinds is None or kind in kinds:
+                for rec in records(kind, lid, items):
+                    self.out.lists(msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=int(self.ap.t * 1e9),
+                                              vehicle=self.vid))
+
+    def _lists_changed(self, kind) -> None:
+        try:
+            self.lists_file.save(lists_of(self.ap.fm.mission.store))
+        except OSError as exc:  # in force still, only not kept: say so
+            why = f"lists not saved to {self.lists_file.path}: {exc}"
+            self.log.error("%s", why)
+            self.ap.fm.event(why, Severity.WARNING)
+        self.publish_lists((kind,))
+
+    def _list_get(self, kind: float) -> tuple[Result, str]:
+        """LIST_GET: publish one list (p0 a ListKind) or all (NaN)."""
+        if math.isnan(kind):
+            self.publish_lists()
+            return Result.ACCEPTED, ""
+        try:
+            k = msg.ListKind(int(kind))
+        except ValueError:
+            return Result.DENIED, f"list {kind:g}: no such list"
+        self.publish_lists((k,))
+        return Result.ACCEPTED, ""
 
     def _send_faults(self, rid: int) -> None:
         """The faults of accepted injections, to the plant, to apply at once."""
@@ -604,6 +660,7 @@ class AutopilotNode:
             "dropped": self.drops.total + (self.fleet_drops.total if self.fleet_drops else 0),
             "rejected_setpoints": fm.rejected_setpoints, "text": text[:msg.TEXT_MAX],
             "mission_id": fm.mission.store.mission_id, "mission_count": len(fm.mission.items),
+            "fence_id": fm.mission.store.fence_id, "rally_id": fm.mission.store.rally_id,
             "mission_seq": fm.mission.current if fm.mission.items else -1, "mission_reached": fm.mission.reached,
             "mission_reached_n": fm.mission.reached_n & 0xFFFF, "mission_state": int(fm.mission.state),
             "kernels": int(k.loaded | (Kernels.COMPILING if k.compiling else 0)),

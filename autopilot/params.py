@@ -201,6 +201,9 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("CAL_GYRO0_XOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body x (taken off its samples when calibrated)"),
     ParamSpec("CAL_GYRO0_YOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body y (taken off its samples when calibrated)"),
     ParamSpec("CAL_GYRO0_ZOFF", 0.0, -1.0, 1.0, "rad/s", "gyro bias, body z (taken off its samples when calibrated)"),
+    ParamSpec("SENS_BOARD_X_OFF", 0.0, -180.0, 180.0, "deg", "board (IMU) rotation offset, roll (level calibration)"),
+    ParamSpec("SENS_BOARD_Y_OFF", 0.0, -180.0, 180.0, "deg", "board (IMU) rotation offset, pitch (level calibration)"),
+    ParamSpec("SENS_BOARD_Z_OFF", 0.0, -180.0, 180.0, "deg", "board (IMU) rotation offset, yaw"),
     ParamSpec("EKF_EV_SRC", 0, 0, 2, "-", "external vision source: 0 simulated, 1 MAVLink, 2 both", True),
 )
 BY_NAME = {s.name: s for s in SPECS}

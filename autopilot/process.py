@@ -128,9 +128,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="apply Section V's parameter errors to the autopilot's model")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]; must match the plant's")
     p.add_argument("--params", default=None, metavar="JSON",
-                   help="one vehicle's parameter file (read, and written on every set)")
+                   help="one vehicle's parameter file (read, and written on every set); its lists (mission, "
+                        "geofence, rally points) next to it, <name>.lists.json")
     p.add_argument("--params-dir", default=None, metavar="DIR",
-                   help="a fleet's parameter files: DIR/params-<id>.json, one per vehicle")
+                   help="each vehicle's parameters and lists there: DIR/params-<id>.json, DIR/lists-<id>.json "
+                        "(default: the per-user data directory's vehicle-<id>/params.json and lists.json)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start, checked like a PARAM_SET (repeatable; saved to --params if given)")
     p.add_argument("--trajectory", choices=("paper-fig2",), default=None,
@@ -150,14 +152,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def store_paths(args: argparse.Namespace, vid: int) -> tuple[Path, Path]:
+    """Where vehicle ``vid`` keeps its parameters and its lists (PX4's parameters and dataman): --params
+    and its sibling <name>.lists.json, or --params-dir/params-<id>.json and lists-<id>.json, or by default
+    the per-user data directory's vehicle-<id>/params.json and lists.json (tricopter_common/storage.py)."""
+    if args.params:
+        path = Path(args.params)
+        return path, path.with_name(path.stem + ".lists.json")
+    if args.params_dir:
+        return Path(args.params_dir) / f"params-{vid}.json", Path(args.params_dir) / f"lists-{vid}.json"
+    from tricopter_common import storage
+
+    d = storage.vehicle_dir(storage.data_dir(), vid)
+    return d / "params.json", d / "lists.json"
+
+
 def load_params(args: argparse.Namespace, ids: list[int]) -> list[ParamStore]:
-    """Each vehicle's parameters: its file (--params for one vehicle, --params-dir/params-<id>.json
-    for a fleet), then the --param settings, checked like a PARAM_SET. Raises ParameterError."""
+    """Each vehicle's parameters: its file (:func:`store_paths`), then the --param settings, checked
+    like a PARAM_SET. Raises ParameterError."""
     stores = []
     for v in ids:
-        path = args.params if args.params else (
-            str(Path(args.params_dir) / f"params-{v}.json") if args.params_dir else None)
-        params = ParamStore(path)
+        params = ParamStore(store_paths(args, v)[0])
         for item in args.param:
             name, sep, value = item.partition("=")
             if not sep:
@@ -190,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from autopilot.core import Autopilot
     from autopilot.fleet import FleetExchange, deliver_events
+    from autopilot.lists import ListFile
     from autopilot.node import AutopilotNode, KernelState, Outputs
     from tricopter_common import jit, topics
     from tricopter_common.faults import profile_sensors
@@ -214,8 +230,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.sensors = frozenset(int(s) for s in profile_sensors(suite)) if on_sensors else frozenset()
         pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
         pub_fault = session.declare_publisher(topics.FAULT.key(v))
-        nodes.append(AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put), time.perf_counter,
-                                   vehicle_log(log, v, n), record=bool(args.record), kernels=k))
+        pub_lists = session.declare_publisher(topics.LISTS.key(v))
+        node = AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put, lists=pub_lists.put),
+                             time.perf_counter, vehicle_log(log, v, n), record=bool(args.record), kernels=k,
+                             lists_file=ListFile(store_paths(args, v)[1]))
+        node.restore_lists()  # the saved mission, geofence and rally points, checked as an upload
+        nodes.append(node)
     pub_act = session.declare_publisher(topics.ACTUATORS.key(first), express=True)
     fleet = FleetExchange(first, nodes, pub_act.put, log, readings=on_sensors)
 

@@ -251,7 +251,7 @@ CALIBRATIONS_REFUSED = {
     2: "magnetometer calibration: not on this vehicle",
     3: "ground pressure calibration: not on this vehicle",
     4: "radio calibration: not on this vehicle (no RC)",
-    5: "accel/level calibration: not on this vehicle",
+    5: "accel calibration: not here (param5 = 2: level)",
     6: "airspeed / compass-motor calibration: none here",
     7: "ESC calibration: not on this vehicle",
 }
@@ -259,13 +259,16 @@ CALIBRATIONS_REFUSED = {
 
 def preflight_calibration(ctx: Context, p: Params) -> Outcome:
     """PX4 commander's MAV_CMD_PREFLIGHT_CALIBRATION: every parameter 0 cancels the one running;
-    param1 = 1 (the others 0) calibrates the gyro (autopilot/calibration.py, with PX4's [cal]
-    texts); the other calibrations are UNSUPPORTED with the reason."""
+    param1 = 1 (the others 0) calibrates the gyro, param5 = 2 (the others 0) the level horizon
+    (autopilot/calibration.py, with PX4's [cal] texts); the other calibrations (param5 = 1, the
+    accelerometer, among them) are UNSUPPORTED with the reason."""
     given = [i + 1 for i, v in enumerate(p) if _finite(v) and v != 0.0]  # NaN: not given (MAVSDK's unset)
     if not given:
         return Forward(Command.CALIBRATE, (float(CalKind.CANCEL),))
     if given == [1] and p[0] == 1.0:
         return Forward(Command.CALIBRATE, (float(CalKind.GYRO),))
+    if given == [5] and p[4] == 2.0:
+        return Forward(Command.CALIBRATE, (float(CalKind.LEVEL),))
     which = next((i for i in given if i != 1), 1)
     return Ack(A.MAV_RESULT_UNSUPPORTED, CALIBRATIONS_REFUSED[which])
 

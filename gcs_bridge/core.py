@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import development as mavlink
 
-from gcs_bridge import commands, ext_vision, setpoints, sticks, streams
+from gcs_bridge import commands, ext_vision, mission, setpoints, sticks, streams
 from gcs_bridge.link import Addr, Link
 from gcs_bridge.logs import LogServer
 from gcs_bridge.mission import MissionServer
@@ -71,6 +71,7 @@ EV_LOG_EVERY_S = 10.0  # a refused external pose is logged at once for a new rea
 FTP_OP_ACK, FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND = 128, 129, 7  # MAVFTP opcodes and error code
 
 
+LIST_ASK_EVERY_S = 1.0  # a list the autopilot holds and this bridge does not is asked for this often (wall)
 STATUSTEXT_LEN = 50  # bytes of text in one STATUSTEXT
 TEXT_MAX = 127  # the longest text sent (PX4's): three chunks
 
@@ -203,6 +204,7 @@ class Bridge:
         self.pending: dict[int, Pending] = {}
         self.next_rid = cfg.first_request_id
         self.param_list_asked = -math.inf
+        self.lists_asked = -math.inf  # when a list was last asked of the autopilot (wall)
         # offboard targets (ENU / FLU), what was last sent on change
         self.pos_target_enu: NDArray[np.float64] | None = None
         self.att_target_R: NDArray[np.float64] | None = None
@@ -259,6 +261,7 @@ class Bridge:
             topics.STATUS.name: self._on_status,
             topics.PARAM.name: self._on_param,
             topics.REPLY.name: self._on_reply_msg,
+            topics.LISTS.name: self._on_list_item,
         }
         self.set_signing_key(cfg.signing_key, persist=False)
 
@@ -484,6 +487,22 @@ class Bridge:
             raise msg.MessageError("non_finite", f"parameter {msg.text(r['name'])}")
         self.params[msg.text(r["name"])] = Param(float(r["value"]), int(r["index"]), int(r["count"]), bool(r["ptype"]))
 
+    def _on_list_item(self, b: bytes) -> None:
+        """One item of a list the autopilot holds (topics.LISTS): the lists for download are its."""
+        _, r = msg.decode(b, msg.Kind.MISSION_ITEM)
+        self.missions.on_list_record(r)
+
+    def _ask_lists(self, st: dict) -> None:
+        """A list the autopilot holds that this bridge does not (its id in STATUS differs: a bridge
+        or an autopilot restarted): ask for it, at most every LIST_ASK_EVERY_S (wall), never during an
+        upload (whose commit changes the id on purpose)."""
+        want = self.missions.want(st)
+        now = self.cfg.wall()
+        if want and now - self.lists_asked >= LIST_ASK_EVERY_S:
+            self.lists_asked = now
+            for mtype in want:
+                self._request(Command.LIST_GET, (float(mission.LIST_KIND[mtype]),))
+
     def _on_reply_msg(self, b: bytes) -> None:
         _, r = msg.decode(b, msg.Kind.REPLY)
         try:
@@ -498,6 +517,7 @@ class Bridge:
                                         "landed": st["landed"],
                                         "mission": (st["mission_seq"], st["mission_state"], st["mission_count"])}
         self.missions.current = max(int(st["mission_seq"]), 0)  # the download marks the vehicle's current item
+        self._ask_lists(st)
         if not prev or not self.ready:
             return
         # The status comes at <= 10 Hz: items that finish at once (DO_CHANGE_SPEED, a takeoff or a

@@ -36,7 +36,7 @@ import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
 from gcs_bridge import ned
-from tricopter_common.messages import Command, MissionAction
+from tricopter_common.messages import Command, ListKind, MissionAction
 from tricopter_common.params import HomePosition
 
 A = mavlink
@@ -68,6 +68,12 @@ FENCE_ACTIONS = {
     A.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: MissionAction.FENCE_CIRCLE_EXCLUSION,
     A.MAV_CMD_NAV_FENCE_RETURN_POINT: MissionAction.FENCE_RETURN,
 }
+# each list's kind in the autopilot (MISSION_ITEM list_kind) and its id's field in STATUS
+LIST_KIND = {A.MAV_MISSION_TYPE_MISSION: ListKind.MISSION, A.MAV_MISSION_TYPE_FENCE: ListKind.FENCE,
+             A.MAV_MISSION_TYPE_RALLY: ListKind.RALLY}
+TYPE_OF_KIND = {int(k): t for t, k in LIST_KIND.items()}
+STATUS_ID = {A.MAV_MISSION_TYPE_MISSION: "mission_id", A.MAV_MISSION_TYPE_FENCE: "fence_id",
+             A.MAV_MISSION_TYPE_RALLY: "rally_id"}
 FENCE_POLYGONS = (MissionAction.FENCE_POLYGON_INCLUSION, MissionAction.FENCE_POLYGON_EXCLUSION)
 FENCE_CIRCLES = (MissionAction.FENCE_CIRCLE_INCLUSION, MissionAction.FENCE_CIRCLE_EXCLUSION)
 GLOBAL_AMSL = {A.MAV_FRAME_GLOBAL, A.MAV_FRAME_GLOBAL_INT}
@@ -277,8 +283,12 @@ class MissionServer:
         self.commit = commit
         self.statustext = statustext
         self.log = log
-        # the lists in force, as uploaded (mission_type -> items)
+        # the lists in force, as uploaded (mission_type -> items), and their ids: the autopilot's (it owns
+        # them: topics.LISTS gives them to a bridge that started after their upload, on_list_record)
         self.lists: dict[int, list[RawItem]] = {t: [] for t in LISTS}
+        self.ids: dict[int, int] = {t: 0 for t in LISTS}
+        self._incoming: dict[tuple[int, int], dict[int, RawItem]] = {}  # (type, id) -> the items so far
+        self.committing = 0  # commits sent and not yet answered
         self.current = 0
         self.upload: Upload | None = None
         self.last_ack: tuple | None = None  # (partner, count, MISSION_ACK code, wall time) of the last upload
@@ -416,16 +426,21 @@ class MissionServer:
             if self.upload is up:
                 self._end_upload()
             return self._ack(peer, partner, exc.code, ack_type)
-        for seq, rec in enumerate(recs):
-            rec.update(mission_id=mid, seq=seq, count=len(items))
+        for seq, (rec, raw) in enumerate(zip(recs, items, strict=True)):
+            rec.update(mission_id=mid, seq=seq, count=len(items), list_kind=int(LIST_KIND[mission_type]),
+                       mav_frame=raw.frame, mav_cmd=raw.command, mav_autocontinue=raw.autocontinue,
+                       mav_params=np.array(raw.params), mav_x=raw.x, mav_y=raw.y, mav_z=raw.z)
             self.publish_item(rec)
+        self.committing += 1
 
         def done(result: int, text: str) -> None:
+            self.committing = max(self.committing - 1, 0)
             if self.upload is up:
                 self._end_upload()
             code = A.MAV_MISSION_ACCEPTED if result == 0 else A.MAV_MISSION_ERROR
             if result == 0:
                 self.lists[mission_type] = list(items)
+                self.ids[mission_type] = mid
                 if mission_type == A.MAV_MISSION_TYPE_MISSION:
                     self.current = 0
                 self.counters["uploads"] += 1
@@ -451,6 +466,36 @@ class MissionServer:
             peer.send(E.mission_item_encode(*args, *it.legacy_xy(), it.z, mtype))
         else:
             peer.send(E.mission_item_int_encode(*args, it.x, it.y, it.z, mtype))
+
+    # --- the autopilot's lists -----------------------------------------------------------------------
+    def want(self, st: dict) -> list[int]:
+        """The lists whose id in the autopilot's STATUS is not this bridge's (none during an upload or a
+        commit, which change it on purpose): those to ask the autopilot for."""
+        if self.upload is not None or self.committing:
+            return []
+        return [t for t in LISTS if int(st.get(STATUS_ID[t], 0)) != self.ids[t]]
+
+    def on_list_record(self, r) -> None:
+        """One item of a list in force, from the autopilot (topics.LISTS): the list is taken once all its
+        items are here (an empty list: its one record of count 0)."""
+        mtype = TYPE_OF_KIND.get(int(r["list_kind"]))
+        if mtype is None:
+            return
+        lid, seq, count = int(r["mission_id"]), int(r["seq"]), int(r["count"])
+        if count == 0:
+            self.lists[mtype], self.ids[mtype] = [], lid
+            return
+        if not 0 <= seq < count <= MAX_ITEMS:
+            return
+        parts = self._incoming.setdefault((mtype, lid), {})
+        parts[seq] = RawItem(int(r["mav_frame"]), int(r["mav_cmd"]), int(r["mav_autocontinue"]),
+                             tuple(float(v) for v in r["mav_params"]), int(r["mav_x"]), int(r["mav_y"]),
+                             float(r["mav_z"]))
+        if len(parts) == count:
+            del self._incoming[(mtype, lid)]
+            self.lists[mtype], self.ids[mtype] = [parts[k] for k in range(count)], lid
+        while len(self._incoming) > 8:  # lists whose last items never came
+            self._incoming.pop(next(iter(self._incoming)))
 
     # --- periodic -----------------------------------------------------------------------------
     def tick(self) -> None:

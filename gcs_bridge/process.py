@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         vl.start(args, session, vehicle_log(log, vl.vid, n))
         subs += [session.declare_subscriber(t.key(vl.vid), queue_for(i, t.name))
                  for t in (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.REPLY,
-                           topics.PARAM)]
+                           topics.PARAM, topics.LISTS)]
         endpoints[vl.gcs_ep.sock] = (vl.gcs_ep, vl.links[0], vl.bridge)
         endpoints[vl.api_ep.sock] = (vl.api_ep, vl.links[1], vl.bridge)
         log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", vl.vid, vl.vid + 1,

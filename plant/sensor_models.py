@@ -5,8 +5,10 @@ tricopter_common/sensor_params.py (docs/sensors.md):
 
 - IMU on the base at ``lever_arm_b_m`` from the CM. The gyroscope gives the base's mean rate over
   the last period (its delta angle over dt), the accelerometer the mean specific force at the
-  IMU's own point (its delta velocity over dt, in I_b). Both: turn-on bias, bias random walk,
-  scale error, white noise (noise density / sqrt(dt)), 16-bit quantization and saturation.
+  IMU's own point (its delta velocity over dt), both in the board's axes: I_b rotated by the
+  mounting misalignment (``board_roll_deg``, ``board_pitch_deg``; none by default). Both: turn-on
+  bias, bias random walk, scale error, white noise (noise density / sqrt(dt)), 16-bit quantization
+  and saturation, per board axis.
 - Joint encoders: (theta_1, theta_2) of each gimbal (docs/model.md 2.8), white noise, then
   quantized to 2 pi / 2^bits.
 - ESC: each rotor's spin rate relative to its gimbal (phi') as an ESC counts it, the phase's
@@ -82,6 +84,8 @@ class SensorKernel(NamedTuple):
     dt: float
     g: float
     r_imu: tuple  # lever arm, I_b
+    board_tilted: bool  # the IMU's board is misaligned from the body (r_board is not the identity)
+    r_board: tuple  # its rotation from the body (M3, v_body = R v_board): ImuParams.board_rotation
     gyro_sigma: float
     gyro_bias_step: float
     gyro_lsb: float
@@ -149,6 +153,7 @@ def pack_sensors(s: SensorSuite, rate_hz: float, g: float) -> SensorKernel:
     im, en = s.imu, s.encoders
     return SensorKernel(
         dt=dt, g=float(g), r_imu=tuple(float(a) for a in im.lever_arm_b_m),
+        board_tilted=bool(im.board_roll_deg or im.board_pitch_deg), r_board=im.board_rotation,
         gyro_sigma=im.gyro_noise_density / math.sqrt(dt), gyro_bias_step=im.gyro_bias_rw * math.sqrt(dt),
         gyro_lsb=im.gyro_lsb, gyro_range=im.gyro_range,
         accel_sigma=im.accel_noise_density / math.sqrt(dt), accel_bias_step=im.accel_bias_rw * math.sqrt(dt),
@@ -266,6 +271,9 @@ def sense(y, k, S, mem, z, out, outdoor):
         a_mean = v3.scale(1.0 / S.dt, v3.sub(v_imu, v3.at3(mem, M_VPREV)))
         sf = v3.sub(a_mean, gvec)
         f_t = v3.scale(0.5, v3.add(v3.mtv(Rp, sf), v3.mtv(R, sf)))
+    if S.board_tilted:  # into the board's axes, which the IMU measures in
+        gyro_t = v3.mtv(S.r_board, gyro_t)
+        f_t = v3.mtv(S.r_board, f_t)
     for a in range(4):
         mem[M_QPREV + a] = y[Y_Q + a]
     for a in range(3):

@@ -294,9 +294,12 @@ def run_sitl(args: argparse.Namespace) -> int:
         logs = f"; process logs and .tlog in {args.log_dir}" if args.log_dir else ""
         print(f"{len(ids)} vehicle(s) running at {pace}, {layout}{logs}. "
               "Ctrl-C stops them.", flush=True)
-        if args.log_mode != "off":
-            from tricopter_common import storage
+        from tricopter_common import storage
 
+        kept = Path(args.params_dir) / "params-N.json, lists-N.json" if args.params_dir else \
+            storage.vehicle_dir(storage.data_dir(), "N") / "{params,lists}.json"
+        print(f"parameters, missions, geofence and rally points kept in {kept} (vehicle N)", flush=True)
+        if args.log_mode != "off":
             what = "a ULog per flight (arm to disarm)" if args.log_mode == "flight" else "a ULog per run"
             where = storage.flight_log_dir(flight_log_root(args), "N")
             print(f"flight logs: {what} in {where} (vehicle N; downloadable with QGroundControl's Log Download "
@@ -409,7 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-mode", choices=("flight", "boot", "off"), default="flight",
                    help="flight logs: one per flight, from arming to disarming (default; PX4's SDLOG_MODE 0); boot: "
                         "one from the start until the stop; off: none")
-    p.add_argument("--params-dir", default=None, help="persist each vehicle's parameters there")
+    p.add_argument("--params-dir", default=None,
+                   help="keep each vehicle's parameters and lists (mission, geofence, rally points) there, "
+                        "params-<id>.json and lists-<id>.json (default: the per-user data directory's vehicle-<id>/)")
     p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
                    help="give up when the start has not moved for S seconds (a compile that advances is waited "
                         "for, however long it takes; default 60)")

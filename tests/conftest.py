@@ -60,3 +60,36 @@ def pytest_configure(config) -> None:  # noqa: ARG001
 def pytest_unconfigure(config) -> None:  # noqa: ARG001
     for d in _OWN_DATA_DIR:  # only the process that made it
         shutil.rmtree(d, ignore_errors=True)
+
+
+def _own_data_dir(d) -> object:
+    """The data directory the processes started from here use (their parameters, lists and logs persist
+    there, as a user's do in theirs): ``d``, set in this process's environment, which they inherit."""
+    old = os.environ.get(storage.DATA_DIR_ENV)
+    os.environ[storage.DATA_DIR_ENV] = str(d)
+    return old
+
+
+def _restore_data_dir(old) -> None:
+    if old is None:
+        os.environ.pop(storage.DATA_DIR_ENV, None)
+    else:
+        os.environ[storage.DATA_DIR_ENV] = old
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _module_data_dir(tmp_path_factory):
+    """Each module's processes their own data directory: a vehicle id used in two modules does not
+    find the other's parameters or lists (a module's shared SITL keeps its own across its tests)."""
+    old = _own_data_dir(tmp_path_factory.mktemp("data"))
+    yield
+    _restore_data_dir(old)
+
+
+@pytest.fixture(autouse=True)
+def _test_data_dir(_module_data_dir, tmp_path):
+    """And each test's processes their own: a test that restarts the SITL finds what it left, the next
+    test starts from the defaults."""
+    old = _own_data_dir(tmp_path / "data")
+    yield
+    _restore_data_dir(old)

@@ -1,24 +1,30 @@
-"""The geofence as a MAVSDK user meets it (vehicle 76, the real processes on the indoor sensors, MAVSDK on
-UDP): MAVSDK-Python's geofence example's polygon around home (and an exclusion circle) uploads and
-downloads; a goto beyond it is refused with the reason; offboard velocity east (the offboard example)
-breaches it and GF_ACTION's default, hold, stops the vehicle at it, FENCE_STATUS saying so; landed
-where an exclusion circle is then uploaded, arming is refused (PX4's pre-arm check). The other
-GF_ACTIONs, in one process: test_geofence_flight.py."""
+"""The geofence and the lists as a MAVSDK user meets them (vehicles 76 and 77, the real processes on
+the indoor sensors, MAVSDK on UDP): MAVSDK-Python's geofence example's polygon around home (and an
+exclusion circle) uploads and downloads; a goto beyond it is refused with the reason; offboard
+velocity east (the offboard example) breaches it and GF_ACTION's default, hold, stops the vehicle at
+it, FENCE_STATUS saying so; landed where an exclusion circle is then uploaded, arming is refused
+(PX4's pre-arm check). The other GF_ACTIONs, in one process: test_geofence_flight.py. Then a
+QGroundControl .plan with a mission, a fence and rally points: what MAVSDK's import uploads downloads
+the same, also after the bridge alone restarts and after every process does (the autopilot keeps
+them in the vehicle's data directory)."""
 
 from __future__ import annotations
 
 import json
 import math
 import threading
+from pathlib import Path
 
 import pytest
 from mavsdk.plugins.action import ActionError
 from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, Point, Polygon
+from mavsdk.plugins.mission_raw import MissionRaw
 from mavsdk.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
 
 from gcs_bridge import ned
-from tests.test_mavsdk import HOME, sitl, until  # noqa: F401  (sitl: the fixture)
+from tests.procs import Proc
+from tests.test_mavsdk import HOME, Drone, _fields, sitl, until  # noqa: F401  (sitl: the fixture)
 from tricopter_common.params import HomePosition
 
 VID = 76
@@ -103,3 +109,68 @@ def test_upload_download_goto_refused_breach_holds_and_arming_refused_outside(si
     assert until(d.telemetry.armed, 15)
     d.action.disarm()
     assert all(p.alive() for p in ps)
+
+
+def qgc_plan(path: Path) -> Path:
+    """A QGroundControl .plan as its plan editor saves it: a takeoff and a waypoint, an inclusion polygon
+    and an exclusion circle, two rally points (positions east, north [m] from home)."""
+    home = HomePosition(*HOME)
+
+    def geo(e, n):
+        lat, lon, _ = ned.local_enu_to_global((e, n, 0.0), home)
+        return [lat, lon]
+
+    def item(seq, cmd, pos):
+        return {"AMSLAltAboveTerrain": None, "Altitude": pos[2], "AltitudeMode": 1, "autoContinue": True,
+                "command": cmd, "doJumpId": seq + 1, "frame": 3, "params": [0, 0, 0, None, *geo(*pos[:2]), pos[2]],
+                "type": "SimpleItem"}
+
+    doc = {"fileType": "Plan", "groundStation": "QGroundControl", "version": 1,
+           "geoFence": {"version": 2,
+                        "polygons": [{"inclusion": True, "version": 1,
+                                      "polygon": [geo(-20, -20), geo(20, -20), geo(20, 20), geo(-20, 20)]}],
+                        "circles": [{"inclusion": False, "version": 1,
+                                     "circle": {"center": geo(-10, 10), "radius": 3.0}}]},
+           "mission": {"cruiseSpeed": 15, "firmwareType": 12, "hoverSpeed": 5, "globalPlanAltitudeMode": 1,
+                       "plannedHomePosition": [HOME[0], HOME[1], HOME[2]], "vehicleType": 2, "version": 2,
+                       "items": [item(0, 22, (0.0, 0.0, 3.0)), item(1, 16, (4.0, 2.0, 3.0))]},
+           "rallyPoints": {"points": [[*geo(6, 0), 3.0], [*geo(-12, 0), 3.0]], "version": 2}}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def downloads(d: Drone) -> tuple[list, list, list]:
+    raw = MissionRaw(d.system)
+    return ([_fields(m) for m in raw.download_mission()], [_fields(m) for m in raw.download_geofence()],
+            [_fields(m) for m in raw.download_rallypoints()])
+
+
+def test_a_plan_s_mission_fence_and_rally_points_download_the_same_after_restarts(sitl, tmp_path):
+    d, ps = sitl(77)
+    raw = MissionRaw(d.system)
+    imported = raw.import_qgroundcontrol_mission(str(qgc_plan(tmp_path / "lab.plan")))
+    assert (len(imported.mission_items), len(imported.geofence_items), len(imported.rally_items)) == (2, 5, 2)
+    raw.upload_mission(imported.mission_items)
+    raw.upload_geofence(imported.geofence_items)
+    raw.upload_rally_points(imported.rally_items)
+    sent = ([_fields(m) for m in imported.mission_items], [_fields(m) for m in imported.geofence_items],
+            [_fields(m) for m in imported.rally_items])
+    assert downloads(d) == sent
+    # the bridge alone restarts: it takes the lists from the autopilot
+    d.close()
+    ps[2].stop()
+    bridge = Proc("br77b", "gcs_bridge.process", ["--vehicle-id", "77", "--count", "1", "--tlog",
+                                                 str(tmp_path / "b.tlog"), "--log-root", str(tmp_path / "ulog")],
+                  tmp_path)
+    ps.append(bridge)
+    d2 = Drone(77)
+    try:
+        assert until(lambda: math.isfinite(d2.telemetry.position().latitude_deg), 60), sitl.logs()
+        assert downloads(d2) == sent
+    finally:
+        d2.close()
+    # every process restarts: the autopilot restores them from the vehicle's data directory
+    for p in ps:
+        p.stop()
+    d3, _ = sitl(77)
+    assert downloads(d3) == sent

@@ -33,7 +33,7 @@ VERSION = 13  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in 
 # 11: the reference's velocity and angular velocity in STATUS;
 # 12: BATTERY (the plant's battery reading), the battery in STATUS;
 # 13: geofence items in MISSION_ITEM (FENCE_SET lists), the geofence's state in STATUS; REPLY and STATUS
-#     texts of up to TEXT_MAX characters
+#     texts of up to TEXT_MAX characters; the raw items and the list in MISSION_ITEM, the list ids in STATUS
 
 
 TEXT_MAX = 127  # the longest REPLY or STATUS text (PX4's mavlink_log; STATUSTEXT carries it in chunks)
@@ -172,6 +172,15 @@ class Command(enum.IntEnum):
     CALIBRATE = 17  # p0: CalKind (0: cancel the one running)
     RALLY_SET = 18  # p0: list id, p1: count: replace the rally points by the staged RALLY items (0: clear)
     FENCE_SET = 19  # p0: list id, p1: count: replace the geofence's areas by the staged FENCE_* items (0: clear)
+    LIST_GET = 20  # p0: ListKind (NaN: every list): the autopilot publishes the list's items on topics.LISTS
+
+
+class ListKind(enum.IntEnum):
+    """The lists the autopilot keeps (MISSION_ITEM ``list_kind``; MAVLink's MAV_MISSION_TYPE values)."""
+
+    MISSION = 0
+    FENCE = 1
+    RALLY = 2
 
 
 class CalKind(enum.IntEnum):
@@ -179,6 +188,7 @@ class CalKind(enum.IntEnum):
 
     CANCEL = 0  # every parameter 0: end the one running
     GYRO = 1  # param1 = 1
+    LEVEL = 2  # param5 = 2: the level horizon (SENS_BOARD_X_OFF, SENS_BOARD_Y_OFF)
 
 
 class MissionAction(enum.IntEnum):
@@ -332,7 +342,8 @@ PAYLOADS: dict[Kind, np.dtype] = {
                            # +x, -x, +y, -y (world ENU) [m/s^2]
                            ("margin", "<f8"), ("a_max_w", "<f8", (6,)),
                            ("dropped", "<u4"), ("rejected_setpoints", "<u4"),
-                           ("mission_id", "<u4"), ("mission_count", "<u2"), ("mission_seq", "<i2"),
+                           ("mission_id", "<u4"), ("fence_id", "<u4"), ("rally_id", "<u4"),
+                           ("mission_count", "<u2"), ("mission_seq", "<i2"),
                            ("mission_reached", "<i2"), ("mission_reached_n", "<u2"), ("mission_state", "u1"),
                            # kernels: Kernels flags, kernels_done of kernels_total JIT kernels loaded (or
                            # compiled) so far; severity: the Severity of text
@@ -367,7 +378,13 @@ PAYLOADS: dict[Kind, np.dtype] = {
     Kind.MISSION_ITEM: np.dtype([("mission_id", "<u4"), ("seq", "<u2"), ("count", "<u2"), ("action", "u1"),
                                  ("autocontinue", "u1"), ("group", "u1"), ("vertices", "<u2"), ("pad", "u1", (3,)),
                                  ("x_w", "<f8", (3,)), ("yaw_rad", "<f8"), ("hold_s", "<f8"), ("accept_m", "<f8"),
-                                 ("speed_m_s", "<f8"), ("radius_m", "<f8")]),
+                                 ("speed_m_s", "<f8"), ("radius_m", "<f8"),
+                                 # which list (ListKind), and the item as the ground station sent it (MAVLink's
+                                 # MISSION_ITEM_INT fields): kept, persisted and sent back as they are, for its
+                                 # download (the autopilot owns the lists; it reads none of these)
+                                 ("list_kind", "u1"), ("mav_frame", "u1"), ("mav_cmd", "<u2"),
+                                 ("mav_autocontinue", "u1"), ("pad2", "u1", (3,)), ("mav_x", "<i4"), ("mav_y", "<i4"),
+                                 ("mav_z", "<f4"), ("mav_params", "<f4", (4,))]),
     # the bridge's MAVLink links, for the autopilot's data-link failsafe and the launcher; the header's
     # t_ns is the bridge's simulated time when it was made
     Kind.LINK_STATUS: np.dtype([("ready", "u1"), ("gcs_heard", "u1"), ("pad", "u1", (2,)), ("peers", "<u2"),

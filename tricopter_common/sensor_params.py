@@ -41,11 +41,40 @@ def _check_all_nonnegative(obj, prefix: str, skip: tuple[str, ...] = ()) -> None
             _set(obj, f.name, check_nonnegative(f"{prefix}.{f.name}", getattr(obj, f.name)))
 
 
+BOARD_MISALIGNMENT_MAX_DEG = 10.0  # ImuParams.board_*_deg: a small mounting error (the level calibration's limit)
+# the SITL's indoor and outdoor IMU mount (sitl_suite): ideal. A board off by a fraction of a degree (a flight
+# controller on foam) is what the level calibration measures (ImuParams.board_*_deg); flown uncalibrated at
+# (0.8, -0.5) deg, the indoor estimator's vision gate rejected the attitude at liftoff (chi2 42 for 0.17 deg)
+# and the estimator failsafe landed, so the SITL mounts it ideally until the estimator copes with that
+SITL_BOARD_MISALIGNMENT_DEG = (0.0, 0.0)  # roll, pitch [deg]
+
+
+def board_rotation(roll_deg: float, pitch_deg: float, yaw_deg: float = 0.0) -> tuple[tuple[float, float, float], ...]:
+    """The rotation (rows, body FLU) that takes a vector in the board's (the IMU's) axes into the
+    body's, v_body = R v_board, for a board rotated from the body by PX4's SENS_BOARD_X/Y/Z_OFF
+    Euler angles: R_frd = Rz(yaw) Ry(pitch) Rx(roll) about the body's FRD axes (PX4's Dcmf(Eulerf);
+    roll right wing down, pitch nose up, yaw nose right positive), in FLU R = T R_frd T with
+    T = diag(1, -1, -1): Rz(-yaw) Ry(-pitch) Rx(roll)."""
+    r, p, y = math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    frd = ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+           (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+           (-sp, cp * sr, cp * cr))
+    t = (1.0, -1.0, -1.0)
+    return tuple(tuple(t[i] * t[j] * frd[i][j] for j in range(3)) for i in range(3))
+
+
 @dataclass(frozen=True, eq=False)
 class ImuParams(_Validated):
     """A 6-axis MEMS IMU on the base, sampled every control period. Defaults: TDK ICM-42688-P
     (gyro +-2000 dps, accel +-16 g, 16-bit) where its datasheet gives a figure, typical
-    consumer-MEMS values for the bias random walks it does not give (docs/sensors.md)."""
+    consumer-MEMS values for the bias random walks it does not give (docs/sensors.md).
+
+    ``board_roll_deg``, ``board_pitch_deg``: the board's (the IMU's) mounting misalignment, its frame
+    rotated from the body's by these roll and pitch angles (yaw 0; PX4's SENS_BOARD_X/Y_OFF
+    convention, :func:`board_rotation`). 0 here (an ideal mount: the paper's, the library's
+    default; the SITL's too, :data:`SITL_BOARD_MISALIGNMENT_DEG`): what the level-horizon calibration
+    finds, with the accelerometer's bias."""
 
     lever_arm_b_m: tuple = (0.02, -0.01, 0.01)  # IMU position from the base CM, I_b [m]
     gyro_noise_density: float = 2.8e-3 * DEG  # rad/s/sqrt(Hz) (2.8 mdps/sqrt(Hz))
@@ -59,12 +88,17 @@ class ImuParams(_Validated):
     accel_scale_error: float = 0.005
     accel_range: float = 16.0 * G0  # m/s^2
     bits: int = 16
+    board_roll_deg: float = 0.0  # the mounting misalignment: roll of the board from the body [deg]
+    board_pitch_deg: float = 0.0  # and pitch (nose up positive, as PX4's) [deg]
 
     def __post_init__(self) -> None:
         n = "ImuParams"
         _set(self, "lever_arm_b_m", tuple(check_array(f"{n}.lever_arm_b_m", self.lever_arm_b_m, (3,), lo=-0.5,
                                                       hi=0.5)))
-        _check_all_nonnegative(self, n, skip=("bits",))
+        _check_all_nonnegative(self, n, skip=("bits", "board_roll_deg", "board_pitch_deg"))
+        for k in ("board_roll_deg", "board_pitch_deg"):  # a mounting error, not a mounting orientation
+            _set(self, k, check_number(f"{n}.{k}", getattr(self, k), lo=-BOARD_MISALIGNMENT_MAX_DEG,
+                                       hi=BOARD_MISALIGNMENT_MAX_DEG, unit="deg"))
         for k in ("gyro_range", "accel_range"):
             _set(self, k, check_positive(f"{n}.{k}", getattr(self, k)))
         for k in ("gyro_scale_error", "accel_scale_error"):
@@ -78,6 +112,11 @@ class ImuParams(_Validated):
     @property
     def accel_lsb(self) -> float:
         return self.accel_range / 2 ** (self.bits - 1)
+
+    @property
+    def board_rotation(self) -> tuple[tuple[float, float, float], ...]:
+        """The board's rotation from the body (v_body = R v_board), :func:`board_rotation`."""
+        return board_rotation(self.board_roll_deg, self.board_pitch_deg)
 
 
 @dataclass(frozen=True, eq=False)
@@ -283,7 +322,18 @@ class SensorSuite(_Validated):
 GNSS_PRESETS = {GnssKind.STANDARD: GnssParams.standard, GnssKind.RTK: GnssParams.rtk}
 
 
+def sitl_suite(profile: str = SensorProfile.INDOOR.value, seed: int = 1, gnss: GnssParams | None = None,
+               home: HomePosition | None = None) -> SensorSuite:
+    """The SITL's sensors for a profile (``--sensors``): the indoor and outdoor IMU mounted with
+    :data:`SITL_BOARD_MISALIGNMENT_DEG`; the truth profile (no sensors fly: the paper's) an ideal mount."""
+    imu = ImuParams()
+    if profile != SensorProfile.TRUTH.value:
+        imu = ImuParams(board_roll_deg=SITL_BOARD_MISALIGNMENT_DEG[0], board_pitch_deg=SITL_BOARD_MISALIGNMENT_DEG[1])
+    return SensorSuite(profile=profile, imu=imu, seed=seed, gnss=gnss or GnssParams.standard(),
+                       home=home or HomePosition())
+
+
 def suite_from_args(args, home: HomePosition | None = None) -> SensorSuite:
-    """The SensorSuite the options name (ParameterError for a bad seed)."""
+    """The SensorSuite the options name (ParameterError for a bad seed): :func:`sitl_suite`."""
     gnss = GNSS_PRESETS[GnssKind(getattr(args, "gnss", GnssKind.STANDARD.value))]()
-    return SensorSuite(profile=args.sensors, seed=args.sensor_seed, gnss=gnss, home=home or HomePosition())
+    return sitl_suite(args.sensors, seed=args.sensor_seed, gnss=gnss, home=home)

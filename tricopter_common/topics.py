@@ -71,6 +71,8 @@ STATUS = Topic("status", Kind.STATUS, "autopilot", "bridge, plant, tools", "10 H
 PARAM = Topic("param", Kind.PARAM, "autopilot", "bridge, tools", "on PARAM_GET/SET/LIST")
 MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload (then a MISSION_SET command)",
                 ground=True)
+LISTS = Topic("lists", Kind.MISSION_ITEM, "autopilot", "bridge",
+              "on a commit, at start and on LIST_GET: the lists in force, each item as it was uploaded")
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 BATTERY = Topic("battery", Kind.BATTERY, "plant", "autopilot", "10 Hz of simulated time (with a battery model)")
@@ -78,7 +80,7 @@ FAULT = Topic("fault", Kind.FAULT, "autopilot", "plant",
               "on an accepted MAV_CMD_INJECT_FAILURE (SYS_FAILURE_EN 1): a fault, on simulated time")
 
 TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, MANUAL, TARGET, COMMAND,
-          REPLY, STATUS, PARAM, MISSION, PLANT_STATUS, LINK, BATTERY, FAULT)
+          REPLY, STATUS, PARAM, MISSION, LISTS, PLANT_STATUS, LINK, BATTERY, FAULT)
 TELEMETRY_DECIMATION = 20
 INBOUND_TOPICS = {t.name: t for t in TOPICS if t.ground}
 
