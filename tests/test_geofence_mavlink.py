@@ -89,6 +89,7 @@ def test_upload_download_goto_refused_breach_holds_and_arming_refused_outside(si
     assert until(lambda: math.hypot(*(lambda v: (v.north_m_s, v.east_m_s))(d.telemetry.velocity_ned())) < 0.05,
                  60), d.telemetry.velocity_ned()
     east = d.telemetry.position_velocity_ned().position.east_m
+    print(f"breach hold: stopped {east:.3f} m east, the fence at {east_edge_m:.3f} m")
     assert east_edge_m - 0.6 < east < east_edge_m + 0.2, (east, east_edge_m)  # stopped at the fence
     with lock:
         got = [s for s in statuses if s["breach_count"] >= 1]

@@ -1,0 +1,761 @@
+"""What the live view and the .mcap recordings show, built from one vehicle's data at one simulated time.
+
+Pure: data in, the Foxglove SDK's message objects (or a plain dict) out. No clock, no transport, no
+server, no file. The process wiring (subscribing over Zenoh, the server, the MCAP writer, the rates)
+is elsewhere; it logs what these return with ``log_time=sim_ns(t_s)``.
+
+**The SDK.** This is the only module of the project that imports the Foxglove SDK (``foxglove-sdk``,
+the ``[view]`` extra), and it imports it lazily (:func:`_sdk`), on the first message object it
+builds. Importing this module, :func:`plot_values`, :func:`continuous_rotvec`, :class:`Trail` and
+:func:`va_gimbal` need only numpy.
+
+**Frames** (REP-103: world ENU, body FLU, which is the paper's I_R and I_b as this project uses them,
+docs/model.md 1). For vehicle N:
+
+- ``world -> base_N``: the base CM x (STATE.X) and its attitude Q (STATE.Q, base -> world);
+- ``base_N -> va_N_i`` (i = 0, 1, 2): origin at VA i's pivot ``b_p_i`` (VehicleParams.b_p, the leg's
+  extremity), orientation the **gimbal frame** ``G_i = Q_i R_z(-phi_i)`` (docs/model.md 2.8): the VA
+  frame Q_i (va_q(i), VA -> base) without the rotor's spin phase phi_i. Its z axis is the thrust axis
+  ``q_i = Q_i e3`` exactly; without the phase the frame does not strobe at the rotor's ~100 rad/s in
+  a 30 Hz view, and its x, y axes are those of the gimbal's inner ring (the encoders' frame);
+- ``world -> ref_N``: the reference pose (x_d, Q_d), where the ghost is drawn;
+- the same tree from the estimate with the suffix ``_est`` (``base_N_est``, ``va_N_i_est``).
+
+**Scene** (one SceneUpdate for all vehicles): per vehicle the base (hub, three arms to the pivots,
+the landing legs and feet of GroundContact.feet_b, a nose marker on +x), per VA its rotor disc (a flat
+cylinder about the thrust axis at ``d`` from the pivot, the VA CM of eq. (3b)), its two gimbal rings at
+the encoder angles (the outer ring turns by theta_1 about ``a = M e_x``, the inner by theta_2 about the
+outer ring's y, docs/model.md 2.8) and the thrust ``f_i e_i3`` as an arrow of length ``f_i *
+thrust_scale_m_per_n``; the reference as a translucent ghost of the base; the trail; the fence and
+the mission when there are any.
+
+**Continuous attitude** (the plot channel): the rotation vector of Q (axis times angle, the log map of
+SO(3)) made continuous along time (:func:`continuous_rotvec`): of its two representations with an
+angle below a full turn, ``theta a`` and ``-(2 pi - theta) a`` (theta in [0, pi]), the one nearest the
+previous sample. So its angle runs over [0, 360) deg: continuous through 180 deg (upside down, where
+Euler angles and the plain log map, whose angle is folded into [0, 180], jump), and it wraps back to
+~0 only where a full turn completes (as a heading wraps at 360 deg). Beyond a full turn no rotation
+vector can be continuous (the exp map is singular at |w| = 2 pi for turns off its axis), so it does
+not try.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from tricopter_common.gimbal import MOUNT
+from tricopter_common.layout import N_VA, REF, STATE, va_q, va_w
+
+if TYPE_CHECKING:  # the SDK's types, for the annotations only (never imported at run time here)
+    from foxglove.messages import (
+        Color,
+        FrameTransform,
+        FrameTransforms,
+        LinePrimitive,
+        Point3,
+        Pose,
+        Quaternion,
+        SceneEntity,
+        SceneUpdate,
+        Timestamp,
+    )
+
+    from autopilot.geofence import Fence
+    from tricopter_common.params import GroundContact, VehicleParams
+
+Array = NDArray[np.float64]
+
+# --- names and defaults -------------------------------------------------------------------------------------
+
+WORLD_FRAME = "world"
+TOPIC_TF = "/tf"  # FrameTransforms, truth and reference (all vehicles)
+TOPIC_TF_EST = "/tf_est"  # FrameTransforms of the estimate
+TOPIC_SCENE = "/scene"  # SceneUpdate, all vehicles
+
+# Not in VehicleParams (the paper gives no propeller size; its b_F = 3.4e-4 N s^2/rad^2 would mean a
+# ~0.56 m propeller at C_T = 0.11, which the pivots 0.388 m apart could not carry): a visual default,
+# an 8-inch propeller, whose discs never touch (0.2 m < 0.388 m).
+ROTOR_RADIUS_M = 0.10
+# the thrust arrows: 0.05 m per newton (hover, 3.9 N: 0.19 m; the spin limit's 9.85 N: 0.49 m)
+THRUST_SCALE_M_PER_N = 0.05
+FENCE_HEIGHT_M = 5.0  # the walls' height above home when nothing bounds it (no GF_MAX_VER_DIST, no box)
+TWO_PI = 2.0 * math.pi
+
+# colours (r, g, b, a)
+BASE_RGBA = (0.30, 0.30, 0.35, 1.0)
+NOSE_RGBA = (0.90, 0.15, 0.15, 1.0)
+GHOST_RGBA = (0.20, 0.60, 1.00, 0.25)
+VA_RGBA = ((1.00, 0.55, 0.10, 0.55), (0.10, 0.75, 0.70, 0.55), (0.60, 0.35, 0.95, 0.55))
+OUTER_RING_RGBA = (0.85, 0.85, 0.85, 1.0)
+INNER_RING_RGBA = (0.55, 0.55, 0.60, 1.0)
+THRUST_RGBA = (1.00, 0.85, 0.10, 0.9)
+TRAIL_RGBA = ((0.95, 0.30, 0.30, 0.9), (0.30, 0.80, 0.30, 0.9), (0.30, 0.50, 1.00, 0.9), (0.95, 0.75, 0.20, 0.9),
+              (0.80, 0.35, 0.90, 0.9), (0.20, 0.80, 0.85, 0.9))
+FENCE_RGBA = {"inclusion": (0.20, 0.85, 0.30, 0.8), "exclusion": (0.95, 0.25, 0.20, 0.8),
+              "box": (0.25, 0.55, 1.00, 0.8), "max_dist": (1.00, 0.70, 0.10, 0.8)}
+MISSION_RGBA = (1.00, 0.40, 0.80, 0.9)
+
+
+def base_frame(vehicle: int, est: bool = False) -> str:
+    return f"base_{vehicle}_est" if est else f"base_{vehicle}"
+
+
+def va_frame(vehicle: int, i: int, est: bool = False) -> str:
+    return f"va_{vehicle}_{i}_est" if est else f"va_{vehicle}_{i}"
+
+
+def ref_frame(vehicle: int) -> str:
+    return f"ref_{vehicle}"
+
+
+def plot_topic(vehicle: int) -> str:
+    """The JSON plot channel of one vehicle (:func:`plot_values`)."""
+    return f"/vehicle_{vehicle}/plot"
+
+
+# a JSON Schema for the plot channel (the SDK needs "type": "object"; the properties are documentation)
+PLOT_SCHEMA: dict[str, Any] = {
+    "type": "object", "title": "tricopter.Plot",
+    "properties": {
+        "t_s": {"type": "number", "description": "simulated time [s]"},
+        "vehicle": {"type": "integer"},
+        "psi": {"type": ["number", "null"], "description": "attitude error Psi(Q, Q_d), eq. (A1), in [0, 2]"},
+        "rotvec_rad": {"type": "array", "description": "continuous rotation vector of Q (base -> world)"},
+    },
+}
+
+_SDK: Any = None
+
+
+def _sdk() -> Any:
+    """foxglove.messages, imported on first use (the [view] extra; ImportError without it)."""
+    global _SDK
+    if _SDK is None:
+        import foxglove.messages as messages  # the SDK: this module's only import of it
+
+        _SDK = messages
+    return _SDK
+
+
+# --- geometry -----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleGeometry:
+    """What the scene draws, in the base frame I_b (FLU) [m], and the thrust arrows' scale.
+
+    From the parameters (:meth:`from_params`): the pivots VehicleParams.b_p (the arm tips, 0.224 m
+    from the CM in the paper), the pivot -> VA CM distance ``d`` (where the rotor disc sits), b_F
+    (thrust from the spin, eq. (2)), the feet GroundContact.feet_b. The rest are visual choices."""
+
+    pivots_b_m: Array  # (3, 3) row i: VA i's pivot, b_p_i
+    va_cm_m: float  # d, pivot -> VA CM along e_i3
+    b_F: float  # f_i = b_F (m_omega_i . e3)^2 [N s^2/rad^2]
+    feet_b_m: Array  # (n, 3) contact points: feet below the arms, the arm tips
+    rotor_radius_m: float = ROTOR_RADIUS_M
+    thrust_scale_m_per_n: float = THRUST_SCALE_M_PER_N
+    hub_radius_m: float = 0.06
+    outer_ring_radius_m: float = 0.055
+    inner_ring_radius_m: float = 0.042
+    ring_segments: int = 24
+    _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False)
+
+    @classmethod
+    def from_params(cls, vehicle: VehicleParams, contact: GroundContact | None = None,
+                    **visual: Any) -> VehicleGeometry:
+        """The geometry of these parameters (``contact`` None: GroundContact's default feet)."""
+        if contact is None:
+            from tricopter_common.params import GroundContact
+
+            contact = GroundContact()
+        return cls(pivots_b_m=np.array(vehicle.b_p, dtype=float), va_cm_m=float(vehicle.d), b_F=float(vehicle.b_F),
+                   feet_b_m=np.array(contact.feet_b, dtype=float), **visual)
+
+
+# --- quaternions, the gimbal, thrust ------------------------------------------------------------------------
+# Plain floats, not numpy: at 3x3 numpy's per-call overhead is most of the cost (a frame of 30 vehicles
+# calls these ~100 times per vehicle).
+
+Quat = tuple[float, float, float, float]
+Vec = tuple[float, float, float]
+_M = tuple(tuple(float(c) for c in row) for row in MOUNT)  # the gimbal mount M (docs/model.md 2.8)
+
+
+def _unit4(q: Sequence[float]) -> Quat:
+    w, x, y, z = (float(c) for c in q[:4])
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+def _mv(m: tuple[tuple[float, ...], ...], v: Sequence[float]) -> Vec:
+    return (m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+            m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2])
+
+
+def _mtv(m: tuple[tuple[float, ...], ...], v: Sequence[float]) -> Vec:
+    return (m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2], m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
+            m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2])
+
+
+@dataclass(frozen=True)
+class VaPose:
+    """One VA's attitude relative to the base, from Q_i (docs/model.md 2.8)."""
+
+    theta_1: float  # the outer joint (encoder 1) [rad]
+    theta_2: float  # the inner joint (encoder 2) [rad]
+    phi: float  # the rotor's spin phase [rad]
+    q_G: Quat  # the gimbal frame G_i = Q_i R_z(-phi) (w, x, y, z)
+    axis_b: Vec  # the thrust axis q_i = Q_i e3 = G_i e3, I_b
+
+
+def va_pose(q_bi: Sequence[float]) -> VaPose:
+    """The encoder angles, the spin phase and the gimbal frame of Q_i (VA -> base): as
+    ``tricopter_common.gimbal.joint_angles`` (theta_1 = 0 at the lock, q_i = +-a)."""
+    w, x, y, z = _unit4(q_bi)
+    e1 = (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y))  # Q_i e1
+    e3 = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))  # Q_i e3
+    m = _mtv(_M, e3)  # M^T q_i = (sin t2, -sin t1 cos t2, cos t1 cos t2)
+    t2 = math.asin(max(-1.0, min(1.0, m[0])))
+    t1 = math.atan2(-m[1], m[2]) if math.hypot(m[1], m[2]) > 1e-12 else 0.0
+    c1, s1, c2, s2 = math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2)
+    x_G = _mv(_M, (c2, s1 * s2, -c1 * s2))  # G e1, G = M R_x(t1) R_y(t2)
+    y_G = _mv(_M, (0.0, c1, s1))  # G e2
+    phi = math.atan2(y_G[0] * e1[0] + y_G[1] * e1[1] + y_G[2] * e1[2], x_G[0] * e1[0] + x_G[1] * e1[1] + x_G[2] * e1[2])
+    cb, sb = math.cos(0.5 * phi), -math.sin(0.5 * phi)  # q (x) R_z(-phi)
+    q_G = (w * cb - z * sb, x * cb + y * sb, y * cb - x * sb, w * sb + z * cb)
+    return VaPose(t1, t2, phi, q_G, e3)
+
+
+def va_gimbal(q_bi: ArrayLike) -> tuple[Array, Array, Array, Array]:
+    """(theta_1, theta_2, phi, q_G) of VA quaternions Q_i (VA -> base), shape (n, 4), as arrays
+    (:func:`va_pose` of each)."""
+    poses = [va_pose(q) for q in np.atleast_2d(np.asarray(q_bi, dtype=float))]
+    return (np.array([p.theta_1 for p in poses]), np.array([p.theta_2 for p in poses]),
+            np.array([p.phi for p in poses]), np.array([p.q_G for p in poses]))
+
+
+def va_quats(y: ArrayLike) -> Array:
+    """The three Q_i of a state vector, (3, 4)."""
+    y = np.asarray(y, dtype=float)
+    return np.stack([y[va_q(i)] for i in range(N_VA)])
+
+
+def rotor_speeds_rad_s(y: ArrayLike) -> Array:
+    """m_omega_i . e3 per VA [rad/s]: the absolute axial rate, spin included (signed; Fig. 2(f))."""
+    y = np.asarray(y, dtype=float)
+    return np.array([y[va_w(i)][2] for i in range(N_VA)])
+
+
+def rotor_thrusts_n(y: ArrayLike, b_F: float) -> Array:
+    """f_i = b_F (m_omega_i . e3)^2 per VA [N] (eq. (2), docs/model.md 1): the plant's thrusts."""
+    w3 = rotor_speeds_rad_s(y)
+    return b_F * w3 * w3
+
+
+@dataclass(frozen=True)
+class _Kin:
+    x_w: Vec
+    q_wb: Quat
+    vas: tuple[VaPose, ...]
+    w3: Vec  # m_omega_i . e3 [rad/s]
+
+
+_KIN_MEMO: dict[bytes, _Kin] = {}  # a frame's transforms, entities and plots share one state's kinematics
+
+
+def _kinematics(y: Sequence[float]) -> _Kin:
+    """x, Q and the VAs' poses of a state vector (memoised on its bytes: the tf, the scene and the plot
+    of one sample compute them once)."""
+    key = np.asarray(y, dtype=float).tobytes()
+    kin = _KIN_MEMO.get(key)
+    if kin is None:
+        if len(_KIN_MEMO) >= 256:
+            _KIN_MEMO.clear()
+        kin = _KIN_MEMO[key] = _kinematics_of(np.frombuffer(key).tolist())
+    return kin
+
+
+def _kinematics_of(yl: list[float]) -> _Kin:
+    vas = tuple(va_pose(yl[STATE.va(i):STATE.va(i) + 4]) for i in range(N_VA))
+    w3 = tuple(float(yl[STATE.va(i) + STATE.VA_W + 2]) for i in range(N_VA))
+    return _Kin(tuple(float(c) for c in yl[STATE.X]), _unit4(yl[STATE.Q]), vas, w3)  # type: ignore[arg-type]
+
+
+def _ref_pose(r: ArrayLike | None) -> tuple[Vec, Quat] | None:
+    """(x_d, q_d) of a reference, None without one or with a non-finite one."""
+    if r is None:
+        return None
+    rl = r.tolist() if isinstance(r, np.ndarray) else list(r)
+    x_d, q_d = rl[REF.X], rl[REF.Q]
+    if not all(math.isfinite(c) for c in (*x_d, *q_d)):
+        return None
+    return (float(x_d[0]), float(x_d[1]), float(x_d[2])), _unit4(q_d)
+
+
+# --- the continuous attitude ---------------------------------------------------------------------------------
+
+
+def rotvec(q_wxyz: ArrayLike) -> Array:
+    """The log map of a unit quaternion: axis * angle [rad], angle in [0, pi]."""
+    return np.array(_rotvec(_unit4(np.asarray(q_wxyz, dtype=float).tolist())))
+
+
+def _rotvec(q: Quat) -> Vec:
+    w, x, y, z = q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)  # ~ angle * axis near the identity
+    k = 2.0 * math.atan2(s, w) / s
+    return (k * x, k * y, k * z)
+
+
+def continuous_rotvec(q_wxyz: ArrayLike, prev_rad: ArrayLike | None = None) -> Array:
+    """The rotation vector of q nearest ``prev_rad`` of its two with an angle below a full turn:
+    v = theta a (the log map, theta in [0, pi]) or v - 2 pi a = -(2 pi - theta) a. Without ``prev_rad``, v."""
+    q = _unit4(np.asarray(q_wxyz, dtype=float).tolist())
+    prev = None if prev_rad is None else tuple(float(c) for c in np.asarray(prev_rad, dtype=float).tolist())
+    return np.array(_continuous_rotvec(q, prev))
+
+
+def _continuous_rotvec(q: Quat, prev: Sequence[float] | None) -> Vec:
+    v = _rotvec(q)
+    theta = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if prev is None or theta < 1e-9:  # at the identity the other one (2 pi about any axis) is never nearer
+        return v
+    k = 1.0 - TWO_PI / theta  # v - 2 pi v / theta
+    alt = (k * v[0], k * v[1], k * v[2])
+    d_v = (v[0] - prev[0]) ** 2 + (v[1] - prev[1]) ** 2 + (v[2] - prev[2]) ** 2
+    d_alt = (alt[0] - prev[0]) ** 2 + (alt[1] - prev[1]) ** 2 + (alt[2] - prev[2]) ** 2
+    return alt if d_alt < d_v else v
+
+
+class AttitudeUnwrapper:
+    """The continuous rotation vector of one vehicle's attitude, sample after sample (the state of
+    :func:`continuous_rotvec`); reset when the time goes back (a replay restarted)."""
+
+    def __init__(self) -> None:
+        self._prev: Array | None = None
+        self._t_s = -math.inf
+
+    def update(self, t_s: float, q_wxyz: ArrayLike) -> Array:
+        if t_s < self._t_s:
+            self._prev = None
+        self._t_s = t_s
+        self._prev = continuous_rotvec(q_wxyz, self._prev)
+        return self._prev
+
+
+# --- the trail ----------------------------------------------------------------------------------------------
+
+
+class Trail:
+    """The last positions of one vehicle (world [m]), at least ``min_step_m`` apart, at most ``max_points``
+    (a bounded deque: the oldest drop). Cleared when the time goes back. Keeps the SDK's points of the
+    positions it has drawn, so a frame converts only the new ones."""
+
+    def __init__(self, max_points: int = 300, min_step_m: float = 0.02) -> None:
+        if max_points < 2:
+            raise ValueError(f"a trail needs at least 2 points, got {max_points}")
+        self.max_points, self.min_step_m = int(max_points), float(min_step_m)
+        self._xyz: deque[tuple[float, float, float]] = deque(maxlen=self.max_points)
+        self._pts: deque[Point3] = deque(maxlen=self.max_points)  # the SDK's Point3 of _xyz, once converted
+        self._added = 0  # positions added since the last clear
+        self._converted = 0  # of which converted to _pts
+        self._t_s = -math.inf
+
+    def __len__(self) -> int:
+        return len(self._xyz)
+
+    def clear(self) -> None:
+        self._xyz.clear()
+        self._pts.clear()
+        self._added = self._converted = 0
+
+    def update(self, t_s: float, x_w: ArrayLike) -> bool:
+        """Add the position of time t_s if it is ``min_step_m`` from the last; True if added."""
+        if t_s < self._t_s:
+            self.clear()
+        self._t_s = t_s
+        x, y, z = (float(c) for c in np.asarray(x_w, dtype=float)[:3])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return False
+        if self._xyz:
+            lx, ly, lz = self._xyz[-1]
+            if (x - lx) ** 2 + (y - ly) ** 2 + (z - lz) ** 2 < self.min_step_m ** 2:
+                return False
+        self._xyz.append((x, y, z))
+        self._added += 1
+        return True
+
+    def points_w(self) -> list[tuple[float, float, float]]:
+        return list(self._xyz)
+
+    def sdk_points(self) -> list[Point3]:
+        """The positions as the SDK's Point3, converting only those added since the last call (both
+        deques have the same bound, so they drop the same oldest points)."""
+        n_new = min(self._added - self._converted, len(self._xyz))
+        if n_new > 0:
+            P = _sdk().Point3
+            for k in range(len(self._xyz) - n_new, len(self._xyz)):
+                x, y, z = self._xyz[k]
+                self._pts.append(P(x=x, y=y, z=z))
+            self._converted = self._added
+        return list(self._pts)
+
+
+# --- message helpers ----------------------------------------------------------------------------------------
+
+
+def sim_ns(t_s: float) -> int:
+    """Simulated time [s] -> the integer nanoseconds of a log time and of broadcast_time."""
+    return int(round(t_s * 1e9))
+
+
+def timestamp(t_s: float) -> Timestamp:
+    ns = sim_ns(t_s)
+    return _sdk().Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _color(rgba: Sequence[float]) -> Color:
+    return _sdk().Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _quat(q_wxyz: Sequence[float]) -> Quaternion:
+    return _sdk().Quaternion(x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0]))
+
+
+def _pose(p: Sequence[float] = (0.0, 0.0, 0.0), q_wxyz: Sequence[float] = (1.0, 0.0, 0.0, 0.0)) -> Pose:
+    M = _sdk()
+    return M.Pose(position=M.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=_quat(q_wxyz))
+
+
+def _rot_z_q(a: float) -> tuple[float, float, float, float]:
+    return (math.cos(0.5 * a), 0.0, 0.0, math.sin(0.5 * a))
+
+
+def _rot_y_q(a: float) -> tuple[float, float, float, float]:
+    return (math.cos(0.5 * a), 0.0, math.sin(0.5 * a), 0.0)
+
+
+Q_X_TO_Z = _rot_y_q(-0.5 * math.pi)  # an arrow points along its +x: R_y(-90 deg) turns it to +z
+
+
+def _transform(t: Timestamp, parent: str, child: str, p: Sequence[float], q_wxyz: Sequence[float]) -> FrameTransform:
+    M = _sdk()
+    return M.FrameTransform(timestamp=t, parent_frame_id=parent, child_frame_id=child,
+                            translation=M.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                            rotation=_quat(q_wxyz))
+
+
+# --- the frame tree -----------------------------------------------------------------------------------------
+
+
+def vehicle_transforms(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeometry, *, est: bool = False,
+                       r: ArrayLike | None = None) -> list[FrameTransform]:
+    """world -> base_N -> va_N_i (i = 0, 1, 2) of state y (truth, or ``est``: the estimate's frames
+    ``base_N_est`` ...), and world -> ref_N of reference r when given (and finite)."""
+    k = _kinematics(y)  # type: ignore[arg-type]
+    t = timestamp(t_s)
+    base = base_frame(vehicle, est)
+    out = [_transform(t, WORLD_FRAME, base, k.x_w, k.q_wb)]
+    for i, va in enumerate(k.vas):
+        out.append(_transform(t, base, va_frame(vehicle, i, est), geom.pivots_b_m[i], va.q_G))
+    ref = _ref_pose(r)
+    if ref is not None:
+        out.append(_transform(t, WORLD_FRAME, ref_frame(vehicle), *ref))
+    return out
+
+
+def frame_transforms(transforms: Iterable[FrameTransform]) -> FrameTransforms:
+    """One FrameTransforms message of several vehicles' transforms."""
+    return _sdk().FrameTransforms(transforms=list(transforms))
+
+
+# --- the scene ----------------------------------------------------------------------------------------------
+
+
+def _circle(radius: float, n: int, z: float = 0.0, cx: float = 0.0, cy: float = 0.0) -> list[Point3]:
+    P = _sdk().Point3
+    return [P(x=cx + radius * math.cos(TWO_PI * k / n), y=cy + radius * math.sin(TWO_PI * k / n), z=z)
+            for k in range(n)]
+
+
+def _base_primitives(geom: VehicleGeometry, rgba: Sequence[float], ghost: bool) -> dict[str, list[Any]]:
+    """The base's primitives in its own frame (constant: built once per geometry and style)."""
+    key = f"base/{tuple(rgba)}/{ghost}"
+    if key in geom._cache:
+        return geom._cache[key]
+    M = _sdk()
+    col = _color(rgba)
+    hub = M.CylinderPrimitive(pose=_pose(), size=M.Vector3(x=2 * geom.hub_radius_m, y=2 * geom.hub_radius_m, z=0.04),
+                              bottom_scale=1.0, top_scale=1.0, color=col)
+    cubes = []
+    for p in geom.pivots_b_m:
+        length = math.hypot(p[0], p[1])
+        cubes.append(M.CubePrimitive(pose=_pose(0.5 * p, _rot_z_q(math.atan2(p[1], p[0]))),
+                                     size=M.Vector3(x=length, y=0.022, z=0.014), color=col))
+    nose_x = geom.hub_radius_m + 0.02
+    cubes.append(M.CubePrimitive(pose=_pose((nose_x, 0.0, 0.0)), size=M.Vector3(x=0.04, y=0.02, z=0.02),
+                                 color=_color((*NOSE_RGBA[:3], rgba[3]))))
+    legs, feet = [], []
+    for f in geom.feet_b_m:
+        if f[2] < -1e-9:  # a foot below an arm: its leg from the arm (z = 0)
+            legs += [M.Point3(x=f[0], y=f[1], z=0.0), M.Point3(x=f[0], y=f[1], z=f[2])]
+            feet.append(M.SpherePrimitive(pose=_pose(f), size=M.Vector3(x=0.025, y=0.025, z=0.025), color=col))
+    lines = [M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=_pose(), thickness=0.008, points=legs,
+                             color=col)] if legs else []
+    prims = {"cylinders": [hub], "cubes": cubes, "spheres": [] if ghost else feet, "lines": lines}
+    geom._cache[key] = prims
+    return prims
+
+
+def _va_constants(geom: VehicleGeometry, i: int) -> dict[str, Any]:
+    key = f"va/{i}"
+    if key in geom._cache:
+        return geom._cache[key]
+    M = _sdk()
+    r, d = geom.rotor_radius_m, geom.va_cm_m
+    ro, ri = geom.outer_ring_radius_m, geom.inner_ring_radius_m
+    c = {
+        "disc": M.CylinderPrimitive(pose=_pose((0.0, 0.0, d)), size=M.Vector3(x=2 * r, y=2 * r, z=0.004),
+                                    bottom_scale=1.0, top_scale=1.0, color=_color(VA_RGBA[i % 3])),
+        "motor": M.CylinderPrimitive(pose=_pose((0.0, 0.0, 0.5 * d)), size=M.Vector3(x=0.028, y=0.028, z=0.028),
+                                     bottom_scale=1.0, top_scale=1.0, color=_color(BASE_RGBA)),
+        # the inner ring turns with G_i (the VA frame): constant in it, with its axle (the outer ring's y)
+        "inner": M.LinePrimitive(type=M.LinePrimitiveLineType.LineLoop, pose=_pose(), thickness=0.005,
+                                 points=_circle(ri, geom.ring_segments), color=_color(INNER_RING_RGBA)),
+        "inner_axle": M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=_pose(), thickness=0.004,
+                                      points=[M.Point3(y=-ro), M.Point3(y=ro)], color=_color(INNER_RING_RGBA)),
+        "outer_points": _circle(ro, geom.ring_segments),
+        "outer_axle_points": [M.Point3(x=-1.3 * ro), M.Point3(x=1.3 * ro)],  # the outer joint's axis a
+        "outer_color": _color(OUTER_RING_RGBA),
+        "thrust_color": _color(THRUST_RGBA),
+    }
+    geom._cache[key] = c
+    return c
+
+
+def thrust_arrow(f_n: float, geom: VehicleGeometry) -> Any:
+    """The thrust f_i e_i3 as an arrow in the VA frame, from the rotor's centre along +z, of total
+    length (shaft + head) f_i * thrust_scale_m_per_n (0 for no or a non-finite thrust)."""
+    M = _sdk()
+    length = max(0.0, float(f_n)) * geom.thrust_scale_m_per_n if math.isfinite(f_n) else 0.0
+    head = min(0.3 * length, 0.05)
+    return M.ArrowPrimitive(pose=_pose((0.0, 0.0, geom.va_cm_m), Q_X_TO_Z), shaft_length=length - head,
+                            shaft_diameter=0.012, head_length=head, head_diameter=0.03,
+                            color=_va_constants(geom, 0)["thrust_color"])
+
+
+def vehicle_entities(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeometry, *,
+                     thrust_n: ArrayLike | None = None, r: ArrayLike | None = None,
+                     trail: Trail | None = None) -> list[SceneEntity]:
+    """One vehicle's entities: ``base_N`` (frame base_N), ``va_N_i`` (frame va_N_i: disc, rings at
+    the encoder angles, thrust arrow), ``ref_N`` (the ghost, frame ref_N, when r is given and finite)
+    and ``trail_N`` (frame world, when a trail is given; it is not updated here). ``thrust_n``: f_i
+    [N], by default the plant's b_F (m_omega_i . e3)^2 of y."""
+    M = _sdk()
+    k = _kinematics(y)  # type: ignore[arg-type]
+    t = timestamp(t_s)
+    f = [geom.b_F * w * w for w in k.w3] if thrust_n is None else [float(v) for v in np.asarray(thrust_n).tolist()]
+    out = [M.SceneEntity(timestamp=t, frame_id=base_frame(vehicle), id=f"base_{vehicle}", frame_locked=True,
+                         **_base_primitives(geom, BASE_RGBA, ghost=False))]
+    for i, va in enumerate(k.vas):
+        c = _va_constants(geom, i)
+        # the outer ring's frame M R_x(theta_1) is G_i R_y(-theta_2): in the VA frame, R_y(-theta_2)
+        outer_pose = _pose(q_wxyz=_rot_y_q(-va.theta_2))
+        outer = M.LinePrimitive(type=M.LinePrimitiveLineType.LineLoop, pose=outer_pose, thickness=0.005,
+                                points=c["outer_points"], color=c["outer_color"])
+        axle = M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=outer_pose, thickness=0.004,
+                               points=c["outer_axle_points"], color=c["outer_color"])
+        out.append(M.SceneEntity(timestamp=t, frame_id=va_frame(vehicle, i), id=f"va_{vehicle}_{i}", frame_locked=True,
+                                 cylinders=[c["disc"], c["motor"]], lines=[c["inner"], c["inner_axle"], outer, axle],
+                                 arrows=[thrust_arrow(f[i], geom)]))
+    if _ref_pose(r) is not None:
+        out.append(M.SceneEntity(timestamp=t, frame_id=ref_frame(vehicle), id=f"ref_{vehicle}", frame_locked=True,
+                                 **_base_primitives(geom, GHOST_RGBA, ghost=True)))
+    if trail is not None:
+        out.append(trail_entity(vehicle, t_s, trail))
+    return out
+
+
+def trail_entity(vehicle: int, t_s: float, trail: Trail) -> SceneEntity:
+    """The trail as a line strip in the world frame (``trail_N``)."""
+    M = _sdk()
+    line = M.LinePrimitive(type=M.LinePrimitiveLineType.LineStrip, pose=_pose(), thickness=0.01,
+                           points=trail.sdk_points(), color=_color(TRAIL_RGBA[vehicle % len(TRAIL_RGBA)]))
+    return M.SceneEntity(timestamp=timestamp(t_s), frame_id=WORLD_FRAME, id=f"trail_{vehicle}", lines=[line])
+
+
+def _walls(loop_xy: Sequence[tuple[float, float]], z0: float, z1: float, rgba: Sequence[float],
+           n_vertical: int | None = None) -> list[LinePrimitive]:
+    """A vertical prism's outline: the loop at the floor and the ceiling, and vertical edges (at every
+    vertex, or at ``n_vertical`` of them evenly spaced)."""
+    M = _sdk()
+    col = _color(rgba)
+    loops = [M.LinePrimitive(type=M.LinePrimitiveLineType.LineLoop, pose=_pose(), thickness=0.02,
+                             points=[M.Point3(x=x, y=y, z=z) for x, y in loop_xy], color=col) for z in (z0, z1)]
+    step = 1 if n_vertical is None else max(1, len(loop_xy) // n_vertical)
+    vert = [M.Point3(x=x, y=y, z=z) for x, y in loop_xy[::step] for z in (z0, z1)]
+    return [*loops, M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=_pose(), thickness=0.01,
+                                    points=vert, color=col)]
+
+
+def _circle_xy(cx: float, cy: float, radius: float, n: int = 48) -> list[tuple[float, float]]:
+    return [(cx + radius * math.cos(TWO_PI * k / n), cy + radius * math.sin(TWO_PI * k / n)) for k in range(n)]
+
+
+def fence_entity(t_s: float, fence: Fence, *, floor_z_m: float | None = None,
+                 ceiling_z_m: float | None = None) -> SceneEntity | None:
+    """The fence (``fence``, frame world) of autopilot.geofence.Fence, None if nothing is defined.
+
+    Polygons and circles (inclusion green, exclusion red) and GF_MAX_HOR_DIST (amber, a circle about
+    home) are vertical walls from ``floor_z_m`` (default home's height) to ``ceiling_z_m`` (default home
+    + GF_MAX_VER_DIST, or + FENCE_HEIGHT_M without one); the box (blue) is drawn at its own floor and
+    ceiling. GF_MAX_VER_DIST alone has no walls to draw."""
+    from autopilot.geofence import Circle  # the fence's types (pure; no SDK)
+
+    if not fence.defined:
+        return None
+    hx, hy, hz = fence.home_w
+    z0 = hz if floor_z_m is None else float(floor_z_m)
+    z1 = (hz + (fence.max_ver_dist_m or FENCE_HEIGHT_M)) if ceiling_z_m is None else float(ceiling_z_m)
+    lines: list[LinePrimitive] = []
+    for a in fence.areas:
+        rgba = FENCE_RGBA["inclusion" if a.inclusion else "exclusion"]
+        if isinstance(a, Circle):
+            lines += _walls(_circle_xy(a.center_xy[0], a.center_xy[1], a.radius_m), z0, z1, rgba, n_vertical=8)
+        else:
+            lines += _walls(list(a.vertices_xy), z0, z1, rgba)
+    if fence.max_hor_dist_m > 0.0:
+        lines += _walls(_circle_xy(hx, hy, fence.max_hor_dist_m), z0, z1, FENCE_RGBA["max_dist"], n_vertical=8)
+    if fence.box is not None:
+        b = fence.box
+        corners = [(hx + b.x_min_m, hy + b.y_min_m), (hx + b.x_max_m, hy + b.y_min_m),
+                   (hx + b.x_max_m, hy + b.y_max_m), (hx + b.x_min_m, hy + b.y_max_m)]
+        lines += _walls(corners, hz + b.z_min_m, hz + b.z_max_m, FENCE_RGBA["box"])
+    return _sdk().SceneEntity(timestamp=timestamp(t_s), frame_id=WORLD_FRAME, id="fence", lines=lines)
+
+
+def mission_entity(vehicle: int, t_s: float, waypoints_w: Sequence[Sequence[float]],
+                   current: int | None = None) -> SceneEntity | None:
+    """The mission's waypoints (``mission_N``, frame world): a sphere at each (the current one larger)
+    and the line strip through them. Items with a non-finite coordinate (NaN: keep the current one)
+    are left out. None without a finite waypoint."""
+    M = _sdk()
+    pts = [(k, tuple(float(c) for c in w[:3])) for k, w in enumerate(waypoints_w)]
+    pts = [(k, p) for k, p in pts if all(math.isfinite(c) for c in p)]
+    if not pts:
+        return None
+    col = _color(MISSION_RGBA)
+    spheres = []
+    for k, p in pts:
+        s = 0.25 if k == current else 0.12
+        spheres.append(M.SpherePrimitive(pose=_pose(p), size=M.Vector3(x=s, y=s, z=s), color=col))
+    line = M.LinePrimitive(type=M.LinePrimitiveLineType.LineStrip, pose=_pose(), thickness=0.015,
+                           points=[M.Point3(x=p[0], y=p[1], z=p[2]) for _, p in pts], color=col)
+    texts = [M.TextPrimitive(pose=_pose((p[0], p[1], p[2] + 0.2)), billboard=True, font_size=14.0,
+                             scale_invariant=True, color=col, text=str(k)) for k, p in pts]
+    return M.SceneEntity(timestamp=timestamp(t_s), frame_id=WORLD_FRAME, id=f"mission_{vehicle}", spheres=spheres,
+                         lines=[line], texts=texts)
+
+
+def scene_update(entities: Iterable[SceneEntity | None]) -> SceneUpdate:
+    """One SceneUpdate of these entities (None left out): entities replace those of the same id."""
+    return _sdk().SceneUpdate(entities=[e for e in entities if e is not None])
+
+
+# --- the plot channel ---------------------------------------------------------------------------------------
+
+
+def _num(x: float) -> float | None:
+    """A JSON number: non-finite -> null (JSON has no NaN, and a viewer's JSON parser refuses it)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _nums(a: Iterable[float]) -> list[float | None]:
+    return [v if math.isfinite(v) else None for v in map(float, a)]
+
+
+def plot_values(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeometry, *, r: ArrayLike | None = None,
+                thrust_n: ArrayLike | None = None, va_axis_ref_b: ArrayLike | None = None,
+                rotvec_prev_rad: ArrayLike | None = None, margin: float = math.nan, battery_v: float = math.nan,
+                battery_remaining: float = math.nan, mode: int | str | None = None) -> dict[str, Any]:
+    """The plot channel's values of one vehicle at one time, a JSON-able dict (non-finite -> null).
+
+    - ``x_m``, ``v_m_s`` (world); ``q_wxyz`` (Q as in y) and ``rotvec_rad``, the continuous rotation
+      vector (:func:`continuous_rotvec` from ``rotvec_prev_rad``, the previous sample's);
+    - with a reference r: ``x_d_m``, ``q_d_wxyz``, ``e_x_m`` = x - x_d and its norm, ``psi`` = Psi(Q, Q_d)
+      = 2 - sqrt(1 + tr(Q_d^T Q)) (A1), ``e_q`` = S^-1(E - E^T) / (2 sqrt(1 + tr E)), E = Q_d^T Q (6),
+      ``att_err_deg`` (Psi = 2 - 2 cos(theta / 2): theta = 2 acos(1 - Psi / 2));
+    - per VA: ``va_axis_b`` q_i = Q_i e3 (I_b); with the references q_i,d (``va_axis_ref_b``, (3, 3) rows
+      in I_b): ``va_psi`` Psi_i = 1 - q_i . q_i,d (13) and ``va_err_deg``; ``rotor_speed_rad_s``
+      (m_omega_i . e3), ``thrust_n`` (given, else the plant's b_F w^2), ``gimbal_theta1_rad``,
+      ``gimbal_theta2_rad`` (the encoders);
+    - ``margin`` (autopilot/feasibility.py), ``battery_v``, ``battery_remaining``, ``mode``.
+    """
+    yl = np.asarray(y, dtype=float).tolist()
+    k = _kinematics(yl)
+    f = [geom.b_F * w * w for w in k.w3] if thrust_n is None else np.asarray(thrust_n, dtype=float).tolist()
+    out: dict[str, Any] = {
+        "t_s": float(t_s), "vehicle": int(vehicle),
+        "x_m": _nums(k.x_w), "v_m_s": _nums(yl[STATE.V]), "w_b_rad_s": _nums(yl[STATE.W]),
+        "q_wxyz": _nums(yl[STATE.Q]),
+        "rotvec_rad": _nums(_continuous_rotvec(k.q_wb, None if rotvec_prev_rad is None else
+                                               [float(c) for c in rotvec_prev_rad])),  # type: ignore[union-attr]
+        "x_d_m": None, "q_d_wxyz": None, "e_x_m": None, "e_x_norm_m": None, "psi": None, "e_q": None,
+        "att_err_deg": None,
+        "va_axis_b": [_nums(va.axis_b) for va in k.vas], "va_psi": None, "va_err_deg": None,
+        "rotor_speed_rad_s": _nums(k.w3), "thrust_n": _nums(f),
+        "gimbal_theta1_rad": [va.theta_1 for va in k.vas], "gimbal_theta2_rad": [va.theta_2 for va in k.vas],
+        "margin": _num(margin), "battery_v": _num(battery_v), "battery_remaining": _num(battery_remaining),
+        "mode": mode if mode is None or isinstance(mode, str) else _mode_name(int(mode)),
+    }
+    ref = _ref_pose(r)
+    if ref is not None:
+        x_d, (dw, dx, dy, dz) = ref
+        qw, qx, qy, qz = k.q_wb
+        # p = q_d^* (x) q is E = Q_d^T Q: 1 + tr E = 4 p_w^2, S^-1(E - E^T) = 4 p_w p_v
+        pw = dw * qw + dx * qx + dy * qy + dz * qz
+        pv = (dw * qx - dx * qw - dy * qz + dz * qy, dw * qy + dx * qz - dy * qw - dz * qx,
+              dw * qz - dx * qy + dy * qx - dz * qw)
+        apw = min(1.0, abs(pw))
+        psi = 2.0 - 2.0 * apw  # (A1): 2 - sqrt(1 + tr(Q_d^T Q))
+        sgn = 0.0 if pw == 0.0 else math.copysign(1.0, pw)  # (6): e_Q = S^-1(E - E^T) / (2 sqrt(1 + tr E))
+        e_x = tuple(a - b for a, b in zip(k.x_w, x_d, strict=True))
+        out.update(x_d_m=_nums(x_d), q_d_wxyz=_nums(ref[1]), e_x_m=_nums(e_x), e_x_norm_m=_num(math.hypot(*e_x)),
+                   psi=_num(psi), e_q=_nums([sgn * c for c in pv]),
+                   att_err_deg=_num(math.degrees(2.0 * math.acos(apw))))
+    if va_axis_ref_b is not None:
+        qd = np.asarray(va_axis_ref_b, dtype=float).tolist()
+        dots = [max(-1.0, min(1.0, sum(a * b for a, b in zip(va.axis_b, qd[i], strict=True))))
+                for i, va in enumerate(k.vas)]
+        out.update(va_psi=_nums([1.0 - d for d in dots]), va_err_deg=_nums([math.degrees(math.acos(d)) for d in dots]))
+    return out
+
+
+def _mode_name(mode: int) -> str:
+    from tricopter_common.messages import FlightMode
+
+    try:
+        return FlightMode(mode).name
+    except ValueError:
+        return str(mode)
+
+
+def json_safe(values: Mapping[str, Any]) -> bool:
+    """Is this dict strict JSON (no NaN, no inf)? For the tests and the wiring's checks."""
+    import json
+
+    try:
+        json.dumps(values, allow_nan=False)
+    except ValueError:
+        return False
+    return True
