@@ -24,6 +24,7 @@ from autopilot.pose import attitude_errors, h_base, h_va, reference_acceleration
 from autopilot.two_rotor import attitude_torque, bounded, lost_rotor, tilted_reference, torque_first
 from autopilot.vectoring import va_alpha, va_hold_step, vectoring_torque
 from tricopter_common import jit
+from tricopter_common import messages as msg
 from tricopter_common import vec3 as v3
 from tricopter_common.layout import (
     R_A,
@@ -55,6 +56,7 @@ MEM_SIZE = 43
 # Layout of the diagnostic output: desired thrusts F_i,d (I_b), spin commands, q_i,d, Psi, |e_x|.
 AUX_F, AUX_WD, AUX_QD, AUX_PSI, AUX_EX = 0, 9, 12, 21, 22
 AUX_SIZE = 23
+assert AUX_SIZE == msg.VIEW_AUX_SIZE  # the VIEW message carries aux whole
 
 
 @jit.kernel("(f8[::1], f8[::1], C, f8[::1], f8, f8[::1], f8[::1])", types={"C": kernel_type}, entry=True)

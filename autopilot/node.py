@@ -53,7 +53,7 @@ from autopilot.params import SPECS, EvSrc
 from tricopter_common import messages as msg
 from tricopter_common import topics
 from tricopter_common.faults import FaultKind
-from tricopter_common.layout import READING, REF
+from tricopter_common.layout import READING, REF, REF_SIZE
 from tricopter_common.messages import Command, EstFlags, Kernels, Result, Severity
 from tricopter_common.runtime import Recorder
 
@@ -81,6 +81,7 @@ class Outputs:
     est_status: Callable[[bytes], None] | None = None  # flying on sensors: the estimator's status, with it
     fault: Callable[[bytes], None] | None = None  # accepted failure injections, to the plant (topics.FAULT)
     lists: Callable[[bytes], None] | None = None  # the lists in force, to the bridge (topics.LISTS)
+    view: Callable[[bytes], None] | None = None  # the reference and the VA references, 50 Hz (topics.VIEW)
 
 
 @dataclass
@@ -326,6 +327,8 @@ class AutopilotNode:
             st = self.est_status() if self.out.est_status is not None else None
             if st is not None:
                 self.out.est_status(st)
+        if self.out.view is not None and self.last_seq % topics.TELEMETRY_DECIMATION == 0:
+            self.out.view(self._view())
         for name in dict.fromkeys(self.ap.params.take_changed()):  # set by the autopilot itself (a calibration)
             self.publish_param(name, 0)
         if self.ap.params.version != self._sim_bat_version:
@@ -336,6 +339,14 @@ class AutopilotNode:
                 fm.mission.reached_n != self.reached_sent:  # every item reached, as it happens
             self.reached_sent = fm.mission.reached_n
             self.publish_status()
+
+    def _view(self) -> bytes:
+        """The VIEW message of the last state: the reference sampled at its time, the controller's aux."""
+        ap = self.ap
+        ref = ap.fm.ref
+        r = ref.sample(self._t_state) if ref is not None else np.full(REF_SIZE, np.nan)
+        return msg.encode(msg.Kind.VIEW, {"r": r, "aux": ap.ctl.aux, "u": self._u_state, "flew": int(ap._flew)},
+                          seq=self.last_seq, t_ns=self._t_ns_state, vehicle=self.vid)
 
     def on_bad_state(self, err: msg.MessageError) -> None:
         """This vehicle's record of the fleet's states was refused (counted; no command for it)."""

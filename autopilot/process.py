@@ -231,7 +231,9 @@ def main(argv: list[str] | None = None) -> int:
         pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
         pub_fault = session.declare_publisher(topics.FAULT.key(v))
         pub_lists = session.declare_publisher(topics.LISTS.key(v))
-        node = AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put, lists=pub_lists.put),
+        pub_view = session.declare_publisher(topics.VIEW.key(v))
+        node = AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put, lists=pub_lists.put,
+                                            view=pub_view.put),
                              time.perf_counter, vehicle_log(log, v, n), record=bool(args.record), kernels=k,
                              lists_file=ListFile(store_paths(args, v)[1]))
         node.restore_lists()  # the saved mission, geofence and rally points, checked as an upload

@@ -136,6 +136,18 @@ def start_fleet(group: ProcessGroup, args: argparse.Namespace, first: int, count
         group.start(name("bridge"), "gcs_bridge.process", br)
 
 
+def start_view(group: ProcessGroup, args: argparse.Namespace, fleets: dict[int, list[int]]) -> None:
+    """The live view (sitl/view/process.py) of every vehicle of the launcher: one Foxglove WebSocket
+    server, connected to each fleet's router; started once they are ready, as the logger."""
+    ids = sorted(v for members in fleets.values() for v in members)
+    cmd = _common(args, ids[0], len(ids)) + ["--view-port", str(args.view), "--view-host", args.view_host]
+    if ids != list(range(ids[0], ids[0] + len(ids))):  # not one contiguous range: cannot happen today
+        raise SystemExit("--view: the vehicles are not one range of ids")
+    for first in fleets:
+        cmd += ["--zenoh-connect", default_endpoint(first)]
+    group.start("view", "sitl.view.process", cmd)
+
+
 def flight_log_root(args: argparse.Namespace) -> Path:
     """Where the vehicles' flight logs go: --log-dir, else the per-user data directory."""
     from tricopter_common import storage
@@ -286,9 +298,14 @@ def run_sitl(args: argparse.Namespace) -> int:
         if args.log_mode != "off":
             for first, members in fleets.items():
                 start_logger(group, args, first, len(members))
+        if args.view is not None:
+            start_view(group, args, fleets)
+            print(f"live view: ws://{args.view_host}:{args.view} in Foxglove (Open connection > Foxglove WebSocket; "
+                  "docs/view.md)", flush=True)
         pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
         roles = ["plant", "autopilot"] + ([] if args.no_bridge else ["bridge"])
         roles += ["flight logger"] if args.log_mode != "off" else []
+        roles += ["view"] if args.view is not None else []
         procs = ", ".join(roles[:-1]) + " and " + roles[-1]
         layout = f"a {procs} process per vehicle" if args.process_per_vehicle else f"one {procs} process for all"
         logs = f"; process logs and .tlog in {args.log_dir}" if args.log_dir else ""
@@ -409,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write there each process's log, each vehicle's MAVLink tlog and its flight logs "
                         "(DIR/vehicle-N/log/DATE/TIME.ulg, PX4's ULog; default: the process logs to this terminal, "
                         "the flight logs in the per-user data directory)")
+    p.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve a live 3D view for Foxglove on ws://127.0.0.1:PORT (default 8765; the [view] extra)")
+    p.add_argument("--view-host", default="127.0.0.1", help="the address the view listens on (default 127.0.0.1)")
     p.add_argument("--log-mode", choices=("flight", "boot", "off"), default="flight",
                    help="flight logs: one per flight, from arming to disarming (default; PX4's SDLOG_MODE 0); boot: "
                         "one from the start until the stop; off: none")

@@ -30,7 +30,7 @@ def kernels() -> None:
 # module runs whole on either worker (its module fixtures once), next to them.
 PROCESS_MODULES = frozenset({
     "test_cold_start", "test_ev_mavlink", "test_failsafe_speed", "test_faults_mavlink", "test_fleet_processes",
-    "test_geofence_mavlink", "test_gimbal_mavlink", "test_heartbeat_burst",
+    "test_geofence_mavlink", "test_gimbal_mavlink", "test_heartbeat_burst", "test_view_processes",
     "test_hosts", "test_jit", "test_lifetime", "test_mavlink", "test_mavlink_links", "test_mavlink_mission",
     "test_mavlink_modes", "test_mavproxy", "test_mavsdk", "test_mavsdk_offboard", "test_processes",
     "test_pymavlink_offboard", "test_sensors_processes",

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from tricopter_common.layout import N_READING, N_STATE
+from tricopter_common.layout import N_READING, N_STATE, REF_SIZE
 
 MAGIC = 0x5443  # "TC"
 VERSION = 13  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in STATUS and PLANT_STATUS, LINK_STATUS;
@@ -33,9 +33,11 @@ VERSION = 13  # 2: mission fields in STATUS, MISSION_ITEM; 3: kernel loading in 
 # 11: the reference's velocity and angular velocity in STATUS;
 # 12: BATTERY (the plant's battery reading), the battery in STATUS;
 # 13: geofence items in MISSION_ITEM (FENCE_SET lists), the geofence's state in STATUS; REPLY and STATUS
-#     texts of up to TEXT_MAX characters; the raw items and the list in MISSION_ITEM, the list ids in STATUS
+#     texts of up to TEXT_MAX characters; the raw items and the list in MISSION_ITEM, the list ids in STATUS;
+#     VIEW (the autopilot's reference and VA references for the view and its recordings)
 
 
+VIEW_AUX_SIZE = 23  # autopilot/controller.py AUX_SIZE (which asserts it)
 TEXT_MAX = 127  # the longest REPLY or STATUS text (PX4's mavlink_log; STATUSTEXT carries it in chunks)
 
 
@@ -65,6 +67,7 @@ class Kind(enum.IntEnum):
     MANUAL = 18  # the sticks (MAVLink MANUAL_CONTROL), PX4's normalisation
     TARGET = 19  # a target to follow (MAVLink FOLLOW_TARGET), world ENU
     BATTERY = 20  # the plant's battery reading (plant/battery.py): power module and fuel gauge
+    VIEW = 21  # what the view shows that no other topic carries: the reference, the VA references, the thrusts
 
 
 # A batch kind's payload is ``count`` records of its record kind (the header's ``count``; 1 for the
@@ -327,6 +330,12 @@ PAYLOADS: dict[Kind, np.dtype] = {
     # the battery's reading: voltage [V] and current [A] (with the ADC's noise), the charge consumed
     # [mAh] and the remaining fraction [0, 1] (the gauge's coulomb count), the pack's cells in series
     # and capacity [mAh]
+    # the autopilot at one state's simulated time (the header's t_ns), 50 Hz: the reference sample r
+    # (REF layout, NaN without one), the controller's aux (autopilot/controller.py AUX_*: each VA's desired
+    # force f_i,d and axis q_i,d in I_b, its rotor speed reference, Psi, |e_x|; zeros when it held on the
+    # ground), the torques commanded u (9), flew: 1 if the controller flew this period
+    Kind.VIEW: np.dtype([("r", "<f8", (REF_SIZE,)), ("aux", "<f8", (VIEW_AUX_SIZE,)), ("u", "<f8", (9,)),
+                         ("flew", "u1"), ("pad", "u1", (7,))]),
     Kind.BATTERY: np.dtype([("voltage_v", "<f8"), ("current_a", "<f8"), ("consumed_mah", "<f8"),
                             ("remaining", "<f8"), ("capacity_mah", "<f8"), ("cells", "u1"), ("pad", "u1", (7,))]),
     Kind.COMMAND: np.dtype([("request_id", "<u4"), ("command", "<u2"), ("pad", "u1", (2,)),

@@ -73,6 +73,8 @@ MISSION = Topic("mission", Kind.MISSION_ITEM, "bridge", "autopilot", "on upload 
                 ground=True)
 LISTS = Topic("lists", Kind.MISSION_ITEM, "autopilot", "bridge",
               "on a commit, at start and on LIST_GET: the lists in force, each item as it was uploaded")
+VIEW = Topic("view", Kind.VIEW, "autopilot", "viewer, flight logger",
+             "50 Hz of simulated time (every 20th state): the reference, the VA references, the commands")
 PLANT_STATUS = Topic("plant_status", Kind.PLANT_STATUS, "plant", "bridge, launcher, tools", "2 Hz and on change")
 LINK = Topic("link", Kind.LINK_STATUS, "bridge", "autopilot, launcher, tools", "10 Hz of simulated time")
 BATTERY = Topic("battery", Kind.BATTERY, "plant", "autopilot", "10 Hz of simulated time (with a battery model)")
@@ -80,7 +82,7 @@ FAULT = Topic("fault", Kind.FAULT, "autopilot", "plant",
               "on an accepted MAV_CMD_INJECT_FAILURE (SYS_FAILURE_EN 1): a fault, on simulated time")
 
 TOPICS = (STATES, SENSORS, ACTUATORS, TELEMETRY, ESTIMATE, EST_STATUS, EXT_VISION, SETPOINT, MANUAL, TARGET, COMMAND,
-          REPLY, STATUS, PARAM, MISSION, LISTS, PLANT_STATUS, LINK, BATTERY, FAULT)
+          REPLY, STATUS, PARAM, MISSION, LISTS, VIEW, PLANT_STATUS, LINK, BATTERY, FAULT)
 TELEMETRY_DECIMATION = 20
 INBOUND_TOPICS = {t.name: t for t in TOPICS if t.ground}
 

@@ -1,0 +1,136 @@
+"""The view of a fleet: what the latest messages of each vehicle's topics make, frame by frame. Pure.
+
+:class:`FleetView` takes the Zenoh messages (:meth:`FleetView.on`: the plant's truth, the autopilot's
+estimate, STATUS and VIEW) and, asked for a frame (:meth:`tf`, :meth:`scene`, :meth:`plots`),
+returns the SDK's messages of the latest data, each with the simulated time it shows (the log time
+of its channel). No server, no file, no clock: sitl/view/process.py (the live view) and the flight
+logger's recordings log what it returns, at their own rates; a frame built from the latest data
+drops what came in between, so nothing here waits for a viewer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sitl.view import scene
+from tricopter_common import messages as msg
+from tricopter_common import topics
+from tricopter_common.layout import N_STATE, REF_SIZE
+
+AUX_F, AUX_QD = 0, 12  # autopilot/controller.py's aux layout: f_i,d (9), then w_d (3), then q_i,d (9)
+
+SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.VIEW)
+
+
+@dataclass
+class VehicleData:
+    """The latest of one vehicle's topics, each with its simulated time [s] (NaN: none yet)."""
+
+    y: NDArray[np.float64] | None = None  # the truth (telemetry)
+    t_s: float = math.nan
+    y_est: NDArray[np.float64] | None = None
+    t_est_s: float = math.nan
+    r: NDArray[np.float64] | None = None  # the reference sample (VIEW), None without one
+    aux: NDArray[np.float64] | None = None  # the controller's aux (VIEW), None when it held on the ground
+    t_view_s: float = math.nan
+    status: dict[str, Any] = field(default_factory=dict)
+    trail: scene.Trail = field(default_factory=scene.Trail)
+    rotvec_prev: list[float] | None = None
+
+
+class FleetView:
+    """The vehicles ``ids``' latest data, and the frames made of it."""
+
+    def __init__(self, ids: list[int], geom: scene.VehicleGeometry) -> None:
+        self.geom = geom
+        self.v: dict[int, VehicleData] = {i: VehicleData() for i in ids}
+        self.drops = 0  # messages refused (counted, never raised)
+
+    # --- input -------------------------------------------------------------------------------------
+    def on(self, vid: int, topic: str, b: bytes) -> None:
+        """One message of vehicle ``vid``'s ``topic`` (a name of :data:`SUBSCRIBED`)."""
+        d = self.v.get(vid)
+        if d is None:
+            return
+        try:
+            if topic in (topics.TELEMETRY.name, topics.ESTIMATE.name):
+                h = msg.decode_header(b, msg.Kind.STATE)
+                y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
+                if not np.all(np.isfinite(y)):
+                    raise msg.MessageError("non_finite", "state")
+                if topic == topics.TELEMETRY.name:
+                    d.y, d.t_s = y, h.t_ns * 1e-9
+                    d.trail.update(d.t_s, y[0:3])
+                else:
+                    d.y_est, d.t_est_s = y, h.t_ns * 1e-9
+            elif topic == topics.VIEW.name:
+                h, r = msg.decode(b, msg.Kind.VIEW)
+                ref = np.array(r["r"], dtype=float)
+                d.r = ref if np.all(np.isfinite(ref)) and ref.size == REF_SIZE else None
+                d.aux = np.array(r["aux"], dtype=float) if int(r["flew"]) else None
+                d.t_view_s = h.t_ns * 1e-9
+            elif topic == topics.STATUS.name:
+                _, r = msg.decode(b, msg.Kind.STATUS)
+                d.status = {"mode": int(r["mode"]), "margin": float(r["margin"]), "bat_v": float(r["bat_v"]),
+                            "bat_rem": float(r["bat_rem"])}
+        except msg.MessageError:
+            self.drops += 1
+
+    # --- the frames ------------------------------------------------------------------------------------
+    def latest_t_s(self) -> float:
+        """The newest simulated time of any vehicle's truth (NaN before the first)."""
+        ts = [d.t_s for d in self.v.values() if math.isfinite(d.t_s)]
+        return max(ts) if ts else math.nan
+
+    def _thrusts(self, d: VehicleData) -> NDArray[np.float64] | None:
+        """The desired rotor thrusts |f_i,d| [N] (VIEW's aux), None without a flown period."""
+        if d.aux is None:
+            return None
+        f = d.aux[AUX_F:AUX_F + 9].reshape(3, 3)
+        return np.linalg.norm(f, axis=1)
+
+    def tf(self) -> list[tuple[float, Any]]:
+        """(simulated time, FrameTransforms) of each vehicle with a truth: its truth's tree, the
+        reference's frame, and the estimate's tree (at the estimate's time)."""
+        out = []
+        for vid, d in self.v.items():
+            if d.y is not None:
+                tr = scene.vehicle_transforms(vid, d.t_s, d.y, self.geom, r=d.r)
+                out.append((d.t_s, scene.frame_transforms(tr)))
+            if d.y_est is not None:
+                out.append((d.t_est_s, scene.frame_transforms(scene.vehicle_transforms(vid, d.t_est_s, d.y_est,
+                                                                                       self.geom, est=True))))
+        return out
+
+    def scene(self) -> tuple[float, Any] | None:
+        """(simulated time, SceneUpdate) of every vehicle with a truth (one message), None before any."""
+        t = self.latest_t_s()
+        if not math.isfinite(t):
+            return None
+        entities = []
+        for vid, d in self.v.items():
+            if d.y is not None:
+                entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r,
+                                                   trail=d.trail)
+        return t, scene.scene_update(entities)
+
+    def plots(self) -> list[tuple[int, float, dict[str, Any]]]:
+        """(vehicle, simulated time, the plot values) of each vehicle with a truth."""
+        out = []
+        for vid, d in self.v.items():
+            if d.y is None:
+                continue
+            qd = d.aux[AUX_QD:AUX_QD + 9].reshape(3, 3) if d.aux is not None else None
+            st = d.status
+            values = scene.plot_values(vid, d.t_s, d.y, self.geom, r=d.r, thrust_n=self._thrusts(d),
+                                       va_axis_ref_b=qd, rotvec_prev_rad=d.rotvec_prev,
+                                       margin=st.get("margin", math.nan), battery_v=st.get("bat_v", math.nan),
+                                       battery_remaining=st.get("bat_rem", math.nan), mode=st.get("mode"))
+            d.rotvec_prev = values["rotvec_rad"] if all(v is not None for v in values["rotvec_rad"]) else None
+            out.append((vid, d.t_s, values))
+        return out

@@ -1,0 +1,69 @@
+"""The view's pure core (sitl/view/fleet.py): the latest of each vehicle's topics makes its frames; a
+message that does not decode is counted and changes nothing. The processes: test_view_processes.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot.controller import AUX_F, AUX_QD, AUX_SIZE
+from plant.state import make_state
+from sitl.view import fleet as vf
+from sitl.view import scene
+from tricopter_common import messages as msg
+from tricopter_common import so3, topics
+from tricopter_common.layout import REF, REF_SIZE
+from tricopter_common.messages import FlightMode
+from tricopter_common.params import sitl_vehicle
+
+
+def telemetry(vid: int, t_s: float, y: np.ndarray) -> bytes:
+    return msg.encode(msg.Kind.STATE, {"y": y}, seq=0, t_ns=round(t_s * 1e9), vehicle=vid)
+
+
+def test_the_frames_are_the_latest_truth_reference_and_thrusts_and_bad_input_is_counted():
+    assert (vf.AUX_F, vf.AUX_QD) == (AUX_F, AUX_QD) and AUX_SIZE == msg.VIEW_AUX_SIZE
+    view = vf.FleetView([3, 4], scene.VehicleGeometry.from_params(sitl_vehicle()))
+    assert view.scene() is None and view.tf() == [] and math.isnan(view.latest_t_s())
+    R = so3.rot_x(math.pi)  # upside down
+    y = make_state(x=(1.0, 2.0, 3.0), R_wb=R)
+    view.on(3, topics.TELEMETRY.name, telemetry(3, 1.00, make_state(x=(0.0, 0.0, 1.0))))
+    view.on(3, topics.TELEMETRY.name, telemetry(3, 1.02, y))  # the latest wins
+    r = np.full(REF_SIZE, 0.0)
+    r[REF.X], r[REF.Q] = (1.0, 2.0, 3.5), (0.0, 1.0, 0.0, 0.0)
+    aux = np.zeros(AUX_SIZE)
+    aux[AUX_F:AUX_F + 9] = [0, 0, 3.0, 0, 0, 4.0, 0, 0, 5.0]
+    aux[AUX_QD:AUX_QD + 9] = [0, 0, 1.0] * 3
+    view.on(3, topics.VIEW.name, msg.encode(msg.Kind.VIEW, {"r": r, "aux": aux, "flew": 1}, seq=0,
+                                            t_ns=1_020_000_000, vehicle=3))
+    st = msg.new(msg.Kind.STATUS)
+    st["mode"], st["margin"] = int(FlightMode.OFFBOARD), 0.4
+    view.on(3, topics.STATUS.name, msg.encode(msg.Kind.STATUS, st, seq=0, t_ns=0, vehicle=3))
+    bad = bytearray(telemetry(3, 2.0, y))
+    bad[40:48] = b"\xff" * 8  # a NaN in the state
+    view.on(3, topics.TELEMETRY.name, bytes(bad))
+    view.on(3, topics.VIEW.name, b"short")
+    assert view.drops == 2 and view.latest_t_s() == 1.02
+    (t_tf, tf), = view.tf()  # vehicle 3 only: 4 has sent nothing
+    assert t_tf == 1.02 and "ref_3" in [t.child_frame_id for t in _transforms(tf)]
+    t_sc, sc = view.scene()
+    assert t_sc == 1.02
+    (vid, t_p, p), = view.plots()
+    assert vid == 3 and t_p == 1.02 and p["thrust_n"] == [3.0, 4.0, 5.0] and p["mode"] == "OFFBOARD"
+    assert p["margin"] == 0.4 and p["e_x_m"] == [0.0, 0.0, -0.5]
+    assert math.degrees(np.linalg.norm(p["rotvec_rad"])) == 180.0
+    # a period held on the ground (flew 0): no desired thrusts, the plant's are drawn
+    view.on(3, topics.VIEW.name, msg.encode(msg.Kind.VIEW, {"r": r, "aux": aux, "flew": 0}, seq=0, t_ns=0,
+                                            vehicle=3))
+    assert view.plots()[0][2]["thrust_n"] != [3.0, 4.0, 5.0]
+    view.on(99, topics.TELEMETRY.name, telemetry(99, 5.0, y))  # not a vehicle of this view
+    assert view.latest_t_s() == 1.02
+
+
+def _transforms(tf) -> list:
+    """The SDK's FrameTransforms as its protobuf, to read it back."""
+    from tests.foxglove_ws_client import protobuf_class
+
+    schema = tf.get_schema()
+    return protobuf_class(schema.name, schema.data).FromString(tf.encode()).transforms
