@@ -24,10 +24,11 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from autopilot.params import SPECS
 from sitl.logbook import VehicleLog
+from sitl.view.record import RECORDED
 from tricopter_common import messages as msg
 from tricopter_common import storage, topics
 from tricopter_common.layout import N_STATE
@@ -35,10 +36,12 @@ from tricopter_common.params import HomePosition
 from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
-SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.PARAM, topics.MANUAL)
+SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.PARAM, topics.MANUAL,
+              topics.VIEW)  # VIEW: the recordings' reference and thrusts (sitl/view/record.py)
 FLUSH_S = 1.0
 QUEUE_MAX = 20000  # messages waiting to be written (~20 s of a vehicle's); past it they are dropped, counted
 VERSION = "0.1.0"
+RECORDED_NAMES = frozenset(t.name for t in RECORDED)  # what a recording takes (sitl/view/record.py)
 MAX_FILES = 100  # per vehicle, as a bound (PX4 bounds its logs by SDLOG_DIRS_MAX and the free space)
 MAX_MB = 2000
 PARAM_ASKS, PARAM_ASK_EVERY_S = 3, 2.0
@@ -57,8 +60,12 @@ class FleetLogger:
 
     def __init__(self, root: Path, ids: list[int], home: HomePosition, log, mode: LogMode = LogMode.FLIGHT,
                  max_files: int = MAX_FILES, max_bytes: int = MAX_MB * 2**20,
-                 utc_now: Callable[[], dt.datetime] = lambda: dt.datetime.now(dt.UTC)) -> None:
+                 utc_now: Callable[[], dt.datetime] = lambda: dt.datetime.now(dt.UTC), record: bool = False) -> None:
         self.root, self.home, self.log, self.mode = Path(root), home, log, mode
+        # with the [view] extra: each log's Foxglove recording beside it (sitl/view/record.py)
+        self.record = record
+        self.recordings: dict[int, Any] = {}
+        self._geom = None
         self.max_files, self.max_bytes, self.utc_now = max_files, max_bytes, utc_now
         self.logs: dict[int, VehicleLog] = {}
         self.files: dict[int, BinaryIO] = {}
@@ -99,9 +106,35 @@ class FleetLogger:
         self.files[vid], self.logs[vid], self.paths[vid] = fh, vl, path
         self.failed.discard(vid)
         self.log.info("vehicle %d: logging to %s", vid, path)
+        if self.record:
+            self._start_recording(vid, path.with_suffix(storage.RECORDING_SUFFIX))
         return vl
 
+    def _start_recording(self, vid: int, path: Path) -> None:
+        from sitl.view.record import FlightRecording
+        from sitl.view.scene import VehicleGeometry
+        from tricopter_common.params import sitl_vehicle
+
+        if self._geom is None:
+            self._geom = VehicleGeometry.from_params(sitl_vehicle())
+        try:
+            self.recordings[vid] = FlightRecording(path, vid, self._geom)
+        except Exception as exc:  # the SDK's error (a file it cannot create): the ULog goes on without it
+            self.log.error("vehicle %d: no recording %s (%s)", vid, path, exc)
+
+    def _stop_recording(self, vid: int) -> None:
+        rec = self.recordings.pop(vid, None)
+        if rec is None:
+            return
+        try:
+            rec.close()
+            self.log.info("vehicle %d: recording %s closed (%s)", vid, rec.path,
+                          ", ".join(f"{n} {k}" for n, k in rec.counts.items()))
+        except Exception as exc:
+            self.log.error("vehicle %d: recording %s not closed cleanly (%s)", vid, rec.path, exc)
+
     def _close(self, vid: int) -> None:
+        self._stop_recording(vid)
         fh, path = self.files.pop(vid), self.paths.pop(vid)
         del self.logs[vid]
         fh.close()
@@ -115,6 +148,7 @@ class FleetLogger:
             self.drops.drop(topic, exc)
         except OSError as exc:  # the disk filled up mid-flight: the log ends there, the vehicle flies on
             self.log.error("vehicle %d: flight log write failed (%s); the log ends here", vid, exc)
+            self._stop_recording(vid)
             fh = self.files.pop(vid, None)
             self.logs.pop(vid, None)
             self.paths.pop(vid, None)
@@ -127,6 +161,7 @@ class FleetLogger:
     def _on(self, vid: int, topic: str, b: bytes) -> None:
         if vid not in self.ids:
             return
+        self._record(vid, topic, b)
         vl = self.logs.get(vid)
         if topic == topics.TELEMETRY.name:
             h = msg.decode_header(b, msg.Kind.STATE)
@@ -171,6 +206,16 @@ class FleetLogger:
         elif topic == topics.MANUAL.name:
             h, r = msg.decode(b, msg.Kind.MANUAL)
             vl.on_manual(h.t_ns, {n: r[n] for n in ("roll", "pitch", "yaw", "throttle", "aux", "buttons")})
+
+    def _record(self, vid: int, topic: str, b: bytes) -> None:
+        rec = self.recordings.get(vid)
+        if rec is None or topic not in RECORDED_NAMES:
+            return
+        try:
+            rec.on(topic, b)
+        except Exception as exc:  # the recording ends there; the ULog goes on
+            self.log.error("vehicle %d: recording %s failed (%s); it ends here", vid, rec.path, exc)
+            self._stop_recording(vid)
 
     def flush(self) -> None:
         for fh in self.files.values():
@@ -237,8 +282,13 @@ def main(argv: list[str] | None = None) -> int:
         rec = {"request_id": 0x7FF00000 + vid, "command": int(msg.Command.PARAM_LIST)}
         cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
 
+    from sitl.view import record
+
+    recording = record.available()  # the SDK importable (not imported: only a log's recording does)
     fleet = FleetLogger(root, ids, HomePosition(*args.home) if args.home else HomePosition(), log, args.log_mode,
-                        args.log_max_files, args.log_max_mb * 2**20)
+                        args.log_max_files, args.log_max_mb * 2**20, record=recording)
+    if not recording:
+        log.info("no .mcap recordings beside the logs: the [view] extra (foxglove-sdk) is not installed")
     log.info("flight logs (%s mode) in %s", args.log_mode.value,
              ", ".join(str(storage.flight_log_dir(root, v)) for v in ids[:3]) + (", ..." if len(ids) > 3 else ""))
     subs = [session.declare_subscriber(t.key(v), (lambda v_, n_: lambda s: put((v_, n_, s.payload.to_bytes())))(

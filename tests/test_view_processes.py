@@ -65,7 +65,7 @@ def test_the_view_shows_the_truth_at_its_simulated_time(vehicle):
 
     with FoxgloveClient(f"ws://127.0.0.1:{PORT}") as c:
         plot = f"/vehicle_{VID}/plot"
-        chans = c.wait_for_topics(["/tf", "/scene", plot], 10)
+        chans = c.wait_for_topics(["/tf", "/tf_est", "/scene", plot], 10)
         assert chans["/tf"].schema_name == "foxglove.FrameTransforms" and chans[plot].encoding == "json"
         c.subscribe(ch.id for ch in chans.values())
         for _ in range(200):  # a few seconds of messages, the setpoint kept fresh (bounded)
@@ -75,6 +75,7 @@ def test_the_view_shows_the_truth_at_its_simulated_time(vehicle):
                 break
         assert "time" in [s.lower() for s in c.received.server_info["capabilities"]]
         tfs = c.decoded("/tf")
+        tfs_est = c.decoded("/tf_est")
         scenes = c.decoded("/scene")
         plots = c.decoded(plot)
         times = list(c.received.times_ns)
@@ -101,7 +102,7 @@ def test_the_view_shows_the_truth_at_its_simulated_time(vehicle):
         checked += 1
     assert checked >= 10, (checked, len(tfs))
     # the estimate's tree too (the autopilot flies on it)
-    assert any(tr.child_frame_id == f"base_{VID}_est" for _, m in tfs for tr in m.transforms)
+    assert any(tr.child_frame_id == f"base_{VID}_est" for _, m in tfs_est for tr in m.transforms)
     # the scene: the base, its three VAs with a thrust arrow each, the reference ghost, the trail
     ids = {e.id for _, s in scenes for e in s.entities}
     assert {f"base_{VID}", f"va_{VID}_0", f"va_{VID}_1", f"va_{VID}_2", f"ref_{VID}", f"trail_{VID}"} <= ids, ids

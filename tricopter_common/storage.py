@@ -23,6 +23,7 @@ from typing import BinaryIO
 DATA_DIR_ENV = "TRICOPTER_SITL_DATA_DIR"
 APP = "tricopter-sitl"
 LOG_SUFFIX = ".ulg"
+RECORDING_SUFFIX = ".mcap"  # a flight's Foxglove recording, beside its ULog (removed with it)
 NAME_FORMAT = "%Y-%m-%d/%H_%M_%S"  # the log's UTC start: a date directory and a time-of-day name
 
 
@@ -112,9 +113,11 @@ def is_being_written(path: Path) -> bool:
 
 
 def remove_log(path: Path) -> bool:
-    """Remove a log that nobody writes, and its date directory once empty; False if it is being written."""
+    """Remove a log that nobody writes, its recording beside it (the .mcap, sitl/view/record.py), and
+    its date directory once empty; False if it is being written."""
     if is_being_written(path):
         return False
+    path.with_suffix(RECORDING_SUFFIX).unlink(missing_ok=True)
     try:
         path.unlink()
     except FileNotFoundError:

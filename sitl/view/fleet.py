@@ -94,17 +94,24 @@ class FleetView:
         f = d.aux[AUX_F:AUX_F + 9].reshape(3, 3)
         return np.linalg.norm(f, axis=1)
 
-    def tf(self) -> list[tuple[float, Any]]:
-        """(simulated time, FrameTransforms) of each vehicle with a truth: its truth's tree, the
-        reference's frame, and the estimate's tree (at the estimate's time)."""
+    def tf(self, vids: list[int] | None = None) -> list[tuple[float, Any]]:
+        """(simulated time, FrameTransforms) of each vehicle (``vids``, None: all) with a truth: its
+        truth's tree and the reference's frame (the /tf channel)."""
         out = []
         for vid, d in self.v.items():
-            if d.y is not None:
+            if d.y is not None and (vids is None or vid in vids):
                 tr = scene.vehicle_transforms(vid, d.t_s, d.y, self.geom, r=d.r)
                 out.append((d.t_s, scene.frame_transforms(tr)))
-            if d.y_est is not None:
-                out.append((d.t_est_s, scene.frame_transforms(scene.vehicle_transforms(vid, d.t_est_s, d.y_est,
-                                                                                       self.geom, est=True))))
+        return out
+
+    def tf_est(self, vids: list[int] | None = None) -> list[tuple[float, Any]]:
+        """(simulated time, FrameTransforms) of each vehicle's estimate (the /tf_est channel: a channel
+        of its own, so each channel's log times stay in order)."""
+        out = []
+        for vid, d in self.v.items():
+            if d.y_est is not None and (vids is None or vid in vids):
+                tr = scene.vehicle_transforms(vid, d.t_est_s, d.y_est, self.geom, est=True)
+                out.append((d.t_est_s, scene.frame_transforms(tr)))
         return out
 
     def scene(self) -> tuple[float, Any] | None:

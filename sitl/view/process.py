@@ -2,7 +2,7 @@
 
 It subscribes over Zenoh, as the flight logger does, to each vehicle's truth, estimate, status and
 VIEW topics (sitl/view/fleet.py) and serves, on ws://HOST:PORT (default 127.0.0.1:8765, subprotocol
-``foxglove.sdk.v1``): ``/tf`` (the frame trees of truth and estimate), ``/scene`` (one SceneUpdate
+``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate
 for all vehicles) and ``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the
 fleet and the speed: the scene at 30 Hz, the frame trees and plots at 50 Hz, each from the latest
 data (what came in between is dropped, so a slow or absent viewer never slows the simulation, which
@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("the view cannot listen on %s:%d: %s", args.view_host, args.view_port, exc)
         return 2
     tf_ch = FrameTransformsChannel("/tf", context=ctx)
+    tf_est_ch = FrameTransformsChannel("/tf_est", context=ctx)
     scene_ch = SceneUpdateChannel("/scene", context=ctx)
     plot_ch = {v: foxglove.Channel(scene.plot_topic(v), schema=scene.PLOT_SCHEMA, context=ctx) for v in ids}
     session = open_session(options_from_args(args, ids[0], "view"), log, stop=lambda: bool(stop))
@@ -107,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
                     server.broadcast_time(scene.sim_ns(t))
                 for t_s, m in view.tf():
                     tf_ch.log(m, log_time=scene.sim_ns(t_s))
+                for t_s, m in view.tf_est():
+                    tf_est_ch.log(m, log_time=scene.sim_ns(t_s))
                 for vid, t_s, values in view.plots():
                     plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
             if now >= next_scene:
