@@ -37,7 +37,7 @@ from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.EST_STATUS, topics.STATUS, topics.PARAM, topics.MANUAL,
-              topics.VIEW)  # VIEW: the recordings' reference and thrusts (sitl/view/record.py)
+              topics.VIEW, topics.LISTS)  # the recordings' reference, thrusts, fence, mission (sitl/view/record.py)
 FLUSH_S = 1.0
 QUEUE_MAX = 20000  # messages waiting to be written (~20 s of a vehicle's); past it they are dropped, counted
 VERSION = "0.1.0"
@@ -278,9 +278,10 @@ def main(argv: list[str] | None = None) -> int:
 
     cmd = {v: session.declare_publisher(topics.COMMAND.key(v)) for v in ids}
 
-    def ask_params(vid: int) -> None:
-        rec = {"request_id": 0x7FF00000 + vid, "command": int(msg.Command.PARAM_LIST)}
-        cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
+    def ask_params(vid: int) -> None:  # and the lists (the recordings draw the fence and the mission)
+        for k, c in enumerate((msg.Command.PARAM_LIST, msg.Command.LIST_GET)):
+            rec = {"request_id": 0x7FF00000 + 2 * vid + k, "command": int(c)}
+            cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
 
     from sitl.view import record
 

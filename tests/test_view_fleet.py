@@ -67,3 +67,39 @@ def _transforms(tf) -> list:
 
     schema = tf.get_schema()
     return protobuf_class(schema.name, schema.data).FromString(tf.encode()).transforms
+
+
+def test_the_scene_draws_each_vehicle_s_fence_and_mission_from_its_lists_and_parameters():
+    from autopilot.lists import records
+    from autopilot.mission import MissionItem
+    from tricopter_common.messages import ListKind, MissionAction
+
+    view = vf.FleetView([3], scene.VehicleGeometry.from_params(sitl_vehicle()))
+    view.on(3, topics.TELEMETRY.name, telemetry(3, 1.0, make_state(x=(0.0, 0.0, 1.0))))
+    sq = [(-5.0, -5.0), (5.0, -5.0), (5.0, 5.0), (-5.0, 5.0)]
+    fence = [MissionItem(MissionAction.FENCE_POLYGON_INCLUSION, (x, y, 0.0), vertices=4, raw=(0, 0, 0, (0.0,) * 4, 0, 0,
+                                                                                                   0.0)) for x, y in sq]
+    mission = [MissionItem(MissionAction.TAKEOFF, (math.nan, math.nan, 2.0), raw=(0, 0, 0, (0.0,) * 4, 0, 0, 0.0)),
+               MissionItem(MissionAction.WAYPOINT, (3.0, 1.0, 2.0), raw=(0, 0, 0, (0.0,) * 4, 0, 0, 0.0))]
+    for kind, lid, items in ((ListKind.FENCE, 5, fence), (ListKind.MISSION, 6, mission)):
+        for rec in records(kind, lid, items):
+            view.on(3, topics.LISTS.name, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=3))
+    p = msg.new(msg.Kind.PARAM)
+    p["name"], p["value"] = b"GF_MAX_HOR_DIST", 20.0
+    view.on(3, topics.PARAM.name, msg.encode(msg.Kind.PARAM, p, seq=0, t_ns=0, vehicle=3))
+    d = view.v[3]
+    assert d.lists_heard and d.params_heard and len(view.fence_of(d).areas) == 1
+    assert view.fence_of(d).max_hor_dist_m == 20.0
+    _, sc = view.scene()
+    from tests.foxglove_ws_client import protobuf_class
+
+    schema = sc.get_schema()
+    ents = {e.id: e for e in protobuf_class(schema.name, schema.data).FromString(sc.encode()).entities}
+    assert "fence_3" in ents and len(ents["fence_3"].lines) > 0
+    assert "mission_3" in ents and len(ents["mission_3"].spheres) == 1  # the waypoint (the takeoff keeps x, y)
+    # a cleared fence: nothing drawn
+    for rec in records(ListKind.FENCE, 0, []):
+        view.on(3, topics.LISTS.name, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=3))
+    p["value"] = 0.0
+    view.on(3, topics.PARAM.name, msg.encode(msg.Kind.PARAM, p, seq=0, t_ns=0, vehicle=3))
+    assert view.fence_of(d) is None or not view.fence_of(d).defined

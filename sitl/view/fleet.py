@@ -1,7 +1,7 @@
 """The view of a fleet: what the latest messages of each vehicle's topics make, frame by frame. Pure.
 
 :class:`FleetView` takes the Zenoh messages (:meth:`FleetView.on`: the plant's truth, the autopilot's
-estimate, STATUS and VIEW) and, asked for a frame (:meth:`tf`, :meth:`scene`, :meth:`plots`),
+estimate, STATUS, VIEW, the lists and the parameters) and, asked for a frame (:meth:`tf`, :meth:`scene`, :meth:`plots`),
 returns the SDK's messages of the latest data, each with the simulated time it shows (the log time
 of its channel). No server, no file, no clock: sitl/view/process.py (the live view) and the flight
 logger's recordings log what it returns, at their own rates; a frame built from the latest data
@@ -17,6 +17,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.geofence import PARAM_NAMES, Fence, FenceError, areas_from_items
+from autopilot.mission import item_from_record
+from autopilot.params import BY_NAME
 from sitl.view import scene
 from tricopter_common import messages as msg
 from tricopter_common import topics
@@ -24,7 +27,8 @@ from tricopter_common.layout import N_STATE, REF_SIZE
 
 AUX_F, AUX_QD = 0, 12  # autopilot/controller.py's aux layout: f_i,d (9), then w_d (3), then q_i,d (9)
 
-SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.VIEW)
+SUBSCRIBED = (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.VIEW, topics.LISTS, topics.PARAM)
+FLOWN = (int(msg.MissionAction.WAYPOINT), int(msg.MissionAction.TAKEOFF), int(msg.MissionAction.LAND))
 
 
 @dataclass
@@ -41,6 +45,15 @@ class VehicleData:
     status: dict[str, Any] = field(default_factory=dict)
     trail: scene.Trail = field(default_factory=scene.Trail)
     rotvec_prev: list[float] | None = None
+    # the geofence (its GF_* parameters and uploaded areas) and the mission's waypoints (topics.LISTS)
+    gf_params: dict[str, float] = field(default_factory=lambda: {n: float(BY_NAME[n].default) for n in PARAM_NAMES})
+    fence_items: list[Any] = field(default_factory=list)
+    fence: Fence | None = None
+    fence_dirty: bool = True
+    waypoints: list[tuple[float, float, float]] = field(default_factory=list)
+    lists_heard: bool = False
+    params_heard: bool = False
+    _incoming: dict[tuple[int, int], dict[int, Any]] = field(default_factory=dict)
 
 
 class FleetView:
@@ -77,9 +90,54 @@ class FleetView:
             elif topic == topics.STATUS.name:
                 _, r = msg.decode(b, msg.Kind.STATUS)
                 d.status = {"mode": int(r["mode"]), "margin": float(r["margin"]), "bat_v": float(r["bat_v"]),
-                            "bat_rem": float(r["bat_rem"])}
+                            "bat_rem": float(r["bat_rem"]), "mission_seq": int(r["mission_seq"])}
+            elif topic == topics.PARAM.name:
+                _, r = msg.decode(b, msg.Kind.PARAM)
+                name = msg.text(r["name"])
+                d.params_heard = True
+                if name in d.gf_params:
+                    d.gf_params[name], d.fence_dirty = float(r["value"]), True
+            elif topic == topics.LISTS.name:
+                _, r = msg.decode(b, msg.Kind.MISSION_ITEM)
+                self._on_list_item(d, r)
         except msg.MessageError:
             self.drops += 1
+
+    @staticmethod
+    def _on_list_item(d: VehicleData, r) -> None:
+        """One item of a list the autopilot holds: a whole list replaces what the view had of it."""
+        kind, lid, seq, count = int(r["list_kind"]), int(r["mission_id"]), int(r["seq"]), int(r["count"])
+        d.lists_heard = True
+        if kind not in (msg.ListKind.MISSION, msg.ListKind.FENCE):
+            return
+        if count == 0:
+            items: list[Any] = []
+        else:
+            parts = d._incoming.setdefault((kind, lid), {})
+            parts[seq] = item_from_record(r)
+            if len(parts) < count:
+                return
+            del d._incoming[(kind, lid)]
+            items = [parts[k] for k in range(count)]
+        if kind == msg.ListKind.MISSION:
+            # every item (its seq the index MISSION_CURRENT names), those not flown to as NaN (not drawn)
+            nan = (math.nan, math.nan, math.nan)
+            d.waypoints = [tuple(float(c) for c in it.x_w) if int(it.action) in FLOWN else nan for it in items]
+        else:
+            d.fence_items, d.fence_dirty = items, True
+        while len(d._incoming) > 4:
+            d._incoming.pop(next(iter(d._incoming)))
+
+    def fence_of(self, d: VehicleData) -> Fence | None:
+        """The vehicle's fence (rebuilt when its parameters or its areas changed), None if it has none
+        or its items make none (the autopilot refuses such a list: it cannot be in force)."""
+        if d.fence_dirty:
+            d.fence_dirty = False
+            try:
+                d.fence = Fence.from_params(d.gf_params, areas_from_items(d.fence_items))
+            except FenceError:
+                d.fence = None
+        return d.fence
 
     # --- the frames ------------------------------------------------------------------------------------
     def latest_t_s(self) -> float:
@@ -119,11 +177,16 @@ class FleetView:
         t = self.latest_t_s()
         if not math.isfinite(t):
             return None
-        entities = []
+        entities: list[Any] = []
         for vid, d in self.v.items():
             if d.y is not None:
                 entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r,
                                                    trail=d.trail)
+                fence = self.fence_of(d)
+                if fence is not None:
+                    entities.append(scene.fence_entity(d.t_s, fence, entity_id=f"fence_{vid}"))
+                if d.waypoints:
+                    entities.append(scene.mission_entity(vid, d.t_s, d.waypoints, d.status.get("mission_seq")))
         return t, scene.scene_update(entities)
 
     def plots(self) -> list[tuple[int, float, dict[str, Any]]]:

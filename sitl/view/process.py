@@ -25,6 +25,7 @@ from tricopter_common.transport import add_zenoh_args, open_session, options_fro
 DEFAULT_PORT = 8765
 SCENE_EVERY_S = 1 / 30
 TF_EVERY_S = 1 / 50
+ASKS, ASK_EVERY_S = 5, 2.0  # the parameters and lists asked of each vehicle at most this often
 QUEUE_MAX = 5000  # messages waiting (a few seconds of a fleet's); past it they are dropped, counted
 
 
@@ -87,10 +88,27 @@ def main(argv: list[str] | None = None) -> int:
         v, t.name)) for v in ids for t in SUBSCRIBED]
     log.info("live view of %d vehicle(s) on ws://%s:%d (Foxglove: Open connection, Foxglove WebSocket)",
              len(ids), args.view_host, server.port)
-    next_tf = next_scene = time.monotonic()
+    from tricopter_common import messages as msg
+    from tricopter_common import topics
+
+    cmd = {v: session.declare_publisher(topics.COMMAND.key(v)) for v in ids}
+
+    def ask(vid: int, command: msg.Command) -> None:  # the parameters (the fence's) and the lists, once heard
+        rec = {"request_id": 0x7FE00000 + 2 * vid + (command == msg.Command.LIST_GET), "command": int(command)}
+        cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
+
+    asked = {v: 0 for v in ids}
+    next_ask = next_tf = next_scene = time.monotonic()
     try:
         while not stop:
             now = time.monotonic()
+            if now >= next_ask:  # until each vehicle has answered (bounded: ASKS times)
+                next_ask = now + ASK_EVERY_S
+                for v, d in view.v.items():
+                    if asked[v] < ASKS and not (d.params_heard and d.lists_heard):
+                        asked[v] += 1
+                        ask(v, msg.Command.PARAM_LIST)
+                        ask(v, msg.Command.LIST_GET)
             deadline = min(next_tf, next_scene)
             for _ in range(QUEUE_MAX):  # what has arrived, until the next frame is due (bounded)
                 try:

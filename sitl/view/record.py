@@ -17,7 +17,7 @@ from sitl.view.fleet import FleetView
 from tricopter_common import topics
 
 SCENE_EVERY = 2  # truth messages per scene (50 Hz -> 25 Hz)
-RECORDED = (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.VIEW)
+RECORDED = (topics.TELEMETRY, topics.ESTIMATE, topics.STATUS, topics.VIEW, topics.LISTS, topics.PARAM)
 
 
 def available() -> bool:

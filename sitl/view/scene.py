@@ -612,8 +612,8 @@ def _circle_xy(cx: float, cy: float, radius: float, n: int = 48) -> list[tuple[f
 
 
 def fence_entity(t_s: float, fence: Fence, *, floor_z_m: float | None = None,
-                 ceiling_z_m: float | None = None) -> SceneEntity | None:
-    """The fence (``fence``, frame world) of autopilot.geofence.Fence, None if nothing is defined.
+                 ceiling_z_m: float | None = None, entity_id: str = "fence") -> SceneEntity | None:
+    """The fence (id ``entity_id``, frame world) of autopilot.geofence.Fence, None if nothing is defined.
 
     Polygons and circles (inclusion green, exclusion red) and GF_MAX_HOR_DIST (amber, a circle about
     home) are vertical walls from ``floor_z_m`` (default home's height) to ``ceiling_z_m`` (default home
@@ -640,7 +640,7 @@ def fence_entity(t_s: float, fence: Fence, *, floor_z_m: float | None = None,
         corners = [(hx + b.x_min_m, hy + b.y_min_m), (hx + b.x_max_m, hy + b.y_min_m),
                    (hx + b.x_max_m, hy + b.y_max_m), (hx + b.x_min_m, hy + b.y_max_m)]
         lines += _walls(corners, hz + b.z_min_m, hz + b.z_max_m, FENCE_RGBA["box"])
-    return _sdk().SceneEntity(timestamp=timestamp(t_s), frame_id=WORLD_FRAME, id="fence", lines=lines)
+    return _sdk().SceneEntity(timestamp=timestamp(t_s), frame_id=WORLD_FRAME, id=entity_id, lines=lines)
 
 
 def mission_entity(vehicle: int, t_s: float, waypoints_w: Sequence[Sequence[float]],
