@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -37,16 +38,65 @@ def build_parser() -> argparse.ArgumentParser:
                         "the flight itself is the ideal pack's (bit for bit)")
     f.add_argument("--no-figure", action="store_true", help="skip fig2.png")
     f.add_argument("--no-progress", action="store_true", help="no progress bar")
+    f.add_argument("--mcap", type=Path, default=None, metavar="FILE",
+                   help="also write the run to FILE, an .mcap with the live view's channels that Foxglove opens "
+                        "offline (docs/view.md; the [view] extra)")
     from sitl.campaign.cli import add_parsers
 
     add_parsers(sub)
     return p
 
 
+def mcap_error(path: Path, out: Path | None = None) -> str | None:
+    """Why ``--mcap path`` cannot be written (None: it can), checked before the run: the [view] extra
+    importable, the path not a directory (nor the run's --out), its nearest existing ancestor a
+    writable directory (the missing ones are made, as --out's are)."""
+    from sitl.view.run_record import ViewExtraMissing, require_sdk  # numpy only; the SDK in require_sdk
+
+    try:
+        require_sdk()
+    except ViewExtraMissing as exc:
+        return f"--mcap: {exc}"
+    if path.is_dir():
+        return f"--mcap {path}: is a directory"
+    if out is not None and path.resolve() == out.resolve():
+        return f"--mcap {path}: is the --out directory"
+    parent = path.resolve().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"--mcap {path}: {parent} is not a directory"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"--mcap {path}: {parent} is not writable"
+    return None
+
+
+def write_mcap(path: Path, res) -> int:
+    """The run's recording (sitl/view/run_record.py) at ``path``: 0, or 1 if it could not be written."""
+    from sitl.view.run_record import record_result
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        counts = record_result(path, res)
+    except (OSError, ValueError) as exc:
+        print(f"tricopter-sim: error: --mcap {path}: not written: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {path} (" + ", ".join(f"{topic} {n}" for topic, n in counts.items()) + " messages)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    mcap = getattr(args, "mcap", None)
+    if mcap is not None:
+        err = mcap_error(mcap, getattr(args, "out", None))
+        if err is not None:
+            print(f"tricopter-sim: error: {err}", file=sys.stderr)
+            return 2
     from sitl.campaign.cli import campaign_main, replay_main
 
+    if args.scenario == "replay" and mcap is not None:
+        return replay_main(args, on_run=lambda res: write_mcap(mcap, res))
     commands = {"campaign": campaign_main, "replay": replay_main}
     if args.scenario in commands:
         return commands[args.scenario](args)
@@ -76,10 +126,11 @@ def main(argv: list[str] | None = None) -> int:
             "est_att_err_max_deg_last50", "gnss_h95_m", "battery")
     print(json.dumps({k: m[k] for k in keys if k in m}, indent=2))
     print(f"wrote {args.out}/metrics.json, log.csv" + ("" if args.no_figure else ", fig2.png"))
+    rc = 0 if mcap is None else write_mcap(mcap, res)
     if m.get("diverged_at_s") is not None:
         print(f"tricopter-sim: the run diverged at t = {m['diverged_at_s']:.3f} s", file=sys.stderr)
         return 1
-    return 0
+    return rc
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from tricopter_common.params import ParameterError
@@ -50,6 +51,9 @@ def add_parsers(sub) -> None:
     r.add_argument("--run", type=int, required=True, metavar="K", help="the row's run index")
     r.add_argument("--out", type=Path, default=None, metavar="DIR", help="where to write (default DIR/replay-K)")
     r.add_argument("--no-figure", action="store_true", help="skip fig2.png")
+    r.add_argument("--mcap", type=Path, default=None, metavar="FILE",
+                   help="also write the run to FILE, an .mcap with the live view's channels that Foxglove opens "
+                        "offline (docs/view.md; the [view] extra)")
 
 
 def _criteria(args):
@@ -100,7 +104,9 @@ def _same(a: object, b: object) -> bool:
     return a == b
 
 
-def replay_main(args) -> int:
+def replay_main(args, on_run: Callable[[object], int] | None = None) -> int:
+    """Fly one row of a campaign again and compare it with the row; ``on_run(res)`` (the run's
+    result), if given, is called with the run and its exit code joins the replay's (``--mcap``)."""
     try:
         from sitl.campaign.execute import read
         from sitl.campaign.run import WALL_COLUMNS, fly
@@ -130,6 +136,7 @@ def replay_main(args) -> int:
                    **{k: v for k, v in row.items() if k not in WALL_COLUMNS}}
     write_outputs(res, out, figure=not args.no_figure)
     (out / "row.json").write_text(json.dumps(row, indent=2, default=str) + "\n")
+    extra_rc = on_run(res) if on_run is not None else 0
     differ = sorted(k for k in set(stored) | set(row)
                     if k not in WALL_COLUMNS and not _same(stored.get(k), row.get(k)))
     print(f"wrote {out}/log.csv, metrics.json, row.json" + ("" if args.no_figure else ", fig2.png"))
@@ -141,4 +148,4 @@ def replay_main(args) -> int:
         return 1
     print(f"run {args.run} reproduced: every column but {', '.join(WALL_COLUMNS)} equals its row "
           f"(recovered: {row['recovered']})")
-    return 0
+    return extra_rc
