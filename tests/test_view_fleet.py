@@ -46,6 +46,10 @@ def test_the_frames_are_the_latest_truth_reference_and_thrusts_and_bad_input_is_
     view.on(3, topics.VIEW.name, b"short")
     assert view.drops == 2 and view.latest_t_s() == 1.02
     (t_tf, tf), = view.tf()  # vehicle 3 only: 4 has sent nothing
+    t_all, tf_all = view.tf_all()  # the live view's one message for the fleet
+    assert t_all == 1.02 and [t.child_frame_id for t in _transforms(tf_all)] == \
+        [t.child_frame_id for t in _transforms(tf)]
+    assert view.tf_all(est=True) is None  # no estimate yet
     assert t_tf == 1.02 and "ref_3" in [t.child_frame_id for t in _transforms(tf)]
     t_sc, sc = view.scene()
     assert t_sc == 1.02

@@ -162,6 +162,17 @@ class FleetView:
                 out.append((d.t_s, scene.frame_transforms(tr)))
         return out
 
+    def tf_all(self, est: bool = False) -> tuple[float, Any] | None:
+        """One FrameTransforms of every vehicle's tree (the truth's, or ``est``: the estimate's) at the
+        newest of their times: the live view's /tf and /tf_est, one message per frame whatever the fleet."""
+        trees, ts = [], []
+        for vid, d in self.v.items():
+            y, t = (d.y_est, d.t_est_s) if est else (d.y, d.t_s)
+            if y is not None:
+                trees += scene.vehicle_transforms(vid, t, y, self.geom, est=est, r=None if est else d.r)
+                ts.append(t)
+        return (max(ts), scene.frame_transforms(trees)) if trees else None
+
     def tf_est(self, vids: list[int] | None = None) -> list[tuple[float, Any]]:
         """(simulated time, FrameTransforms) of each vehicle's estimate (the /tf_est channel: a channel
         of its own, so each channel's log times stay in order)."""

@@ -1,15 +1,15 @@
 """`python -m sitl.view.process`: the live 3D view of a fleet, a Foxglove WebSocket server.
 
-It subscribes over Zenoh, as the flight logger does, to each vehicle's truth, estimate, status and
-VIEW topics (sitl/view/fleet.py) and serves, on ws://HOST:PORT (default 127.0.0.1:8765, subprotocol
-``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate
-for all vehicles) and ``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the
-fleet and the speed: the scene at 30 Hz, the frame trees and plots at 50 Hz, each from the latest
-data (what came in between is dropped, so a slow or absent viewer never slows the simulation, which
-does not wait for this process at all). Message times are simulated time, and the server, which
-advertises the Time capability, broadcasts the newest simulated time, so panels and trails follow
-at any --speed. The SDK (the ``[view]`` extra) is imported here only.
-"""
+It subscribes over Zenoh, as the flight logger does, to each vehicle's truth, estimate, status,
+VIEW, lists and parameters (sitl/view/fleet.py) and serves, on ws://HOST:PORT (default
+127.0.0.1:8765, subprotocol ``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees, one message for
+all vehicles), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate for all vehicles) and
+``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the speed: the scene at 30 Hz,
+the frame trees and plots at 50 Hz, each from the latest data (what came in between is dropped, so
+a slow or absent viewer never slows the simulation, which does not wait for this process at all).
+Message times are simulated time, and the server, which advertises the Time capability, broadcasts
+the newest simulated time, so panels and trails follow at any --speed. The SDK (the ``[view]``
+extra) is imported here only."""
 
 from __future__ import annotations
 
@@ -124,10 +124,9 @@ def main(argv: list[str] | None = None) -> int:
                 t = view.latest_t_s()
                 if t == t:  # not NaN: something to show
                     server.broadcast_time(scene.sim_ns(t))
-                for t_s, m in view.tf():
-                    tf_ch.log(m, log_time=scene.sim_ns(t_s))
-                for t_s, m in view.tf_est():
-                    tf_est_ch.log(m, log_time=scene.sim_ns(t_s))
+                for ch, tf in ((tf_ch, view.tf_all()), (tf_est_ch, view.tf_all(est=True))):
+                    if tf is not None:  # one message for the whole fleet: the rate does not grow with it
+                        ch.log(tf[1], log_time=scene.sim_ns(tf[0]))
                 for vid, t_s, values in view.plots():
                     plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
             if now >= next_scene:
