@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import threading
 from pathlib import Path
 
@@ -20,11 +21,15 @@ from mavsdk.plugins.action import ActionError
 from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, Point, Polygon
 from mavsdk.plugins.mission_raw import MissionRaw
 from mavsdk.plugins.offboard import VelocityNedYaw
-from mavsdk.plugins.telemetry import FlightMode
+from mavsdk.plugins.telemetry import FlightMode as SdkMode
+from pymavlink.dialects.v20 import development as A
 
 from gcs_bridge import ned
+from gcs_bridge.px4_modes import custom_mode
+from tests.mavlink_client import DevClient
 from tests.procs import Proc
 from tests.test_mavsdk import HOME, Drone, _fields, sitl, until  # noqa: F401  (sitl: the fixture)
+from tricopter_common.messages import FlightMode
 from tricopter_common.params import HomePosition
 
 VID = 76
@@ -72,7 +77,7 @@ def test_upload_download_goto_refused_breach_holds_and_arming_refused_outside(si
     d.action.set_takeoff_altitude(2.0)
     d.action.arm()
     d.action.takeoff()
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD and d.telemetry.in_air(), 60), sitl.logs()
+    assert until(lambda: d.telemetry.flight_mode() == SdkMode.HOLD and d.telemetry.in_air(), 60), sitl.logs()
     lat, lon, alt = ned.local_enu_to_global((east_edge_m + 3.0, 0.0, 2.0), HomePosition(*HOME))
     with pytest.raises(ActionError):
         d.action.goto_location(lat, lon, alt, math.nan)
@@ -82,10 +87,10 @@ def test_upload_download_goto_refused_breach_holds_and_arming_refused_outside(si
     d.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
     d.offboard.start()
     d.offboard.set_velocity_ned(VelocityNedYaw(0.0, 1.0, 0.0, 90.0))
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.OFFBOARD, 10), d.texts[-5:]
+    assert until(lambda: d.telemetry.flight_mode() == SdkMode.OFFBOARD, 10), d.texts[-5:]
     assert until(lambda: any(t.startswith("failsafe: geofence breached") and t.endswith(": hold") for t in d.texts),
                  60), (d.texts[-5:], sitl.logs())
-    assert until(lambda: d.telemetry.flight_mode() == FlightMode.HOLD, 5), d.telemetry.flight_mode()
+    assert until(lambda: d.telemetry.flight_mode() == SdkMode.HOLD, 5), d.telemetry.flight_mode()
     assert until(lambda: math.hypot(*(lambda v: (v.north_m_s, v.east_m_s))(d.telemetry.velocity_ned())) < 0.05,
                  60), d.telemetry.velocity_ned()
     east = d.telemetry.position_velocity_ned().position.east_m
@@ -175,3 +180,107 @@ def test_a_plan_s_mission_fence_and_rally_points_download_the_same_after_restart
         p.stop()
     d3, _ = sitl(77)
     assert downloads(d3) == sent
+
+
+# --- pymavlink: a breach of each GF_ACTION the MAVSDK test above does not take ---------------------------
+
+PVID = 78
+PTGT = PVID + 1
+VEL_ONLY = 0b0000_1111_1100_0111  # SET_POSITION_TARGET_LOCAL_NED: velocity only
+
+
+def _param(c, name: str, value: float, is_int: bool = True) -> None:
+    v = struct.unpack("<f", struct.pack("<i", int(value)))[0] if is_int else float(value)
+    c.send(c.mav.param_set_encode(PTGT, 1, name.encode(), v, A.MAV_PARAM_TYPE_INT32 if is_int else
+                                  A.MAV_PARAM_TYPE_REAL32))
+    assert c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == name and m.param_value == v) is not None, name
+
+
+def _mode(c, m, mode) -> bool:
+    return m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == custom_mode(mode)
+
+
+def _east_until(c, done, what: str) -> None:
+    """Offboard velocity east at 1 m/s, 20 Hz on the vehicle's ATTITUDE stream, until done(msg) for a
+    message received from now on (bounded: 60 s of simulated time)."""
+    c.backlog.clear()
+    for _ in range(1200):
+        c.send(c.mav.set_position_target_local_ned_encode(0, PTGT, 1, A.MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0,
+                                                          0.0, 1.0, 0.0, 0, 0, 0, 0, 0))
+        if c.recv_next("ATTITUDE", 5) is None:
+            break
+        if any(done(m) for m in c.backlog):
+            return
+        if not any(_mode(c, m, FlightMode.OFFBOARD) for m in c.backlog[-50:]):
+            c.send(c.mav.command_long_encode(PTGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+        c.backlog = [m for m in c.backlog if m.get_type() in ("STATUSTEXT", "HEARTBEAT")][-500:]
+    raise AssertionError(f"no {what}: {c.texts()[-6:]}")
+
+
+@pytest.fixture
+def px_vehicle(tmp_path):
+    sens = ["--sensors", "indoor"]
+    ps = [Proc("ap", "autopilot.process", ["--vehicle-id", str(PVID), *sens], tmp_path),
+          Proc("pl", "plant.process", ["--vehicle-id", str(PVID), "--speed", "0", *sens], tmp_path),
+          Proc("br", "gcs_bridge.process", ["--vehicle-id", str(PVID)], tmp_path)]
+    c = DevClient(14540 + PVID)
+    try:
+        hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.system_status != A.MAV_STATE_BOOT)
+        assert hb is not None, "\n".join(p.log()[-2000:] for p in ps)
+        yield c, ps
+    finally:
+        c.close()
+        for p in ps:
+            p.stop()
+            assert not p.alive()
+
+
+def test_pymavlink_a_breach_warns_returns_or_lands_as_gf_action_says(px_vehicle):
+    """GF_MAX_HOR_DIST 4 m. GF_ACTION 1: the warning only, offboard flies on past it, then back inside
+    (a reposition home; "back inside"); 3: RETURN, home, landed and disarmed; 5 (after a new takeoff):
+    LAND where it is, disarmed outside home. Each breach is told once."""
+    c, ps = px_vehicle
+    _param(c, "GF_MAX_HOR_DIST", 4.0, is_int=False)
+    _param(c, "GF_ACTION", 1)
+
+    def up() -> None:
+        ack = c.command(PTGT, A.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED, (ack, c.texts()[-5:])
+        ack = c.command(PTGT, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, HOME[2] + 2.0)
+        assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
+        assert c.recv("HEARTBEAT", 90, cond=lambda m: _mode(c, m, FlightMode.HOLD)) is not None
+
+    def breached(m) -> bool:  # a whole text: one of up to 50 bytes, or a long one's last chunk (joined)
+        return m.get_type() == "STATUSTEXT" and "geofence breached" in m.text and \
+            (not m.id or len(m.text.encode()) > 50)
+
+    up()
+    _east_until(c, breached, "warning")
+    warn = [m.text for m in c.backlog if breached(m)]
+    assert len(warn) == 1 and not warn[0].startswith("failsafe"), warn
+    # on past the fence (the warning's action is only that), then home: back inside
+    _east_until(c, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.y > 5.0, "flight past the fence")
+    lat, lon, alt = ned.local_enu_to_global((0.0, 0.0, 2.15), HomePosition(*HOME))
+    ack = c.command(PTGT, A.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, float(lat), float(lon), float(alt))
+    assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED, (ack, c.texts()[-5:])
+    assert c.text("geofence: back inside", 60) is not None, c.texts()[-5:]
+
+    _param(c, "GF_ACTION", 3)  # return: home, land, disarm
+    _east_until(c, breached, "breach")
+    assert c.recv("HEARTBEAT", 10, cond=lambda m: _mode(c, m, FlightMode.RETURN)) is not None, c.texts()[-5:]
+    hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.get_srcComponent() == 1
+                and not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None, c.texts()[-5:]
+    lp = c.recv_next("LOCAL_POSITION_NED", 5)  # now, on the ground (not an older one received)
+    assert lp is not None and math.hypot(lp.x, lp.y) < 0.5, lp  # landed at home
+
+    _param(c, "GF_ACTION", 5)  # land where it is
+    up()
+    _east_until(c, breached, "breach")
+    assert c.recv("HEARTBEAT", 10, cond=lambda m: _mode(c, m, FlightMode.LAND)) is not None, c.texts()[-5:]
+    hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.get_srcComponent() == 1
+                and not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None, c.texts()[-5:]
+    lp = c.recv_next("LOCAL_POSITION_NED", 5)  # now, on the ground (not an older one received)
+    assert lp is not None and 3.0 < lp.y < 4.2, lp  # down near the fence, not at home
+    assert all(p.alive() for p in ps)

@@ -652,14 +652,18 @@ def test_a_parameter_file_loads_exactly_when_every_entry_is_valid_and_is_never_c
         path.write_text(json.dumps(entries))
         content = path.read_bytes()
         bad = [n for n, v in entries.items() if n not in BY_NAME or not _valid(BY_NAME[n], v)]
+        # every entry valid, the values must also agree with one another (the box fence's MIN below its MAX)
+        disagree = not bad and cross_check({**{s.name: float(s.default) for s in SPECS},
+                                            **{n: float(v) for n, v in entries.items()}}) != ""
         try:
             store = ParamStore(path)
         except ParameterError as exc:
-            assert bad, f"{entries} refused: {exc}"
+            assert bad or disagree, f"{entries} refused: {exc}"
             assert str(exc).startswith(f"parameter file {path}: ")
             assert all(repr(n) in str(exc) or f"{n}: " in str(exc) for n in bad), (bad, str(exc))
+            assert not disagree or "must be below" in str(exc), str(exc)
         else:
-            assert not bad, f"{entries} loaded"
+            assert not bad and not disagree, f"{entries} loaded"
             for s in SPECS:
                 assert _same(store[s.name], float(entries.get(s.name, s.default)))
             assert store.version == 0
