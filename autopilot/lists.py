@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,6 +21,7 @@ import numpy as np
 
 from autopilot.mission import MissionItem, MissionStore
 from tricopter_common.messages import Command, ListKind, MissionAction, Result
+from tricopter_common.storage import write_json_atomic
 
 VERSION = 1
 NAMES = {ListKind.MISSION: "mission", ListKind.FENCE: "fence", ListKind.RALLY: "rally"}
@@ -165,18 +164,7 @@ class ListFile:
             return
         doc = {"version": VERSION, "lists": {NAMES[k]: {"id": lid, "items": [_item_json(it) for it in items]}
                                              for k, (lid, items) in lists.items()}}
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".lists-", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(doc, fh, indent=1, allow_nan=False)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_json_atomic(self.path, doc)
 
 
 def restore(store: MissionStore, lists: dict[ListKind, tuple[int, list[MissionItem]]],

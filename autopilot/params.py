@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import enum
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,7 @@ from tricopter_common.params import (
     fmt_value,
     parse_number,
 )
+from tricopter_common.storage import write_json_atomic
 
 # ParameterError is re-exported: the callers of ParamStore catch what it raises from one import.
 __all__ = ["BY_NAME", "SPECS", "EvSrc", "ParamSpec", "ParamStore", "ParameterError"]
@@ -342,15 +341,4 @@ class ParamStore:
 
     def _write(self, values: dict[str, float]) -> None:
         assert self.path is not None
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".params-", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(values, fh, indent=1, sort_keys=True, allow_nan=False)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_json_atomic(self.path, values, sort_keys=True)

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import datetime as dt
 import fcntl
+import json
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -142,3 +144,22 @@ def bound_logs(log_dir: Path, max_files: int, max_bytes: int) -> list[Path]:
             removed.append(f.path)
             total -= f.size
     return removed
+
+
+def write_json_atomic(path: Path, doc: object, *, sort_keys: bool = False) -> None:
+    """Write ``doc`` as JSON to ``path`` atomically (a temporary file beside it, fsync, rename): a crash
+    leaves the old file or the new one, never half of one. OSError (or ValueError for a NaN) on failure,
+    and nothing is left behind."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(doc, fh, indent=1, sort_keys=sort_keys, allow_nan=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
