@@ -107,3 +107,11 @@ def test_the_scene_draws_each_vehicle_s_fence_and_mission_from_its_lists_and_par
     p["value"] = 0.0
     view.on(3, topics.PARAM.name, msg.encode(msg.Kind.PARAM, p, seq=0, t_ns=0, vehicle=3))
     assert view.fence_of(d) is None or not view.fence_of(d).defined
+
+
+def test_the_plots_take_turns_in_a_large_fleet_so_their_rate_is_bounded():
+    ids = list(range(10, 20))
+    assert vf.round_robin(ids[:3], 7, 3) == ids[:3]  # a small fleet: every vehicle every frame
+    sent = [v for f in range(100) for v in vf.round_robin(ids, f, 3)]
+    assert len(sent) == 300 and {v: sent.count(v) for v in ids} == {v: 30 for v in ids}  # 3 a frame, fair
+    assert all(len(set(vf.round_robin(ids, f, 3))) == 3 for f in range(20))

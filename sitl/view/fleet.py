@@ -200,11 +200,11 @@ class FleetView:
                     entities.append(scene.mission_entity(vid, d.t_s, d.waypoints, d.status.get("mission_seq")))
         return t, scene.scene_update(entities)
 
-    def plots(self) -> list[tuple[int, float, dict[str, Any]]]:
-        """(vehicle, simulated time, the plot values) of each vehicle with a truth."""
+    def plots(self, vids: list[int] | None = None) -> list[tuple[int, float, dict[str, Any]]]:
+        """(vehicle, simulated time, the plot values) of each vehicle (``vids``, None: all) with a truth."""
         out = []
         for vid, d in self.v.items():
-            if d.y is None:
+            if d.y is None or (vids is not None and vid not in vids):
                 continue
             qd = d.aux[AUX_QD:AUX_QD + 9].reshape(3, 3) if d.aux is not None else None
             st = d.status
@@ -215,3 +215,14 @@ class FleetView:
             d.rotvec_prev = values["rotvec_rad"] if all(v is not None for v in values["rotvec_rad"]) else None
             out.append((vid, d.t_s, values))
         return out
+
+
+def round_robin(ids: list[int], frame: int, per_frame: int) -> list[int]:
+    """The vehicles whose plots go out in frame number ``frame``: all of them for a fleet of at most
+    ``per_frame``, else ``per_frame`` of them in turn, so the plots' total rate stays bounded whatever
+    the fleet (each vehicle's rate falls to per_frame / len(ids) of the frame rate)."""
+    n = len(ids)
+    if n <= per_frame:
+        return list(ids)
+    start = (frame * per_frame) % n
+    return [ids[(start + k) % n] for k in range(per_frame)]

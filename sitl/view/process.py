@@ -4,8 +4,9 @@ It subscribes over Zenoh, as the flight logger does, to each vehicle's truth, es
 VIEW, lists and parameters (sitl/view/fleet.py) and serves, on ws://HOST:PORT (default
 127.0.0.1:8765, subprotocol ``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees, one message for
 all vehicles), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate for all vehicles) and
-``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the speed: the scene at 30 Hz,
-the frame trees and plots at 50 Hz, each from the latest data (what came in between is dropped, so
+``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the speed and the fleet: the
+scene at 30 Hz, the frame trees at 50 Hz, the plots at 50 Hz for up to three vehicles (larger fleets
+take turns: at most 150 plot messages a second), each from the latest data (what came in between is dropped, so
 a slow or absent viewer never slows the simulation, which does not wait for this process at all).
 Message times are simulated time, and the server, which advertises the Time capability, broadcasts
 the newest simulated time, so panels and trails follow at any --speed. The SDK (the ``[view]``
@@ -26,6 +27,7 @@ DEFAULT_PORT = 8765
 SCENE_EVERY_S = 1 / 30
 TF_EVERY_S = 1 / 50
 ASKS, ASK_EVERY_S = 5, 2.0  # the parameters and lists asked of each vehicle at most this often
+PLOTS_PER_FRAME = 3  # vehicles' plots per 50 Hz frame: at most 150 plot messages/s whatever the fleet
 QUEUE_MAX = 5000  # messages waiting (a few seconds of a fleet's); past it they are dropped, counted
 
 
@@ -55,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("the live view needs the [view] extra: pip install 'tricopter-sitl[view]' (foxglove-sdk)")
         return 2
     from sitl.view import scene
-    from sitl.view.fleet import SUBSCRIBED, FleetView
+    from sitl.view.fleet import SUBSCRIBED, FleetView, round_robin
     from tricopter_common.params import sitl_vehicle
 
     stop = StopFlag()
@@ -98,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
 
     asked = {v: 0 for v in ids}
+    frame = 0  # 50 Hz frames sent (the plots' round robin)
     next_ask = next_tf = next_scene = time.monotonic()
     try:
         while not stop:
@@ -127,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
                 for ch, tf in ((tf_ch, view.tf_all()), (tf_est_ch, view.tf_all(est=True))):
                     if tf is not None:  # one message for the whole fleet: the rate does not grow with it
                         ch.log(tf[1], log_time=scene.sim_ns(tf[0]))
-                for vid, t_s, values in view.plots():
+                frame += 1
+                for vid, t_s, values in view.plots(round_robin(ids, frame, PLOTS_PER_FRAME)):
                     plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
             if now >= next_scene:
                 next_scene = now + SCENE_EVERY_S
