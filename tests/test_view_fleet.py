@@ -13,7 +13,7 @@ from sitl.view import fleet as vf
 from sitl.view import scene
 from tricopter_common import messages as msg
 from tricopter_common import so3, topics
-from tricopter_common.layout import REF, REF_SIZE
+from tricopter_common.layout import QUAT_SLICES, REF, REF_SIZE
 from tricopter_common.messages import FlightMode
 from tricopter_common.params import sitl_vehicle
 
@@ -115,3 +115,68 @@ def test_the_plots_take_turns_in_a_large_fleet_so_their_rate_is_bounded():
     sent = [v for f in range(100) for v in vf.round_robin(ids, f, 3)]
     assert len(sent) == 300 and {v: sent.count(v) for v in ids} == {v: 30 for v in ids}  # 3 a frame, fair
     assert all(len(set(vf.round_robin(ids, f, 3))) == 3 for f in range(20))
+
+
+def _scene(sc) -> tuple[dict, list[str]]:
+    """A SceneUpdate read back: {entity id: entity}, the ids it deletes."""
+    from tests.foxglove_ws_client import protobuf_class
+
+    schema = sc.get_schema()
+    m = protobuf_class(schema.name, schema.data).FromString(sc.encode())
+    return {e.id: e for e in m.entities}, [d.id for d in m.deletions]
+
+
+def test_the_slow_entities_come_every_few_scenes_and_what_went_is_deleted():
+    """The live view sends the trail, the fence and the waypoints in some scenes only (slow=False leaves
+    them out: a viewer keeps an entity until one of its id replaces it); an entity that is no longer drawn
+    (the ghost without a reference, a cleared fence) is deleted in the next scene that would carry it,
+    never in a scene that only leaves it out."""
+    from autopilot.lists import records
+    from autopilot.mission import MissionItem
+    from tricopter_common.messages import ListKind, MissionAction
+
+    view = vf.FleetView([3], scene.VehicleGeometry.from_params(sitl_vehicle()))
+    for k in range(5):
+        view.on(3, topics.TELEMETRY.name, telemetry(3, 1.0 + 0.02 * k, make_state(x=(0.1 * k, 0.0, 1.0))))
+    r = np.zeros(REF_SIZE)
+    r[REF.X], r[REF.Q] = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0)
+    view.on(3, topics.VIEW.name, msg.encode(msg.Kind.VIEW, {"r": r, "aux": np.zeros(AUX_SIZE), "flew": 0}, seq=0,
+                                            t_ns=1_000_000_000, vehicle=3))
+    sq = [(-5.0, -5.0), (5.0, -5.0), (5.0, 5.0), (-5.0, 5.0)]
+    fence = [MissionItem(MissionAction.FENCE_POLYGON_INCLUSION, (x, y, 0.0), vertices=4,
+                         raw=(0, 0, 0, (0.0,) * 4, 0, 0, 0.0)) for x, y in sq]
+    for rec in records(ListKind.FENCE, 5, fence):
+        view.on(3, topics.LISTS.name, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=3))
+    fast_ids = ["base_3", "va_3_0", "va_3_1", "va_3_2", "ref_3"]
+    ents, gone = _scene(view.scene()[1])
+    assert list(ents) == [*fast_ids, "trail_3", "fence_3"] and gone == []
+    assert scene.vehicle_entity_ids(3, r, trail=True) == [*fast_ids, "trail_3"]
+    assert len(ents["trail_3"].lines[0].points) == 5
+    ents, gone = _scene(view.scene(slow=False)[1])
+    assert list(ents) == fast_ids and gone == []  # the slow ones left out, not deleted
+    # the reference goes (a NaN one: none), the fence is cleared
+    view.on(3, topics.VIEW.name, msg.encode(msg.Kind.VIEW, {"r": np.full(REF_SIZE, math.nan), "aux": np.zeros(AUX_SIZE),
+                                                            "flew": 0}, seq=0, t_ns=1_100_000_000, vehicle=3))
+    for rec in records(ListKind.FENCE, 0, []):
+        view.on(3, topics.LISTS.name, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=3))
+    t, sc = view.scene(slow=False)
+    ents, gone = _scene(sc)
+    assert list(ents) == fast_ids[:-1] and gone == ["ref_3"]  # the fence's turn has not come
+    ents, gone = _scene(view.scene(slow=True)[1])
+    assert list(ents) == [*fast_ids[:-1], "trail_3"] and gone == ["fence_3"]
+    assert _scene(view.scene(slow=True)[1])[1] == []  # deleted once
+
+
+def test_a_state_with_a_zero_quaternion_is_refused():
+    view = vf.FleetView([3], scene.VehicleGeometry.from_params(sitl_vehicle()))
+    y = make_state(x=(0.0, 0.0, 1.0))
+    view.on(3, topics.TELEMETRY.name, telemetry(3, 1.0, y))
+    for s in QUAT_SLICES[:2]:  # the body's, VA 0's
+        bad = y.copy()
+        bad[s] = 0.0
+        view.on(3, topics.TELEMETRY.name, telemetry(3, 2.0, bad))
+    assert view.drops == 2 and view.latest_t_s() == 1.0
+    r = np.zeros(REF_SIZE)  # a reference with a zero quaternion: no ghost, no error
+    view.on(3, topics.VIEW.name, msg.encode(msg.Kind.VIEW, {"r": r, "aux": np.zeros(AUX_SIZE), "flew": 0}, seq=0,
+                                            t_ns=0, vehicle=3))
+    assert "ref_3" not in _scene(view.scene()[1])[0]

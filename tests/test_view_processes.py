@@ -106,6 +106,10 @@ def test_the_view_shows_the_truth_at_its_simulated_time(vehicle):
     # the scene: the base, its three VAs with a thrust arrow each, the reference ghost, the trail
     ids = {e.id for _, s in scenes for e in s.entities}
     assert {f"base_{VID}", f"va_{VID}_0", f"va_{VID}_1", f"va_{VID}_2", f"ref_{VID}", f"trail_{VID}"} <= ids, ids
+    # the trail in one scene of SLOW_EVERY (the viewer keeps it in between), the vehicle in each
+    with_trail = [any(e.id == f"trail_{VID}" for e in s.entities) for _, s in scenes]
+    assert all(any(e.id == f"base_{VID}" for e in s.entities) for _, s in scenes)
+    assert len(scenes) < 3 or 0 < sum(with_trail) < len(scenes), with_trail
     va0 = next(e for _, s in scenes for e in s.entities if e.id == f"va_{VID}_0")
     assert len(va0.arrows) == 1 and va0.arrows[0].shaft_length > 0.0
     # the plots: rolled 60 deg, the continuous rotation vector's angle and a reference

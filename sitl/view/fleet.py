@@ -23,7 +23,7 @@ from autopilot.params import BY_NAME
 from sitl.view import scene
 from tricopter_common import messages as msg
 from tricopter_common import topics
-from tricopter_common.layout import N_STATE, REF_SIZE
+from tricopter_common.layout import N_STATE, QUAT_SLICES, REF_SIZE
 
 AUX_F, AUX_QD = 0, 12  # autopilot/controller.py's aux layout: f_i,d (9), then w_d (3), then q_i,d (9)
 
@@ -63,6 +63,10 @@ class FleetView:
         self.geom = geom
         self.v: dict[int, VehicleData] = {i: VehicleData() for i in ids}
         self.drops = 0  # messages refused (counted, never raised)
+        # the ids of the entities the last scene had, of those in every scene and of the slow ones:
+        # a viewer keeps an entity until it is replaced or deleted, so the next scene deletes what went
+        self._shown_fast: set[str] = set()
+        self._shown_slow: set[str] = set()
 
     # --- input -------------------------------------------------------------------------------------
     def on(self, vid: int, topic: str, b: bytes) -> None:
@@ -76,6 +80,8 @@ class FleetView:
                 y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
                 if not np.all(np.isfinite(y)):
                     raise msg.MessageError("non_finite", "state")
+                if not _unit_quaternions(y):
+                    raise msg.MessageError("bad_value", "state: a quaternion of zero norm")
                 if topic == topics.TELEMETRY.name:
                     d.y, d.t_s = y, h.t_ns * 1e-9
                     d.trail.update(d.t_s, y[0:3])
@@ -183,22 +189,37 @@ class FleetView:
                 out.append((d.t_est_s, scene.frame_transforms(tr)))
         return out
 
-    def scene(self) -> tuple[float, Any] | None:
-        """(simulated time, SceneUpdate) of every vehicle with a truth (one message), None before any."""
+    def scene(self, slow: bool = True) -> tuple[float, Any] | None:
+        """(simulated time, SceneUpdate) of every vehicle with a truth (one message), None before any.
+        ``slow`` False leaves out the entities that change slowly and weigh most (the trail, the fence,
+        the waypoints: SLOW_IDS); a viewer keeps an entity until one of its id replaces it, so the live
+        view sends them in every few frames only (a recording has them in each scene)."""
         t = self.latest_t_s()
         if not math.isfinite(t):
             return None
         entities: list[Any] = []
+        fast, slow_ids = set(), set()
         for vid, d in self.v.items():
-            if d.y is not None:
-                entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r,
-                                                   trail=d.trail)
-                fence = self.fence_of(d)
-                if fence is not None:
-                    entities.append(scene.fence_entity(d.t_s, fence, entity_id=f"fence_{vid}"))
-                if d.waypoints:
-                    entities.append(scene.mission_entity(vid, d.t_s, d.waypoints, d.status.get("mission_seq")))
-        return t, scene.scene_update(entities)
+            if d.y is None:
+                continue
+            entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r)
+            fast.update(scene.vehicle_entity_ids(vid, d.r, trail=False))
+            if not slow:
+                continue
+            fence = self.fence_of(d)
+            more = [scene.trail_entity(vid, d.t_s, d.trail),
+                    scene.fence_entity(d.t_s, fence, entity_id=f"fence_{vid}") if fence is not None else None,
+                    scene.mission_entity(vid, d.t_s, d.waypoints, d.status.get("mission_seq")) if d.waypoints else None]
+            for eid, e in zip((f"trail_{vid}", f"fence_{vid}", f"mission_{vid}"), more, strict=True):
+                if e is not None:
+                    entities.append(e)
+                    slow_ids.add(eid)
+        gone = self._shown_fast - fast
+        self._shown_fast = fast
+        if slow:
+            gone |= self._shown_slow - slow_ids
+            self._shown_slow = slow_ids
+        return t, scene.scene_update(entities, deleted_ids=sorted(gone), t_s=t)
 
     def plots(self, vids: list[int] | None = None) -> list[tuple[int, float, dict[str, Any]]]:
         """(vehicle, simulated time, the plot values) of each vehicle (``vids``, None: all) with a truth."""
@@ -215,6 +236,12 @@ class FleetView:
             d.rotvec_prev = values["rotvec_rad"] if all(v is not None for v in values["rotvec_rad"]) else None
             out.append((vid, d.t_s, values))
         return out
+
+
+def _unit_quaternions(y: NDArray[np.float64]) -> bool:
+    """The state's attitude and VA quaternions are not degenerate (they are unit ones in a plant's state;
+    a zero one cannot be drawn)."""
+    return all(float(y[s] @ y[s]) > 1e-6 for s in QUAT_SLICES)
 
 
 def round_robin(ids: list[int], frame: int, per_frame: int) -> list[int]:

@@ -5,7 +5,8 @@ VIEW, lists and parameters (sitl/view/fleet.py) and serves, on ws://HOST:PORT (d
 127.0.0.1:8765, subprotocol ``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees, one message for
 all vehicles), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate for all vehicles) and
 ``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the speed and the fleet: the
-scene at 30 Hz, the frame trees at 50 Hz, the plots at 50 Hz for up to three vehicles (larger fleets
+scene at 30 Hz (its trails, fences and waypoints at 10 Hz: the viewer keeps an entity until the next
+of its id), the frame trees at 50 Hz, the plots at 50 Hz for up to three vehicles (larger fleets
 take turns: at most 150 plot messages a second), each from the latest data (what came in between is dropped, so
 a slow or absent viewer never slows the simulation, which does not wait for this process at all).
 Message times are simulated time, and the server, which advertises the Time capability, broadcasts
@@ -25,6 +26,9 @@ from tricopter_common.transport import add_zenoh_args, open_session, options_fro
 
 DEFAULT_PORT = 8765
 SCENE_EVERY_S = 1 / 30
+# the scene's slow entities (trails, fences, waypoints: most of its bytes) in one scene frame of this
+# many (10 Hz); the viewer keeps them in between. 14.7 kB -> 6.7 kB a vehicle in the other frames.
+SLOW_EVERY = 3
 TF_EVERY_S = 1 / 50
 ASKS, ASK_EVERY_S = 5, 2.0  # the parameters and lists asked of each vehicle at most this often
 PLOTS_PER_FRAME = 3  # vehicles' plots per 50 Hz frame: at most 150 plot messages/s whatever the fleet
@@ -101,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
 
     asked = {v: 0 for v in ids}
     frame = 0  # 50 Hz frames sent (the plots' round robin)
+    scene_frame = 0  # 30 Hz scene frames (the slow entities' turn)
     next_ask = next_tf = next_scene = time.monotonic()
     try:
         while not stop:
@@ -135,9 +140,10 @@ def main(argv: list[str] | None = None) -> int:
                     plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
             if now >= next_scene:
                 next_scene = now + SCENE_EVERY_S
-                sc = view.scene()
+                sc = view.scene(slow=scene_frame % SLOW_EVERY == 0)
                 if sc is not None:
                     scene_ch.log(sc[1], log_time=scene.sim_ns(sc[0]))
+                    scene_frame += 1
     finally:
         for s in subs:
             s.undeclare()

@@ -294,8 +294,8 @@ def _ref_pose(r: ArrayLike | None) -> tuple[Vec, Quat] | None:
         return None
     rl = r.tolist() if isinstance(r, np.ndarray) else list(r)
     x_d, q_d = rl[REF.X], rl[REF.Q]
-    if not all(math.isfinite(c) for c in (*x_d, *q_d)):
-        return None
+    if not all(math.isfinite(c) for c in (*x_d, *q_d)) or sum(c * c for c in q_d) < 1e-12:
+        return None  # no reference yet (NaN), or no attitude in it (a zero quaternion)
     return (float(x_d[0]), float(x_d[1]), float(x_d[2])), _unit4(q_d)
 
 
@@ -585,6 +585,16 @@ def vehicle_entities(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeomet
     return out
 
 
+def vehicle_entity_ids(vehicle: int, r: ArrayLike | None, trail: bool) -> list[str]:
+    """The ids of :func:`vehicle_entities` (r: its reference; trail: whether a trail is given), in order."""
+    ids = [f"base_{vehicle}", *(f"va_{vehicle}_{i}" for i in range(N_VA))]
+    if _ref_pose(r) is not None:
+        ids.append(f"ref_{vehicle}")
+    if trail:
+        ids.append(f"trail_{vehicle}")
+    return ids
+
+
 def trail_entity(vehicle: int, t_s: float, trail: Trail) -> SceneEntity:
     """The trail as a line strip in the world frame (``trail_N``)."""
     M = _sdk()
@@ -666,9 +676,15 @@ def mission_entity(vehicle: int, t_s: float, waypoints_w: Sequence[Sequence[floa
                          lines=[line], texts=texts)
 
 
-def scene_update(entities: Iterable[SceneEntity | None]) -> SceneUpdate:
-    """One SceneUpdate of these entities (None left out): entities replace those of the same id."""
-    return _sdk().SceneUpdate(entities=[e for e in entities if e is not None])
+def scene_update(entities: Iterable[SceneEntity | None], deleted_ids: Iterable[str] = (),
+                 t_s: float = 0.0) -> SceneUpdate:
+    """One SceneUpdate of these entities (None left out): entities replace those of the same id, and a
+    viewer keeps every other entity it has (they have no lifetime) unless deleted: ``deleted_ids`` are
+    deleted (those stamped before ``t_s`` [s], the update's time)."""
+    M = _sdk()
+    gone = [M.SceneEntityDeletion(timestamp=timestamp(t_s), type=M.SceneEntityDeletionType.MatchingId, id=i)
+            for i in deleted_ids]
+    return M.SceneUpdate(deletions=gone, entities=[e for e in entities if e is not None])
 
 
 # --- the plot channel ---------------------------------------------------------------------------------------
