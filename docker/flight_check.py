@@ -6,9 +6,10 @@
 Connect on the API link (the bridge sends it to API_HOST:14540+N), arm, take off, switch to
 offboard and hold a pose rolled 90 deg (position setpoints from MAVSDK's offboard stream, the
 attitude as SET_ATTITUDE_TARGET through MavlinkDirect, as tests/test_mavsdk.py does), land and
-disarm. Every wait is bounded. Prints one line per step with its time and what the telemetry
-said; exits 0 when every step passed, 1 otherwise. Needs only the `mavsdk` package (4.x, the
-native binding), not the project.
+disarm; with --log-dir, download the flight's ULog (MAVLink's log protocol). Every wait is
+bounded. Prints one line per step with its time and what the telemetry said; exits 0 when every
+step passed, 1 otherwise. Needs only the `mavsdk` package (4.x, the native binding), not the
+project.
 """
 
 from __future__ import annotations
@@ -17,16 +18,20 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
+from pathlib import Path
 
 from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe, log_unsubscribe
 from mavsdk.plugins.action import Action
+from mavsdk.plugins.log_files import LogFiles, LogFilesResult
 from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
 from mavsdk.plugins.offboard import Offboard, OffboardError, PositionNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
 Z0 = 0.15  # height of the body origin above the ground when landed [m]
 GCS_SYSID, GCS_COMPID = 245, 190  # MAVSDK as a ground station
+ULOG_MAGIC = b"ULog\x01\x12\x35"  # a ULog file's first bytes (PX4's file format)
 
 
 class StepFailed(Exception):
@@ -52,12 +57,42 @@ def quat_ned_frd(roll: float, pitch: float, yaw: float) -> list[float]:
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
 
+def download_newest_log(system, log_dir: str, step) -> None:
+    """The flight's ULog as QGroundControl's Log Download gets it: the newest entry of the vehicle's log
+    list (the flight logger closes it at the disarm), downloaded whole; a ULog by its magic bytes."""
+    lf = LogFiles(system)
+    entries = until(lambda: [e for e in lf.get_entries() if e.size_bytes > 0], 15, poll=1.0)
+    step("log list", entries is not None, f"{len(entries or [])} log(s), newest {entries[-1].date} "
+         f"({entries[-1].size_bytes} bytes)" if entries else "no log")
+    newest = entries[-1]
+    path = Path(log_dir) / f"system-{system.get_system_id()}-log-{newest.id}.ulg"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)  # MAVSDK 4 refused a download onto an existing file: INVALID_ARGUMENT
+    done, result = threading.Event(), []
+
+    def progress(res, _data, _ud) -> None:
+        if res != LogFilesResult.NEXT:
+            result.append(res)
+            done.set()
+
+    t = time.monotonic()
+    lf.download_log_file_async(newest, str(path), progress)
+    ended = done.wait(120)
+    data = path.read_bytes() if path.exists() else b""
+    step("log download", ended and result == [LogFilesResult.SUCCESS] and data[:7] == ULOG_MAGIC
+         and len(data) == newest.size_bytes,
+         f"{len(data)} bytes in {time.monotonic() - t:.1f} s, {result[0].name if result else 'no result'}, "
+         f"ULog magic {data[:7] == ULOG_MAGIC}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vehicle-id", type=int, default=0)
     ap.add_argument("--url", default=None, help="MAVSDK connection (default udpin://0.0.0.0:14540+N)")
     ap.add_argument("--height", type=float, default=2.5, help="takeoff height [m]")
     ap.add_argument("--connect-timeout", type=float, default=60.0)
+    ap.add_argument("--log-dir", default=None, metavar="DIR",
+                    help="after landing, download the flight's ULog there (MAVSDK's log_files plugin)")
     a = ap.parse_args(argv)
     vid, sysid = a.vehicle_id, a.vehicle_id + 1
     url = a.url or f"udpin://0.0.0.0:{14540 + vid}"
@@ -98,19 +133,15 @@ def main(argv: list[str] | None = None) -> int:
         alt = tel.position().relative_altitude_m
         step("altitude", abs(alt - (Z0 + a.height)) < 0.1 and tel.in_air(), f"{alt:.2f} m (want {Z0 + a.height:.2f})")
 
-        # offboard, PX4's rule: a setpoint stream (MAVSDK's, 20 Hz) for 1 s before the mode switch
+        # offboard as MAVSDK's examples start it: one setpoint (MAVSDK streams it at 20 Hz), then start
         off.set_position_ned(PositionNedYaw(0.0, 0.0, z, 90.0))
-        started = None
-        for _ in range(10):
-            time.sleep(0.6)
-            try:
-                off.start()
-                started = True
-                break
-            except OffboardError:
-                continue
-        step("offboard", started and until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5) is not None,
-             f"mode {tel.flight_mode().name}")
+        try:
+            off.start()
+            refused = ""
+        except OffboardError as exc:
+            refused = f"start refused: {exc}"
+        step("offboard", not refused and until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5) is not None,
+             refused or f"mode {tel.flight_mode().name}")
 
         # the full pose: position from the stream above, attitude rolled 90 deg, heading east (90 deg)
         fields = json.dumps({"time_boot_ms": 0, "target_system": sysid, "target_component": 1, "type_mask": 0b111,
@@ -143,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         step("landed", on_ground is not None and abs(alt - Z0) < 0.05
              and abs(e.roll_deg) < 2.0 and abs(e.pitch_deg) < 2.0,
              f"{tel.landed_state().name}, {alt:.2f} m, roll {e.roll_deg:.1f} pitch {e.pitch_deg:.1f} deg")
+        if a.log_dir:
+            download_newest_log(system, a.log_dir, step)
         print(f"flight check passed in {time.monotonic() - t0:.1f} s", flush=True)
         return 0
     except StepFailed as exc:

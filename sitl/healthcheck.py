@@ -10,7 +10,8 @@ bridge; this finds which one runs in the container from /proc and checks that):
   where this listens. Nothing is sent to the bridge (listening is all it takes), so no
   capability is needed (cap_drop: ALL works).
 - autopilot: its Zenoh router port is listening (/proc/net/tcp).
-- plant: it has a TCP connection established to its Zenoh router.
+- plant, logger: it has a TCP connection established to its Zenoh router.
+- view: that, and its WebSocket port (--view-port, default 8765) is listening.
 
 `--listen [HOST:]PORT` waits for the HEARTBEAT on any UDP port, for example the host's 14540
 before a MAVSDK client takes it. Frames are parsed by pymavlink.
@@ -30,7 +31,10 @@ STATUS_NAMES = {0: "UNINIT", 1: "BOOT", 2: "CALIBRATING", 3: "STANDBY", 4: "ACTI
 HEALTHY = (3, 4)  # STANDBY, ACTIVE
 ROLES = (("bridge", ("tricopter-bridge", "gcs_bridge.process")),
          ("autopilot", ("tricopter-autopilot", "autopilot.process")),
-         ("plant", ("tricopter-plant", "plant.process")))
+         ("plant", ("tricopter-plant", "plant.process")),
+         ("view", ("tricopter-view", "sitl.view.process")),
+         ("logger", ("tricopter-logger", "sitl.logger")))
+VIEW_PORT = 8765  # sitl/view/process.py's default (not imported: that module is the view's own)
 
 
 def listen(addr: str, sysid: int, timeout: float, any_status: bool) -> tuple[bool, str]:
@@ -142,8 +146,15 @@ def check_zenoh(role: str, args: list[str]) -> tuple[bool, str]:
                     else f"autopilot {vid}: nothing listening on Zenoh port(s) {sorted(ports)}")
     ports = endpoint_ports(connect) or {7450 + vid}
     est = [rp for _, rp, st in socks if rp in ports and st == 0x01]  # ESTABLISHED
-    return bool(est), (f"plant {vid}: connected to its Zenoh router (port {est[0]})" if est
-                       else f"plant {vid}: no connection to its Zenoh router (port(s) {sorted(ports)})")
+    if not est:
+        return False, f"{role} {vid}: no connection to its Zenoh router (port(s) {sorted(ports)})"
+    text = f"{role} {vid}: connected to its Zenoh router (port {est[0]})"
+    if role == "view":
+        ws = int(option(args, "--view-port", str(VIEW_PORT)))
+        if not any(lp == ws and st == 0x0A for lp, _, st in socks):
+            return False, f"view: connected to its Zenoh router, but nothing listens on its WebSocket port {ws}"
+        text += f", WebSocket listening on port {ws}"
+    return True, text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -161,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         found = find_role(processes())
         if found is None:
-            print("unhealthy: no tricopter-bridge, -autopilot or -plant process in this container")
+            print("unhealthy: no tricopter-bridge, -autopilot, -plant, -view or -logger process in this container")
             return 1
         role, args = found
         if role != "bridge":

@@ -426,9 +426,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write there each process's log, each vehicle's MAVLink tlog and its flight logs "
                         "(DIR/vehicle-N/log/DATE/TIME.ulg, PX4's ULog; default: the process logs to this terminal, "
                         "the flight logs in the per-user data directory)")
-    p.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
-                   help="serve a live 3D view for Foxglove on ws://127.0.0.1:PORT (default 8765; the [view] extra)")
-    p.add_argument("--view-host", default="127.0.0.1", help="the address the view listens on (default 127.0.0.1)")
+    p.add_argument("--view", nargs="?", type=int, const=8765, default=env("VIEW_PORT") or None, metavar="PORT",
+                   help="serve a live 3D view for Foxglove on ws://127.0.0.1:PORT (default 8765; the [view] extra; "
+                        "or $VIEW_PORT)")
+    p.add_argument("--view-host", default=env("VIEW_HOST", "127.0.0.1"),
+                   help="the address the view listens on (default 127.0.0.1, or $VIEW_HOST)")
     p.add_argument("--log-mode", choices=("flight", "boot", "off"), default="flight",
                    help="flight logs: one per flight, from arming to disarming (default; PX4's SDLOG_MODE 0); boot: "
                         "one from the start until the stop; off: none")

@@ -8,8 +8,8 @@ into world poses (:func:`world_poses`) and draws every entity in its frame with 
 (Agg, no display): lines as lines, cylinders as their circle and four spokes, arrows as a shaft and a
 wire cone, cubes as their edges, spheres as markers, texts as text. Every entity is drawn in its
 frame_id at that time (frame-locked or not: for one still, the same). The axes are equal, centred on
-``base_N`` (``--vehicle``, default the lowest N in /tf). Needs ``mcap`` (the [view] extra),
-``protobuf`` (the [test] extra; the SDK does not bring it) and ``matplotlib`` ([plots]), imported when used.
+``base_N`` (``--vehicle``, default the lowest N in /tf). Needs ``mcap`` and ``protobuf`` (the [view]
+extra; the SDK does not bring them) and ``matplotlib`` ([plots]), imported when used.
 """
 
 from __future__ import annotations
@@ -180,8 +180,10 @@ def render(path: str | Path, out: str | Path, t_s: float | None = None, vehicle:
            span_m: float | None = None) -> float:
     """Draw the scene of ``path`` nearest ``t_s`` to the PNG ``out`` of ``size_px``, the axes ``span_m``
     either side of the vehicle (None: its own extent, arrows and ghost included); returns the time [s]."""
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise RenderError("drawing a recording needs matplotlib: pip install -e '.[view,plots]'") from exc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -244,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
         t = render(a.mcap, a.out, a.time, a.vehicle, a.elev, a.azim, (w, h), a.span)
     except (ValueError, OSError) as exc:  # RenderError, a bad --size
         print(f"render: {exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:  # mcap or protobuf (matplotlib's is a RenderError)
+        print(f"render: {exc}: pip install -e '.[view,plots]'", file=sys.stderr)
         return 2
     print(f"{a.out}: the scene at t = {t:.3f} s")
     return 0
