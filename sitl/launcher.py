@@ -148,6 +148,22 @@ def start_view(group: ProcessGroup, args: argparse.Namespace, fleets: dict[int, 
     group.start("view", "sitl.view.process", cmd)
 
 
+def view_port_problem(host: str, port: int) -> str:
+    """Why the live view could not listen on host:port ('' if it can), checked before anything starts:
+    the view starts only once the vehicles are ready, and its failure then would stop them all."""
+    import socket
+
+    if not 0 < port < 65536:
+        return "not a port (1-65535)"
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds it
+            s.bind((host, port))
+    except OSError as exc:
+        return f"cannot listen on {host}:{port} ({exc.strerror or exc}): another live view? pick another PORT"
+    return ""
+
+
 def flight_log_root(args: argparse.Namespace) -> Path:
     """Where the vehicles' flight logs go: --log-dir, else the per-user data directory."""
     from tricopter_common import storage
@@ -484,6 +500,11 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.speed) and args.speed >= 0):
         print(f"tricopter-sitl: error: --speed must be >= 0, got {args.speed}", file=sys.stderr)
         return 2
+    if args.view is not None:
+        why = view_port_problem(args.view_host, args.view)
+        if why:
+            print(f"tricopter-sitl: error: --view {args.view}: {why}", file=sys.stderr)
+            return 2
     if args.command == "certs":
         from sitl import certs
 
