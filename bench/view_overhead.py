@@ -415,8 +415,8 @@ def trial(n: int, speed: float, view: bool, port: int, window_s: float, settle_s
         in_window = (k * 1e-3 >= s0[ids[0]]) & (k * 1e-3 < s1[ids[0]])
         out["missed"] = int(np.count_nonzero(T["late"][in_window]))
     if view:
-        m = re.search(r"stopped; (\d+) messages refused, (\d+) dropped behind", procs.log("view"))
-        out["view_drops"] = (int(m.group(1)), int(m.group(2))) if m else None
+        m = re.search(r"stopped; (\d+) messages refused", procs.log("view"))
+        out["view_drops"] = int(m.group(1)) if m else None
         bad = [ln for ln in procs.log("view").splitlines() if "Traceback" in ln or " ERROR " in ln]
         if bad:
             out["view_errors"] = bad[:3]
@@ -447,7 +447,7 @@ def series(label: str, n: int, speed: float, pairs: int, window_s: float, settle
                   f"{r['bench_cpu']:>9.1%} {rx} {fps}" + (f" {r['missed']:>6d}" if speed > 0 else "")
                   + f" {r['load']:>5.2f}", flush=True)
             if view and (r.get("view_drops") or r.get("view_errors")):
-                print(f"        view: messages refused, dropped behind = {r.get('view_drops')}"
+                print(f"        view: messages refused = {r.get('view_drops')}"
                       + (f"; errors {r['view_errors']}" if r.get("view_errors") else ""))
     return off, on
 

@@ -77,6 +77,22 @@ def realtime_thread(on: bool) -> str:
     return ""
 
 
+BACKGROUND_NICE = 10  # CFS weight 110 against 1024 at nice 0: about a tenth of a core when cores are contended
+
+
+def background_priority() -> str:
+    """The calling thread at nice BACKGROUND_NICE (SCHED_OTHER), for a best-effort process whose work may
+    wait or be dropped (the live view): when the cores are busy the simulation's loops run first. Call it
+    first in main(): Linux sets nice per thread, and only the threads started after it inherit it (Zenoh's,
+    the SDK's server). '' if done, else why not (never raised: an unprivileged process can always lower
+    its own priority, but a container's seccomp profile might refuse)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), BACKGROUND_NICE))
+    except (OSError, AttributeError) as exc:
+        return f"nice {BACKGROUND_NICE} not set ({exc})"
+    return ""
+
+
 def open_session_realtime(opts, log, stop, realtime: bool):
     """``transport.open_session``, and with ``realtime`` the calling thread under SCHED_FIFO while
     Zenoh starts its threads, which inherit it, then back to normal while the caller loads its

@@ -5,34 +5,36 @@ VIEW, lists and parameters (sitl/view/fleet.py) and serves, on ws://HOST:PORT (d
 127.0.0.1:8765, subprotocol ``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees, one message for
 all vehicles), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate for all vehicles) and
 ``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the speed and the fleet: the
-scene at 30 Hz (its trails, fences and waypoints at 10 Hz: the viewer keeps an entity until the next
-of its id), the frame trees at 50 Hz, the plots at 50 Hz for up to three vehicles (larger fleets
+scene and the frame trees at 30 Hz (the scene's trails, fences and waypoints at 10 Hz: the viewer keeps
+an entity until the next of its id), the plots at 50 Hz for up to three vehicles (larger fleets
 take turns: at most 150 plot messages a second), each from the latest data (what came in between is dropped, so
 a slow or absent viewer never slows the simulation, which does not wait for this process at all).
 Message times are simulated time, and the server, which advertises the Time capability, broadcasts
-the newest simulated time, so panels and trails follow at any --speed. The SDK (the ``[view]``
+the newest simulated time, so panels and trails follow at any --speed. It runs at nice 10 (best effort:
+the simulation's loops first when the cores are busy). The SDK (the ``[view]``
 extra) is imported here only."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import queue
 import sys
 import time
 
-from tricopter_common.runtime import StopFlag, add_fleet_args, fleet_ids, fleet_name, setup_logging
+from tricopter_common.runtime import StopFlag, add_fleet_args, background_priority, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
 DEFAULT_PORT = 8765
-SCENE_EVERY_S = 1 / 30
+SCENE_EVERY_S = 1 / 30  # the scene and the frame trees, in one frame (their kinematics computed once)
+PLOT_EVERY_S = 1 / 50  # the plots and the server's time
 # the scene's slow entities (trails, fences, waypoints: most of its bytes) in one scene frame of this
 # many (10 Hz); the viewer keeps them in between. 14.7 kB -> 6.7 kB a vehicle in the other frames.
 SLOW_EVERY = 3
-TF_EVERY_S = 1 / 50
 ASKS, ASK_EVERY_S = 5, 2.0  # the parameters and lists asked of each vehicle at most this often
 PLOTS_PER_FRAME = 3  # vehicles' plots per 50 Hz frame: at most 150 plot messages/s whatever the fleet
-QUEUE_MAX = 5000  # messages waiting (a few seconds of a fleet's); past it they are dropped, counted
+RING = 1  # the samples each high-rate subscriber keeps between frames: the newest (a frame shows the latest)
+KEEP_ALL = ("lists", "param")  # every sample of these counts (a list comes item by item)
+FIFO_MAX = 4096  # their samples waiting between frames, per vehicle (a mission's items, a parameter list)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -52,8 +54,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    why_not = background_priority()  # before any thread starts: the simulation's loops come first
     ids = args.ids
     log = setup_logging(fleet_name("view", ids), args.log_level)
+    if why_not:
+        log.warning("%s: the view competes with the simulation at its priority", why_not)
     try:
         import foxglove
         from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
@@ -80,18 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     if session is None:
         server.stop()
         return 0
-    events: queue.Queue[tuple[int, str, bytes]] = queue.Queue(QUEUE_MAX)
-    lost = [0]
-
-    def put(item: tuple[int, str, bytes]) -> None:
-        try:
-            events.put_nowait(item)
-        except queue.Full:  # behind: dropped (the next frame shows the latest anyway)
-            lost[0] += 1
+    import zenoh
 
     view = FleetView(ids, scene.VehicleGeometry.from_params(sitl_vehicle()))
-    subs = [session.declare_subscriber(t.key(v), (lambda v_, n_: lambda s: put((v_, n_, s.payload.to_bytes())))(
-        v, t.name)) for v in ids for t in SUBSCRIBED]
+    # No Python callback (zenoh-python runs each in a thread of its own: 60 threads for 10 vehicles,
+    # waking for every sample): each subscriber keeps its newest samples in Zenoh's own ring (what
+    # came in between a frame's drain is dropped there), the lists and parameters every sample in a
+    # FIFO; the loop below drains them at each frame.
+    subs = [(v, t.name, session.declare_subscriber(
+        t.key(v), zenoh.handlers.FifoChannel(FIFO_MAX) if t.name in KEEP_ALL else zenoh.handlers.RingChannel(RING)))
+        for v in ids for t in SUBSCRIBED]
     log.info("live view of %d vehicle(s) on ws://%s:%d (Foxglove: Open connection, Foxglove WebSocket)",
              len(ids), args.view_host, server.port)
     from tricopter_common import messages as msg
@@ -106,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     asked = {v: 0 for v in ids}
     frame = 0  # 50 Hz frames sent (the plots' round robin)
     scene_frame = 0  # 30 Hz scene frames (the slow entities' turn)
-    next_ask = next_tf = next_scene = time.monotonic()
+    next_ask = next_plot = next_scene = time.monotonic()
+    high_rate = [(v, n, sub) for v, n, sub in subs if n not in KEEP_ALL]
+    keep_all = [(v, n, sub) for v, n, sub in subs if n in KEEP_ALL]
     try:
         while not stop:
             now = time.monotonic()
@@ -117,39 +122,45 @@ def main(argv: list[str] | None = None) -> int:
                         asked[v] += 1
                         ask(v, msg.Command.PARAM_LIST)
                         ask(v, msg.Command.LIST_GET)
-            deadline = min(next_tf, next_scene)
-            for _ in range(QUEUE_MAX):  # what has arrived, until the next frame is due (bounded)
-                try:
-                    vid, name, payload = events.get(timeout=max(0.0, deadline - time.monotonic()))
-                except queue.Empty:
-                    break
-                view.on(vid, name, payload)
-                if time.monotonic() >= deadline:
-                    break
+            stop.event.wait(max(0.0, min(next_plot, next_scene) - time.monotonic()))
+            # nothing is built for a channel no viewer subscribes to (has_sinks), and with no viewer at
+            # all the high-rate samples are not even decoded (their rings keep the newest)
+            watched = any(ch.has_sinks() for ch in (tf_ch, tf_est_ch, scene_ch, *plot_ch.values()))
+            for vid, name, sub in keep_all + (high_rate if watched else []):  # bounded by the channels
+                for _ in range(FIFO_MAX):
+                    sample = sub.try_recv()
+                    if sample is None:
+                        break
+                    view.on(vid, name, sample.payload.to_bytes())
             now = time.monotonic()
-            if now >= next_tf:
-                next_tf = now + TF_EVERY_S
+            if now >= next_plot:
+                next_plot = now + PLOT_EVERY_S
                 t = view.latest_t_s()
-                if t == t:  # not NaN: something to show
+                if watched and t == t:  # not NaN: something to show
                     server.broadcast_time(scene.sim_ns(t))
-                for ch, tf in ((tf_ch, view.tf_all()), (tf_est_ch, view.tf_all(est=True))):
-                    if tf is not None:  # one message for the whole fleet: the rate does not grow with it
-                        ch.log(tf[1], log_time=scene.sim_ns(tf[0]))
                 frame += 1
-                for vid, t_s, values in view.plots(round_robin(ids, frame, PLOTS_PER_FRAME)):
+                plotted = [v for v in round_robin(ids, frame, PLOTS_PER_FRAME) if plot_ch[v].has_sinks()]
+                for vid, t_s, values in view.plots(plotted) if plotted else ():
                     plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
             if now >= next_scene:
                 next_scene = now + SCENE_EVERY_S
+                for ch, est in ((tf_ch, False), (tf_est_ch, True)):
+                    tf = view.tf_all(est=est) if ch.has_sinks() else None
+                    if tf is not None:  # one message for the whole fleet: the rate does not grow with it
+                        ch.log(tf[1], log_time=scene.sim_ns(tf[0]))
+                if not scene_ch.has_sinks():
+                    scene_frame = 0  # the next viewer's first scene has every entity
+                    continue
                 sc = view.scene(slow=scene_frame % SLOW_EVERY == 0)
                 if sc is not None:
                     scene_ch.log(sc[1], log_time=scene.sim_ns(sc[0]))
                     scene_frame += 1
     finally:
-        for s in subs:
-            s.undeclare()
+        for _, _, sub in subs:
+            sub.undeclare()
         session.close()
         server.stop()
-        log.info("stopped; %d messages refused, %d dropped behind", view.drops, lost[0])
+        log.info("stopped; %d messages refused", view.drops)
     return 0
 
 
