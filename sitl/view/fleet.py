@@ -77,9 +77,7 @@ class FleetView:
         try:
             if topic in (topics.TELEMETRY.name, topics.ESTIMATE.name):
                 h = msg.decode_header(b, msg.Kind.STATE)
-                y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])
-                if not np.all(np.isfinite(y)):
-                    raise msg.MessageError("non_finite", "state")
+                y = np.array(msg.floats(b, msg.Kind.STATE)[:N_STATE])  # checked finite (MessageError)
                 if not _unit_quaternions(y):
                     raise msg.MessageError("bad_value", "state: a quaternion of zero norm")
                 if topic == topics.TELEMETRY.name:
@@ -238,10 +236,14 @@ class FleetView:
         return out
 
 
+_Q_IDX = np.concatenate([np.arange(s.start, s.stop) for s in QUAT_SLICES])
+
+
 def _unit_quaternions(y: NDArray[np.float64]) -> bool:
     """The state's attitude and VA quaternions are not degenerate (they are unit ones in a plant's state;
     a zero one cannot be drawn)."""
-    return all(float(y[s] @ y[s]) > 1e-6 for s in QUAT_SLICES)
+    q = y[_Q_IDX].reshape(len(QUAT_SLICES), 4)
+    return bool(((q * q).sum(axis=1) > 1e-6).all())
 
 
 def round_robin(ids: list[int], frame: int, per_frame: int) -> list[int]:
