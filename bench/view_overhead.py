@@ -342,6 +342,9 @@ class Viewer:
 
 # --- one trial ------------------------------------------------------------------------------------------
 
+CONNECT_VIEWER = True  # --no-viewer: the view runs with nobody connected (what --view costs when no one looks)
+
+
 def trial(n: int, speed: float, view: bool, port: int, window_s: float, settle_s: float, d: Path,
           sensors: str) -> dict:
     ids = list(range(FIRST, FIRST + n))
@@ -366,8 +369,9 @@ def trial(n: int, speed: float, view: bool, port: int, window_s: float, settle_s
             procs.start("view", "sitl.view.process", common + [
                 "--view-port", str(port), "--view-host", "127.0.0.1", "--zenoh-connect", default_endpoint(FIRST),
                 "--log-level", "INFO"])
-            viewer = Viewer(port, ids)
-            viewer.connect(60.0, procs)
+            if CONNECT_VIEWER:
+                viewer = Viewer(port, ids)
+                viewer.connect(60.0, procs)
         w.command(Command.ARM, 0.0)
         if not w.wait(lambda s: s["armed"], 60, procs):
             raise RuntimeError(f"N={n}: not every vehicle armed\n{procs.logs()}")
@@ -460,7 +464,8 @@ def summarize(label: str, off: list[dict], on: list[dict], what: str) -> bool:
     pc_off = statistics.median(r["plant_clock"] for r in off)
     pc_on = statistics.median(r["plant_clock"] for r in on)
     met = ratio >= GOAL
-    print(f"  {label} {what}: median without the view {m_off:.3f}, with the view and a viewer {m_on:.3f}; "
+    viewer = " and a viewer" if CONNECT_VIEWER else " (no viewer)"
+    print(f"  {label} {what}: median without the view {m_off:.3f}, with the view{viewer} {m_on:.3f}; "
           f"ratio with/without {ratio:.3f} (pairs: {', '.join(f'{x:.3f}' for x in pair)}; median "
           f"{statistics.median(pair):.3f}); goal >= {GOAL}: {'met' if met else 'NOT met'}")
     print(f"    the plant's own clock: {pc_off:.3f} / {pc_on:.3f} = {pc_on / pc_off:.3f}")
@@ -616,7 +621,11 @@ def main() -> None:
     ap.add_argument("--sensors", choices=("indoor", "truth"), default="indoor",
                     help="what the autopilots fly on (default indoor, tricopter-sitl's default)")
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: lockstep, fleet, cold")
+    ap.add_argument("--no-viewer", action="store_true",
+                    help="the trials with the view connect no viewer (the view's cost when nobody looks)")
     args = ap.parse_args()
+    global CONNECT_VIEWER
+    CONNECT_VIEWER = not args.no_viewer
     skip = set(filter(None, args.skip.split(",")))
     la = os.getloadavg()
     print(f"view overhead (issue 26): {os.cpu_count()} CPUs, load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} "
