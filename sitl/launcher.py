@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sitl import port_check
 from tricopter_common.lifetime import child_env, exit_with_parent
 from tricopter_common.sensor_profile import SensorProfile, add_sensor_args
 from tricopter_common.transport import default_endpoint
@@ -148,22 +149,6 @@ def start_view(group: ProcessGroup, args: argparse.Namespace, fleets: dict[int, 
     group.start("view", "sitl.view.process", cmd)
 
 
-def view_port_problem(host: str, port: int) -> str:
-    """Why the live view could not listen on host:port ('' if it can), checked before anything starts:
-    the view starts only once the vehicles are ready, and its failure then would stop them all."""
-    import socket
-
-    if not 0 < port < 65536:
-        return "not a port (1-65535)"
-    try:
-        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds it
-            s.bind((host, port))
-    except OSError as exc:
-        return f"cannot listen on {host}:{port} ({exc.strerror or exc}): another live view? pick another PORT"
-    return ""
-
-
 def flight_log_root(args: argparse.Namespace) -> Path:
     """Where the vehicles' flight logs go: --log-dir, else the per-user data directory."""
     from tricopter_common import storage
@@ -280,7 +265,7 @@ def run_sitl(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rc = 0
     watch = None
-    fleets = {v: [v] for v in ids} if args.process_per_vehicle else {ids[0]: ids}
+    fleets = fleets_of(args)
     try:
         for first, members in fleets.items():
             start_fleet(group, args, first, len(members))
@@ -501,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tricopter-sitl: error: --speed must be >= 0, got {args.speed}", file=sys.stderr)
         return 2
     if args.view is not None:
-        why = view_port_problem(args.view_host, args.view)
+        why = port_check.view_port_problem(args.view_host, args.view)
         if why:
             print(f"tricopter-sitl: error: --view {args.view}: {why}", file=sys.stderr)
             return 2
@@ -528,7 +513,30 @@ def main(argv: list[str] | None = None) -> int:
             print("tricopter-sitl: error: --zenoh-tls is for routers across hosts: add --zenoh-listen "
                   "tls/ADDR:PORT and/or --zenoh-connect tls/OTHER:PORT", file=sys.stderr)
             return 2
+    why = running_vehicle(args)
+    if why:
+        print(f"tricopter-sitl: error: {why}", file=sys.stderr)
+        return 2
     return run_sitl(args)
+
+
+def fleets_of(args: argparse.Namespace, first: int | None = None) -> dict[int, list[int]]:
+    """The fleets the launcher starts (each fleet's first id -> its vehicles), from ``first`` (default
+    --vehicle-id): one for all vehicles, or one per vehicle with --process-per-vehicle."""
+    ids = list(range(args.vehicle_id if first is None else first, (args.vehicle_id if first is None else first)
+                     + args.count))
+    return {v: [v] for v in ids} if args.process_per_vehicle else {ids[0]: ids}
+
+
+def running_vehicle(args: argparse.Namespace) -> str:
+    """Why the vehicles cannot start because their ports are taken (a vehicle of these ids runs already),
+    with who holds them and a free --vehicle-id; '' if they are free (sitl/port_check.py)."""
+    problems = port_check.taken(port_check.vehicle_ports(fleets_of(args), not args.no_bridge))
+    if not problems:
+        return ""
+    free = next((f for f in range(0, 200 - args.count + 1)
+                 if not port_check.taken(port_check.vehicle_ports(fleets_of(args, f), not args.no_bridge))), None)
+    return port_check.running_vehicle_message(problems, free)
 
 
 if __name__ == "__main__":

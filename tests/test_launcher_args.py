@@ -52,7 +52,8 @@ def test_the_view_s_port_is_checked_before_anything_starts(env: pytest.MonkeyPat
     view starts only after the vehicles are ready, and its failure then stopped them all)."""
     import socket
 
-    from sitl.launcher import main, view_port_problem
+    from sitl.launcher import main
+    from sitl.port_check import view_port_problem
 
     assert main(["--view", "70000"]) == 2 and "not a port" in capsys.readouterr().err
     with socket.socket() as taken:
