@@ -59,9 +59,10 @@ def quat_ned_frd(roll: float, pitch: float, yaw: float) -> list[float]:
 
 def download_newest_log(system, log_dir: str, step) -> None:
     """The flight's ULog as QGroundControl's Log Download gets it: the newest entry of the vehicle's log
-    list (the flight logger closes it at the disarm), downloaded whole; a ULog by its magic bytes."""
+    list (the flight logger began it at the arming and closes it at the disarm), downloaded whole; a
+    ULog by its magic bytes."""
     lf = LogFiles(system)
-    entries = until(lambda: [e for e in lf.get_entries() if e.size_bytes > 0], 15, poll=1.0)
+    entries = [e for e in lf.get_entries() if e.size_bytes > 0]  # asked once, as QGroundControl does
     step("log list", entries is not None, f"{len(entries or [])} log(s), newest {entries[-1].date} "
          f"({entries[-1].size_bytes} bytes)" if entries else "no log")
     newest = entries[-1]
