@@ -82,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"ENU ({pose[0][0]:.3f}, {pose[0][1]:.3f}, {pose[0][2]:.3f}) m, "
                       f"q ({', '.join(f'{v:.3f}' for v in pose[1])})")
             scene = c.decoded("/scene")[-1][1]
-            ours = [e.id for e in scene.entities if e.frame_id.startswith((f"base_{vid}", f"va_{vid}_"))]
+            mine = (f"base_{vid}", f"va_{vid}_", f"outer_{vid}_")
+            ours = [e.id for e in scene.entities if e.frame_id.startswith(mine)]
             check("/scene", bool(ours), f"{len(scene.entities)} entities, {len(ours)} in vehicle {vid}'s frames")
             plot = c.decoded(f"/vehicle_{vid}/plot")[-1][1]
             check(f"/vehicle_{vid}/plot", isinstance(plot, dict) and "mode" in plot,

@@ -126,11 +126,13 @@ def _scene(sc) -> tuple[dict, list[str]]:
     return {e.id: e for e in m.entities}, [d.id for d in m.deletions]
 
 
-def test_the_slow_entities_come_every_few_scenes_and_what_went_is_deleted():
-    """The live view sends the trail, the fence and the waypoints in some scenes only (slow=False leaves
-    them out: a viewer keeps an entity until one of its id replaces it); an entity that is no longer drawn
-    (the ghost without a reference, a cleared fence) is deleted in the next scene that would carry it,
-    never in a scene that only leaves it out."""
+def test_the_tiers_come_at_their_turns_and_what_went_is_deleted():
+    """The live view sends the thrust arrows in every scene; the entities constant in their frames (static)
+    and the trail, the fence and the waypoints (slow) in some scenes only (static=False, slow=False leave
+    them out: a viewer keeps an entity until one of its id replaces it), and the static ones at once
+    when a vehicle's set of them changes. An entity that is no longer drawn (the ghost without a
+    reference, a cleared fence) is deleted in the next scene that would carry it, never in a scene that
+    only leaves it out."""
     from autopilot.lists import records
     from autopilot.mission import MissionItem
     from tricopter_common.messages import ListKind, MissionAction
@@ -147,23 +149,30 @@ def test_the_slow_entities_come_every_few_scenes_and_what_went_is_deleted():
                          raw=(0, 0, 0, (0.0,) * 4, 0, 0, 0.0)) for x, y in sq]
     for rec in records(ListKind.FENCE, 5, fence):
         view.on(3, topics.LISTS.name, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=3))
-    fast_ids = ["base_3", "va_3_0", "va_3_1", "va_3_2", "ref_3"]
+    thrust = [f"thrust_3_{i}" for i in range(3)]
+    static = ["base_3", *(f"{k}_3_{i}" for i in range(3) for k in ("va", "outer")), "ref_3"]
     ents, gone = _scene(view.scene()[1])
-    assert list(ents) == [*fast_ids, "trail_3", "fence_3"] and gone == []
-    assert scene.vehicle_entity_ids(3, r, trail=True) == [*fast_ids, "trail_3"]
+    assert list(ents) == [*static, *thrust, "trail_3", "fence_3"] and gone == []
+    assert scene.vehicle_entity_ids(3, r, trail=True) == [*static, *thrust, "trail_3"]
+    assert scene.vehicle_entity_ids(3, r, trail=False, static=False) == thrust
     assert len(ents["trail_3"].lines[0].points) == 5
+    ents, gone = _scene(view.scene(slow=False, static=False)[1])
+    assert list(ents) == thrust and gone == []  # the others left out, not deleted
     ents, gone = _scene(view.scene(slow=False)[1])
-    assert list(ents) == fast_ids and gone == []  # the slow ones left out, not deleted
-    # the reference goes (a NaN one: none), the fence is cleared
+    assert list(ents) == [*static, *thrust] and gone == []
+    # the reference goes (a NaN one: none): the static set changed, so the next scene carries it
     view.on(3, topics.VIEW.name, msg.encode(msg.Kind.VIEW, {"r": np.full(REF_SIZE, math.nan), "aux": np.zeros(AUX_SIZE),
                                                             "flew": 0}, seq=0, t_ns=1_100_000_000, vehicle=3))
+    ents, gone = _scene(view.scene(slow=False, static=False)[1])
+    assert list(ents) == [*static[:-1], *thrust] and gone == ["ref_3"]
+    assert _scene(view.scene(slow=False, static=False)[1]) == ({k: ents[k] for k in thrust}, [])  # once
+    # the fence is cleared: deleted in the next slow scene, not before
     for rec in records(ListKind.FENCE, 0, []):
         view.on(3, topics.LISTS.name, msg.encode(msg.Kind.MISSION_ITEM, rec, seq=0, t_ns=0, vehicle=3))
-    t, sc = view.scene(slow=False)
-    ents, gone = _scene(sc)
-    assert list(ents) == fast_ids[:-1] and gone == ["ref_3"]  # the fence's turn has not come
-    ents, gone = _scene(view.scene(slow=True)[1])
-    assert list(ents) == [*fast_ids[:-1], "trail_3"] and gone == ["fence_3"]
+    ents, gone = _scene(view.scene(slow=False, static=False)[1])
+    assert list(ents) == thrust and gone == []  # the fence's turn has not come
+    ents, gone = _scene(view.scene(slow=True, static=False)[1])
+    assert list(ents) == [*thrust, "trail_3"] and gone == ["fence_3"]
     assert _scene(view.scene(slow=True)[1])[1] == []  # deleted once
 
 

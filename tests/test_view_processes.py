@@ -103,15 +103,20 @@ def test_the_view_shows_the_truth_at_its_simulated_time(vehicle):
     assert checked >= 10, (checked, len(tfs))
     # the estimate's tree too (the autopilot flies on it)
     assert any(tr.child_frame_id == f"base_{VID}_est" for _, m in tfs_est for tr in m.transforms)
-    # the scene: the base, its three VAs with a thrust arrow each, the reference ghost, the trail
+    # the scene: the base, its three VAs with their rings and a thrust arrow each, the reference ghost, the trail
     ids = {e.id for _, s in scenes for e in s.entities}
-    assert {f"base_{VID}", f"va_{VID}_0", f"va_{VID}_1", f"va_{VID}_2", f"ref_{VID}", f"trail_{VID}"} <= ids, ids
-    # the trail in one scene of SLOW_EVERY (the viewer keeps it in between), the vehicle in each
+    assert {f"base_{VID}", f"ref_{VID}", f"trail_{VID}",
+            *(f"{k}_{VID}_{i}" for k in ("va", "outer", "thrust") for i in range(3))} <= ids, ids
+    # the first scene the viewer gets has every entity (it subscribed); then the thrust arrows come in
+    # each, the trail in one of SLOW_EVERY and the bodies in one of STATIC_EVERY (the viewer keeps them)
     with_trail = [any(e.id == f"trail_{VID}" for e in s.entities) for _, s in scenes]
-    assert all(any(e.id == f"base_{VID}" for e in s.entities) for _, s in scenes)
+    with_base = [any(e.id == f"base_{VID}" for e in s.entities) for _, s in scenes]
+    assert with_base[0] and with_trail[0]
+    assert all(any(e.id == f"thrust_{VID}_0" for e in s.entities) for _, s in scenes)
     assert len(scenes) < 3 or 0 < sum(with_trail) < len(scenes), with_trail
-    va0 = next(e for _, s in scenes for e in s.entities if e.id == f"va_{VID}_0")
-    assert len(va0.arrows) == 1 and va0.arrows[0].shaft_length > 0.0
+    assert len(scenes) < 3 or sum(with_base) <= sum(with_trail), (with_base, with_trail)
+    th0 = next(e for _, s in scenes for e in s.entities if e.id == f"thrust_{VID}_0")
+    assert len(th0.arrows) == 1 and th0.arrows[0].shaft_length > 0.0
     # the plots: rolled 60 deg, the continuous rotation vector's angle and a reference
     t_p, p = plots[-1]
     assert math.degrees(np.linalg.norm(p["rotvec_rad"])) == pytest.approx(60.0, abs=3.0) and p["psi"] is not None

@@ -106,7 +106,7 @@ def test_paper_fig2_mcap_poses_are_the_runs(paper) -> None:
     for ns, schema, data in msgs[TF]:
         k = by_ns[ns]
         tr = transforms(schema, data)
-        assert set(tr) == {"base_0", "va_0_0", "va_0_1", "va_0_2", "ref_0"}
+        assert set(tr) == {"base_0", "ref_0", *(f"{k}_0_{i}" for k in ("va", "outer") for i in range(3))}
         base = tr["base_0"]
         assert base.parent_frame_id == "world"
         assert base.timestamp.seconds * 1_000_000_000 + base.timestamp.nanos == ns
@@ -135,10 +135,11 @@ def test_paper_fig2_mcap_poses_are_the_runs(paper) -> None:
     last_ns, schema, data = msgs[SCENE][-1]
     k = by_ns[last_ns]
     ents = {e.id: e for e in decode(schema, data).entities}
-    assert set(ents) == {"base_0", "va_0_0", "va_0_1", "va_0_2", "ref_0", "trail_0"}
+    assert set(ents) == {"base_0", "ref_0", "trail_0",
+                         *(f"{k}_0_{i}" for k in ("va", "outer", "thrust") for i in range(3))}
     f_d = np.linalg.norm(res.aux[k, AUX_F:AUX_F + 9].reshape(3, 3), axis=1)
     for i in range(3):  # each thrust arrow |f_i,d| * 0.05 m/N long
-        a = ents[f"va_0_{i}"].arrows[0]
+        a = ents[f"thrust_0_{i}"].arrows[0]
         assert a.shaft_length + a.head_length == pytest.approx(f_d[i] * scene.THRUST_SCALE_M_PER_N, abs=1e-9)
     trail = [(p.x, p.y, p.z) for p in ents["trail_0"].lines[0].points]
     assert len(trail) > 10 and np.allclose(trail[-1], res.y[k, STATE.X], atol=scene.Trail().min_step_m)
@@ -185,7 +186,8 @@ def test_record_run_decimates_by_the_runs_step_and_leaves_out_non_finite_states(
     assert [m[0] for m in msgs[TF]] == [scene.sim_ns(tk) for tk in t[0:91:10]]
     assert [m[0] for m in msgs[SCENE]] == [scene.sim_ns(tk) for tk in t[0:81:20]]
     tr = transforms(*msgs[TF][-1][1:])
-    assert set(tr) == {"base_3", "va_3_0", "va_3_1", "va_3_2"}  # no reference: no ref frame
+    # no reference: no ref frame
+    assert set(tr) == {"base_3", *(f"{k}_3_{i}" for k in ("va", "outer") for i in range(3))}
     with pytest.raises(ValueError, match="rows"):
         run_record.record_run(tmp_path / "bad.mcap", t, y[:50])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mcap"]

@@ -108,7 +108,7 @@ def test_the_scene_nearest_the_time_and_its_transforms_are_drawn(tmp_path: Path)
     for i in range(3):  # the file's tree (scene.vehicle_transforms) composes to the pivots moved by the base
         assert np.allclose(poses[f"va_{VEHICLE}_{i}"][0], (0.0, 0.0, 1.0) + R_wb @ GEOM.pivots_b_m[i], atol=1e-9)
     for i in range(3):  # the thrust arrow, from the rotor's centre d along the VA's z, f * scale long
-        e = next(e for e in update.entities if e.id == f"va_{VEHICLE}_{i}")
+        e = next(e for e in update.entities if e.id == f"thrust_{VEHICLE}_{i}")
         pts = np.vstack([p for kind, p, _, _ in render.entity_segments(e, poses[e.frame_id]) if kind == "line"])
         p, R = poses[e.frame_id]
         length = GEOM.b_F * 110.0 ** 2 * GEOM.thrust_scale_m_per_n

@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation as Rot
 
 from sitl.view import scene
 from tests.foxglove_ws_client import FoxgloveClient, protobuf_class  # noqa: E402
-from tricopter_common import gimbal
+from tricopter_common import gimbal, so3
 from tricopter_common.gimbal_mount import OUTER_AXIS
 from tricopter_common.layout import REF, STATE, va_q, va_w
 from tricopter_common.params import sitl_vehicle
@@ -200,7 +200,7 @@ def test_live_view_matches_the_state(server, case, subprotocol) -> None:
     R_wb = rot(y[STATE.Q])
     sec, nsec = divmod(scene.sim_ns(times[-1]), 1_000_000_000)
     tfs = {t.child_frame_id: t for t in client.decoded(scene.TOPIC_TF)[-1][1].transforms}
-    assert set(tfs) == {"base_1", "va_1_0", "va_1_1", "va_1_2", "ref_1"}
+    assert set(tfs) == {"base_1", "ref_1", *(f"{k}_1_{i}" for k in ("va", "outer") for i in range(3))}
     base = tfs["base_1"]
     assert base.parent_frame_id == "world"
     assert (base.timestamp.seconds, base.timestamp.nanos) == (sec, nsec)
@@ -226,24 +226,32 @@ def test_live_view_matches_the_state(server, case, subprotocol) -> None:
     assert np.allclose(tf_p(est["base_1_est"]), y_est[STATE.X]) and close_q(tf_q(est["base_1_est"]), y_est[STATE.Q])
 
     ents = {e.id: e for e in client.decoded(scene.TOPIC_SCENE)[-1][1].entities}
-    assert set(ents) == {"base_1", "va_1_0", "va_1_1", "va_1_2", "ref_1", "trail_1"}
+    assert set(ents) == {"base_1", "ref_1", "trail_1",
+                         *(f"{k}_1_{i}" for k in ("va", "outer", "thrust") for i in range(3))}
     assert ents["base_1"].frame_id == "base_1" and ents["ref_1"].frame_id == "ref_1"
     assert len(ents["base_1"].cubes) == 4  # the three arms and the nose
     for i in range(3):
-        e = ents[f"va_1_{i}"]
-        assert e.frame_id == f"va_1_{i}" and e.frame_locked
-        (arrow,) = e.arrows
+        e, th, o = ents[f"va_1_{i}"], ents[f"thrust_1_{i}"], ents[f"outer_1_{i}"]
+        assert e.frame_id == th.frame_id == f"va_1_{i}" and e.frame_locked and th.frame_locked
+        assert o.frame_id == f"outer_1_{i}" and o.frame_locked
+        (arrow,) = th.arrows
         f_i = B_F * SPIN_RAD_S[i] ** 2  # eq. (2)
         assert math.isclose(arrow.shaft_length + arrow.head_length, f_i * scene.THRUST_SCALE_M_PER_N, rel_tol=1e-12)
         assert np.allclose(rot(pose_q(arrow.pose)).apply([1.0, 0.0, 0.0]), E3, atol=1e-12)  # along the VA's z
         disc = e.cylinders[0]
         assert math.isclose(disc.size.x, 2 * scene.ROTOR_RADIUS_M) and disc.size.z < 0.01
         assert close_q(pose_q(disc.pose), (1, 0, 0, 0))  # its axis is the VA frame's z, the rotor's
-        # the outer ring turns about the outer joint's axis a: its x axis in the base frame is a
-        outer = e.lines[2]
-        ring_x_b = (rot(tf_q(tfs[f"va_1_{i}"])) * rot(pose_q(outer.pose))).apply([1.0, 0.0, 0.0])
-        assert np.allclose(ring_x_b, OUTER_AXIS, atol=1e-9)
+        # the outer ring turns about the outer joint's axis a (its x axis in the base frame is a) by
+        # theta_1: its frame O_i = M R_x(theta_1) is the VA's G_i R_y(-theta_2), at the same pivot
+        outer = o.lines[0]
+        R_bo = rot(tf_q(tfs[f"outer_1_{i}"])) * rot(pose_q(outer.pose))
+        assert tfs[f"outer_1_{i}"].parent_frame_id == "base_1"
+        assert np.allclose(tf_p(tfs[f"outer_1_{i}"]), GEOM.pivots_b_m[i], atol=1e-12)
+        assert np.allclose(R_bo.apply([1.0, 0.0, 0.0]), OUTER_AXIS, atol=1e-9)
+        t1, t2, _ = VA_ANGLES[i]
+        assert np.allclose(R_bo.as_matrix(), gimbal.gimbal_frame(t1, t2) @ so3.rot_y(-t2), atol=1e-9)
         assert len(outer.points) == GEOM.ring_segments
+        assert len(e.lines[0].points) == GEOM.ring_segments  # the inner ring, in the VA frame
     (trail_line,) = ents["trail_1"].lines
     assert len(trail_line.points) == 1  # the state did not move: one point
 
@@ -315,6 +323,39 @@ def test_va_gimbal_is_the_gimbal_modules() -> None:
         R = rot(q[k]).as_matrix()
         assert np.allclose((t1[k], t2[k], phi[k]), gimbal.joint_angles(R), atol=1e-9)
         assert np.allclose(rot(q_G[k]).as_matrix(), gimbal.gimbal_frame(t1[k], t2[k]), atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: sum(c * c for c in q) > 1e-3),
+                min_size=1, max_size=12))
+def test_va_poses_batch_equals_va_pose(qs) -> None:
+    """The fleet's batch (numpy over every VA) is the per-VA pure-float va_pose, and its outer ring frame
+    O_i is M R_x(theta_1) (tricopter_common.gimbal), whatever the quaternions (unnormalised ones too)."""
+    batch = scene.va_poses(np.array(qs))
+    assert len(batch) == len(qs)
+    for q, b in zip(qs, batch, strict=True):
+        a = scene.va_pose(q)
+        got = np.array([b.theta_1, b.theta_2, *b.q_G, *b.axis_b, *b.q_O])
+        assert np.allclose(got, [a.theta_1, a.theta_2, *a.q_G, *a.axis_b, *a.q_O], atol=1e-9)
+        assert math.isclose(math.cos(b.phi), math.cos(a.phi), abs_tol=1e-9)  # +-pi are one phase
+        assert math.isclose(math.sin(b.phi), math.sin(a.phi), abs_tol=1e-9)
+        assert np.allclose(rot(a.q_O).as_matrix(), gimbal.MOUNT @ so3.rot_x(a.theta_1), atol=1e-9)
+
+
+def test_prime_kinematics_is_the_per_state_kinematics() -> None:
+    """A fleet's frame primes the kinematics of all its states in one batch: what the transforms then
+    read equals what one state alone gives."""
+    ys = [make_y(att, x=(0.1 * k, 0.0, 1.0)) for k, att in enumerate([*ATTITUDES.values()] * 2)]
+    scene._KIN_MEMO.clear()
+    alone = [scene._kinematics(y) for y in ys]
+    scene._KIN_MEMO.clear()
+    scene.prime_kinematics(ys)
+    assert len(scene._KIN_MEMO) == len(ys)
+    for y, a in zip(ys, alone, strict=True):
+        b = scene._kinematics(y)
+        assert b.x_w == a.x_w and np.allclose(b.q_wb, a.q_wb)
+        for va_a, va_b in zip(a.vas, b.vas, strict=True):
+            assert np.allclose(va_a.q_G, va_b.q_G, atol=1e-12) and np.allclose(va_a.q_O, va_b.q_O, atol=1e-12)
 
 
 # --- the recording -------------------------------------------------------------------------------------------

@@ -63,10 +63,10 @@ class FleetView:
         self.geom = geom
         self.v: dict[int, VehicleData] = {i: VehicleData() for i in ids}
         self.drops = 0  # messages refused (counted, never raised)
-        # the ids of the entities the last scene had, of those in every scene and of the slow ones:
-        # a viewer keeps an entity until it is replaced or deleted, so the next scene deletes what went
-        self._shown_fast: set[str] = set()
-        self._shown_slow: set[str] = set()
+        # the ids of the entities the last scene of each tier had (scene.STATIC ones, the fast ones, the
+        # slow ones): a viewer keeps an entity until it is replaced or deleted, so the next scene of a
+        # tier deletes what went from it
+        self._shown: dict[str, set[str]] = {"fast": set(), "static": set(), "slow": set()}
 
     # --- input -------------------------------------------------------------------------------------
     def on(self, vid: int, topic: str, b: bytes) -> None:
@@ -170,6 +170,8 @@ class FleetView:
         """One FrameTransforms of every vehicle's tree (the truth's, or ``est``: the estimate's) at the
         newest of their times: the live view's /tf and /tf_est, one message per frame whatever the fleet."""
         trees, ts = [], []
+        ys = [d.y_est if est else d.y for d in self.v.values()]
+        scene.prime_kinematics([y for y in ys if y is not None])  # the fleet's VAs in one batch
         for vid, d in self.v.items():
             y, t = (d.y_est, d.t_est_s) if est else (d.y, d.t_s)
             if y is not None:
@@ -187,21 +189,27 @@ class FleetView:
                 out.append((d.t_est_s, scene.frame_transforms(tr)))
         return out
 
-    def scene(self, slow: bool = True) -> tuple[float, Any] | None:
+    def scene(self, slow: bool = True, static: bool = True) -> tuple[float, Any] | None:
         """(simulated time, SceneUpdate) of every vehicle with a truth (one message), None before any.
-        ``slow`` False leaves out the entities that change slowly and weigh most (the trail, the fence,
-        the waypoints: SLOW_IDS); a viewer keeps an entity until one of its id replaces it, so the live
-        view sends them in every few frames only (a recording has them in each scene)."""
+        A viewer keeps an entity until one of its id replaces it, so the live view sends each tier at its
+        own rate (a recording has every tier in each scene): the thrust arrows always; ``static`` the
+        entities constant in their frames (scene.vehicle_entities: the base, the VAs, the rings, the
+        ghost), and whenever a vehicle's set of them changes (a reference appears or goes); ``slow`` the
+        ones that change slowly and weigh most (the trail, the fence, the waypoints)."""
         t = self.latest_t_s()
         if not math.isfinite(t):
             return None
+        ids: dict[str, set[str]] = {"fast": set(), "static": set(), "slow": set()}
+        flying = [(vid, d) for vid, d in self.v.items() if d.y is not None]
+        for vid, d in flying:
+            ids["fast"].update(scene.vehicle_entity_ids(vid, d.r, trail=False, static=False))
+            ids["static"].update(scene.vehicle_entity_ids(vid, d.r, trail=False))
+        ids["static"] -= ids["fast"]
+        static = static or ids["static"] != self._shown["static"]
         entities: list[Any] = []
-        fast, slow_ids = set(), set()
-        for vid, d in self.v.items():
-            if d.y is None:
-                continue
-            entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r)
-            fast.update(scene.vehicle_entity_ids(vid, d.r, trail=False))
+        for vid, d in flying:
+            entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r,
+                                               static=static)
             if not slow:
                 continue
             fence = self.fence_of(d)
@@ -211,12 +219,12 @@ class FleetView:
             for eid, e in zip((f"trail_{vid}", f"fence_{vid}", f"mission_{vid}"), more, strict=True):
                 if e is not None:
                     entities.append(e)
-                    slow_ids.add(eid)
-        gone = self._shown_fast - fast
-        self._shown_fast = fast
-        if slow:
-            gone |= self._shown_slow - slow_ids
-            self._shown_slow = slow_ids
+                    ids["slow"].add(eid)
+        gone: set[str] = set()
+        for tier, sent in (("fast", True), ("static", static), ("slow", slow)):
+            if sent:
+                gone |= self._shown[tier] - ids[tier]
+                self._shown[tier] = ids[tier]
         return t, scene.scene_update(entities, deleted_ids=sorted(gone), t_s=t)
 
     def plots(self, vids: list[int] | None = None) -> list[tuple[int, float, dict[str, Any]]]:

@@ -5,22 +5,29 @@ VIEW, lists and parameters (sitl/view/fleet.py) and serves, on ws://HOST:PORT (d
 127.0.0.1:8765, subprotocol ``foxglove.sdk.v1``): ``/tf`` (the truth's frame trees, one message for
 all vehicles), ``/tf_est`` (the estimate's), ``/scene`` (one SceneUpdate for all vehicles) and
 ``/vehicle_N/plot`` (JSON). Rates are wall clock and bounded whatever the speed and the fleet: the
-scene and the frame trees at 30 Hz (the scene's trails, fences and waypoints at 10 Hz: the viewer keeps
-an entity until the next of its id), the plots at 50 Hz for up to three vehicles (larger fleets
-take turns: at most 150 plot messages a second), each from the latest data (what came in between is dropped, so
-a slow or absent viewer never slows the simulation, which does not wait for this process at all).
-Message times are simulated time, and the server, which advertises the Time capability, broadcasts
-the newest simulated time, so panels and trails follow at any --speed. It runs at nice 10 (best effort:
-the simulation's loops first when the cores are busy). The SDK (the ``[view]``
+scene and the frame trees at 30 Hz (the viewer keeps an entity until the next of its id, so the
+scene's trails, fences and waypoints go at 10 Hz, and what is constant in its frame, the vehicles'
+bodies, at 1 Hz and to each new subscriber at once: at 30 Hz only the thrust arrows), the plots at
+50 Hz for up to three vehicles (larger fleets take turns: at most 150 plot messages a second). On a
+busy machine fewer: with no idle core the periods stretch to keep the view within ``--cpu-budget``
+of a core (sitl/view/budget.py). Each frame is made of the latest data (what came in between is
+dropped, so a slow or absent viewer never slows the simulation, which does not wait for this process
+at all). Message times are simulated time, and the server, which advertises the Time capability,
+broadcasts the newest simulated time, so panels and trails follow at any --speed. It runs at nice 10
+(best effort: the simulation's loops first when the cores are busy). The SDK (the ``[view]``
 extra) is imported here only."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import threading
 import time
+from typing import Any
 
+from sitl.view.budget import DEFAULT_CPU_CORES, WINDOW_S, FrameBudget, read_idle_s
 from tricopter_common.runtime import StopFlag, add_fleet_args, background_priority, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
@@ -30,6 +37,10 @@ PLOT_EVERY_S = 1 / 50  # the plots and the server's time
 # the scene's slow entities (trails, fences, waypoints: most of its bytes) in one scene frame of this
 # many (10 Hz); the viewer keeps them in between. 14.7 kB -> 6.7 kB a vehicle in the other frames.
 SLOW_EVERY = 3
+# the entities constant in their frames (the bases, VAs, rings, ghosts: 5.9 kB of a vehicle's 6.2) in one
+# scene frame of this many (1 Hz), and in the first after any viewer subscribes to the scene
+STATIC_EVERY = 30
+NOTE_EVERY_S = 30.0  # the log's note that the budget stretched or relaxed the frame periods, at most this often
 ASKS, ASK_EVERY_S = 5, 2.0  # the parameters and lists asked of each vehicle at most this often
 PLOTS_PER_FRAME = 3  # vehicles' plots per 50 Hz frame: at most 150 plot messages/s whatever the fleet
 RING = 1  # the samples each high-rate subscriber keeps between frames: the newest (a frame shows the latest)
@@ -43,11 +54,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     add_fleet_args(p, "shown")
     p.add_argument("--view-port", type=int, default=DEFAULT_PORT, help=f"the WebSocket port (default {DEFAULT_PORT})")
     p.add_argument("--view-host", default="127.0.0.1", help="the address it listens on (default 127.0.0.1)")
+    p.add_argument("--cpu-budget", type=float, default=DEFAULT_CPU_CORES, metavar="CORES",
+                   help="the view's CPU on a busy machine, in cores: its frame periods stretch to stay within "
+                        f"it when no core is idle (sitl/view/budget.py; default {DEFAULT_CPU_CORES})")
     p.add_argument("--log-level", default="INFO")
     add_zenoh_args(p)
     args = p.parse_args(argv)
     if not 0 < args.view_port < 65536:
         p.error(f"--view-port {args.view_port}: not a port")
+    if not (args.cpu_budget > 0.0 and math.isfinite(args.cpu_budget)):
+        p.error(f"--cpu-budget {args.cpu_budget}: a positive number of cores")
     args.ids = fleet_ids(p, args)
     return args
 
@@ -71,9 +87,17 @@ def main(argv: list[str] | None = None) -> int:
 
     stop = StopFlag()
     ctx = foxglove.Context()
+    subscribed = threading.Event()  # a viewer subscribed to the scene: its next one has every entity
+
+    class Listener(foxglove.ServerListener):
+        def on_subscribe(self, client: Any, channel: Any) -> None:  # on the SDK's thread: a flag only
+            if channel.topic == scene.TOPIC_SCENE:
+                subscribed.set()
+
     try:
         server = foxglove.start_server(name="tricopter-sitl", host=args.view_host, port=args.view_port,
-                                       capabilities=[foxglove.Capability.Time], context=ctx)
+                                       capabilities=[foxglove.Capability.Time], server_listener=Listener(),
+                                       context=ctx)
     except Exception as exc:  # the SDK's error for a port in use or an address it cannot bind
         log.error("the view cannot listen on %s:%d: %s", args.view_host, args.view_port, exc)
         return 2
@@ -109,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     asked = {v: 0 for v in ids}
     frame = 0  # 50 Hz frames sent (the plots' round robin)
     scene_frame = 0  # 30 Hz scene frames (the slow entities' turn)
-    next_ask = next_plot = next_scene = time.monotonic()
+    next_ask = next_plot = next_scene = next_budget = time.monotonic()
+    budget = FrameBudget(cpu_cores=args.cpu_budget)
+    stretch, throttled, next_note = 1.0, False, 0.0
     high_rate = [(v, n, sub) for v, n, sub in subs if n not in KEEP_ALL]
     keep_all = [(v, n, sub) for v, n, sub in subs if n in KEEP_ALL]
     try:
@@ -133,8 +159,17 @@ def main(argv: list[str] | None = None) -> int:
                         break
                     view.on(vid, name, sample.payload.to_bytes())
             now = time.monotonic()
+            if now >= next_budget:  # the frame periods, stretched on a busy machine (sitl/view/budget.py)
+                next_budget = now + WINDOW_S
+                stretch = budget.update(now, time.process_time(), read_idle_s())
+                if (stretch > 1.0) != throttled and now >= next_note:  # a note at most every NOTE_EVERY_S
+                    throttled, next_note = stretch > 1.0, now + NOTE_EVERY_S
+                    log.info("the view at %s (its CPU %.2f cores, the machine's idle %s)",
+                             f"1/{stretch:.1f} of its frame rates: no idle core" if throttled else "its frame rates",
+                             budget.last_cpu_cores, "unknown" if budget.last_idle_cores is None
+                             else f"{budget.last_idle_cores:.2f} cores")
             if now >= next_plot:
-                next_plot = now + PLOT_EVERY_S
+                next_plot = now + PLOT_EVERY_S * stretch
                 t = view.latest_t_s()
                 if watched and t == t:  # not NaN: something to show
                     server.broadcast_time(scene.sim_ns(t))
@@ -143,15 +178,17 @@ def main(argv: list[str] | None = None) -> int:
                 for vid, t_s, values in view.plots(plotted) if plotted else ():
                     plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
             if now >= next_scene:
-                next_scene = now + SCENE_EVERY_S
+                next_scene = now + SCENE_EVERY_S * stretch
                 for ch, est in ((tf_ch, False), (tf_est_ch, True)):
                     tf = view.tf_all(est=est) if ch.has_sinks() else None
                     if tf is not None:  # one message for the whole fleet: the rate does not grow with it
                         ch.log(tf[1], log_time=scene.sim_ns(tf[0]))
+                if subscribed.is_set() or not scene_ch.has_sinks():
+                    subscribed.clear()
+                    scene_frame = 0  # the next scene has every entity
                 if not scene_ch.has_sinks():
-                    scene_frame = 0  # the next viewer's first scene has every entity
                     continue
-                sc = view.scene(slow=scene_frame % SLOW_EVERY == 0)
+                sc = view.scene(slow=scene_frame % SLOW_EVERY == 0, static=scene_frame % STATIC_EVERY == 0)
                 if sc is not None:
                     scene_ch.log(sc[1], log_time=scene.sim_ns(sc[0]))
                     scene_frame += 1

@@ -3,7 +3,7 @@
 Reads ``/tf`` (foxglove.FrameTransforms) and ``/scene`` (foxglove.SceneUpdate), decoding each with the
 protobuf schema the file carries (no generated classes), takes the scene message nearest the simulated
 time ``--time`` (default the last; the view's scene messages are complete, not deltas) and, per frame,
-the transform nearest it, composes the frame tree ``world -> base_N -> va_N_i``, ``world -> ref_N``
+the transform nearest it, composes the frame tree ``world -> base_N -> va_N_i, outer_N_i``, ``world -> ref_N``
 into world poses (:func:`world_poses`) and draws every entity in its frame with matplotlib's 3D axes
 (Agg, no display): lines as lines, cylinders as their circle and four spokes, arrows as a shaft and a
 wire cone, cubes as their edges, spheres as markers, texts as text. Every entity is drawn in its
@@ -195,7 +195,8 @@ def render(path: str | Path, out: str | Path, t_s: float | None = None, vehicle:
     if vehicle not in bases:
         raise RenderError(f"{path}: no frame base_{vehicle} reaching world in {TOPIC_TF} (vehicles: {bases})")
     centre, R_b = poses[f"base_{vehicle}"]
-    own = {f"base_{vehicle}", f"ref_{vehicle}", *(f"va_{vehicle}_{i}" for i in range(3))}  # what sets the span
+    own = {f"base_{vehicle}", f"ref_{vehicle}",  # what sets the span: the vehicle, its arrows, its ghost
+           *(f"{k}_{vehicle}_{i}" for k in ("va", "outer", "thrust") for i in range(3))}
     drawn, skipped, reach = [], [], 0.3
     for e in update.entities:
         if e.frame_id not in poses:

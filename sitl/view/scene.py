@@ -18,8 +18,11 @@ docs/model.md 1). For vehicle N:
   frame Q_i (va_q(i), VA -> base) without the rotor's spin phase phi_i. Its z axis is the thrust axis
   ``q_i = Q_i e3`` exactly; without the phase the frame does not strobe at the rotor's ~100 rad/s in
   a 30 Hz view, and its x, y axes are those of the gimbal's inner ring (the encoders' frame);
+- ``base_N -> outer_N_i``: the outer ring's frame ``O_i = M R_x(theta_1)`` at the same pivot (where the
+  outer ring is drawn: constant in it, so its entity need not be resent as the joint turns);
 - ``world -> ref_N``: the reference pose (x_d, Q_d), where the ghost is drawn;
-- the same tree from the estimate with the suffix ``_est`` (``base_N_est``, ``va_N_i_est``).
+- the same tree from the estimate with the suffix ``_est`` (``base_N_est``, ``va_N_i_est``; no outer ring
+  frames: nothing is drawn in the estimate's).
 
 **Scene** (one SceneUpdate for all vehicles): per vehicle the base (hub, three arms to the pivots,
 the landing legs and feet of GroundContact.feet_b, a nose marker on +x), per VA its rotor disc (a flat
@@ -27,7 +30,9 @@ cylinder about the thrust axis at ``d`` from the pivot, the VA CM of eq. (3b)), 
 the encoder angles (the outer ring turns by theta_1 about ``a = M e_x``, the inner by theta_2 about the
 outer ring's y, docs/model.md 2.8) and the thrust ``f_i e_i3`` as an arrow of length ``f_i *
 thrust_scale_m_per_n``; the reference as a translucent ghost of the base; the trail; the fence and
-the mission when there are any.
+the mission when there are any. Every entity but the thrust arrows (``thrust_N_i``) is constant in its
+frame (:data:`STATIC` entities): the frames move them, so a live view may send them seldom (a viewer
+keeps an entity until one of its id replaces it), and the arrows, which change with the thrust, often.
 
 **Continuous attitude** (the plot channel): the rotation vector of Q (axis times angle, the log map of
 SO(3)) made continuous along time (:func:`continuous_rotvec`): of its two representations with an
@@ -50,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tricopter_common.gimbal import MOUNT
+from tricopter_common.gimbal import GIMBAL_AZ_RAD, GIMBAL_EL_RAD, MOUNT
 from tricopter_common.layout import N_VA, REF, STATE, va_q, va_w
 
 if TYPE_CHECKING:  # the SDK's types, for the annotations only (never imported at run time here)
@@ -105,6 +110,10 @@ MISSION_RGBA = (1.00, 0.40, 0.80, 0.9)
 
 def base_frame(vehicle: int, est: bool = False) -> str:
     return f"base_{vehicle}_est" if est else f"base_{vehicle}"
+
+
+def outer_frame(vehicle: int, i: int) -> str:
+    return f"outer_{vehicle}_{i}"
 
 
 def va_frame(vehicle: int, i: int, est: bool = False) -> str:
@@ -186,6 +195,13 @@ class VehicleGeometry:
 Quat = tuple[float, float, float, float]
 Vec = tuple[float, float, float]
 _M = tuple(tuple(float(c) for c in row) for row in MOUNT)  # the gimbal mount M (docs/model.md 2.8)
+_M_NP = np.array(MOUNT, dtype=float)
+# q(M) = q(R_z(az)) (x) q(R_y(-el)), as MOUNT is made (not from the matrix: scipy's import would cost
+# the view's start 0.3 s)
+_Q_M: Quat = (math.cos(0.5 * GIMBAL_AZ_RAD) * math.cos(0.5 * GIMBAL_EL_RAD),
+              math.sin(0.5 * GIMBAL_AZ_RAD) * math.sin(0.5 * GIMBAL_EL_RAD),
+              -math.cos(0.5 * GIMBAL_AZ_RAD) * math.sin(0.5 * GIMBAL_EL_RAD),
+              math.sin(0.5 * GIMBAL_AZ_RAD) * math.cos(0.5 * GIMBAL_EL_RAD))
 
 
 def _unit4(q: Sequence[float]) -> Quat:
@@ -213,6 +229,7 @@ class VaPose:
     phi: float  # the rotor's spin phase [rad]
     q_G: Quat  # the gimbal frame G_i = Q_i R_z(-phi) (w, x, y, z)
     axis_b: Vec  # the thrust axis q_i = Q_i e3 = G_i e3, I_b
+    q_O: Quat  # the outer ring's frame O_i = M R_x(theta_1) = G_i R_y(-theta_2)
 
 
 def va_pose(q_bi: Sequence[float]) -> VaPose:
@@ -230,7 +247,39 @@ def va_pose(q_bi: Sequence[float]) -> VaPose:
     phi = math.atan2(y_G[0] * e1[0] + y_G[1] * e1[1] + y_G[2] * e1[2], x_G[0] * e1[0] + x_G[1] * e1[1] + x_G[2] * e1[2])
     cb, sb = math.cos(0.5 * phi), -math.sin(0.5 * phi)  # q (x) R_z(-phi)
     q_G = (w * cb - z * sb, x * cb + y * sb, y * cb - x * sb, w * sb + z * cb)
-    return VaPose(t1, t2, phi, q_G, e3)
+    return VaPose(t1, t2, phi, q_G, e3, _outer_q(t1))
+
+
+def _outer_q(theta_1: float) -> Quat:
+    """q(M) (x) q(R_x(theta_1)): the outer ring's frame O_i."""
+    mw, mx, my, mz = _Q_M
+    c, s = math.cos(0.5 * theta_1), math.sin(0.5 * theta_1)
+    return (mw * c - mx * s, mx * c + mw * s, my * c + mz * s, mz * c - my * s)
+
+
+def va_poses(q_bi: ArrayLike) -> list[VaPose]:
+    """:func:`va_pose` of each of n quaternions Q_i (n, 4) at once (numpy over the n: a fleet's frame
+    computes all its VAs in one call; equal to va_pose's to rounding, tests/test_view_scene.py)."""
+    q = np.atleast_2d(np.asarray(q_bi, dtype=float))
+    q = q / np.sqrt((q * q).sum(axis=1, keepdims=True))
+    w, x, y, z = q.T
+    e1 = np.stack((1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)), axis=1)
+    e3 = np.stack((2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)), axis=1)
+    m = e3 @ _M_NP  # rows M^T q_i = (sin t2, -sin t1 cos t2, cos t1 cos t2)
+    t2 = np.arcsin(np.clip(m[:, 0], -1.0, 1.0))
+    t1 = np.where(np.hypot(m[:, 1], m[:, 2]) > 1e-12, np.arctan2(-m[:, 1], m[:, 2]), 0.0)
+    c1, s1, c2, s2 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
+    x_G = np.stack((c2, s1 * s2, -c1 * s2), axis=1) @ _M_NP.T  # G e1, G = M R_x(t1) R_y(t2)
+    y_G = np.stack((np.zeros_like(c1), c1, s1), axis=1) @ _M_NP.T  # G e2
+    phi = np.arctan2((y_G * e1).sum(axis=1), (x_G * e1).sum(axis=1))
+    cb, sb = np.cos(0.5 * phi), -np.sin(0.5 * phi)
+    q_G = np.stack((w * cb - z * sb, x * cb + y * sb, y * cb - x * sb, w * sb + z * cb), axis=1)
+    mw, mx, my, mz = _Q_M
+    c, s = np.cos(0.5 * t1), np.sin(0.5 * t1)
+    q_O = np.stack((mw * c - mx * s, mx * c + mw * s, my * c + mz * s, mz * c - my * s), axis=1)
+    return [VaPose(a, b, p, tuple(g), tuple(e), tuple(o))  # type: ignore[arg-type]
+            for a, b, p, g, e, o in zip(t1.tolist(), t2.tolist(), phi.tolist(), q_G.tolist(), e3.tolist(),
+                                         q_O.tolist(), strict=True)]
 
 
 def va_gimbal(q_bi: ArrayLike) -> tuple[Array, Array, Array, Array]:
@@ -282,10 +331,32 @@ def _kinematics(y: Sequence[float]) -> _Kin:
     return kin
 
 
-def _kinematics_of(yl: list[float]) -> _Kin:
-    vas = tuple(va_pose(yl[STATE.va(i):STATE.va(i) + 4]) for i in range(N_VA))
+def _kinematics_of(yl: list[float], vas: Sequence[VaPose] | None = None) -> _Kin:
+    if vas is None:
+        vas = [va_pose(yl[STATE.va(i):STATE.va(i) + 4]) for i in range(N_VA)]
     w3 = tuple(float(yl[STATE.va(i) + STATE.VA_W + 2]) for i in range(N_VA))
-    return _Kin(tuple(float(c) for c in yl[STATE.X]), _unit4(yl[STATE.Q]), vas, w3)  # type: ignore[arg-type]
+    return _Kin(tuple(float(c) for c in yl[STATE.X]), _unit4(yl[STATE.Q]), tuple(vas), w3)  # type: ignore[arg-type]
+
+
+_VA_Q_IDX = np.concatenate([np.arange(STATE.va(i), STATE.va(i) + 4) for i in range(N_VA)])
+
+
+def prime_kinematics(ys: Sequence[ArrayLike]) -> None:
+    """Compute the kinematics of several state vectors in one batch (:func:`va_poses` over all their
+    VAs) into the memo the frame's transforms, entities and plots then read: a fleet's frame."""
+    keys, todo = [], []
+    for y in ys:
+        key = np.asarray(y, dtype=float).tobytes()
+        if key not in _KIN_MEMO and key not in keys:
+            keys.append(key)
+            todo.append(np.frombuffer(key))
+    if not todo:
+        return
+    if len(_KIN_MEMO) + len(todo) > 256:
+        _KIN_MEMO.clear()
+    poses = va_poses(np.stack(todo)[:, _VA_Q_IDX].reshape(-1, 4))
+    for k, (key, y) in enumerate(zip(keys, todo, strict=True)):
+        _KIN_MEMO[key] = _kinematics_of(y.tolist(), poses[N_VA * k:N_VA * (k + 1)])
 
 
 def _ref_pose(r: ArrayLike | None) -> tuple[Vec, Quat] | None:
@@ -459,14 +530,18 @@ def _transform(t: Timestamp, parent: str, child: str, p: Sequence[float], q_wxyz
 
 def vehicle_transforms(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeometry, *, est: bool = False,
                        r: ArrayLike | None = None) -> list[FrameTransform]:
-    """world -> base_N -> va_N_i (i = 0, 1, 2) of state y (truth, or ``est``: the estimate's frames
-    ``base_N_est`` ...), and world -> ref_N of reference r when given (and finite)."""
+    """world -> base_N -> va_N_i and base_N -> outer_N_i (i = 0, 1, 2) of state y (truth, or ``est``:
+    the estimate's frames ``base_N_est`` ..., without outer ring frames), and world -> ref_N of reference
+    r when given (and finite)."""
     k = _kinematics(y)  # type: ignore[arg-type]
     t = timestamp(t_s)
     base = base_frame(vehicle, est)
     out = [_transform(t, WORLD_FRAME, base, k.x_w, k.q_wb)]
     for i, va in enumerate(k.vas):
         out.append(_transform(t, base, va_frame(vehicle, i, est), geom.pivots_b_m[i], va.q_G))
+    if not est:
+        for i, va in enumerate(k.vas):
+            out.append(_transform(t, base, outer_frame(vehicle, i), geom.pivots_b_m[i], va.q_O))
     ref = _ref_pose(r)
     if ref is not None:
         out.append(_transform(t, WORLD_FRAME, ref_frame(vehicle), *ref))
@@ -533,9 +608,12 @@ def _va_constants(geom: VehicleGeometry, i: int) -> dict[str, Any]:
                                  points=_circle(ri, geom.ring_segments), color=_color(INNER_RING_RGBA)),
         "inner_axle": M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=_pose(), thickness=0.004,
                                       points=[M.Point3(y=-ro), M.Point3(y=ro)], color=_color(INNER_RING_RGBA)),
-        "outer_points": _circle(ro, geom.ring_segments),
-        "outer_axle_points": [M.Point3(x=-1.3 * ro), M.Point3(x=1.3 * ro)],  # the outer joint's axis a
-        "outer_color": _color(OUTER_RING_RGBA),
+        # the outer ring turns with O_i = M R_x(theta_1) (its own frame), with its axle: the joint's axis a
+        "outer": M.LinePrimitive(type=M.LinePrimitiveLineType.LineLoop, pose=_pose(), thickness=0.005,
+                                 points=_circle(ro, geom.ring_segments), color=_color(OUTER_RING_RGBA)),
+        "outer_axle": M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=_pose(), thickness=0.004,
+                                      points=[M.Point3(x=-1.3 * ro), M.Point3(x=1.3 * ro)],
+                                      color=_color(OUTER_RING_RGBA)),
         "thrust_color": _color(THRUST_RGBA),
     }
     geom._cache[key] = c
@@ -555,41 +633,52 @@ def thrust_arrow(f_n: float, geom: VehicleGeometry) -> Any:
 
 def vehicle_entities(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeometry, *,
                      thrust_n: ArrayLike | None = None, r: ArrayLike | None = None,
-                     trail: Trail | None = None) -> list[SceneEntity]:
-    """One vehicle's entities: ``base_N`` (frame base_N), ``va_N_i`` (frame va_N_i: disc, rings at
-    the encoder angles, thrust arrow), ``ref_N`` (the ghost, frame ref_N, when r is given and finite)
-    and ``trail_N`` (frame world, when a trail is given; it is not updated here). ``thrust_n``: f_i
-    [N], by default the plant's b_F (m_omega_i . e3)^2 of y."""
+                     trail: Trail | None = None, static: bool = True) -> list[SceneEntity]:
+    """One vehicle's entities. Constant in their frames (``static``; False leaves them out): ``base_N``
+    (frame base_N), ``va_N_i`` (frame va_N_i: the rotor disc, the motor, the inner ring and its axle),
+    ``outer_N_i`` (frame outer_N_i: the outer ring and its axle), ``ref_N`` (the ghost, frame ref_N,
+    when r is given and finite). Always: ``thrust_N_i`` (frame va_N_i: the thrust arrow). And
+    ``trail_N`` (frame world, when a trail is given; it is not updated here). ``thrust_n``: f_i [N], by
+    default the plant's b_F (m_omega_i . e3)^2 of y."""
     M = _sdk()
-    k = _kinematics(y)  # type: ignore[arg-type]
     t = timestamp(t_s)
-    f = [geom.b_F * w * w for w in k.w3] if thrust_n is None else [float(v) for v in np.asarray(thrust_n).tolist()]
-    out = [M.SceneEntity(timestamp=t, frame_id=base_frame(vehicle), id=f"base_{vehicle}", frame_locked=True,
-                         **_base_primitives(geom, BASE_RGBA, ghost=False))]
-    for i, va in enumerate(k.vas):
-        c = _va_constants(geom, i)
-        # the outer ring's frame M R_x(theta_1) is G_i R_y(-theta_2): in the VA frame, R_y(-theta_2)
-        outer_pose = _pose(q_wxyz=_rot_y_q(-va.theta_2))
-        outer = M.LinePrimitive(type=M.LinePrimitiveLineType.LineLoop, pose=outer_pose, thickness=0.005,
-                                points=c["outer_points"], color=c["outer_color"])
-        axle = M.LinePrimitive(type=M.LinePrimitiveLineType.LineList, pose=outer_pose, thickness=0.004,
-                               points=c["outer_axle_points"], color=c["outer_color"])
-        out.append(M.SceneEntity(timestamp=t, frame_id=va_frame(vehicle, i), id=f"va_{vehicle}_{i}", frame_locked=True,
-                                 cylinders=[c["disc"], c["motor"]], lines=[c["inner"], c["inner_axle"], outer, axle],
-                                 arrows=[thrust_arrow(f[i], geom)]))
-    if _ref_pose(r) is not None:
-        out.append(M.SceneEntity(timestamp=t, frame_id=ref_frame(vehicle), id=f"ref_{vehicle}", frame_locked=True,
-                                 **_base_primitives(geom, GHOST_RGBA, ghost=True)))
+    out = []
+    if static:
+        out.append(M.SceneEntity(timestamp=t, frame_id=base_frame(vehicle), id=f"base_{vehicle}", frame_locked=True,
+                                 **_base_primitives(geom, BASE_RGBA, ghost=False)))
+        for i in range(N_VA):
+            c = _va_constants(geom, i)
+            out.append(M.SceneEntity(timestamp=t, frame_id=va_frame(vehicle, i), id=f"va_{vehicle}_{i}",
+                                     frame_locked=True, cylinders=[c["disc"], c["motor"]],
+                                     lines=[c["inner"], c["inner_axle"]]))
+            out.append(M.SceneEntity(timestamp=t, frame_id=outer_frame(vehicle, i), id=f"outer_{vehicle}_{i}",
+                                     frame_locked=True, lines=[c["outer"], c["outer_axle"]]))
+        if _ref_pose(r) is not None:
+            out.append(M.SceneEntity(timestamp=t, frame_id=ref_frame(vehicle), id=f"ref_{vehicle}", frame_locked=True,
+                                     **_base_primitives(geom, GHOST_RGBA, ghost=True)))
+    if thrust_n is None:
+        k = _kinematics(y)  # type: ignore[arg-type]
+        f = [geom.b_F * w * w for w in k.w3]
+    else:
+        f = [float(v) for v in np.asarray(thrust_n).tolist()]
+    for i in range(N_VA):
+        out.append(M.SceneEntity(timestamp=t, frame_id=va_frame(vehicle, i), id=f"thrust_{vehicle}_{i}",
+                                 frame_locked=True, arrows=[thrust_arrow(f[i], geom)]))
     if trail is not None:
         out.append(trail_entity(vehicle, t_s, trail))
     return out
 
 
-def vehicle_entity_ids(vehicle: int, r: ArrayLike | None, trail: bool) -> list[str]:
+def vehicle_entity_ids(vehicle: int, r: ArrayLike | None, trail: bool, static: bool = True) -> list[str]:
     """The ids of :func:`vehicle_entities` (r: its reference; trail: whether a trail is given), in order."""
-    ids = [f"base_{vehicle}", *(f"va_{vehicle}_{i}" for i in range(N_VA))]
-    if _ref_pose(r) is not None:
-        ids.append(f"ref_{vehicle}")
+    ids = []
+    if static:
+        ids.append(f"base_{vehicle}")
+        for i in range(N_VA):
+            ids += [f"va_{vehicle}_{i}", f"outer_{vehicle}_{i}"]
+        if _ref_pose(r) is not None:
+            ids.append(f"ref_{vehicle}")
+    ids += [f"thrust_{vehicle}_{i}" for i in range(N_VA)]
     if trail:
         ids.append(f"trail_{vehicle}")
     return ids
