@@ -6,6 +6,7 @@ plant, the autopilot and the bridge share; this module only converts to and from
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -28,6 +29,11 @@ def make_state(x: ArrayLike = (0.0, 0.0, 0.0), R_wb: ArrayLike | None = None, v:
         y[va_q(i)] = so3.rot_to_quat(np.eye(3) if R_bi is None else R_bi[i])
         y[va_w(i)] = (0.0, 0.0, 0.0) if omega_m is None else omega_m[i]
     return y
+
+
+def paper_initial_state() -> NDArray[np.float64]:
+    """Section V: x(0) = [-1; -1; 0], Q(0) = Q_r(0, 179 deg, 0), Q_i(0) = I, all rates zero."""
+    return make_state(x=(-1.0, -1.0, 0.0), R_wb=so3.q_r(0.0, math.radians(179.0), 0.0))
 
 
 def unpack(y: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:

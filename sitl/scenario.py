@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,10 +25,10 @@ from autopilot.trajectories import Figure8Roll, Tabulated
 from plant.dynamics import pack_plant
 from plant.integrator import new_work, steps_per_period
 from plant.kernels import PLANT
-from plant.state import make_state
+from plant.state import paper_initial_state
 from sitl.closed_loop import run_periods
 from sitl.metrics import PAIRS, paper_metrics, series
-from tricopter_common import jit, so3
+from tricopter_common import jit
 from tricopter_common.layout import N_STATE, REF, STATE
 from tricopter_common.params import ParameterError, PlantConfig, check_positive, paper_plant
 from tricopter_common.sensor_params import SensorProfile
@@ -83,9 +82,7 @@ class RunResult:
     metrics: dict[str, object] = field(default_factory=dict)
 
 
-def initial_state() -> NDArray[np.float64]:
-    """Section V: x(0) = [-1; -1; 0], Q(0) = Q_r(0, 179 deg, 0), Q_i(0) = I, all rates zero."""
-    return make_state(x=(-1.0, -1.0, 0.0), R_wb=so3.q_r(0.0, math.radians(179.0), 0.0))
+initial_state = paper_initial_state  # Section V's (plant/state.py: the plant's --initial paper starts there too)
 
 
 def run_closed_loop(plant_cfg: PlantConfig, ctl: TricopterController, trajectory, y0: NDArray[np.float64],
