@@ -11,12 +11,18 @@ The publisher and the wall clock are injected; :mod:`autopilot.process` wires th
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
+from autopilot.inputs import InputQueue
 from autopilot.node import AutopilotNode
 from tricopter_common import messages as msg
 from tricopter_common import topics
 from tricopter_common.messages import Kind
+
+if TYPE_CHECKING:
+    from tricopter_common.runtime import StopFlag
 
 
 class FleetExchange:
@@ -105,3 +111,27 @@ def deliver_events(nodes: Sequence[AutopilotNode], events: Sequence[tuple[int, s
     them never backs up behind the control loop."""
     for i, kind, payload in events:
         getattr(nodes[i], EVENT_HANDLERS[kind])(payload)
+
+
+def serve(rx: Any, inputs: InputQueue, fleet: FleetExchange, stop: StopFlag, wait_s: float = 0.02) -> None:
+    """The autopilot's loop until ``stop``: each turn, the inputs that came (in arrival order, before
+    the next update: deliver_events), then the states (``rx``: tricopter_common/receiver.py; when
+    behind, a paced plant or a busy machine, each queued message is checked and the newest answered),
+    then each node's tick (its wall-clock work: the link's and the loader's)."""
+    nodes, limit = fleet.nodes, 256 * len(fleet.nodes)  # bounded per turn
+    while not stop:
+        b = rx.recv(wait_s)
+        t_rx = time.perf_counter()
+        events = inputs.drain(limit)
+        if events:
+            deliver_events(nodes, events)
+        if b is not None:
+            batch = [(t_rx, b)]
+            for _ in range(1000):
+                b = rx.poll()
+                if b is None:
+                    break
+                batch.append((time.perf_counter(), b))
+            fleet.on_states(batch)
+        for node in nodes:
+            node.tick()

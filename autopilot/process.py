@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import queue
 import subprocess
 import sys
 import threading
@@ -182,6 +181,47 @@ def load_params(args: argparse.Namespace, ids: list[int]) -> list[ParamStore]:
     return stores
 
 
+def vehicle_model(args: argparse.Namespace):
+    """The autopilot's model of the vehicle: the preset's, with Section V's errors (--model-errors)."""
+    from tricopter_common.params import paper_model_errors, paper_vehicle, sitl_vehicle
+
+    truth = paper_vehicle() if args.preset == "paper" else sitl_vehicle()
+    return truth.with_errors(paper_model_errors()) if args.model_errors else truth
+
+
+def make_node(args: argparse.Namespace, session, log, v: int, params: ParamStore, model, kernels, suite):
+    """Vehicle v's node (autopilot/node.py) with its core and its publishers; ``suite``: the sensors
+    it flies on (None: the plant's truth)."""
+    from autopilot.core import Autopilot
+    from autopilot.lists import ListFile
+    from autopilot.node import AutopilotNode, Outputs
+    from tricopter_common import topics
+    from tricopter_common.faults import profile_sensors
+    from tricopter_common.messages import FlightMode
+    from tricopter_common.params import GroundContact
+
+    contact = GroundContact()
+    ap = Autopilot(model, params, args.rate, contact.rest_height_m, contact.feet_b)
+    if args.trajectory == "paper-fig2":
+        from autopilot.trajectories import Figure8Roll, Tabulated
+
+        ap.fm.trajectory = Tabulated.of(Figure8Roll(), args.duration, args.rate)
+        ap.fm.mode = FlightMode.TRAJECTORY
+        ap.fm.armed = True
+    # the sensors a failure injection may stop: those that fly (plant/faults.py Sensor)
+    ap.sensors = frozenset(int(s) for s in profile_sensors(suite)) if suite is not None else frozenset()
+    pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
+    pub_fault = session.declare_publisher(topics.FAULT.key(v))
+    pub_lists = session.declare_publisher(topics.LISTS.key(v))
+    pub_view = session.declare_publisher(topics.VIEW.key(v))
+    node = AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put, lists=pub_lists.put,
+                                        view=pub_view.put),
+                         time.perf_counter, vehicle_log(log, v, len(args.ids)), record=bool(args.record),
+                         kernels=kernels, lists_file=ListFile(store_paths(args, v)[1]))
+    node.restore_lists()  # the saved mission, geofence and rally points, checked as an upload
+    return node
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     ids = args.ids
@@ -203,41 +243,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     import numpy as np
 
-    from autopilot.core import Autopilot
-    from autopilot.fleet import FleetExchange, deliver_events
-    from autopilot.lists import ListFile
-    from autopilot.node import AutopilotNode, KernelState, Outputs
+    from autopilot.fleet import FleetExchange, serve
+    from autopilot.inputs import InputQueue
+    from autopilot.node import KernelState
     from tricopter_common import jit, topics
-    from tricopter_common.faults import profile_sensors
-    from tricopter_common.messages import FlightMode, Kernels
-    from tricopter_common.params import GroundContact, paper_model_errors, paper_vehicle, sitl_vehicle
+    from tricopter_common.messages import Kernels
     from tricopter_common.runtime import quiet_gc, write_npz
 
-    truth = paper_vehicle() if args.preset == "paper" else sitl_vehicle()
-    model = truth.with_errors(paper_model_errors()) if args.model_errors else truth
-    contact = GroundContact()
-    k = KernelState()  # one load for the fleet
-    nodes: list[AutopilotNode] = []
-    for v, params in zip(ids, stores, strict=True):
-        ap = Autopilot(model, params, args.rate, contact.rest_height_m, contact.feet_b)
-        if args.trajectory == "paper-fig2":
-            from autopilot.trajectories import Figure8Roll, Tabulated
-
-            ap.fm.trajectory = Tabulated.of(Figure8Roll(), args.duration, args.rate)
-            ap.fm.mode = FlightMode.TRAJECTORY
-            ap.fm.armed = True
-        # the sensors a failure injection may stop: those that fly (plant/faults.py Sensor)
-        ap.sensors = frozenset(int(s) for s in profile_sensors(suite)) if on_sensors else frozenset()
-        pubs = [session.declare_publisher(t.key(v)) for t in (topics.STATUS, topics.REPLY, topics.PARAM)]
-        pub_fault = session.declare_publisher(topics.FAULT.key(v))
-        pub_lists = session.declare_publisher(topics.LISTS.key(v))
-        pub_view = session.declare_publisher(topics.VIEW.key(v))
-        node = AutopilotNode(v, ap, Outputs(*(p.put for p in pubs), fault=pub_fault.put, lists=pub_lists.put,
-                                            view=pub_view.put),
-                             time.perf_counter, vehicle_log(log, v, n), record=bool(args.record), kernels=k,
-                             lists_file=ListFile(store_paths(args, v)[1]))
-        node.restore_lists()  # the saved mission, geofence and rally points, checked as an upload
-        nodes.append(node)
+    model, k = vehicle_model(args), KernelState()  # one kernel load for the fleet
+    nodes = [make_node(args, session, log, v, params, model, k, suite if on_sensors else None)
+             for v, params in zip(ids, stores, strict=True)]
     pub_act = session.declare_publisher(topics.ACTUATORS.key(first), express=True)
     fleet = FleetExchange(first, nodes, pub_act.put, log, readings=on_sensors)
 
@@ -245,33 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     # while the kernels load is answered once they are in); the states only once the ground kernels
     # are in, since the plant starts its clock when the autopilot subscribes to them. The states are
     # read on the loop's thread (tricopter_common/receiver.py): no thread hand-off per period.
-    q_events: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
-
-    def to_queue(i: int, kind: str):
-        return lambda s: q_events.put((i, kind, s.payload.to_bytes()))
-
-    def inbound_to_queue(i: int):
-        # one subscriber for all of a vehicle's ground inputs, so they queue in the order sent: the setpoint
-        # before the command that starts offboard on it, the mission items before the command that commits them
-        # (topics.inbound_key); a key under it that no topic has is dropped, logged once per key
-        def put(s) -> None:
-            key = str(s.key_expr)
-            kind = key.rsplit("/", 1)[-1]
-            if kind in topics.INBOUND_TOPICS:
-                q_events.put((i, kind, s.payload.to_bytes()))
-            elif key not in unknown_keys:
-                unknown_keys.add(key)
-                log.warning("vehicle %d: dropped a message on %s: no such input topic (%s)", ids[i], key,
-                            ", ".join(topics.INBOUND_TOPICS))
-        return put
-
-    unknown_keys: set[str] = set()
-
-    subs = []
-    for i, v in enumerate(ids):
-        subs += [session.declare_subscriber(topics.inbound_key(v), inbound_to_queue(i)),
-                 session.declare_subscriber(topics.LINK.key(v), to_queue(i, "link")),
-                 session.declare_subscriber(topics.BATTERY.key(v), to_queue(i, "battery"))]
+    inputs = InputQueue(session, ids, log)
 
     def publish_status() -> None:
         for node in nodes:
@@ -322,28 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         realtime_loop(log)
     cpu0 = time.process_time()  # every thread of the process (Zenoh's too), for --record
     try:
-        while not stop:
-            b = rx.recv(0.02)
-            t_rx = time.perf_counter()
-            # What came since the last period, in arrival order, before the next update (deliver_events)
-            if not q_events.empty():
-                events = []
-                for _ in range(256 * n):  # bounded per period
-                    try:
-                        events.append(q_events.get_nowait())
-                    except queue.Empty:
-                        break
-                deliver_events(nodes, events)
-            if b is not None:  # behind (paced plant, busy machine)? each queued message is checked, the newest answered
-                batch = [(t_rx, b)]
-                for _ in range(1000):
-                    b = rx.poll()
-                    if b is None:
-                        break
-                    batch.append((time.perf_counter(), b))
-                fleet.on_states(batch)
-            for node in nodes:
-                node.tick()
+        serve(rx, inputs, fleet, stop)
     finally:
         cpu_s = time.process_time() - cpu0
         log.info("stopping; %d messages dropped, %d stale states skipped", fleet.drops.total +
@@ -355,8 +323,7 @@ def main(argv: list[str] | None = None) -> int:
                       aux=np.stack([nd.rec.array("aux") for nd in nodes], 1), vehicle_ids=np.array(ids),
                       cpu_s=cpu_s)
         rx.close()
-        for s in subs:
-            s.undeclare()
+        inputs.close()
         session.close()
     return 0
 
