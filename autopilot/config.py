@@ -2,7 +2,9 @@
 
 The model is separate from the plant's truth (Section V applies its parameter errors here). The
 gains are Section V's, read as in docs/model.md ("Gains", paper-notes E7): the printed diagonals
-are the total gains K_Q = k_R + c_2 k_Q and K_omega = k_omega + k_Omega, and c_x = 1.
+are the total gains K_Q = k_R + c_2 k_Q and K_omega = k_omega + k_Omega, and c_x = 1. Their values
+are written once, as the defaults of the run-time parameters (autopilot/params.py: ATT_KQ_*,
+ATT_KW_*, POS_KX, POS_KV, VA_GAMMA, VA_LAMBDA, VA_ETA), which ControllerGains' defaults read.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from autopilot.params import BY_NAME as _PARAMS
 from tricopter_common.params import (
     ParameterError,
     VehicleParams,
@@ -29,18 +32,23 @@ from tricopter_common.params import (
 )
 
 
+def _default(name: str) -> float:
+    """A gain's printed value: its parameter's default (autopilot/params.py, the one place it is written)."""
+    return float(_PARAMS[name].default)
+
+
 @dataclass(frozen=True, eq=False)
 class ControllerGains(_Validated):
     """Gains of (9) (pose) and (16)-(18) (vectoring)."""
 
-    K_Q: tuple = (2.1938, 2.2607, 3.6840)  # k_R + c_2 k_Q, torque-level [N m]
-    K_omega: tuple = (0.4241, 0.4371, 0.7122)  # k_omega + k_Omega [N m s]
-    k_x: float = 100.0
-    k_v: float = 20.0
+    K_Q: tuple = tuple(_default(f"ATT_KQ_{a}") for a in "XYZ")  # k_R + c_2 k_Q, torque-level [N m]
+    K_omega: tuple = tuple(_default(f"ATT_KW_{a}") for a in "XYZ")  # k_omega + k_Omega [N m s]
+    k_x: float = _default("POS_KX")
+    k_v: float = _default("POS_KV")
     c_x: float = 1.0
-    gamma: float = 144.0
-    Lambda: float = 360000.0
-    eta: float = 1200.0
+    gamma: float = _default("VA_GAMMA")
+    Lambda: float = _default("VA_LAMBDA")
+    eta: float = _default("VA_ETA")
     # Low-pass time constant of the backward-difference derivative of the spin command
     # (docs/model.md, "Spin-rate feed-forward"): unfiltered it is unstable at high control rates.
     spin_filter_tau_s: float = 0.005

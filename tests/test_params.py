@@ -702,3 +702,20 @@ def test_a_file_with_the_old_offboard_loss_action_is_read_with_pxs_name_and_valu
     assert store.get("COM_OBL_RC_ACT") == new and store.get("POS_KX") == 90.0
     with pytest.raises(ParameterError, match="unknown parameter 'COM_OBL_ACT'"):
         store.get("COM_OBL_ACT")
+
+
+def test_the_gains_have_one_source() -> None:
+    """The controller's default gains (autopilot/config.py) are the run-time parameters' defaults
+    (autopilot/params.py), field by field, as the autopilot builds them from its parameters."""
+    from dataclasses import fields
+
+    import numpy as np
+
+    from autopilot.config import ControllerGains
+    from autopilot.core import gains_from
+    from autopilot.params import ParamStore
+
+    built, default = gains_from(ParamStore(None)), ControllerGains()
+    for f in fields(ControllerGains):
+        assert np.array_equal(getattr(built, f.name), getattr(default, f.name)), f.name
+    assert tuple(default.K_Q) == (2.1938, 2.2607, 3.6840) and default.k_x == 100.0  # Section V's printed
