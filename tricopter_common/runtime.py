@@ -77,20 +77,29 @@ def realtime_thread(on: bool) -> str:
     return ""
 
 
-BACKGROUND_NICE = 10  # CFS weight 110 against 1024 at nice 0: about a tenth of a core when cores are contended
+BACKGROUND_NICE = 10  # where SCHED_IDLE is refused: CFS weight 110 against 1024 at nice 0
 
 
 def background_priority() -> str:
-    """The calling thread at nice BACKGROUND_NICE (SCHED_OTHER), for a best-effort process whose work may
-    wait or be dropped (the live view): when the cores are busy the simulation's loops run first. Call it
-    first in main(): Linux sets nice per thread, and only the threads started after it inherit it (Zenoh's,
-    the SDK's server). '' if done, else why not (never raised: an unprivileged process can always lower
-    its own priority, but a container's seccomp profile might refuse)."""
+    """The calling thread under SCHED_IDLE, for a best-effort process whose work may wait or be dropped
+    (the live view): a simulation thread that wakes preempts it at once. Nice alone does not do that:
+    the kernel's EEVDF scheduler lets a running task finish its slice (run to parity), so a 1 kHz
+    lockstep round trip waited behind the view's slices (lockstep 12 % slower with a viewer, nice 10).
+    Where SCHED_IDLE is refused, nice BACKGROUND_NICE. Call it first in main(): Linux sets both per
+    thread, and only the threads started after it inherit them (Zenoh's, the SDK's server). '' if
+    done, else why not (never raised: an unprivileged process may always lower its own priority, but
+    a container's seccomp profile might refuse)."""
+    why = ""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return ""
+    except (OSError, AttributeError) as exc:
+        why = f"SCHED_IDLE not set ({exc}); "
     try:
         os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), BACKGROUND_NICE))
     except (OSError, AttributeError) as exc:
-        return f"nice {BACKGROUND_NICE} not set ({exc})"
-    return ""
+        return f"{why}nice {BACKGROUND_NICE} not set ({exc})"
+    return f"{why}nice {BACKGROUND_NICE} instead"
 
 
 def open_session_realtime(opts, log, stop, realtime: bool):

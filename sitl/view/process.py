@@ -13,8 +13,9 @@ busy machine fewer: with no idle core the periods stretch to keep the view withi
 of a core (sitl/view/budget.py). Each frame is made of the latest data (what came in between is
 dropped, so a slow or absent viewer never slows the simulation, which does not wait for this process
 at all). Message times are simulated time, and the server, which advertises the Time capability,
-broadcasts the newest simulated time, so panels and trails follow at any --speed. It runs at nice 10
-(best effort: the simulation's loops first when the cores are busy). The SDK (the ``[view]``
+broadcasts the newest simulated time, so panels and trails follow at any --speed. It runs under
+SCHED_IDLE (tricopter_common/runtime.py background_priority: a simulation thread that wakes preempts it
+at once). The SDK (the ``[view]``
 extra) is imported here only."""
 
 from __future__ import annotations
@@ -68,13 +69,120 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+class Frames:
+    """The view's loop, a turn at a time: ask the vehicles for their lists (until they answer), wait
+    for the next frame, drain the subscribers, and send the plots' and the scene's frames when due, at
+    periods the CPU budget stretches. The server, the channels, the subscribers and the publisher of
+    the asks are given (main wires them); the clock is time.monotonic."""
+
+    def __init__(self, view: Any, server: Any, ch: dict[str, Any], plot_ch: dict[int, Any], subs: list[Any],
+                 send_command: Any, subscribed: threading.Event, budget: FrameBudget, log: Any) -> None:
+        self.view, self.server, self.ch, self.plot_ch, self.send, self.subscribed = (
+            view, server, ch, plot_ch, send_command, subscribed)
+        self.budget, self.log = budget, log
+        self.ids = list(plot_ch)
+        self.high_rate = [(v, n, sub) for v, n, sub in subs if n not in KEEP_ALL]
+        self.keep_all = [(v, n, sub) for v, n, sub in subs if n in KEEP_ALL]
+        self.asked = dict.fromkeys(self.ids, 0)
+        self.frame = 0  # 50 Hz frames sent (the plots' round robin)
+        self.scene_frame = 0  # 30 Hz scene frames (the slow and static entities' turns)
+        self.next_ask = self.next_plot = self.next_scene = self.next_budget = time.monotonic()
+        self.stretch, self.throttled, self.next_note = 1.0, False, 0.0
+
+    def turn(self, wait: Any) -> None:
+        """One turn; ``wait(seconds)`` sleeps until the next frame (or the stop)."""
+        from sitl.view import scene
+
+        now = time.monotonic()
+        if now >= self.next_ask:
+            self.ask(now)
+        wait(max(0.0, min(self.next_plot, self.next_scene) - time.monotonic()))
+        # nothing is built for a channel no viewer subscribes to (has_sinks), and with no viewer at
+        # all the high-rate samples are not even decoded (their rings keep the newest)
+        watched = any(c.has_sinks() for c in (*self.ch.values(), *self.plot_ch.values()))
+        self.drain(watched)
+        now = time.monotonic()
+        if now >= self.next_budget:
+            self.budget_turn(now)
+        if now >= self.next_plot:
+            self.next_plot = now + PLOT_EVERY_S * self.stretch
+            t = self.view.latest_t_s()
+            if watched and t == t:  # not NaN: something to show
+                self.server.broadcast_time(scene.sim_ns(t))
+            self.plots()
+        if now >= self.next_scene:
+            self.next_scene = now + SCENE_EVERY_S * self.stretch
+            self.scene()
+
+    def ask(self, now: float) -> None:
+        """The parameters (the fence's) and the lists of each vehicle not heard yet (at most ASKS times)."""
+        from tricopter_common import messages as msg
+
+        self.next_ask = now + ASK_EVERY_S
+        for v, d in self.view.v.items():
+            if self.asked[v] < ASKS and not (d.params_heard and d.lists_heard):
+                self.asked[v] += 1
+                for command in (msg.Command.PARAM_LIST, msg.Command.LIST_GET):
+                    rec = {"request_id": 0x7FE00000 + 2 * v + (command == msg.Command.LIST_GET),
+                           "command": int(command)}
+                    self.send(v, msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=v))
+
+    def drain(self, watched: bool) -> None:
+        for vid, name, sub in self.keep_all + (self.high_rate if watched else []):  # bounded by the channels
+            for _ in range(FIFO_MAX):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                self.view.on(vid, name, sample.payload.to_bytes())
+
+    def budget_turn(self, now: float) -> None:
+        """The frame periods, stretched on a busy machine (sitl/view/budget.py), with a note in the log
+        at most every NOTE_EVERY_S when they stretch or relax."""
+        b = self.budget
+        self.next_budget = now + WINDOW_S
+        self.stretch = b.update(now, time.process_time(), read_idle_s())
+        if (self.stretch > 1.0) != self.throttled and now >= self.next_note:
+            self.throttled, self.next_note = self.stretch > 1.0, now + NOTE_EVERY_S
+            self.log.info("the view at %s (its CPU %.2f cores, the machine's idle %s)",
+                          f"1/{self.stretch:.1f} of its frame rates: no idle core" if self.throttled
+                          else "its frame rates", b.last_cpu_cores,
+                          "unknown" if b.last_idle_cores is None else f"{b.last_idle_cores:.2f} cores")
+
+    def plots(self) -> None:
+        from sitl.view import scene
+        from sitl.view.fleet import round_robin
+
+        self.frame += 1
+        plotted = [v for v in round_robin(self.ids, self.frame, PLOTS_PER_FRAME) if self.plot_ch[v].has_sinks()]
+        for vid, t_s, values in self.view.plots(plotted) if plotted else ():
+            self.plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
+
+    def scene(self) -> None:
+        from sitl.view import scene
+
+        for name, est in (("tf", False), ("tf_est", True)):
+            tf = self.view.tf_all(est=est) if self.ch[name].has_sinks() else None
+            if tf is not None:  # one message for the whole fleet: the rate does not grow with it
+                self.ch[name].log(tf[1], log_time=scene.sim_ns(tf[0]))
+        scene_ch = self.ch["scene"]
+        if self.subscribed.is_set() or not scene_ch.has_sinks():
+            self.subscribed.clear()
+            self.scene_frame = 0  # the next scene has every entity
+        if not scene_ch.has_sinks():
+            return
+        sc = self.view.scene(slow=self.scene_frame % SLOW_EVERY == 0, static=self.scene_frame % STATIC_EVERY == 0)
+        if sc is not None:
+            scene_ch.log(sc[1], log_time=scene.sim_ns(sc[0]))
+            self.scene_frame += 1
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     why_not = background_priority()  # before any thread starts: the simulation's loops come first
     ids = args.ids
     log = setup_logging(fleet_name("view", ids), args.log_level)
     if why_not:
-        log.warning("%s: the view competes with the simulation at its priority", why_not)
+        log.warning("%s: the simulation's threads may wait for the view's", why_not)
     try:
         import foxglove
         from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
@@ -82,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("the live view needs the [view] extra: pip install 'tricopter-sitl[view]' (foxglove-sdk)")
         return 2
     from sitl.view import scene
-    from sitl.view.fleet import SUBSCRIBED, FleetView, round_robin
+    from sitl.view.fleet import SUBSCRIBED, FleetView
     from tricopter_common.params import sitl_vehicle
 
     stop = StopFlag()
@@ -121,77 +229,14 @@ def main(argv: list[str] | None = None) -> int:
         for v in ids for t in SUBSCRIBED]
     log.info("live view of %d vehicle(s) on ws://%s:%d (Foxglove: Open connection, Foxglove WebSocket)",
              len(ids), args.view_host, server.port)
-    from tricopter_common import messages as msg
     from tricopter_common import topics
 
     cmd = {v: session.declare_publisher(topics.COMMAND.key(v)) for v in ids}
-
-    def ask(vid: int, command: msg.Command) -> None:  # the parameters (the fence's) and the lists, once heard
-        rec = {"request_id": 0x7FE00000 + 2 * vid + (command == msg.Command.LIST_GET), "command": int(command)}
-        cmd[vid].put(msg.encode(msg.Kind.COMMAND, rec, seq=0, t_ns=0, vehicle=vid))
-
-    asked = {v: 0 for v in ids}
-    frame = 0  # 50 Hz frames sent (the plots' round robin)
-    scene_frame = 0  # 30 Hz scene frames (the slow entities' turn)
-    next_ask = next_plot = next_scene = next_budget = time.monotonic()
-    budget = FrameBudget(cpu_cores=args.cpu_budget)
-    stretch, throttled, next_note = 1.0, False, 0.0
-    high_rate = [(v, n, sub) for v, n, sub in subs if n not in KEEP_ALL]
-    keep_all = [(v, n, sub) for v, n, sub in subs if n in KEEP_ALL]
+    loop = Frames(view, server, {"tf": tf_ch, "tf_est": tf_est_ch, "scene": scene_ch}, plot_ch, subs,
+                  lambda v, b: cmd[v].put(b), subscribed, FrameBudget(cpu_cores=args.cpu_budget), log)
     try:
         while not stop:
-            now = time.monotonic()
-            if now >= next_ask:  # until each vehicle has answered (bounded: ASKS times)
-                next_ask = now + ASK_EVERY_S
-                for v, d in view.v.items():
-                    if asked[v] < ASKS and not (d.params_heard and d.lists_heard):
-                        asked[v] += 1
-                        ask(v, msg.Command.PARAM_LIST)
-                        ask(v, msg.Command.LIST_GET)
-            stop.event.wait(max(0.0, min(next_plot, next_scene) - time.monotonic()))
-            # nothing is built for a channel no viewer subscribes to (has_sinks), and with no viewer at
-            # all the high-rate samples are not even decoded (their rings keep the newest)
-            watched = any(ch.has_sinks() for ch in (tf_ch, tf_est_ch, scene_ch, *plot_ch.values()))
-            for vid, name, sub in keep_all + (high_rate if watched else []):  # bounded by the channels
-                for _ in range(FIFO_MAX):
-                    sample = sub.try_recv()
-                    if sample is None:
-                        break
-                    view.on(vid, name, sample.payload.to_bytes())
-            now = time.monotonic()
-            if now >= next_budget:  # the frame periods, stretched on a busy machine (sitl/view/budget.py)
-                next_budget = now + WINDOW_S
-                stretch = budget.update(now, time.process_time(), read_idle_s())
-                if (stretch > 1.0) != throttled and now >= next_note:  # a note at most every NOTE_EVERY_S
-                    throttled, next_note = stretch > 1.0, now + NOTE_EVERY_S
-                    log.info("the view at %s (its CPU %.2f cores, the machine's idle %s)",
-                             f"1/{stretch:.1f} of its frame rates: no idle core" if throttled else "its frame rates",
-                             budget.last_cpu_cores, "unknown" if budget.last_idle_cores is None
-                             else f"{budget.last_idle_cores:.2f} cores")
-            if now >= next_plot:
-                next_plot = now + PLOT_EVERY_S * stretch
-                t = view.latest_t_s()
-                if watched and t == t:  # not NaN: something to show
-                    server.broadcast_time(scene.sim_ns(t))
-                frame += 1
-                plotted = [v for v in round_robin(ids, frame, PLOTS_PER_FRAME) if plot_ch[v].has_sinks()]
-                for vid, t_s, values in view.plots(plotted) if plotted else ():
-                    plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
-            if now >= next_scene:
-                next_scene = now + SCENE_EVERY_S * stretch
-                for ch, est in ((tf_ch, False), (tf_est_ch, True)):
-                    tf = view.tf_all(est=est) if ch.has_sinks() else None
-                    if tf is not None:  # one message for the whole fleet: the rate does not grow with it
-                        ch.log(tf[1], log_time=scene.sim_ns(tf[0]))
-                if subscribed.is_set() or not scene_ch.has_sinks():
-                    subscribed.clear()
-                    scene_frame = 0  # the next scene has every entity
-                if not scene_ch.has_sinks():
-                    continue
-                sc = view.scene(slow=scene_frame % SLOW_EVERY == 0, static=scene_frame % STATIC_EVERY == 0)
-                if sc is not None:
-                    scene_ch.log(sc[1], log_time=scene.sim_ns(sc[0]))
-                    scene_frame += 1
+            loop.turn(stop.event.wait)
     finally:
         for _, _, sub in subs:
             sub.undeclare()
