@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from foxglove_ws_client import FoxgloveClient  # noqa: E402  (a test helper, not a package)
+from foxglove_ws_client import FoxgloveClient  # a test helper, not a package (hence sys.path above)
 
 Z0 = 0.15  # height of the body origin above the ground when landed [m] (docker/flight_check.py)
 

@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from sitl.metrics import PAIRS  # noqa: E402
-from tricopter_common.layout import REF, STATE  # noqa: E402
+from sitl.metrics import PAIRS
+from tricopter_common.layout import REF, STATE
 
 
 def _thin(t: np.ndarray, dense_until_s: float = 5.0, every: int = 10) -> np.ndarray:

@@ -28,7 +28,7 @@ class _Log:
     def __getattr__(self, name):
         return lambda *a, **k: None
 
-    def getChild(self, name):  # noqa: N802 (logging's name)
+    def getChild(self, name):  # logging's name
         return self
 
 

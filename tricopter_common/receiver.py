@@ -99,7 +99,7 @@ class LoopReceiver:
     def _wake(self) -> None:
         try:
             self._session.delete(self._key, allowed_destination=self._local)
-        except Exception:  # noqa: BLE001  (the session is closing: the loop is ending too)
+        except Exception:  # the session is closing: the loop is ending too
             pass
 
     def close(self) -> None:
