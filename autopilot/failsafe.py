@@ -127,18 +127,18 @@ class Rule:
 
 
 RULES: tuple[Rule, ...] = (
-    Rule(Failsafe.STATE_LOSS, "plant state lost", "COM_STATE_TO", None, Action.DISARM, True, lambda s, p: True),
+    Rule(Failsafe.STATE_LOSS, "plant state lost", "COM_STATE_TO", None, Action.DISARM, True, lambda _s, _p: True),
     Rule(Failsafe.OFFBOARD_LOSS, "offboard lost", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", None, False,
-         lambda s, p: s.armed and s.mode == FlightMode.OFFBOARD, OBL_RC_ACT),
+         lambda s, _p: s.armed and s.mode == FlightMode.OFFBOARD, OBL_RC_ACT),
     Rule(Failsafe.DATALINK_LOSS, "GCS link lost", "COM_DL_LOSS_T", "COM_DL_ACT", None, False,
-         lambda s, p: s.armed and s.in_air),
+         lambda s, _p: s.armed and s.in_air),
     # the estimator's input is the age of its last fused aiding sample (autopilot/node.py): a run of
     # rejections (the estimate has diverged from vision, or vision jumped) or vision gone; it clears
     # when a sample is fused again, or the estimator resets to vision (RESET_AFTER rejections in a row)
     Rule(Failsafe.ESTIMATOR, "estimate unaided", "COM_EKF_TO", "COM_EKF_ACT", None, False,
-         lambda s, p: s.armed and s.in_air),
+         lambda s, _p: s.armed and s.in_air),
     Rule(Failsafe.ACTUATOR, "actuator failure", "FD_TIME", "COM_ACT_FAIL_ACT", None, False,
-         lambda s, p: s.armed and s.in_air),
+         lambda s, _p: s.armed and s.in_air),
     Rule(Failsafe.STICKS_LOSS, "manual control lost", "COM_RC_LOSS_T", "NAV_RCL_ACT", None, False,
          _sticks_loss_applies, RCL_ACT),
 )

@@ -875,7 +875,7 @@ def main() -> int:
 
     import zenoh
 
-    def on_term(signum, frame):
+    def on_term(signum, _frame):
         raise SystemExit(128 + signum)
     signal.signal(signal.SIGTERM, on_term)
     from importlib.metadata import version

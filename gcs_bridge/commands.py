@@ -99,7 +99,7 @@ def _lat_lon(ctx: Context, p: Params) -> tuple[float, float] | None:
 
 
 # --- the bridge answers these itself ------------------------------------------------------------
-def request_message(ctx: Context, p: Params) -> Outcome:
+def request_message(_ctx: Context, p: Params) -> Outcome:
     if not _finite(p[0]) or int(p[0]) not in streams.BY_ID:
         return Ack(A.MAV_RESULT_DENIED)
     mid = int(p[0])
@@ -108,7 +108,7 @@ def request_message(ctx: Context, p: Params) -> Outcome:
     return Ack(A.MAV_RESULT_ACCEPTED, messages=((mid, p[1]),))
 
 
-def set_message_interval(ctx: Context, p: Params) -> Outcome:
+def set_message_interval(_ctx: Context, p: Params) -> Outcome:
     """A stream's rate on the requester's link. HEARTBEAT's is refused (FAILED, as PX4's
     ``MavlinkReceiver::set_message_interval``): any client could otherwise silence the vehicle for
     every other one on the link."""
@@ -124,13 +124,13 @@ def set_message_interval(ctx: Context, p: Params) -> Outcome:
 
 
 def _send_once(name: str) -> Handler:
-    def handler(ctx: Context, p: Params) -> Outcome:
+    def handler(_ctx: Context, _p: Params) -> Outcome:
         return Ack(A.MAV_RESULT_ACCEPTED, messages=((streams.BY_NAME[name].msg_id, 0.0),))
     return handler
 
 
 # --- forwarded to the autopilot -----------------------------------------------------------------
-def arm_disarm(ctx: Context, p: Params) -> Outcome:
+def arm_disarm(_ctx: Context, p: Params) -> Outcome:
     if p[0] not in (0.0, 1.0):
         return Ack(A.MAV_RESULT_DENIED)
     force = 1.0 if p[1] == FORCE_MAGIC else 0.0
@@ -150,7 +150,7 @@ def takeoff(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.TAKEOFF, (h,))
 
 
-def set_mode(ctx: Context, p: Params) -> Outcome:
+def set_mode(_ctx: Context, p: Params) -> Outcome:
     if not _finite(*p[:3]):
         return Ack(A.MAV_RESULT_DENIED)
     if p[1] >= 1 << 16:  # a whole custom_mode as in the heartbeat (MAVProxy's `mode <number>`)
@@ -163,7 +163,7 @@ def set_mode(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.SET_MODE, (float(mode),))
 
 
-def set_standard_mode(ctx: Context, p: Params) -> Outcome:
+def set_standard_mode(_ctx: Context, p: Params) -> Outcome:
     mode = from_standard(int(p[0])) if _finite(p[0]) else None
     if mode is None:  # "If the specified mode is not supported, the vehicle should ACK with FAILED"
         return Ack(A.MAV_RESULT_FAILED, f"standard mode {p[0]:g} not available")
@@ -182,7 +182,7 @@ def set_mission_current(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.MISSION_CURRENT, (float(seq),), failed_if_denied=True, mission_current=seq)
 
 
-def mission_start(ctx: Context, p: Params) -> Outcome:
+def mission_start(_ctx: Context, p: Params) -> Outcome:
     """p1 first item, p2 last item; the common "0, 0" (QGroundControl, MAVProxy) is the whole mission."""
     first = float(int(p[0])) if _finite(p[0]) and p[0] >= 0 else math.nan
     last = float(int(p[1])) if _finite(p[1]) and p[1] > 0 and p[1] >= p[0] else math.nan
@@ -230,7 +230,7 @@ def orbit(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.ORBIT, (radius, speed, yaw, math.nan, cx, cy, cz))
 
 
-def change_speed(ctx: Context, p: Params) -> Outcome:
+def change_speed(_ctx: Context, p: Params) -> Outcome:
     """p1 SPEED_TYPE (another value: DENIED), p2 speed [m/s]. PX4's navigator sets the cruise speed
     for p2 > 0 and resets it to the default for anything else (the spec's -1 "no change" and -2
     "default" alike), so that is forwarded as -1; p3 (throttle) has no meaning here."""
@@ -240,7 +240,7 @@ def change_speed(ctx: Context, p: Params) -> Outcome:
     return Forward(Command.CHANGE_SPEED, (float(int(p[0])), speed))
 
 
-def inject_failure(ctx: Context, p: Params) -> Outcome:
+def inject_failure(_ctx: Context, p: Params) -> Outcome:
     """PX4's failure injection (gcs_bridge/failures.py), for the autopilot to gate and carry out."""
     return Forward(Command.INJECT_FAILURE, failures.inject_params(p[0], p[1], p[2], p[3]))
 
@@ -257,7 +257,7 @@ CALIBRATIONS_REFUSED = {
 }
 
 
-def preflight_calibration(ctx: Context, p: Params) -> Outcome:
+def preflight_calibration(_ctx: Context, p: Params) -> Outcome:
     """PX4 commander's MAV_CMD_PREFLIGHT_CALIBRATION: every parameter 0 cancels the one running;
     param1 = 1 (the others 0) calibrates the gyro, param5 = 2 (the others 0) the level horizon
     (autopilot/calibration.py, with PX4's [cal] texts); the other calibrations (param5 = 1, the
@@ -276,7 +276,7 @@ def preflight_calibration(ctx: Context, p: Params) -> Outcome:
 GIMBAL_NOT_POINTABLE = "gimbal {}: a rotor axis, not pointable"  # STATUSTEXT (<= 50 chars)
 
 
-def gimbal_manager_refused(ctx: Context, p: Params) -> Outcome:
+def gimbal_manager_refused(_ctx: Context, p: Params) -> Outcome:
     """DO_GIMBAL_MANAGER_PITCHYAW / _CONFIGURE (param7: the device, 0 all): the VAs are pointed
     by the vectoring controller alone (docs/mavlink.md "The VAs as gimbals")."""
     dev = int(p[6]) if _finite(p[6]) and 1 <= p[6] <= 3 else "1-3"
@@ -291,8 +291,8 @@ TABLE: dict[int, Handler] = {
     A.MAV_CMD_GET_HOME_POSITION: _send_once("HOME_POSITION"),
     A.MAV_CMD_COMPONENT_ARM_DISARM: arm_disarm,
     A.MAV_CMD_NAV_TAKEOFF: takeoff,
-    A.MAV_CMD_NAV_LAND: lambda ctx, p: Forward(Command.LAND),
-    A.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda ctx, p: Forward(Command.RETURN),
+    A.MAV_CMD_NAV_LAND: lambda _ctx, _p: Forward(Command.LAND),
+    A.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda _ctx, _p: Forward(Command.RETURN),
     A.MAV_CMD_DO_SET_MODE: set_mode,
     A.MAV_CMD_DO_SET_STANDARD_MODE: set_standard_mode,
     A.MAV_CMD_DO_SET_MISSION_CURRENT: set_mission_current,

@@ -657,7 +657,7 @@ class Bridge:
             self.statustext(A.MAV_SEVERITY_WARNING, out.text, to)
         self._ack(to, m.command, out.result, sender)
 
-    def on_param_request_list(self, to: Requester, m) -> None:
+    def on_param_request_list(self, to: Requester, _m) -> None:
         self.log.info("PARAM_REQUEST_LIST from %s:%d: sending %d parameters", *to.addr, len(self.params))
         for name in sorted(self.params, key=lambda n: self.params[n].index):
             self.send_param(name, to)
@@ -699,7 +699,7 @@ class Bridge:
         translation setpoint."""
         self._publish_setpoint(to, setpoints.attitude_target(m))
 
-    def on_ext_vision(self, to: Requester, m) -> None:
+    def on_ext_vision(self, _to: Requester, m) -> None:
         """VISION_POSITION_ESTIMATE or ODOMETRY from a motion-capture bridge: checked, converted
         (gcs_bridge/ext_vision.py) and published for the autopilot's estimator; a refused one is
         counted (errors_comm) and logged, never acted on."""
@@ -824,11 +824,11 @@ class Bridge:
         to.send(E.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), A.MAV_MISSION_DENIED,
                                      getattr(m, "mission_type", A.MAV_MISSION_TYPE_MISSION)))
 
-    def _refuse_held_set_current(self, to: Requester, m) -> None:
+    def _refuse_held_set_current(self, to: Requester, _m) -> None:
         self.statustext(A.MAV_SEVERITY_WARNING, NOT_READY_TEXT, to)
         self._send_mission_current(to)
 
-    def _refuse_held_setup_signing(self, to: Requester, m) -> None:
+    def _refuse_held_setup_signing(self, to: Requester, _m) -> None:
         self.statustext(A.MAV_SEVERITY_WARNING, NOT_READY_TEXT, to)
 
     # --- signing -------------------------------------------------------------------------------

@@ -32,12 +32,12 @@ ACTUATOR_UNITS = (A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_UNIT_SYSTEM_SERVO)
 
 # (unit, type) -> (FaultKind, value from param4, consecutive instances); instance: the VA (0-2)
 _ACTUATOR = {
-    (A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_OFF): (FaultKind.ROTOR_THRUST, lambda p4: 0.0, 1),
+    (A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_OFF): (FaultKind.ROTOR_THRUST, lambda _p4: 0.0, 1),
     (A.FAILURE_UNIT_SYSTEM_MOTOR, A.FAILURE_TYPE_WRONG): (FaultKind.ROTOR_THRUST, lambda p4: p4, 1),
-    (A.FAILURE_UNIT_SYSTEM_SERVO, A.FAILURE_TYPE_STUCK): (FaultKind.VA_JAM, lambda p4: math.nan, 1),
+    (A.FAILURE_UNIT_SYSTEM_SERVO, A.FAILURE_TYPE_STUCK): (FaultKind.VA_JAM, lambda _p4: math.nan, 1),
     (A.FAILURE_UNIT_SYSTEM_SERVO, A.FAILURE_TYPE_SLOW):
         (FaultKind.GIMBAL_RATE_LIMIT, lambda p4: p4 if math.isfinite(p4) and p4 > 0 else 1.0, 1),
-    (A.FAILURE_UNIT_SYSTEM_SERVO, A.FAILURE_TYPE_OFF): (FaultKind.ACTUATOR_STUCK, lambda p4: 0.0, 2),
+    (A.FAILURE_UNIT_SYSTEM_SERVO, A.FAILURE_TYPE_OFF): (FaultKind.ACTUATOR_STUCK, lambda _p4: 0.0, 2),
 }
 
 

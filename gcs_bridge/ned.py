@@ -525,7 +525,7 @@ def heading_ned(R_ned_frd: ArrayLike) -> float:
 
 
 _TO_NED = {
-    SetpointAxes.NED: lambda v, R: v.copy(),
+    SetpointAxes.NED: lambda v, _R: v.copy(),
     SetpointAxes.HEADING: lambda v, R: body_ned_offset_to_local_ned(v, heading_ned(R)),
     SetpointAxes.BODY: lambda v, R: body_frd_to_local_ned(v, R),
 }
@@ -537,7 +537,7 @@ def setpoint_to_ned(axes: SetpointAxes, v: ArrayLike, R_ned_frd: ArrayLike) -> A
     return _TO_NED[axes](_vec3(v, "v"), _mat3(R_ned_frd))
 
 
-_ALT_BASE = {AltitudeRef.AMSL: lambda home: 0.0, AltitudeRef.HOME: lambda home: float(home.alt_m),
+_ALT_BASE = {AltitudeRef.AMSL: lambda _home: 0.0, AltitudeRef.HOME: lambda home: float(home.alt_m),
              AltitudeRef.TERRAIN: lambda home: float(home.alt_m)}
 
 

@@ -219,11 +219,11 @@ def current_mode(v: View, _arg: float = 0.0) -> list:
     return [E.current_mode_encode(standard_mode(v.mode), cm, cm)]
 
 
-def available_modes_monitor(v: View, _arg: float = 0.0) -> list:
+def available_modes_monitor(_v: View, _arg: float = 0.0) -> list:
     return [E.available_modes_monitor_encode(0)]  # the set of modes never changes
 
 
-def available_modes(v: View, index: float = 0.0) -> list:
+def available_modes(_v: View, index: float = 0.0) -> list:
     """AVAILABLE_MODES: all of them (index 0) or the one at index 1..N."""
     i_req = int(index) if math.isfinite(index) else 0
     n = len(AVAILABLE)
@@ -244,7 +244,7 @@ def autopilot_version(v: View, _arg: float = 0.0) -> list:
                                        [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)]
 
 
-def protocol_version(v: View, _arg: float = 0.0) -> list:
+def protocol_version(_v: View, _arg: float = 0.0) -> list:
     payload = struct.pack("<HHH8s8s", 200, 100, 200, b"\0" * 8, b"\0" * 8)  # version, min, max, hashes
     return [RawMessage("PROTOCOL_VERSION", PROTOCOL_VERSION_ID, PROTOCOL_VERSION_CRC_EXTRA, payload)]
 

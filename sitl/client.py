@@ -283,11 +283,11 @@ def status_line(v: int, st: dict | None, y: NDArray[np.float64] | None) -> str:
 
 ACTIONS = {  # the swarm command's actions on one vehicle's client (status: every vehicle's)
     "status": None,
-    "arm": lambda c, a: c.arm(),
-    "disarm": lambda c, a: c.disarm(),
+    "arm": lambda c, _a: c.arm(),
+    "disarm": lambda c, _a: c.disarm(),
     "takeoff": lambda c, a: c.takeoff(float(a) if a is not None else float("nan")),
-    "land": lambda c, a: c.land(),
-    "hold": lambda c, a: c.set_mode(FlightMode.HOLD),
+    "land": lambda c, _a: c.land(),
+    "hold": lambda c, _a: c.set_mode(FlightMode.HOLD),
 }
 
 

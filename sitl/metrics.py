@@ -23,8 +23,8 @@ def settle_time(t: NDArray[np.float64], err: NDArray[np.float64], threshold: flo
     return float(t[k]) if k < t.size else math.nan
 
 
-def series(t: NDArray[np.float64], y: NDArray[np.float64], refs: NDArray[np.float64],
-           b_F: float) -> dict[str, NDArray[np.float64]]:
+def series(t: NDArray[np.float64],  # noqa: ARG001  (unused, kept: its callers, sitl/scenario.py's too, pass it)
+           y: NDArray[np.float64], refs: NDArray[np.float64], b_F: float) -> dict[str, NDArray[np.float64]]:
     """Derived series: position error, Psi (A1), pairwise VA differences, thrusts, spins."""
     R = so3.quat_to_rot(y[:, STATE.Q])
     R_d = so3.quat_to_rot(refs[:, REF.Q])

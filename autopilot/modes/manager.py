@@ -179,7 +179,7 @@ class FlightManager:
         # MOT_W_MAX (1: a charged pack or none), in steps of 1 % (a new value recomputes the feasibility's
         # caches), and why arming is refused ('' if it is not)
         self.w_max_scale = 1.0
-        self.battery_refusal: Callable[[float], str] = lambda t: ""
+        self.battery_refusal: Callable[[float], str] = lambda _t: ""
 
     # --- helpers -------------------------------------------------------------------------------
     def _event(self, msg: str, severity: Severity = Severity.INFO) -> None:
@@ -410,10 +410,10 @@ class FlightManager:
             self.mode = row.target
         return Result.ACCEPTED, ""
 
-    def _check_not_yet_armed(self, a: Args) -> str:
+    def _check_not_yet_armed(self, _a: Args) -> str:
         return "already armed" if self.armed else ""
 
-    def _check_not_yet_disarmed(self, a: Args) -> str:
+    def _check_not_yet_disarmed(self, _a: Args) -> str:
         return "" if self.armed else "already disarmed"
 
     def _check_pre_arm(self, a: Args) -> str:
@@ -505,13 +505,13 @@ class FlightManager:
             return "in the air (use force to kill)"
         return ""
 
-    def _check_armed(self, a: Args) -> str:
+    def _check_armed(self, _a: Args) -> str:
         return "" if self.armed else "not armed"
 
-    def _check_airborne_now(self, a: Args) -> str:
+    def _check_airborne_now(self, _a: Args) -> str:
         return "" if self.in_air else "on the ground: take off first"
 
-    def _check_not_flying(self, a: Args) -> str:
+    def _check_not_flying(self, _a: Args) -> str:
         return "already flying" if self.in_air and self.mode != FlightMode.IDLE else ""
 
     def _takeoff_height(self, a: Args) -> float:
@@ -530,7 +530,7 @@ class FlightManager:
     def _check_in_envelope(self, a: Args) -> str:
         return self._envelope(self._reposition_target(a)[0])
 
-    def _check_offboard_signal(self, a: Args) -> str:
+    def _check_offboard_signal(self, _a: Args) -> str:
         if not self.armed or self.offboard.available(self._t, self.p["COM_OF_LOSS_T"]):
             return ""
         return "no setpoint within COM_OF_LOSS_T (send one first)"
@@ -557,10 +557,10 @@ class FlightManager:
             return "speed not finite"
         return self._envelope(o.centre_w)
 
-    def _check_disarmed(self, a: Args) -> str:
+    def _check_disarmed(self, _a: Args) -> str:
         return "use land or disarm" if self.armed else ""
 
-    def _check_mission_loaded(self, a: Args) -> str:
+    def _check_mission_loaded(self, _a: Args) -> str:
         return "" if self.mission.items else "no mission uploaded"
 
     def _check_mission_items(self, a: Args) -> str:
@@ -571,7 +571,7 @@ class FlightManager:
         tgt, R = self._reposition_pose(a)
         return self.infeasible(R, move_w=tgt - x)
 
-    def _check_climb_feasible(self, a: Args) -> str:
+    def _check_climb_feasible(self, _a: Args) -> str:
         """A takeoff's, or a mission's (its items fly level)."""
         _, R = self._ref_pose()
         return self.infeasible(level_with_yaw(R), move_w=(0.0, 0.0, 1.0))
@@ -602,7 +602,7 @@ class FlightManager:
         self.take_off_to(self.rest_z + h)
         self._event(f"takeoff to {h:.2f} m")
 
-    def _land(self, a: Args) -> None:
+    def _land(self, _a: Args) -> None:
         if self.mode == FlightMode.LAND and self.landed == LandedState.LANDING:
             return  # landing already (in contact, maybe): LAND again changes nothing, as PX4's same mode again
         self.start_landing()
@@ -616,7 +616,7 @@ class FlightManager:
             [(r, i) for i, r in enumerate(rally)]
         return min(places, key=lambda pi: float(np.hypot(*(pi[0][0:2] - x[0:2]))))
 
-    def _return(self, a: Args) -> None:
+    def _return(self, _a: Args) -> None:
         x, R = self._ref_pose()
         dest, i = self.return_destination(x)
         z = max(x[2], self.rest_z + self.p["TKO_HEIGHT"])
@@ -635,7 +635,7 @@ class FlightManager:
         self._retarget(tgt, R, v_max=v)
         self._event("reposition")
 
-    def _hold(self, a: Args) -> None:
+    def _hold(self, _a: Args) -> None:
         if self.armed and not self._on_ground:
             self._brake()
         self._event("hold")
@@ -650,7 +650,7 @@ class FlightManager:
         x, R = self._stop_point()
         self._retarget(x, R if attitude is None or attitude.R_wb is None else attitude.R_wb)
 
-    def _offboard(self, a: Args) -> None:
+    def _offboard(self, _a: Args) -> None:
         self._applied = None
         self._event("offboard")
 
@@ -659,11 +659,11 @@ class FlightManager:
         if self.ref is not None and self.armed and not self._on_ground:
             self.ref.turn(self._t, AttitudeDemand.target(level_with_yaw(self._ref_pose()[1])))
 
-    def _posctl(self, a: Args) -> None:
+    def _posctl(self, _a: Args) -> None:
         self._level_now()
         self._event("position mode")
 
-    def _altctl(self, a: Args) -> None:
+    def _altctl(self, _a: Args) -> None:
         self._level_now()
         self._event("altitude mode")
 
@@ -674,7 +674,7 @@ class FlightManager:
         self.orbit = o
         self._event(f"orbit: radius {o.radius_m:.1f} m at {o.capped_speed(self.p['REF_A_MAX']):.1f} m/s")
 
-    def _follow(self, a: Args) -> None:
+    def _follow(self, _a: Args) -> None:
         if self.ref is None:
             self._start_ref_from_vehicle()
         self._event("follow target" + ("" if self.follow.fresh(self._t) else ": no target yet, holding"))
@@ -685,11 +685,11 @@ class FlightManager:
     def _idle(self, a: Args) -> None:
         pass
 
-    def _takeoff_done(self, a: Args) -> None:
+    def _takeoff_done(self, _a: Args) -> None:
         self.landed = LandedState.IN_AIR
         self._event("takeoff complete: hold")
 
-    def _touchdown(self, a: Args) -> None:
+    def _touchdown(self, _a: Args) -> None:
         self.landed = LandedState.ON_GROUND
         self._do_disarm("landed: disarmed")
 
