@@ -100,7 +100,7 @@ def _per_vehicle(path_or_dir: str | None, is_dir: bool, pattern: str, vid: int) 
 class VehicleLinks:
     """One vehicle's side of the bridge: its two UDP endpoints, its links and its Bridge core."""
 
-    def __init__(self, args: argparse.Namespace, vid: int, index: int, log) -> None:
+    def __init__(self, args: argparse.Namespace, vid: int, index: int) -> None:
         sysid = vid + 1
         self.vid = vid
         self.key_file = _per_vehicle(args.signing_key_file or args.signing_key_dir, bool(args.signing_key_dir),
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicles: list[VehicleLinks] = []
     try:
         for i, v in enumerate(ids):
-            vehicles.append(VehicleLinks(args, v, i, vehicle_log(log, v, n)))
+            vehicles.append(VehicleLinks(args, v, i))
     except (signing.SigningError, OSError) as exc:
         log.error("%s", exc)
         for vl in vehicles:
