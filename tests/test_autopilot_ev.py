@@ -51,7 +51,7 @@ class FakeEstimator:
         self.fusing = True  # each update with vision counts one fused sample
         self.suite = SensorSuite(profile="outdoor", gnss=GnssParams.rtk())  # the receiver EST_STATUS reports
 
-    def update(self, r, k, u_prev):
+    def update(self, r, k, _u_prev):
         self.vis_new.append(float(r[READING.VIS_NEW]))
         if self.fusing and k % 10 == 0:
             self.cnt[C_FUSED] += 1

@@ -100,7 +100,7 @@ class Rig:
 
 class _Log:
     def __getattr__(self, name):
-        return lambda *a, **k: None
+        return lambda *_a, **_k: None
 
 
 def test_every_state_gets_one_command_with_its_sequence_and_bad_states_are_counted():

@@ -795,7 +795,7 @@ def test_setup_signing_only_on_a_trusted_link_and_only_once_stored():
     a.command(A.MAV_CMD_REQUEST_MESSAGE, A.MAVLINK_MSG_ID_AUTOPILOT_VERSION)  # unsigned now: dropped
     assert not a.acks()
 
-    def fail(key):
+    def fail(_key):
         raise OSError("read-only")
 
     r2 = Rig(trusted=("api",), save_key=fail)
@@ -824,7 +824,7 @@ def test_errors_comm_counts_every_refused_frame(ready):
 def test_a_message_that_breaks_a_handler_is_counted_and_the_bridge_goes_on(ready, monkeypatch):
     c = Client(ready, "api", ("127.0.0.1", 40100))
 
-    def boom(to, m):
+    def boom(_to, _m):
         raise RuntimeError("bug")
 
     monkeypatch.setitem(ready.bridge.handlers, "PING", boom)
@@ -836,8 +836,8 @@ def test_a_message_that_breaks_a_handler_is_counted_and_the_bridge_goes_on(ready
 
 def test_bridge_config_defaults_are_usable():
     sent = []
-    link = Link("gcs", 1, GCS_DEST, lambda d, a: sent.append(a))
-    b = Bridge(BridgeConfig(0, [link], publish=lambda t, data: None))
+    link = Link("gcs", 1, GCS_DEST, lambda _d, a: sent.append(a))
+    b = Bridge(BridgeConfig(0, [link], publish=lambda _t, _data: None))
     b.tick()
     assert not b.ready and sent == []
 

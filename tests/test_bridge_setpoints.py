@@ -175,7 +175,7 @@ def test_global_frames_and_masks(ready, frame, mask):
         lat, lon, alt = ned.local_enu_to_global(sp["x_w"], HOME)
         assert (lat, lon, alt) == pytest.approx((lat_e7 * 1e-7, lon_e7 * 1e-7, GLOBAL_ALT_AMSL[frame]), abs=1e-9)
         assert sp["x_w"][:2] == pytest.approx([-15.1, 11.1], rel=0.01)
-    check_translation(sp, parts, (lambda p: sp["x_w"], ned_enu, ned_enu))
+    check_translation(sp, parts, (lambda _p: sp["x_w"], ned_enu, ned_enu))
 
 
 def test_global_refusals(ready):

@@ -39,7 +39,7 @@ class Rig:
     def __init__(self) -> None:
         self.params = ParamStore(None)
         self.texts: list[str] = []
-        self.cal = Calibrator(self.params, lambda text, sev: self.texts.append(text), G)
+        self.cal = Calibrator(self.params, lambda text, _sev: self.texts.append(text), G)
         self.t = 0.0
 
     def feed(self, n: int, bias=(0.01, -0.02, 0.005), noise=1e-3, seed=0, rate=(0.0, 0.0, 0.0)) -> None:

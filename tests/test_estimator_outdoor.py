@@ -63,7 +63,7 @@ def test_the_baro_offset_and_the_gnss_walk_are_estimated_within_3_sigma(hover20)
 def test_a_5_m_gnss_glitch_is_rejected_by_the_gate_and_counted():
     glitch = (8.0, 10.0)
 
-    def jump(k, rd):
+    def jump(_k, rd):
         if rd[READING.GNSS_NEW] and glitch[0] <= rd[READING.GNSS_T] < glitch[1]:
             rd[READING.GNSS_X] += (3.0, 4.0, 0.0)  # 5 m horizontally
 

@@ -205,7 +205,7 @@ def test_the_flight_manager_takes_the_action(params, action, mode):
 
 @pytest.mark.usefixtures("kernels")
 @pytest.mark.parametrize("action, mode", [(Action.POSCTL, FlightMode.POSCTL), (Action.ALTCTL, FlightMode.ALTCTL)])
-def test_the_position_and_altitude_fallbacks_need_the_sticks_else_hold(params, action, mode):
+def test_the_position_and_altitude_fallbacks_need_the_sticks_else_hold(action, mode):
     """PX4's: an offboard loss's position (or altitude) mode fallback holds when there are no sticks;
     with fresh sticks it is taken (a failsafe's fallback needs no STICKS guard)."""
     from autopilot.modes import FlightManager

@@ -141,7 +141,7 @@ def p7(*p: float) -> tuple[float, ...]:
 
 
 @pytest.fixture
-def fm(kernels) -> FlightManager:
+def fm(kernels) -> FlightManager:  # noqa: ARG001  (requested for its side effect: the kernels loaded)
     return FlightManager(ParamStore(None), -1, REST, model=V)
 
 

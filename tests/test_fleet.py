@@ -26,9 +26,9 @@ FIRST = 30
 
 class _Log:
     def __getattr__(self, name):
-        return lambda *a, **k: None
+        return lambda *_a, **_k: None
 
-    def getChild(self, name):  # logging's name
+    def getChild(self, _name):  # logging's name
         return self
 
 

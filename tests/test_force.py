@@ -34,7 +34,7 @@ def p7(*p: float) -> tuple[float, ...]:
 
 
 @pytest.fixture
-def fm(kernels) -> FlightManager:
+def fm(kernels) -> FlightManager:  # noqa: ARG001  (requested for its side effect: the kernels loaded)
     f = FlightManager(ParamStore(None), -1, 0.15, model=V)
     f.command(Command.ARM, p7(1), 0.0, AIR)
     assert f.command(Command.TAKEOFF, p7(2.0), 0.0, AIR) == (Result.ACCEPTED, "")
@@ -157,7 +157,8 @@ def test_the_margin_of_a_force_setpoint(fm):
 
 
 # --- the closed loop (plant and autopilot cores, one process) --------------------------------------
-def test_a_body_force_accelerates_the_plant_by_f_over_m_minus_g(kernels):
+@pytest.mark.usefixtures("kernels")
+def test_a_body_force_accelerates_the_plant_by_f_over_m_minus_g():
     """Hover, then a level body force m (g + 1.5) up for 1 s: the plant's base accelerates at
     1.5 m/s^2 up (its mass is the plant's, m_b + 3 m_p); then the force stops and no position
     setpoint comes: the vehicle holds where it is, and after COM_OF_LOSS_T the offboard-loss

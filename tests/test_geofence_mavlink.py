@@ -196,7 +196,7 @@ def _param(c, name: str, value: float, is_int: bool = True) -> None:
     assert c.recv("PARAM_VALUE", 5, cond=lambda m: m.param_id == name and m.param_value == v) is not None, name
 
 
-def _mode(c, m, mode) -> bool:
+def _mode(m, mode) -> bool:
     return m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == custom_mode(mode)
 
 
@@ -211,7 +211,7 @@ def _east_until(c, done, what: str) -> None:
             break
         if any(done(m) for m in c.backlog):
             return
-        if not any(_mode(c, m, FlightMode.OFFBOARD) for m in c.backlog[-50:]):
+        if not any(_mode(m, FlightMode.OFFBOARD) for m in c.backlog[-50:]):
             c.send(c.mav.command_long_encode(PTGT, 1, A.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
         c.backlog = [m for m in c.backlog if m.get_type() in ("STATUSTEXT", "HEARTBEAT")][-500:]
     raise AssertionError(f"no {what}: {c.texts()[-6:]}")
@@ -248,7 +248,7 @@ def test_pymavlink_a_breach_warns_returns_or_lands_as_gf_action_says(px_vehicle)
         assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED, (ack, c.texts()[-5:])
         ack = c.command(PTGT, A.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, HOME[2] + 2.0)
         assert ack is not None and ack.result == A.MAV_RESULT_ACCEPTED
-        assert c.recv("HEARTBEAT", 90, cond=lambda m: _mode(c, m, FlightMode.HOLD)) is not None
+        assert c.recv("HEARTBEAT", 90, cond=lambda m: _mode(m, FlightMode.HOLD)) is not None
 
     def breached(m) -> bool:  # a whole text: one of up to 50 bytes, or a long one's last chunk (joined)
         return m.get_type() == "STATUSTEXT" and "geofence breached" in m.text and \
@@ -267,7 +267,7 @@ def test_pymavlink_a_breach_warns_returns_or_lands_as_gf_action_says(px_vehicle)
 
     _param(c, "GF_ACTION", 3)  # return: home, land, disarm
     _east_until(c, breached, "breach")
-    assert c.recv("HEARTBEAT", 10, cond=lambda m: _mode(c, m, FlightMode.RETURN)) is not None, c.texts()[-5:]
+    assert c.recv("HEARTBEAT", 10, cond=lambda m: _mode(m, FlightMode.RETURN)) is not None, c.texts()[-5:]
     hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.get_srcComponent() == 1
                 and not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED)
     assert hb is not None, c.texts()[-5:]
@@ -277,7 +277,7 @@ def test_pymavlink_a_breach_warns_returns_or_lands_as_gf_action_says(px_vehicle)
     _param(c, "GF_ACTION", 5)  # land where it is
     up()
     _east_until(c, breached, "breach")
-    assert c.recv("HEARTBEAT", 10, cond=lambda m: _mode(c, m, FlightMode.LAND)) is not None, c.texts()[-5:]
+    assert c.recv("HEARTBEAT", 10, cond=lambda m: _mode(m, FlightMode.LAND)) is not None, c.texts()[-5:]
     hb = c.recv("HEARTBEAT", 120, cond=lambda m: m.get_srcComponent() == 1
                 and not m.base_mode & A.MAV_MODE_FLAG_SAFETY_ARMED)
     assert hb is not None, c.texts()[-5:]

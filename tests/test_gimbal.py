@@ -57,8 +57,9 @@ def test_the_lock_is_along_the_outer_axis():
     assert gimbal.lock_margin_deg(so3.rot_y(math.pi / 2)) == pytest.approx(52.2, abs=0.1)
 
 
+@pytest.mark.usefixtures("kernels")
 @given(angle, off_lock, angle)
-def test_the_kernels_spin_phase_is_the_gimbals(kernels, th1, th2, phi):
+def test_the_kernels_spin_phase_is_the_gimbals(th1, th2, phi):
     """vec3's kernels (the plant's and the controller's) and gimbal.py (numpy) agree."""
     R = gimbal.gimbal_frame(th1, th2) @ so3.rot_z(phi)
     c, s = V3.spin_phase(tuple(tuple(float(a) for a in row) for row in R))

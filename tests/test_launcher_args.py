@@ -17,7 +17,8 @@ def env(monkeypatch: pytest.MonkeyPatch) -> pytest.MonkeyPatch:
     return monkeypatch
 
 
-def test_without_the_environment_the_defaults_are_the_native_ones(env: pytest.MonkeyPatch) -> None:
+@pytest.mark.usefixtures("env")  # the ENV variables unset
+def test_without_the_environment_the_defaults_are_the_native_ones() -> None:
     a = build_parser().parse_args([])
     assert (a.vehicle_id, a.speed, a.sensors, a.gcs_host, a.api_host) == (0, 1.0, "indoor", "127.0.0.1", "127.0.0.1")
     assert a.view is None and a.view_host == "127.0.0.1"
@@ -46,8 +47,8 @@ def test_a_bad_value_in_the_environment_is_refused_by_name(env: pytest.MonkeyPat
     assert exc.value.code == 2 and "--view" in capsys.readouterr().err
 
 
-def test_the_view_s_port_is_checked_before_anything_starts(env: pytest.MonkeyPatch,
-                                                           capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.usefixtures("env")  # the ENV variables unset
+def test_the_view_s_port_is_checked_before_anything_starts(capsys: pytest.CaptureFixture[str]) -> None:
     """A --view port that is not one, or that another process listens on, is a clear error at once (the
     view starts only after the vehicles are ready, and its failure then stopped them all)."""
     import socket

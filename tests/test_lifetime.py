@@ -49,7 +49,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_a_child_ends_when_its_parent_is_killed(tmp_path):
+def test_a_child_ends_when_its_parent_is_killed():
     parent = subprocess.Popen([sys.executable, "-c", PARENT, str(ROOT), CHILD], stdout=subprocess.PIPE,
                               text=True, start_new_session=True)
     child = int(parent.stdout.readline())

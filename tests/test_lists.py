@@ -30,7 +30,7 @@ VID = 5
 
 class _Log:
     def __getattr__(self, _name):
-        return lambda *a, **k: None
+        return lambda *_a, **_k: None
 
 
 class NodeRig:
@@ -181,7 +181,7 @@ def test_a_list_the_autopilot_now_refuses_is_reported_and_the_others_come_back(t
     assert len(again.ap.fm.mission.items) == 3 and len(again.ap.fm.mission.store.rally) == 1
 
 
-def test_list_get_publishes_what_is_asked_and_refuses_an_unknown_list(tmp_path):
+def test_list_get_publishes_what_is_asked_and_refuses_an_unknown_list():
     rig = NodeRig(None)
     uploaded(rig)
     rig.sent["lists"].clear()
@@ -202,12 +202,12 @@ class _Peer:
         self.sent.append(m)
 
 
-def test_a_bridge_takes_the_autopilot_s_lists_and_asks_for_those_it_does_not_hold(tmp_path):
+def test_a_bridge_takes_the_autopilot_s_lists_and_asks_for_those_it_does_not_hold():
     """A bridge started after the upload: STATUS's ids differ from its own, so it wants those lists;
     the autopilot's records make them, downloadable field for field; then it wants nothing."""
     rig = NodeRig(None)
     uploaded(rig)
-    server = MissionServer(HomePosition(), lambda rec: None, lambda *a: None, lambda *a: None, _Log())
+    server = MissionServer(HomePosition(), lambda _rec: None, lambda *_a: None, lambda *_a: None, _Log())
     st = {"mission_id": 11, "fence_id": 22, "rally_id": 33}
     assert server.want(st) == [A.MAV_MISSION_TYPE_MISSION, A.MAV_MISSION_TYPE_FENCE, A.MAV_MISSION_TYPE_RALLY]
     for b in rig.sent["lists"]:

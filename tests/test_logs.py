@@ -202,7 +202,7 @@ def _server(tmp_path, sizes, rate=1e9):
         blobs.append(b)
     texts = []
     clock = Clock()
-    srv = LogServer(lambda: storage.list_logs(d), storage.remove_log, lambda to, sev, t: texts.append((to, t)), LOG,
+    srv = LogServer(lambda: storage.list_logs(d), storage.remove_log, lambda to, _sev, t: texts.append((to, t)), LOG,
                     clock=clock, rate_bytes_s=rate)
     return srv, blobs, texts, clock, d
 
@@ -374,7 +374,7 @@ def test_a_log_that_cannot_be_written_costs_the_log_not_the_logger(tmp_path, mon
         def __init__(self, fh) -> None:
             self.fh, self.name = fh, fh.name
 
-        def write(self, b) -> int:
+        def write(self, _b) -> int:
             raise OSError(28, "No space left on device")
 
         def __getattr__(self, a):

@@ -108,7 +108,7 @@ def sitl(tmp_path):
     drones: list[Drone] = []
     mavsdk_log: list[str] = []
 
-    def on_log(level, message, file, line):  # keep MAVSDK's log for failure messages, off the console
+    def on_log(level, message, _file, _line):  # keep MAVSDK's log for failure messages, off the console
         mavsdk_log.append(f"[{level.name}] {message}")
         del mavsdk_log[:-300]
         return True

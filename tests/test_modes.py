@@ -118,7 +118,7 @@ def test_the_runner_uses_only_the_public_interface():
 
 # --- refusals and transitions (the reference planner's kernels) ---------------------------------------------
 @pytest.fixture
-def fm(kernels) -> FlightManager:
+def fm(kernels) -> FlightManager:  # noqa: ARG001  (requested for its side effect: the kernels loaded)
     return FlightManager(ParamStore(None), 1, REST)
 
 
@@ -389,6 +389,7 @@ def test_offboard_is_selectable_disarmed_and_armed_in_with_a_setpoint(fm):
         assert f.command(Command.ARM, p7(0), 0.0, GROUND) == (Result.DENIED, f"arming refused: not in {mode.name}")
 
 
+@pytest.mark.usefixtures("kernels")
 @pytest.mark.parametrize("mask, below, above", [
     # PX4's takeoff triggers (FlightTask::_checkTakeoff): a position 0.2 m above the CM, a climb faster
     # than 0.3 m/s, an upward acceleration of more than 0.3 m/s^2, a force beating the weight
@@ -397,7 +398,7 @@ def test_offboard_is_selectable_disarmed_and_armed_in_with_a_setpoint(fm):
     (SM.ACCELERATION, {"a_w": (0.0, 0.0, 0.25)}, {"a_w": (0.0, 0.0, 0.35)}),
     (SM.FORCE | SM.ATTITUDE, {"f_b": (0.0, 0.0, 0.95)}, {"f_b": (0.0, 0.0, 1.05)}),  # x the weight's fraction
 ], ids=["position", "velocity", "acceleration", "force"])
-def test_offboard_on_the_ground_idles_until_a_setpoint_asks_up_then_lifts_off_level(kernels, mask, below, above):
+def test_offboard_on_the_ground_idles_until_a_setpoint_asks_up_then_lifts_off_level(mask, below, above):
     fm = FlightManager(ParamStore(None), -1, REST, model=V)
     if mask & SM.FORCE:  # the weight as a fraction of full thrust (3 b_F MOT_W_MAX^2)
         w = V.m_total * V.g / (3 * V.b_F * fm.p["MOT_W_MAX"] ** 2)
@@ -520,7 +521,8 @@ def test_auto_disarm_com_disarm_prflt_without_a_takeoff(fm):
         assert fm.update(t, GROUND).spin_rad_s == fm.p["IDLE_SPIN"] and fm.armed
 
 
-def test_auto_disarm_com_disarm_land_after_a_landing_in_a_ground_mode(kernels):
+@pytest.mark.usefixtures("kernels")
+def test_auto_disarm_com_disarm_land_after_a_landing_in_a_ground_mode():
     """PX4's COM_DISARM_LAND: a flight in OFFBOARD that comes down onto the ground: ground contact
     (rotors to idle), landed after LND_DET_T at rest, disarmed COM_DISARM_LAND later (not
     COM_DISARM_PRFLT: it has flown)."""

@@ -104,9 +104,10 @@ def model():
     return sitl_vehicle()
 
 
+@pytest.mark.usefixtures("kernels")
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(recs=st.lists(records, min_size=1, max_size=6), on_ground=st.booleans())
-def test_random_setpoints_are_taken_or_refused_and_what_is_flown_stays_finite(kernels, model, recs, on_ground):
+def test_random_setpoints_are_taken_or_refused_and_what_is_flown_stays_finite(model, recs, on_ground):
     fm = FlightManager(ParamStore(None), 1, 0.15, model=model)
     y = GROUND if on_ground else AIR
     fm.command(Command.ARM, (1.0,) + (math.nan,) * 6, 0.0, y)

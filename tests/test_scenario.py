@@ -111,7 +111,7 @@ def test_cli_rejects_bad_arguments_with_a_clear_error(tmp_path, capsys):
         sim_main(["paper-fig2", "--out", str(tmp_path / "z"), "--control-rate", "fast"])
 
 
-def test_a_diverging_run_stops_and_says_so(tmp_path, capsys):
+def test_a_diverging_run_stops_and_says_so(tmp_path):
     # 300 Hz is below the paper gains' limit (notes: diverges at <= 444 Hz in the first 70 ms).
     res = run_paper(PaperRun(control_rate_hz=250.0, step_s=0.0005 * 8, duration_s=5.0), progress=False)
     assert res.metrics["diverged_at_s"] is not None
