@@ -248,4 +248,4 @@ def test_without_a_battery_model_the_plant_is_the_ideal_pack_s():
     assert not sitl_plant().battery.enabled
     sim = FleetSim(sitl_plant(), make_state(x=(0.0, 0.0, 1.0))[None, :], 1000.0)
     assert sim.battery is None
-    assert BATTERY_STEP_S * 1000.0 == sim.battery_every
+    assert sim.battery_every == BATTERY_STEP_S * 1000.0

@@ -68,8 +68,8 @@ ESC_STATUS_FIELDS = [("uint64_t", "time_usec", 0), ("int32_t", "rpm", 4), ("floa
 
 
 def test_the_hand_framed_messages_crc_extras_follow_from_the_spec():
-    assert streams.ESC_INFO_CRC_EXTRA == x25_crc_extra("ESC_INFO", ESC_INFO_FIELDS)
-    assert streams.ESC_STATUS_CRC_EXTRA == x25_crc_extra("ESC_STATUS", ESC_STATUS_FIELDS)
+    assert x25_crc_extra("ESC_INFO", ESC_INFO_FIELDS) == streams.ESC_INFO_CRC_EXTRA
+    assert x25_crc_extra("ESC_STATUS", ESC_STATUS_FIELDS) == streams.ESC_STATUS_CRC_EXTRA
 
 
 def raw_payloads(c: Client, msg_id: int, crc_extra: int, size: int) -> list[bytes]:

@@ -80,7 +80,7 @@ def test_the_level_hover_quaternion_is_pitch_up():
     assert q == pytest.approx((math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0))
 
 
-unit = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda v: 0.1 < np.linalg.norm(v))
+unit = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda v: np.linalg.norm(v) > 0.1)
 
 
 @settings(max_examples=200, deadline=None)

@@ -58,7 +58,7 @@ def force(fm: FlightManager, f_b, t: float, q=Q_LEVEL, y=AIR) -> str:
 
 
 def test_1_is_the_three_rotors_limits_together():
-    assert FULL == pytest.approx(29.556, abs=1e-3)
+    assert FULL == pytest.approx(29.556, abs=1e-3)  # noqa: SIM300  (pytest explains a failed approx on the right only)
 
 
 def test_a_fresh_force_turns_the_position_loop_off(fm):

@@ -43,13 +43,13 @@ def test_ref_parts_cover_r_exactly_once():
 
 
 def test_kernel_offsets_match_the_slices():
-    assert (L.Y_X, L.Y_Q, L.Y_V, L.Y_W) == (STATE.X.start, STATE.Q.start, STATE.V.start, STATE.W.start)
-    assert (L.R_X, L.R_V, L.R_A, L.R_Q, L.R_W, L.R_W_DOT) == tuple(sl.start for sl in REF_PARTS.values())
+    assert (STATE.X.start, STATE.Q.start, STATE.V.start, STATE.W.start) == (L.Y_X, L.Y_Q, L.Y_V, L.Y_W)
+    assert tuple(sl.start for sl in REF_PARTS.values()) == (L.R_X, L.R_V, L.R_A, L.R_Q, L.R_W, L.R_W_DOT)
     for i in range(N_VA):
         o = L.Y_VA0 + L.Y_VA_STRIDE * i  # as the kernels compute it
         assert va_q(i) == slice(o, o + 4) and va_w(i) == slice(o + L.Y_VA_W, o + L.Y_VA_W + 3)
-    assert QUAT_SLICES == (STATE.Q, *(va_q(i) for i in range(N_VA)))
-    assert L.Y_QUATS == tuple(sl.start for sl in QUAT_SLICES)
+    assert (STATE.Q, *(va_q(i) for i in range(N_VA))) == QUAT_SLICES
+    assert tuple(sl.start for sl in QUAT_SLICES) == L.Y_QUATS
     # plain ints: numba compiles module-level ints (and tuples of them) in as constants
     assert all(type(v) is int for v in (L.Y_X, L.Y_Q, L.Y_V, L.Y_W, L.Y_VA0, L.Y_VA_STRIDE, L.Y_VA_W,
                                          L.R_X, L.R_V, L.R_A, L.R_Q, L.R_W, L.R_W_DOT, *L.Y_QUATS))

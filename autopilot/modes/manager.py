@@ -1219,4 +1219,4 @@ STEPS: dict[FlightMode, Callable[[FlightManager], Output]] = {
     FlightMode.ORBIT: _F._step_orbit, FlightMode.FOLLOW: _F._step_follow,
 }  # TRAJECTORY: update() itself (a scripted reference, armed or not)
 assert set(STEPS) == set(FlightMode) - {FlightMode.TRAJECTORY}
-assert GROUND_MODES <= set(STEPS)
+assert set(STEPS) >= GROUND_MODES
