@@ -17,6 +17,7 @@ time with 0 missed deadlines on 2 cores; the ratio to N=1 >= 0.9 at N=10; stretc
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import signal
@@ -121,10 +122,8 @@ def cpu_s(pids: list[int]) -> float:
 def rss_mb(pids: list[int]) -> float:
     total = 0
     for pid in pids:
-        try:
+        with contextlib.suppress(OSError, IndexError):
             total += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE
-        except (OSError, IndexError):
-            pass
     return total / 2**20
 
 
@@ -166,10 +165,8 @@ def run(n: int, speed: float, window_s: float, per_vehicle: bool, d: Path, senso
     finally:
         w.close()
         for p in procs:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
         for p in procs:
             try:
                 p.wait(30)

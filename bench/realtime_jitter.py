@@ -13,6 +13,7 @@ says what began each run of late starts.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import subprocess
@@ -49,10 +50,8 @@ def run(args: argparse.Namespace, realtime: bool) -> None:
             procs[1].wait(timeout=args.duration + 120)
         finally:
             for p in procs:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
             for p in procs:
                 p.wait(timeout=30)
         T = np.load(timing)

@@ -36,6 +36,7 @@ view ports 19000 ... . Every process started is stopped by its process group.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import select
@@ -105,18 +106,12 @@ def children_of(pid: int) -> list[tuple[int, int]]:
 def stop_group(p: subprocess.Popen, timeout_s: float = 30.0) -> None:
     """SIGTERM to p's process group, SIGKILL to it after timeout_s; reaped."""
     if p.poll() is None:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         p.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        pass
-    try:  # the group, in case it left anything behind
+    with contextlib.suppress(ProcessLookupError, PermissionError):  # the group, in case it left anything behind
         os.killpg(p.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
     p.wait()
 
 
@@ -151,10 +146,8 @@ class Procs:
     def stop(self) -> None:
         for p in self.procs.values():  # all at once: SIGTERM to every group, then wait
             if p.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
         for p in self.procs.values():
             stop_group(p)
 
@@ -334,10 +327,8 @@ class Viewer:
         if self.thread.is_alive():
             self.thread.join(5.0)
         if self.client is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self.client.close()
-            except Exception:
-                pass
 
 
 # --- one trial ------------------------------------------------------------------------------------------
@@ -515,10 +506,8 @@ def launch(cache_dir: str, data_dir: str, view_port: int | None, timeout_s: floa
             if time.monotonic() > deadline or p.poll() is not None:
                 break
             if select.select([fd], [], [], 0.05)[0]:
-                try:
+                with contextlib.suppress(BlockingIOError):
                     out += os.read(fd, 65536).decode(errors="replace")
-                except BlockingIOError:
-                    pass
             now = time.monotonic() - t0
             m = re.search(r"ready to arm after ([0-9.]+) s(.*)\n", out)
             if m and r["ready"] is None:
@@ -546,10 +535,8 @@ def launch(cache_dir: str, data_dir: str, view_port: int | None, timeout_s: floa
             raise RuntimeError(f"the view never answered on {view_port}:\n{out[-3000:]}")
     finally:
         if p.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
         try:
             rest, _ = p.communicate(timeout=30)
             out += rest.decode(errors="replace")
@@ -558,10 +545,8 @@ def launch(cache_dir: str, data_dir: str, view_port: int | None, timeout_s: floa
             p.wait()
         for pid, st in kids:  # the launcher's children (their own groups): gone with it, or stopped here
             if start_time(pid) == st:
-                try:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
                     os.killpg(pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    pass
     if p.returncode != 0 or "Traceback" in out:
         raise RuntimeError(f"the launcher exited {p.returncode}:\n{out[-3000:]}")
     return r

@@ -18,6 +18,7 @@ that asked (``send(m, to=addr)``). A frame that could not be verified never adds
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import socket
 import struct
@@ -241,10 +242,8 @@ class UdpEndpoint:
         self.sock.setblocking(False)
 
     def sendto(self, data: bytes, addr: Addr) -> None:
-        try:
+        with contextlib.suppress(OSError):  # nobody listening (ICMP unreachable), or a full buffer: UDP, keep going
             self.sock.sendto(data, addr)
-        except OSError:
-            pass  # nobody listening (ICMP unreachable), or a full buffer: UDP, keep going
 
     def read(self, limit: int = RX_PER_READ) -> list[tuple[bytes, Addr]]:
         out = []

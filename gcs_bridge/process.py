@@ -21,6 +21,7 @@ gcs_bridge.link, gcs_bridge.streams, gcs_bridge.commands and gcs_bridge.mission.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import queue
 import select
@@ -127,10 +128,8 @@ class VehicleLinks:
             sock, addr = self.mirror_sock, self.mirror_addr
 
             def mirror(m) -> None:
-                try:
+                with contextlib.suppress(OSError):  # no health check listening right now
                     sock.sendto(m.pack(mirror_mav), addr)
-                except OSError:
-                    pass  # no health check listening right now
 
             self.mirror = mirror
         self.bridge: Bridge | None = None

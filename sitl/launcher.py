@@ -18,6 +18,7 @@ GCS_HOST, API_HOST, LOG_LEVEL) gives the defaults there.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -74,22 +75,16 @@ class ProcessGroup:
     def stop(self, timeout_s: float = 5.0) -> None:
         for c in self.children:
             if c.proc and c.proc.poll() is None:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.killpg(c.proc.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
         deadline = time.monotonic() + timeout_s
         for c in self.children:
             if c.proc is None:
                 continue
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-            try:  # the group, in case the child left grandchildren
+            with contextlib.suppress(ProcessLookupError):  # the group, in case the child left grandchildren
                 os.killpg(c.proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
             c.proc.wait()
 
 

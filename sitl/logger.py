@@ -17,6 +17,7 @@ closed on SIGINT / SIGTERM.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import enum
 import queue
@@ -153,10 +154,8 @@ class FleetLogger:
             self.logs.pop(vid, None)
             self.paths.pop(vid, None)
             if fh is not None:
-                try:
+                with contextlib.suppress(OSError):
                     fh.close()
-                except OSError:
-                    pass
 
     def _on(self, vid: int, topic: str, b: bytes) -> None:
         if vid not in self.ids:

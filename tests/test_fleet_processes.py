@@ -5,6 +5,7 @@ Its own fleet fixture, shared by the tests of this module."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -52,10 +53,8 @@ def fleet(tmp_path_factory):
     finally:
         for c in clients.values():
             c.close()
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
         try:
             p.wait(30)
         except subprocess.TimeoutExpired:

@@ -12,6 +12,7 @@ the reason, where network namespaces cannot be made (not root, no iproute2).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -41,18 +42,12 @@ def _env() -> dict[str, str]:
 
 def _stop(p: subprocess.Popen, grace_s: float = 30.0) -> None:
     if p.poll() is None:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         p.wait(grace_s)
-    except subprocess.TimeoutExpired:
-        pass
-    try:
+    with contextlib.suppress(ProcessLookupError):
         os.killpg(p.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
     p.wait()
 
 

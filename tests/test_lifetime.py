@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -63,10 +64,8 @@ def test_a_child_ends_when_its_parent_is_killed():
     finally:
         parent.kill()
         parent.wait(10)
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.kill(child, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
 
 
 def test_without_the_variable_nothing_is_tied(monkeypatch):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -253,10 +254,8 @@ def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path, layout):
         assert wait(lambda: all(not os.path.exists(f"/proc/{pid}") or
                                 open(f"/proc/{pid}/stat").read().split()[2] == "Z" for pid in children), 10)
     finally:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
         subprocess.run(["pkill", "-9", "-f", "--", "--vehicle-id 3[01]"], capture_output=True)
         p.wait(timeout=10)
 

@@ -21,6 +21,7 @@ the watchdog's: the exchange only ever puts.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -97,10 +98,8 @@ class LoopReceiver:
                 self._wake()
 
     def _wake(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # the session is closing: the loop is ending too
             self._session.delete(self._key, allowed_destination=self._local)
-        except Exception:  # the session is closing: the loop is ending too
-            pass
 
     def close(self) -> None:
         with self._cv:

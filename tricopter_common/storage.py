@@ -13,6 +13,7 @@ process, so a logger that died leaves no file that can never be erased.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import fcntl
 import json
@@ -124,10 +125,8 @@ def remove_log(path: Path) -> bool:
         path.unlink()
     except FileNotFoundError:
         return True
-    try:
+    with contextlib.suppress(OSError):  # other logs of that day
         path.parent.rmdir()
-    except OSError:  # other logs of that day
-        pass
     return True
 
 
