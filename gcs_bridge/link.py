@@ -103,7 +103,7 @@ class Tlog:
     the raw MAVLink bytes. Every message in and out of every link."""
 
     def __init__(self, path: str | None, unix: Callable[[], float] = time.time) -> None:
-        self.fh = open(path, "ab") if path else None
+        self.fh = open(path, "ab") if path else None  # noqa: SIM115  (open as long as the link: close() closes it)
         self.unix = unix
 
     def write(self, data: bytes) -> None:

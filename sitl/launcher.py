@@ -57,15 +57,14 @@ class ProcessGroup:
     def start(self, name: str, module: str, args: list[str], env: dict[str, str] | None = None) -> Child:
         argv = [sys.executable, "-m", module, *args]
         c = Child(name, argv)
-        out = None
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             c.log_path = self.log_dir / f"{name}.log"
-            out = open(c.log_path, "ab")
-        c.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT if out else None,
-                                  start_new_session=True, env=child_env(env))
-        if out:
-            out.close()
+        # the child writes to its own copy of the descriptor: ours is closed once it is started
+        with open(c.log_path, "ab") if c.log_path else contextlib.nullcontext() as out:
+            c.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out,
+                                      stderr=subprocess.STDOUT if out else None, start_new_session=True,
+                                      env=child_env(env))
         self.children.append(c)
         return c
 

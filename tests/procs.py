@@ -20,9 +20,10 @@ class Proc:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         env = child_env(dict(os.environ, PYTHONPATH=str(ROOT)))  # ends with pytest, even if pytest aborts
-        self.p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
-                                  stdout=open(self.log_path, "ab"), stderr=subprocess.STDOUT,
-                                  start_new_session=True, env=env, cwd=str(ROOT))
+        with open(self.log_path, "ab") as out:  # the child has its own copy of the descriptor
+            self.p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+                                      stdout=out, stderr=subprocess.STDOUT,
+                                      start_new_session=True, env=env, cwd=str(ROOT))
 
     @property
     def pid(self) -> int:

@@ -30,7 +30,7 @@ IDS = list(range(FIRST, FIRST + N))
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
     d = tmp_path_factory.mktemp("fleet")
-    out = open(d / "launcher.out", "wb")
+    out = open(d / "launcher.out", "wb")  # noqa: SIM115  (the launcher's output until teardown closes it)
     p = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "--vehicle-id", str(FIRST), "--count", str(N),
                           "--speed", "0", "--log-dir", str(d / "logs"), "--params-dir", str(d / "params"),
                           "--ready-timeout", "300"],

@@ -93,7 +93,7 @@ def hosts(tmp_path_factory):
                     "--zenoh-tls-name", f"host-{h}"]
             if h == "b":
                 argv += ["--zenoh-connect", f"tls/{lan.addr('a')}:{PORT}"]
-            out = open(d / f"launcher-{h}.out", "wb")
+            out = open(d / f"launcher-{h}.out", "wb")  # noqa: SIM115  (the launcher's output until teardown closes it)
             outs.append(out)
             launchers[h] = subprocess.Popen(lan.cmd(h, argv), cwd=ROOT, env=_env(), stdout=out,
                                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -252,7 +253,7 @@ def test_launcher_starts_two_vehicles_and_stops_every_process(tmp_path, layout):
         p.wait(timeout=30)
         assert p.returncode == 0
         assert wait(lambda: all(not os.path.exists(f"/proc/{pid}") or
-                                open(f"/proc/{pid}/stat").read().split()[2] == "Z" for pid in children), 10)
+                                Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z" for pid in children), 10)
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGKILL)
