@@ -267,7 +267,7 @@ class Autopilot:
                 return Result.DENIED, f"calibration {p[0]:g}: unknown", math.nan
             r, text = self.cal.start(CalKind(int(p[0])), self.t, self.fm.armed, self.imu_b is not None)
             return r, text, math.nan
-        if cmd == Command.ARM and self.cal.busy and not p[0] == 1.0:  # PX4: no arming while calibrating
+        if cmd == Command.ARM and self.cal.busy and p[0] != 1.0:  # PX4: no arming while calibrating
             return Result.TEMPORARILY_REJECTED, "arming refused: calibrating", math.nan
         if self.y is None and cmd == Command.MISSION_SET:  # an upload needs no vehicle state
             r, text = self.fm.mission.commit(self.fm, int(p[0]), int(p[1])) if all(map(math.isfinite, p[:2])) \
@@ -283,7 +283,7 @@ class Autopilot:
             return r, text, math.nan
         if self.y is None:
             return Result.TEMPORARILY_REJECTED, "no plant state yet", math.nan
-        if cmd == Command.ARM and state_age_s > self.params["COM_STATE_TO"] and not p[0] == 1.0:
+        if cmd == Command.ARM and state_age_s > self.params["COM_STATE_TO"] and p[0] != 1.0:
             return Result.TEMPORARILY_REJECTED, f"arming refused: state stale ({state_age_s:.2f} s)", math.nan
         r, text = self.fm.command(cmd, p, self.t, self.y)
         return r, text, math.nan

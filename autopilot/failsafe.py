@@ -171,7 +171,7 @@ class FailsafeMonitor:
         if self.active:
             return False
         p = self.params
-        for f, age in ages.items():
+        for f, age in ages.items():  # noqa: SIM110  (per vehicle at 1 kHz: all() over a generator costs twice this)
             if age is not None and age > p[_TIMEOUT[f]]:
                 return False
         return True

@@ -368,9 +368,8 @@ class AutopilotNode:
             if self.ap.failsafes.active > was:
                 self.log.error("plant state lost: no state for %.2f s (COM_STATE_TO)", age)
             self.publish_status()
-        if age is None or age > STATUS_EVERY_S:
-            if self.wall() - self.last_status_wall > 0.5:
-                self.publish_status()
+        if (age is None or age > STATUS_EVERY_S) and self.wall() - self.last_status_wall > 0.5:
+            self.publish_status()
 
     # --- commands, setpoints, mission items, link ---------------------------------------------------
     def on_command(self, b: bytes) -> None:

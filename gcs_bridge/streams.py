@@ -205,10 +205,7 @@ def mission_current(v: View, _arg: float = 0.0, seq: int | None = None) -> list:
     not be here yet). total is UINT16_MAX without a mission (0 would mean "not supported")."""
     st = v.status
     count = int(st["mission_count"]) if st else 0
-    if seq is not None:
-        cur = seq
-    else:
-        cur = max(int(st["mission_seq"]), 0) if st else 0
+    cur = seq if seq is not None else (max(int(st["mission_seq"]), 0) if st else 0)
     state = int(st["mission_state"]) if st else A.MISSION_STATE_UNKNOWN
     in_mission = 1 if v.mode == FlightMode.MISSION and st else 2
     return [E.mission_current_encode(cur, count if count > 0 else 0xFFFF, state, in_mission)]

@@ -85,10 +85,7 @@ def test_amplitudes_follow_dryden_spectrum():
     U = 9.77
     for j, L in enumerate((10.0, 5.0, 2.0)):
         x = L * om / U
-        if j == 0:
-            psd = 1.0 / (1.0 + x**2)
-        else:
-            psd = (1.0 + 3.0 * x**2) / (1.0 + x**2) ** 2
+        psd = 1.0 / (1.0 + x**2) if j == 0 else (1.0 + 3.0 * x**2) / (1.0 + x**2) ** 2
         shape = wt.amp[j] ** 2 / om
         np.testing.assert_allclose(shape / shape[0], psd / psd[0], rtol=1e-10,
                                    err_msg=f"gust component {j} is not Dryden-shaped")
