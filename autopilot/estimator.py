@@ -548,7 +548,8 @@ def _baro_offset_from(x, P, res, r, H):
         f"{_M}, {_M}, {_M}, {_M}, f8[::1], f8[::1], none)", types=_E,
         variants={"outdoor": f"(f8[::1], f8[::1], i8, i8, E, f8[::1], {_M}, f8[::1], f8[::1], f8[::1], "
                              f"{_M}, {_M}, {_M}, {_M}, f8[::1], f8[::1], b1)"})
-def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar, outdoor):
+# C901: a compiled kernel, kept whole: its branches are the method, and splitting it would add only calls
+def _fuse_due(rd, ext, j, k, E, x, P, himu_j, cnt, kc, H, PHt, S, K, res, rvar, outdoor):  # noqa: C901
     """The measurements captured in period j (kc[src] == j) into the filter at j (its state
     there); k: now. Counts them; returns the aiding source to start again from (-1: none), one
     that has been rejected for RESET_AFTER_S. outdoor: None compiles no GNSS, barometer or
@@ -727,7 +728,8 @@ def _va_states(rd, u_prev, x, E, va_mem, y_hat):
         f"f8[::1], {_M}, {_M}, {_M}, {_M}, {_M}, {_M}, f8[::1], none)", types=_E, entry=True,
         variants={"outdoor": f"(f8[::1], f8[::1], f8[::1], i8, E, f8[::1], {_M}, f8[:, ::1], f8[:, :, ::1], {_M}, "
                              f"i8[::1], f8[::1], f8[::1], {_M}, {_M}, {_M}, {_M}, {_M}, {_M}, f8[::1], b1)"})
-def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, S, y_hat, outdoor):
+# C901: a compiled kernel, kept whole: its branches are the method, and splitting it would add only calls
+def estimate(rd, ext, u_prev, k, E, x, P, hx, hP, himu, hk, cnt, va_mem, F, tmp, H, PHt, K, S, y_hat, outdoor):  # noqa: C901
     """Period k's readings rd (and ext, an external pose, EXT_*) in, the state estimate y_hat
     (N_STATE, the plant's layout with the VAs in their gimbal frames, docs/model.md 2.8) out;
     returns whether it is valid (False until the filter has started: vision indoors, GNSS and the

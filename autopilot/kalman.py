@@ -18,7 +18,8 @@ _M = "f8[:, ::1]"
 
 
 @kernel(f"({_M}, {_M}, f8[::1], f8[::1], i8, f8, {_M}, {_M}, {_M}, f8[::1])")
-def update(P, H, res, rvar, m, gate, PHt, S, K, dx):
+# C901: a compiled kernel, kept whole: its branches are the method, and splitting it would add only calls
+def update(P, H, res, rvar, m, gate, PHt, S, K, dx):  # noqa: C901
     """The EKF update of covariance P (n x n, n = P.shape[0]) with the first m rows of innovation
     res, Jacobian H (rows >= m, n columns) and white noise variances rvar: returns the
     innovation's chi-square (res^T S^-1 res, S = H P H^T + diag(rvar)) and, unless it exceeds

@@ -526,7 +526,8 @@ def _bracketed_root(c, f, df, n, a, b, fa):
 
 
 @_kernel("(B1, i8, i8)")
-def _peak_sq(B, p, k):
+# C901: a compiled kernel, kept whole: its branches are the method, and splitting it would add only calls
+def _peak_sq(B, p, k):  # noqa: C901
     """max over s in [0, 1] of |f(s)|^2, f = the k-th derivative of piece p of the block B: at the
     ends, 1/4, 1/2, 3/4, the real roots in [0, 1] of g' (g = |f|^2) and those of g''. The roots are
     isolated level by level, from the highest derivative of g' down: between consecutive roots of
@@ -951,7 +952,8 @@ def _argsort(x):
 
 
 @_kernel("(i8, f8[:, ::1], f8[::1], f8[::1], f8, f8, f8, b1, f8, f8, B1)", entry=True)
-def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):
+# C901: a compiled kernel, kept whole: its branches are the method, and splitting it would add only calls
+def _search(fam, st, y1, grid, v, a, j, check_acc, wdot, tau_d, out):  # noqa: C901
     """Fastest feasible plan of a one-parameter family into the block `out`; returns (feasible,
     total duration, ratio). The grid's candidates are tried in order of total duration (sampled
     check, then exact; ties in grid order); then three finer grids (24 intervals each) at the

@@ -250,7 +250,8 @@ def _deliver(mem, base, k, out, o_new, o_t, o_vals, n):
 
 @kernel("(f8[::1], i8, S, f8[::1], f8[::1], f8[::1], none)", types={"S": lambda: sensor_kernel_type()}, entry=True,
         variants={"outdoor": "(f8[::1], i8, S, f8[::1], f8[::1], f8[::1], b1)"})
-def sense(y, k, S, mem, z, out, outdoor):
+# C901: a compiled kernel, kept whole: its branches are the method, and splitting it would add only calls
+def sense(y, k, S, mem, z, out, outdoor):  # noqa: C901
     """The readings of period k (time k dt) from the true state y into out (N_READING); mem:
     the sensors' memory (biases, scale factors, the last period's attitude and IMU velocity,
     vision in flight); z: N_NOISE standard normals for this period. outdoor: None compiles no
