@@ -123,6 +123,17 @@ def check(sp: Setpoint) -> str:
         return "both an attitude and body rates"
     if m & (SM.ATTITUDE | SM.FORCE) and abs(float(np.linalg.norm(sp.q_wb)) - 1.0) > Q_NORM_TOL:
         return f"attitude quaternion norm {float(np.linalg.norm(sp.q_wb)):.4f} != 1"
+    why = _force_refusal(sp) or _thrust_refusal(sp)
+    if why:
+        return why
+    if m & SM.ROTATION and not m & (SM.ATTITUDE | SM.BODY_RATES):
+        return "a rotation setpoint without an attitude or body rates"
+    return ""
+
+
+def _force_refusal(sp: Setpoint) -> str:
+    """:func:`check`'s part for a body force: '' if there is none or it can be flown."""
+    m = sp.mask
     if m & SM.FORCE:
         if not m & SM.ATTITUDE:
             return "force setpoint without an attitude"
@@ -130,13 +141,17 @@ def check(sp: Setpoint) -> str:
             return "both a body force and a thrust"
         if float(np.max(np.abs(sp.f_b))) > 1.0:
             return "force outside [-1, 1]"
+    return ""
+
+
+def _thrust_refusal(sp: Setpoint) -> str:
+    """:func:`check`'s part for a thrust: '' if there is none or it can be flown."""
+    m = sp.mask
     if m & SM.THRUST:
         if not m & (SM.ATTITUDE | SM.BODY_RATES):
             return "thrust without an attitude or body rates"
         if not 0.0 <= float(sp.f_b[2]) <= 1.0:
             return "thrust outside [0, 1]"
-    if m & SM.ROTATION and not m & (SM.ATTITUDE | SM.BODY_RATES):
-        return "a rotation setpoint without an attitude or body rates"
     return ""
 
 
