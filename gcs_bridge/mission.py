@@ -128,6 +128,32 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
     """The autopilot's MISSION_ITEM fields for one MAVLink item of a list of ``mission_type``; raises ItemError."""
     if mission_type == A.MAV_MISSION_TYPE_FENCE:
         return _fence_item(item, home)
+    act = _action_of(item, mission_type)
+    p1, p2, _, p4 = item.params
+    for i, v in enumerate((*item.params, item.z)):  # the MAV_MISSION_INVALID_PARAMn of the field
+        if math.isinf(v):
+            raise ItemError(INVALID_CODES[i], f"param{i + 1 if i < 4 else 7} infinite")
+    out = _record(act, item)
+    if act == MissionAction.SPEED:
+        out["speed_m_s"] = _speed_of(p2)
+        return out
+    if act == MissionAction.RETURN:
+        return out
+    x = _position_of(item, home)
+    _check_position(act, x, pos_max_m)
+    out["x_w"] = x
+    if act == MissionAction.WAYPOINT:
+        out["hold_s"] = _hold_of(p1)
+        if item.command == A.MAV_CMD_NAV_WAYPOINT:
+            out["accept_m"] = _acceptance_of(p2)
+    # p4 is the heading of NAV_WAYPOINT and NAV_TAKEOFF (NAV_LOITER_TIME's p4 is a cross-track flag)
+    if item.command in (A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_TAKEOFF) and math.isfinite(p4):
+        out["yaw_rad"] = float(ned.yaw_ned_to_enu(math.radians(p4)))
+    return out
+
+
+def _action_of(item: RawItem, mission_type: int) -> MissionAction:
+    """What a mission's or a rally list's item does; raises ItemError for a command not taken there."""
     if mission_type == A.MAV_MISSION_TYPE_RALLY:
         if item.command != A.MAV_CMD_NAV_RALLY_POINT:
             raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} in a rally list")
@@ -136,25 +162,24 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
         act = ACTIONS.get(item.command)
     if act is None:
         raise ItemError(A.MAV_MISSION_UNSUPPORTED, f"command {item.command} not supported in missions")
-    p1, p2, _, p4 = item.params
-    for i, v in enumerate((*item.params, item.z)):  # the MAV_MISSION_INVALID_PARAMn of the field
-        if math.isinf(v):
-            raise ItemError(INVALID_CODES[i], f"param{i + 1 if i < 4 else 7} infinite")
-    out = _record(act, item)
-    if act == MissionAction.SPEED:
-        # p2: speed; -1 no change, -2 back to the default (MAVLink's DO_CHANGE_SPEED)
-        if p2 == -1 or math.isnan(p2):
-            out["speed_m_s"] = math.nan
-        elif p2 == -2 or p2 == 0:
-            out["speed_m_s"] = 0.0
-        elif p2 > 0:
-            out["speed_m_s"] = p2
-        else:
-            raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"speed {p2:g} m/s")
-        return out
-    if act == MissionAction.RETURN:
-        return out
-    # the position: NaN (or 0, 0 in a global frame, as many planners send for "here") keeps the current one
+    return act
+
+
+def _speed_of(p2: float) -> float:
+    """DO_CHANGE_SPEED's p2 as the record's speed_m_s: -1 (or NaN) no change (NaN), -2 (or 0) back to
+    the default (0), else the speed [m/s]; raises ItemError for another negative one."""
+    if p2 == -1 or math.isnan(p2):
+        return math.nan
+    if p2 == -2 or p2 == 0:
+        return 0.0
+    if p2 > 0:
+        return p2
+    raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"speed {p2:g} m/s")
+
+
+def _position_of(item: RawItem, home: HomePosition) -> np.ndarray:
+    """An item's position in the world frame (ENU [m]); NaN (or 0, 0 in a global frame, as many
+    planners send for "here") keeps the current one, per axis; raises ItemError for a bad one."""
     if item.frame in GLOBAL_AMSL | GLOBAL_REL:
         given = not (item.x == 0 and item.y == 0)
         lat, lon = (item.x * 1e-7, item.y * 1e-7) if given else (math.nan, math.nan)
@@ -174,6 +199,12 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
         x = ned.ned_to_enu(v) if item.frame == A.MAV_FRAME_LOCAL_NED else v
     else:
         raise ItemError(A.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} not supported")
+    return x
+
+
+def _check_position(act: MissionAction, x: np.ndarray, pos_max_m: float) -> None:
+    """Raises ItemError if the item cannot go to x: a rally point needs all of it, a takeoff its
+    altitude, and a waypoint, landing or rally point is at most pos_max_m from home."""
     if act == MissionAction.RALLY and not np.all(np.isfinite(x)):
         raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, "a rally point needs its position and altitude")
     if act in (MissionAction.WAYPOINT, MissionAction.LAND, MissionAction.RALLY) and np.all(np.isfinite(x[0:2])) \
@@ -181,19 +212,20 @@ def to_internal(item: RawItem, home: HomePosition, pos_max_m: float = math.inf,
         raise ItemError(A.MAV_MISSION_INVALID_PARAM5_X, f"{float(np.linalg.norm(x[0:2])):.0f} m from home > SP_POS_MAX")
     if act == MissionAction.TAKEOFF and not math.isfinite(x[2]):
         raise ItemError(A.MAV_MISSION_INVALID_PARAM7, "takeoff without an altitude")
-    out["x_w"] = x
-    if act == MissionAction.WAYPOINT:
-        if not (math.isnan(p1) or 0 <= p1 <= 3600):
-            raise ItemError(A.MAV_MISSION_INVALID_PARAM1, f"hold time {p1:g} s")
-        out["hold_s"] = 0.0 if math.isnan(p1) else p1
-        if item.command == A.MAV_CMD_NAV_WAYPOINT:
-            if not (math.isnan(p2) or p2 >= 0):
-                raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"acceptance radius {p2:g} m")
-            out["accept_m"] = p2
-    # p4 is the heading of NAV_WAYPOINT and NAV_TAKEOFF (NAV_LOITER_TIME's p4 is a cross-track flag)
-    if item.command in (A.MAV_CMD_NAV_WAYPOINT, A.MAV_CMD_NAV_TAKEOFF) and math.isfinite(p4):
-        out["yaw_rad"] = float(ned.yaw_ned_to_enu(math.radians(p4)))
-    return out
+
+
+def _hold_of(p1: float) -> float:
+    """A waypoint's hold time [s] from its p1 (NaN: none); raises ItemError for a bad one."""
+    if not (math.isnan(p1) or 0 <= p1 <= 3600):
+        raise ItemError(A.MAV_MISSION_INVALID_PARAM1, f"hold time {p1:g} s")
+    return 0.0 if math.isnan(p1) else p1
+
+
+def _acceptance_of(p2: float) -> float:
+    """NAV_WAYPOINT's acceptance radius [m] from its p2 (NaN: the default); raises ItemError for a bad one."""
+    if not (math.isnan(p2) or p2 >= 0):
+        raise ItemError(A.MAV_MISSION_INVALID_PARAM2, f"acceptance radius {p2:g} m")
+    return p2
 
 
 def _record(act: MissionAction, item: RawItem) -> dict:
