@@ -157,6 +157,49 @@ class VehicleLinks:
         self.tlog.close()
 
 
+def _vehicle_links(args: argparse.Namespace, ids: list[int], log) -> list[VehicleLinks] | None:
+    """Every vehicle's sockets, links and key; None (said in the log, what was opened closed) if one
+    cannot have them."""
+    vehicles: list[VehicleLinks] = []
+    try:
+        for i, v in enumerate(ids):
+            vehicles.append(VehicleLinks(args, v, i))
+    except (signing.SigningError, OSError) as exc:
+        log.error("%s", exc)
+        for vl in vehicles:
+            vl.close()
+        return None
+    return vehicles
+
+
+def _serve_once(endpoints: dict, events: queue.SimpleQueue, bridges: list[Bridge], zenoh_max: int) -> None:
+    """One turn of the loop: the datagrams that came (SELECT_S at most to wait for one), up to
+    zenoh_max of the Zenoh samples queued, and a tick of every bridge."""
+    readable, _, _ = select.select(list(endpoints), [], [], SELECT_S)
+    for s in readable:
+        ep, link, b = endpoints[s]
+        for data, addr in ep.read():
+            for m in link.receive(data, addr):
+                b.handle(link, m, addr)
+    for _ in range(zenoh_max):
+        try:
+            i, name, payload = events.get_nowait()
+        except queue.Empty:
+            break
+        bridges[i].on_zenoh(name, payload)
+    for b in bridges:
+        b.tick()
+
+
+def _log_counters(vl: VehicleLinks, log) -> None:
+    b, links = vl.bridge, vl.links
+    log.info("vehicle %d stopping; counters %s, missions %s, logs %s, zenoh drops %d, bad MAVLink %s, "
+             "dropped for signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters,
+             b.missions.counters, b.logs.counters, b.drops.total, {lk.name: lk.rx_bad for lk in links},
+             {lk.name: lk.rx_unsigned for lk in links},
+             {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     ids = args.ids
@@ -168,14 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     threading.Thread(target=importlib.import_module, args=("scipy.spatial.transform",), name="scipy-import",
                      daemon=True).start()
     stop = StopFlag()
-    vehicles: list[VehicleLinks] = []
-    try:
-        for i, v in enumerate(ids):
-            vehicles.append(VehicleLinks(args, v, i))
-    except (signing.SigningError, OSError) as exc:
-        log.error("%s", exc)
-        for vl in vehicles:
-            vl.close()
+    vehicles = _vehicle_links(args, ids, log)
+    if vehicles is None:
         return 2
     session = open_session(options_from_args(args, first, "bridge"), log, stop=lambda: bool(stop))
     if session is None:
@@ -199,29 +236,11 @@ def main(argv: list[str] | None = None) -> int:
     bridges = [vl.bridge for vl in vehicles]
     try:
         while not stop:
-            readable, _, _ = select.select(list(endpoints), [], [], SELECT_S)
-            for s in readable:
-                ep, link, b = endpoints[s]
-                for data, addr in ep.read():
-                    for m in link.receive(data, addr):
-                        b.handle(link, m, addr)
-            for _ in range(ZENOH_PER_LOOP * n):
-                try:
-                    i, name, payload = events.get_nowait()
-                except queue.Empty:
-                    break
-                bridges[i].on_zenoh(name, payload)
-            for b in bridges:
-                b.tick()
+            _serve_once(endpoints, events, bridges, ZENOH_PER_LOOP * n)
     finally:
         for vl in vehicles:
-            b, links = vl.bridge, vl.links
-            b.logs.close()
-            log.info("vehicle %d stopping; counters %s, missions %s, logs %s, zenoh drops %d, bad MAVLink %s, "
-                     "dropped for signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters,
-                     b.missions.counters, b.logs.counters, b.drops.total, {lk.name: lk.rx_bad for lk in links},
-                     {lk.name: lk.rx_unsigned for lk in links},
-                     {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
+            vl.bridge.logs.close()
+            _log_counters(vl, log)
         for sub in subs:
             sub.undeclare()
         session.close()
