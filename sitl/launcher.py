@@ -27,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -245,6 +246,77 @@ def wait_ready(watch: Watch, timeout_s: float, group: ProcessGroup, stopping, ou
     return watch.state.all_ready()
 
 
+def _report_ready(args: argparse.Namespace, ids: list[int], watch: Watch, group: ProcessGroup,
+                  t0: float) -> tuple[int, set[int]]:
+    """Each vehicle's line: ready to arm and how to reach it, or not ready and why; returns 1 if one
+    is not ready (else 0) and the vehicles whose flight kernels are still to come."""
+    rc = 0
+    flight_pending = set()
+    for v in ids:
+        vs = watch.state.vehicles[v]
+        if vs.ready_at is not None:
+            extra = "" if vs.flight_at is not None else (
+                "; its flight kernels are still compiling (first start only): a takeoff waits for them"
+                if vs.flight_compiling() else "; its flight kernels are loading")
+            print(f"vehicle {v}: ready to arm after {vs.ready_at:.2f} s; Zenoh {default_endpoint(v)}, "
+                  f"keys tricopter/{v}/*{extra}", flush=True)
+            if vs.flight_at is None:
+                flight_pending.add(v)
+            if not args.no_bridge:
+                print(f"vehicle {v}: MAVLink system {v + 1}: QGroundControl on UDP {args.gcs_host}:14550 "
+                      f"(sent there, any GCS that answers is served); MAVSDK/pymavlink on "
+                      f"udpin://{args.api_host}:{14540 + v}", flush=True)
+        else:
+            dead = [c.name for c in group.poll_dead()]
+            why = f"{', '.join(dead)} exited" if dead else f"nothing moved for {args.ready_timeout:g} s"
+            print(f"vehicle {v}: NOT ready after {time.perf_counter() - t0:.1f} s ({why}); it was waiting for "
+                  f"{vs.waiting_for()}; see the logs", flush=True)
+            rc = 1
+    return rc, flight_pending
+
+
+def _print_running(args: argparse.Namespace, n_vehicles: int) -> None:
+    """What runs, at what pace, and where its logs, parameters and flight logs are kept."""
+    pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
+    roles = ["plant", "autopilot"] + ([] if args.no_bridge else ["bridge"])
+    roles += ["flight logger"] if args.log_mode != "off" else []
+    roles += ["view"] if args.view is not None else []
+    procs = ", ".join(roles[:-1]) + " and " + roles[-1]
+    layout = f"a {procs} process per vehicle" if args.process_per_vehicle else f"one {procs} process for all"
+    logs = f"; process logs and .tlog in {args.log_dir}" if args.log_dir else ""
+    print(f"{n_vehicles} vehicle(s) running at {pace}, {layout}{logs}. "
+          "Ctrl-C stops them.", flush=True)
+    from tricopter_common import storage
+
+    kept = Path(args.params_dir) / "params-N.json, lists-N.json" if args.params_dir else \
+        storage.vehicle_dir(storage.data_dir(), "N") / "{params,lists}.json"
+    print(f"parameters, missions, geofence and rally points kept in {kept} (vehicle N)", flush=True)
+    if args.log_mode != "off":
+        what = "a ULog per flight (arm to disarm)" if args.log_mode == "flight" else "a ULog per run"
+        where = storage.flight_log_dir(flight_log_root(args), "N")
+        print(f"flight logs: {what} in {where} (vehicle N; downloadable with QGroundControl's Log Download "
+              "and MAVSDK's log_files)", flush=True)
+
+
+def _supervise(group: ProcessGroup, watch: Watch, flight_pending: set[int], stopping: Callable[[], bool]) -> int:
+    """Until stopping(): says when a vehicle's flight kernels are ready; 1 as soon as a process
+    has exited (0 if none did)."""
+    while not stopping():
+        dead = group.poll_dead()
+        if dead:
+            for c in dead:
+                print(f"{c.name} exited with code {c.proc.returncode}; stopping the others", flush=True)
+            return 1
+        with watch.lock:
+            for v in sorted(flight_pending):
+                at = watch.state.vehicles[v].flight_at
+                if at is not None:
+                    print(f"vehicle {v}: flight kernels ready after {at:.2f} s", flush=True)
+                    flight_pending.discard(v)
+        time.sleep(0.1)
+    return 0
+
+
 def run_sitl(args: argparse.Namespace) -> int:
     ids = list(range(args.vehicle_id, args.vehicle_id + args.count))
     group = ProcessGroup(log_dir=Path(args.log_dir) if args.log_dir else None)
@@ -267,27 +339,7 @@ def run_sitl(args: argparse.Namespace) -> int:
         ok = wait_ready(watch, args.ready_timeout, group, lambda: stopping["flag"])
         if stopping["flag"]:
             return 0
-        flight_pending = set()
-        for v in ids:
-            vs = watch.state.vehicles[v]
-            if vs.ready_at is not None:
-                extra = "" if vs.flight_at is not None else (
-                    "; its flight kernels are still compiling (first start only): a takeoff waits for them"
-                    if vs.flight_compiling() else "; its flight kernels are loading")
-                print(f"vehicle {v}: ready to arm after {vs.ready_at:.2f} s; Zenoh {default_endpoint(v)}, "
-                      f"keys tricopter/{v}/*{extra}", flush=True)
-                if vs.flight_at is None:
-                    flight_pending.add(v)
-                if not args.no_bridge:
-                    print(f"vehicle {v}: MAVLink system {v + 1}: QGroundControl on UDP {args.gcs_host}:14550 "
-                          f"(sent there, any GCS that answers is served); MAVSDK/pymavlink on "
-                          f"udpin://{args.api_host}:{14540 + v}", flush=True)
-            else:
-                dead = [c.name for c in group.poll_dead()]
-                why = f"{', '.join(dead)} exited" if dead else f"nothing moved for {args.ready_timeout:g} s"
-                print(f"vehicle {v}: NOT ready after {time.perf_counter() - t0:.1f} s ({why}); it was waiting for "
-                      f"{vs.waiting_for()}; see the logs", flush=True)
-                rc = 1
+        rc, flight_pending = _report_ready(args, ids, watch, group, t0)
         if rc or not ok:
             return rc or 1
         if args.log_mode != "off":
@@ -297,39 +349,8 @@ def run_sitl(args: argparse.Namespace) -> int:
             start_view(group, args, fleets)
             print(f"live view: ws://{args.view_host}:{args.view} in Foxglove (Open connection > Foxglove WebSocket; "
                   "docs/view.md)", flush=True)
-        pace = "lockstep, as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
-        roles = ["plant", "autopilot"] + ([] if args.no_bridge else ["bridge"])
-        roles += ["flight logger"] if args.log_mode != "off" else []
-        roles += ["view"] if args.view is not None else []
-        procs = ", ".join(roles[:-1]) + " and " + roles[-1]
-        layout = f"a {procs} process per vehicle" if args.process_per_vehicle else f"one {procs} process for all"
-        logs = f"; process logs and .tlog in {args.log_dir}" if args.log_dir else ""
-        print(f"{len(ids)} vehicle(s) running at {pace}, {layout}{logs}. "
-              "Ctrl-C stops them.", flush=True)
-        from tricopter_common import storage
-
-        kept = Path(args.params_dir) / "params-N.json, lists-N.json" if args.params_dir else \
-            storage.vehicle_dir(storage.data_dir(), "N") / "{params,lists}.json"
-        print(f"parameters, missions, geofence and rally points kept in {kept} (vehicle N)", flush=True)
-        if args.log_mode != "off":
-            what = "a ULog per flight (arm to disarm)" if args.log_mode == "flight" else "a ULog per run"
-            where = storage.flight_log_dir(flight_log_root(args), "N")
-            print(f"flight logs: {what} in {where} (vehicle N; downloadable with QGroundControl's Log Download "
-                  "and MAVSDK's log_files)", flush=True)
-        while not stopping["flag"]:
-            dead = group.poll_dead()
-            if dead:
-                for c in dead:
-                    print(f"{c.name} exited with code {c.proc.returncode}; stopping the others", flush=True)
-                rc = 1
-                break
-            with watch.lock:
-                for v in sorted(flight_pending):
-                    at = watch.state.vehicles[v].flight_at
-                    if at is not None:
-                        print(f"vehicle {v}: flight kernels ready after {at:.2f} s", flush=True)
-                        flight_pending.discard(v)
-            time.sleep(0.1)
+        _print_running(args, len(ids))
+        rc = _supervise(group, watch, flight_pending, lambda: stopping["flag"])
     finally:
         if watch is not None:
             watch.close()
