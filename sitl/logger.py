@@ -163,35 +163,50 @@ class FleetLogger:
         self._record(vid, topic, b)
         vl = self.logs.get(vid)
         if topic == topics.TELEMETRY.name:
-            h = msg.decode_header(b, msg.Kind.STATE)
-            if vl is None and self.mode == LogMode.BOOT:
-                vl = self._open(vid, h.t_ns)
-            if vl is not None:
-                f = msg.floats(b, msg.Kind.STATE)
-                vl.on_state(h.t_ns, f[:N_STATE], f[N_STATE:N_STATE + 9])
+            self._on_state(vid, vl, b)
         elif topic == topics.STATUS.name:
-            h, r = msg.decode(b, msg.Kind.STATUS)
-            armed = bool(r["armed"])
-            if vl is None and armed and self.mode == LogMode.FLIGHT:
-                vl = self._open(vid, h.t_ns)
-            if vl is None:
-                return
-            st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref", "v_ref", "w_ref",
-                                    "bat_v", "bat_a", "bat_mah", "bat_rem", "bat_time_s", "bat_warn", "bat_cells")}
-            st["text"] = msg.text(r["text"])
-            vl.on_status(h.t_ns, st)
-            if not armed and self.mode == LogMode.FLIGHT:  # the disarm ends the flight's log
-                self._close(vid)
+            self._on_status(vid, vl, b)
         elif topic == topics.PARAM.name:
-            _, r = msg.decode(b, msg.Kind.PARAM)
-            name, value, is_int = msg.text(r["name"]), float(r["value"]), int(r["ptype"]) == msg.ParamType.INTEGER
-            self.params[vid][name] = (value, is_int)
-            self.params_heard[vid] = True
-            if vl is not None:
-                vl.on_param(name, value, is_int)
-        elif vl is None:  # nothing outside a log
+            self._on_param(vid, vl, b)
+        elif vl is not None:  # nothing outside a log
+            self._on_logged(vl, topic, b)
+
+    def _on_state(self, vid: int, vl: VehicleLog | None, b: bytes) -> None:
+        """A plant state: it begins the log in boot mode."""
+        h = msg.decode_header(b, msg.Kind.STATE)
+        if vl is None and self.mode == LogMode.BOOT:
+            vl = self._open(vid, h.t_ns)
+        if vl is not None:
+            f = msg.floats(b, msg.Kind.STATE)
+            vl.on_state(h.t_ns, f[:N_STATE], f[N_STATE:N_STATE + 9])
+
+    def _on_status(self, vid: int, vl: VehicleLog | None, b: bytes) -> None:
+        """The autopilot's status: in flight mode the arming begins the log, the disarming ends it."""
+        h, r = msg.decode(b, msg.Kind.STATUS)
+        armed = bool(r["armed"])
+        if vl is None and armed and self.mode == LogMode.FLIGHT:
+            vl = self._open(vid, h.t_ns)
+        if vl is None:
             return
-        elif topic == topics.ESTIMATE.name:
+        st = {n: r[n] for n in ("mode", "armed", "failsafe", "severity", "x_ref", "q_ref", "v_ref", "w_ref",
+                                "bat_v", "bat_a", "bat_mah", "bat_rem", "bat_time_s", "bat_warn", "bat_cells")}
+        st["text"] = msg.text(r["text"])
+        vl.on_status(h.t_ns, st)
+        if not armed and self.mode == LogMode.FLIGHT:  # the disarm ends the flight's log
+            self._close(vid)
+
+    def _on_param(self, vid: int, vl: VehicleLog | None, b: bytes) -> None:
+        """A parameter's value: kept for the next log's header, and logged if a log is open."""
+        _, r = msg.decode(b, msg.Kind.PARAM)
+        name, value, is_int = msg.text(r["name"]), float(r["value"]), int(r["ptype"]) == msg.ParamType.INTEGER
+        self.params[vid][name] = (value, is_int)
+        self.params_heard[vid] = True
+        if vl is not None:
+            vl.on_param(name, value, is_int)
+
+    def _on_logged(self, vl: VehicleLog, topic: str, b: bytes) -> None:
+        """The topics that are only logged: the estimate, the estimator's status, the manual control."""
+        if topic == topics.ESTIMATE.name:
             h = msg.decode_header(b, msg.Kind.STATE)
             vl.on_estimate(h.t_ns, msg.floats(b, msg.Kind.STATE)[:N_STATE])
         elif topic == topics.EST_STATUS.name:
@@ -253,6 +268,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args.ids = fleet_ids(p, args)
     args.log_mode = LogMode(args.log_mode)
     return args
+
+
+def _drain(events: queue.Queue[tuple[int, str, bytes]], fleet: FleetLogger) -> None:
+    """What is queued still goes in (bounded)."""
+    for _ in range(100000):
+        try:
+            vid, name, payload = events.get_nowait()
+        except queue.Empty:
+            break
+        fleet.on(vid, name, payload)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -317,12 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in subs:
             s.undeclare()
         session.close()
-        for _ in range(100000):  # what is queued still goes in (bounded)
-            try:
-                vid, name, payload = events.get_nowait()
-            except queue.Empty:
-                break
-            fleet.on(vid, name, payload)
+        _drain(events, fleet)
         fleet.close()
         log.info("stopped; %d messages refused, %d dropped behind", fleet.drops.total, lost[0])
     return 0
