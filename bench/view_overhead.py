@@ -484,6 +484,51 @@ def summarize(label: str, off: list[dict], on: list[dict], what: str) -> bool:
 
 # --- the cold start ---------------------------------------------------------------------------------------
 
+def _note_lines(out: str, r: dict, now: float, view_port: int | None) -> None:
+    """launch()'s times (now, from its command) of the lines in out not yet seen: "ready to arm" (and
+    "flight kernels ready", on that line or after it) and with --view "live view:"."""
+    m = re.search(r"ready to arm after ([0-9.]+) s(.*)\n", out)
+    if m and r["ready"] is None:
+        r["ready"] = now
+        if "still compiling" not in m.group(2) and "loading" not in m.group(2):
+            r["flight"] = now
+    if r["flight"] is None and re.search(r"flight kernels ready after", out):
+        r["flight"] = now
+    if view_port is not None and r["view_line"] is None and "live view: ws://" in out:
+        r["view_line"] = now
+
+
+def _try_view(r: dict, view_port: int | None, t0: float, next_try: float) -> float:
+    """One connection to the view: its server info in 2 s sets r["view_ws"] (from t0); returns when
+    to try again (0.1 s from now if it is not listening yet)."""
+    try:
+        with FoxgloveClient(f"ws://127.0.0.1:{view_port}", open_timeout_s=1.0) as c:
+            if c.wait_until(lambda c=c: c.received.server_info is not None, 2.0):
+                r["view_ws"] = time.monotonic() - t0
+    except Exception:  # not listening yet
+        next_try = time.monotonic() + 0.1
+    return next_try
+
+
+def _stop_launch(p: subprocess.Popen, kids: list[tuple[int, int]]) -> str:
+    """Stops a launch (SIGTERM, SIGKILL after 30 s) and the launcher's children (their own groups) that
+    outlived it; returns the rest of its output."""
+    rest = ""
+    if p.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGTERM)
+    try:
+        rest = p.communicate(timeout=30)[0].decode(errors="replace")
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    for pid, st in kids:  # the launcher's children (their own groups): gone with it, or stopped here
+        if start_time(pid) == st:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(pid, signal.SIGKILL)
+    return rest
+
+
 def launch(cache_dir: str, data_dir: str, view_port: int | None, timeout_s: float = 300.0) -> dict:
     """One `tricopter-sitl` launch (vehicle LAUNCH_VID and its bridge): from the command, its "ready to arm" and
     "flight kernels ready" lines, and with --view its "live view:" line and the WebSocket answering."""
@@ -508,23 +553,9 @@ def launch(cache_dir: str, data_dir: str, view_port: int | None, timeout_s: floa
             if select.select([fd], [], [], 0.05)[0]:
                 with contextlib.suppress(BlockingIOError):
                     out += os.read(fd, 65536).decode(errors="replace")
-            now = time.monotonic() - t0
-            m = re.search(r"ready to arm after ([0-9.]+) s(.*)\n", out)
-            if m and r["ready"] is None:
-                r["ready"] = now
-                if "still compiling" not in m.group(2) and "loading" not in m.group(2):
-                    r["flight"] = now
-            if r["flight"] is None and re.search(r"flight kernels ready after", out):
-                r["flight"] = now
-            if view_port is not None and r["view_line"] is None and "live view: ws://" in out:
-                r["view_line"] = now
+            _note_lines(out, r, time.monotonic() - t0, view_port)
             if r["view_line"] is not None and r["view_ws"] is None and time.monotonic() > next_try:
-                try:
-                    with FoxgloveClient(f"ws://127.0.0.1:{view_port}", open_timeout_s=1.0) as c:
-                        if c.wait_until(lambda c=c: c.received.server_info is not None, 2.0):
-                            r["view_ws"] = time.monotonic() - t0
-                except Exception:  # not listening yet
-                    next_try = time.monotonic() + 0.1
+                next_try = _try_view(r, view_port, t0, next_try)
             if r["ready"] is not None and not kids:
                 kids = children_of(p.pid)
             if r["ready"] is not None and r["flight"] is not None and (view_port is None or r["view_ws"] is not None):
@@ -534,19 +565,7 @@ def launch(cache_dir: str, data_dir: str, view_port: int | None, timeout_s: floa
         if view_port is not None and r["view_ws"] is None:
             raise RuntimeError(f"the view never answered on {view_port}:\n{out[-3000:]}")
     finally:
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGTERM)
-        try:
-            rest, _ = p.communicate(timeout=30)
-            out += rest.decode(errors="replace")
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-        for pid, st in kids:  # the launcher's children (their own groups): gone with it, or stopped here
-            if start_time(pid) == st:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(pid, signal.SIGKILL)
+        out += _stop_launch(p, kids)
     if p.returncode != 0 or "Traceback" in out:
         raise RuntimeError(f"the launcher exited {p.returncode}:\n{out[-3000:]}")
     return r

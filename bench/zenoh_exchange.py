@@ -154,6 +154,40 @@ def _echo_fifo_loop(sub, put, answer, stop: threading.Event, zerror) -> None:
         put(answer(len(smp.payload.to_bytes())))
 
 
+def _declare_echo(session, pair: str, answer, stop: threading.Event, keep: list,
+                  threads: list[threading.Thread]) -> None:
+    """One pair's echo on this side, in its style (the pair's second part): what must stay declared is
+    appended to keep, the threads to start (not started) to threads."""
+    import zenoh
+
+    echo_style = pair.split("/")[1]
+    base = key_base(pair)
+    if echo_style == "queryable":
+        def on_query(query, answer=answer):
+            p = query.payload
+            query.reply(query.key_expr, answer(len(p.to_bytes()) if p is not None else 0))
+        keep.append(session.declare_queryable(base + "/ping", on_query))
+        return
+    pub = session.declare_publisher(base + "/pong", express=True)
+    keep.append(pub)
+    if echo_style in ("cb", "cbdirect"):
+        def on_sample(smp, put=pub.put, answer=answer):
+            put(answer(len(smp.payload.to_bytes())))
+        handler = on_sample if echo_style == "cb" else zenoh.handlers.Callback(on_sample, indirect=False)
+        keep.append(session.declare_subscriber(base + "/ping", handler))
+    elif echo_style == "queue":
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        keep.append(session.declare_subscriber(base + "/ping", lambda smp, put=q.put: put(smp.payload.to_bytes())))
+        threads.append(threading.Thread(target=_echo_queue_loop, args=(q, pub.put, answer, stop), daemon=True))
+    elif echo_style == "fifo":
+        sub = session.declare_subscriber(base + "/ping", zenoh.handlers.FifoChannel(16))
+        keep.append(sub)
+        threads.append(threading.Thread(target=_echo_fifo_loop, args=(sub, pub.put, answer, stop, zenoh.ZError),
+                                        daemon=True))
+    else:
+        raise ValueError(f"unknown echo style {echo_style}")
+
+
 def echo_main(spec: dict) -> int:
     import zenoh
 
@@ -177,32 +211,7 @@ def echo_main(spec: dict) -> int:
     keep: list = []
     threads: list[threading.Thread] = []
     for pair in spec["pairs"]:
-        echo_style = pair.split("/")[1]
-        base = key_base(pair)
-        if echo_style == "queryable":
-            def on_query(query, answer=answer):
-                p = query.payload
-                query.reply(query.key_expr, answer(len(p.to_bytes()) if p is not None else 0))
-            keep.append(session.declare_queryable(base + "/ping", on_query))
-            continue
-        pub = session.declare_publisher(base + "/pong", express=True)
-        keep.append(pub)
-        if echo_style in ("cb", "cbdirect"):
-            def on_sample(smp, put=pub.put, answer=answer):
-                put(answer(len(smp.payload.to_bytes())))
-            handler = on_sample if echo_style == "cb" else zenoh.handlers.Callback(on_sample, indirect=False)
-            keep.append(session.declare_subscriber(base + "/ping", handler))
-        elif echo_style == "queue":
-            q: queue.SimpleQueue = queue.SimpleQueue()
-            keep.append(session.declare_subscriber(base + "/ping", lambda smp, put=q.put: put(smp.payload.to_bytes())))
-            threads.append(threading.Thread(target=_echo_queue_loop, args=(q, pub.put, answer, stop), daemon=True))
-        elif echo_style == "fifo":
-            sub = session.declare_subscriber(base + "/ping", zenoh.handlers.FifoChannel(16))
-            keep.append(sub)
-            threads.append(threading.Thread(target=_echo_fifo_loop, args=(sub, pub.put, answer, stop, zenoh.ZError),
-                                            daemon=True))
-        else:
-            raise ValueError(f"unknown echo style {echo_style}")
+        _declare_echo(session, pair, answer, stop, keep, threads)
     # SHM check: which way did the payloads go (ZBytes.as_shm() on the received sample)
     flag_pub = session.declare_publisher("bench/probe/flag")
     probe_pub = session.declare_publisher("bench/probe/pong", express=True)
@@ -862,6 +871,59 @@ def recommend(configs: list[Config], costs: dict[str, float]) -> str:
 # ---------------------------------------------------------------------------------------------
 
 
+def _link_and_configs(t: Transport, sockdir: str, links: dict[str, Link], watchdog: Watchdog) -> list[Config]:
+    """Transport t's link (into links; none if it cannot be opened, said) and its configurations, each
+    with its pinger or why it has none."""
+    try:
+        links[t.name] = Link(t, t.endpoint(sockdir))
+    except Exception as exc:
+        print(f"transport {t.name}: {exc!r}")
+        return []
+    configs: list[Config] = []
+    for pair in pairs_for(t):
+        cs = [Config(t, pair, n, o, b) for n, o, b in FLEETS]
+        configs += cs
+        try:
+            p = Pinger(links[t.name], pair, watchdog)
+            p.handshake(bytes(FLEETS[0][1]))
+            for c in cs:
+                c.pinger = p
+        except Exception as exc:
+            for c in cs:
+                c.failed = f"set-up: {exc!r}"
+    return configs
+
+
+def _run_round(order: list[Config], r: int, warmup: int, count: int) -> None:
+    """Round r: each configuration in order (those that have not failed) warms up, then records count
+    round trips; one that fails says so and is left out from then on."""
+    for c in order:
+        if c.failed or c.pinger is None:
+            continue
+        payload = bytes(c.out_b)
+        try:
+            gc.collect()
+            c.pinger.run(payload, warmup)
+            s = c.pinger.run(payload, count)
+        except Exception as exc:
+            c.failed = f"round {r + 1}: {exc!r}"
+            continue
+        c.samples += s
+        c.round_medians[r] = statistics.median(s)
+
+
+def _print_shm_check(links: dict[str, Link]) -> None:
+    print("\nSHM actually used (ZBytes.as_shm() of the received payload, after a few exchanges): "
+          "state -> echo / command -> back")
+    for name, link in links.items():
+        try:
+            chk = link.shm_check()
+            print(f"  {name:<16} " + ", ".join(f"{o} B: {'yes' if a else 'no'}/{'yes' if b else 'no'}"
+                                              for o, (a, b) in chk.items()))
+        except Exception as exc:
+            print(f"  {name:<16} check failed: {exc!r}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds (default 5)")
@@ -896,22 +958,7 @@ def main() -> int:
         for t in TRANSPORTS:
             wait_ready(echos[t.name], t.name)
         for t in TRANSPORTS:
-            try:
-                links[t.name] = Link(t, t.endpoint(sockdir))
-            except Exception as exc:
-                print(f"transport {t.name}: {exc!r}")
-                continue
-            for pair in pairs_for(t):
-                cs = [Config(t, pair, n, o, b) for n, o, b in FLEETS]
-                configs += cs
-                try:
-                    p = Pinger(links[t.name], pair, watchdog)
-                    p.handshake(bytes(FLEETS[0][1]))
-                    for c in cs:
-                        c.pinger = p
-                except Exception as exc:
-                    for c in cs:
-                        c.failed = f"set-up: {exc!r}"
+            configs += _link_and_configs(t, sockdir, links, watchdog)
         print(f"{len(TRANSPORTS)} echo processes, {len(configs)} configurations, {args.rounds} rounds x "
               f"{args.count} round trips (+{args.warmup} warm-up) each; set-up {time.monotonic() - t_start:.1f} s")
         rng = random.Random(args.seed)
@@ -919,29 +966,9 @@ def main() -> int:
         for r in range(args.rounds):
             rng.shuffle(order)
             t_round = time.monotonic()
-            for c in order:
-                if c.failed or c.pinger is None:
-                    continue
-                payload = bytes(c.out_b)
-                try:
-                    gc.collect()
-                    c.pinger.run(payload, args.warmup)
-                    s = c.pinger.run(payload, args.count)
-                except Exception as exc:
-                    c.failed = f"round {r + 1}: {exc!r}"
-                    continue
-                c.samples += s
-                c.round_medians[r] = statistics.median(s)
+            _run_round(order, r, args.warmup, args.count)
             print(f"round {r + 1}/{args.rounds}: {time.monotonic() - t_round:.1f} s", flush=True)
-        print("\nSHM actually used (ZBytes.as_shm() of the received payload, after a few exchanges): "
-              "state -> echo / command -> back")
-        for name, link in links.items():
-            try:
-                chk = link.shm_check()
-                print(f"  {name:<16} " + ", ".join(f"{o} B: {'yes' if a else 'no'}/{'yes' if b else 'no'}"
-                                                  for o, (a, b) in chk.items()))
-            except Exception as exc:
-                print(f"  {name:<16} check failed: {exc!r}")
+        _print_shm_check(links)
         if watchdog.fired:
             print(f"watchdog fired {watchdog.fired} time(s)")
     finally:
