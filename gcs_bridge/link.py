@@ -18,6 +18,7 @@ that asked (``send(m, to=addr)``). A frame that could not be verified never adds
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import socket
 import struct
@@ -102,7 +103,7 @@ class Tlog:
     the raw MAVLink bytes. Every message in and out of every link."""
 
     def __init__(self, path: str | None, unix: Callable[[], float] = time.time) -> None:
-        self.fh = open(path, "ab") if path else None
+        self.fh = open(path, "ab") if path else None  # noqa: SIM115  (open as long as the link: close() closes it)
         self.unix = unix
 
     def write(self, data: bytes) -> None:
@@ -241,10 +242,8 @@ class UdpEndpoint:
         self.sock.setblocking(False)
 
     def sendto(self, data: bytes, addr: Addr) -> None:
-        try:
+        with contextlib.suppress(OSError):  # nobody listening (ICMP unreachable), or a full buffer: UDP, keep going
             self.sock.sendto(data, addr)
-        except OSError:
-            pass  # nobody listening (ICMP unreachable), or a full buffer: UDP, keep going
 
     def read(self, limit: int = RX_PER_READ) -> list[tuple[bytes, Addr]]:
         out = []

@@ -21,6 +21,7 @@ gcs_bridge.link, gcs_bridge.streams, gcs_bridge.commands and gcs_bridge.mission.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import queue
 import select
@@ -100,7 +101,7 @@ def _per_vehicle(path_or_dir: str | None, is_dir: bool, pattern: str, vid: int) 
 class VehicleLinks:
     """One vehicle's side of the bridge: its two UDP endpoints, its links and its Bridge core."""
 
-    def __init__(self, args: argparse.Namespace, vid: int, index: int, log) -> None:
+    def __init__(self, args: argparse.Namespace, vid: int, index: int) -> None:
         sysid = vid + 1
         self.vid = vid
         self.key_file = _per_vehicle(args.signing_key_file or args.signing_key_dir, bool(args.signing_key_dir),
@@ -127,10 +128,8 @@ class VehicleLinks:
             sock, addr = self.mirror_sock, self.mirror_addr
 
             def mirror(m) -> None:
-                try:
+                with contextlib.suppress(OSError):  # no health check listening right now
                     sock.sendto(m.pack(mirror_mav), addr)
-                except OSError:
-                    pass  # no health check listening right now
 
             self.mirror = mirror
         self.bridge: Bridge | None = None
@@ -158,6 +157,49 @@ class VehicleLinks:
         self.tlog.close()
 
 
+def _vehicle_links(args: argparse.Namespace, ids: list[int], log) -> list[VehicleLinks] | None:
+    """Every vehicle's sockets, links and key; None (said in the log, what was opened closed) if one
+    cannot have them."""
+    vehicles: list[VehicleLinks] = []
+    try:
+        for i, v in enumerate(ids):
+            vehicles.append(VehicleLinks(args, v, i))
+    except (signing.SigningError, OSError) as exc:
+        log.error("%s", exc)
+        for vl in vehicles:
+            vl.close()
+        return None
+    return vehicles
+
+
+def _serve_once(endpoints: dict, events: queue.SimpleQueue, bridges: list[Bridge], zenoh_max: int) -> None:
+    """One turn of the loop: the datagrams that came (SELECT_S at most to wait for one), up to
+    zenoh_max of the Zenoh samples queued, and a tick of every bridge."""
+    readable, _, _ = select.select(list(endpoints), [], [], SELECT_S)
+    for s in readable:
+        ep, link, b = endpoints[s]
+        for data, addr in ep.read():
+            for m in link.receive(data, addr):
+                b.handle(link, m, addr)
+    for _ in range(zenoh_max):
+        try:
+            i, name, payload = events.get_nowait()
+        except queue.Empty:
+            break
+        bridges[i].on_zenoh(name, payload)
+    for b in bridges:
+        b.tick()
+
+
+def _log_counters(vl: VehicleLinks, log) -> None:
+    b, links = vl.bridge, vl.links
+    log.info("vehicle %d stopping; counters %s, missions %s, logs %s, zenoh drops %d, bad MAVLink %s, "
+             "dropped for signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters,
+             b.missions.counters, b.logs.counters, b.drops.total, {lk.name: lk.rx_bad for lk in links},
+             {lk.name: lk.rx_unsigned for lk in links},
+             {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     ids = args.ids
@@ -169,14 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     threading.Thread(target=importlib.import_module, args=("scipy.spatial.transform",), name="scipy-import",
                      daemon=True).start()
     stop = StopFlag()
-    vehicles: list[VehicleLinks] = []
-    try:
-        for i, v in enumerate(ids):
-            vehicles.append(VehicleLinks(args, v, i, vehicle_log(log, v, n)))
-    except (signing.SigningError, OSError) as exc:
-        log.error("%s", exc)
-        for vl in vehicles:
-            vl.close()
+    vehicles = _vehicle_links(args, ids, log)
+    if vehicles is None:
         return 2
     session = open_session(options_from_args(args, first, "bridge"), log, stop=lambda: bool(stop))
     if session is None:
@@ -200,29 +236,11 @@ def main(argv: list[str] | None = None) -> int:
     bridges = [vl.bridge for vl in vehicles]
     try:
         while not stop:
-            readable, _, _ = select.select(list(endpoints), [], [], SELECT_S)
-            for s in readable:
-                ep, link, b = endpoints[s]
-                for data, addr in ep.read():
-                    for m in link.receive(data, addr):
-                        b.handle(link, m, addr)
-            for _ in range(ZENOH_PER_LOOP * n):
-                try:
-                    i, name, payload = events.get_nowait()
-                except queue.Empty:
-                    break
-                bridges[i].on_zenoh(name, payload)
-            for b in bridges:
-                b.tick()
+            _serve_once(endpoints, events, bridges, ZENOH_PER_LOOP * n)
     finally:
         for vl in vehicles:
-            b, links = vl.bridge, vl.links
-            b.logs.close()
-            log.info("vehicle %d stopping; counters %s, missions %s, logs %s, zenoh drops %d, bad MAVLink %s, "
-                     "dropped for signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters,
-                     b.missions.counters, b.logs.counters, b.drops.total, {lk.name: lk.rx_bad for lk in links},
-                     {lk.name: lk.rx_unsigned for lk in links},
-                     {lk.name: lk.rx_unknown for lk in links}, {lk.name: lk.peers.refused for lk in links})
+            vl.bridge.logs.close()
+            _log_counters(vl, log)
         for sub in subs:
             sub.undeclare()
         session.close()

@@ -205,10 +205,7 @@ def mission_current(v: View, _arg: float = 0.0, seq: int | None = None) -> list:
     not be here yet). total is UINT16_MAX without a mission (0 would mean "not supported")."""
     st = v.status
     count = int(st["mission_count"]) if st else 0
-    if seq is not None:
-        cur = seq
-    else:
-        cur = max(int(st["mission_seq"]), 0) if st else 0
+    cur = seq if seq is not None else (max(int(st["mission_seq"]), 0) if st else 0)
     state = int(st["mission_state"]) if st else A.MISSION_STATE_UNKNOWN
     in_mission = 1 if v.mode == FlightMode.MISSION and st else 2
     return [E.mission_current_encode(cur, count if count > 0 else 0xFFFF, state, in_mission)]
@@ -219,11 +216,11 @@ def current_mode(v: View, _arg: float = 0.0) -> list:
     return [E.current_mode_encode(standard_mode(v.mode), cm, cm)]
 
 
-def available_modes_monitor(v: View, _arg: float = 0.0) -> list:
+def available_modes_monitor(_v: View, _arg: float = 0.0) -> list:
     return [E.available_modes_monitor_encode(0)]  # the set of modes never changes
 
 
-def available_modes(v: View, index: float = 0.0) -> list:
+def available_modes(_v: View, index: float = 0.0) -> list:
     """AVAILABLE_MODES: all of them (index 0) or the one at index 1..N."""
     i_req = int(index) if math.isfinite(index) else 0
     n = len(AVAILABLE)
@@ -244,7 +241,7 @@ def autopilot_version(v: View, _arg: float = 0.0) -> list:
                                        [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)]
 
 
-def protocol_version(v: View, _arg: float = 0.0) -> list:
+def protocol_version(_v: View, _arg: float = 0.0) -> list:
     payload = struct.pack("<HHH8s8s", 200, 100, 200, b"\0" * 8, b"\0" * 8)  # version, min, max, hashes
     return [RawMessage("PROTOCOL_VERSION", PROTOCOL_VERSION_ID, PROTOCOL_VERSION_CRC_EXTRA, payload)]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -19,9 +20,10 @@ class Proc:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         env = child_env(dict(os.environ, PYTHONPATH=str(ROOT)))  # ends with pytest, even if pytest aborts
-        self.p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
-                                  stdout=open(self.log_path, "ab"), stderr=subprocess.STDOUT,
-                                  start_new_session=True, env=env, cwd=str(ROOT))
+        with open(self.log_path, "ab") as out:  # the child has its own copy of the descriptor
+            self.p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+                                      stdout=out, stderr=subprocess.STDOUT,
+                                      start_new_session=True, env=env, cwd=str(ROOT))
 
     @property
     def pid(self) -> int:
@@ -35,22 +37,16 @@ class Proc:
 
     def kill(self, sig: int = signal.SIGKILL) -> None:
         if self.alive():
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.p.pid, sig)
-            except ProcessLookupError:
-                pass
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGTERM the group, wait, SIGKILL what is left; returns the exit code."""
         self.kill(signal.SIGTERM)
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             self.p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            pass
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(self.p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
         self.p.wait(timeout=10)
         return self.p.returncode
 

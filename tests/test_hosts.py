@@ -12,6 +12,7 @@ the reason, where network namespaces cannot be made (not root, no iproute2).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -41,18 +42,12 @@ def _env() -> dict[str, str]:
 
 def _stop(p: subprocess.Popen, grace_s: float = 30.0) -> None:
     if p.poll() is None:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         p.wait(grace_s)
-    except subprocess.TimeoutExpired:
-        pass
-    try:
+    with contextlib.suppress(ProcessLookupError):
         os.killpg(p.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
     p.wait()
 
 
@@ -98,7 +93,7 @@ def hosts(tmp_path_factory):
                     "--zenoh-tls-name", f"host-{h}"]
             if h == "b":
                 argv += ["--zenoh-connect", f"tls/{lan.addr('a')}:{PORT}"]
-            out = open(d / f"launcher-{h}.out", "wb")
+            out = open(d / f"launcher-{h}.out", "wb")  # noqa: SIM115  (the launcher's output until teardown closes it)
             outs.append(out)
             launchers[h] = subprocess.Popen(lan.cmd(h, argv), cwd=ROOT, env=_env(), stdout=out,
                                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -49,7 +50,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_a_child_ends_when_its_parent_is_killed(tmp_path):
+def test_a_child_ends_when_its_parent_is_killed():
     parent = subprocess.Popen([sys.executable, "-c", PARENT, str(ROOT), CHILD], stdout=subprocess.PIPE,
                               text=True, start_new_session=True)
     child = int(parent.stdout.readline())
@@ -63,10 +64,8 @@ def test_a_child_ends_when_its_parent_is_killed(tmp_path):
     finally:
         parent.kill()
         parent.wait(10)
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.kill(child, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
 
 
 def test_without_the_variable_nothing_is_tied(monkeypatch):
