@@ -351,7 +351,7 @@ def test_bad_feet_b_in_toml_raises_parameter_error(tmp_path, text):
         load_plant_config(f)
     except ParameterError as exc:
         assert "GroundContact.feet_b" in str(exc)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         pytest.fail(f"BUG: bad feet_b raised {type(exc).__name__}({exc}) instead of a ParameterError "
                     "naming GroundContact.feet_b")
     else:
@@ -368,7 +368,7 @@ def test_missing_field_in_from_dict_raises_parameter_error():
         VehicleParams.from_dict(data)
     except ParameterError as exc:
         assert "b_F" in str(exc)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         pytest.fail(f"BUG: a missing field raised {type(exc).__name__}({exc}) instead of a ParameterError "
                     "naming VehicleParams.b_F")
     else:
@@ -582,7 +582,7 @@ def test_a_set_that_cannot_be_saved_is_refused_and_changes_nothing(tmp_path, mon
     store.set("POS_KX", 90.0)
     on_disk = path.read_bytes()
 
-    def full(fd):
+    def full(_fd):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", full)
@@ -679,7 +679,7 @@ def test_the_autopilot_refuses_a_bad_parameter_file_at_start_without_a_traceback
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root))
     for extra in ([], ["--param", "POS_KX=abc"]):
-        args = ["--params", str(path)] if not extra else extra
+        args = extra or ["--params", str(path)]
         r = subprocess.run([sys.executable, "-m", "autopilot.process", "--vehicle-id", "93", *args],
                            capture_output=True, text=True, timeout=120, cwd=str(root), env=env,
                            stdin=subprocess.DEVNULL)

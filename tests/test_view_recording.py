@@ -94,7 +94,7 @@ def test_a_flight_s_recording_has_the_view_s_channels_on_simulated_time_and_goes
     assert storage.remove_log(log) and not path.exists()
 
 
-def test_without_a_recording_the_log_goes_on(tmp_path, monkeypatch):
+def test_without_a_recording_the_log_goes_on(tmp_path):
     """A recording that cannot be made (here: its file is a directory) is told, and the ULog is written."""
     fl = FleetLogger(tmp_path, [3], HomePosition(), LOG, utc_now=lambda: T0, record=True)
     target = storage.new_log_path(storage.flight_log_dir(tmp_path, 3), T0).with_suffix(".mcap")

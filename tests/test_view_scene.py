@@ -18,17 +18,17 @@ import threading
 from pathlib import Path
 
 # the [test] extra installs the SDK, the MCAP reader and the client's libraries: a missing one fails here
-import foxglove  # noqa: E402
-import mcap.reader as mcap_reader  # noqa: E402
+import foxglove
+import mcap.reader as mcap_reader
 import numpy as np
 import pytest
-from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel  # noqa: E402
+from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as Rot
 
 from sitl.view import scene
-from tests.foxglove_ws_client import FoxgloveClient, protobuf_class  # noqa: E402
+from tests.foxglove_ws_client import FoxgloveClient, protobuf_class
 from tricopter_common import gimbal, so3
 from tricopter_common.gimbal_mount import OUTER_AXIS
 from tricopter_common.layout import REF, STATE, va_q, va_w

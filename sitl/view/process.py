@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     subscribed = threading.Event()  # a viewer subscribed to the scene: its next one has every entity
 
     class Listener(foxglove.ServerListener):
-        def on_subscribe(self, client: Any, channel: Any) -> None:  # on the SDK's thread: a flag only
+        def on_subscribe(self, _client: Any, channel: Any) -> None:  # on the SDK's thread: a flag only
             if channel.topic == scene.TOPIC_SCENE:
                 subscribed.set()
 

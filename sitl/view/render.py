@@ -132,7 +132,10 @@ def _ring(radius_x: float, radius_y: float, n: int = 32) -> Array:
     return np.stack([radius_x * np.cos(a), radius_y * np.sin(a), np.zeros_like(a)], axis=1)
 
 
-def entity_segments(e: Any, frame: Pose) -> Iterable[tuple[str, Array, tuple[float, ...], float]]:
+Segment = tuple[str, Array, tuple[float, ...], float]
+
+
+def entity_segments(e: Any, frame: Pose) -> Iterable[Segment]:
     """The entity's drawing in world coordinates: (kind "line" | "marker" | "text:...", points (n, 3),
     rgba, line width [pt] or marker size)."""
     def world(prim_pose: Any, pts: Array) -> Array:
@@ -140,39 +143,58 @@ def entity_segments(e: Any, frame: Pose) -> Iterable[tuple[str, Array, tuple[flo
         return (pts @ R.T + p) @ frame[1].T + frame[0]
 
     for ln in e.lines:
-        pts = np.array([[q.x, q.y, q.z] for q in ln.points]).reshape(-1, 3)
-        if len(ln.indices):
-            pts = pts[list(ln.indices)]
-        pts, lw, col = world(ln.pose, pts), float(np.clip(ln.thickness * 150, 0.6, 3.0)), _rgba(ln.color)
-        if ln.type == 2:  # LINE_LIST: pairs
-            for k in range(0, len(pts) - 1, 2):
-                yield "line", pts[k:k + 2], col, lw
-        else:  # LINE_STRIP, LINE_LOOP (closed)
-            yield "line", np.vstack([pts, pts[:1]]) if ln.type == 1 and len(pts) else pts, col, lw
+        yield from _line_segments(ln, world)
     for c in e.cylinders:
-        rx, ry = 0.5 * c.size.x, 0.5 * c.size.y
-        yield "line", world(c.pose, _ring(rx, ry)), _rgba(c.color), 1.2
-        for a in (0.0, 0.5 * math.pi):
-            d = np.array([[-rx * math.cos(a), -ry * math.sin(a), 0.0], [rx * math.cos(a), ry * math.sin(a), 0.0]])
-            yield "line", world(c.pose, d), _rgba(c.color), 0.8
-    for a in e.arrows:  # along the pose's +x
-        tip = a.shaft_length + a.head_length
-        yield "line", world(a.pose, np.array([[0.0, 0, 0], [a.shaft_length, 0, 0]])), _rgba(a.color), 2.0
-        base = _ring(0.5 * a.head_diameter, 0.5 * a.head_diameter, 6)[:, [2, 0, 1]] + [a.shaft_length, 0, 0]
-        yield "line", world(a.pose, base), _rgba(a.color), 1.0
-        for b in base[:-1:2]:
-            yield "line", world(a.pose, np.array([b, [tip, 0, 0]])), _rgba(a.color), 1.0
-    for c in e.cubes:  # the 12 edges
-        h = 0.5 * np.array([c.size.x, c.size.y, c.size.z])
-        corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * h
-        for u in range(8):
-            for v in range(u + 1, 8):
-                if bin(u ^ v).count("1") == 1:
-                    yield "line", world(c.pose, corners[[u, v]]), _rgba(c.color), 1.0
+        yield from _cylinder_segments(c, world)
+    for a in e.arrows:
+        yield from _arrow_segments(a, world)
+    for c in e.cubes:
+        yield from _cube_segments(c, world)
     for s in e.spheres:
         yield "marker", world(s.pose, np.zeros((1, 3))), _rgba(s.color), float(np.clip(s.size.x * 200, 3, 12))
     for t in e.texts:
         yield f"text:{t.text}", world(t.pose, np.zeros((1, 3))), _rgba(t.color), 9.0
+
+
+def _line_segments(ln: Any, world: Any) -> Iterable[Segment]:
+    pts = np.array([[q.x, q.y, q.z] for q in ln.points]).reshape(-1, 3)
+    if len(ln.indices):
+        pts = pts[list(ln.indices)]
+    pts, lw, col = world(ln.pose, pts), float(np.clip(ln.thickness * 150, 0.6, 3.0)), _rgba(ln.color)
+    if ln.type == 2:  # LINE_LIST: pairs
+        for k in range(0, len(pts) - 1, 2):
+            yield "line", pts[k:k + 2], col, lw
+    else:  # LINE_STRIP, LINE_LOOP (closed)
+        yield "line", np.vstack([pts, pts[:1]]) if ln.type == 1 and len(pts) else pts, col, lw
+
+
+def _cylinder_segments(c: Any, world: Any) -> Iterable[Segment]:
+    """Its circle and four spokes."""
+    rx, ry = 0.5 * c.size.x, 0.5 * c.size.y
+    yield "line", world(c.pose, _ring(rx, ry)), _rgba(c.color), 1.2
+    for a in (0.0, 0.5 * math.pi):
+        d = np.array([[-rx * math.cos(a), -ry * math.sin(a), 0.0], [rx * math.cos(a), ry * math.sin(a), 0.0]])
+        yield "line", world(c.pose, d), _rgba(c.color), 0.8
+
+
+def _arrow_segments(a: Any, world: Any) -> Iterable[Segment]:
+    """A shaft and a wire cone, along the pose's +x."""
+    tip = a.shaft_length + a.head_length
+    yield "line", world(a.pose, np.array([[0.0, 0, 0], [a.shaft_length, 0, 0]])), _rgba(a.color), 2.0
+    base = _ring(0.5 * a.head_diameter, 0.5 * a.head_diameter, 6)[:, [2, 0, 1]] + [a.shaft_length, 0, 0]
+    yield "line", world(a.pose, base), _rgba(a.color), 1.0
+    for b in base[:-1:2]:
+        yield "line", world(a.pose, np.array([b, [tip, 0, 0]])), _rgba(a.color), 1.0
+
+
+def _cube_segments(c: Any, world: Any) -> Iterable[Segment]:
+    """The 12 edges."""
+    h = 0.5 * np.array([c.size.x, c.size.y, c.size.z])
+    corners = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * h
+    for u in range(8):
+        for v in range(u + 1, 8):
+            if bin(u ^ v).count("1") == 1:
+                yield "line", world(c.pose, corners[[u, v]]), _rgba(c.color), 1.0
 
 
 def render(path: str | Path, out: str | Path, t_s: float | None = None, vehicle: int | None = None,

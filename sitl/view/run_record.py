@@ -21,6 +21,7 @@ only when ``--mcap`` is given.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -49,7 +50,7 @@ def require_sdk() -> Any:
     """The ``foxglove`` module, or :class:`ViewExtraMissing` naming the extra to install."""
     try:
         import foxglove
-        import foxglove.channels  # noqa: F401  (FrameTransformsChannel, SceneUpdateChannel)
+        import foxglove.channels
     except ImportError as exc:
         raise ViewExtraMissing(f"an .mcap recording needs the [view] extra: {EXTRA_HINT}") from exc
     return foxglove
@@ -150,10 +151,8 @@ def record_run(path: str | os.PathLike[str], t_s: ArrayLike, y: ArrayLike, r: Ar
         done = True
     finally:
         if not done:
-            try:
+            with contextlib.suppress(Exception):  # already closed, or the failure was the writer's own
                 writer.close()
-            except Exception:  # already closed, or the failure was the writer's own
-                pass
             tmp.unlink(missing_ok=True)
     return counts
 
