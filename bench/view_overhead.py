@@ -447,7 +447,7 @@ def series(label: str, n: int, speed: float, pairs: int, window_s: float, settle
     return off, on
 
 
-def summarize(label: str, off: list[dict], on: list[dict], what: str) -> bool:
+def summarize(label: str, off: list[dict], on: list[dict], what: str) -> dict:
     m_off = statistics.median(r["rate"] for r in off)
     m_on = statistics.median(r["rate"] for r in on)
     ratio = m_on / m_off
@@ -479,7 +479,9 @@ def summarize(label: str, off: list[dict], on: list[dict], what: str) -> bool:
         print("    messages/s the viewer received in the last trial's window: "
               + ", ".join(f"{t} {f:.1f}" for t, f in sorted(rest.items()))
               + (f", {len(plots)} plot channels {min(plots):.1f} ... {max(plots):.1f} each" if plots else ""))
-    return met
+    return {"label": f"{label} {what}", "median_without": m_off, "median_with": m_on, "ratio": ratio, "pairs": pair,
+            "pairs_median": statistics.median(pair), "view_cpu": vcpu, "viewer_cpu_with": bc_b, "met": met,
+            "viewer": CONNECT_VIEWER}
 
 
 # --- the cold start ---------------------------------------------------------------------------------------
@@ -627,6 +629,8 @@ def main() -> None:
     ap.add_argument("--skip", default="", help="comma-separated parts to skip: lockstep, fleet, cold")
     ap.add_argument("--no-viewer", action="store_true",
                     help="the trials with the view connect no viewer (the view's cost when nobody looks)")
+    ap.add_argument("--no-save", dest="save", action="store_false",
+                    help="do not write bench/results/view_overhead.json (default: write it)")
     args = ap.parse_args()
     global CONNECT_VIEWER
     CONNECT_VIEWER = not args.no_viewer
@@ -660,8 +664,15 @@ def main() -> None:
             missed = [r["missed"] for r in res["fleet"][0]], [r["missed"] for r in res["fleet"][1]]
             print(f"    missed deadlines per trial: without {missed[0]}, with {missed[1]}")
     la = os.getloadavg()
+    met = [c["met"] for c in verdict]
     print(f"load average at the end {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}; {time.monotonic() - t_start:.0f} s in all; "
-          f"goal (with/without >= {GOAL}): {'met' if verdict and all(verdict) else 'NOT met' if verdict else '-'}")
+          f"goal (with/without >= {GOAL}): {'met' if met and all(met) else 'NOT met' if met else '-'}")
+    if verdict and args.save and CONNECT_VIEWER:  # the docs' table is the one with a viewer
+        from bench import results
+
+        path = results.write("view_overhead", {"cases": verdict, "pairs": args.pairs, "window_s": args.window,
+                                               "goal": GOAL})
+        print(f"wrote {path} (python -m bench.results puts it in the docs)")
 
 
 if __name__ == "__main__":
