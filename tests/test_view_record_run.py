@@ -24,13 +24,14 @@ from autopilot.controller import AUX_F, AUX_QD
 from plant.state import make_state
 from sitl.scenario import PaperRun, run_paper
 from sitl.sim_cli import main as sim_main
+from sitl.view import plot as vplot
 from sitl.view import run_record, scene
 from tests.foxglove_ws_client import protobuf_class
 from tricopter_common.layout import REF, STATE
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION_S = 2.0
-TF, SCENE, PLOT = scene.TOPIC_TF, scene.TOPIC_SCENE, scene.plot_topic(0)
+TF, SCENE, PLOT = scene.TOPIC_TF, scene.TOPIC_SCENE, vplot.plot_topic(0)
 SCHEMAS = {TF: ("foxglove.FrameTransforms", "protobuf", "protobuf"),
            SCENE: ("foxglove.SceneUpdate", "protobuf", "protobuf"),
            PLOT: ("tricopter.Plot", "jsonschema", "json")}

@@ -27,7 +27,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as Rot
 
-from sitl.view import scene
+from sitl.view import kinematics, scene
+from sitl.view import plot as vplot
 from tests.foxglove_ws_client import FoxgloveClient, protobuf_class
 from tricopter_common import gimbal, so3
 from tricopter_common.gimbal_mount import OUTER_AXIS
@@ -94,7 +95,7 @@ def publish_frame(ch: dict, t_s: float, y: np.ndarray, r: np.ndarray, y_est: np.
     ch["tf_est"].log(scene.frame_transforms(scene.vehicle_transforms(VEHICLE, t_s, y_est, GEOM, est=True)),
                      log_time=ns)
     ch["scene"].log(scene.scene_update(scene.vehicle_entities(VEHICLE, t_s, y, GEOM, r=r, trail=trail)), log_time=ns)
-    values = scene.plot_values(VEHICLE, t_s, y, GEOM, r=r, rotvec_prev_rad=prev_rotvec, mode=2, margin=0.4)
+    values = vplot.plot_values(VEHICLE, t_s, y, GEOM, r=r, rotvec_prev_rad=prev_rotvec, mode=2, margin=0.4)
     ch["plot"].log(values, log_time=ns)
     return values
 
@@ -103,7 +104,7 @@ def make_channels(ctx) -> dict:
     return {"tf": FrameTransformsChannel(scene.TOPIC_TF, context=ctx),
             "tf_est": FrameTransformsChannel(scene.TOPIC_TF_EST, context=ctx),
             "scene": SceneUpdateChannel(scene.TOPIC_SCENE, context=ctx),
-            "plot": foxglove.Channel(scene.plot_topic(VEHICLE), schema=scene.PLOT_SCHEMA, context=ctx)}
+            "plot": foxglove.Channel(vplot.plot_topic(VEHICLE), schema=vplot.PLOT_SCHEMA, context=ctx)}
 
 
 class Subscriptions:
@@ -180,8 +181,8 @@ def test_live_view_matches_the_state(server, case, subprotocol) -> None:
         assert adv[scene.TOPIC_TF].schema_name == "foxglove.FrameTransforms"
         assert adv[scene.TOPIC_TF].schema_encoding == "protobuf" and adv[scene.TOPIC_TF].schema
         assert adv[scene.TOPIC_SCENE].schema_name == "foxglove.SceneUpdate"
-        assert adv[scene.plot_topic(VEHICLE)].encoding == "json"
-        assert adv[scene.plot_topic(VEHICLE)].schema_encoding == "jsonschema"
+        assert adv[vplot.plot_topic(VEHICLE)].encoding == "json"
+        assert adv[vplot.plot_topic(VEHICLE)].schema_encoding == "jsonschema"
         client.subscribe(c.id for c in adv.values())
         assert listener.wait_for({c.id for c in adv.values()}), "the server did not see the subscriptions"
         trail = scene.Trail()
@@ -255,7 +256,7 @@ def test_live_view_matches_the_state(server, case, subprotocol) -> None:
     (trail_line,) = ents["trail_1"].lines
     assert len(trail_line.points) == 1  # the state did not move: one point
 
-    _, values = client.decoded(scene.plot_topic(VEHICLE))[-1]
+    _, values = client.decoded(vplot.plot_topic(VEHICLE))[-1]
     assert values["x_m"] == pytest.approx(list(y[STATE.X]))
     Qd, Q = rot(r[REF.Q]).as_matrix(), R_wb.as_matrix()
     assert values["psi"] == pytest.approx(2.0 - math.sqrt(1.0 + np.trace(Qd.T @ Q)), abs=1e-12)  # (A1)
@@ -283,7 +284,7 @@ def test_continuous_attitude_does_not_jump_through_180_deg(axis, start, end, wob
     path = [Rot.from_rotvec((start + (end - start) * u) * a) * Rot.from_euler("xy", [wobble * math.sin(freq * 6 * u),
                                                                               wobble * math.cos(freq * 4 * u)])
             for u in s]
-    unwrap = scene.AttitudeUnwrapper()
+    unwrap = kinematics.AttitudeUnwrapper()
     w = [unwrap.update(k * 0.02, wxyz(R)) for k, R in enumerate(path)]
     for k, (R, v) in enumerate(zip(path, w, strict=True)):
         assert geodesic(Rot.from_rotvec(v), R) < 1e-9
@@ -295,9 +296,9 @@ def test_continuous_attitude_wraps_only_at_full_turns() -> None:
     """Two full rolls: the plain log map jumps by ~2 pi at 180 deg (and 540), the continuous one is the
     roll angle modulo 360 deg, jumping only where a turn completes; a replay's restart starts afresh."""
     angles = np.linspace(0.013, 4 * math.pi - 0.013, 361)
-    unwrap = scene.AttitudeUnwrapper()
+    unwrap = kinematics.AttitudeUnwrapper()
     w = np.array([unwrap.update(k * 0.02, wxyz(Rot.from_euler("x", g))) for k, g in enumerate(angles)])
-    plain = np.array([scene.rotvec(wxyz(Rot.from_euler("x", g))) for g in angles])
+    plain = np.array([kinematics.rotvec(wxyz(Rot.from_euler("x", g))) for g in angles])
     steps_plain = np.linalg.norm(np.diff(plain, axis=0), axis=1)
     assert np.count_nonzero(steps_plain > 6.0) == 2  # at 180 and 540 deg
     assert np.allclose(w[:, 0], np.mod(angles, 2 * math.pi), atol=1e-9) and np.allclose(w[:, 1:], 0.0, atol=1e-9)
@@ -306,7 +307,7 @@ def test_continuous_attitude_wraps_only_at_full_turns() -> None:
     assert np.allclose(unwrap.update(0.0, wxyz(Rot.from_euler("x", 0.1))), [0.1, 0.0, 0.0])
     # hovering near a full turn, with the sideways noise of a tracking error: it wraps once, then stays
     rng = np.random.default_rng(2)
-    unwrap = scene.AttitudeUnwrapper()
+    unwrap = kinematics.AttitudeUnwrapper()
     lead = [Rot.from_euler("x", g) for g in np.linspace(0.0, 2 * math.pi - 0.03, 200)]
     near = [Rot.from_euler("x", 2 * math.pi - 0.02 + 0.0005 * k) * Rot.from_rotvec(rng.normal(0.0, 3e-3, 3))
             for k in range(80)]
@@ -318,7 +319,7 @@ def test_continuous_attitude_wraps_only_at_full_turns() -> None:
 def test_va_gimbal_is_the_gimbal_modules() -> None:
     rng = np.random.default_rng(5)
     q = np.array([wxyz(r) for r in Rot.random(20, random_state=rng)])
-    t1, t2, phi, q_G = scene.va_gimbal(q)
+    t1, t2, phi, q_G = kinematics.va_gimbal(q)
     for k in range(len(q)):
         R = rot(q[k]).as_matrix()
         assert np.allclose((t1[k], t2[k], phi[k]), gimbal.joint_angles(R), atol=1e-9)
@@ -331,10 +332,10 @@ def test_va_gimbal_is_the_gimbal_modules() -> None:
 def test_va_poses_batch_equals_va_pose(qs) -> None:
     """The fleet's batch (numpy over every VA) is the per-VA pure-float va_pose, and its outer ring frame
     O_i is M R_x(theta_1) (tricopter_common.gimbal), whatever the quaternions (unnormalised ones too)."""
-    batch = scene.va_poses(np.array(qs))
+    batch = kinematics.va_poses(np.array(qs))
     assert len(batch) == len(qs)
     for q, b in zip(qs, batch, strict=True):
-        a = scene.va_pose(q)
+        a = kinematics.va_pose(q)
         got = np.array([b.theta_1, b.theta_2, *b.q_G, *b.axis_b, *b.q_O])
         assert np.allclose(got, [a.theta_1, a.theta_2, *a.q_G, *a.axis_b, *a.q_O], atol=1e-9)
         assert math.isclose(math.cos(b.phi), math.cos(a.phi), abs_tol=1e-9)  # +-pi are one phase
@@ -346,13 +347,13 @@ def test_prime_kinematics_is_the_per_state_kinematics() -> None:
     """A fleet's frame primes the kinematics of all its states in one batch: what the transforms then
     read equals what one state alone gives."""
     ys = [make_y(att, x=(0.1 * k, 0.0, 1.0)) for k, att in enumerate([*ATTITUDES.values()] * 2)]
-    scene._KIN_MEMO.clear()
-    alone = [scene._kinematics(y) for y in ys]
-    scene._KIN_MEMO.clear()
-    scene.prime_kinematics(ys)
-    assert len(scene._KIN_MEMO) == len(ys)
+    kinematics._KIN_MEMO.clear()
+    alone = [kinematics._kinematics(y) for y in ys]
+    kinematics._KIN_MEMO.clear()
+    kinematics.prime_kinematics(ys)
+    assert len(kinematics._KIN_MEMO) == len(ys)
     for y, a in zip(ys, alone, strict=True):
-        b = scene._kinematics(y)
+        b = kinematics._kinematics(y)
         assert b.x_w == a.x_w and np.allclose(b.q_wb, a.q_wb)
         for va_a, va_b in zip(a.vas, b.vas, strict=True):
             assert np.allclose(va_a.q_G, va_b.q_G, atol=1e-12) and np.allclose(va_a.q_O, va_b.q_O, atol=1e-12)
@@ -385,7 +386,7 @@ def test_mcap_round_trip(tmp_path: Path) -> None:
                 ch["tf"].log(scene.frame_transforms(scene.vehicle_transforms(VEHICLE, t, y, GEOM, r=r)), log_time=ns)
                 ch["tf_est"].log(scene.frame_transforms(scene.vehicle_transforms(VEHICLE, t, y_est_of(y), GEOM,
                                                                                  est=True)), log_time=ns)
-                prev = scene.plot_values(VEHICLE, t, y, GEOM, r=r, rotvec_prev_rad=prev and prev["rotvec_rad"])
+                prev = vplot.plot_values(VEHICLE, t, y, GEOM, r=r, rotvec_prev_rad=prev and prev["rotvec_rad"])
                 ch["plot"].log(prev, log_time=ns)
             else:
                 trail.update(t, y[STATE.X])
@@ -397,7 +398,7 @@ def test_mcap_round_trip(tmp_path: Path) -> None:
     want = {scene.TOPIC_TF: ("foxglove.FrameTransforms", "protobuf", tf_times),
             scene.TOPIC_TF_EST: ("foxglove.FrameTransforms", "protobuf", tf_times),
             scene.TOPIC_SCENE: ("foxglove.SceneUpdate", "protobuf", scene_times),
-            scene.plot_topic(VEHICLE): ("tricopter.Plot", "jsonschema", tf_times)}
+            vplot.plot_topic(VEHICLE): ("tricopter.Plot", "jsonschema", tf_times)}
     with open(path, "rb") as fh:
         reader = mcap_reader.make_reader(fh)
         summary = reader.get_summary()
@@ -417,7 +418,7 @@ def test_mcap_round_trip(tmp_path: Path) -> None:
             assert message.publish_time == message.log_time
             if channel.topic == scene.TOPIC_TF:
                 tf_msgs.append((message.log_time, protobuf_class(schema.name, schema.data).FromString(message.data)))
-            elif channel.topic == scene.plot_topic(VEHICLE):
+            elif channel.topic == vplot.plot_topic(VEHICLE):
                 plots.append(json.loads(message.data))
     assert written == sorted(written)  # monotonic, in the order written
     for topic, (_, _, times) in want.items():
@@ -476,8 +477,8 @@ def test_fence_and_mission_entities() -> None:
 
 def test_plot_values_are_strict_json() -> None:
     y = make_y(ATTITUDES["upside_down"])
-    v = scene.plot_values(VEHICLE, 3.0, y, GEOM, va_axis_ref_b=np.eye(3), battery_v=math.nan, mode=99)
-    assert scene.json_safe(v) and v["psi"] is None and v["mode"] == "99"
+    v = vplot.plot_values(VEHICLE, 3.0, y, GEOM, va_axis_ref_b=np.eye(3), battery_v=math.nan, mode=99)
+    assert vplot.json_safe(v) and v["psi"] is None and v["mode"] == "99"
     axes = [rot(y[va_q(i)]).apply(E3) for i in range(3)]
     assert v["va_psi"] == pytest.approx([1.0 - axes[i][i] for i in range(3)])  # (13) against e_i
     assert v["gimbal_theta1_rad"] == pytest.approx([a[0] for a in VA_ANGLES])
@@ -487,9 +488,9 @@ def test_plot_values_are_strict_json() -> None:
 def test_scene_module_does_not_import_the_sdk() -> None:
     """Importing sitl.view.scene (and computing the plots) leaves the SDK unimported: other code may
     import it without the [view] extra."""
-    code = ("import sys, numpy as np; import sitl.view, sitl.view.scene as s; "
-            "from tricopter_common.params import sitl_vehicle; "
+    code = ("import sys, numpy as np; import sitl.view, sitl.view.scene as s, sitl.view.plot as p; "
+            "import sitl.view.kinematics as k; from tricopter_common.params import sitl_vehicle; "
             "g = s.VehicleGeometry.from_params(sitl_vehicle()); y = np.zeros(34); y[3] = y[13] = y[20] = y[27] = 1; "
-            "s.plot_values(1, 0.0, y, g); s.Trail().update(0.0, (0, 0, 0)); "
+            "p.plot_values(1, 0.0, y, g); s.Trail().update(0.0, (0, 0, 0)); k.prime_kinematics([y]); "
             "assert 'foxglove' not in sys.modules, 'imported the SDK'")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60, cwd=Path(__file__).parent.parent)

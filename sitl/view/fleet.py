@@ -20,7 +20,8 @@ from numpy.typing import NDArray
 from autopilot.geofence import PARAM_NAMES, Fence, FenceError, areas_from_items
 from autopilot.mission import item_from_record
 from autopilot.params import BY_NAME
-from sitl.view import scene
+from sitl.view import kinematics, scene
+from sitl.view import plot as vplot
 from tricopter_common import messages as msg
 from tricopter_common import topics
 from tricopter_common.layout import N_STATE, QUAT_SLICES, REF_SIZE
@@ -63,9 +64,9 @@ class FleetView:
         self.geom = geom
         self.v: dict[int, VehicleData] = {i: VehicleData() for i in ids}
         self.drops = 0  # messages refused (counted, never raised)
-        # the ids of the entities the last scene of each tier had (scene.STATIC ones, the fast ones, the
-        # slow ones): a viewer keeps an entity until it is replaced or deleted, so the next scene of a
-        # tier deletes what went from it
+        # the ids of the entities the last scene of each tier had (the static ones of
+        # scene.vehicle_entities, the fast ones, the slow ones): a viewer keeps an entity until it is
+        # replaced or deleted, so the next scene of a tier deletes what went from it
         self._shown: dict[str, set[str]] = {"fast": set(), "static": set(), "slow": set()}
 
     # --- input -------------------------------------------------------------------------------------
@@ -171,7 +172,7 @@ class FleetView:
         newest of their times: the live view's /tf and /tf_est, one message per frame whatever the fleet."""
         trees, ts = [], []
         ys = [d.y_est if est else d.y for d in self.v.values()]
-        scene.prime_kinematics([y for y in ys if y is not None])  # the fleet's VAs in one batch
+        kinematics.prime_kinematics([y for y in ys if y is not None])  # the fleet's VAs in one batch
         for vid, d in self.v.items():
             y, t = (d.y_est, d.t_est_s) if est else (d.y, d.t_s)
             if y is not None:
@@ -235,7 +236,7 @@ class FleetView:
                 continue
             qd = d.aux[AUX_QD:AUX_QD + 9].reshape(3, 3) if d.aux is not None else None
             st = d.status
-            values = scene.plot_values(vid, d.t_s, d.y, self.geom, r=d.r, thrust_n=self._thrusts(d),
+            values = vplot.plot_values(vid, d.t_s, d.y, self.geom, r=d.r, thrust_n=self._thrusts(d),
                                        va_axis_ref_b=qd, rotvec_prev_rad=d.rotvec_prev,
                                        margin=st.get("margin", math.nan), battery_v=st.get("bat_v", math.nan),
                                        battery_remaining=st.get("bat_rem", math.nan), mode=st.get("mode"))

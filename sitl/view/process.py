@@ -189,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         log.error("the live view needs the [view] extra: pip install 'tricopter-sitl[view]' (foxglove-sdk)")
         return 2
+    from sitl.view import plot as vplot
     from sitl.view import scene
     from sitl.view.fleet import SUBSCRIBED, FleetView
     from tricopter_common.params import sitl_vehicle
@@ -212,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     tf_ch = FrameTransformsChannel("/tf", context=ctx)
     tf_est_ch = FrameTransformsChannel("/tf_est", context=ctx)
     scene_ch = SceneUpdateChannel("/scene", context=ctx)
-    plot_ch = {v: foxglove.Channel(scene.plot_topic(v), schema=scene.PLOT_SCHEMA, context=ctx) for v in ids}
+    plot_ch = {v: foxglove.Channel(vplot.plot_topic(v), schema=vplot.PLOT_SCHEMA, context=ctx) for v in ids}
     session = open_session(options_from_args(args, ids[0], "view"), log, stop=lambda: bool(stop))
     if session is None:
         server.stop()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from sitl.view import plot as vplot
 from sitl.view import scene
 from sitl.view.fleet import FleetView
 from tricopter_common import topics
@@ -40,9 +41,9 @@ class FlightRecording:
         self._tf = FrameTransformsChannel("/tf", context=self.ctx)
         self._tf_est = FrameTransformsChannel("/tf_est", context=self.ctx)
         self._scene = SceneUpdateChannel("/scene", context=self.ctx)
-        self._plot = foxglove.Channel(scene.plot_topic(vid), schema=scene.PLOT_SCHEMA, context=self.ctx)
+        self._plot = foxglove.Channel(vplot.plot_topic(vid), schema=vplot.PLOT_SCHEMA, context=self.ctx)
         self.view = FleetView([vid], geom)
-        self.counts = {"/tf": 0, "/tf_est": 0, "/scene": 0, scene.plot_topic(vid): 0}
+        self.counts = {"/tf": 0, "/tf_est": 0, "/scene": 0, vplot.plot_topic(vid): 0}
         self._n_truth = 0
         self._last = {"/tf": -1, "/tf_est": -1}  # the log time last written (a repeat is not written again)
 
@@ -55,7 +56,7 @@ class FlightRecording:
                 self._log(self._tf, "/tf", t_s, m)
             for _, t_s, values in v.plots():
                 self._plot.log(values, log_time=scene.sim_ns(t_s))
-                self.counts[scene.plot_topic(self.vid)] += 1
+                self.counts[vplot.plot_topic(self.vid)] += 1
             self._n_truth += 1
             if self._n_truth % SCENE_EVERY == 1:
                 sc = v.scene()

@@ -7,7 +7,7 @@ the run's arrays here with the live view's channels (docs/view.md), built by sit
   ref_N`` of the reference where the run has one;
 - ``/scene`` (foxglove.SceneUpdate): the vehicle's entities (base, rotor discs, gimbal rings, thrust
   arrows, the reference's ghost) and its trail;
-- ``/vehicle_N/plot`` (JSON, scene.PLOT_SCHEMA): scene.plot_values.
+- ``/vehicle_N/plot`` (JSON, vplot.PLOT_SCHEMA): vplot.plot_values.
 
 Every message's log time is the simulated time of its sample (scene.sim_ns). The rates are on simulated
 time, by decimation of the run's own time step: /tf and the plot at 50 Hz (every 20th sample of a 1 kHz
@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from sitl.view import plot as vplot
 from sitl.view import scene
 from tricopter_common.layout import N_STATE, N_VA, REF_SIZE, STATE
 
@@ -110,7 +111,7 @@ def record_run(path: str | os.PathLike[str], t_s: ArrayLike, y: ArrayLike, r: Ar
     every_tf, every_scene = decimation(t, tf_hz), decimation(t, scene_hz)
     tf_idx = set(range(0, n, every_tf))
     scene_idx = set(range(0, n, every_scene))
-    plot_topic = scene.plot_topic(vehicle)
+    plot_topic = vplot.plot_topic(vehicle)
     counts = {scene.TOPIC_TF: 0, scene.TOPIC_SCENE: 0, plot_topic: 0}
 
     path = Path(path)
@@ -121,7 +122,7 @@ def record_run(path: str | os.PathLike[str], t_s: ArrayLike, y: ArrayLike, r: Ar
     try:
         tf_ch = FrameTransformsChannel(scene.TOPIC_TF, context=ctx)
         scene_ch = SceneUpdateChannel(scene.TOPIC_SCENE, context=ctx)
-        plot_ch = foxglove.Channel(plot_topic, schema=scene.PLOT_SCHEMA, context=ctx)
+        plot_ch = foxglove.Channel(plot_topic, schema=vplot.PLOT_SCHEMA, context=ctx)
         trail = scene.Trail()
         rotvec_prev: list[float] | None = None
         for k in sorted(tf_idx | scene_idx):
@@ -136,7 +137,7 @@ def record_run(path: str | os.PathLike[str], t_s: ArrayLike, y: ArrayLike, r: Ar
             trail.update(tk, yk[STATE.X])
             if k in tf_idx:
                 tf_ch.log(scene.frame_transforms(scene.vehicle_transforms(vehicle, tk, yk, geom, r=rk)), log_time=ns)
-                values = scene.plot_values(vehicle, tk, yk, geom, r=rk, thrust_n=fk, va_axis_ref_b=qdk,
+                values = vplot.plot_values(vehicle, tk, yk, geom, r=rk, thrust_n=fk, va_axis_ref_b=qdk,
                                            rotvec_prev_rad=rotvec_prev)
                 rotvec_prev = values["rotvec_rad"] if None not in values["rotvec_rad"] else None
                 plot_ch.log(json.dumps(values, allow_nan=False).encode(), log_time=ns)

@@ -6,18 +6,15 @@ is elsewhere; it logs what these return with ``log_time=sim_ns(t_s)``.
 
 **The SDK.** This is the only module of the project that imports the Foxglove SDK (``foxglove-sdk``,
 the ``[view]`` extra), and it imports it lazily (:func:`_sdk`), on the first message object it
-builds. Importing this module, :func:`plot_values`, :func:`continuous_rotvec`, :class:`Trail` and
-:func:`va_gimbal` need only numpy.
+builds. Importing this module and :class:`Trail` need only numpy.
 
 **Frames** (REP-103: world ENU, body FLU, which is the paper's I_R and I_b as this project uses them,
 docs/model.md 1). For vehicle N:
 
 - ``world -> base_N``: the base CM x (STATE.X) and its attitude Q (STATE.Q, base -> world);
 - ``base_N -> va_N_i`` (i = 0, 1, 2): origin at VA i's pivot ``b_p_i`` (VehicleParams.b_p, the leg's
-  extremity), orientation the **gimbal frame** ``G_i = Q_i R_z(-phi_i)`` (docs/model.md 2.8): the VA
-  frame Q_i (va_q(i), VA -> base) without the rotor's spin phase phi_i. Its z axis is the thrust axis
-  ``q_i = Q_i e3`` exactly; without the phase the frame does not strobe at the rotor's ~100 rad/s in
-  a 30 Hz view, and its x, y axes are those of the gimbal's inner ring (the encoders' frame);
+  extremity), orientation the **gimbal frame** ``G_i = Q_i R_z(-phi_i)`` (sitl/view/kinematics.py): its
+  z axis the thrust axis, without the rotor's spin phase;
 - ``base_N -> outer_N_i``: the outer ring's frame ``O_i = M R_x(theta_1)`` at the same pivot (where the
   outer ring is drawn: constant in it, so its entity need not be resent as the joint turns);
 - ``world -> ref_N``: the reference pose (x_d, Q_d), where the ghost is drawn;
@@ -30,33 +27,28 @@ cylinder about the thrust axis at ``d`` from the pivot, the VA CM of eq. (3b)), 
 the encoder angles (the outer ring turns by theta_1 about ``a = M e_x``, the inner by theta_2 about the
 outer ring's y, docs/model.md 2.8) and the thrust ``f_i e_i3`` as an arrow of length ``f_i *
 thrust_scale_m_per_n``; the reference as a translucent ghost of the base; the trail; the fence and
-the mission when there are any. Every entity but the thrust arrows (``thrust_N_i``) is constant in its
-frame (:data:`STATIC` entities): the frames move them, so a live view may send them seldom (a viewer
+the mission when there are any. Every entity but the thrust arrows (``thrust_N_i``) and the trail is
+constant in its frame (the ``static`` ones of :func:`vehicle_entities`): the frames move them, so a
+live view may send them seldom (a viewer
 keeps an entity until one of its id replaces it), and the arrows, which change with the thrust, often.
 
-**Continuous attitude** (the plot channel): the rotation vector of Q (axis times angle, the log map of
-SO(3)) made continuous along time (:func:`continuous_rotvec`): of its two representations with an
-angle below a full turn, ``theta a`` and ``-(2 pi - theta) a`` (theta in [0, pi]), the one nearest the
-previous sample. So its angle runs over [0, 360) deg: continuous through 180 deg (upside down, where
-Euler angles and the plain log map, whose angle is folded into [0, 180], jump), and it wraps back to
-~0 only where a full turn completes (as a heading wraps at 360 deg). Beyond a full turn no rotation
-vector can be continuous (the exp map is singular at |w| = 2 pi for turns off its axis), so it does
-not try.
+The kinematics drawn (the gimbal's angles and frames, the continuous attitude) are
+sitl/view/kinematics.py; the plot channel's values sitl/view/plot.py (neither needs the SDK).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tricopter_common.gimbal import GIMBAL_AZ_RAD, GIMBAL_EL_RAD, MOUNT
-from tricopter_common.layout import N_VA, REF, STATE, va_q, va_w
+from sitl.view.kinematics import _kinematics, _ref_pose
+from tricopter_common.layout import N_VA
 
 if TYPE_CHECKING:  # the SDK's types, for the annotations only (never imported at run time here)
     from foxglove.messages import (
@@ -124,22 +116,6 @@ def ref_frame(vehicle: int) -> str:
     return f"ref_{vehicle}"
 
 
-def plot_topic(vehicle: int) -> str:
-    """The JSON plot channel of one vehicle (:func:`plot_values`)."""
-    return f"/vehicle_{vehicle}/plot"
-
-
-# a JSON Schema for the plot channel (the SDK needs "type": "object"; the properties are documentation)
-PLOT_SCHEMA: dict[str, Any] = {
-    "type": "object", "title": "tricopter.Plot",
-    "properties": {
-        "t_s": {"type": "number", "description": "simulated time [s]"},
-        "vehicle": {"type": "integer"},
-        "psi": {"type": ["number", "null"], "description": "attitude error Psi(Q, Q_d), eq. (A1), in [0, 2]"},
-        "rotvec_rad": {"type": "array", "description": "continuous rotation vector of Q (base -> world)"},
-    },
-}
-
 _SDK: Any = None
 
 
@@ -186,241 +162,6 @@ class VehicleGeometry:
             contact = GroundContact()
         return cls(pivots_b_m=np.array(vehicle.b_p, dtype=float), va_cm_m=float(vehicle.d), b_F=float(vehicle.b_F),
                    feet_b_m=np.array(contact.feet_b, dtype=float), **visual)
-
-
-# --- quaternions, the gimbal, thrust ------------------------------------------------------------------------
-# Plain floats, not numpy: at 3x3 numpy's per-call overhead is most of the cost (a frame of 30 vehicles
-# calls these ~100 times per vehicle).
-
-Quat = tuple[float, float, float, float]
-Vec = tuple[float, float, float]
-_M = tuple(tuple(float(c) for c in row) for row in MOUNT)  # the gimbal mount M (docs/model.md 2.8)
-_M_NP = np.array(MOUNT, dtype=float)
-# q(M) = q(R_z(az)) (x) q(R_y(-el)), as MOUNT is made (not from the matrix: scipy's import would cost
-# the view's start 0.3 s)
-_Q_M: Quat = (math.cos(0.5 * GIMBAL_AZ_RAD) * math.cos(0.5 * GIMBAL_EL_RAD),
-              math.sin(0.5 * GIMBAL_AZ_RAD) * math.sin(0.5 * GIMBAL_EL_RAD),
-              -math.cos(0.5 * GIMBAL_AZ_RAD) * math.sin(0.5 * GIMBAL_EL_RAD),
-              math.sin(0.5 * GIMBAL_AZ_RAD) * math.cos(0.5 * GIMBAL_EL_RAD))
-
-
-def _unit4(q: Sequence[float]) -> Quat:
-    w, x, y, z = (float(c) for c in q[:4])
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    return (w / n, x / n, y / n, z / n)
-
-
-def _mv(m: tuple[tuple[float, ...], ...], v: Sequence[float]) -> Vec:
-    return (m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2], m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
-            m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2])
-
-
-def _mtv(m: tuple[tuple[float, ...], ...], v: Sequence[float]) -> Vec:
-    return (m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2], m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
-            m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2])
-
-
-@dataclass(frozen=True)
-class VaPose:
-    """One VA's attitude relative to the base, from Q_i (docs/model.md 2.8)."""
-
-    theta_1: float  # the outer joint (encoder 1) [rad]
-    theta_2: float  # the inner joint (encoder 2) [rad]
-    phi: float  # the rotor's spin phase [rad]
-    q_G: Quat  # the gimbal frame G_i = Q_i R_z(-phi) (w, x, y, z)
-    axis_b: Vec  # the thrust axis q_i = Q_i e3 = G_i e3, I_b
-    q_O: Quat  # the outer ring's frame O_i = M R_x(theta_1) = G_i R_y(-theta_2)
-
-
-def va_pose(q_bi: Sequence[float]) -> VaPose:
-    """The encoder angles, the spin phase and the gimbal frame of Q_i (VA -> base): as
-    ``tricopter_common.gimbal.joint_angles`` (theta_1 = 0 at the lock, q_i = +-a)."""
-    w, x, y, z = _unit4(q_bi)
-    e1 = (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y))  # Q_i e1
-    e3 = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))  # Q_i e3
-    m = _mtv(_M, e3)  # M^T q_i = (sin t2, -sin t1 cos t2, cos t1 cos t2)
-    t2 = math.asin(max(-1.0, min(1.0, m[0])))
-    t1 = math.atan2(-m[1], m[2]) if math.hypot(m[1], m[2]) > 1e-12 else 0.0
-    c1, s1, c2, s2 = math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2)
-    x_G = _mv(_M, (c2, s1 * s2, -c1 * s2))  # G e1, G = M R_x(t1) R_y(t2)
-    y_G = _mv(_M, (0.0, c1, s1))  # G e2
-    phi = math.atan2(y_G[0] * e1[0] + y_G[1] * e1[1] + y_G[2] * e1[2], x_G[0] * e1[0] + x_G[1] * e1[1] + x_G[2] * e1[2])
-    cb, sb = math.cos(0.5 * phi), -math.sin(0.5 * phi)  # q (x) R_z(-phi)
-    q_G = (w * cb - z * sb, x * cb + y * sb, y * cb - x * sb, w * sb + z * cb)
-    return VaPose(t1, t2, phi, q_G, e3, _outer_q(t1))
-
-
-def _outer_q(theta_1: float) -> Quat:
-    """q(M) (x) q(R_x(theta_1)): the outer ring's frame O_i."""
-    mw, mx, my, mz = _Q_M
-    c, s = math.cos(0.5 * theta_1), math.sin(0.5 * theta_1)
-    return (mw * c - mx * s, mx * c + mw * s, my * c + mz * s, mz * c - my * s)
-
-
-def va_poses(q_bi: ArrayLike) -> list[VaPose]:
-    """:func:`va_pose` of each of n quaternions Q_i (n, 4) at once (numpy over the n: a fleet's frame
-    computes all its VAs in one call; equal to va_pose's to rounding, tests/test_view_scene.py)."""
-    q = np.atleast_2d(np.asarray(q_bi, dtype=float))
-    q = q / np.sqrt((q * q).sum(axis=1, keepdims=True))
-    w, x, y, z = q.T
-    e1 = np.stack((1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)), axis=1)
-    e3 = np.stack((2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)), axis=1)
-    m = e3 @ _M_NP  # rows M^T q_i = (sin t2, -sin t1 cos t2, cos t1 cos t2)
-    t2 = np.arcsin(np.clip(m[:, 0], -1.0, 1.0))
-    t1 = np.where(np.hypot(m[:, 1], m[:, 2]) > 1e-12, np.arctan2(-m[:, 1], m[:, 2]), 0.0)
-    c1, s1, c2, s2 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
-    x_G = np.stack((c2, s1 * s2, -c1 * s2), axis=1) @ _M_NP.T  # G e1, G = M R_x(t1) R_y(t2)
-    y_G = np.stack((np.zeros_like(c1), c1, s1), axis=1) @ _M_NP.T  # G e2
-    phi = np.arctan2((y_G * e1).sum(axis=1), (x_G * e1).sum(axis=1))
-    cb, sb = np.cos(0.5 * phi), -np.sin(0.5 * phi)
-    q_G = np.stack((w * cb - z * sb, x * cb + y * sb, y * cb - x * sb, w * sb + z * cb), axis=1)
-    mw, mx, my, mz = _Q_M
-    c, s = np.cos(0.5 * t1), np.sin(0.5 * t1)
-    q_O = np.stack((mw * c - mx * s, mx * c + mw * s, my * c + mz * s, mz * c - my * s), axis=1)
-    return [VaPose(a, b, p, tuple(g), tuple(e), tuple(o))  # type: ignore[arg-type]
-            for a, b, p, g, e, o in zip(t1.tolist(), t2.tolist(), phi.tolist(), q_G.tolist(), e3.tolist(),
-                                         q_O.tolist(), strict=True)]
-
-
-def va_gimbal(q_bi: ArrayLike) -> tuple[Array, Array, Array, Array]:
-    """(theta_1, theta_2, phi, q_G) of VA quaternions Q_i (VA -> base), shape (n, 4), as arrays
-    (:func:`va_pose` of each)."""
-    poses = [va_pose(q) for q in np.atleast_2d(np.asarray(q_bi, dtype=float))]
-    return (np.array([p.theta_1 for p in poses]), np.array([p.theta_2 for p in poses]),
-            np.array([p.phi for p in poses]), np.array([p.q_G for p in poses]))
-
-
-def va_quats(y: ArrayLike) -> Array:
-    """The three Q_i of a state vector, (3, 4)."""
-    y = np.asarray(y, dtype=float)
-    return np.stack([y[va_q(i)] for i in range(N_VA)])
-
-
-def rotor_speeds_rad_s(y: ArrayLike) -> Array:
-    """m_omega_i . e3 per VA [rad/s]: the absolute axial rate, spin included (signed; Fig. 2(f))."""
-    y = np.asarray(y, dtype=float)
-    return np.array([y[va_w(i)][2] for i in range(N_VA)])
-
-
-def rotor_thrusts_n(y: ArrayLike, b_F: float) -> Array:
-    """f_i = b_F (m_omega_i . e3)^2 per VA [N] (eq. (2), docs/model.md 1): the plant's thrusts."""
-    w3 = rotor_speeds_rad_s(y)
-    return b_F * w3 * w3
-
-
-@dataclass(frozen=True)
-class _Kin:
-    x_w: Vec
-    q_wb: Quat
-    vas: tuple[VaPose, ...]
-    w3: Vec  # m_omega_i . e3 [rad/s]
-
-
-_KIN_MEMO: dict[bytes, _Kin] = {}  # a frame's transforms, entities and plots share one state's kinematics
-
-
-def _kinematics(y: Sequence[float]) -> _Kin:
-    """x, Q and the VAs' poses of a state vector (memoised on its bytes: the tf, the scene and the plot
-    of one sample compute them once)."""
-    key = np.asarray(y, dtype=float).tobytes()
-    kin = _KIN_MEMO.get(key)
-    if kin is None:
-        if len(_KIN_MEMO) >= 256:
-            _KIN_MEMO.clear()
-        kin = _KIN_MEMO[key] = _kinematics_of(np.frombuffer(key).tolist())
-    return kin
-
-
-def _kinematics_of(yl: list[float], vas: Sequence[VaPose] | None = None) -> _Kin:
-    if vas is None:
-        vas = [va_pose(yl[STATE.va(i):STATE.va(i) + 4]) for i in range(N_VA)]
-    w3 = tuple(float(yl[STATE.va(i) + STATE.VA_W + 2]) for i in range(N_VA))
-    return _Kin(tuple(float(c) for c in yl[STATE.X]), _unit4(yl[STATE.Q]), tuple(vas), w3)  # type: ignore[arg-type]
-
-
-_VA_Q_IDX = np.concatenate([np.arange(STATE.va(i), STATE.va(i) + 4) for i in range(N_VA)])
-
-
-def prime_kinematics(ys: Sequence[ArrayLike]) -> None:
-    """Compute the kinematics of several state vectors in one batch (:func:`va_poses` over all their
-    VAs) into the memo the frame's transforms, entities and plots then read: a fleet's frame."""
-    keys, todo = [], []
-    for y in ys:
-        key = np.asarray(y, dtype=float).tobytes()
-        if key not in _KIN_MEMO and key not in keys:
-            keys.append(key)
-            todo.append(np.frombuffer(key))
-    if not todo:
-        return
-    if len(_KIN_MEMO) + len(todo) > 256:
-        _KIN_MEMO.clear()
-    poses = va_poses(np.stack(todo)[:, _VA_Q_IDX].reshape(-1, 4))
-    for k, (key, y) in enumerate(zip(keys, todo, strict=True)):
-        _KIN_MEMO[key] = _kinematics_of(y.tolist(), poses[N_VA * k:N_VA * (k + 1)])
-
-
-def _ref_pose(r: ArrayLike | None) -> tuple[Vec, Quat] | None:
-    """(x_d, q_d) of a reference, None without one or with a non-finite one."""
-    if r is None:
-        return None
-    rl = r.tolist() if isinstance(r, np.ndarray) else list(r)
-    x_d, q_d = rl[REF.X], rl[REF.Q]
-    if not all(math.isfinite(c) for c in (*x_d, *q_d)) or sum(c * c for c in q_d) < 1e-12:
-        return None  # no reference yet (NaN), or no attitude in it (a zero quaternion)
-    return (float(x_d[0]), float(x_d[1]), float(x_d[2])), _unit4(q_d)
-
-
-# --- the continuous attitude ---------------------------------------------------------------------------------
-
-
-def rotvec(q_wxyz: ArrayLike) -> Array:
-    """The log map of a unit quaternion: axis * angle [rad], angle in [0, pi]."""
-    return np.array(_rotvec(_unit4(np.asarray(q_wxyz, dtype=float).tolist())))
-
-
-def _rotvec(q: Quat) -> Vec:
-    w, x, y, z = q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        return (2.0 * x, 2.0 * y, 2.0 * z)  # ~ angle * axis near the identity
-    k = 2.0 * math.atan2(s, w) / s
-    return (k * x, k * y, k * z)
-
-
-def continuous_rotvec(q_wxyz: ArrayLike, prev_rad: ArrayLike | None = None) -> Array:
-    """The rotation vector of q nearest ``prev_rad`` of its two with an angle below a full turn:
-    v = theta a (the log map, theta in [0, pi]) or v - 2 pi a = -(2 pi - theta) a. Without ``prev_rad``, v."""
-    q = _unit4(np.asarray(q_wxyz, dtype=float).tolist())
-    prev = None if prev_rad is None else tuple(float(c) for c in np.asarray(prev_rad, dtype=float).tolist())
-    return np.array(_continuous_rotvec(q, prev))
-
-
-def _continuous_rotvec(q: Quat, prev: Sequence[float] | None) -> Vec:
-    v = _rotvec(q)
-    theta = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if prev is None or theta < 1e-9:  # at the identity the other one (2 pi about any axis) is never nearer
-        return v
-    k = 1.0 - TWO_PI / theta  # v - 2 pi v / theta
-    alt = (k * v[0], k * v[1], k * v[2])
-    d_v = (v[0] - prev[0]) ** 2 + (v[1] - prev[1]) ** 2 + (v[2] - prev[2]) ** 2
-    d_alt = (alt[0] - prev[0]) ** 2 + (alt[1] - prev[1]) ** 2 + (alt[2] - prev[2]) ** 2
-    return alt if d_alt < d_v else v
-
-
-class AttitudeUnwrapper:
-    """The continuous rotation vector of one vehicle's attitude, sample after sample (the state of
-    :func:`continuous_rotvec`); reset when the time goes back (a replay restarted)."""
-
-    def __init__(self) -> None:
-        self._prev: Array | None = None
-        self._t_s = -math.inf
-
-    def update(self, t_s: float, q_wxyz: ArrayLike) -> Array:
-        if t_s < self._t_s:
-            self._prev = None
-        self._t_s = t_s
-        self._prev = continuous_rotvec(q_wxyz, self._prev)
-        return self._prev
 
 
 # --- the trail ----------------------------------------------------------------------------------------------
@@ -774,93 +515,3 @@ def scene_update(entities: Iterable[SceneEntity | None], deleted_ids: Iterable[s
     gone = [M.SceneEntityDeletion(timestamp=timestamp(t_s), type=M.SceneEntityDeletionType.MatchingId, id=i)
             for i in deleted_ids]
     return M.SceneUpdate(deletions=gone, entities=[e for e in entities if e is not None])
-
-
-# --- the plot channel ---------------------------------------------------------------------------------------
-
-
-def _num(x: float) -> float | None:
-    """A JSON number: non-finite -> null (JSON has no NaN, and a viewer's JSON parser refuses it)."""
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _nums(a: Iterable[float]) -> list[float | None]:
-    return [v if math.isfinite(v) else None for v in map(float, a)]
-
-
-def plot_values(vehicle: int, t_s: float, y: ArrayLike, geom: VehicleGeometry, *, r: ArrayLike | None = None,
-                thrust_n: ArrayLike | None = None, va_axis_ref_b: ArrayLike | None = None,
-                rotvec_prev_rad: ArrayLike | None = None, margin: float = math.nan, battery_v: float = math.nan,
-                battery_remaining: float = math.nan, mode: int | str | None = None) -> dict[str, Any]:
-    """The plot channel's values of one vehicle at one time, a JSON-able dict (non-finite -> null).
-
-    - ``x_m``, ``v_m_s`` (world); ``q_wxyz`` (Q as in y) and ``rotvec_rad``, the continuous rotation
-      vector (:func:`continuous_rotvec` from ``rotvec_prev_rad``, the previous sample's);
-    - with a reference r: ``x_d_m``, ``q_d_wxyz``, ``e_x_m`` = x - x_d and its norm, ``psi`` = Psi(Q, Q_d)
-      = 2 - sqrt(1 + tr(Q_d^T Q)) (A1), ``e_q`` = S^-1(E - E^T) / (2 sqrt(1 + tr E)), E = Q_d^T Q (6),
-      ``att_err_deg`` (Psi = 2 - 2 cos(theta / 2): theta = 2 acos(1 - Psi / 2));
-    - per VA: ``va_axis_b`` q_i = Q_i e3 (I_b); with the references q_i,d (``va_axis_ref_b``, (3, 3) rows
-      in I_b): ``va_psi`` Psi_i = 1 - q_i . q_i,d (13) and ``va_err_deg``; ``rotor_speed_rad_s``
-      (m_omega_i . e3), ``thrust_n`` (given, else the plant's b_F w^2), ``gimbal_theta1_rad``,
-      ``gimbal_theta2_rad`` (the encoders);
-    - ``margin`` (autopilot/feasibility.py), ``battery_v``, ``battery_remaining``, ``mode``.
-    """
-    yl = np.asarray(y, dtype=float).tolist()
-    k = _kinematics(yl)
-    f = [geom.b_F * w * w for w in k.w3] if thrust_n is None else np.asarray(thrust_n, dtype=float).tolist()
-    out: dict[str, Any] = {
-        "t_s": float(t_s), "vehicle": int(vehicle),
-        "x_m": _nums(k.x_w), "v_m_s": _nums(yl[STATE.V]), "w_b_rad_s": _nums(yl[STATE.W]),
-        "q_wxyz": _nums(yl[STATE.Q]),
-        "rotvec_rad": _nums(_continuous_rotvec(k.q_wb, None if rotvec_prev_rad is None else
-                                               [float(c) for c in rotvec_prev_rad])),  # type: ignore[union-attr]
-        "x_d_m": None, "q_d_wxyz": None, "e_x_m": None, "e_x_norm_m": None, "psi": None, "e_q": None,
-        "att_err_deg": None,
-        "va_axis_b": [_nums(va.axis_b) for va in k.vas], "va_psi": None, "va_err_deg": None,
-        "rotor_speed_rad_s": _nums(k.w3), "thrust_n": _nums(f),
-        "gimbal_theta1_rad": [va.theta_1 for va in k.vas], "gimbal_theta2_rad": [va.theta_2 for va in k.vas],
-        "margin": _num(margin), "battery_v": _num(battery_v), "battery_remaining": _num(battery_remaining),
-        "mode": mode if mode is None or isinstance(mode, str) else _mode_name(int(mode)),
-    }
-    ref = _ref_pose(r)
-    if ref is not None:
-        x_d, (dw, dx, dy, dz) = ref
-        qw, qx, qy, qz = k.q_wb
-        # p = q_d^* (x) q is E = Q_d^T Q: 1 + tr E = 4 p_w^2, S^-1(E - E^T) = 4 p_w p_v
-        pw = dw * qw + dx * qx + dy * qy + dz * qz
-        pv = (dw * qx - dx * qw - dy * qz + dz * qy, dw * qy + dx * qz - dy * qw - dz * qx,
-              dw * qz - dx * qy + dy * qx - dz * qw)
-        apw = min(1.0, abs(pw))
-        psi = 2.0 - 2.0 * apw  # (A1): 2 - sqrt(1 + tr(Q_d^T Q))
-        sgn = 0.0 if pw == 0.0 else math.copysign(1.0, pw)  # (6): e_Q = S^-1(E - E^T) / (2 sqrt(1 + tr E))
-        e_x = tuple(a - b for a, b in zip(k.x_w, x_d, strict=True))
-        out.update(x_d_m=_nums(x_d), q_d_wxyz=_nums(ref[1]), e_x_m=_nums(e_x), e_x_norm_m=_num(math.hypot(*e_x)),
-                   psi=_num(psi), e_q=_nums([sgn * c for c in pv]),
-                   att_err_deg=_num(math.degrees(2.0 * math.acos(apw))))
-    if va_axis_ref_b is not None:
-        qd = np.asarray(va_axis_ref_b, dtype=float).tolist()
-        dots = [max(-1.0, min(1.0, sum(a * b for a, b in zip(va.axis_b, qd[i], strict=True))))
-                for i, va in enumerate(k.vas)]
-        out.update(va_psi=_nums([1.0 - d for d in dots]), va_err_deg=_nums([math.degrees(math.acos(d)) for d in dots]))
-    return out
-
-
-def _mode_name(mode: int) -> str:
-    from tricopter_common.messages import FlightMode
-
-    try:
-        return FlightMode(mode).name
-    except ValueError:
-        return str(mode)
-
-
-def json_safe(values: Mapping[str, Any]) -> bool:
-    """Is this dict strict JSON (no NaN, no inf)? For the tests and the wiring's checks."""
-    import json
-
-    try:
-        json.dumps(values, allow_nan=False)
-    except ValueError:
-        return False
-    return True
