@@ -39,6 +39,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 _OPT_FROM_USER = "NUMBA_OPT" in os.environ
 os.environ.setdefault("NUMBA_OPT", "1")
@@ -48,8 +49,9 @@ from numba.core import config as _numba_config  # noqa: E402
 from numba.core import sigutils  # noqa: E402
 from numba.core.compiler_lock import global_compiler_lock  # noqa: E402
 
-if not _OPT_FROM_USER and int(_numba_config.OPT) != 1:  # numba was imported before us
-    _numba_config.OPT = _numba_config._OptLevel(1)
+# numba was imported before us? (config.OPT is set by numba's config reloader at import: pyright can't see it)
+if not _OPT_FROM_USER and int(_numba_config.OPT) != 1:  # pyright: ignore[reportAttributeAccessIssue]
+    _numba_config.OPT = _numba_config._OptLevel(1)  # pyright: ignore[reportAttributeAccessIssue]
 
 OPTIONS = dict(cache=True, nogil=True)
 # names in signature strings besides numba's own (f8, i8, b1, f8[::1], ...): 3-vectors, 3x3
@@ -66,7 +68,7 @@ class Kernel:
 
     module: str
     name: str
-    dispatcher: object
+    dispatcher: Any  # a numba Dispatcher: load() uses its private parts (_cache, _can_compile), not in its stubs
     signatures: tuple[str, ...]  # argument tuples, e.g. "(V3, f8[::1], P)"
     types: dict[str, Callable[[], object]]  # names used in them that are known only at load (P: a NamedTuple)
     entry: bool
@@ -104,8 +106,10 @@ def kernel(*signatures: str, entry: bool = False, lazy: bool = False, types: dic
 
     def decorate(func):
         if lazy:
-            return numba.njit(no_cfunc_wrapper=True, **OPTIONS, **options)(func)
-        d = numba.njit(no_cpython_wrapper=not entry, no_cfunc_wrapper=True, **OPTIONS, **options)(func)
+            # numba's stubs lack the no_*_wrapper options and can't match **OPTIONS to their TypedDict
+            return numba.njit(no_cfunc_wrapper=True, **OPTIONS, **options)(func)  # pyright: ignore[reportCallIssue]
+        d = numba.njit(no_cpython_wrapper=not entry, no_cfunc_wrapper=True,  # pyright: ignore[reportCallIssue]
+                       **OPTIONS, **options)(func)
         d._can_compile = False  # only load() compiles, and only the declared types (numba's own flag)
         _REGISTRY.setdefault(func.__module__, []).append(
             Kernel(func.__module__, func.__name__, d, signatures, dict(types or {}), entry, var))
@@ -228,8 +232,9 @@ class _ModuleLock:
         import fcntl
 
         # next to the module's cache files: NUMBA_CACHE_DIR, else the module's __pycache__ (numba's)
+        # (a kernel's module is a file: numba caches it)
         cache = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-            os.path.dirname(os.path.abspath(sys.modules[module].__file__)), "__pycache__")
+            os.path.dirname(os.path.abspath(cast(str, sys.modules[module].__file__))), "__pycache__")
         try:
             os.makedirs(cache, exist_ok=True)
             self.fd = os.open(os.path.join(cache, f"{module}.jit-lock"), os.O_CREAT | os.O_RDWR, 0o600)
