@@ -15,7 +15,8 @@ import enum
 import logging
 import struct
 from dataclasses import dataclass, field
-from typing import Any
+from types import MappingProxyType
+from typing import Any, cast
 
 import numpy as np
 
@@ -427,12 +428,14 @@ PAYLOADS: dict[Kind, np.dtype] = {
 FINITE_REQUIRED = {Kind.STATE, Kind.ACTUATOR, Kind.SETPOINT, Kind.READING, Kind.EST_STATUS, Kind.MANUAL, Kind.TARGET,
                    Kind.BATTERY}
 SIZES = {k: HEADER.itemsize + d.itemsize for k, d in PAYLOADS.items()}
-_N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in PAYLOADS[k].names
+# (names and fields: structured dtypes have them)
+_N_FLOATS = {k: sum(int(np.prod(PAYLOADS[k][n].shape or (1,))) for n in cast("tuple[str, ...]", PAYLOADS[k].names)
                     if PAYLOADS[k][n].base.kind == "f") for k in FINITE_REQUIRED}
 for _k in FINITE_REQUIRED:  # the layout promise above
-    assert PAYLOADS[_k].fields[PAYLOADS[_k].names[0]][1] == 0
-    assert all(PAYLOADS[_k][n].base.kind == "f" for n in PAYLOADS[_k].names[:len(
-        [n for n in PAYLOADS[_k].names if PAYLOADS[_k][n].base.kind == "f"])])
+    _names = cast("tuple[str, ...]", PAYLOADS[_k].names)
+    assert cast("MappingProxyType[str, tuple]", PAYLOADS[_k].fields)[_names[0]][1] == 0
+    assert all(PAYLOADS[_k][n].base.kind == "f" for n in _names[:len(
+        [n for n in _names if PAYLOADS[_k][n].base.kind == "f"])])
 _HDR = struct.Struct("<HBBHHIIq")
 
 
@@ -564,7 +567,7 @@ def decode_batch(buf: bytes | bytearray | memoryview, expect: Kind) -> tuple[Hea
     recs = np.frombuffer(buf, dtype=PAYLOADS[rec_kind], count=h.count, offset=HEADER.itemsize)
     f = np.ndarray((h.count, _N_FLOATS[rec_kind]), dtype="<f8", buffer=buf, offset=HEADER.itemsize,
                    strides=(PAYLOADS[rec_kind].itemsize, 8))
-    return h, recs, np.isfinite(f).all(axis=1)
+    return h, recs, cast(np.ndarray, np.isfinite(f).all(axis=1))  # 2-d f: an array
 
 
 class BatchDecoder:

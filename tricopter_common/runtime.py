@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from tricopter_common.lifetime import exit_with_parent
 
@@ -135,14 +136,14 @@ def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
             time.sleep(left - spin_s)
 
 
-def write_npz(path: str | Path, **arrays: np.ndarray) -> None:
+def write_npz(path: str | Path, **arrays: ArrayLike) -> None:
     """Atomic .npz write (temp file in the same folder, then rename)."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".rec-", suffix=".npz", dir=out.parent)
     os.close(fd)
     try:
-        np.savez(tmp, **arrays)
+        np.savez(tmp, **arrays)  # pyright: ignore[reportArgumentType]  # arrays only, none named allow_pickle
         os.replace(tmp, out)
     finally:
         if os.path.exists(tmp):
@@ -208,6 +209,7 @@ def fleet_name(role: str, ids: list[int]) -> str:
 
 class _VehicleLog(logging.LoggerAdapter):
     def process(self, msg, kwargs):
+        assert self.extra is not None  # vehicle_log gives it
         return f"vehicle {self.extra['vehicle']}: {msg}", kwargs
 
 

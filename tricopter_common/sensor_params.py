@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field, fields
+from typing import cast
 
 from tricopter_common.params import (
     HomePosition,
@@ -61,7 +62,8 @@ def board_rotation(roll_deg: float, pitch_deg: float, yaw_deg: float = 0.0) -> t
            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
            (-sp, cp * sr, cp * cr))
     t = (1.0, -1.0, -1.0)
-    return tuple(tuple(t[i] * t[j] * frd[i][j] for j in range(3)) for i in range(3))
+    return cast("tuple[tuple[float, float, float], ...]",
+                tuple(tuple(t[i] * t[j] * frd[i][j] for j in range(3)) for i in range(3)))
 
 
 @dataclass(frozen=True, eq=False)

@@ -31,8 +31,9 @@ class Topic:
     fleet: bool = False  # keyed by the fleet's first vehicle id
     ground: bool = False  # a ground station may publish it (the routers' access control across hosts)
 
-    def key(self, vehicle_id: int) -> str:
-        """The key of vehicle ``vehicle_id`` (a fleet topic: of the fleet whose first vehicle it is)."""
+    def key(self, vehicle_id: int | str) -> str:
+        """The key of vehicle ``vehicle_id`` (a fleet topic: of the fleet whose first vehicle it is), or of
+        a key expression's wildcard (``"*"``)."""
         return self._key(str(vehicle_id))
 
     def pattern(self) -> str:
