@@ -108,9 +108,10 @@ class FleetSim:
         if stopped is not None or self._holding:
             for i in range(self.n):
                 if stopped is not None and stopped[i]:
-                    if self._hold[i] is None:
-                        self._hold[i] = np.stack([so3.quat_to_rot(self.Y[i, va_q(j)]) for j in range(N_VA)])
-                    self.U[i] = stopped_torque(self.cfg, self.Y[i], self._hold[i])
+                    hold = self._hold[i]
+                    if hold is None:
+                        hold = self._hold[i] = np.stack([so3.quat_to_rot(self.Y[i, va_q(j)]) for j in range(N_VA)])
+                    self.U[i] = stopped_torque(self.cfg, self.Y[i], hold)
                 else:
                     self._hold[i] = None
             self._holding = stopped is not None and bool(stopped.any())

@@ -191,8 +191,9 @@ class PlantNode:
             i, b = self.fault_q.get_nowait()
             try:
                 h, rec_f = msg.decode(b, msg.Kind.FAULT)
-                f = Fault(int(rec_f["kind"]), int(rec_f["instance"]), float(rec_f["value"]), max(int(h.t_ns), 0),
-                          float(rec_f["value2"]))
+                # Fault.__post_init__ takes an int kind (checks it, makes it a FaultKind)
+                f = Fault(int(rec_f["kind"]),  # pyright: ignore[reportArgumentType]
+                          int(rec_f["instance"]), float(rec_f["value"]), max(int(h.t_ns), 0), float(rec_f["value2"]))
             except msg.MessageError as exc:
                 self.drops.drop(topics.FAULT.name, exc)
                 continue
@@ -318,6 +319,7 @@ class PlantNode:
                       pub_s=np.array(self.tim["pub"][:m]), cmd_s=np.array(self.tim["cmd"][:m]),
                       period_s=sim.dt / max(opts.pacing.speed, 1e-9))
         if self.rec is not None:  # y (periods, vehicles, 34), u (periods, vehicles, 9)
+            assert opts.record_path is not None  # self.rec is made only with --record
             self.flush_record()  # stopped after a step
             write_npz(opts.record_path, t=self.rec.array("t"), y=self.rec.array("y"), u=self.rec.array("u"),
                       wall_s=wall, cpu_s=cpu, vehicle_ids=np.array(self.ids))
