@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -127,7 +127,8 @@ class FleetView:
         if kind == msg.ListKind.MISSION:
             # every item (its seq the index MISSION_CURRENT names), those not flown to as NaN (not drawn)
             nan = (math.nan, math.nan, math.nan)
-            d.waypoints = [tuple(float(c) for c in it.x_w) if int(it.action) in FLOWN else nan for it in items]
+            d.waypoints = [cast("tuple[float, float, float]", tuple(float(c) for c in it.x_w))  # x_w: 3 floats
+                           if int(it.action) in FLOWN else nan for it in items]
         else:
             d.fence_items, d.fence_dirty = items, True
         while len(d._incoming) > 4:
@@ -209,6 +210,7 @@ class FleetView:
         static = static or ids["static"] != self._shown["static"]
         entities: list[Any] = []
         for vid, d in flying:
+            assert d.y is not None  # flying: those with a state
             entities += scene.vehicle_entities(vid, d.t_s, d.y, self.geom, thrust_n=self._thrusts(d), r=d.r,
                                                static=static)
             if not slow:

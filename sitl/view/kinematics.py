@@ -20,8 +20,9 @@ not try.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -207,7 +208,7 @@ def _ref_pose(r: ArrayLike | None) -> tuple[Vec, Quat] | None:
     """(x_d, q_d) of a reference, None without one or with a non-finite one."""
     if r is None:
         return None
-    rl = r.tolist() if isinstance(r, np.ndarray) else list(r)
+    rl = r.tolist() if isinstance(r, np.ndarray) else list(cast(Iterable, r))  # a sequence, not a scalar
     x_d, q_d = rl[REF.X], rl[REF.Q]
     if not all(math.isfinite(c) for c in (*x_d, *q_d)) or sum(c * c for c in q_d) < 1e-12:
         return None  # no reference yet (NaN), or no attitude in it (a zero quaternion)

@@ -198,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     ctx = foxglove.Context()
     subscribed = threading.Event()  # a viewer subscribed to the scene: its next one has every entity
 
-    class Listener(foxglove.ServerListener):
+    # foxglove.websocket's, imported (not re-exported in __all__) by foxglove
+    class Listener(foxglove.ServerListener):  # pyright: ignore[reportPrivateImportUsage]
         def on_subscribe(self, _client: Any, channel: Any) -> None:  # on the SDK's thread: a flag only
             if channel.topic == scene.TOPIC_SCENE:
                 subscribed.set()

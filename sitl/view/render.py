@@ -19,10 +19,13 @@ import math
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d import Axes3D
 
 Array = NDArray[np.float64]
 Pose = tuple[Array, Array]  # (p, R): x_parent = R x_child + p
@@ -230,17 +233,18 @@ def render(path: str | Path, out: str | Path, t_s: float | None = None, vehicle:
                 reach = max(reach, float(np.max(np.linalg.norm(pts - centre, axis=1))))
     half = min(1.1 * reach, 3.0) if span_m is None else float(span_m)
     fig = plt.figure(figsize=(size_px[0] / 100, size_px[1] / 100), dpi=100)
-    ax = fig.add_axes((0.0, 0.03, 1.0, 0.87), projection="3d")
+    ax = cast("Axes3D", fig.add_axes((0.0, 0.03, 1.0, 0.87), projection="3d"))
     for kind, pts, col, size in drawn:
         if kind == "line":
             ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=col, lw=size, axlim_clip=True)
         elif kind == "marker":
             ax.plot(*pts.T, "o", color=col, ms=size, axlim_clip=True)
         elif np.all(np.abs(pts[0] - centre) < half):
-            ax.text(*pts[0], kind[5:], color=col[:3], fontsize=size)
+            # pts[0]: one point (x, y, z); pyright can't size the unpacked array
+            ax.text(*pts[0], kind[5:], color=col[:3], fontsize=size)  # pyright: ignore[reportCallIssue]
     ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
            zlim=(centre[2] - half, centre[2] + half), xlabel="x east [m]", ylabel="y north [m]", zlabel="z up [m]")
-    ax.set_box_aspect((1, 1, 1), zoom=1.0)
+    ax.set_box_aspect((1, 1, 1), zoom=1.0)  # pyright: ignore[reportArgumentType]  # unannotated: int from its default
     ax.view_init(elev=elev_deg, azim=azim_deg)
     rpy = (math.atan2(R_b[2, 1], R_b[2, 2]), math.asin(max(-1.0, min(1.0, -R_b[2, 0]))),
            math.atan2(R_b[1, 0], R_b[0, 0]))
@@ -254,7 +258,7 @@ def render(path: str | Path, out: str | Path, t_s: float | None = None, vehicle:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.view.render", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m sitl.view.render", description=cast(str, __doc__).splitlines()[0])
     p.add_argument("mcap", help="a recording with /tf and /scene (docs/view.md)")
     p.add_argument("out", help="the PNG to write")
     p.add_argument("--time", type=float, default=None, help="simulated time [s] (default: the last scene)")

@@ -101,6 +101,7 @@ def record_run(path: str | os.PathLike[str], t_s: ArrayLike, y: ArrayLike, r: Ar
     if n == 0:
         raise ValueError("an empty run: nothing to record")
     ys = _rows("y", y, n, N_STATE)
+    assert ys is not None  # y is not None
     rs = _rows("r", r, n, REF_SIZE)
     fs = _rows("thrust_n", thrust_n, n, N_VA)
     qds = _rows("va_axis_ref_b", va_axis_ref_b, n, 3 * N_VA)
