@@ -103,9 +103,13 @@ _S = math.sqrt(0.5)
 
 
 class _Home(Protocol):
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
+    # read-only: HomePosition is a frozen dataclass
+    @property
+    def lat_deg(self) -> float: ...
+    @property
+    def lon_deg(self) -> float: ...
+    @property
+    def alt_m(self) -> float: ...
 
 
 def _vec3(v: ArrayLike, name: str = "v") -> Array:
