@@ -14,6 +14,7 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +40,8 @@ from tricopter_common.messages import (
 from tricopter_common.params import ActuatorLimits, HomePosition
 
 A = mavlink
-E = mavlink.MAVLink(None)  # an encoder only: its *_encode methods build message objects, nothing else
+# Any: pyright sees the generated *_encode signatures but not how many fields an unpacked ndarray gives
+E: Any = mavlink.MAVLink(None)  # an encoder only: its *_encode methods build message objects, nothing else
 CAPABILITIES = (A.MAV_PROTOCOL_CAPABILITY_MISSION_INT | A.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | A.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | A.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | A.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | A.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -147,7 +149,7 @@ def sys_status(v: View, _arg: float = 0.0) -> list:
     # (malformed, wrong target, non-finite, unsigned) and every Zenoh drop
     volt_mv, cur_ca, rem = battery_now(st)[:3]
     present = SENSORS | A.MAV_SYS_STATUS_SENSOR_BATTERY if rem >= 0 else SENSORS
-    if rem >= 0 and st["bat_warn"] < BatteryWarning.CRITICAL:
+    if rem >= 0 and cast(dict, st)["bat_warn"] < BatteryWarning.CRITICAL:  # rem >= 0: battery_now had a STATUS
         health |= A.MAV_SYS_STATUS_SENSOR_BATTERY
     if st and st["fence_on"]:  # PX4: present and enabled with a fence, unhealthy while breached
         present |= A.MAV_SYS_STATUS_GEOFENCE
@@ -249,6 +251,7 @@ def protocol_version(_v: View, _arg: float = 0.0) -> list:
 def _pose(v: View):
     """(x ENU, v ENU, R NED/FRD, w FRD) of the plant state."""
     y = v.y
+    assert y is not None  # the callers return early without a plant state
     return (y[STATE.X], y[STATE.V], ned.R_enu_flu_to_ned_frd(so3.quat_to_rot(y[STATE.Q])),
             ned.flu_to_frd(y[STATE.W]))
 
