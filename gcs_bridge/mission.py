@@ -30,7 +30,7 @@ import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
@@ -306,7 +306,7 @@ class MissionServer:
     and STATUSTEXTs, and the wall clock."""
 
     def __init__(self, home: HomePosition, publish_item: Callable[[dict], None],
-                 commit: Callable[[Command, int, int, Callable[[int, str], None]], None],
+                 commit: Callable[[Command, int, int, Callable[[int, str], None]], object],
                  statustext: Callable[[ReplyTarget, int, str], None], log,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.clock = clock
@@ -490,7 +490,7 @@ class MissionServer:
         items = self.lists.get(mtype, [])
         if not 0 <= m.seq < len(items):
             return self._ack(peer, partner, A.MAV_MISSION_INVALID_SEQUENCE, mtype)
-        it = items[m.seq]
+        it = cast(RawItem, items[m.seq])  # m.seq is an int (pymavlink); pyright sees a slice could be
         current = m.seq == self.current and mtype == A.MAV_MISSION_TYPE_MISSION
         args = (partner[0], partner[1], m.seq, it.frame, it.command, int(current), it.autocontinue,
                 *it.params)
@@ -521,7 +521,8 @@ class MissionServer:
             return
         parts = self._incoming.setdefault((mtype, lid), {})
         parts[seq] = RawItem(int(r["mav_frame"]), int(r["mav_cmd"]), int(r["mav_autocontinue"]),
-                             tuple(float(v) for v in r["mav_params"]), int(r["mav_x"]), int(r["mav_y"]),
+                             cast(tuple[float, float, float, float], tuple(float(v) for v in r["mav_params"])),
+                             int(r["mav_x"]), int(r["mav_y"]),
                              float(r["mav_z"]))
         if len(parts) == count:
             del self._incoming[(mtype, lid)]
@@ -534,6 +535,7 @@ class MissionServer:
         """Resend the pending item request; cancel the upload after the retries."""
         up = self.upload
         if up is not None and up.waiting:
+            assert self.upload_peer is not None  # set and cleared with self.upload
             if math.isfinite(self.pos_max_m):
                 up.waiting = False
                 return self._request(self.upload_peer, up)
@@ -546,6 +548,7 @@ class MissionServer:
             return
         if up is None or up.committing or self.clock() < up.next_request_at:
             return
+        assert self.upload_peer is not None  # set and cleared with self.upload
         if up.retries >= REQUEST_RETRIES:
             self.counters["cancelled"] += 1
             self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
