@@ -31,7 +31,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -219,10 +219,12 @@ class Bridge:
         self.missions = MissionServer(
             cfg.home, publish_item=self._publish_mission_item,
             commit=lambda cmd, mid, n, done: self._request(cmd, (mid, n), kind=PendingKind.CALLBACK, on_reply=done),
-            statustext=lambda to, sev, text: self.statustext(sev, text, to), log=self.log, clock=cfg.wall)
+            statustext=lambda to, sev, text: self.statustext(sev, text, cast(Requester, to)), log=self.log,
+            clock=cfg.wall)  # the mission and log servers' reply targets are the Requesters given them
         log_dir = cfg.flight_log_dir
         self.logs = LogServer((lambda: storage.list_logs(log_dir)) if log_dir is not None else list,
-                              storage.remove_log, statustext=lambda to, sev, text: self.statustext(sev, text, to),
+                              storage.remove_log,
+                              statustext=lambda to, sev, text: self.statustext(sev, text, cast(Requester, to)),
                               log=self.log, clock=cfg.wall)
         self.handlers: dict[str, Callable[[Requester, Any], None]] = {
             "COMMAND_LONG": self.on_command,
@@ -415,7 +417,7 @@ class Bridge:
         now = self.now() if now is None else now
         heard = self.gcs_hb_t is not None
         return {"ready": int(self.ready), "gcs_heard": int(heard),
-                "gcs_hb_age_s": max(now - self.gcs_hb_t, 0.0) if heard else math.inf,
+                "gcs_hb_age_s": max(now - cast(float, self.gcs_hb_t), 0.0) if heard else math.inf,
                 "peers": min(sum(lk.peers.count() for lk in self.links), 0xFFFF),
                 "peers_dropped": min(sum(lk.peers.refused for lk in self.links), 0xFFFF),
                 "errors_comm": min(self.errors_comm(), 0xFFFFFFFF)}
@@ -458,7 +460,8 @@ class Bridge:
     def _on_est_status(self, b: bytes) -> None:
         """The estimator's status (with each estimate): what the estimator streams carry."""
         h, r = msg.decode(b, msg.Kind.EST_STATUS)
-        st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item()) for n in r.dtype.names if n != "pad"}
+        st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item())
+              for n in cast(tuple[str, ...], r.dtype.names) if n != "pad"}  # a structured dtype: names set
         st["t_s"] = h.t_ns * 1e-9
         self.est = st
         self.est_status_wall = self.cfg.wall()
@@ -472,7 +475,8 @@ class Bridge:
             self.drops.drop(topics.STATUS.name, msg.MessageError("bad_severity", f"{int(r['severity'])}"))
         if self.status is None:  # the autopilot is up: ask for its parameters now
             self.param_list_asked = -math.inf
-        st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item()) for n in r.dtype.names if n != "text"}
+        st = {n: (r[n].copy() if getattr(r[n], "shape", ()) else r[n].item())
+              for n in cast(tuple[str, ...], r.dtype.names) if n != "text"}  # a structured dtype: names set
         st["text"] = msg.text(r["text"])
         if st["text"] and st["text"] != self.last_text:
             self.last_text = st["text"]
@@ -582,6 +586,7 @@ class Bridge:
         if result != Result.ACCEPTED and (text or set_current):
             self.statustext(severity, text or "set current refused", p.to)
         if set_current:  # emitted whether or not the item changed (the spec); refused: what is current still
+            assert fwd is not None and fwd.mission_current is not None  # set_current
             if result == Result.ACCEPTED:  # a download right after it marks it, before the next status says so
                 self.missions.current = fwd.mission_current
             self._send_mission_current(p.to, fwd.mission_current if result == Result.ACCEPTED else None)
