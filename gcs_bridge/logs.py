@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from pymavlink.dialects.v20 import development as mavlink
 
@@ -174,7 +174,7 @@ class LogServer:
         while active and self.tokens >= 1.0:
             for p, tr in list(active):  # round robin: two downloads share the rate
                 n = min(PIECE, tr.remaining)
-                data = os.pread(tr.fd, n, tr.ofs)
+                data = os.pread(cast(int, tr.fd), n, tr.ofs)  # active: fd is not None
                 p.send(E.log_data_encode(tr.log_id, tr.ofs, len(data), data.ljust(PIECE, b"\0")))
                 self.tokens -= 1.0
                 self.counters["pieces"] += 1

@@ -30,6 +30,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import cast
 
 from pymavlink.dialects.v20 import development as mavlink
 
@@ -193,6 +194,7 @@ def _serve_once(endpoints: dict, events: queue.SimpleQueue, bridges: list[Bridge
 
 def _log_counters(vl: VehicleLinks, log) -> None:
     b, links = vl.bridge, vl.links
+    assert b is not None  # logged once the vehicle started
     log.info("vehicle %d stopping; counters %s, missions %s, logs %s, zenoh drops %d, bad MAVLink %s, "
              "dropped for signing %s, unknown ids %s, peers refused %s", vl.vid, b.counters,
              b.missions.counters, b.logs.counters, b.drops.total, {lk.name: lk.rx_bad for lk in links},
@@ -233,13 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         endpoints[vl.api_ep.sock] = (vl.api_ep, vl.links[1], vl.bridge)
         log.info("vehicle %d = MAVLink system %d: GCS link -> %s:%d, API link -> %s:%d", vl.vid, vl.vid + 1,
                  args.gcs_host, args.gcs_port, args.api_host, args.api_port + vl.vid)
-    bridges = [vl.bridge for vl in vehicles]
+    bridges = cast(list[Bridge], [vl.bridge for vl in vehicles])  # every vehicle started above
     try:
         while not stop:
             _serve_once(endpoints, events, bridges, ZENOH_PER_LOOP * n)
     finally:
         for vl in vehicles:
-            vl.bridge.logs.close()
+            cast(Bridge, vl.bridge).logs.close()  # every vehicle started
             _log_counters(vl, log)
         for sub in subs:
             sub.undeclare()

@@ -135,7 +135,7 @@ class Vector:
 
     name: str  # as the refusals say it
     fields: tuple[str, str, str]
-    ignore: tuple[P, P, P]
+    ignore: tuple[PositionTypemask, PositionTypemask, PositionTypemask]
     record: str
     xy: M
     z: M
