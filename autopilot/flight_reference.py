@@ -155,6 +155,7 @@ class FlightReference:
                 self.rates = RateAttitude(t, r[REF.Q], r[REF.W], r[REF.W_DOT])
             self.rates.w_b_sp, self.rates.w_w_sp = attitude.w_b, attitude.w_w
             return
+        assert attitude.R_wb is not None  # HOLD and RATES returned above: a TARGET carries its attitude
         x_plan, R_plan = self.plan.target
         if self.rates is not None:  # the plan takes the attitude over from the rates' state
             self.plan.set_target(t, x_plan, attitude.R_wb, start=self.sample(t) if now is None else now)

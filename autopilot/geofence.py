@@ -62,9 +62,17 @@ import enum
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from tricopter_common.messages import MissionAction as MA
+
+if TYPE_CHECKING:
+    from typing import TypeAlias
+
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Point: TypeAlias = Sequence[float] | NDArray[np.float64]  # a world point [m]: a tuple or an array
 
 __all__ = [
     "BOX_PARAMS", "PARAM_NAMES", "Area", "Box", "Breach", "Circle", "Fence", "FenceBreach", "FenceChange",
@@ -409,7 +417,7 @@ class Fence:
 
     @classmethod
     def from_params(cls, p: _Params, areas: Iterable[Area] = (),
-                    home_w: Sequence[float] = (0.0, 0.0, 0.0)) -> Fence:
+                    home_w: Point = (0.0, 0.0, 0.0)) -> Fence:
         """The fence of the GF_* parameters (:data:`PARAM_NAMES`; a ParamStore) and the uploaded areas.
         FenceError if the box is enabled with a face not below its opposite."""
         box = Box(*(p[n] for n in BOX_PARAMS)) if int(p["GF_BOX_EN"]) else None
@@ -428,7 +436,7 @@ class Fence:
         return self._checks and self.action not in (GeofenceAction.NONE, GeofenceAction.WARNING)
 
     # --- the queries ------------------------------------------------------------------------------------
-    def breach(self, x_w: Sequence[float]) -> Breach:
+    def breach(self, x_w: Point) -> Breach:
         """The limits position x_w (world [m]) violates (PX4's ``Geofence::checkPointAgainstAllGeofences``:
         ``isCloserThanMaxDistToHome``, ``isBelowMaxAltitude``, ``isInsidePolygonOrCircle``; and the box).
         x_w must be finite. NONE at once when nothing is defined."""
@@ -436,7 +444,7 @@ class Fence:
             return Breach.NONE
         return self._breach_xyz(x_w[0], x_w[1], x_w[2])
 
-    def predicted_breach(self, x_w: Sequence[float], v_w: Sequence[float], a_max_m_s2: float,
+    def predicted_breach(self, x_w: Point, v_w: Point, a_max_m_s2: float,
                          t_react_s: float = 0.0) -> Breach:
         """The limits the stopping point violates: where braking at a_max_m_s2 [m/s^2] from velocity
         v_w (world [m/s]), after t_react_s [s] at v_w, would stop (:meth:`stopping_point`; PX4's
@@ -479,7 +487,7 @@ class Fence:
                 f |= 64
         return _BREACHES[f]
 
-    def target_ok(self, x_w: Sequence[float]) -> str:
+    def target_ok(self, x_w: Point) -> str:
         """'' if a target (a goto, a setpoint, a mission item) at x_w (world [m]) is inside the fence,
         else why not, naming each limit and the distance, e.g. "beyond the geofence: 12.3 m from
         home, GF_MAX_HOR_DIST 10". A target with a non-finite coordinate is not checked ('', as
@@ -530,7 +538,7 @@ class Fence:
                 groups[a.group] = min(groups.get(a.group, math.inf), d)
         return max(groups.values()) if groups else math.inf
 
-    def distance_to_boundary(self, x_w: Sequence[float]) -> float:
+    def distance_to_boundary(self, x_w: Point) -> float:
         """Signed horizontal distance [m] to the nearest horizontal limit (GF_MAX_HOR_DIST's circle,
         the areas, the box's walls), positive inside, +inf if there is none. Exact for one limit;
         where limits combine (min for "and", max for "or") the sign is always right and the size a
@@ -553,7 +561,7 @@ class Fence:
             d = min(d, sd)
         return d
 
-    def upload_refusal(self, x_w: Sequence[float] | None = None) -> str:
+    def upload_refusal(self, x_w: Point | None = None) -> str:
         """'' if these areas may be used, else why not: home (and x_w, the vehicle's position, which
         the caller passes in the air when GF_ACTION is not none) must be inside the inclusion areas and
         outside the exclusion areas (PX4's ``checkHomeRequirementsForGeofence`` and
@@ -576,7 +584,7 @@ class Fence:
         return any(all(c(x, y) for c in g) for g in self._incl)
 
 
-def stopping_point(x_w: Sequence[float], v_w: Sequence[float], a_max_m_s2: float,
+def stopping_point(x_w: Point, v_w: Point, a_max_m_s2: float,
                    t_react_s: float = 0.0) -> tuple[float, float, float]:
     """Where braking at a_max_m_s2 [m/s^2] from v_w (world [m/s]) stops, after t_react_s [s] at v_w:
     horizontally |v_h|^2 / (2 a) ahead along v_h, vertically v_z |v_z| / (2 a), i.e. x + v |v| / (2 a)
@@ -700,7 +708,7 @@ class FenceMonitor:
         self._fence = fence
         self._live = fence.defined and fence.action != GeofenceAction.NONE
 
-    def update(self, t_s: float, x_w: Sequence[float], v_w: Sequence[float]) -> FenceEvent | None:
+    def update(self, t_s: float, x_w: Point, v_w: Point) -> FenceEvent | None:
         """The transition this update makes, if any."""
         b = Breach.NONE
         if self._live:

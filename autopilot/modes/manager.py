@@ -23,6 +23,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -143,7 +144,7 @@ class FlightManager:
         self.text = ""
         self.severity = Severity.INFO  # of text
         self.ref: FlightReference | None = None
-        self.trajectory = None  # object with sample(t) for TRAJECTORY
+        self.trajectory: Any = None  # object with sample(t) (or at(t)) for TRAJECTORY; duck-typed
         self._t = 0.0
         self._y: NDArray[np.float64] | None = None
         # the inputs
@@ -209,6 +210,7 @@ class FlightManager:
 
     def _pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         y = self._y
+        assert y is not None  # set by update/command/setpoint before anything reads it
         return y[STATE.X].copy(), so3.quat_to_rot(y[STATE.Q])
 
     def _ref_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -237,17 +239,20 @@ class FlightManager:
         x, R = self._pose()
         self.ref = FlightReference(self.limits(v_max), self._t, x, R)
         if moving:
+            assert self._y is not None  # set by update/command/setpoint before anything reads it
             self.ref.path = VelocityPath(self._t, x, self._y[STATE.V])
             self.ref.fly(self._t, Demand.stop())
 
     def _retarget(self, x, R, v_max: float | None = None, v_ff=None, a_ff=None) -> None:
         if self.ref is None:
             self._start_ref_from_vehicle(v_max)
+        assert self.ref is not None  # _start_ref_from_vehicle sets it
         self.ref.limits = self.limits(v_max)
         self.ref.set_target(self._t, x, R, v_ff=v_ff, a_ff=a_ff)
 
     def on_ground(self) -> bool:
         """Is the vehicle at rest on the ground (at home's height)? (The land detector.)"""
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         return self.detector.at_rest(self._y, self.rest_z)
 
     @property
@@ -257,6 +262,7 @@ class FlightManager:
         F = self.thrust_b
         if F is None:
             return math.nan
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         w, x, y, z = self._y[STATE.Q].tolist()
         r2 = (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))  # R_wb's third row
         return sum(r2[a] * (F[a] + F[3 + a] + F[6 + a]) for a in range(3)) / self._weight_n
@@ -266,6 +272,7 @@ class FlightManager:
         pressing on it: low thrust for LND_LOW_T_S with the mean descent over it stopped, wherever the
         estimate puts the ground. Call it every period it is asked."""
         spd = self.p["LND_SPEED"]
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         z = float(self._y[STATE.X][2])
         if not ld.low_thrust(self.thrust_share):
             self._low_thrust_since = None
@@ -281,11 +288,13 @@ class FlightManager:
         by the IMU, at any height, since nothing but the ground holds up a vehicle on idle rotors; before
         a contact, the estimate's at-rest near the ground (:meth:`on_ground`)."""
         if self._ground_hold or self._on_ground:
+            assert self._y is not None  # set by update/command/setpoint before anything reads it
             return ld.still(self._y) or (self.imu_b is not None and ld.imu_at_rest(self.imu_b, self.g))
         return self.on_ground()
 
     def foot_height(self) -> float:
         """How far the lowest foot is above the ground at home [m] (the land detector)."""
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         return self.detector.foot_height(self._y, self.rest_z)
 
     @property
@@ -307,6 +316,7 @@ class FlightManager:
         """The reference r now (tricopter_common.layout.REF); from the vehicle's pose if it had none."""
         if self.ref is None:
             self._start_ref_from_vehicle()
+        assert self.ref is not None  # _start_ref_from_vehicle sets it
         return self.ref.sample(self._t)
 
     def reached(self, tol_m: float) -> bool:
@@ -314,12 +324,14 @@ class FlightManager:
         if self.ref is None:
             return False
         r = self.ref.sample(self._t)
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         return bool(self.ref.settled(self._t) and np.linalg.norm(self._y[STATE.X] - r[REF.X]) < tol_m)
 
     def take_off_to(self, z_w: float, v_max: float | None = None) -> NDArray[np.float64]:
         """Climb (from the vehicle's pose) to world height z_w, level; landed state TAKEOFF. The target."""
         x, R = self._pose()
         self._start_ref_from_vehicle(v_max)
+        assert self.ref is not None  # _start_ref_from_vehicle sets it
         target = np.array([x[0], x[1], z_w])
         self.ref.set_target(self._t, target, level_with_yaw(R))
         self.landed = LandedState.TAKEOFF
@@ -359,6 +371,7 @@ class FlightManager:
         """Advance a landing: once level, descend; LND_DET_T at rest on the ground is a touchdown,
         which disarms (Trigger.TOUCHDOWN). ``ref``: the reference now; returns this period's."""
         t = self._t
+        assert self.ref is not None  # a landing flies a reference (start_landing's _brake)
         if not self._landing_descent and self.ref.settled(t):
             # level: now descend below the ground so touchdown is certain; the reference's speed
             # limit is the landing speed
@@ -372,6 +385,7 @@ class FlightManager:
             self.contact_t = t
             self._event("ground contact on the base's edge: turning onto the feet" if self.edge_landing
                         else "ground contact: rotors to idle")
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         self._ground_hold = self._contact and (not self.edge_landing or on_feet(self._y))
         if self._landing_descent and self._resting():
             if self._on_ground_since is None:
@@ -419,6 +433,7 @@ class FlightManager:
     def _check_pre_arm(self, a: Args) -> str:
         if a.force:
             return ""
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         if not np.all(np.isfinite(self._y)):
             return "state not finite"
         # disarmed, the rotors stopped: at rest is on the ground, as near it as the estimate's height is known
@@ -435,6 +450,7 @@ class FlightManager:
         f = self.fence
         if not f.defined or f.action == gf.GeofenceAction.NONE:
             return ""
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         why = f.target_ok(self._y[STATE.X])
         return f"vehicle outside the geofence ({why})" if why else ""
 
@@ -820,6 +836,7 @@ class FlightManager:
         if self._feasible_cache is not None and self._feasible_cache[0] == key:
             return self._feasible_cache[1]
         f = self.feasibility(R_wb, a)
+        assert f is not None  # None only without a model, returned above
         why = f.reason()
         if not why and f.margin < self.p["FEAS_MARGIN"]:
             why = f"margin {f.margin:.2f} < FEAS_MARGIN"
@@ -853,6 +870,7 @@ class FlightManager:
             margin = fm.check_force(R, self._force_n).margin
         else:
             margin = fm.check(R, r[REF.A]).margin
+        assert self._a_max_cache is not None  # computed above when it was None
         return margin, self._a_max_cache[3].copy()
 
     def force_fresh(self) -> bool:
@@ -963,6 +981,7 @@ class FlightManager:
         return Output(OutputKind.HOLD, spin_rad_s=self.spin_sign * self.p["IDLE_SPIN"])
 
     def _fly_output(self) -> Output:
+        assert self.ref is not None  # the flying modes' steps run with a reference
         self.ref.advance(self._t)
         return Output(OutputKind.FLY, ref=self.ref.sample(self._t))
 
@@ -1042,6 +1061,7 @@ class FlightManager:
 
     def _step_takeoff(self) -> Output:
         out = self._fly_output()
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         if self.reached(TAKEOFF_DONE_M):
             self._fire(Trigger.TAKEOFF_DONE)
         elif self._y[STATE.X][2] - self.home[2] - self.rest_height > 0.1:
@@ -1057,6 +1077,7 @@ class FlightManager:
         return out
 
     def _step_land(self) -> Output:
+        assert self.ref is not None  # the flying modes' steps run with a reference
         self.ref.advance(self._t)
         ref = self.landing_step(self.ref.sample(self._t))
         if not self.armed:
@@ -1068,6 +1089,7 @@ class FlightManager:
     def _step_mission(self) -> Output:
         if self.ref is not None:
             self.ref.advance(self._t)
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         ref = self.mission.update(self, self._t, self._y)
         if not self.armed:  # the mission landed
             return Output(OutputKind.HOLD)
@@ -1078,6 +1100,7 @@ class FlightManager:
     # offboard
     def _step_offboard(self) -> Output:
         p = self.offboard.pairing(self._t)
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         R_now = so3.quat_to_rot(self._y[STATE.Q])
         up = self._on_ground and ob.asks_up(p, float(self._y[STATE.X][2]), self._weight_fraction(), R_now)
         return self._ground_mode(up, lambda: self._fly_offboard(p))
@@ -1096,6 +1119,7 @@ class FlightManager:
             ref = self.ref
             self._event("force setpoints stopped: " + ("to the setpoints" if p.translation else "holding here"),
                         Severity.NOTICE)
+        assert ref is not None  # OFFBOARD flies a reference (its entry, or _end_force's)
         key = p.key() + (self._lifting,)
         if key != self._applied:
             self._applied = key
@@ -1103,11 +1127,14 @@ class FlightManager:
             ref.limits = self.limits(self.p["REF_V_MAX"])
             if p.flown is ob.Flown.POSE:
                 tr = p.translation
+                assert tr is not None  # a POSE pairing has a translation setpoint
                 R = att.R_wb if att.kind is AttitudeKind.TARGET else ref.target[1]
+                assert R is not None  # a TARGET demand carries its attitude
                 v_ff = tr.v_w if tr.mask & SM.VELOCITY else None
                 a_ff = tr.a_w if tr.mask & SM.ACCELERATION else None
                 ref.set_target(t, tr.x_w, R, v_ff=v_ff, a_ff=a_ff)
             elif p.flown is ob.Flown.PATH:
+                assert p.translation is not None  # a PATH pairing has a translation setpoint
                 ref.fly(t, p.translation.demand(), att)
             elif p.flown in (ob.Flown.ATTITUDE, ob.Flown.FORCE):
                 if ref.flying:
@@ -1130,6 +1157,7 @@ class FlightManager:
         self._force_n = None
         self._start_ref_from_vehicle(self.p["REF_V_MAX"], moving=True)
         if R_f is not None:
+            assert self.ref is not None  # _start_ref_from_vehicle sets it
             self.ref.turn(self._t, AttitudeDemand.target(so3.quat_to_rot(R_f)))
         self._applied = None
 
@@ -1138,10 +1166,13 @@ class FlightManager:
         position and velocity (no position error) an acceleration that makes (8) ask for the body
         force: m_b a + m g E3 = R_wb f_b."""
         fm = self.feasibility_model
+        assert fm is not None  # force setpoints are refused without a model
         self._force_n = np.asarray(f_b, float) * fm.force_full_scale_n
+        assert self.ref is not None  # the flying modes' steps run with a reference
         self.ref.advance(self._t)
         r = self.ref.sample(self._t).copy()
         mdl, y = fm.model, self._y
+        assert y is not None  # set by update/command/setpoint before anything reads it
         r[REF.X], r[REF.V] = y[STATE.X], y[STATE.V]
         r[REF.A] = (so3.quat_to_rot(y[STATE.Q]) @ self._force_n - mdl.m_total * mdl.g * E3) / mdl.m_b
         return Output(OutputKind.FLY, ref=r)
@@ -1155,12 +1186,14 @@ class FlightManager:
 
     def _step_sticks(self, altitude: bool) -> Output:
         t = self._t
+        assert self._y is not None  # set by update/command/setpoint before anything reads it
         R_ref = self._ref_pose()[1] if self.ref is not None else so3.quat_to_rot(self._y[STATE.Q])
         v_path = self.ref.path.v if self.ref is not None and self.ref.path is not None else (0.0, 0.0, 0.0)
         cmd = self.sticks.altctl(t, R_ref, np.array(v_path)) if altitude else self.sticks.posctl(t, R_ref)
         up = self._on_ground and cmd.climb_m_s > ob.TAKEOFF_CLIMB_M_S
 
         def fly() -> Output:
+            assert self.ref is not None  # _ground_mode flies only with a reference
             self.ref.limits = self.limits(self.p["REF_V_MAX"])
             self.ref.fly(t, cmd.demand, self._level_if_lifting(cmd.attitude), cmd.v_max)
             return self._fly_output()
@@ -1169,6 +1202,7 @@ class FlightManager:
     # orbit, follow
     def _step_orbit(self) -> Output:
         t, o = self._t, self.orbit
+        assert o is not None and self.ref is not None  # ORBIT is entered with an orbit, in the air
         r = self.ref.sample(t)
         yaw_rate = self.sticks.posctl(t, so3.quat_to_rot(r[REF.Q])).attitude.w_w[2] \
             if o.yaw is OrbitYaw.RC_CONTROLLED else 0.0
@@ -1180,6 +1214,7 @@ class FlightManager:
 
     def _step_follow(self) -> Output:
         t = self._t
+        assert self.ref is not None  # FOLLOW is entered in the air, with a reference
         r = self.ref.sample(t)
         demand, att, v_max = self.follow.command(t, self.home, heading_of(so3.quat_to_rot(r[REF.Q])), r[REF.X])
         self.ref.limits = self.limits(self.p["REF_V_MAX"])
