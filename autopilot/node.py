@@ -25,6 +25,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +46,7 @@ from autopilot.estimator import (
     E_TH,
     E_V,
     GATE_CHI2,
+    Estimator,
 )
 from autopilot.failsafe import Failsafe
 from autopilot.lists import KIND_OF_COMMIT, ListFile, ListFileError, lists_of, records, restore
@@ -130,7 +132,7 @@ class AutopilotNode:
         self._sim_bat_version = -1  # the parameters' version they were compared at
         self._t_state, self._u_state = 0.0, np.zeros(9)  # the last state's time and command (after_state)
         self._t_ns_state = 0
-        self.estimator = None  # flying on sensors: an autopilot.estimator.Estimator (on_readings)
+        self.estimator: Estimator | None = None  # flying on sensors: an autopilot.estimator.Estimator (on_readings)
         self._u_applied = np.zeros(9)  # the command of the last period, which the estimator takes
         self._enc_est = msg.FastEncoder(msg.Kind.STATE, vid)  # plant_mode 0, wind 0: an estimate
         self._y_hat: NDArray[np.float64] | None = None
@@ -184,6 +186,7 @@ class AutopilotNode:
             r[READING.ACCEL] = imu[3:6]
         if r[READING.GNSS_NEW] or r[READING.MAG_NEW] or r[READING.BARO_NEW]:
             self._outdoor_reading(r)
+        assert est is not None  # estimate() is called only flying on sensors, with an estimator
         rejected = est.rejected
         self._y_hat = est.update(r, seq, self._u_applied)
         self.ap.fm.height_sigma_m = math.sqrt(max(float(est.P[2, 2]), 0.0))  # the pre-arm ground check's tolerance
@@ -230,6 +233,7 @@ class AutopilotNode:
         if self._y_hat is None:
             self.ap.aid_age_s = None
             return
+        assert self.estimator is not None  # an estimate comes from the estimator
         cnt = self.estimator.cnt
         fused, resets = float(cnt[C_FUSED]), float(cnt[C_RESETS])
         if self._t_aided is None or fused != self._fused_seen or resets != self._resets_seen:
@@ -242,6 +246,7 @@ class AutopilotNode:
         o = self._outdoor
         if r[READING.GNSS_NEW]:
             o[0:3], o[3:6], o[6] = r[READING.GNSS_X], r[READING.GNSS_V], r[READING.GNSS_T]
+            assert self.estimator is not None  # outdoor readings go to the estimator (estimate())
             gn = self.estimator.suite.gnss
             o[7], o[8] = gn.sigma_h_m, gn.sigma_v_m
             self._outdoor_flags |= EstFlags.GNSS | (EstFlags.RTK if gn.sigma_h_m < 0.1 else EstFlags(0))
@@ -326,6 +331,7 @@ class AutopilotNode:
             self.out.estimate(self._enc_est.pack(self.last_seq, self._t_ns_state, self._y_hat, self._u_state))
             st = self.est_status() if self.out.est_status is not None else None
             if st is not None:
+                assert self.out.est_status is not None  # st is computed only when there is one
                 self.out.est_status(st)
         if self.out.view is not None and self.last_seq % topics.TELEMETRY_DECIMATION == 0:
             self.out.view(self._view())
@@ -430,7 +436,7 @@ class AutopilotNode:
         if r != Result.ACCEPTED:
             self.log.info("command %d refused (%s): %s", cmd, r.name, text)
         elif cmd in KIND_OF_COMMIT:  # a list changed: kept, and the bridge told (before the reply)
-            self._lists_changed(KIND_OF_COMMIT[cmd])
+            self._lists_changed(KIND_OF_COMMIT[cast(Command, cmd)])  # an int key finds the IntEnum's
         self._reply(rid, cmd, r, text, value)
         self.publish_status()
 

@@ -1119,11 +1119,11 @@ class FlightManager:
             ref = self.ref
             self._event("force setpoints stopped: " + ("to the setpoints" if p.translation else "holding here"),
                         Severity.NOTICE)
-        assert ref is not None  # OFFBOARD flies a reference (its entry, or _end_force's)
         key = p.key() + (self._lifting,)
         if key != self._applied:
             self._applied = key
             att = self._level_if_lifting(p.attitude)
+            assert ref is not None  # OFFBOARD flies a reference (its entry, or _end_force's)
             ref.limits = self.limits(self.p["REF_V_MAX"])
             if p.flown is ob.Flown.POSE:
                 tr = p.translation
