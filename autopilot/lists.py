@@ -16,6 +16,7 @@ import json
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -107,7 +108,8 @@ def _item_of(d: object) -> MissionItem:
     x_w = d.get("x_w")
     if not isinstance(x_w, list) or len(x_w) != 3:
         raise ValueError("x_w: expected 3 numbers")
-    it = MissionItem(action=MissionAction(_int(d["action"])), x_w=tuple(_f(v) for v in x_w),
+    it = MissionItem(action=MissionAction(_int(d["action"])),
+                     x_w=cast(tuple[float, float, float], tuple(_f(v) for v in x_w)),  # 3, checked above
                      yaw_rad=_f(d["yaw_rad"]), hold_s=_f(d["hold_s"]), accept_m=_f(d["accept_m"]),
                      speed_m_s=_f(d["speed_m_s"]), autocontinue=bool(d["autocontinue"]),
                      vertices=_int(d["vertices"]), group=_int(d["group"]), radius_m=_f(d["radius_m"]), raw=raw)

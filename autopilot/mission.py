@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,21 +58,26 @@ class Vehicle(Protocol):
     @property
     def rest_z(self) -> float:
         """The base CM's world height when landed at home [m]."""
+        ...
 
     def event(self, msg: str, severity: Severity = Severity.INFO) -> None:
         """Report something that happened (the status text)."""
 
     def has_reference(self) -> bool:
         """Is there a flight reference (none before a takeoff and after a disarm)?"""
+        ...
 
     def reference(self) -> NDArray[np.float64]:
         """The reference r now (tricopter_common.layout.REF)."""
+        ...
 
     def reached(self, tol_m: float) -> bool:
         """Has the reference settled, with the vehicle within tol_m of it?"""
+        ...
 
     def take_off_to(self, z_w: float, v_max: float | None = None) -> NDArray[np.float64]:
         """Climb (from the vehicle's pose) to world height z_w, level; landed state TAKEOFF. The target."""
+        ...
 
     def mark_in_air(self) -> None:
         """A takeoff is over: landed state IN_AIR."""
@@ -83,23 +88,27 @@ class Vehicle(Protocol):
 
     def go_to(self, x_w: NDArray[np.float64], yaw_rad: float, v_max: float | None) -> str:
         """Fly to x_w, level, heading yaw_rad (NaN: keep); '' or why not (outside the envelope: no move)."""
+        ...
 
     def start_landing(self) -> None:
         """Level, then descend and land here (:meth:`landing_step` each period)."""
 
     def landing_step(self, ref: NDArray[np.float64]) -> NDArray[np.float64]:
         """Advance a landing (touchdown disarms); the reference this period."""
+        ...
 
     def hold(self) -> tuple[Result, str]:
         """Switch to HOLD, as SET_MODE HOLD does."""
+        ...
 
     def return_home(self) -> tuple[Result, str]:
         """Switch to RETURN, as the RETURN command does."""
+        ...
 
 
 @dataclass(frozen=True)
 class MissionItem:
-    action: MissionAction
+    action: MissionAction | int  # an int as received (item_from_record) until check() validates it
     x_w: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # world [m]; NaN: keep
     yaw_rad: float = math.nan  # heading about E3 (ENU); NaN: keep
     hold_s: float = 0.0
@@ -360,6 +369,7 @@ class MissionRunner:
         item = self.items[self.current] if self.current < len(self.items) else None
         if self._phase == "go" and item is not None:
             acc = item.accept_m if (math.isfinite(item.accept_m) and item.accept_m > 0) else p["NAV_ACC_RAD"]
+            assert self._target is not None  # set with the phase "go"
             if (np.linalg.norm(y[STATE.X] - self._target) <= acc
                     and np.linalg.norm(ref[REF.X] - self._target) <= acc):
                 if fm.landed == LandedState.TAKEOFF:
@@ -419,7 +429,8 @@ class MissionRunner:
 
 def item_from_record(rec) -> MissionItem:
     """A MISSION_ITEM message payload (tricopter_common.messages) as a MissionItem."""
-    return MissionItem(action=int(rec["action"]), x_w=tuple(float(v) for v in rec["x_w"]),
+    return MissionItem(action=int(rec["action"]),
+                       x_w=cast(tuple[float, float, float], tuple(float(v) for v in rec["x_w"])),
                        yaw_rad=float(rec["yaw_rad"]), hold_s=float(rec["hold_s"]), accept_m=float(rec["accept_m"]),
                        speed_m_s=float(rec["speed_m_s"]), autocontinue=bool(rec["autocontinue"]),
                        vertices=int(rec["vertices"]), group=int(rec["group"]), radius_m=float(rec["radius_m"]),
