@@ -106,7 +106,8 @@ class Held:
 
 
 class AutopilotNode:
-    def __init__(self, vid: int, ap: Autopilot, out: Outputs, wall: Callable[[], float], log: logging.Logger,
+    def __init__(self, vid: int, ap: Autopilot, out: Outputs, wall: Callable[[], float],
+                 log: logging.Logger | logging.LoggerAdapter,
                  record: bool = False, kernels: KernelState | None = None, lists_file: ListFile | None = None) -> None:
         self.vid = vid
         self.lists_file = lists_file or ListFile(None)  # where the lists persist (none: nowhere)
@@ -115,7 +116,7 @@ class AutopilotNode:
         self.wall = wall
         self.log = log
         self.kernels = KernelState() if kernels is None else kernels  # a fleet's nodes share theirs
-        self.drops = msg.DropCounter(log)
+        self.drops = msg.DropCounter(log)  # pyright: ignore[reportArgumentType]  # it only calls log.warning
         self._sticks_logged = -math.inf  # wall time an ignored stick source was last logged
         self.fleet_drops: msg.DropCounter | None = None  # the fleet exchange's (messages of every vehicle)
         self.replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands

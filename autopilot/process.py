@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from autopilot.kernels import FLIGHT, HOLD, estimator_kernels
 from autopilot.params import ParameterError, ParamStore
@@ -41,6 +42,9 @@ from tricopter_common.runtime import (
 )
 from tricopter_common.sensor_profile import add_sensor_args
 from tricopter_common.transport import add_zenoh_args, options_from_args
+
+if TYPE_CHECKING:
+    from tricopter_common.runtime import Recorder
 
 # Everything else (numpy, numba, scipy, the core: ~0.8 s of imports) is imported in main() once the
 # Zenoh session is open, so that the vehicle's router is up at once for the plant, the bridge and
@@ -90,6 +94,7 @@ class FlightKernelLoader:
                 t0 = time.perf_counter()
                 self.child = subprocess.Popen([sys.executable, "-m", "tricopter_common.jit", *HOLD, *FLIGHT],
                                               stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+                assert self.child.stdout is not None  # stdout=PIPE
                 for line in self.child.stdout:  # "done total compiled name" per kernel
                     parts = line.split()
                     if len(parts) >= 3 and parts[0].isdigit() and parts[1].isdigit():
@@ -319,9 +324,10 @@ def main(argv: list[str] | None = None) -> int:
         if loader is not None:
             loader.stop()
         if args.record:  # u (periods, vehicles, 9), aux (periods, vehicles, ...)
-            write_npz(args.record, t=nodes[0].rec.array("t"), u=np.stack([nd.rec.array("u") for nd in nodes], 1),
-                      aux=np.stack([nd.rec.array("aux") for nd in nodes], 1), vehicle_ids=np.array(ids),
-                      cpu_s=cpu_s)
+            recs = [cast("Recorder", nd.rec) for nd in nodes]  # record=bool(args.record): each node has one
+            write_npz(args.record, t=recs[0].array("t"), u=np.stack([r.array("u") for r in recs], 1),
+                      aux=np.stack([r.array("aux") for r in recs], 1), vehicle_ids=np.array(ids),
+                      cpu_s=cpu_s)  # pyright: ignore[reportArgumentType]  # write_npz's **arrays: np.savez takes floats
         rx.close()
         inputs.close()
         session.close()
