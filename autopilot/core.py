@@ -154,6 +154,7 @@ class Autopilot:
             self._aux_prev[:] = 0.0  # no pointing command
             self._flew = False
         else:
+            assert out.ref is not None  # a FLY output carries its reference
             u = self.ctl.update(y, out.ref)
             self._aux_prev[:] = self.ctl.aux
             self._flew = True
@@ -241,7 +242,8 @@ class Autopilot:
             fm.apply_failsafe(d)
         for f in Failsafe if cleared else ():
             if cleared & f:
-                fm.event(f"failsafe cleared: {f.name.lower().replace('_', ' ')} over", Severity.NOTICE)
+                fm.event(f"failsafe cleared: {f.name.lower().replace('_', ' ')} over",  # pyright: ignore[reportOptionalMemberAccess]  # iterated Flag members are named
+                         Severity.NOTICE)
 
     def command(self, cmd: int, p: tuple[float, ...], name: str, state_age_s: float = 0.0) -> tuple[Result, str, float]:
         """(result, text, value). Parameter commands here; flight commands to the FlightManager.

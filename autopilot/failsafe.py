@@ -189,6 +189,7 @@ class FailsafeMonitor:
             if lost and not self.active & r.failsafe:
                 self.active |= r.failsafe
                 act = action_of(r, self.params)
+                assert age is not None  # lost implies an age
                 fired.append(Decision(r.failsafe, act, age, f"{r.what} ({age:.2f} s): {act.name.lower()}"))
             elif not lost and self.active & r.failsafe:
                 self.active &= ~r.failsafe

@@ -97,6 +97,7 @@ class FeasibilityModel:
         F = None
         for _ in range(2):  # the VAs' offsets d q_i follow the thrusts (a few mm: two passes)
             F = self._min_norm(self._matrix(R, F), w).reshape(3, 3)
+        assert F is not None  # the loop ran
         return F
 
     def thrusts(self, R_wb: ArrayLike, a_w: ArrayLike = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
