@@ -14,6 +14,7 @@ Pure: the caller gives the (simulated) time of each step.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -92,7 +93,7 @@ class RateAttitude:
     def sample(self, t: float) -> tuple[Array, Array, Array]:
         """(q, w_b, wdot_b) at t, extrapolated from the last step."""
         tau = max(float(t) - self.t, 0.0)
-        r = tuple(self.w[c] * tau + 0.5 * self.wdot[c] * tau * tau for c in range(3))
+        r = cast(Vec, tuple(self.w[c] * tau + 0.5 * self.wdot[c] * tau * tau for c in range(3)))
         q = np.array(_qmul(self.q, _exp_quat(r)))
         q /= np.linalg.norm(q)
         w = np.array([self.w[c] + self.wdot[c] * tau for c in range(3)])

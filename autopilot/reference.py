@@ -95,6 +95,7 @@ once.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -156,7 +157,10 @@ class ReferenceLimits:
                 raise ValueError(f"ReferenceLimits.{f.name} must be a finite number > 0, got {val!r}")
 
 
-def _designs(lim: ReferenceLimits) -> tuple[tuple, tuple, tuple]:
+_Design = tuple[float, float, float, bool, float]  # _plan_into's (v, a, j, check_acc, wdot)
+
+
+def _designs(lim: ReferenceLimits) -> tuple[_Design, _Design, _Design]:
     """Kernel arguments (v, a, j, check_acc, wdot) of the position, the attitude on a straight path
     in exponential coordinates (w' = phi'', checked exactly) and on a curved one (|w'| checked on
     samples, |phi''| not checked); wdot = 0: no |w'| check."""
@@ -395,7 +399,7 @@ def _rates(p, v1, v2, v3):
     return w, wd, wdd
 
 
-def _body_rates_one(phi: ArrayLike, d1: ArrayLike, d2: ArrayLike, d3: ArrayLike):
+def _body_rates_one(phi: Iterable[float], d1: Iterable[float], d2: Iterable[float], d3: Iterable[float]):
     """:func:`_rates` for 3-vectors (the per-sample hot path, as sample() computes it)."""
     return _rates(*(tuple(float(c) for c in x) for x in (phi, d1, d2, d3)))
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -103,7 +104,7 @@ class Tabulated:
     def grid(duration_s: float, rate_hz: float) -> tuple[int, NDArray[np.float64]]:
         dt_ns = int(round(1e9 / rate_hz))
         n = int(round(duration_s * rate_hz)) + 1
-        return dt_ns, (np.arange(n, dtype=np.int64) * dt_ns) * 1e-9
+        return dt_ns, cast(NDArray[np.float64], (np.arange(n, dtype=np.int64) * dt_ns) * 1e-9)  # int64 * float: float64
 
     @classmethod
     def of(cls, traj, duration_s: float, rate_hz: float) -> Tabulated:

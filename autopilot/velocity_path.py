@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -119,7 +120,7 @@ def track_step(v: Vec, a: Vec, v_target: Vec, a_ff: Vec, free: tuple[bool, bool,
     the integral over dt, the new v, the new a), exact for the constant jerk over the step."""
     a_ff = _clamp_norm(a_ff, FF_ACCEL_SHARE * a_max)
     # the error at the end of the step as it goes (at the start, it overshot by a_max dt)
-    e = tuple(0.0 if free[c] else v_target[c] - (v[c] + a[c] * dt) for c in range(3))
+    e = cast(Vec, tuple(0.0 if free[c] else v_target[c] - (v[c] + a[c] * dt) for c in range(3)))
     n = _norm(e)
     s = approach_speed(n, a_max, j_max, K_VEL) if n > 0.0 else 0.0
     a_des = [a_ff[c] + (e[c] / n * s if n > 0.0 else 0.0) for c in range(3)]
