@@ -534,26 +534,23 @@ class MissionServer:
     def tick(self) -> None:
         """Resend the pending item request; cancel the upload after the retries."""
         up = self.upload
+        peer = cast(ReplyTarget, self.upload_peer)  # set and cleared with self.upload
         if up is not None and up.waiting:
-            assert self.upload_peer is not None  # set and cleared with self.upload
             if math.isfinite(self.pos_max_m):
                 up.waiting = False
-                return self._request(self.upload_peer, up)
+                return self._request(peer, up)
             if self.clock() - up.started > PARAMS_WAIT_S:
                 self.counters["cancelled"] += 1
-                self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
-                                "mission upload refused: no vehicle parameters")
-                self._ack(self.upload_peer, up.partner, A.MAV_MISSION_DENIED, up.mtype)
+                self.statustext(peer, A.MAV_SEVERITY_WARNING, "mission upload refused: no vehicle parameters")
+                self._ack(peer, up.partner, A.MAV_MISSION_DENIED, up.mtype)
                 self._end_upload()
             return
         if up is None or up.committing or self.clock() < up.next_request_at:
             return
-        assert self.upload_peer is not None  # set and cleared with self.upload
         if up.retries >= REQUEST_RETRIES:
             self.counters["cancelled"] += 1
-            self.statustext(self.upload_peer, A.MAV_SEVERITY_WARNING,
-                            f"mission upload timed out at item {len(up.items)}")
-            self._ack(self.upload_peer, up.partner, A.MAV_MISSION_OPERATION_CANCELLED, up.mtype)
+            self.statustext(peer, A.MAV_SEVERITY_WARNING, f"mission upload timed out at item {len(up.items)}")
+            self._ack(peer, up.partner, A.MAV_MISSION_OPERATION_CANCELLED, up.mtype)
             return self._end_upload()
         up.retries += 1
-        self._request(self.upload_peer, up)
+        self._request(peer, up)
