@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             recs = [cast("Recorder", nd.rec) for nd in nodes]  # record=bool(args.record): each node has one
             write_npz(args.record, t=recs[0].array("t"), u=np.stack([r.array("u") for r in recs], 1),
                       aux=np.stack([r.array("aux") for r in recs], 1), vehicle_ids=np.array(ids),
-                      cpu_s=cpu_s)  # pyright: ignore[reportArgumentType]  # write_npz's **arrays: np.savez takes floats
+                      cpu_s=cpu_s)
         rx.close()
         inputs.close()
         session.close()
