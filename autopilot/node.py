@@ -116,7 +116,7 @@ class AutopilotNode:
         self.wall = wall
         self.log = log
         self.kernels = KernelState() if kernels is None else kernels  # a fleet's nodes share theirs
-        self.drops = msg.DropCounter(log)  # pyright: ignore[reportArgumentType]  # it only calls log.warning
+        self.drops = msg.DropCounter(log)
         self._sticks_logged = -math.inf  # wall time an ignored stick source was last logged
         self.fleet_drops: msg.DropCounter | None = None  # the fleet exchange's (messages of every vehicle)
         self.replied: dict[int, bytes] = {}  # recent request ids -> their reply, for resent commands

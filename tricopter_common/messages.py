@@ -654,7 +654,7 @@ def text(field_value: Any) -> str:
 class DropCounter:
     """Counts refused messages per reason and logs the first of each reason once."""
 
-    log: logging.Logger
+    log: logging.Logger | logging.LoggerAdapter  # it only calls log.warning
     counts: dict[str, int] = field(default_factory=dict)
 
     def drop(self, topic: str, err: MessageError) -> None:
