@@ -23,17 +23,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import Enum, IntEnum
+from typing import NamedTuple
 
 from tricopter_common.messages import PlantMode
 
 
-class Event(Enum):
-    """What the wait for a period's command ended with."""
+class Event(IntEnum):
+    """What the wait for a period's command ended with (an IntEnum: the table's key is hashed each period,
+    and a plain Enum hashes in Python)."""
 
-    COMMAND = "command"  # the command answering this period's state came
-    LATE = "late"  # none (paced: within the actuator timeout)
-    TIMED_OUT = "timed out"  # none, and none for longer than the actuator timeout (simulated)
+    COMMAND = 0  # the command answering this period's state came
+    LATE = 1  # none (paced: within the actuator timeout)
+    TIMED_OUT = 2  # none, and none for longer than the actuator timeout (simulated)
 
 
 class Apply(Enum):
@@ -93,8 +95,7 @@ class PacingConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
 
 
-@dataclass(frozen=True)
-class Wait:
+class Wait(NamedTuple):  # a NamedTuple, not a dataclass: one is made each 1 kHz period
     """How a period takes its command: sleep until ``sleep_until_s`` (wall; None: not), then wait up to
     ``wait_s`` (wall) for it."""
 
@@ -102,8 +103,7 @@ class Wait:
     wait_s: float
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):  # as Wait
     """What a period does once its wait is over: step with ``apply`` at ``step_at_s`` (wall; None: at
     once), and ``note`` what changed (None: nothing)."""
 
@@ -125,10 +125,7 @@ class Pacer:
         self.last_command_t_s = 0.0  # simulated; the actuator timeout counts from the start
         self._free0_s = 0.0  # free run: the wall time of simulated time 0 (real time from the loss)
         self.timeouts = 0  # lockstep losses and actuator timeouts
-
-    @property
-    def paced(self) -> bool:
-        return self.cfg.speed > 0
+        self.paced = cfg.speed > 0
 
     def deadline_s(self, k: int) -> float:
         """Paced: the wall time period k ends (absolute: late periods catch up)."""
