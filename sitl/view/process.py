@@ -28,7 +28,10 @@ import threading
 import time
 from typing import Any
 
+from sitl.view import plot as vplot
+from sitl.view import scene
 from sitl.view.budget import DEFAULT_CPU_CORES, WINDOW_S, FrameBudget, read_idle_s
+from sitl.view.fleet import SUBSCRIBED, FleetView, round_robin
 from tricopter_common.runtime import StopFlag, add_fleet_args, background_priority, fleet_ids, fleet_name, setup_logging
 from tricopter_common.transport import add_zenoh_args, open_session, options_from_args
 
@@ -91,8 +94,6 @@ class Frames:
 
     def turn(self, wait: Any) -> None:
         """One turn; ``wait(seconds)`` sleeps until the next frame (or the stop)."""
-        from sitl.view import scene
-
         now = time.monotonic()
         if now >= self.next_ask:
             self.ask(now)
@@ -149,17 +150,12 @@ class Frames:
                           "unknown" if b.last_idle_cores is None else f"{b.last_idle_cores:.2f} cores")
 
     def plots(self) -> None:
-        from sitl.view import scene
-        from sitl.view.fleet import round_robin
-
         self.frame += 1
         plotted = [v for v in round_robin(self.ids, self.frame, PLOTS_PER_FRAME) if self.plot_ch[v].has_sinks()]
         for vid, t_s, values in self.view.plots(plotted) if plotted else ():
             self.plot_ch[vid].log(json.dumps(values, allow_nan=False).encode(), log_time=scene.sim_ns(t_s))
 
     def scene(self) -> None:
-        from sitl.view import scene
-
         for name, est in (("tf", False), ("tf_est", True)):
             tf = self.view.tf_all(est=est) if self.ch[name].has_sinks() else None
             if tf is not None:  # one message for the whole fleet: the rate does not grow with it
@@ -189,9 +185,6 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         log.error("the live view needs the [view] extra: pip install 'tricopter-sitl[view]' (foxglove-sdk)")
         return 2
-    from sitl.view import plot as vplot
-    from sitl.view import scene
-    from sitl.view.fleet import SUBSCRIBED, FleetView
     from tricopter_common.params import sitl_vehicle
 
     stop = StopFlag()
